@@ -1,0 +1,100 @@
+// Trajectory critic: mean bilinear exp(-d/lambda) along each candidate, rejection through occupied
+// cells, argmin. One workgroup; invocations stride over candidates. CPU twin: critic_cpu.
+
+@group(0) @binding(0) var<uniform> grid: GridParams;
+@group(0) @binding(1) var<uniform> cfg: CriticParams;
+@group(0) @binding(2) var<storage, read_write> samples: array<vec2<f32>>;
+@group(0) @binding(3) var<storage, read_write> dist_bits: array<u32>;
+@group(0) @binding(4) var<storage, read_write> state: array<u32>;
+@group(0) @binding(5) var<storage, read_write> scores: array<f32>;
+@group(0) @binding(6) var<storage, read_write> best: array<i32>;
+
+const WG: u32 = 64u;
+var<workgroup> wg_score: array<f32, 64>;
+var<workgroup> wg_index: array<i32, 64>;
+
+fn prox(r: u32, c: u32) -> f32 {
+    let bits = dist_bits[r * grid.cols + c];
+    if (!is_finite_bits(bits)) {
+        return 0.0;
+    }
+    return exp(-bitcast<f32>(bits) * cfg.inv_lambda);
+}
+
+fn sample_prox(x: f32, y: f32) -> f32 {
+    let fr = clamp((grid.x_max - x) / grid.res - 0.5, 0.0, f32(grid.rows - 1u));
+    let fc = clamp((grid.y_max - y) / grid.res - 0.5, 0.0, f32(grid.cols - 1u));
+    let r0 = u32(floor(fr));
+    let c0 = u32(floor(fc));
+    let r1 = min(r0 + 1u, grid.rows - 1u);
+    let c1 = min(c0 + 1u, grid.cols - 1u);
+    let wr = fr - f32(r0);
+    let wc = fc - f32(c0);
+    let top = prox(r0, c0) * (1.0 - wc) + prox(r0, c1) * wc;
+    let bot = prox(r1, c0) * (1.0 - wc) + prox(r1, c1) * wc;
+    return top * (1.0 - wr) + bot * wr;
+}
+
+// Score of one candidate; returns false when it is rejected.
+fn score(cand: u32, out: ptr<function, f32>) -> bool {
+    var sum = 0.0;
+    for (var k = 0u; k < cfg.n_samples; k++) {
+        let q = samples[cand * cfg.n_samples + k];
+        if (!is_finite_bits(bitcast<u32>(q.x)) || !is_finite_bits(bitcast<u32>(q.y))) {
+            return false;
+        }
+        let c = cell_of(grid, q.x, q.y);
+        if (c.x >= 0 && state[u32(c.x) * grid.cols + u32(c.y)] == 2u) {
+            return false;
+        }
+        sum += sample_prox(q.x, q.y);
+    }
+    *out = sum / f32(cfg.n_samples);
+    return true;
+}
+
+// True when (s, i) beats (bs, bi): lower score, ties to the lower index; index -1 = none.
+fn better(s: f32, i: i32, bs: f32, bi: i32) -> bool {
+    if (i < 0) {
+        return false;
+    }
+    if (bi < 0) {
+        return true;
+    }
+    return s < bs || (s == bs && i < bi);
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn critic(@builtin(local_invocation_index) lid: u32) {
+    var bs = 0.0;
+    var bi = -1;
+    for (var cand = lid; cand < cfg.n_curves; cand += WG) {
+        var s = 0.0;
+        if (score(cand, &s)) {
+            scores[cand] = s;
+            if (better(s, i32(cand), bs, bi)) {
+                bs = s;
+                bi = i32(cand);
+            }
+        } else {
+            scores[cand] = bitcast<f32>(F32_INF_BITS);
+        }
+    }
+    wg_score[lid] = bs;
+    wg_index[lid] = bi;
+    workgroupBarrier();
+    for (var stride = WG / 2u; stride > 0u; stride /= 2u) {
+        if (lid < stride) {
+            let os = wg_score[lid + stride];
+            let oi = wg_index[lid + stride];
+            if (better(os, oi, wg_score[lid], wg_index[lid])) {
+                wg_score[lid] = os;
+                wg_index[lid] = oi;
+            }
+        }
+        workgroupBarrier();
+    }
+    if (lid == 0u) {
+        best[0] = wg_index[0];
+    }
+}

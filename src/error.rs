@@ -1,0 +1,102 @@
+//! The crate's one error type. Every fallible public function returns [`Result`].
+
+use thiserror::Error;
+
+/// Everything that can go wrong in tinynav, as a typed value (never a panic on user data).
+#[derive(Debug, Error)]
+pub enum Error {
+    /// No GPU adapter matched (or none exists). `tried` lists what was enumerated.
+    #[error("no GPU adapter found (backends {backends}, name filter {filter:?}); adapters seen: [{tried}]")]
+    NoAdapter {
+        /// Backends that were searched.
+        backends: String,
+        /// The `WGPU_ADAPTER_NAME` filter, if any.
+        filter: Option<String>,
+        /// Adapters that were enumerated but rejected.
+        tried: String,
+    },
+    /// The adapter refused the device request (features/limits).
+    #[error("device request failed: {0}")]
+    RequestDevice(String),
+    /// The adapter lacks a limit this workload needs.
+    #[error("adapter limit {limit} is {have}, need {need}")]
+    Limit {
+        /// Name of the wgpu limit.
+        limit: &'static str,
+        /// What the adapter offers.
+        have: u64,
+        /// What the workload needs.
+        need: u64,
+    },
+    /// A wgpu validation error caught by an error scope.
+    #[error("GPU validation error in {context}: {message}")]
+    Validation {
+        /// What was being done.
+        context: String,
+        /// wgpu's message.
+        message: String,
+    },
+    /// The GPU ran out of memory.
+    #[error("GPU out of memory in {0}")]
+    OutOfMemory(String),
+    /// The device was lost (driver reset, destroyed).
+    #[error("GPU device lost: {0}")]
+    DeviceLost(String),
+    /// Mapping a buffer for read-back failed, or waiting for the GPU failed.
+    #[error("GPU read-back failed: {0}")]
+    Readback(String),
+    /// A buffer pool request that cannot be satisfied.
+    #[error("buffer pool: {0}")]
+    Pool(String),
+    /// A configuration value is out of its valid range.
+    #[error("invalid config: {field}: {reason}")]
+    InvalidConfig {
+        /// Which field.
+        field: &'static str,
+        /// Why it is invalid.
+        reason: String,
+    },
+    /// An input has the wrong shape.
+    #[error("shape mismatch for {what}: expected {expected}, got {got}")]
+    Shape {
+        /// Which input.
+        what: &'static str,
+        /// Expected shape, human readable.
+        expected: String,
+        /// Actual shape.
+        got: String,
+    },
+    /// An input value is unusable (e.g. non-finite goal).
+    #[error("invalid input {what}: {reason}")]
+    InvalidInput {
+        /// Which input.
+        what: &'static str,
+        /// Why.
+        reason: String,
+    },
+    /// File I/O.
+    #[error("I/O error on {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Image decoding/encoding.
+    #[error("image error: {0}")]
+    Image(#[from] image::ImageError),
+}
+
+/// Result with [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;
+
+impl Error {
+    /// Shorthand for [`Error::InvalidConfig`].
+    pub fn config(field: &'static str, reason: impl Into<String>) -> Self {
+        Error::InvalidConfig {
+            field,
+            reason: reason.into(),
+        }
+    }
+}

@@ -1,0 +1,144 @@
+//! Costmap `C = max(exp(−d/λ_d), ρ(bearing))`.
+//!
+//! `d` is the EDT distance (m) of each cell centre; `ρ` is 0 inside the camera's horizontal field
+//! of view and rises linearly to 1 over `ramp_deg` beyond its edge, so route mass outside the view
+//! costs. The bearing is measured from the camera's position; the left and right edges are taken
+//! separately so an off-centre principal point is honoured.
+
+use crate::gpu::{groups, Dispatch, GpuContext, GpuStruct, Pool, Shader, TensorId, UniformId, COMMON_WGSL};
+use crate::error::{Error, Result};
+use crate::geometry::camera::Camera;
+use crate::geometry::grid::{GridParams, GridSpec};
+
+/// λ_d and the bearing ramp.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CostmapConfig {
+    /// Length scale of the obstacle term (m).
+    pub lambda_d: f32,
+    /// Width of the bearing ramp beyond the FOV edge (degrees).
+    pub ramp_deg: f32,
+}
+
+impl Default for CostmapConfig {
+    fn default() -> Self {
+        Self {
+            lambda_d: 0.3,
+            ramp_deg: 20.0,
+        }
+    }
+}
+
+crate::gpu_struct! {
+    /// GPU twin of [`CostmapConfig`] with the camera's FOV edges.
+    pub struct CostmapParams {
+        pub inv_lambda: f32,
+        pub inv_ramp: f32,
+        pub half_fov_left: f32,
+        pub half_fov_right: f32,
+        pub cam_x: f32,
+        pub cam_y: f32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+    }
+}
+
+impl CostmapConfig {
+    /// Checks λ_d and the ramp.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.lambda_d.is_finite() && self.lambda_d > 0.0) {
+            return Err(Error::config("costmap.lambda_d", "must be finite and > 0"));
+        }
+        if !(self.ramp_deg.is_finite() && self.ramp_deg > 0.0) {
+            return Err(Error::config("costmap.ramp_deg", "must be finite and > 0"));
+        }
+        Ok(())
+    }
+
+    /// Uniform values for a camera.
+    pub fn params(&self, cam: &Camera) -> CostmapParams {
+        let p = cam.position();
+        CostmapParams {
+            inv_lambda: 1.0 / self.lambda_d,
+            inv_ramp: 1.0 / self.ramp_deg.to_radians(),
+            half_fov_left: cam.intrinsics.half_fov_left(),
+            half_fov_right: cam.intrinsics.half_fov_right(),
+            cam_x: p.x,
+            cam_y: p.y,
+            _pad0: 0,
+            _pad1: 0,
+        }
+    }
+}
+
+/// `exp(−d/λ)`, 0 for infinite distance.
+pub fn proximity(d: f32, inv_lambda: f32) -> f32 {
+    if d.is_finite() {
+        (-d * inv_lambda).exp()
+    } else {
+        0.0
+    }
+}
+
+/// The bearing ramp ρ for a robot-frame point.
+pub fn bearing_ramp(p: &CostmapParams, x: f32, y: f32) -> f32 {
+    let b = (y - p.cam_y).atan2(x - p.cam_x);
+    let edge = if b >= 0.0 { p.half_fov_left } else { p.half_fov_right };
+    ((b.abs() - edge) * p.inv_ramp).clamp(0.0, 1.0)
+}
+
+/// CPU reference of `costmap.wgsl`.
+pub fn costmap_cpu(dist: &[f32], grid: &GridSpec, p: &CostmapParams) -> Result<Vec<f32>> {
+    if dist.len() != grid.cells() {
+        return Err(Error::Shape {
+            what: "costmap distance input",
+            expected: format!("{} cells", grid.cells()),
+            got: format!("{}", dist.len()),
+        });
+    }
+    let g: GridParams = grid.params();
+    Ok(dist
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| {
+            let (r, c) = ((i / g.cols as usize) as f32, (i % g.cols as usize) as f32);
+            let x = g.x_max - (r + 0.5) * g.res;
+            let y = g.y_max - (c + 0.5) * g.res;
+            proximity(d, p.inv_lambda).max(bearing_ramp(p, x, y))
+        })
+        .collect())
+}
+
+/// `costmap.wgsl`.
+pub const SHADER: Shader = Shader {
+    name: "costmap",
+    source: include_str!("../../shaders/costmap.wgsl"),
+    prelude: &[GridParams::WGSL, CostmapParams::WGSL, COMMON_WGSL],
+};
+
+/// The costmap dispatch: `dist` (m) into `cost`.
+pub fn dispatch(
+    ctx: &GpuContext,
+    pool: &Pool,
+    uniforms: [UniformId; 2],
+    grid: &GridSpec,
+    dist: TensorId,
+    cost: TensorId,
+) -> Result<Dispatch> {
+    let pipeline = ctx.pipeline(&SHADER, "costmap")?;
+    let bind_group = ctx.bind_group(
+        "costmap",
+        &pipeline,
+        vec![
+            (0, pool.uniform_binding(uniforms[0])),
+            (1, pool.uniform_binding(uniforms[1])),
+            (2, pool.binding(dist)),
+            (3, pool.binding(cost)),
+        ],
+    )?;
+    Ok(Dispatch {
+        label: "costmap",
+        pipeline,
+        bind_group,
+        workgroups: [groups(grid.cells() as u32, 64), 1, 1],
+    })
+}

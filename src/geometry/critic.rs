@@ -1,0 +1,254 @@
+//! Trajectory critic: `J(τ) = mean over samples of exp(−d(x)/λ_d)`, with `exp(−d/λ)` interpolated
+//! bilinearly between cell centres (interpolating the bounded proximity rather than `d` keeps
+//! "no obstacle" = `+∞` harmless). A candidate with any sample in an occupied cell, or any
+//! non-finite sample, is rejected (score `+∞`). The best is the lowest score, ties to the lowest
+//! index; `None` when every candidate is rejected (the caller then stops or rotates in place).
+//! Samples outside the window read the nearest edge values and are not occupancy-checked.
+
+use crate::geometry::grid::GridSpec;
+use crate::gpu::{
+    pool::FOREVER, submit_and_read, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId,
+    UniformId, COMMON_WGSL,
+};
+use crate::error::{Error, Result};
+use crate::geometry::costmap::proximity;
+use crate::geometry::grid::GridParams;
+use crate::geometry::occupancy::OCCUPIED;
+
+crate::gpu_struct! {
+    /// Shape and λ for the critic kernel.
+    pub struct CriticParams {
+        pub n_curves: u32,
+        pub n_samples: u32,
+        pub inv_lambda: f32,
+        pub _pad: u32,
+    }
+}
+
+/// Scores and the chosen candidate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CriticResult {
+    /// Score per candidate (`+∞` = rejected).
+    pub scores: Vec<f32>,
+    /// Index of the best candidate, or `None` if all were rejected.
+    pub best: Option<usize>,
+}
+
+/// Bilinear `exp(−d/λ)` at a robot-frame point (edges clamped).
+pub fn sample_proximity(g: &GridParams, dist: &[f32], inv_lambda: f32, x: f32, y: f32) -> f32 {
+    let fr = ((g.x_max - x) / g.res - 0.5).clamp(0.0, (g.rows - 1) as f32);
+    let fc = ((g.y_max - y) / g.res - 0.5).clamp(0.0, (g.cols - 1) as f32);
+    let r0 = fr.floor() as u32;
+    let c0 = fc.floor() as u32;
+    let r1 = (r0 + 1).min(g.rows - 1);
+    let c1 = (c0 + 1).min(g.cols - 1);
+    let (wr, wc) = (fr - r0 as f32, fc - c0 as f32);
+    let e = |r: u32, c: u32| proximity(dist[(r * g.cols + c) as usize], inv_lambda);
+    let top = e(r0, c0) * (1.0 - wc) + e(r0, c1) * wc;
+    let bot = e(r1, c0) * (1.0 - wc) + e(r1, c1) * wc;
+    top * (1.0 - wr) + bot * wr
+}
+
+/// Index of the lowest finite score (ties to the lowest index).
+pub fn argmin(scores: &[f32]) -> Option<usize> {
+    let mut best: Option<usize> = None;
+    for (i, &s) in scores.iter().enumerate() {
+        if s.is_finite() && best.is_none_or(|b| s < scores[b]) {
+            best = Some(i);
+        }
+    }
+    best
+}
+
+/// CPU reference of `critic.wgsl`. `samples` is `[n_curves][n_samples][2]` (robot frame, m);
+/// `dist` the EDT in metres; `state` the occupancy grid.
+pub fn critic_cpu(
+    p: &CriticParams,
+    g: &GridParams,
+    samples: &[f32],
+    dist: &[f32],
+    state: &[u32],
+) -> Result<CriticResult> {
+    let cells = (g.rows * g.cols) as usize;
+    if dist.len() != cells || state.len() != cells {
+        return Err(Error::Shape {
+            what: "critic grids",
+            expected: format!("{cells} cells"),
+            got: format!("dist {} / state {}", dist.len(), state.len()),
+        });
+    }
+    let want = (p.n_curves * p.n_samples * 2) as usize;
+    if samples.len() != want || p.n_samples == 0 {
+        return Err(Error::Shape {
+            what: "critic samples",
+            expected: format!("{}×{}×2 = {want}", p.n_curves, p.n_samples),
+            got: format!("{}", samples.len()),
+        });
+    }
+    let mut scores = Vec::with_capacity(p.n_curves as usize);
+    for cand in samples.chunks_exact(p.n_samples as usize * 2) {
+        let mut sum = 0.0f32;
+        let mut rejected = false;
+        for q in cand.chunks_exact(2) {
+            let (x, y) = (q[0], q[1]);
+            if !(x.is_finite() && y.is_finite()) {
+                rejected = true;
+                break;
+            }
+            let fr = ((g.x_max - x) / g.res).floor();
+            let fc = ((g.y_max - y) / g.res).floor();
+            if fr >= 0.0 && fc >= 0.0 && fr < g.rows as f32 && fc < g.cols as f32 {
+                let i = fr as usize * g.cols as usize + fc as usize;
+                if state[i] == OCCUPIED {
+                    rejected = true;
+                    break;
+                }
+            }
+            sum += sample_proximity(g, dist, p.inv_lambda, x, y);
+        }
+        scores.push(if rejected {
+            f32::INFINITY
+        } else {
+            sum / p.n_samples as f32
+        });
+    }
+    let best = argmin(&scores);
+    Ok(CriticResult { scores, best })
+}
+
+/// `critic.wgsl`.
+pub const SHADER: Shader = Shader {
+    name: "critic",
+    source: include_str!("../../shaders/critic.wgsl"),
+    prelude: &[GridParams::WGSL, CriticParams::WGSL, COMMON_WGSL],
+};
+
+/// Pool tensors the critic reads and writes.
+#[derive(Clone, Copy, Debug)]
+pub struct CriticTensors {
+    /// `[n_curves][n_samples]` vec2 samples.
+    pub samples: TensorId,
+    /// EDT distances (m).
+    pub dist: TensorId,
+    /// Occupancy states.
+    pub state: TensorId,
+    /// Output scores.
+    pub scores: TensorId,
+    /// Output best index (i32, −1 = none).
+    pub best: TensorId,
+}
+
+/// The critic dispatch (one workgroup).
+pub fn dispatch(
+    ctx: &GpuContext,
+    pool: &Pool,
+    grid: UniformId,
+    params: UniformId,
+    t: &CriticTensors,
+) -> Result<Dispatch> {
+    let pipeline = ctx.pipeline(&SHADER, "critic")?;
+    let bind_group = ctx.bind_group(
+        "critic",
+        &pipeline,
+        vec![
+            (0, pool.uniform_binding(grid)),
+            (1, pool.uniform_binding(params)),
+            (2, pool.binding(t.samples)),
+            (3, pool.binding(t.dist)),
+            (4, pool.binding(t.state)),
+            (5, pool.binding(t.scores)),
+            (6, pool.binding(t.best)),
+        ],
+    )?;
+    Ok(Dispatch {
+        label: "critic",
+        pipeline,
+        bind_group,
+        workgroups: [1, 1, 1],
+    })
+}
+
+/// Standalone GPU critic with its own pool (tests, benches).
+pub struct CriticGpu {
+    pool: Pool,
+    grid: GridSpec,
+    params: CriticParams,
+    tensors: CriticTensors,
+    dispatch: Dispatch,
+}
+
+impl CriticGpu {
+    /// A critic for `n_curves` candidates of `n_samples` samples on `grid`.
+    pub fn new(ctx: &GpuContext, grid: &GridSpec, params: CriticParams) -> Result<Self> {
+        grid.validate()?;
+        if params.n_curves == 0 || params.n_samples == 0 {
+            return Err(Error::config("critic", "need at least one candidate and one sample"));
+        }
+        if !(params.inv_lambda.is_finite() && params.inv_lambda > 0.0) {
+            return Err(Error::config("critic.inv_lambda", "must be finite and > 0"));
+        }
+        let cells = grid.cells() as u64;
+        let mut pb = PoolBuilder::new();
+        let tensors = CriticTensors {
+            samples: pb.activation("critic.samples", (params.n_curves * params.n_samples * 8) as u64, 0, FOREVER),
+            dist: pb.activation("critic.dist", cells * 4, 0, FOREVER),
+            state: pb.activation("critic.state", cells * 4, 0, FOREVER),
+            scores: pb.activation("critic.scores", params.n_curves as u64 * 4, 0, FOREVER),
+            best: pb.activation("critic.best", 4, 0, FOREVER),
+        };
+        let ugrid = pb.uniform::<GridParams>("grid");
+        let uparams = pb.uniform::<CriticParams>("critic");
+        pb.readback(params.n_curves as u64 * 4 + 512);
+        let pool = pb.build(ctx)?;
+        pool.write_uniform(ctx, ugrid, &grid.params());
+        pool.write_uniform(ctx, uparams, &params);
+        let dispatch = dispatch(ctx, &pool, ugrid, uparams, &tensors)?;
+        Ok(Self { pool, grid: *grid, params, tensors, dispatch })
+    }
+
+    /// Scores `samples` against `dist` and `state`.
+    pub fn run(&self, ctx: &GpuContext, samples: &[f32], dist: &[f32], state: &[u32]) -> Result<CriticResult> {
+        let cells = self.grid.cells();
+        if dist.len() != cells || state.len() != cells {
+            return Err(Error::Shape {
+                what: "critic grids",
+                expected: format!("{cells} cells"),
+                got: format!("dist {} / state {}", dist.len(), state.len()),
+            });
+        }
+        let want = (self.params.n_curves * self.params.n_samples * 2) as usize;
+        if samples.len() != want {
+            return Err(Error::Shape {
+                what: "critic samples",
+                expected: format!("{want}"),
+                got: format!("{}", samples.len()),
+            });
+        }
+        let t = &self.tensors;
+        self.pool.write(ctx, t.samples, samples)?;
+        self.pool.write(ctx, t.dist, dist)?;
+        self.pool.write(ctx, t.state, state)?;
+        let out = submit_and_read(ctx, &self.pool, |_| {}, std::slice::from_ref(&self.dispatch), None, &[t.scores, t.best])?;
+        Ok(parse_result(&out.outputs[0], &out.outputs[1]))
+    }
+
+    /// Tensors (tests poison the outputs).
+    pub fn tensors(&self) -> &CriticTensors {
+        &self.tensors
+    }
+
+    /// The pool.
+    pub fn pool(&self) -> &Pool {
+        &self.pool
+    }
+}
+
+/// Decodes the critic's read-back bytes.
+pub fn parse_result(scores: &[u8], best: &[u8]) -> CriticResult {
+    let scores: Vec<f32> = bytemuck::cast_slice(scores).to_vec();
+    let b: i32 = bytemuck::cast_slice::<u8, i32>(best)[0];
+    CriticResult {
+        scores,
+        best: usize::try_from(b).ok(),
+    }
+}

@@ -1,0 +1,17 @@
+//! The closed-form geometry of the navigation system, each stage a module holding its CPU
+//! reference and its GPU kernel (a `.wgsl` file of the same name in `shaders/`).
+
+pub mod bspline;
+pub mod camera;
+pub mod costmap;
+pub mod critic;
+pub mod edt;
+pub mod grid;
+pub mod occupancy;
+pub mod stage;
+
+pub use camera::{Camera, Extrinsics, Intrinsics};
+pub use costmap::CostmapConfig;
+pub use grid::GridSpec;
+pub use occupancy::OccupancyConfig;
+pub use stage::{GeometryConfig, GeometryOutput, GeometryRunner, GeometryStage};

@@ -1,0 +1,270 @@
+//! The geometry stage: depth → occupancy → EDT → costmap, recorded as one submission over the pool.
+//!
+//! Two-phase construction so it can share a pool with other stages: [`GeometryStage::declare`]
+//! reserves tensors and uniforms on a [`PoolBuilder`]; after the pool is built,
+//! [`GeometryDecl::bind`] compiles (cached) pipelines, creates bind groups and writes the uniforms
+//! once. Per frame only the depth upload, one submission and one read-back happen.
+//! [`GeometryRunner`] does all of that for standalone use; [`geometry_cpu`] is the CPU path.
+
+use std::sync::Arc;
+
+use crate::error::Result;
+use crate::geometry::camera::{Camera, CameraParams};
+use crate::geometry::costmap::{self, CostmapConfig, CostmapParams};
+use crate::geometry::edt::{self, EdtTensors};
+use crate::geometry::grid::{GridParams, GridSpec};
+use crate::geometry::occupancy::{self, check_depth_shape, OccupancyConfig, OccupancyParams};
+use crate::gpu::{
+    pool::FOREVER, submit_and_read, Dispatch, GpuContext, GpuTimer, GpuTimerDecl, Pool,
+    PoolBuilder, TensorId, UniformId,
+};
+
+/// Everything the geometry stage needs to know.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct GeometryConfig {
+    /// Camera model.
+    pub camera: Camera,
+    /// BEV grid.
+    pub grid: GridSpec,
+    /// Unprojection / occupancy settings.
+    pub occupancy: OccupancyConfig,
+    /// Costmap settings.
+    pub costmap: CostmapConfig,
+}
+
+impl GeometryConfig {
+    /// Validates every part.
+    pub fn validate(&self) -> Result<()> {
+        self.camera.validate()?;
+        self.grid.validate()?;
+        self.occupancy.validate()?;
+        self.costmap.validate()
+    }
+}
+
+/// Pool tensors of the stage.
+#[derive(Clone, Copy, Debug)]
+pub struct GeometryTensors {
+    /// Depth image (f32, metres), uploaded per frame.
+    pub depth: TensorId,
+    /// EDT tensors; `edt.state` is the occupancy grid.
+    pub edt: EdtTensors,
+    /// Costmap (f32 per cell).
+    pub cost: TensorId,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Uniforms {
+    cam: UniformId,
+    grid: UniformId,
+    occ: UniformId,
+    cost: UniformId,
+}
+
+/// A declared, not yet bound, geometry stage.
+pub struct GeometryDecl {
+    cfg: GeometryConfig,
+    tensors: GeometryTensors,
+    uniforms: Uniforms,
+}
+
+/// A bound geometry stage: four dispatches over pool slices.
+pub struct GeometryStage {
+    cfg: GeometryConfig,
+    tensors: GeometryTensors,
+    dispatches: Vec<Dispatch>,
+}
+
+impl GeometryStage {
+    /// Reserves the stage's tensors (4 steps) and uniforms.
+    pub fn declare(cfg: &GeometryConfig, pb: &mut PoolBuilder) -> Result<GeometryDecl> {
+        cfg.validate()?;
+        let i = &cfg.camera.intrinsics;
+        let cells = cfg.grid.cells() as u64;
+        let s0 = pb.step();
+        let s1 = pb.step();
+        let _s2 = pb.step();
+        let s3 = pb.step();
+        let depth = pb.activation("geometry.depth", (i.width * i.height) as u64 * 4, s0, s0);
+        let state = pb.activation("geometry.occupancy", cells * 4, s0, FOREVER);
+        let edt = EdtTensors::declare(pb, cells, state, s1);
+        let cost = pb.activation("geometry.costmap", cells * 4, s3, FOREVER);
+        let uniforms = Uniforms {
+            cam: pb.uniform::<CameraParams>("geometry.camera"),
+            grid: pb.uniform::<GridParams>("geometry.grid"),
+            occ: pb.uniform::<OccupancyParams>("geometry.occupancy"),
+            cost: pb.uniform::<CostmapParams>("geometry.costmap"),
+        };
+        Ok(GeometryDecl {
+            cfg: *cfg,
+            tensors: GeometryTensors { depth, edt, cost },
+            uniforms,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &GeometryConfig {
+        &self.cfg
+    }
+
+    /// Pool tensors.
+    pub fn tensors(&self) -> &GeometryTensors {
+        &self.tensors
+    }
+
+    /// The dispatches, in order (occupancy, edt_columns, edt_rows, costmap).
+    pub fn dispatches(&self) -> &[Dispatch] {
+        &self.dispatches
+    }
+
+    /// Queues the depth upload (checks its size first).
+    pub fn upload_depth(&self, ctx: &GpuContext, pool: &Pool, depth: &[f32]) -> Result<()> {
+        check_depth_shape(depth, &self.cfg.camera.params())?;
+        pool.write(ctx, self.tensors.depth, depth)
+    }
+
+    /// Records what must precede the dispatches (clearing the occupancy grid).
+    pub fn record_pre(&self, enc: &mut wgpu::CommandEncoder, pool: &Pool) {
+        pool.clear(enc, self.tensors.edt.state);
+    }
+
+    /// Number of read-back bytes for the four output grids.
+    pub fn readback_bytes(cfg: &GeometryConfig) -> u64 {
+        4 * (cfg.grid.cells() as u64 * 4).div_ceil(256) * 256
+    }
+}
+
+impl GeometryDecl {
+    /// Compiles pipelines, creates bind groups and writes the uniforms.
+    pub fn bind(self, ctx: &GpuContext, pool: &Pool) -> Result<GeometryStage> {
+        let (cfg, t, u) = (self.cfg, self.tensors, self.uniforms);
+        let cam = cfg.camera.params();
+        pool.write_uniform(ctx, u.cam, &cam);
+        pool.write_uniform(ctx, u.grid, &cfg.grid.params());
+        pool.write_uniform(ctx, u.occ, &cfg.occupancy.params());
+        pool.write_uniform(ctx, u.cost, &cfg.costmap.params(&cfg.camera));
+        let occ = occupancy::dispatch(ctx, pool, [u.cam, u.grid, u.occ], &cam, t.depth, t.edt.state)?;
+        let [cols, rows] = edt::dispatches(ctx, pool, u.grid, &cfg.grid, &t.edt)?;
+        let cost = costmap::dispatch(ctx, pool, [u.grid, u.cost], &cfg.grid, t.edt.dist, t.cost)?;
+        Ok(GeometryStage {
+            cfg,
+            tensors: t,
+            dispatches: vec![occ, cols, rows, cost],
+        })
+    }
+}
+
+/// The stage's outputs, row-major over the grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GeometryOutput {
+    /// Occupancy states (0 unknown, 1 free, 2 occupied).
+    pub occupancy: Vec<u32>,
+    /// Squared EDT in cells² ([`edt::NO_OBSTACLE`] when the grid has no obstacle).
+    pub sq_dist: Vec<u32>,
+    /// EDT in metres (+∞ when no obstacle).
+    pub dist: Vec<f32>,
+    /// Costmap.
+    pub cost: Vec<f32>,
+    /// GPU milliseconds per pass (empty unless profiling on an adapter with timestamps).
+    pub pass_ms: Vec<(&'static str, f64)>,
+}
+
+/// The geometry stage with its own pool, for standalone use.
+pub struct GeometryRunner {
+    ctx: Arc<GpuContext>,
+    pool: Pool,
+    stage: GeometryStage,
+    timer: Option<GpuTimer>,
+}
+
+impl GeometryRunner {
+    /// Builds pool, pipelines and bind groups. `profile` turns on per-pass timestamps when the
+    /// adapter has them.
+    pub fn new(ctx: Arc<GpuContext>, cfg: &GeometryConfig, profile: bool) -> Result<Self> {
+        let mut pb = PoolBuilder::new();
+        let decl = GeometryStage::declare(cfg, &mut pb)?;
+        let timer = if profile {
+            GpuTimerDecl::declare(&ctx, &mut pb, 4)
+        } else {
+            None
+        };
+        pb.readback(GeometryStage::readback_bytes(cfg) + 256);
+        let pool = pb.build(&ctx)?;
+        let stage = decl.bind(&ctx, &pool)?;
+        let timer = timer.map(|t| t.build(&ctx)).transpose()?;
+        Ok(Self {
+            ctx,
+            pool,
+            stage,
+            timer,
+        })
+    }
+
+    /// The pool (memory report, counters).
+    pub fn pool(&self) -> &Pool {
+        &self.pool
+    }
+
+    /// The bound stage.
+    pub fn stage(&self) -> &GeometryStage {
+        &self.stage
+    }
+
+    /// The context.
+    pub fn context(&self) -> &Arc<GpuContext> {
+        &self.ctx
+    }
+
+    /// Runs one frame: upload depth, one submission, one read-back.
+    pub fn run(&self, depth: &[f32]) -> Result<GeometryOutput> {
+        let (ctx, pool, st) = (&*self.ctx, &self.pool, &self.stage);
+        st.upload_depth(ctx, pool, depth)?;
+        let t = &st.tensors;
+        let out = submit_and_read(
+            ctx,
+            pool,
+            |enc| st.record_pre(enc, pool),
+            &st.dispatches,
+            self.timer.as_ref(),
+            &[t.edt.state, t.edt.sq, t.edt.dist, t.cost],
+        )?;
+        let o = &out.outputs;
+        Ok(GeometryOutput {
+            occupancy: bytemuck::cast_slice(&o[0]).to_vec(),
+            sq_dist: bytemuck::cast_slice(&o[1]).to_vec(),
+            dist: bytemuck::cast_slice(&o[2]).to_vec(),
+            cost: bytemuck::cast_slice(&o[3]).to_vec(),
+            pass_ms: st
+                .dispatches
+                .iter()
+                .map(|d| d.label)
+                .zip(out.pass_ms.iter().copied())
+                .collect(),
+        })
+    }
+}
+
+/// The CPU path of the whole stage (the references chained).
+pub fn geometry_cpu(cfg: &GeometryConfig, depth: &[f32]) -> Result<GeometryOutput> {
+    cfg.validate()?;
+    let g = cfg.grid;
+    let occupancy = occupancy::occupancy_cpu(
+        depth,
+        &cfg.camera.params(),
+        &g.params(),
+        &cfg.occupancy.params(),
+    )?;
+    let sq_dist = edt::edt_sq_cpu(&occupancy, g.rows as usize, g.cols as usize)?;
+    let dist: Vec<f32> = sq_dist
+        .iter()
+        .map(|&s| edt::sq_to_metres(s, g.resolution))
+        .collect();
+    let cost = costmap::costmap_cpu(&dist, &g, &cfg.costmap.params(&cfg.camera))?;
+    Ok(GeometryOutput {
+        occupancy,
+        sq_dist,
+        dist,
+        cost,
+        pass_ms: Vec::new(),
+    })
+}

@@ -1,0 +1,314 @@
+//! Kernel harness: WGSL sources compiled into the binary, uniform structs defined once in Rust
+//! (their WGSL twins generated from the same definition), a pipeline cache, bind-group and dispatch
+//! helpers, and optional per-pass GPU timing with timestamp queries.
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::gpu::pool::{Pool, PoolBuilder, TensorId};
+use crate::gpu::GpuContext;
+
+/// A Rust struct with a WGSL twin generated from the same field list (see [`gpu_struct!`]).
+pub trait GpuStruct: bytemuck::Pod {
+    /// The WGSL declaration of this struct.
+    const WGSL: &'static str;
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! wgsl_scalar {
+    (f32) => {
+        "f32"
+    };
+    (u32) => {
+        "u32"
+    };
+    (i32) => {
+        "i32"
+    };
+}
+
+/// Defines a `#[repr(C)]` Pod struct of 32-bit scalars and implements [`GpuStruct`] with its
+/// WGSL declaration, so the layout is written once. Sizes must be multiples of 16 bytes (uniform
+/// layout rules); a compile-time assertion checks it.
+#[macro_export]
+macro_rules! gpu_struct {
+    ($(#[$m:meta])* pub struct $name:ident { $( $(#[$fm:meta])* pub $field:ident : $ty:ident ),* $(,)? }) => {
+        $(#[$m])*
+        #[allow(missing_docs)] // fields mirror the WGSL struct; the struct documents their meaning
+        #[repr(C)]
+        #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+        pub struct $name { $( $(#[$fm])* pub $field: $ty ),* }
+        impl $crate::gpu::GpuStruct for $name {
+            const WGSL: &'static str = concat!(
+                "struct ", stringify!($name), " {\n",
+                $( "  ", stringify!($field), ": ", $crate::wgsl_scalar!($ty), ",\n", )*
+                "}\n"
+            );
+        }
+        const _: () = assert!(
+            ::std::mem::size_of::<$name>() % 16 == 0,
+            "gpu_struct sizes must be a multiple of 16 bytes"
+        );
+    };
+}
+
+/// A WGSL source file from `shaders/` and the generated struct declarations it uses.
+#[derive(Clone, Copy, Debug)]
+pub struct Shader {
+    /// Name (the file stem); also the cache key.
+    pub name: &'static str,
+    /// The file's text (`include_str!`).
+    pub source: &'static str,
+    /// WGSL text prepended to the source: struct declarations from [`GpuStruct::WGSL`] and shared
+    /// helpers such as [`COMMON_WGSL`].
+    pub prelude: &'static [&'static str],
+}
+
+impl Shader {
+    /// The complete WGSL text handed to the compiler.
+    pub fn full_source(&self) -> String {
+        let mut s = String::new();
+        for d in self.prelude {
+            s.push_str(d);
+        }
+        s.push_str(self.source);
+        s
+    }
+}
+
+impl GpuContext {
+    /// The compute pipeline for `shader`'s entry point `entry`, compiled once and cached.
+    pub fn pipeline(&self, shader: &Shader, entry: &str) -> Result<Arc<wgpu::ComputePipeline>> {
+        let key = (shader.name.to_string(), entry.to_string());
+        if let Some(p) = self.pipelines.lock().ok().and_then(|m| m.get(&key).cloned()) {
+            return Ok(p);
+        }
+        let label = format!("{}::{}", shader.name, entry);
+        let pipeline = self.scoped(&label, || {
+            let module = self
+                .device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(shader.name),
+                    source: wgpu::ShaderSource::Wgsl(shader.full_source().into()),
+                });
+            self.device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(&label),
+                    layout: None,
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+        })?;
+        let p = Arc::new(pipeline);
+        if let Ok(mut m) = self.pipelines.lock() {
+            m.insert(key, p.clone());
+        }
+        Ok(p)
+    }
+
+    /// A bind group for group 0 of `pipeline` from `(binding, resource)` pairs.
+    pub fn bind_group(
+        &self,
+        label: &str,
+        pipeline: &wgpu::ComputePipeline,
+        resources: Vec<(u32, wgpu::BindingResource<'_>)>,
+    ) -> Result<wgpu::BindGroup> {
+        self.scoped(label, || {
+            let entries: Vec<wgpu::BindGroupEntry<'_>> = resources
+                .into_iter()
+                .map(|(binding, resource)| wgpu::BindGroupEntry { binding, resource })
+                .collect();
+            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout: &pipeline.get_bind_group_layout(0),
+                entries: &entries,
+            })
+        })
+    }
+}
+
+/// Number of workgroups to cover `n` items with groups of `size`.
+pub fn groups(n: u32, size: u32) -> u32 {
+    n.div_ceil(size).max(1)
+}
+
+/// One recorded compute dispatch: built at construction, replayed every frame.
+pub struct Dispatch {
+    /// Name shown in timings.
+    pub label: &'static str,
+    /// Pipeline (from the cache).
+    pub pipeline: Arc<wgpu::ComputePipeline>,
+    /// Bind group over pool slices.
+    pub bind_group: wgpu::BindGroup,
+    /// Workgroup counts.
+    pub workgroups: [u32; 3],
+}
+
+/// Per-pass GPU timing with timestamp queries; declared on the pool builder so its resolve target
+/// is a pool tensor.
+pub struct GpuTimer {
+    set: wgpu::QuerySet,
+    capacity: u32,
+    tensor: TensorId,
+    period_ns: f32,
+}
+
+/// Declaration of a [`GpuTimer`] before the pool exists.
+pub struct GpuTimerDecl {
+    capacity: u32,
+    tensor: TensorId,
+}
+
+impl GpuTimerDecl {
+    /// Reserves room for `passes` timed passes, or returns `None` if the adapter has no
+    /// timestamp queries.
+    pub fn declare(ctx: &GpuContext, pb: &mut PoolBuilder, passes: u32) -> Option<Self> {
+        if !ctx.has_timestamps() || passes == 0 {
+            return None;
+        }
+        let bytes = passes as u64 * 16;
+        let tensor = pb.activation("timestamps", bytes, 0, crate::gpu::pool::FOREVER);
+        Some(Self {
+            capacity: passes,
+            tensor,
+        })
+    }
+
+    /// Creates the query set.
+    pub fn build(self, ctx: &GpuContext) -> Result<GpuTimer> {
+        let set = ctx.scoped("timestamp query set", || {
+            ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("tinynav timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: self.capacity * 2,
+            })
+        })?;
+        Ok(GpuTimer {
+            set,
+            capacity: self.capacity,
+            tensor: self.tensor,
+            period_ns: ctx.queue.get_timestamp_period(),
+        })
+    }
+}
+
+impl GpuTimer {
+    /// The pool tensor holding resolved ticks (copy it to the read-back buffer).
+    pub fn tensor(&self) -> TensorId {
+        self.tensor
+    }
+
+    /// Converts resolved ticks (read back from [`GpuTimer::tensor`]) into milliseconds per pass.
+    pub fn millis(&self, bytes: &[u8], passes: usize) -> Vec<f64> {
+        let ticks: &[u64] = bytemuck::cast_slice(&bytes[..passes.min(self.capacity as usize) * 16]);
+        ticks
+            .chunks_exact(2)
+            .map(|t| t[1].saturating_sub(t[0]) as f64 * self.period_ns as f64 * 1e-6)
+            .collect()
+    }
+}
+
+/// Records `dispatches` in order. Without a timer they share one compute pass; with one, each gets
+/// its own pass with begin/end timestamps, and the resolve into the pool is recorded at the end.
+pub fn record(
+    enc: &mut wgpu::CommandEncoder,
+    pool: &Pool,
+    dispatches: &[Dispatch],
+    timer: Option<&GpuTimer>,
+) -> Result<()> {
+    match timer {
+        None => {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("tinynav"),
+                timestamp_writes: None,
+            });
+            for d in dispatches {
+                pass.set_pipeline(&d.pipeline);
+                pass.set_bind_group(0, &d.bind_group, &[]);
+                pass.dispatch_workgroups(d.workgroups[0], d.workgroups[1], d.workgroups[2]);
+            }
+        }
+        Some(t) => {
+            if dispatches.len() as u32 > t.capacity {
+                return Err(Error::Pool(format!(
+                    "{} timed passes but the timer holds {}",
+                    dispatches.len(),
+                    t.capacity
+                )));
+            }
+            for (i, d) in dispatches.iter().enumerate() {
+                let i = i as u32;
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some(d.label),
+                    timestamp_writes: Some(wgpu::ComputePassTimestampWrites {
+                        query_set: &t.set,
+                        beginning_of_pass_write_index: Some(2 * i),
+                        end_of_pass_write_index: Some(2 * i + 1),
+                    }),
+                });
+                pass.set_pipeline(&d.pipeline);
+                pass.set_bind_group(0, &d.bind_group, &[]);
+                pass.dispatch_workgroups(d.workgroups[0], d.workgroups[1], d.workgroups[2]);
+            }
+            pool.resolve_queries(enc, &t.set, 2 * dispatches.len() as u32, t.tensor);
+        }
+    }
+    Ok(())
+}
+
+/// Helpers shared by several shaders (grid cell lookup, finiteness by bit pattern). Requires
+/// `GridParams` in the prelude before it.
+pub const COMMON_WGSL: &str = include_str!("../../shaders/common.wgsl");
+
+/// What [`submit_and_read`] brings back.
+pub struct Readout {
+    /// Bytes of each requested tensor, in request order.
+    pub outputs: Vec<Vec<u8>>,
+    /// Milliseconds per dispatch when a timer was given.
+    pub pass_ms: Vec<f64>,
+}
+
+/// Records `pre` (clears, copies), then `dispatches`, then copies `outputs` (and the timer's
+/// ticks) to the read-back buffer; submits **once** and maps **once**.
+pub fn submit_and_read(
+    ctx: &GpuContext,
+    pool: &Pool,
+    pre: impl FnOnce(&mut wgpu::CommandEncoder),
+    dispatches: &[Dispatch],
+    timer: Option<&GpuTimer>,
+    outputs: &[TensorId],
+) -> Result<Readout> {
+    let mut ids = outputs.to_vec();
+    if let Some(t) = timer {
+        ids.push(t.tensor());
+    }
+    let (ranges, len) = ctx.scoped("record and submit", || -> Result<_> {
+        let mut enc = ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("tinynav frame"),
+            });
+        pre(&mut enc);
+        record(&mut enc, pool, dispatches, timer)?;
+        let ranges = pool.copy_to_readback(&mut enc, &ids)?;
+        ctx.queue.submit(Some(enc.finish()));
+        let len = ranges.last().map_or(0, |r| r.end);
+        Ok((ranges, len))
+    })??;
+    let bytes = pool.read_back(ctx, len)?;
+    let mut outs: Vec<Vec<u8>> = ranges.iter().map(|r| bytes[r.clone()].to_vec()).collect();
+    let pass_ms = match timer {
+        Some(t) => {
+            let tb = outs.pop().unwrap_or_default();
+            t.millis(&tb, dispatches.len())
+        }
+        None => Vec::new(),
+    };
+    Ok(Readout {
+        outputs: outs,
+        pass_ms,
+    })
+}
