@@ -1,4 +1,7 @@
-// Depth unprojection -> BEV occupancy. One invocation per depth pixel. CPU twin: occupancy_cpu.
+// Depth unprojection -> BEV occupancy. CPU twin: occupancy_cpu.
+// occupancy_points: one invocation per depth pixel; marks obstacle cells and raises the reach
+//   (farthest floor/obstacle range, f32 bits, which order like u32 for positive values) of its
+//   bearing bin. occupancy_cells: one invocation per cell; free if closer than its bin's reach.
 // States combine with atomicMax (unknown 0 < free 1 < occupied 2): order-independent.
 
 @group(0) @binding(0) var<uniform> cam: CameraParams;
@@ -6,13 +9,7 @@
 @group(0) @binding(2) var<uniform> cfg: OccupancyParams;
 @group(0) @binding(3) var<storage, read_write> depth_bits: array<u32>;
 @group(0) @binding(4) var<storage, read_write> state: array<atomic<u32>>;
-
-fn mark(x: f32, y: f32, v: u32) {
-    let c = cell_of(grid, x, y);
-    if (c.x >= 0) {
-        atomicMax(&state[u32(c.x) * grid.cols + u32(c.y)], v);
-    }
-}
+@group(0) @binding(5) var<storage, read_write> reach: array<atomic<u32>>;
 
 fn unproject(u: f32, v: f32, z: f32) -> vec3<f32> {
     let xc = (u - cam.cx) / cam.fx * z;
@@ -24,19 +21,23 @@ fn unproject(u: f32, v: f32, z: f32) -> vec3<f32> {
     );
 }
 
-fn free_ray(bx: f32, by: f32) {
-    let dx = bx - cam.tx;
-    let dy = by - cam.ty;
-    let len = sqrt(dx * dx + dy * dy);
-    let n = min(u32(ceil(len / (0.5 * grid.res))), 4u * (grid.rows + grid.cols));
-    for (var k = 0u; k < n; k++) {
-        let s = f32(k) / f32(n);
-        mark(cam.tx + dx * s, cam.ty + dy * s, 1u);
+// (bin, range bits) of a point seen from the camera; bin -1 when not in front / outside bins.
+fn bearing_bin(x: f32, y: f32) -> vec2<i32> {
+    let dx = x - cam.tx;
+    let dy = y - cam.ty;
+    if (dx <= 1e-6) {
+        return vec2<i32>(-1, 0);
     }
+    let col = cam.cx - cam.fx * (dy / dx) + 0.5 * f32(cam.width);
+    let b = floor(col / cfg.bin_px);
+    if (b < 0.0 || b >= f32(cfg.n_bins)) {
+        return vec2<i32>(-1, 0);
+    }
+    return vec2<i32>(i32(b), bitcast<i32>(sqrt(dx * dx + dy * dy)));
 }
 
 @compute @workgroup_size(16, 16, 1)
-fn occupancy(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn occupancy_points(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     let j = gid.y;
     if (i >= cam.width || j >= cam.height) {
@@ -46,24 +47,40 @@ fn occupancy(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (!is_finite_bits(bits)) {
         return;
     }
-    let d = bitcast<f32>(bits);
+    var d = bitcast<f32>(bits);
     if (d < cfg.min_depth) {
         return;
     }
-    let u = f32(i) + 0.5;
-    let v = f32(j) + 0.5;
-    let on_stride = (i % cfg.free_stride) == 0u && (j % cfg.free_stride) == 0u;
-    if (d > cfg.max_depth) {
-        if (on_stride) {
-            let p = unproject(u, v, cfg.max_depth);
-            free_ray(p.x, p.y);
-        }
+    let far = d > cfg.max_depth;
+    if (far) {
+        d = cfg.max_depth;
+    }
+    let p = unproject(f32(i) + 0.5, f32(j) + 0.5, d);
+    if (p.z > cfg.max_height) {
         return;
     }
-    let p = unproject(u, v, d);
-    if (on_stride) {
-        free_ray(p.x, p.y);
+    if (!far && p.z >= cfg.min_height) {
+        let c = cell_of(grid, p.x, p.y);
+        if (c.x >= 0) {
+            atomicMax(&state[u32(c.x) * grid.cols + u32(c.y)], 2u);
+        }
     }
-    let obstacle = p.z >= cfg.min_height && p.z <= cfg.max_height;
-    mark(p.x, p.y, select(1u, 2u, obstacle));
+    let b = bearing_bin(p.x, p.y);
+    if (b.x >= 0) {
+        atomicMax(&reach[u32(b.x)], u32(b.y));
+    }
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn occupancy_cells(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= grid.rows * grid.cols) {
+        return;
+    }
+    let x = grid.x_max - (f32(i / grid.cols) + 0.5) * grid.res;
+    let y = grid.y_max - (f32(i % grid.cols) + 0.5) * grid.res;
+    let b = bearing_bin(x, y);
+    if (b.x >= 0 && bitcast<f32>(b.y) < bitcast<f32>(atomicLoad(&reach[u32(b.x)]))) {
+        atomicMax(&state[i], 1u);
+    }
 }

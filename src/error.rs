@@ -6,7 +6,9 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum Error {
     /// No GPU adapter matched (or none exists). `tried` lists what was enumerated.
-    #[error("no GPU adapter found (backends {backends}, name filter {filter:?}); adapters seen: [{tried}]")]
+    #[error(
+        "no GPU adapter found (backends {backends}, name filter {filter:?}); adapters seen: [{tried}]"
+    )]
     NoAdapter {
         /// Backends that were searched.
         backends: String,

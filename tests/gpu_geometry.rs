@@ -4,6 +4,7 @@
 mod common;
 
 use common::*;
+use tinynav::Error;
 use tinynav::geometry::bspline::{self, BsplineGpu, BsplineParams};
 use tinynav::geometry::camera::RayGroundGpu;
 use tinynav::geometry::critic::{self, CriticGpu, CriticParams};
@@ -11,7 +12,6 @@ use tinynav::geometry::edt::{self, NO_OBSTACLE};
 use tinynav::geometry::occupancy::{FREE, OCCUPIED, UNKNOWN};
 use tinynav::geometry::stage::geometry_cpu;
 use tinynav::geometry::{GeometryConfig, GeometryRunner, GridSpec};
-use tinynav::Error;
 
 const POISON: u32 = 0xDEAD_BEEF;
 
@@ -47,7 +47,11 @@ fn occupancy_mismatch(gpu: &[u32], cpu: &[u32], rows: usize, cols: usize) -> usi
                         && gpu[rr as usize * cols + cc as usize] == cpu[i]
                 })
             });
-            assert!(near, "isolated occupancy mismatch at ({r},{c}): gpu {} cpu {}", gpu[i], cpu[i]);
+            assert!(
+                near,
+                "isolated occupancy mismatch at ({r},{c}): gpu {} cpu {}",
+                gpu[i], cpu[i]
+            );
             bad += 1;
         }
     }
@@ -61,11 +65,26 @@ fn geometry_stage_matches_cpu_on_random_scenes() {
     let mut rng = Rng::fresh("geometry_stage");
     let cases = [
         (97u32, 61u32, 0.0f32, GridSpec::default()),
-        (160, 90, 0.15, GridSpec { rows: 37, cols: 53, resolution: 0.13, x_min: 0.0, y_min: -3.4 }),
+        (
+            160,
+            90,
+            0.15,
+            GridSpec {
+                rows: 37,
+                cols: 53,
+                resolution: 0.13,
+                x_min: 0.0,
+                y_min: -3.4,
+            },
+        ),
         (640, 360, 0.0, GridSpec::default()),
     ];
     for (w, h, pitch, grid) in cases {
-        let cfg = GeometryConfig { camera: small_camera(w, h, pitch), grid, ..Default::default() };
+        let cfg = GeometryConfig {
+            camera: small_camera(w, h, pitch),
+            grid,
+            ..Default::default()
+        };
         let runner = GeometryRunner::new(ctx.clone(), &cfg, false).expect("runner");
         for frame in 0..2 {
             let n = 3 + rng.below(8) as usize;
@@ -86,13 +105,16 @@ fn geometry_stage_matches_cpu_on_random_scenes() {
                 "{w}x{h} frame {frame}: {bad} of {} occupancy cells differ",
                 rows * cols
             );
-            assert!(cpu.occupancy.iter().any(|&s| s == OCCUPIED), "scene has obstacles");
-            assert!(cpu.occupancy.iter().any(|&s| s == FREE));
+            assert!(cpu.occupancy.contains(&OCCUPIED), "scene has obstacles");
+            assert!(cpu.occupancy.contains(&FREE));
             // Downstream stages are exact functions of the occupancy: check them on the GPU's own
             // occupancy so a boundary cell does not mask a real error.
             let sq = edt::edt_sq_cpu(&gpu.occupancy, rows, cols).unwrap();
             assert_eq!(gpu.sq_dist, sq, "EDT squared distances must be identical");
-            let dist: Vec<f32> = sq.iter().map(|&s| edt::sq_to_metres(s, grid.resolution)).collect();
+            let dist: Vec<f32> = sq
+                .iter()
+                .map(|&s| edt::sq_to_metres(s, grid.resolution))
+                .collect();
             for (a, b) in gpu.dist.iter().zip(&dist) {
                 assert!(a == b || (a - b).abs() <= 1e-6 * b.abs(), "dist {a} vs {b}");
             }
@@ -121,23 +143,37 @@ fn no_buffers_are_created_per_frame() {
     for _ in 0..3 {
         let out = runner.run(&depth).unwrap();
         if ctx.has_timestamps() {
-            assert_eq!(out.pass_ms.len(), 4, "one timing per pass");
-            assert!(out.pass_ms.iter().all(|(_, ms)| ms.is_finite() && *ms >= 0.0));
+            assert_eq!(out.pass_ms.len(), 5, "one timing per pass");
+            assert!(
+                out.pass_ms
+                    .iter()
+                    .all(|(_, ms)| ms.is_finite() && *ms >= 0.0)
+            );
         }
     }
-    assert_eq!(ctx.buffers_created(), before, "buffers created during frames");
+    assert_eq!(
+        ctx.buffers_created(),
+        before,
+        "buffers created during frames"
+    );
     let r = runner.pool().report();
     println!("{r}");
     assert_eq!(r.chunks, 1);
     assert!(r.activation_bytes <= r.activation_unshared_bytes);
-    assert!(r.activation_bytes < r.activation_unshared_bytes, "depth/scratch should share bytes");
+    assert!(
+        r.activation_bytes < r.activation_unshared_bytes,
+        "depth/scratch should share bytes"
+    );
 }
 
 #[test]
 fn all_invalid_depth_gives_unknown_grid_and_no_obstacle() {
     let _g = gpu_lock();
     let ctx = ctx();
-    let cfg = GeometryConfig { camera: small_camera(33, 19, 0.0), ..Default::default() };
+    let cfg = GeometryConfig {
+        camera: small_camera(33, 19, 0.0),
+        ..Default::default()
+    };
     let runner = GeometryRunner::new(ctx, &cfg, false).unwrap();
     let depth = vec![f32::NAN; 33 * 19];
     let out = runner.run(&depth).unwrap();
@@ -159,11 +195,22 @@ fn bad_inputs_are_typed_errors() {
     assert!(matches!(runner.run(&[1.0; 10]), Err(Error::Shape { .. })));
     let mut bad = cfg;
     bad.grid.resolution = 0.0;
-    assert!(matches!(GeometryRunner::new(ctx.clone(), &bad, false), Err(Error::InvalidConfig { .. })));
+    assert!(matches!(
+        GeometryRunner::new(ctx.clone(), &bad, false),
+        Err(Error::InvalidConfig { .. })
+    ));
     let mut bad = cfg;
     bad.occupancy.max_depth = f32::NAN;
-    assert!(matches!(GeometryRunner::new(ctx.clone(), &bad, false), Err(Error::InvalidConfig { .. })));
-    let shape = BsplineParams { n_curves: 2, n_ctrl: 8, n_samples: 5, _pad: 0 };
+    assert!(matches!(
+        GeometryRunner::new(ctx.clone(), &bad, false),
+        Err(Error::InvalidConfig { .. })
+    ));
+    let shape = BsplineParams {
+        n_curves: 2,
+        n_ctrl: 8,
+        n_samples: 5,
+        _pad: 0,
+    };
     let k = BsplineGpu::new(&ctx, shape).unwrap();
     assert!(matches!(k.run(&ctx, &[0.0; 3]), Err(Error::Shape { .. })));
 }
@@ -173,36 +220,37 @@ fn edt_gpu_is_identical_on_odd_sizes() {
     let _g = gpu_lock();
     let ctx = ctx();
     let mut rng = Rng::fresh("edt_gpu");
-    for (rows, cols) in [(1u32, 1u32), (1, 17), (13, 7), (64, 64), (63, 129), (200, 3)] {
+    for (rows, cols) in [
+        (1u32, 1u32),
+        (1, 17),
+        (13, 7),
+        (64, 64),
+        (63, 129),
+        (200, 3),
+    ] {
         for density in [0.0f32, 0.03, 0.3, 1.0] {
-            // Drive the EDT through the stage's tensors with a camera that sees nothing: the
-            // occupancy is then uploaded directly through a critic-free path below.
-            let grid = GridSpec { rows, cols, resolution: 0.07, x_min: 0.0, y_min: -(cols as f32) * 0.035 };
-            let state: Vec<u32> =
-                (0..rows * cols).map(|_| if rng.f32() < density { OCCUPIED } else { FREE }).collect();
-            let gpu = run_edt_only(&ctx, &grid, &state);
+            let grid = GridSpec {
+                rows,
+                cols,
+                resolution: 0.07,
+                x_min: 0.0,
+                y_min: -(cols as f32) * 0.035,
+            };
+            let state: Vec<u32> = (0..rows * cols)
+                .map(|_| if rng.f32() < density { OCCUPIED } else { FREE })
+                .collect();
+            let k = edt::EdtGpu::new(&ctx, &grid).unwrap();
+            k.pool().fill_u32(&ctx, k.tensors().sq, POISON).unwrap();
+            k.pool().fill_u32(&ctx, k.tensors().dist, POISON).unwrap();
+            let (sq, dist) = k.run(&ctx, &state).unwrap();
             let cpu = edt::edt_sq_cpu(&state, rows as usize, cols as usize).unwrap();
-            assert_eq!(gpu, cpu, "{rows}x{cols} density {density}");
+            assert_eq!(sq, cpu, "{rows}x{cols} density {density}");
+            for (a, &s) in dist.iter().zip(&cpu) {
+                let b = edt::sq_to_metres(s, 0.07);
+                assert!(a == &b || (a - b).abs() <= 1e-6 * b, "dist {a} vs {b}");
+            }
         }
     }
-}
-
-/// Runs just the two EDT dispatches on an uploaded state grid, in a pool of their own.
-fn run_edt_only(ctx: &tinynav::gpu::GpuContext, grid: &GridSpec, state: &[u32]) -> Vec<u32> {
-    use tinynav::gpu::{submit_and_read, PoolBuilder, FOREVER};
-    let cells = grid.cells() as u64;
-    let mut pb = PoolBuilder::new();
-    let st = pb.activation("state", cells * 4, 0, FOREVER);
-    let t = edt::EdtTensors::declare(&mut pb, cells, st, 1);
-    let u = pb.uniform::<tinynav::geometry::grid::GridParams>("grid");
-    pb.readback(cells * 4);
-    let pool = pb.build(ctx).unwrap();
-    pool.write_uniform(ctx, u, &grid.params());
-    pool.write(ctx, st, state).unwrap();
-    pool.fill_u32(ctx, t.sq, POISON).unwrap();
-    let d = edt::dispatches(ctx, &pool, u, grid, &t).unwrap();
-    let out = submit_and_read(ctx, &pool, |_| {}, &d, None, &[t.sq]).unwrap();
-    bytemuck::cast_slice(&out.outputs[0]).to_vec()
 }
 
 #[test]
@@ -210,10 +258,18 @@ fn bspline_gpu_matches_cpu() {
     let _g = gpu_lock();
     let ctx = ctx();
     let mut rng = Rng::fresh("bspline_gpu");
-    for (n_curves, n_ctrl, n_samples) in [(16u32, 8u32, 32u32), (7, 5, 9), (1, 4, 2), (33, 13, 17)] {
-        let shape = BsplineParams { n_curves, n_ctrl, n_samples, _pad: 0 };
+    for (n_curves, n_ctrl, n_samples) in [(16u32, 8u32, 32u32), (7, 5, 9), (1, 4, 2), (33, 13, 17)]
+    {
+        let shape = BsplineParams {
+            n_curves,
+            n_ctrl,
+            n_samples,
+            _pad: 0,
+        };
         let k = BsplineGpu::new(&ctx, shape).unwrap();
-        let ctrl: Vec<f32> = (0..n_curves * n_ctrl * 2).map(|_| rng.range(-3.0, 6.0)).collect();
+        let ctrl: Vec<f32> = (0..n_curves * n_ctrl * 2)
+            .map(|_| rng.range(-3.0, 6.0))
+            .collect();
         k.pool().fill_u32(&ctx, k.samples_tensor(), POISON).unwrap();
         let gpu = k.run(&ctx, &ctrl).unwrap();
         let cpu = bspline::eval_cpu(&shape, &ctrl).unwrap();
@@ -229,13 +285,29 @@ fn critic_gpu_matches_cpu() {
     let _g = gpu_lock();
     let ctx = ctx();
     let mut rng = Rng::fresh("critic_gpu");
-    for (rows, cols, n_curves, n_samples) in [(64u32, 64u32, 16u32, 32u32), (23, 41, 7, 9), (64, 64, 130, 5)] {
-        let grid = GridSpec { rows, cols, resolution: 0.1, x_min: 0.0, y_min: -(cols as f32) * 0.05 };
-        let state: Vec<u32> =
-            (0..rows * cols).map(|_| if rng.f32() < 0.01 { OCCUPIED } else { FREE }).collect();
+    for (rows, cols, n_curves, n_samples) in [
+        (64u32, 64u32, 16u32, 32u32),
+        (23, 41, 7, 9),
+        (64, 64, 130, 5),
+    ] {
+        let grid = GridSpec {
+            rows,
+            cols,
+            resolution: 0.1,
+            x_min: 0.0,
+            y_min: -(cols as f32) * 0.05,
+        };
+        let state: Vec<u32> = (0..rows * cols)
+            .map(|_| if rng.f32() < 0.01 { OCCUPIED } else { FREE })
+            .collect();
         let sq = edt::edt_sq_cpu(&state, rows as usize, cols as usize).unwrap();
         let dist: Vec<f32> = sq.iter().map(|&s| edt::sq_to_metres(s, 0.1)).collect();
-        let p = CriticParams { n_curves, n_samples, inv_lambda: 1.0 / 0.3, _pad: 0 };
+        let p = CriticParams {
+            n_curves,
+            n_samples,
+            inv_lambda: 1.0 / 0.3,
+            _pad: 0,
+        };
         let k = CriticGpu::new(&ctx, &grid, p).unwrap();
         let mut samples = Vec::new();
         for _ in 0..n_curves {
@@ -271,13 +343,17 @@ fn ray_ground_gpu_matches_cpu() {
         let cam = small_camera(640, 360, pitch);
         let grid = GridSpec::default();
         let mut k = RayGroundGpu::new(&ctx, &cam, &grid, 6.4, 257).unwrap();
-        let px: Vec<[f32; 2]> =
-            (0..257).map(|_| [rng.range(0.0, 640.0), rng.range(0.0, 360.0)]).collect();
+        let px: Vec<[f32; 2]> = (0..257)
+            .map(|_| [rng.range(0.0, 640.0), rng.range(0.0, 360.0)])
+            .collect();
         let gpu = k.run(&ctx, &px).unwrap();
         for (q, (p, f)) in px.iter().zip(&gpu) {
             let (pc, fc) = cam.ray_ground(q[0], q[1], &grid, 6.4);
             assert_eq!(*f, fc, "flags at {q:?}");
-            assert!((*p - pc).abs().max_element() <= 1e-4 * (1.0 + pc.length()), "{p} vs {pc}");
+            assert!(
+                (*p - pc).abs().max_element() <= 1e-4 * (1.0 + pc.length()),
+                "{p} vs {pc}"
+            );
         }
     }
 }

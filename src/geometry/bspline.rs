@@ -3,11 +3,11 @@
 //! the first control point and ends at the last (endpoint interpolation) and is C² inside.
 //! Evaluated with de Boor's algorithm; [`basis_matrix`] gives the same curve as `B·P`.
 
-use crate::gpu::{
-    groups, pool::FOREVER, submit_and_read, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader,
-    TensorId, UniformId,
-};
 use crate::error::{Error, Result};
+use crate::gpu::{
+    Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId, groups,
+    pool::FOREVER, submit_and_read,
+};
 
 /// Most control points a curve may have (the shader keeps de Boor's 4 points in registers, but the
 /// span search is bounded to keep the kernel simple).
@@ -178,21 +178,39 @@ impl BsplineGpu {
     pub fn new(ctx: &GpuContext, shape: BsplineParams) -> Result<Self> {
         check(&shape, (shape.n_curves * shape.n_ctrl * 2) as usize)?;
         let mut pb = PoolBuilder::new();
-        let ctrl = pb.activation("bspline.ctrl", (shape.n_curves * shape.n_ctrl * 8) as u64, 0, FOREVER);
+        let ctrl = pb.activation(
+            "bspline.ctrl",
+            (shape.n_curves * shape.n_ctrl * 8) as u64,
+            0,
+            FOREVER,
+        );
         let out_bytes = (shape.n_curves * shape.n_samples * 8) as u64;
         let samples = pb.activation("bspline.samples", out_bytes, 0, FOREVER);
         let params = pb.uniform::<BsplineParams>("bspline");
         pb.readback(out_bytes);
         let pool = pb.build(ctx)?;
         let dispatch = dispatch(ctx, &pool, params, &shape, ctrl, samples)?;
-        Ok(Self { pool, shape, ctrl, samples, dispatch })
+        Ok(Self {
+            pool,
+            shape,
+            ctrl,
+            samples,
+            dispatch,
+        })
     }
 
     /// Evaluates `ctrl` (`[n_curves][n_ctrl][2]`); returns `[n_curves][n_samples][2]`.
     pub fn run(&self, ctx: &GpuContext, ctrl: &[f32]) -> Result<Vec<f32>> {
         check(&self.shape, ctrl.len())?;
         self.pool.write(ctx, self.ctrl, ctrl)?;
-        let out = submit_and_read(ctx, &self.pool, |_| {}, std::slice::from_ref(&self.dispatch), None, &[self.samples])?;
+        let out = submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            std::slice::from_ref(&self.dispatch),
+            None,
+            &[self.samples],
+        )?;
         Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
     }
 
@@ -204,5 +222,10 @@ impl BsplineGpu {
     /// The pool.
     pub fn pool(&self) -> &Pool {
         &self.pool
+    }
+
+    /// The recorded dispatch (benches time it).
+    pub fn dispatch(&self) -> &Dispatch {
+        &self.dispatch
     }
 }

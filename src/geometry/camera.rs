@@ -7,12 +7,12 @@
 
 use glam::{Mat3, Vec2, Vec3};
 
-use crate::gpu::{
-    groups, pool::FOREVER, submit_and_read, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader,
-    TensorId, UniformId,
-};
 use crate::error::{Error, Result};
 use crate::geometry::grid::GridSpec;
+use crate::gpu::{
+    Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId, groups,
+    pool::FOREVER, submit_and_read,
+};
 
 /// Pinhole intrinsics in pixels of the raw image.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -174,7 +174,7 @@ impl Camera {
                 format!("must be finite and > 0, got {}", e.height),
             ));
         }
-        if !(e.pitch.is_finite() && e.pitch.abs() < 1.5) || !e.forward_offset.is_finite() {
+        if !(e.pitch.is_finite() && e.pitch.abs() < 1.5 && e.forward_offset.is_finite()) {
             return Err(Error::config(
                 "camera.extrinsics",
                 "pitch must be finite with |pitch| < 1.5 rad; offset finite",
@@ -254,7 +254,13 @@ impl Camera {
     /// from the camera (horizontally), the point is placed `max_range` along the ray's bearing
     /// ([`GroundFlags::CLAMPED_RANGE`]). The result is then pulled back along the bearing into the
     /// BEV window, [`WINDOW_EPS`] inside its edges ([`GroundFlags::CLIPPED_WINDOW`]).
-    pub fn ray_ground(&self, u: f32, v: f32, grid: &GridSpec, max_range: f32) -> (Vec2, GroundFlags) {
+    pub fn ray_ground(
+        &self,
+        u: f32,
+        v: f32,
+        grid: &GridSpec,
+        max_range: f32,
+    ) -> (Vec2, GroundFlags) {
         ray_ground_params(&self.params(), &grid.params(), u, v, max_range)
     }
 }
@@ -291,7 +297,11 @@ pub fn ray_ground_params(
     if !hit {
         flags |= GroundFlags::CLAMPED_RANGE;
         let h = (d[0] * d[0] + d[1] * d[1]).sqrt();
-        let (dx, dy) = if h > 1e-9 { (d[0] / h, d[1] / h) } else { (1.0, 0.0) };
+        let (dx, dy) = if h > 1e-9 {
+            (d[0] / h, d[1] / h)
+        } else {
+            (1.0, 0.0)
+        };
         px = p.tx + max_range * dx;
         py = p.ty + max_range * dy;
     }
@@ -407,7 +417,11 @@ impl RayGroundGpu {
     }
 
     /// Ground points for `pixels` (continuous pixel coordinates).
-    pub fn run(&mut self, ctx: &GpuContext, pixels: &[[f32; 2]]) -> Result<Vec<(Vec2, GroundFlags)>> {
+    pub fn run(
+        &mut self,
+        ctx: &GpuContext,
+        pixels: &[[f32; 2]],
+    ) -> Result<Vec<(Vec2, GroundFlags)>> {
         if pixels.is_empty() || pixels.len() > self.capacity as usize {
             return Err(Error::Shape {
                 what: "ground query pixels",
@@ -428,7 +442,14 @@ impl RayGroundGpu {
         );
         self.pool.write(ctx, self.pixels, pixels)?;
         self.dispatch.workgroups = [groups(n, 64), 1, 1];
-        let out = submit_and_read(ctx, &self.pool, |_| {}, std::slice::from_ref(&self.dispatch), None, &[self.out])?;
+        let out = submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            std::slice::from_ref(&self.dispatch),
+            None,
+            &[self.out],
+        )?;
         let v: &[[f32; 4]] = bytemuck::cast_slice(&out.outputs[0]);
         Ok(v[..n as usize]
             .iter()

@@ -5,10 +5,12 @@
 //! costs. The bearing is measured from the camera's position; the left and right edges are taken
 //! separately so an off-centre principal point is honoured.
 
-use crate::gpu::{groups, Dispatch, GpuContext, GpuStruct, Pool, Shader, TensorId, UniformId, COMMON_WGSL};
 use crate::error::{Error, Result};
 use crate::geometry::camera::Camera;
 use crate::geometry::grid::{GridParams, GridSpec};
+use crate::gpu::{
+    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, Shader, TensorId, UniformId, groups,
+};
 
 /// λ_d and the bearing ramp.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -82,7 +84,11 @@ pub fn proximity(d: f32, inv_lambda: f32) -> f32 {
 /// The bearing ramp ρ for a robot-frame point.
 pub fn bearing_ramp(p: &CostmapParams, x: f32, y: f32) -> f32 {
     let b = (y - p.cam_y).atan2(x - p.cam_x);
-    let edge = if b >= 0.0 { p.half_fov_left } else { p.half_fov_right };
+    let edge = if b >= 0.0 {
+        p.half_fov_left
+    } else {
+        p.half_fov_right
+    };
     ((b.abs() - edge) * p.inv_ramp).clamp(0.0, 1.0)
 }
 

@@ -5,15 +5,15 @@
 //! index; `None` when every candidate is rejected (the caller then stops or rotates in place).
 //! Samples outside the window read the nearest edge values and are not occupancy-checked.
 
-use crate::geometry::grid::GridSpec;
-use crate::gpu::{
-    pool::FOREVER, submit_and_read, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId,
-    UniformId, COMMON_WGSL,
-};
 use crate::error::{Error, Result};
 use crate::geometry::costmap::proximity;
 use crate::geometry::grid::GridParams;
+use crate::geometry::grid::GridSpec;
 use crate::geometry::occupancy::OCCUPIED;
+use crate::gpu::{
+    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
+    pool::FOREVER, submit_and_read,
+};
 
 crate::gpu_struct! {
     /// Shape and λ for the critic kernel.
@@ -182,7 +182,10 @@ impl CriticGpu {
     pub fn new(ctx: &GpuContext, grid: &GridSpec, params: CriticParams) -> Result<Self> {
         grid.validate()?;
         if params.n_curves == 0 || params.n_samples == 0 {
-            return Err(Error::config("critic", "need at least one candidate and one sample"));
+            return Err(Error::config(
+                "critic",
+                "need at least one candidate and one sample",
+            ));
         }
         if !(params.inv_lambda.is_finite() && params.inv_lambda > 0.0) {
             return Err(Error::config("critic.inv_lambda", "must be finite and > 0"));
@@ -190,7 +193,12 @@ impl CriticGpu {
         let cells = grid.cells() as u64;
         let mut pb = PoolBuilder::new();
         let tensors = CriticTensors {
-            samples: pb.activation("critic.samples", (params.n_curves * params.n_samples * 8) as u64, 0, FOREVER),
+            samples: pb.activation(
+                "critic.samples",
+                (params.n_curves * params.n_samples * 8) as u64,
+                0,
+                FOREVER,
+            ),
             dist: pb.activation("critic.dist", cells * 4, 0, FOREVER),
             state: pb.activation("critic.state", cells * 4, 0, FOREVER),
             scores: pb.activation("critic.scores", params.n_curves as u64 * 4, 0, FOREVER),
@@ -203,11 +211,23 @@ impl CriticGpu {
         pool.write_uniform(ctx, ugrid, &grid.params());
         pool.write_uniform(ctx, uparams, &params);
         let dispatch = dispatch(ctx, &pool, ugrid, uparams, &tensors)?;
-        Ok(Self { pool, grid: *grid, params, tensors, dispatch })
+        Ok(Self {
+            pool,
+            grid: *grid,
+            params,
+            tensors,
+            dispatch,
+        })
     }
 
     /// Scores `samples` against `dist` and `state`.
-    pub fn run(&self, ctx: &GpuContext, samples: &[f32], dist: &[f32], state: &[u32]) -> Result<CriticResult> {
+    pub fn run(
+        &self,
+        ctx: &GpuContext,
+        samples: &[f32],
+        dist: &[f32],
+        state: &[u32],
+    ) -> Result<CriticResult> {
         let cells = self.grid.cells();
         if dist.len() != cells || state.len() != cells {
             return Err(Error::Shape {
@@ -228,7 +248,14 @@ impl CriticGpu {
         self.pool.write(ctx, t.samples, samples)?;
         self.pool.write(ctx, t.dist, dist)?;
         self.pool.write(ctx, t.state, state)?;
-        let out = submit_and_read(ctx, &self.pool, |_| {}, std::slice::from_ref(&self.dispatch), None, &[t.scores, t.best])?;
+        let out = submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            std::slice::from_ref(&self.dispatch),
+            None,
+            &[t.scores, t.best],
+        )?;
         Ok(parse_result(&out.outputs[0], &out.outputs[1]))
     }
 
@@ -240,6 +267,11 @@ impl CriticGpu {
     /// The pool.
     pub fn pool(&self) -> &Pool {
         &self.pool
+    }
+
+    /// The recorded dispatch (benches time it).
+    pub fn dispatch(&self) -> &Dispatch {
+        &self.dispatch
     }
 }
 

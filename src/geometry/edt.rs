@@ -7,13 +7,13 @@
 //! With no occupied cell at all the squared distance is [`NO_OBSTACLE`] and the metric distance
 //! `+∞`.
 
-use crate::geometry::grid::{GridParams, GridSpec};
-use crate::gpu::{
-    groups, pool::FOREVER, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
-    COMMON_WGSL,
-};
 use crate::error::{Error, Result};
+use crate::geometry::grid::{GridParams, GridSpec};
 use crate::geometry::occupancy::OCCUPIED;
+use crate::gpu::{
+    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
+    groups, pool::FOREVER, submit_and_read,
+};
 
 /// Squared distance reported when the grid has no occupied cell.
 pub const NO_OBSTACLE: u32 = u32::MAX;
@@ -188,7 +188,11 @@ pub fn dispatches(
         }
         let bind_group = ctx.bind_group(entry, &pipeline, res)?;
         out.push(Dispatch {
-            label: if entry == "edt_columns" { "edt_columns" } else { "edt_rows" },
+            label: if entry == "edt_columns" {
+                "edt_columns"
+            } else {
+                "edt_rows"
+            },
             pipeline,
             bind_group,
             workgroups: [groups(n, 64), 1, 1],
@@ -197,4 +201,68 @@ pub fn dispatches(
     let rows = out.pop().ok_or_else(|| Error::Pool("edt".into()))?;
     let cols = out.pop().ok_or_else(|| Error::Pool("edt".into()))?;
     Ok([cols, rows])
+}
+
+/// Standalone GPU EDT with its own pool (tests, benches).
+pub struct EdtGpu {
+    pool: Pool,
+    grid: GridSpec,
+    tensors: EdtTensors,
+    dispatches: [Dispatch; 2],
+}
+
+impl EdtGpu {
+    /// An EDT for `grid`.
+    pub fn new(ctx: &GpuContext, grid: &GridSpec) -> Result<Self> {
+        grid.validate()?;
+        let cells = grid.cells() as u64;
+        let mut pb = PoolBuilder::new();
+        let state = pb.activation("edt.state", cells * 4, 0, FOREVER);
+        let tensors = EdtTensors::declare(&mut pb, cells, state, 1);
+        let u = pb.uniform::<GridParams>("grid");
+        pb.readback(cells * 8 + 256);
+        let pool = pb.build(ctx)?;
+        pool.write_uniform(ctx, u, &grid.params());
+        let dispatches = dispatches(ctx, &pool, u, grid, &tensors)?;
+        Ok(Self {
+            pool,
+            grid: *grid,
+            tensors,
+            dispatches,
+        })
+    }
+
+    /// Squared distances and metres for an occupancy state grid.
+    pub fn run(&self, ctx: &GpuContext, state: &[u32]) -> Result<(Vec<u32>, Vec<f32>)> {
+        check(state, self.grid.rows as usize, self.grid.cols as usize)?;
+        self.pool.write(ctx, self.tensors.state, state)?;
+        let t = &self.tensors;
+        let out = submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            &self.dispatches,
+            None,
+            &[t.sq, t.dist],
+        )?;
+        Ok((
+            bytemuck::cast_slice(&out.outputs[0]).to_vec(),
+            bytemuck::cast_slice(&out.outputs[1]).to_vec(),
+        ))
+    }
+
+    /// Tensors (tests poison the outputs).
+    pub fn tensors(&self) -> &EdtTensors {
+        &self.tensors
+    }
+
+    /// The pool.
+    pub fn pool(&self) -> &Pool {
+        &self.pool
+    }
+
+    /// The two dispatches (benches time them).
+    pub fn dispatches(&self) -> &[Dispatch] {
+        &self.dispatches
+    }
 }

@@ -72,7 +72,10 @@ impl GridSpec {
 
     /// Checks sizes and resolution.
     pub fn validate(&self) -> Result<()> {
-        if self.rows == 0 || self.cols == 0 || self.rows > MAX_GRID_SIDE || self.cols > MAX_GRID_SIDE
+        if self.rows == 0
+            || self.cols == 0
+            || self.rows > MAX_GRID_SIDE
+            || self.cols > MAX_GRID_SIDE
         {
             return Err(Error::config(
                 "grid",

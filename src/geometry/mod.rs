@@ -9,6 +9,7 @@ pub mod edt;
 pub mod grid;
 pub mod occupancy;
 pub mod stage;
+pub mod synthetic;
 
 pub use camera::{Camera, Extrinsics, Intrinsics};
 pub use costmap::CostmapConfig;

@@ -1,19 +1,29 @@
 //! Depth unprojection → BEV occupancy with observed-free space.
 //!
-//! Each valid depth pixel is unprojected to the robot frame. Its cell is **occupied** when the
-//! point's height is inside `[min_height, max_height]`, otherwise (floor, overhead) **free**. Cells
-//! the ray crosses before it (in the BEV plane, sampled every half cell from the camera) are
-//! **free**. Depth beyond `max_depth` clears the ray up to `max_depth` and marks nothing occupied.
-//! Invalid depth (NaN, ±Inf, below `min_depth`, which covers 0 and negatives) is masked: it says
-//! nothing. Cells nobody saw stay **unknown**.
+//! **Obstacles.** Each valid depth pixel is unprojected to the robot frame; its cell is
+//! **occupied** when the point's height is inside `[min_height, max_height]`.
 //!
-//! States combine by maximum (unknown < free < occupied), so the result does not depend on the
-//! order pixels are processed in: the GPU's atomics and the CPU loop agree.
+//! **Free space** is computed by bearing instead of by marching every ray. The view is cut into
+//! bearing bins (in image-column units: bin = ⌊(c_x − f_x·tan β + W/2) / bin_px⌋, so with a level
+//! camera each bin is exactly `bin_px` image columns). Pass 1 keeps, per bin, the farthest
+//! horizontal range at which a pixel saw the floor or an obstacle (a point at height ≤
+//! `max_height`; depth beyond `max_depth` counts as seeing up to `max_depth`). Pass 2 marks a cell
+//! **free** when its centre lies in front of the camera closer than that range in its bin. That is
+//! the union of the BEV rays of all pixels of the bin, but costs O(pixels + cells) instead of
+//! O(pixels × ray length), with no gaps between rays. Rays that end above `max_height`
+//! (ceilings, wall tops) say nothing about the floor under them and do not clear.
+//!
+//! Invalid depth (NaN, ±Inf, below `min_depth`, which covers 0 and negatives) is masked: it says
+//! nothing. Cells nobody saw stay **unknown**. States combine by maximum (unknown < free <
+//! occupied) and ranges by maximum, so the result does not depend on processing order: the GPU's
+//! atomics and the CPU loop agree.
 
-use crate::gpu::{groups, Dispatch, GpuContext, GpuStruct, Pool, Shader, TensorId, UniformId, COMMON_WGSL};
 use crate::error::{Error, Result};
-use crate::geometry::camera::{unproject_params, CameraParams};
+use crate::geometry::camera::{CameraParams, unproject_params};
 use crate::geometry::grid::GridParams;
+use crate::gpu::{
+    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, Shader, TensorId, UniformId, groups,
+};
 
 /// Cell never observed.
 pub const UNKNOWN: u32 = 0;
@@ -22,7 +32,7 @@ pub const FREE: u32 = 1;
 /// Cell observed occupied.
 pub const OCCUPIED: u32 = 2;
 
-/// Height band, depth range and ray density.
+/// Height band, depth range and bearing resolution.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OccupancyConfig {
     /// Depth below this (m) is invalid.
@@ -33,9 +43,9 @@ pub struct OccupancyConfig {
     pub min_height: f32,
     /// Points at or below this height (m) are obstacles (above: overhead, the robot passes under).
     pub max_height: f32,
-    /// Free-space rays are cast from every `free_ray_stride`-th pixel in x and y (obstacle marking
-    /// uses every pixel). 2 keeps ray spacing under 3 cm at 5 m for the default camera.
-    pub free_ray_stride: u32,
+    /// Width of a free-space bearing bin in image columns. 2 leaves no empty bins for pitches up
+    /// to ~0.5 rad and is 2.7 cm wide at 6.4 m for the default camera.
+    pub bin_px: u32,
 }
 
 impl Default for OccupancyConfig {
@@ -45,7 +55,7 @@ impl Default for OccupancyConfig {
             max_depth: 5.0,
             min_height: 0.05,
             max_height: 1.0,
-            free_ray_stride: 2,
+            bin_px: 2,
         }
     }
 }
@@ -72,26 +82,35 @@ impl OccupancyConfig {
         {
             return Err(Error::config(
                 "occupancy.height band",
-                format!("need min_height < max_height, got [{}, {}]", self.min_height, self.max_height),
+                format!(
+                    "need min_height < max_height, got [{}, {}]",
+                    self.min_height, self.max_height
+                ),
             ));
         }
-        if self.free_ray_stride == 0 || self.free_ray_stride > 64 {
-            return Err(Error::config("occupancy.free_ray_stride", "must be in 1..=64"));
+        if self.bin_px == 0 || self.bin_px > 64 {
+            return Err(Error::config("occupancy.bin_px", "must be in 1..=64"));
         }
         Ok(())
     }
 
+    /// Number of bearing bins for an image `width` pixels wide (bins span 2·width columns so a
+    /// pitched camera's wider bearings still fit).
+    pub fn bins(&self, width: u32) -> u32 {
+        (2 * width).div_ceil(self.bin_px)
+    }
+
     /// Uniform values.
-    pub fn params(&self) -> OccupancyParams {
+    pub fn params(&self, width: u32) -> OccupancyParams {
         OccupancyParams {
             min_depth: self.min_depth,
             max_depth: self.max_depth,
             min_height: self.min_height,
             max_height: self.max_height,
-            free_stride: self.free_ray_stride,
+            bin_px: self.bin_px as f32,
+            n_bins: self.bins(width),
             _pad0: 0,
             _pad1: 0,
-            _pad2: 0,
         }
     }
 }
@@ -103,16 +122,11 @@ crate::gpu_struct! {
         pub max_depth: f32,
         pub min_height: f32,
         pub max_height: f32,
-        pub free_stride: u32,
+        pub bin_px: f32,
+        pub n_bins: u32,
         pub _pad0: u32,
         pub _pad1: u32,
-        pub _pad2: u32,
     }
-}
-
-/// Cap on samples per free-space ray (guards tiny resolutions).
-pub fn max_ray_samples(g: &GridParams) -> u32 {
-    4 * (g.rows + g.cols)
 }
 
 /// What one depth value says.
@@ -137,25 +151,26 @@ pub fn classify(d: f32, c: &OccupancyParams) -> DepthReading {
     }
 }
 
-#[inline]
-fn mark(state: &mut [u32], g: &GridParams, x: f32, y: f32, v: u32) {
-    let fr = ((g.x_max - x) / g.res).floor();
-    let fc = ((g.y_max - y) / g.res).floor();
-    if fr >= 0.0 && fc >= 0.0 && fr < g.rows as f32 && fc < g.cols as f32 {
-        let i = fr as usize * g.cols as usize + fc as usize;
-        state[i] = state[i].max(v);
+/// Bearing bin and horizontal range of a robot-frame point seen from the camera, or `None` when
+/// it is not in front of the camera or outside the bins. Same arithmetic as `bearing_bin` in the
+/// shader.
+pub fn bearing_bin(
+    cam: &CameraParams,
+    o: &OccupancyParams,
+    x: f32,
+    y: f32,
+) -> Option<(usize, f32)> {
+    let dx = x - cam.tx;
+    let dy = y - cam.ty;
+    if dx <= 1e-6 {
+        return None;
     }
-}
-
-/// Marks the cells from the camera to `(bx, by)` (exclusive) free: samples every half cell.
-fn free_ray(state: &mut [u32], g: &GridParams, ax: f32, ay: f32, bx: f32, by: f32) {
-    let (dx, dy) = (bx - ax, by - ay);
-    let len = (dx * dx + dy * dy).sqrt();
-    let n = ((len / (0.5 * g.res)).ceil() as u32).min(max_ray_samples(g));
-    for k in 0..n {
-        let s = k as f32 / n as f32;
-        mark(state, g, ax + dx * s, ay + dy * s, FREE);
+    let col = cam.cx - cam.fx * (dy / dx) + 0.5 * cam.width as f32;
+    let b = (col / o.bin_px).floor();
+    if b < 0.0 || b >= o.n_bins as f32 {
+        return None;
     }
+    Some((b as usize, (dx * dx + dy * dy).sqrt()))
 }
 
 /// Checks that `depth` has the camera's image size.
@@ -180,27 +195,42 @@ pub fn occupancy_cpu(
 ) -> Result<Vec<u32>> {
     check_depth_shape(depth, cam)?;
     let mut state = vec![UNKNOWN; grid.rows as usize * grid.cols as usize];
+    let mut reach = vec![0.0f32; cfg.n_bins as usize];
     let w = cam.width as usize;
+    // Pass 1: obstacles and per-bin reach.
     for (idx, &d) in depth.iter().enumerate() {
-        let (i, j) = ((idx % w) as u32, (idx / w) as u32);
-        let (u, v) = (i as f32 + 0.5, j as f32 + 0.5);
-        let on_stride = i % cfg.free_stride == 0 && j % cfg.free_stride == 0;
-        match classify(d, cfg) {
-            DepthReading::Invalid => {}
-            DepthReading::Far => {
-                if on_stride {
-                    let p = unproject_params(cam, u, v, cfg.max_depth);
-                    free_ray(&mut state, grid, cam.tx, cam.ty, p.x, p.y);
-                }
+        let (u, v) = ((idx % w) as f32 + 0.5, (idx / w) as f32 + 0.5);
+        let (p, sees_floor) = match classify(d, cfg) {
+            DepthReading::Invalid => continue,
+            DepthReading::Far => (unproject_params(cam, u, v, cfg.max_depth), false),
+            DepthReading::Hit(z) => (unproject_params(cam, u, v, z), true),
+        };
+        if p.z > cfg.max_height {
+            continue;
+        }
+        if sees_floor && p.z >= cfg.min_height {
+            let fr = ((grid.x_max - p.x) / grid.res).floor();
+            let fc = ((grid.y_max - p.y) / grid.res).floor();
+            if fr >= 0.0 && fc >= 0.0 && fr < grid.rows as f32 && fc < grid.cols as f32 {
+                state[fr as usize * grid.cols as usize + fc as usize] = OCCUPIED;
             }
-            DepthReading::Hit(z) => {
-                let p = unproject_params(cam, u, v, z);
-                if on_stride {
-                    free_ray(&mut state, grid, cam.tx, cam.ty, p.x, p.y);
-                }
-                let obstacle = p.z >= cfg.min_height && p.z <= cfg.max_height;
-                mark(&mut state, grid, p.x, p.y, if obstacle { OCCUPIED } else { FREE });
-            }
+        }
+        if let Some((b, r)) = bearing_bin(cam, cfg, p.x, p.y) {
+            reach[b] = reach[b].max(r);
+        }
+    }
+    // Pass 2: free cells.
+    for (i, s) in state.iter_mut().enumerate() {
+        let (r, c) = (
+            (i / grid.cols as usize) as f32,
+            (i % grid.cols as usize) as f32,
+        );
+        let x = grid.x_max - (r + 0.5) * grid.res;
+        let y = grid.y_max - (c + 0.5) * grid.res;
+        if let Some((b, range)) = bearing_bin(cam, cfg, x, y)
+            && range < reach[b]
+        {
+            *s = (*s).max(FREE);
         }
     }
     Ok(state)
@@ -210,34 +240,63 @@ pub fn occupancy_cpu(
 pub const SHADER: Shader = Shader {
     name: "occupancy",
     source: include_str!("../../shaders/occupancy.wgsl"),
-    prelude: &[CameraParams::WGSL, GridParams::WGSL, OccupancyParams::WGSL, COMMON_WGSL],
+    prelude: &[
+        CameraParams::WGSL,
+        GridParams::WGSL,
+        OccupancyParams::WGSL,
+        COMMON_WGSL,
+    ],
 };
 
-/// The unprojection dispatch: `depth` (f32, camera image size) into `state` (cleared before).
-pub fn dispatch(
+/// The two occupancy dispatches (points, then cells): `depth` (f32, camera image size) into
+/// `state`; `reach` holds the per-bin ranges. Both `state` and `reach` must be cleared first.
+pub fn dispatches(
     ctx: &GpuContext,
     pool: &Pool,
     uniforms: [UniformId; 3],
     cam: &CameraParams,
-    depth: TensorId,
-    state: TensorId,
-) -> Result<Dispatch> {
-    let pipeline = ctx.pipeline(&SHADER, "occupancy")?;
-    let bind_group = ctx.bind_group(
-        "occupancy",
-        &pipeline,
+    grid: &GridParams,
+    tensors: [TensorId; 3],
+) -> Result<[Dispatch; 2]> {
+    let [depth, state, reach] = tensors;
+    let points = ctx.pipeline(&SHADER, "occupancy_points")?;
+    let cells = ctx.pipeline(&SHADER, "occupancy_cells")?;
+    let u = |i: usize| pool.uniform_binding(uniforms[i]);
+    let bg_points = ctx.bind_group(
+        "occupancy_points",
+        &points,
         vec![
-            (0, pool.uniform_binding(uniforms[0])),
-            (1, pool.uniform_binding(uniforms[1])),
-            (2, pool.uniform_binding(uniforms[2])),
+            (0, u(0)),
+            (1, u(1)),
+            (2, u(2)),
             (3, pool.binding(depth)),
             (4, pool.binding(state)),
+            (5, pool.binding(reach)),
         ],
     )?;
-    Ok(Dispatch {
-        label: "occupancy",
-        pipeline,
-        bind_group,
-        workgroups: [groups(cam.width, 16), groups(cam.height, 16), 1],
-    })
+    let bg_cells = ctx.bind_group(
+        "occupancy_cells",
+        &cells,
+        vec![
+            (0, u(0)),
+            (1, u(1)),
+            (2, u(2)),
+            (4, pool.binding(state)),
+            (5, pool.binding(reach)),
+        ],
+    )?;
+    Ok([
+        Dispatch {
+            label: "occupancy_points",
+            pipeline: points,
+            bind_group: bg_points,
+            workgroups: [groups(cam.width, 16), groups(cam.height, 16), 1],
+        },
+        Dispatch {
+            label: "occupancy_cells",
+            pipeline: cells,
+            bind_group: bg_cells,
+            workgroups: [groups(grid.rows * grid.cols, 64), 1, 1],
+        },
+    ])
 }

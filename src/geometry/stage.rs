@@ -13,10 +13,10 @@ use crate::geometry::camera::{Camera, CameraParams};
 use crate::geometry::costmap::{self, CostmapConfig, CostmapParams};
 use crate::geometry::edt::{self, EdtTensors};
 use crate::geometry::grid::{GridParams, GridSpec};
-use crate::geometry::occupancy::{self, check_depth_shape, OccupancyConfig, OccupancyParams};
+use crate::geometry::occupancy::{self, OccupancyConfig, OccupancyParams, check_depth_shape};
 use crate::gpu::{
-    pool::FOREVER, submit_and_read, Dispatch, GpuContext, GpuTimer, GpuTimerDecl, Pool,
-    PoolBuilder, TensorId, UniformId,
+    Dispatch, GpuContext, GpuTimer, GpuTimerDecl, Pool, PoolBuilder, TensorId, UniformId,
+    pool::FOREVER, submit_and_read,
 };
 
 /// Everything the geometry stage needs to know.
@@ -47,6 +47,8 @@ impl GeometryConfig {
 pub struct GeometryTensors {
     /// Depth image (f32, metres), uploaded per frame.
     pub depth: TensorId,
+    /// Per-bearing-bin reach (f32 bits), scratch of the occupancy passes.
+    pub reach: TensorId,
     /// EDT tensors; `edt.state` is the occupancy grid.
     pub edt: EdtTensors,
     /// Costmap (f32 per cell).
@@ -76,19 +78,26 @@ pub struct GeometryStage {
 }
 
 impl GeometryStage {
-    /// Reserves the stage's tensors (4 steps) and uniforms.
+    /// Reserves the stage's tensors (5 steps) and uniforms.
     pub fn declare(cfg: &GeometryConfig, pb: &mut PoolBuilder) -> Result<GeometryDecl> {
         cfg.validate()?;
         let i = &cfg.camera.intrinsics;
         let cells = cfg.grid.cells() as u64;
-        let s0 = pb.step();
-        let s1 = pb.step();
-        let _s2 = pb.step();
-        let s3 = pb.step();
+        let s0 = pb.step(); // occupancy_points
+        let s1 = pb.step(); // occupancy_cells
+        let s2 = pb.step(); // edt_columns
+        let _s3 = pb.step(); // edt_rows
+        let s4 = pb.step(); // costmap
         let depth = pb.activation("geometry.depth", (i.width * i.height) as u64 * 4, s0, s0);
+        let reach = pb.activation(
+            "geometry.reach",
+            cfg.occupancy.bins(i.width) as u64 * 4,
+            s0,
+            s1,
+        );
         let state = pb.activation("geometry.occupancy", cells * 4, s0, FOREVER);
-        let edt = EdtTensors::declare(pb, cells, state, s1);
-        let cost = pb.activation("geometry.costmap", cells * 4, s3, FOREVER);
+        let edt = EdtTensors::declare(pb, cells, state, s2);
+        let cost = pb.activation("geometry.costmap", cells * 4, s4, FOREVER);
         let uniforms = Uniforms {
             cam: pb.uniform::<CameraParams>("geometry.camera"),
             grid: pb.uniform::<GridParams>("geometry.grid"),
@@ -97,7 +106,12 @@ impl GeometryStage {
         };
         Ok(GeometryDecl {
             cfg: *cfg,
-            tensors: GeometryTensors { depth, edt, cost },
+            tensors: GeometryTensors {
+                depth,
+                reach,
+                edt,
+                cost,
+            },
             uniforms,
         })
     }
@@ -112,7 +126,8 @@ impl GeometryStage {
         &self.tensors
     }
 
-    /// The dispatches, in order (occupancy, edt_columns, edt_rows, costmap).
+    /// The dispatches, in order (occupancy_points, occupancy_cells, edt_columns, edt_rows,
+    /// costmap).
     pub fn dispatches(&self) -> &[Dispatch] {
         &self.dispatches
     }
@@ -123,9 +138,10 @@ impl GeometryStage {
         pool.write(ctx, self.tensors.depth, depth)
     }
 
-    /// Records what must precede the dispatches (clearing the occupancy grid).
+    /// Records what must precede the dispatches (clearing the occupancy grid and the reach).
     pub fn record_pre(&self, enc: &mut wgpu::CommandEncoder, pool: &Pool) {
         pool.clear(enc, self.tensors.edt.state);
+        pool.clear(enc, self.tensors.reach);
     }
 
     /// Number of read-back bytes for the four output grids.
@@ -141,15 +157,22 @@ impl GeometryDecl {
         let cam = cfg.camera.params();
         pool.write_uniform(ctx, u.cam, &cam);
         pool.write_uniform(ctx, u.grid, &cfg.grid.params());
-        pool.write_uniform(ctx, u.occ, &cfg.occupancy.params());
+        pool.write_uniform(ctx, u.occ, &cfg.occupancy.params(cam.width));
         pool.write_uniform(ctx, u.cost, &cfg.costmap.params(&cfg.camera));
-        let occ = occupancy::dispatch(ctx, pool, [u.cam, u.grid, u.occ], &cam, t.depth, t.edt.state)?;
+        let [points, cells] = occupancy::dispatches(
+            ctx,
+            pool,
+            [u.cam, u.grid, u.occ],
+            &cam,
+            &cfg.grid.params(),
+            [t.depth, t.edt.state, t.reach],
+        )?;
         let [cols, rows] = edt::dispatches(ctx, pool, u.grid, &cfg.grid, &t.edt)?;
         let cost = costmap::dispatch(ctx, pool, [u.grid, u.cost], &cfg.grid, t.edt.dist, t.cost)?;
         Ok(GeometryStage {
             cfg,
             tensors: t,
-            dispatches: vec![occ, cols, rows, cost],
+            dispatches: vec![points, cells, cols, rows, cost],
         })
     }
 }
@@ -184,7 +207,7 @@ impl GeometryRunner {
         let mut pb = PoolBuilder::new();
         let decl = GeometryStage::declare(cfg, &mut pb)?;
         let timer = if profile {
-            GpuTimerDecl::declare(&ctx, &mut pb, 4)
+            GpuTimerDecl::declare(&ctx, &mut pb, 5)
         } else {
             None
         };
@@ -252,7 +275,7 @@ pub fn geometry_cpu(cfg: &GeometryConfig, depth: &[f32]) -> Result<GeometryOutpu
         depth,
         &cfg.camera.params(),
         &g.params(),
-        &cfg.occupancy.params(),
+        &cfg.occupancy.params(cfg.camera.intrinsics.width),
     )?;
     let sq_dist = edt::edt_sq_cpu(&occupancy, g.rows as usize, g.cols as usize)?;
     let dist: Vec<f32> = sq_dist

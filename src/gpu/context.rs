@@ -241,15 +241,15 @@ impl GpuContext {
         if let Some(l) = self.lost.lock().ok().and_then(|l| l.clone()) {
             return Err(Error::DeviceLost(l));
         }
-        if let Ok(mut v) = self.errors.lock() {
-            if !v.is_empty() {
-                let msg = v.join("; ");
-                v.clear();
-                return Err(Error::Validation {
-                    context: "uncaptured".into(),
-                    message: msg,
-                });
-            }
+        if let Ok(mut v) = self.errors.lock()
+            && !v.is_empty()
+        {
+            let msg = v.join("; ");
+            v.clear();
+            return Err(Error::Validation {
+                context: "uncaptured".into(),
+                message: msg,
+            });
         }
         Ok(())
     }

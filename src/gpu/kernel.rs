@@ -5,8 +5,8 @@
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::gpu::pool::{Pool, PoolBuilder, TensorId};
 use crate::gpu::GpuContext;
+use crate::gpu::pool::{Pool, PoolBuilder, TensorId};
 
 /// A Rust struct with a WGSL twin generated from the same field list (see [`gpu_struct!`]).
 pub trait GpuStruct: bytemuck::Pod {
@@ -81,7 +81,12 @@ impl GpuContext {
     /// The compute pipeline for `shader`'s entry point `entry`, compiled once and cached.
     pub fn pipeline(&self, shader: &Shader, entry: &str) -> Result<Arc<wgpu::ComputePipeline>> {
         let key = (shader.name.to_string(), entry.to_string());
-        if let Some(p) = self.pipelines.lock().ok().and_then(|m| m.get(&key).cloned()) {
+        if let Some(p) = self
+            .pipelines
+            .lock()
+            .ok()
+            .and_then(|m| m.get(&key).cloned())
+        {
             return Ok(p);
         }
         let label = format!("{}::{}", shader.name, entry);
@@ -311,4 +316,26 @@ pub fn submit_and_read(
         outputs: outs,
         pass_ms,
     })
+}
+
+/// Wall time of `iters` frames of `dispatches`, each submitted on its own and waited for (what
+/// benches report for GPU kernels: includes submission and synchronisation, not read-back).
+pub fn time_dispatches(
+    ctx: &GpuContext,
+    dispatches: &[Dispatch],
+    pool: &Pool,
+    iters: u64,
+) -> Result<std::time::Duration> {
+    let start = std::time::Instant::now();
+    for _ in 0..iters {
+        let mut enc = ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("bench"),
+            });
+        record(&mut enc, pool, dispatches, None)?;
+        ctx.queue.submit(Some(enc.finish()));
+        ctx.wait()?;
+    }
+    Ok(start.elapsed())
 }

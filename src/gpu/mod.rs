@@ -6,7 +6,7 @@ pub mod pool;
 
 pub use context::{ContextOptions, GpuContext};
 pub use kernel::{
-    groups, record, submit_and_read, Dispatch, GpuStruct, GpuTimer, GpuTimerDecl, Readout, Shader,
-    COMMON_WGSL,
+    COMMON_WGSL, Dispatch, GpuStruct, GpuTimer, GpuTimerDecl, Readout, Shader, groups, record,
+    submit_and_read, time_dispatches,
 };
-pub use pool::{MemoryReport, Pool, PoolBuilder, Region, TensorId, UniformId, FOREVER};
+pub use pool::{FOREVER, MemoryReport, Pool, PoolBuilder, Region, TensorId, UniformId};

@@ -156,10 +156,23 @@ impl PoolBuilder {
         first: u32,
         last: u32,
     ) -> TensorId {
-        self.push(name.into(), bytes, Region::Activation, first, last.max(first))
+        self.push(
+            name.into(),
+            bytes,
+            Region::Activation,
+            first,
+            last.max(first),
+        )
     }
 
-    fn push(&mut self, name: String, bytes: u64, region: Region, first: u32, last: u32) -> TensorId {
+    fn push(
+        &mut self,
+        name: String,
+        bytes: u64,
+        region: Region,
+        first: u32,
+        last: u32,
+    ) -> TensorId {
         let id = TensorId(self.reqs.len() as u32);
         self.reqs.push(Request {
             name,
@@ -401,10 +414,15 @@ impl Pool {
     }
 
     /// Writes `data` to the start of a tensor; fails if it does not fit.
-    pub fn write<T: bytemuck::Pod>(&self, ctx: &GpuContext, id: TensorId, data: &[T]) -> Result<()> {
+    pub fn write<T: bytemuck::Pod>(
+        &self,
+        ctx: &GpuContext,
+        id: TensorId,
+        data: &[T],
+    ) -> Result<()> {
         let s = self.slot(id);
         let bytes: &[u8] = bytemuck::cast_slice(data);
-        if bytes.len() as u64 > s.bytes || bytes.len() % 4 != 0 {
+        if bytes.len() as u64 > s.bytes || !bytes.len().is_multiple_of(4) {
             return Err(Error::Pool(format!(
                 "write of {} bytes into tensor {} of {} bytes",
                 bytes.len(),
@@ -426,7 +444,11 @@ impl Pool {
     /// Records a clear (zero) of a tensor.
     pub fn clear(&self, enc: &mut wgpu::CommandEncoder, id: TensorId) {
         let s = self.slot(id);
-        enc.clear_buffer(&self.chunks[s.chunk], s.offset, Some(s.bytes.div_ceil(4) * 4));
+        enc.clear_buffer(
+            &self.chunks[s.chunk],
+            s.offset,
+            Some(s.bytes.div_ceil(4) * 4),
+        );
     }
 
     /// Records copies of the given tensors into the read-back buffer, back to back; returns the

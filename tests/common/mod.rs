@@ -70,81 +70,48 @@ impl Rng {
     }
 }
 
-/// An axis-aligned box obstacle in the robot frame: [x0,x1]×[y0,y1]×[0,h].
-#[derive(Clone, Copy, Debug)]
-pub struct Box3 {
-    pub lo: [f32; 3],
-    pub hi: [f32; 3],
-}
-
-/// Ray-casts a floor plus boxes; returns z-depth per pixel (∞ for rays that hit nothing).
-pub fn render_depth(cam: &Camera, boxes: &[Box3]) -> Vec<f32> {
-    let i = cam.intrinsics;
-    let r = cam.rotation();
-    let o = cam.position();
-    let mut out = Vec::with_capacity((i.width * i.height) as usize);
-    for v in 0..i.height {
-        for u in 0..i.width {
-            let dc = glam::Vec3::new(
-                (u as f32 + 0.5 - i.cx) / i.fx,
-                (v as f32 + 0.5 - i.cy) / i.fy,
-                1.0,
-            );
-            let d = r * dc; // z-depth = t for this unnormalised direction
-            let mut t = f32::INFINITY;
-            if d.z < -1e-9 {
-                t = -o.z / d.z;
-            }
-            for b in boxes {
-                let (mut t0, mut t1) = (0.0f32, f32::INFINITY);
-                let mut hit = true;
-                for a in 0..3 {
-                    let (oa, da) = (o[a], d[a]);
-                    if da.abs() < 1e-12 {
-                        if oa < b.lo[a] || oa > b.hi[a] {
-                            hit = false;
-                        }
-                    } else {
-                        let (mut ta, mut tb) = ((b.lo[a] - oa) / da, (b.hi[a] - oa) / da);
-                        if ta > tb {
-                            std::mem::swap(&mut ta, &mut tb);
-                        }
-                        t0 = t0.max(ta);
-                        t1 = t1.min(tb);
-                    }
-                }
-                if hit && t0 <= t1 && t0 > 0.0 && t0 < t {
-                    t = t0;
-                }
-            }
-            out.push(t);
-        }
-    }
-    out
-}
+pub use tinynav::geometry::synthetic::{Box3, render_depth};
 
 /// A random cluttered scene: `n` boxes, some low, some tall, some overhead, plus one tall box
 /// straight ahead so every scene has an obstacle in view.
 pub fn random_boxes(rng: &mut Rng, n: usize) -> Vec<Box3> {
     let x = rng.range(1.0, 3.5);
     let y = rng.range(-0.6, 0.3);
-    let ahead = Box3 { lo: [x, y, 0.0], hi: [x + 0.3, y + 0.3, 0.9] };
-    std::iter::once(ahead).chain((0..n)
-        .map(|_| {
+    let ahead = Box3 {
+        lo: [x, y, 0.0],
+        hi: [x + 0.3, y + 0.3, 0.9],
+    };
+    std::iter::once(ahead)
+        .chain((0..n).map(|_| {
             let x = rng.range(0.6, 6.0);
             let y = rng.range(-3.0, 3.0);
             let sx = rng.range(0.1, 0.8);
             let sy = rng.range(0.1, 0.8);
-            let h = if rng.f32() < 0.2 { rng.range(0.02, 0.04) } else { rng.range(0.2, 1.5) };
+            let h = if rng.f32() < 0.2 {
+                rng.range(0.02, 0.04)
+            } else {
+                rng.range(0.2, 1.5)
+            };
             let z0 = if rng.f32() < 0.1 { 1.2 } else { 0.0 }; // some overhead boxes
-            Box3 { lo: [x, y, z0], hi: [x + sx, y + sy, z0 + h] }
+            Box3 {
+                lo: [x, y, z0],
+                hi: [x + sx, y + sy, z0 + h],
+            }
         }))
         .collect()
 }
 
 /// Sprinkles invalid and out-of-range values into a depth image.
 pub fn corrupt(rng: &mut Rng, depth: &mut [f32], frac: f32) {
-    let bad = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -1.0, 0.05, 7.5];
+    let bad = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        0.0,
+        -1.0,
+        0.05,
+        7.5,
+    ];
     for d in depth.iter_mut() {
         if rng.f32() < frac {
             *d = bad[rng.below(bad.len() as u32) as usize];
@@ -154,8 +121,12 @@ pub fn corrupt(rng: &mut Rng, depth: &mut [f32], frac: f32) {
 
 /// Camera with a scaled-down image (odd sizes) and the default field of view.
 pub fn small_camera(w: u32, h: u32, pitch: f32) -> Camera {
-    let mut c = Camera::default();
-    c.intrinsics = tinynav::geometry::Intrinsics::from_hfov(w, h, 67.8);
-    c.extrinsics.pitch = pitch;
-    c
+    let d = Camera::default();
+    Camera {
+        intrinsics: tinynav::geometry::Intrinsics::from_hfov(w, h, 67.8),
+        extrinsics: tinynav::geometry::Extrinsics {
+            pitch,
+            ..d.extrinsics
+        },
+    }
 }

@@ -1,0 +1,430 @@
+//! CPU references against closed forms, brute force and scipy fixtures
+//! (tools/make_geometry_fixtures.py). No GPU needed.
+
+mod common;
+
+use common::*;
+use glam::Vec3;
+use safetensors::SafeTensors;
+use tinynav::Error;
+use tinynav::geometry::bspline::{self, BsplineParams};
+use tinynav::geometry::camera::GroundFlags;
+use tinynav::geometry::costmap::{bearing_ramp, costmap_cpu};
+use tinynav::geometry::critic::{self, CriticParams};
+use tinynav::geometry::edt::{self, NO_OBSTACLE};
+use tinynav::geometry::occupancy::{FREE, OCCUPIED, UNKNOWN, occupancy_cpu};
+use tinynav::geometry::stage::geometry_cpu;
+use tinynav::geometry::{Camera, GeometryConfig, GridSpec};
+
+fn fixture() -> Vec<u8> {
+    std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/geometry_scipy.safetensors"
+    ))
+    .expect("fixture file")
+}
+
+#[test]
+fn edt_matches_scipy_fixture_exactly() {
+    let bytes = fixture();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let mut checked = 0;
+    for name in st.names() {
+        let Some(case) = name
+            .strip_prefix("edt.")
+            .and_then(|n| n.strip_suffix(".occupied"))
+        else {
+            continue;
+        };
+        let occ = st.tensor(name).unwrap();
+        let (rows, cols) = (occ.shape()[0], occ.shape()[1]);
+        let state: Vec<u32> = occ
+            .data()
+            .iter()
+            .map(|&b| if b != 0 { OCCUPIED } else { FREE })
+            .collect();
+        let want: Vec<u32> =
+            bytemuck::pod_collect_to_vec(st.tensor(&format!("edt.{case}.sq")).unwrap().data());
+        let got = edt::edt_sq_cpu(&state, rows, cols).unwrap();
+        assert_eq!(got, want, "EDT case {case} ({rows}x{cols})");
+        checked += 1;
+    }
+    assert_eq!(checked, 6);
+}
+
+#[test]
+fn edt_matches_brute_force_on_random_odd_grids() {
+    let mut rng = Rng::fresh("edt_brute");
+    for _ in 0..40 {
+        let (rows, cols) = (1 + rng.below(40) as usize, 1 + rng.below(40) as usize);
+        let density = [0.0, 0.02, 0.2, 0.7, 1.0][rng.below(5) as usize];
+        let state: Vec<u32> = (0..rows * cols)
+            .map(|_| {
+                if rng.f32() < density {
+                    OCCUPIED
+                } else {
+                    [FREE, UNKNOWN][rng.below(2) as usize]
+                }
+            })
+            .collect();
+        assert_eq!(
+            edt::edt_sq_cpu(&state, rows, cols).unwrap(),
+            edt::edt_sq_brute(&state, rows, cols).unwrap(),
+            "{rows}x{cols} density {density}"
+        );
+    }
+}
+
+#[test]
+fn edt_edge_cases() {
+    assert_eq!(
+        edt::edt_sq_cpu(&[FREE; 12], 3, 4).unwrap(),
+        vec![NO_OBSTACLE; 12]
+    );
+    assert_eq!(edt::edt_sq_cpu(&[OCCUPIED; 6], 2, 3).unwrap(), vec![0; 6]);
+    assert!(matches!(
+        edt::edt_sq_cpu(&[0; 5], 2, 3),
+        Err(Error::Shape { .. })
+    ));
+    assert_eq!(edt::sq_to_metres(NO_OBSTACLE, 0.1), f32::INFINITY);
+    assert!((edt::sq_to_metres(25, 0.1) - 0.5).abs() < 1e-7);
+}
+
+#[test]
+fn bspline_matches_scipy_fixture() {
+    let bytes = fixture();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let mut checked = 0;
+    for name in st.names() {
+        let Some(case) = name
+            .strip_prefix("bspline.")
+            .and_then(|n| n.strip_suffix(".ctrl"))
+        else {
+            continue;
+        };
+        let ctrl: Vec<f32> = bytemuck::pod_collect_to_vec(st.tensor(name).unwrap().data());
+        let want: Vec<f32> = bytemuck::pod_collect_to_vec(
+            st.tensor(&format!("bspline.{case}.samples"))
+                .unwrap()
+                .data(),
+        );
+        let p = BsplineParams {
+            n_curves: 1,
+            n_ctrl: (ctrl.len() / 2) as u32,
+            n_samples: (want.len() / 2) as u32,
+            _pad: 0,
+        };
+        let got = bspline::eval_cpu(&p, &ctrl).unwrap();
+        for (a, b) in got.iter().zip(&want) {
+            assert!(
+                (a - b).abs() <= 2e-6 * (1.0 + b.abs()),
+                "{case}: {a} vs {b}"
+            );
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 3);
+}
+
+#[test]
+fn bspline_de_boor_equals_basis_matrix_and_interpolates_endpoints() {
+    let mut rng = Rng::fresh("bspline_basis");
+    for (n, s) in [(8u32, 32u32), (4, 2), (5, 9), (11, 50)] {
+        let ctrl: Vec<f32> = (0..n * 2).map(|_| rng.range(-5.0, 5.0)).collect();
+        let p = BsplineParams {
+            n_curves: 1,
+            n_ctrl: n,
+            n_samples: s,
+            _pad: 0,
+        };
+        let samples = bspline::eval_cpu(&p, &ctrl).unwrap();
+        let b = bspline::basis_matrix(n, s);
+        for k in 0..s as usize {
+            let row = &b[k * n as usize..(k + 1) * n as usize];
+            let sum: f32 = row.iter().sum();
+            assert!((sum - 1.0).abs() < 1e-5, "partition of unity");
+            assert!(row.iter().all(|&w| w >= -1e-7), "non-negative basis");
+            for d in 0..2 {
+                let v: f32 = (0..n as usize).map(|i| row[i] * ctrl[2 * i + d]).sum();
+                assert!(
+                    (v - samples[2 * k + d]).abs() < 1e-4,
+                    "B·P vs de Boor at {k}"
+                );
+            }
+        }
+        let last = (s as usize - 1) * 2;
+        let lc = (n as usize - 1) * 2;
+        assert!((samples[0] - ctrl[0]).abs() < 1e-6 && (samples[1] - ctrl[1]).abs() < 1e-6);
+        assert!(
+            (samples[last] - ctrl[lc]).abs() < 1e-5
+                && (samples[last + 1] - ctrl[lc + 1]).abs() < 1e-5
+        );
+    }
+}
+
+#[test]
+fn bspline_is_c2_and_tangent_at_start() {
+    // Straight control polygon → straight curve; first derivative at u=0 is 3·(P1−P0).
+    let ctrl: Vec<f32> = (0..8).flat_map(|i| [i as f32, 2.0 * i as f32]).collect();
+    let p = BsplineParams {
+        n_curves: 1,
+        n_ctrl: 8,
+        n_samples: 101,
+        _pad: 0,
+    };
+    let s = bspline::eval_cpu(&p, &ctrl).unwrap();
+    for q in s.chunks(2) {
+        assert!((q[1] - 2.0 * q[0]).abs() < 1e-4, "collinear");
+    }
+    let h = 1e-3f32;
+    let pts: Vec<[f32; 2]> = ctrl.chunks(2).map(|c| [c[0], c[1]]).collect();
+    let d0 = bspline::de_boor(&pts, h)[0] - bspline::de_boor(&pts, 0.0)[0];
+    assert!((d0 / h - 3.0).abs() < 0.01, "end tangent {}", d0 / h);
+    // Second differences stay bounded across knots (C²: no kinks).
+    let mut rng = Rng::fresh("bspline_c2");
+    let pts: Vec<[f32; 2]> = (0..8)
+        .map(|_| [rng.range(-2.0, 2.0), rng.range(-2.0, 2.0)])
+        .collect();
+    for knot in 1..5 {
+        let u = knot as f32;
+        let e = 1e-2;
+        let f = |u: f32| bspline::de_boor(&pts, u)[0];
+        let left = (f(u) - 2.0 * f(u - e) + f(u - 2.0 * e)) / (e * e);
+        let right = (f(u + 2.0 * e) - 2.0 * f(u + e) + f(u)) / (e * e);
+        assert!(
+            (left - right).abs() < 0.5,
+            "second derivative jumps at knot {knot}: {left} {right}"
+        );
+    }
+    assert!(matches!(
+        bspline::eval_cpu(
+            &BsplineParams {
+                n_curves: 1,
+                n_ctrl: 3,
+                n_samples: 4,
+                _pad: 0
+            },
+            &[0.0; 6]
+        ),
+        Err(Error::InvalidConfig { .. })
+    ));
+}
+
+#[test]
+fn unprojection_matches_closed_form() {
+    let cam = Camera::default();
+    let i = cam.intrinsics;
+    assert!((i.fx - 476.2).abs() < 1.0, "fx {}", i.fx);
+    // Level camera: pixel (u, v) at depth z is x = z, y = −(u−cx)/fx·z, z = h − (v−cy)/fy·z.
+    let mut rng = Rng::fresh("unproject");
+    for _ in 0..100 {
+        let (u, v, z) = (
+            rng.range(0.0, 640.0),
+            rng.range(0.0, 360.0),
+            rng.range(0.1, 5.0),
+        );
+        let p = cam.unproject(u, v, z);
+        let want = Vec3::new(z, -(u - i.cx) / i.fx * z, 0.45 - (v - i.cy) / i.fy * z);
+        assert!((p - want).abs().max_element() < 1e-5, "{p} vs {want}");
+        let (uv, d) = cam.project(p).unwrap();
+        assert!((uv.x - u).abs() < 1e-2 && (uv.y - v).abs() < 1e-2 && (d - z).abs() < 1e-4);
+    }
+    // Pitched camera: a floor pixel unprojected at its rendered depth lands on z = 0.
+    let cam = small_camera(160, 90, 0.25);
+    let depth = render_depth(&cam, &[]);
+    for v in 50..90u32 {
+        let u = 80u32;
+        let z = depth[(v * 160 + u) as usize];
+        if z.is_finite() {
+            let p = cam.unproject(u as f32 + 0.5, v as f32 + 0.5, z);
+            assert!(p.z.abs() < 1e-4, "floor point height {}", p.z);
+        }
+    }
+}
+
+#[test]
+fn wall_scene_occupies_exactly_the_wall_cells() {
+    let cam = small_camera(161, 91, 0.0);
+    let grid = GridSpec::default();
+    let wall = Box3 {
+        lo: [2.05, -10.0, 0.0],
+        hi: [2.5, 10.0, 2.0],
+    };
+    let depth = render_depth(&cam, &[wall]);
+    let cfg = GeometryConfig {
+        camera: cam,
+        grid,
+        ..Default::default()
+    };
+    let out = geometry_cpu(&cfg, &depth).unwrap();
+    let half = cam.intrinsics.half_fov_left().tan() * 2.05;
+    for r in 0..grid.rows {
+        for c in 0..grid.cols {
+            let p = grid.cell_centre(r, c);
+            let s = out.occupancy[(r * grid.cols + c) as usize];
+            if (p.x - 2.05).abs() < 0.05 && p.y.abs() < half - 0.1 {
+                assert_eq!(s, OCCUPIED, "wall cell {r},{c} at {p}");
+            }
+            if p.x > 2.1 {
+                assert_eq!(s, UNKNOWN, "behind the wall must be unknown at {p}");
+            }
+            if s == OCCUPIED {
+                assert!(
+                    (p.x - 2.05).abs() < 0.051,
+                    "only the wall is occupied, not {p}"
+                );
+            }
+            if p.x < 1.95 && p.x > 0.9 && p.y.abs() < 0.3 {
+                assert_eq!(s, FREE, "in front of the wall is free at {p}");
+            }
+        }
+    }
+    // EDT of the wall: a cell 5 rows in front of it is 0.5 m away.
+    let (r, c) = grid.cell_of(1.55, 0.05).unwrap();
+    assert!((out.dist[(r * grid.cols + c) as usize] - 0.5).abs() < 1e-6);
+}
+
+#[test]
+fn invalid_depth_is_masked_and_far_depth_clears() {
+    let cam = small_camera(65, 37, 0.0);
+    let cfg = GeometryConfig {
+        camera: cam,
+        ..Default::default()
+    };
+    let (cp, gp, op) = (
+        cam.params(),
+        cfg.grid.params(),
+        cfg.occupancy.params(cam.intrinsics.width),
+    );
+    for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -2.0, 0.01] {
+        let s = occupancy_cpu(&vec![bad; 65 * 37], &cp, &gp, &op).unwrap();
+        assert!(
+            s.iter().all(|&x| x == UNKNOWN),
+            "depth {bad} must say nothing"
+        );
+    }
+    let s = occupancy_cpu(&vec![9.0; 65 * 37], &cp, &gp, &op).unwrap();
+    assert!(s.iter().all(|&x| x != OCCUPIED));
+    assert!(
+        s.iter().filter(|&&x| x == FREE).count() > 200,
+        "far readings clear the view"
+    );
+    assert!(matches!(
+        occupancy_cpu(&[1.0; 7], &cp, &gp, &op),
+        Err(Error::Shape { .. })
+    ));
+}
+
+#[test]
+fn ray_ground_closed_form_and_clamps() {
+    let cam = Camera::default();
+    let grid = GridSpec::default();
+    let i = cam.intrinsics;
+    // Below the principal point: ground at distance h·fy/(v−cy), straight ahead.
+    for v in [230.0f32, 250.0, 359.0] {
+        let (p, f) = cam.ray_ground(i.cx, v, &grid, 6.4);
+        assert!(f.is_direct_hit());
+        assert!((p.x - 0.45 * i.fy / (v - i.cy)).abs() < 1e-4 && p.y.abs() < 1e-6);
+    }
+    // Horizon and above: clamped along the bearing, then into the window.
+    let (p, f) = cam.ray_ground(i.cx, 100.0, &grid, 6.4);
+    assert_eq!(
+        f.0,
+        GroundFlags::CLAMPED_RANGE | GroundFlags::CLIPPED_WINDOW
+    );
+    assert!(p.x < 6.4 && p.x > 6.39 && p.y.abs() < 1e-6);
+    // Far left pixel near the horizon: bearing kept, point inside the window.
+    let (p, f) = cam.ray_ground(0.5, 181.0, &grid, 6.4);
+    assert!(f.0 & GroundFlags::CLIPPED_WINDOW != 0);
+    let bearing = p.y.atan2(p.x);
+    assert!((bearing - ((i.cx - 0.5) / i.fx).atan()).abs() < 1e-3);
+    assert!(grid.cell_of(p.x, p.y).is_some());
+}
+
+#[test]
+fn costmap_ramp_and_obstacle_term() {
+    let cam = Camera::default();
+    let grid = GridSpec::default();
+    let p = tinynav::geometry::CostmapConfig::default().params(&cam);
+    let half = cam.intrinsics.half_fov_left();
+    assert_eq!(bearing_ramp(&p, 3.0, 0.0), 0.0);
+    let at = |deg: f32| {
+        let b = half + deg.to_radians();
+        bearing_ramp(&p, b.cos(), b.sin())
+    };
+    assert!(at(-1.0) == 0.0 && (at(10.0) - 0.5).abs() < 1e-4 && at(25.0) == 1.0);
+    assert_eq!(
+        bearing_ramp(&p, -1.0, 0.0),
+        1.0,
+        "behind the robot costs fully"
+    );
+    let mut dist = vec![f32::INFINITY; grid.cells()];
+    let (r, c) = grid.cell_of(3.0, 0.0).unwrap();
+    dist[(r * 64 + c) as usize] = 0.0;
+    dist[(r * 64 + c + 1) as usize] = 0.3;
+    let cost = costmap_cpu(&dist, &grid, &p).unwrap();
+    assert_eq!(cost[(r * 64 + c) as usize], 1.0);
+    assert!((cost[(r * 64 + c + 1) as usize] - (-1.0f32).exp()).abs() < 1e-6);
+    assert!(matches!(
+        costmap_cpu(&dist[1..], &grid, &p),
+        Err(Error::Shape { .. })
+    ));
+}
+
+#[test]
+fn critic_rejects_and_prefers_clearance() {
+    let grid = GridSpec::default();
+    let g = grid.params();
+    let mut state = vec![FREE; grid.cells()];
+    let (r, c) = grid.cell_of(2.0, 0.0).unwrap();
+    state[(r * 64 + c) as usize] = OCCUPIED;
+    let sq = edt::edt_sq_cpu(&state, 64, 64).unwrap();
+    let dist: Vec<f32> = sq.iter().map(|&s| edt::sq_to_metres(s, 0.1)).collect();
+    let line = |y: f32| {
+        (0..16)
+            .flat_map(move |k| [k as f32 * 0.25, y])
+            .collect::<Vec<f32>>()
+    };
+    let samples: Vec<f32> = [line(0.0), line(0.5), line(1.5)].concat();
+    let p = CriticParams {
+        n_curves: 3,
+        n_samples: 16,
+        inv_lambda: 1.0 / 0.3,
+        _pad: 0,
+    };
+    let out = critic::critic_cpu(&p, &g, &samples, &dist, &state).unwrap();
+    assert!(out.scores[0].is_infinite(), "straight through the obstacle");
+    assert!(out.scores[2] < out.scores[1], "more clearance scores lower");
+    assert_eq!(out.best, Some(2));
+    let p1 = CriticParams { n_curves: 1, ..p };
+    let all_bad = critic::critic_cpu(&p1, &g, &line(0.0), &dist, &state).unwrap();
+    assert_eq!(all_bad.best, None, "all rejected → no plan");
+    assert_eq!(
+        critic::argmin(&[2.0, 1.0, 1.0, f32::INFINITY]),
+        Some(1),
+        "ties to the lowest index"
+    );
+}
+
+#[test]
+fn configs_are_validated() {
+    let mut c = GeometryConfig::default();
+    c.camera.intrinsics.fx = -1.0;
+    assert!(matches!(c.validate(), Err(Error::InvalidConfig { .. })));
+    let mut c = GeometryConfig::default();
+    c.grid.rows = 0;
+    assert!(matches!(c.validate(), Err(Error::InvalidConfig { .. })));
+    let mut c = GeometryConfig::default();
+    c.occupancy.min_height = 2.0;
+    assert!(matches!(c.validate(), Err(Error::InvalidConfig { .. })));
+    let mut c = GeometryConfig::default();
+    c.costmap.lambda_d = 0.0;
+    assert!(matches!(c.validate(), Err(Error::InvalidConfig { .. })));
+    let mut c = GeometryConfig::default();
+    c.occupancy.bin_px = 0;
+    assert!(matches!(
+        geometry_cpu(&c, &[]),
+        Err(Error::InvalidConfig { .. })
+    ));
+    assert!(GeometryConfig::default().validate().is_ok());
+}
