@@ -76,6 +76,38 @@ pub enum Error {
         /// Why.
         reason: String,
     },
+    /// A weights file that cannot be parsed (truncated, not safetensors, unknown layout).
+    #[error("weights {what}: {reason}")]
+    Weights {
+        /// File or part concerned.
+        what: String,
+        /// Why.
+        reason: String,
+    },
+    /// A tensor the model needs is not in the weights file.
+    #[error("weights: missing tensor {name}")]
+    MissingTensor {
+        /// Tensor name (in the file's layout).
+        name: String,
+    },
+    /// A tensor has the wrong shape.
+    #[error("weights: tensor {name} has shape {got:?}, expected {expected:?}")]
+    TensorShape {
+        /// Tensor name.
+        name: String,
+        /// Expected shape.
+        expected: Vec<usize>,
+        /// Shape in the file.
+        got: Vec<usize>,
+    },
+    /// A tensor has a dtype the loader does not convert (f32, f16, bf16 are accepted).
+    #[error("weights: tensor {name} has dtype {dtype}, expected f32, f16 or bf16")]
+    TensorDtype {
+        /// Tensor name.
+        name: String,
+        /// Its dtype.
+        dtype: String,
+    },
     /// File I/O.
     #[error("I/O error on {path}: {source}")]
     Io {

@@ -6,8 +6,10 @@
 //! a plain-Rust CPU reference beside it. See `docs/ARCHITECTURE.md`.
 #![warn(missing_docs)]
 
+pub mod encoder;
 pub mod error;
 pub mod geometry;
 pub mod gpu;
+pub mod nn;
 
 pub use error::{Error, Result};

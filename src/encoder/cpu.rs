@@ -1,0 +1,222 @@
+//! CPU encoder: the reference for the WGSL kernels and a usable backend (dataset generation,
+//! evaluation on machines without a GPU). Matmuls run on the `gemm` crate, element-wise work and
+//! attention heads on rayon.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use rayon::prelude::*;
+
+use crate::encoder::preprocess::preprocess_cpu;
+use crate::encoder::weights::EncoderWeights;
+use crate::encoder::{EncoderOutput, InputSize, posembed};
+use crate::error::{Error, Result};
+use crate::nn::layernorm::layernorm_cpu;
+use crate::nn::matmul::{gemm_strided, linear_cpu};
+use crate::nn::{gelu, softmax::softmax_row};
+
+/// The CPU encoder. Interpolated position embeddings are cached per patch grid.
+pub struct CpuEncoder {
+    w: Arc<EncoderWeights>,
+    pos: Mutex<HashMap<(usize, usize), Arc<Vec<f32>>>>,
+}
+
+/// `3·P·P` values of patch `(py, px)` in PyTorch conv-weight order `(c, ky, kx)`.
+pub fn patchify(pixels: &[f32], size: InputSize, patch: usize) -> Vec<f32> {
+    let (gh, gw) = size.grid(patch);
+    let (h, w) = (size.height, size.width);
+    let k = 3 * patch * patch;
+    let mut out = vec![0.0f32; gh * gw * k];
+    out.par_chunks_mut(k).enumerate().for_each(|(i, o)| {
+        let (py, px) = (i / gw, i % gw);
+        for c in 0..3 {
+            for ky in 0..patch {
+                let src = c * h * w + (py * patch + ky) * w + px * patch;
+                let dst = (c * patch + ky) * patch;
+                o[dst..dst + patch].copy_from_slice(&pixels[src..src + patch]);
+            }
+        }
+    });
+    out
+}
+
+impl CpuEncoder {
+    /// An encoder over loaded weights.
+    pub fn new(w: Arc<EncoderWeights>) -> Self {
+        Self {
+            w,
+            pos: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// The weights.
+    pub fn weights(&self) -> &EncoderWeights {
+        &self.w
+    }
+
+    /// Position embeddings for a grid (computed once).
+    pub fn pos_embed(&self, gh: usize, gw: usize) -> Arc<Vec<f32>> {
+        let c = &self.w.config;
+        let mut m = self.pos.lock().unwrap_or_else(|p| p.into_inner());
+        m.entry((gh, gw))
+            .or_insert_with(|| {
+                Arc::new(posembed::interpolate(
+                    &self.w.pos,
+                    c.pos_grid,
+                    c.dim,
+                    gh,
+                    gw,
+                    c.pos_recipe,
+                ))
+            })
+            .clone()
+    }
+
+    /// Preprocesses `rgb` (`height × width × 3` u8) to `size` and encodes it.
+    pub fn encode_rgb(
+        &self,
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+        size: InputSize,
+    ) -> Result<EncoderOutput> {
+        size.validate(self.w.config.patch)?;
+        let px = preprocess_cpu(rgb, width, height, size.width, size.height)?;
+        self.encode_pixels(&px, size)
+    }
+
+    /// Encodes preprocessed pixels (`3 × H × W`, normalised).
+    pub fn encode_pixels(&self, pixels: &[f32], size: InputSize) -> Result<EncoderOutput> {
+        let c = &self.w.config;
+        size.validate(c.patch)?;
+        if pixels.len() != 3 * size.height * size.width {
+            return Err(Error::Shape {
+                what: "encoder pixels",
+                expected: format!("3×{}×{}", size.height, size.width),
+                got: format!("{} values", pixels.len()),
+            });
+        }
+        let (d, hid, hd, nh) = (c.dim, c.mlp_hidden, c.head_dim(), c.heads);
+        let (gh, gw) = size.grid(c.patch);
+        let np = gh * gw;
+        let t = np + 1;
+        let pos = self.pos_embed(gh, gw);
+        let w = &self.w;
+        // Embedding: x[0] = cls + pos[0]; x[1+p] = patch_p · Wpᵀ + b + pos[1+p].
+        let patches = patchify(pixels, size, c.patch);
+        let mut x = vec![0.0f32; t * d];
+        linear_cpu(
+            &patches,
+            &w.patch_w,
+            Some(&w.patch_b),
+            np,
+            d,
+            3 * c.patch * c.patch,
+            &mut x[d..],
+        );
+        for (i, v) in x[..d].iter_mut().enumerate() {
+            *v = w.cls[i];
+        }
+        x.par_iter_mut()
+            .zip(pos.par_iter())
+            .for_each(|(v, p)| *v += p);
+
+        let mut xn = vec![0.0f32; t * d];
+        let mut qkv = vec![0.0f32; t * 3 * d];
+        let mut attn = vec![0.0f32; t * d];
+        let mut proj = vec![0.0f32; t * d];
+        let mut hbuf = vec![0.0f32; t * hid];
+        let mut taps = Vec::new();
+        let scale = 1.0 / (hd as f32).sqrt();
+        for (bi, b) in w.blocks.iter().enumerate() {
+            layernorm_cpu(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xn);
+            linear_cpu(&xn, &b.qkv_w, Some(&b.qkv_b), t, 3 * d, d, &mut qkv);
+            let heads: Vec<Vec<f32>> = (0..nh)
+                .into_par_iter()
+                .map(|h| {
+                    let mut s = vec![0.0f32; t * t];
+                    let mut o = vec![0.0f32; t * hd];
+                    let q = qkv[h * hd..].as_ptr();
+                    let k = qkv[d + h * hd..].as_ptr();
+                    let v = qkv[2 * d + h * hd..].as_ptr();
+                    let ld = (3 * d) as isize;
+                    // SAFETY: all strided accesses stay inside qkv (t rows of 3d) and s, o.
+                    unsafe {
+                        gemm_strided(
+                            t,
+                            t,
+                            hd,
+                            s.as_mut_ptr(),
+                            t as isize,
+                            1,
+                            false,
+                            q,
+                            ld,
+                            1,
+                            k,
+                            1,
+                            ld,
+                            scale,
+                            false,
+                        );
+                    }
+                    s.chunks_exact_mut(t).for_each(softmax_row);
+                    // SAFETY: as above.
+                    unsafe {
+                        gemm_strided(
+                            t,
+                            hd,
+                            t,
+                            o.as_mut_ptr(),
+                            hd as isize,
+                            1,
+                            false,
+                            s.as_ptr(),
+                            t as isize,
+                            1,
+                            v,
+                            ld,
+                            1,
+                            1.0,
+                            false,
+                        );
+                    }
+                    o
+                })
+                .collect();
+            attn.par_chunks_mut(d).enumerate().for_each(|(r, row)| {
+                for (h, o) in heads.iter().enumerate() {
+                    row[h * hd..(h + 1) * hd].copy_from_slice(&o[r * hd..(r + 1) * hd]);
+                }
+            });
+            linear_cpu(&attn, &b.proj_w, Some(&b.proj_b), t, d, d, &mut proj);
+            residual(&mut x, &proj, &b.ls1, d);
+            layernorm_cpu(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xn);
+            linear_cpu(&xn, &b.fc1_w, Some(&b.fc1_b), t, hid, d, &mut hbuf);
+            hbuf.par_iter_mut().for_each(|v| *v = gelu(*v));
+            linear_cpu(&hbuf, &b.fc2_w, Some(&b.fc2_b), t, d, hid, &mut proj);
+            residual(&mut x, &proj, &b.ls2, d);
+            if c.taps.contains(&bi) {
+                layernorm_cpu(&x, &w.norm_w, &w.norm_b, d, c.eps, &mut xn);
+                taps.push(xn[d..].to_vec());
+            }
+        }
+        layernorm_cpu(&x, &w.norm_w, &w.norm_b, d, c.eps, &mut xn);
+        Ok(EncoderOutput {
+            grid: (gh, gw),
+            tokens: xn[d..].to_vec(),
+            taps,
+        })
+    }
+}
+
+/// `x += γ ⊙ y` row-wise.
+fn residual(x: &mut [f32], y: &[f32], gamma: &[f32], d: usize) {
+    x.par_chunks_mut(d)
+        .zip(y.par_chunks(d))
+        .for_each(|(xr, yr)| {
+            for ((a, &b), &g) in xr.iter_mut().zip(yr).zip(gamma) {
+                *a += g * b;
+            }
+        });
+}

@@ -1,0 +1,1 @@
+//! GPU encoder (WGSL over the buffer pool). See `docs/ARCHITECTURE.md`.

@@ -1,0 +1,204 @@
+//! Matrix multiply with fused epilogues: `C = act(A·B + bias)` or `C = R + γ ⊙ (A·B + bias)`.
+//!
+//! Layouts (row-major, strided, batched over `z`): `A` is `M×K`, `B` is `K×N`, `C` is `M×N`.
+//! PyTorch `Linear` weights (`N×K`) are transposed once at load time so `B` reads contiguously along
+//! `N`, the dimension neighbouring GPU invocations walk. The CPU reference uses the `gemm` crate
+//! (multi-threaded, SIMD) and reads PyTorch layouts directly through strides.
+
+use crate::gpu::GpuStruct;
+
+/// Epilogue of a matmul.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Epilogue {
+    /// `C = A·B (+ bias)`.
+    None = 0,
+    /// `C = gelu(A·B + bias)` (exact GELU).
+    Gelu = 1,
+    /// `C = C + γ ⊙ (A·B + bias)`: LayerScale residual, in place on `C`.
+    ScaledResidual = 2,
+}
+
+crate::gpu_struct! {
+    /// Shape, strides and options of one (batched) matmul dispatch. Offsets and strides are in
+    /// elements of the bound tensors.
+    pub struct MatmulParams {
+        pub m: u32,
+        pub n: u32,
+        pub k: u32,
+        pub lda: u32,
+        pub ldb: u32,
+        pub ldc: u32,
+        pub batch_a: u32,
+        pub batch_b: u32,
+        pub batch_c: u32,
+        pub off_a: u32,
+        pub off_b: u32,
+        pub off_c: u32,
+        pub alpha: f32,
+        pub epilogue: u32,
+        pub has_bias: u32,
+        pub _pad: u32,
+    }
+}
+
+/// Rows per workgroup tile.
+pub const TILE_M: u32 = 8;
+/// Columns per workgroup tile (64 invocations × 4 columns).
+pub const TILE_N: u32 = 256;
+
+impl MatmulParams {
+    /// A dense, unbatched `M×K · K×N` with contiguous rows.
+    pub fn dense(m: u32, n: u32, k: u32) -> Self {
+        Self {
+            m,
+            n,
+            k,
+            lda: k,
+            ldb: n,
+            ldc: n,
+            alpha: 1.0,
+            ..Default::default()
+        }
+    }
+
+    /// Workgroup counts for `batches` batches.
+    pub fn workgroups(&self, batches: u32) -> [u32; 3] {
+        [
+            self.n.div_ceil(TILE_N),
+            self.m.div_ceil(TILE_M),
+            batches.max(1),
+        ]
+    }
+}
+
+/// Shader source.
+pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
+    name: "matmul",
+    source: include_str!("../../shaders/matmul.wgsl"),
+    prelude: &[MatmulParams::WGSL],
+};
+
+/// `out[M×N] = x[M×K] · wᵀ + b` for a PyTorch `Linear` weight `w` (`N×K`), on the CPU (gemm).
+pub fn linear_cpu(
+    x: &[f32],
+    w: &[f32],
+    b: Option<&[f32]>,
+    m: usize,
+    n: usize,
+    k: usize,
+    out: &mut [f32],
+) {
+    assert!(x.len() >= m * k && w.len() >= n * k && out.len() >= m * n);
+    if let Some(b) = b {
+        for row in out[..m * n].chunks_exact_mut(n) {
+            row.copy_from_slice(&b[..n]);
+        }
+    }
+    // SAFETY: the slices cover the strided ranges asserted above.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            out.as_mut_ptr(),
+            1,
+            n as isize,
+            b.is_some(),
+            x.as_ptr(),
+            1,
+            k as isize,
+            w.as_ptr(),
+            k as isize,
+            1,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism(m * n * k),
+        );
+    }
+}
+
+/// Strided GEMM on the CPU: `dst = alpha·dst + beta·lhs·rhs` with explicit (row, column) strides.
+/// A thin, documented wrapper over `gemm::gemm`.
+///
+/// # Safety
+/// Every index `r·rs + c·cs` of each operand inside its shape must be in bounds of its pointer.
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn gemm_strided(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_rs: isize,
+    dst_cs: isize,
+    accumulate: bool,
+    lhs: *const f32,
+    lhs_rs: isize,
+    lhs_cs: isize,
+    rhs: *const f32,
+    rhs_rs: isize,
+    rhs_cs: isize,
+    beta: f32,
+    threads: bool,
+) {
+    let par = if threads {
+        parallelism(m * n * k)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: forwarded to the caller.
+    unsafe {
+        gemm::gemm(
+            m, n, k, dst, dst_cs, dst_rs, accumulate, lhs, lhs_cs, lhs_rs, rhs, rhs_cs, rhs_rs,
+            1.0, beta, false, false, false, par,
+        );
+    }
+}
+
+/// Threads for a product of `work` multiply-adds: one below ~1 M (threading costs more than it
+/// saves), all of rayon's otherwise.
+pub fn parallelism(work: usize) -> gemm::Parallelism {
+    if work < 1 << 20 {
+        gemm::Parallelism::None
+    } else {
+        gemm::Parallelism::Rayon(rayon::current_num_threads())
+    }
+}
+
+/// Plain reference of the GPU kernel's semantics (slow; tests only): strided, batched, with the
+/// epilogue, over `f32` slices that hold the bound tensors.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_reference(
+    p: &MatmulParams,
+    batches: u32,
+    a: &[f32],
+    b: &[f32],
+    bias: &[f32],
+    gamma: &[f32],
+    c: &mut [f32],
+) {
+    for z in 0..batches as usize {
+        for i in 0..p.m as usize {
+            for j in 0..p.n as usize {
+                let mut acc = 0.0f64;
+                for kk in 0..p.k as usize {
+                    let av = a[p.off_a as usize + z * p.batch_a as usize + i * p.lda as usize + kk];
+                    let bv = b[p.off_b as usize + z * p.batch_b as usize + kk * p.ldb as usize + j];
+                    acc += av as f64 * bv as f64;
+                }
+                let mut v = acc as f32 * p.alpha;
+                if p.has_bias != 0 {
+                    v += bias[j];
+                }
+                let ci = p.off_c as usize + z * p.batch_c as usize + i * p.ldc as usize + j;
+                c[ci] = match p.epilogue {
+                    1 => super::gelu(v),
+                    2 => c[ci] + gamma[j] * v,
+                    _ => v,
+                };
+            }
+        }
+    }
+}
