@@ -1,1 +1,621 @@
-//! GPU encoder (WGSL over the buffer pool). See `docs/ARCHITECTURE.md`.
+//! GPU encoder: the whole ViT as one list of dispatches over the buffer pool, recorded in one
+//! submission per frame (preprocess → patchify → patch matmul → embed → 12 × [LN, qkv, Kᵀ, scores,
+//! softmax, P·V, proj + LayerScale residual, LN, fc1 + GELU, fc2 + LayerScale residual] → final LN).
+//!
+//! Construction builds the op list once for a fixed input size: weights (Linear weights transposed
+//! to `in × out` so the matmul reads them along its output columns) and the interpolated position
+//! embeddings are persistent pool tensors; every op gets its own uniform slot and bind group.
+//! Per frame: one upload (RGB bytes or pixels), one submission, one read-back.
+
+use std::sync::Arc;
+
+use crate::encoder::preprocess::{PreprocessParams, SHADER as PRE_SHADER, check_rgb};
+use crate::encoder::weights::EncoderWeights;
+use crate::encoder::{EncoderConfig, EncoderOutput, InputSize, posembed};
+use crate::error::{Error, Result};
+use crate::gpu::{
+    Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Pool, PoolBuilder, Shader, TensorId,
+    UniformId, groups, pool::FOREVER, submit_and_read,
+};
+use crate::nn::layernorm::{LayerNormParams, SHADER as LN_SHADER};
+use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM_SHADER};
+use crate::nn::softmax::{SHADER as SM_SHADER, SoftmaxParams};
+
+crate::gpu_struct! {
+    /// Sizes for the glue kernels in `encoder.wgsl`.
+    pub struct EncoderParams {
+        pub patch_size: u32,
+        pub height: u32,
+        pub width: u32,
+        pub grid_w: u32,
+        pub n_patches: u32,
+        pub tokens: u32,
+        pub dim: u32,
+        pub _pad: u32,
+    }
+}
+
+/// `encoder.wgsl`.
+pub const SHADER: Shader = Shader {
+    name: "encoder",
+    source: include_str!("../../shaders/encoder.wgsl"),
+    prelude: &[EncoderParams::WGSL],
+};
+
+enum Op {
+    Pre {
+        u: UniformId,
+        p: PreprocessParams,
+        rgb: TensorId,
+        out: TensorId,
+    },
+    Glue {
+        entry: &'static str,
+        u: UniformId,
+        p: EncoderParams,
+        n: u32,
+        io: [TensorId; 4],
+    },
+    Mm {
+        u: UniformId,
+        p: MatmulParams,
+        batches: u32,
+        a: TensorId,
+        b: TensorId,
+        c: TensorId,
+        bias: TensorId,
+        gamma: TensorId,
+    },
+    Ln {
+        u: UniformId,
+        p: LayerNormParams,
+        x: TensorId,
+        y: TensorId,
+        w: TensorId,
+        b: TensorId,
+    },
+    Sm {
+        u: UniformId,
+        p: SoftmaxParams,
+        x: TensorId,
+    },
+}
+
+/// Transposes a PyTorch Linear weight (`n × k`) to `k × n`.
+fn transpose(w: &[f32], n: usize, k: usize) -> Vec<f32> {
+    let mut t = vec![0.0f32; n * k];
+    for i in 0..n {
+        for j in 0..k {
+            t[j * n + i] = w[i * k + j];
+        }
+    }
+    t
+}
+
+/// Workgroups for `n` one-per-item invocations of 64, folded into y past the x limit.
+fn flat_groups(n: u32) -> [u32; 3] {
+    let g = groups(n, 64);
+    if g <= 65535 {
+        [g, 1, 1]
+    } else {
+        [65535, g.div_ceil(65535), 1]
+    }
+}
+
+/// The GPU encoder for one input size, with its own pool.
+pub struct GpuEncoder {
+    ctx: Arc<GpuContext>,
+    cfg: EncoderConfig,
+    size: InputSize,
+    src: Option<(usize, usize)>,
+    pool: Pool,
+    rgb: Option<TensorId>,
+    pixels: TensorId,
+    out: TensorId,
+    taps: Vec<TensorId>,
+    dispatches: Vec<Dispatch>,
+    pixel_start: usize,
+    timer: Option<GpuTimer>,
+}
+
+impl GpuEncoder {
+    /// Builds the encoder for `size`. With `src = Some((w, h))` frames are u8 RGB of that size,
+    /// preprocessed on the GPU; with `None` frames are preprocessed pixels. `profile` enables
+    /// per-dispatch timestamps where the adapter has them.
+    pub fn new(
+        ctx: Arc<GpuContext>,
+        w: &EncoderWeights,
+        size: InputSize,
+        src: Option<(usize, usize)>,
+        profile: bool,
+    ) -> Result<Self> {
+        let c = w.config.clone();
+        c.validate()?;
+        size.validate(c.patch)?;
+        if let Some((sw, sh)) = src
+            && (sw == 0 || sh == 0 || sw > 16384 || sh > 16384)
+        {
+            return Err(Error::InvalidInput {
+                what: "source image size",
+                reason: format!("{sw}×{sh}"),
+            });
+        }
+        let (d, hid, hd, nh, p) = (c.dim, c.mlp_hidden, c.head_dim(), c.heads, c.patch);
+        let (gh, gw) = size.grid(p);
+        let np = gh * gw;
+        let t = np + 1;
+        let f = |n: usize| (n * 4) as u64;
+        let mut pb = PoolBuilder::new();
+        let mut persist: Vec<(TensorId, Vec<f32>)> = Vec::new();
+        let mut wt = |pb: &mut PoolBuilder, name: String, data: Vec<f32>| {
+            let id = pb.persistent(name, f(data.len()));
+            persist.push((id, data));
+            id
+        };
+        // Persistent: weights (transposed Linear weights) and the position table for this size.
+        let pos = posembed::interpolate(&w.pos, c.pos_grid, d, gh, gw, c.pos_recipe);
+        let pos_t = wt(&mut pb, "encoder.pos".into(), pos);
+        let cls_t = wt(&mut pb, "encoder.cls".into(), w.cls.clone());
+        let kp = 3 * p * p;
+        let patch_w = wt(
+            &mut pb,
+            "encoder.patch.wT".into(),
+            transpose(&w.patch_w, d, kp),
+        );
+        let patch_b = wt(&mut pb, "encoder.patch.b".into(), w.patch_b.clone());
+        struct Bw {
+            n1w: TensorId,
+            n1b: TensorId,
+            qkv_w: TensorId,
+            qkv_b: TensorId,
+            proj_w: TensorId,
+            proj_b: TensorId,
+            ls1: TensorId,
+            n2w: TensorId,
+            n2b: TensorId,
+            fc1_w: TensorId,
+            fc1_b: TensorId,
+            fc2_w: TensorId,
+            fc2_b: TensorId,
+            ls2: TensorId,
+        }
+        let mut bws = Vec::new();
+        for (i, b) in w.blocks.iter().enumerate() {
+            let n = |s: &str| format!("encoder.block{i}.{s}");
+            bws.push(Bw {
+                n1w: wt(&mut pb, n("norm1.w"), b.norm1_w.clone()),
+                n1b: wt(&mut pb, n("norm1.b"), b.norm1_b.clone()),
+                qkv_w: wt(&mut pb, n("qkv.wT"), transpose(&b.qkv_w, 3 * d, d)),
+                qkv_b: wt(&mut pb, n("qkv.b"), b.qkv_b.clone()),
+                proj_w: wt(&mut pb, n("proj.wT"), transpose(&b.proj_w, d, d)),
+                proj_b: wt(&mut pb, n("proj.b"), b.proj_b.clone()),
+                ls1: wt(&mut pb, n("ls1"), b.ls1.clone()),
+                n2w: wt(&mut pb, n("norm2.w"), b.norm2_w.clone()),
+                n2b: wt(&mut pb, n("norm2.b"), b.norm2_b.clone()),
+                fc1_w: wt(&mut pb, n("fc1.wT"), transpose(&b.fc1_w, hid, d)),
+                fc1_b: wt(&mut pb, n("fc1.b"), b.fc1_b.clone()),
+                fc2_w: wt(&mut pb, n("fc2.wT"), transpose(&b.fc2_w, d, hid)),
+                fc2_b: wt(&mut pb, n("fc2.b"), b.fc2_b.clone()),
+                ls2: wt(&mut pb, n("ls2"), b.ls2.clone()),
+            });
+        }
+        let norm_w = wt(&mut pb, "encoder.norm.w".into(), w.norm_w.clone());
+        let norm_b = wt(&mut pb, "encoder.norm.b".into(), w.norm_b.clone());
+
+        // Activations. Steps: 0 preprocess, 1 patchify, 2 patch matmul, 3.. blocks.
+        let rgb = src.map(|(sw, sh)| {
+            pb.activation("encoder.rgb", ((sw * sh * 3).div_ceil(4) * 4) as u64, 0, 0)
+        });
+        let pixels = pb.activation("encoder.pixels", f(3 * size.height * size.width), 0, 1);
+        let patches = pb.activation("encoder.patches", f(np * kp), 1, 2);
+        let x = pb.activation("encoder.x", f(t * d), 2, FOREVER);
+        let xn = pb.activation("encoder.xn", f(t * d), 3, FOREVER);
+        let qkv = pb.activation("encoder.qkv", f(t * 3 * d), 3, FOREVER);
+        let kt = pb.activation("encoder.kT", f(t * d), 3, FOREVER);
+        let s = pb.activation("encoder.scores", f(nh * t * t), 3, FOREVER);
+        let attn = pb.activation("encoder.attn", f(t * d), 3, FOREVER);
+        let hbuf = pb.activation("encoder.mlp", f(t * hid), 3, FOREVER);
+        let out = pb.activation("encoder.tokens", f(np * d), 3, FOREVER);
+        let taps: Vec<TensorId> = c
+            .taps
+            .iter()
+            .map(|i| pb.activation(format!("encoder.tap{i}"), f(np * d), 3, FOREVER))
+            .collect();
+
+        let ep = EncoderParams {
+            patch_size: p as u32,
+            height: size.height as u32,
+            width: size.width as u32,
+            grid_w: gw as u32,
+            n_patches: np as u32,
+            tokens: t as u32,
+            dim: d as u32,
+            _pad: 0,
+        };
+        let mut ops = Vec::new();
+        if let (Some(rgb), Some(srcsz)) = (rgb, src) {
+            let pp = PreprocessParams::new(srcsz, (size.width, size.height));
+            ops.push(Op::Pre {
+                u: pb.uniform::<PreprocessParams>("pre"),
+                p: pp,
+                rgb,
+                out: pixels,
+            });
+        }
+        let pixel_start = ops.len();
+        let glue =
+            |pb: &mut PoolBuilder, entry: &'static str, n: usize, io: [TensorId; 4]| Op::Glue {
+                entry,
+                u: pb.uniform::<EncoderParams>(entry),
+                p: ep,
+                n: n as u32,
+                io,
+            };
+        ops.push(glue(
+            &mut pb,
+            "patchify",
+            np * kp,
+            [pixels, patches, patches, patches],
+        ));
+        let mm = |pb: &mut PoolBuilder,
+                  p: MatmulParams,
+                  batches: usize,
+                  abc: [TensorId; 3],
+                  bias: Option<TensorId>,
+                  gamma: Option<TensorId>| {
+            let [a, b, cc] = abc;
+            Op::Mm {
+                u: pb.uniform::<MatmulParams>("matmul"),
+                p: MatmulParams {
+                    has_bias: bias.is_some() as u32,
+                    ..p
+                },
+                batches: batches as u32,
+                a,
+                b,
+                c: cc,
+                bias: bias.unwrap_or(b),
+                gamma: gamma.unwrap_or(b),
+            }
+        };
+        let dense =
+            |m: usize, n: usize, k: usize| MatmulParams::dense(m as u32, n as u32, k as u32);
+        ops.push(mm(
+            &mut pb,
+            MatmulParams {
+                off_c: d as u32,
+                ..dense(np, d, kp)
+            },
+            1,
+            [patches, patch_w, x],
+            Some(patch_b),
+            None,
+        ));
+        ops.push(glue(&mut pb, "embed", t * d, [x, x, pos_t, cls_t]));
+        let ln = |pb: &mut PoolBuilder,
+                  rows: usize,
+                  skip: usize,
+                  x: TensorId,
+                  y: TensorId,
+                  w: TensorId,
+                  b: TensorId| Op::Ln {
+            u: pb.uniform::<LayerNormParams>("layernorm"),
+            p: LayerNormParams {
+                rows: rows as u32,
+                dim: d as u32,
+                eps: c.eps,
+                in_off: (skip * d) as u32,
+                in_stride: d as u32,
+                out_off: 0,
+                out_stride: d as u32,
+                _pad: 0,
+            },
+            x,
+            y,
+            w,
+            b,
+        };
+        let scale = 1.0 / (hd as f32).sqrt();
+        for (bi, bw) in bws.iter().enumerate() {
+            ops.push(ln(&mut pb, t, 0, x, xn, bw.n1w, bw.n1b));
+            ops.push(mm(
+                &mut pb,
+                dense(t, 3 * d, d),
+                1,
+                [xn, bw.qkv_w, qkv],
+                Some(bw.qkv_b),
+                None,
+            ));
+            ops.push(glue(&mut pb, "transpose_k", t * d, [qkv, kt, kt, kt]));
+            let scores = MatmulParams {
+                lda: (3 * d) as u32,
+                batch_a: hd as u32,
+                batch_b: (hd * t) as u32,
+                batch_c: (t * t) as u32,
+                alpha: scale,
+                ..dense(t, t, hd)
+            };
+            ops.push(mm(&mut pb, scores, nh, [qkv, kt, s], None, None));
+            ops.push(Op::Sm {
+                u: pb.uniform::<SoftmaxParams>("softmax"),
+                p: SoftmaxParams {
+                    rows: (nh * t) as u32,
+                    len: t as u32,
+                    stride: t as u32,
+                    _pad: 0,
+                },
+                x: s,
+            });
+            let pv = MatmulParams {
+                ldb: (3 * d) as u32,
+                ldc: d as u32,
+                off_b: (2 * d) as u32,
+                batch_a: (t * t) as u32,
+                batch_b: hd as u32,
+                batch_c: hd as u32,
+                ..dense(t, hd, t)
+            };
+            ops.push(mm(&mut pb, pv, nh, [s, qkv, attn], None, None));
+            let res = MatmulParams {
+                epilogue: Epilogue::ScaledResidual as u32,
+                ..dense(t, d, d)
+            };
+            ops.push(mm(
+                &mut pb,
+                res,
+                1,
+                [attn, bw.proj_w, x],
+                Some(bw.proj_b),
+                Some(bw.ls1),
+            ));
+            ops.push(ln(&mut pb, t, 0, x, xn, bw.n2w, bw.n2b));
+            let fc1 = MatmulParams {
+                epilogue: Epilogue::Gelu as u32,
+                ..dense(t, hid, d)
+            };
+            ops.push(mm(
+                &mut pb,
+                fc1,
+                1,
+                [xn, bw.fc1_w, hbuf],
+                Some(bw.fc1_b),
+                None,
+            ));
+            let fc2 = MatmulParams {
+                epilogue: Epilogue::ScaledResidual as u32,
+                ..dense(t, d, hid)
+            };
+            ops.push(mm(
+                &mut pb,
+                fc2,
+                1,
+                [hbuf, bw.fc2_w, x],
+                Some(bw.fc2_b),
+                Some(bw.ls2),
+            ));
+            if let Some(ti) = c.taps.iter().position(|&k| k == bi) {
+                ops.push(ln(&mut pb, np, 1, x, taps[ti], norm_w, norm_b));
+            }
+        }
+        ops.push(ln(&mut pb, np, 1, x, out, norm_w, norm_b));
+        let timer = if profile {
+            GpuTimerDecl::declare(&ctx, &mut pb, ops.len() as u32)
+        } else {
+            None
+        };
+        pb.readback(
+            f(np * d) * (1 + taps.len() as u64)
+                + 256 * (2 + taps.len() as u64)
+                + 16 * ops.len() as u64,
+        );
+        let pool = pb.build(&ctx)?;
+        for (id, data) in &persist {
+            pool.write(&ctx, *id, data)?;
+        }
+        let dispatches = ops
+            .iter()
+            .map(|op| to_dispatch(&ctx, &pool, op))
+            .collect::<Result<Vec<_>>>()?;
+        let timer = timer.map(|t| t.build(&ctx)).transpose()?;
+        Ok(Self {
+            ctx,
+            cfg: c,
+            size,
+            src,
+            pool,
+            rgb,
+            pixels,
+            out,
+            taps,
+            dispatches,
+            pixel_start,
+            timer,
+        })
+    }
+
+    /// The pool (memory report).
+    pub fn pool(&self) -> &Pool {
+        &self.pool
+    }
+
+    /// Dispatches per frame.
+    pub fn dispatches(&self) -> &[Dispatch] {
+        &self.dispatches
+    }
+
+    /// Encodes a u8 RGB frame of the size given at construction.
+    pub fn encode_rgb(&self, rgb: &[u8]) -> Result<(EncoderOutput, Vec<f64>)> {
+        let (Some(id), Some((w, h))) = (self.rgb, self.src) else {
+            return Err(Error::InvalidInput {
+                what: "rgb",
+                reason: "encoder was built for preprocessed pixels".into(),
+            });
+        };
+        check_rgb(rgb, w, h)?;
+        let mut padded = rgb.to_vec();
+        padded.resize(rgb.len().div_ceil(4) * 4, 0);
+        self.pool.write(&self.ctx, id, &padded)?;
+        self.run(&self.dispatches)
+    }
+
+    /// Encodes preprocessed pixels (`3 × H × W`).
+    pub fn encode_pixels(&self, pixels: &[f32]) -> Result<(EncoderOutput, Vec<f64>)> {
+        let n = 3 * self.size.height * self.size.width;
+        if pixels.len() != n {
+            return Err(Error::Shape {
+                what: "encoder pixels",
+                expected: format!("{n} values"),
+                got: format!("{}", pixels.len()),
+            });
+        }
+        self.pool.write(&self.ctx, self.pixels, pixels)?;
+        self.run(&self.dispatches[self.pixel_start..])
+    }
+
+    fn run(&self, dispatches: &[Dispatch]) -> Result<(EncoderOutput, Vec<f64>)> {
+        let mut ids = vec![self.out];
+        ids.extend(&self.taps);
+        let timer = self
+            .timer
+            .as_ref()
+            .filter(|_| dispatches.len() == self.dispatches.len());
+        let r = submit_and_read(&self.ctx, &self.pool, |_| {}, dispatches, timer, &ids)?;
+        let mut outs = r
+            .outputs
+            .into_iter()
+            .map(|b| bytemuck::cast_slice::<u8, f32>(&b).to_vec());
+        let tokens = outs.next().unwrap_or_default();
+        Ok((
+            EncoderOutput {
+                grid: self.size.grid(self.cfg.patch),
+                tokens,
+                taps: outs.collect(),
+            },
+            r.pass_ms,
+        ))
+    }
+}
+
+fn to_dispatch(ctx: &GpuContext, pool: &Pool, op: &Op) -> Result<Dispatch> {
+    let u = |id: UniformId| pool.uniform_binding(id);
+    let b = |id: TensorId| pool.binding(id);
+    Ok(match op {
+        Op::Pre {
+            u: uid,
+            p,
+            rgb,
+            out,
+        } => {
+            pool.write_uniform(ctx, *uid, p);
+            let pl = ctx.pipeline(&PRE_SHADER, "preprocess")?;
+            let bg = ctx.bind_group(
+                "preprocess",
+                &pl,
+                vec![(0, u(*uid)), (1, b(*rgb)), (2, b(*out))],
+            )?;
+            Dispatch {
+                label: "preprocess",
+                pipeline: pl,
+                bind_group: bg,
+                workgroups: [groups(p.dst_w, 8), groups(p.dst_h, 8), 1],
+            }
+        }
+        Op::Glue {
+            entry,
+            u: uid,
+            p,
+            n,
+            io,
+        } => {
+            pool.write_uniform(ctx, *uid, p);
+            let pl = ctx.pipeline(&SHADER, entry)?;
+            let used: &[u32] = match *entry {
+                "patchify" | "transpose_k" => &[1, 2],
+                _ => &[2, 3, 4],
+            };
+            let mut res = vec![(0, u(*uid))];
+            for &k in used {
+                res.push((k, b(io[k as usize - 1])));
+            }
+            let bg = ctx.bind_group(entry, &pl, res)?;
+            Dispatch {
+                label: entry,
+                pipeline: pl,
+                bind_group: bg,
+                workgroups: flat_groups(*n),
+            }
+        }
+        Op::Mm {
+            u: uid,
+            p,
+            batches,
+            a,
+            b: bb,
+            c,
+            bias,
+            gamma,
+        } => {
+            pool.write_uniform(ctx, *uid, p);
+            let pl = ctx.pipeline(&MM_SHADER, "matmul")?;
+            let bg = ctx.bind_group(
+                "matmul",
+                &pl,
+                vec![
+                    (0, u(*uid)),
+                    (1, b(*a)),
+                    (2, b(*bb)),
+                    (3, b(*c)),
+                    (4, b(*bias)),
+                    (5, b(*gamma)),
+                    (6, b(*a)),
+                    (7, b(*bb)),
+                ],
+            )?;
+            Dispatch {
+                label: "matmul",
+                pipeline: pl,
+                bind_group: bg,
+                workgroups: p.workgroups(*batches),
+            }
+        }
+        Op::Ln {
+            u: uid,
+            p,
+            x,
+            y,
+            w,
+            b: bias,
+        } => {
+            pool.write_uniform(ctx, *uid, p);
+            let pl = ctx.pipeline(&LN_SHADER, "layernorm")?;
+            let bg = ctx.bind_group(
+                "layernorm",
+                &pl,
+                vec![
+                    (0, u(*uid)),
+                    (1, b(*x)),
+                    (2, b(*y)),
+                    (3, b(*w)),
+                    (4, b(*bias)),
+                ],
+            )?;
+            Dispatch {
+                label: "layernorm",
+                pipeline: pl,
+                bind_group: bg,
+                workgroups: [p.rows.min(65535), p.rows.div_ceil(65535), 1],
+            }
+        }
+        Op::Sm { u: uid, p, x } => {
+            pool.write_uniform(ctx, *uid, p);
+            let pl = ctx.pipeline(&SM_SHADER, "softmax")?;
+            let bg = ctx.bind_group("softmax", &pl, vec![(0, u(*uid)), (1, b(*x))])?;
+            Dispatch {
+                label: "softmax",
+                pipeline: pl,
+                bind_group: bg,
+                workgroups: [p.rows.min(65535), p.rows.div_ceil(65535), 1],
+            }
+        }
+    })
+}

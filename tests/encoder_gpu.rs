@@ -1,0 +1,144 @@
+//! GPU encoder vs transformers' fixture and vs the CPU encoder, on lavapipe in CI.
+
+mod common;
+
+use std::sync::Arc;
+
+use common::*;
+use safetensors::SafeTensors;
+use tinynav::Error;
+use tinynav::encoder::cpu::CpuEncoder;
+use tinynav::encoder::gpu::GpuEncoder;
+use tinynav::encoder::weights::{EncoderWeights, Layout};
+use tinynav::encoder::{EncoderConfig, InputSize, PosEmbedRecipe};
+
+const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
+
+fn small_config() -> EncoderConfig {
+    EncoderConfig {
+        dim: 64,
+        depth: 2,
+        heads: 2,
+        mlp_hidden: 256,
+        patch: 14,
+        pos_grid: 7,
+        eps: 1e-6,
+        taps: vec![0, 1],
+        pos_recipe: PosEmbedRecipe::Dinov2Offset,
+    }
+}
+
+fn f32s(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
+    bytemuck::pod_collect_to_vec(st.tensor(name).unwrap().data())
+}
+
+fn rel_err(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1.0);
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+        / scale
+}
+
+#[test]
+fn gpu_encoder_matches_transformers_fixture() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let cfg = small_config();
+    let w = EncoderWeights::load(format!("{FIX}encoder_small_weights.safetensors"), &cfg).unwrap();
+    let bytes = std::fs::read(format!("{FIX}encoder_small.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let img = st.tensor("image").unwrap();
+    let (ih, iw) = (img.shape()[0], img.shape()[1]);
+    for (h, wd) in [(56usize, 84usize), (98, 70)] {
+        let size = InputSize {
+            height: h,
+            width: wd,
+        };
+        let enc = GpuEncoder::new(ctx.clone(), &w, size, Some((iw, ih)), false).unwrap();
+        let want = f32s(&st, &format!("tokens.{h}x{wd}.original"));
+        let (out, _) = enc
+            .encode_pixels(&f32s(&st, &format!("pixels.{h}x{wd}")))
+            .unwrap();
+        let e = rel_err(&out.tokens, &want);
+        eprintln!("{h}x{wd} GPU vs transformers: rel err {e:.2e}");
+        assert!(e <= 1e-4, "{h}x{wd}: rel err {e}");
+        let taps = f32s(&st, &format!("taps.{h}x{wd}.original"));
+        let n = want.len();
+        for (i, t) in out.taps.iter().enumerate() {
+            assert!(rel_err(t, &taps[i * n..(i + 1) * n]) <= 1e-4, "tap {i}");
+        }
+        // From u8 RGB, preprocessing on the GPU.
+        let (out, _) = enc.encode_rgb(img.data()).unwrap();
+        let e = rel_err(&out.tokens, &want);
+        assert!(e <= 1e-4, "{h}x{wd} from RGB: rel err {e}");
+        assert!(matches!(
+            enc.encode_rgb(&img.data()[3..]),
+            Err(Error::Shape { .. })
+        ));
+        assert!(matches!(
+            enc.encode_pixels(&[0.0; 3]),
+            Err(Error::Shape { .. })
+        ));
+    }
+}
+
+#[test]
+fn full_vits_gpu_matches_cpu_in_both_layouts() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let mut rng = Rng::fresh("vits_gpu");
+    let cfg = EncoderConfig::vits();
+    let w = EncoderWeights::standin(&cfg, rng.next_u64()).unwrap();
+    // Both published layouts load to identical weights, hence identical tokens.
+    let hf = EncoderWeights::from_bytes(
+        &w.to_safetensors(Layout::HfBackbone, safetensors::Dtype::F32)
+            .unwrap(),
+        &cfg,
+    )
+    .unwrap();
+    let orig = EncoderWeights::from_bytes(
+        &w.to_safetensors(Layout::Original, safetensors::Dtype::F32)
+            .unwrap(),
+        &cfg,
+    )
+    .unwrap();
+    assert!(hf == orig && hf == w);
+    let cpu = CpuEncoder::new(Arc::new(hf));
+    for (size, src) in [
+        (
+            InputSize {
+                height: 126,
+                width: 224,
+            },
+            (640usize, 360usize),
+        ),
+        (
+            InputSize {
+                height: 70,
+                width: 98,
+            },
+            (101, 77),
+        ),
+    ] {
+        let rgb: Vec<u8> = (0..src.0 * src.1 * 3)
+            .map(|_| rng.below(256) as u8)
+            .collect();
+        let enc = GpuEncoder::new(ctx.clone(), &orig, size, Some(src), false).unwrap();
+        let (g, _) = enc.encode_rgb(&rgb).unwrap();
+        let c = cpu.encode_rgb(&rgb, src.0, src.1, size).unwrap();
+        let e = rel_err(&g.tokens, &c.tokens);
+        eprintln!(
+            "ViT-S {}x{}: GPU vs CPU rel err {e:.2e}; {}",
+            size.width,
+            size.height,
+            enc.pool().report()
+        );
+        assert!(e <= 1e-4, "ViT-S {size:?}: rel err {e}");
+        for (a, b) in g.taps.iter().zip(&c.taps) {
+            assert!(rel_err(a, b) <= 1e-4);
+        }
+    }
+}
