@@ -12,13 +12,19 @@ use crate::encoder::weights::EncoderWeights;
 use crate::encoder::{EncoderOutput, InputSize, posembed};
 use crate::error::{Error, Result};
 use crate::nn::layernorm::layernorm_cpu;
-use crate::nn::matmul::{gemm_strided, linear_cpu};
-use crate::nn::{gelu, softmax::softmax_row};
+use crate::nn::matmul::{gemm_strided, linear_cpu, transpose};
+use crate::nn::{gelu_fast, softmax::softmax_row};
 
-/// The CPU encoder. Interpolated position embeddings are cached per patch grid.
+/// Interpolated position tables by patch grid.
+type PosCache = HashMap<(usize, usize), Arc<Vec<f32>>>;
+
+/// The CPU encoder. Linear weights are kept transposed (`in × out`, what gemm runs fastest on);
+/// interpolated position embeddings are cached per patch grid.
 pub struct CpuEncoder {
     w: Arc<EncoderWeights>,
-    pos: Mutex<HashMap<(usize, usize), Arc<Vec<f32>>>>,
+    wt: Vec<[Vec<f32>; 4]>,
+    patch_wt: Vec<f32>,
+    pos: Mutex<PosCache>,
 }
 
 /// `3·P·P` values of patch `(py, px)` in PyTorch conv-weight order `(c, ky, kx)`.
@@ -43,8 +49,25 @@ pub fn patchify(pixels: &[f32], size: InputSize, patch: usize) -> Vec<f32> {
 impl CpuEncoder {
     /// An encoder over loaded weights.
     pub fn new(w: Arc<EncoderWeights>) -> Self {
+        let c = &w.config;
+        let (d, h) = (c.dim, c.mlp_hidden);
+        let wt = w
+            .blocks
+            .iter()
+            .map(|b| {
+                [
+                    transpose(&b.qkv_w, 3 * d, d),
+                    transpose(&b.proj_w, d, d),
+                    transpose(&b.fc1_w, h, d),
+                    transpose(&b.fc2_w, d, h),
+                ]
+            })
+            .collect();
+        let patch_wt = transpose(&w.patch_w, d, 3 * c.patch * c.patch);
         Self {
             w,
+            wt,
+            patch_wt,
             pos: Mutex::new(HashMap::new()),
         }
     }
@@ -107,7 +130,7 @@ impl CpuEncoder {
         let mut x = vec![0.0f32; t * d];
         linear_cpu(
             &patches,
-            &w.patch_w,
+            &self.patch_wt,
             Some(&w.patch_b),
             np,
             d,
@@ -128,9 +151,11 @@ impl CpuEncoder {
         let mut hbuf = vec![0.0f32; t * hid];
         let mut taps = Vec::new();
         let scale = 1.0 / (hd as f32).sqrt();
-        for (bi, b) in w.blocks.iter().enumerate() {
+        for (bi, (b, [qkv_wt, proj_wt, fc1_wt, fc2_wt])) in
+            w.blocks.iter().zip(&self.wt).enumerate()
+        {
             layernorm_cpu(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xn);
-            linear_cpu(&xn, &b.qkv_w, Some(&b.qkv_b), t, 3 * d, d, &mut qkv);
+            linear_cpu(&xn, qkv_wt, Some(&b.qkv_b), t, 3 * d, d, &mut qkv);
             let heads: Vec<Vec<f32>> = (0..nh)
                 .into_par_iter()
                 .map(|h| {
@@ -189,12 +214,13 @@ impl CpuEncoder {
                     row[h * hd..(h + 1) * hd].copy_from_slice(&o[r * hd..(r + 1) * hd]);
                 }
             });
-            linear_cpu(&attn, &b.proj_w, Some(&b.proj_b), t, d, d, &mut proj);
+            linear_cpu(&attn, proj_wt, Some(&b.proj_b), t, d, d, &mut proj);
             residual(&mut x, &proj, &b.ls1, d);
             layernorm_cpu(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xn);
-            linear_cpu(&xn, &b.fc1_w, Some(&b.fc1_b), t, hid, d, &mut hbuf);
-            hbuf.par_iter_mut().for_each(|v| *v = gelu(*v));
-            linear_cpu(&hbuf, &b.fc2_w, Some(&b.fc2_b), t, d, hid, &mut proj);
+            linear_cpu(&xn, fc1_wt, Some(&b.fc1_b), t, hid, d, &mut hbuf);
+            hbuf.par_chunks_mut(4096)
+                .for_each(|c| c.iter_mut().for_each(|v| *v = gelu_fast(*v)));
+            linear_cpu(&hbuf, fc2_wt, Some(&b.fc2_b), t, d, hid, &mut proj);
             residual(&mut x, &proj, &b.ls2, d);
             if c.taps.contains(&bi) {
                 layernorm_cpu(&x, &w.norm_w, &w.norm_b, d, c.eps, &mut xn);

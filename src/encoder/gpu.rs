@@ -18,7 +18,7 @@ use crate::gpu::{
     UniformId, groups, pool::FOREVER, submit_and_read,
 };
 use crate::nn::layernorm::{LayerNormParams, SHADER as LN_SHADER};
-use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM_SHADER};
+use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM_SHADER, transpose};
 use crate::nn::softmax::{SHADER as SM_SHADER, SoftmaxParams};
 
 crate::gpu_struct! {
@@ -79,17 +79,6 @@ enum Op {
         p: SoftmaxParams,
         x: TensorId,
     },
-}
-
-/// Transposes a PyTorch Linear weight (`n × k`) to `k × n`.
-fn transpose(w: &[f32], n: usize, k: usize) -> Vec<f32> {
-    let mut t = vec![0.0f32; n * k];
-    for i in 0..n {
-        for j in 0..k {
-            t[j * n + i] = w[i * k + j];
-        }
-    }
-    t
 }
 
 /// Workgroups for `n` one-per-item invocations of 64, folded into y past the x limit.

@@ -72,7 +72,7 @@ impl EncoderConfig {
 
     /// Checks the shape parameters.
     pub fn validate(&self) -> Result<()> {
-        if self.dim == 0 || self.heads == 0 || self.dim % self.heads != 0 {
+        if self.dim == 0 || self.heads == 0 || !self.dim.is_multiple_of(self.heads) {
             return Err(Error::config(
                 "encoder.heads",
                 "dim must be a positive multiple of heads",
@@ -142,8 +142,8 @@ impl InputSize {
     pub fn validate(&self, patch: usize) -> Result<()> {
         if self.height == 0
             || self.width == 0
-            || self.height % patch != 0
-            || self.width % patch != 0
+            || !self.height.is_multiple_of(patch)
+            || !self.width.is_multiple_of(patch)
         {
             return Err(Error::InvalidInput {
                 what: "encoder input size",

@@ -78,17 +78,19 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     prelude: &[MatmulParams::WGSL],
 };
 
-/// `out[M×N] = x[M×K] · wᵀ + b` for a PyTorch `Linear` weight `w` (`N×K`), on the CPU (gemm).
+/// `out[M×N] = x[M×K] · wt[K×N] + b` on the CPU (gemm). `wt` is a PyTorch `Linear` weight
+/// transposed once with [`transpose`]: gemm runs 10–60% faster on `K×N` than on `N×K` at the
+/// encoder's shapes (measured: 213–237 vs 127–205 GFLOP/s at M = 145 on 2 AVX-512 cores).
 pub fn linear_cpu(
     x: &[f32],
-    w: &[f32],
+    wt: &[f32],
     b: Option<&[f32]>,
     m: usize,
     n: usize,
     k: usize,
     out: &mut [f32],
 ) {
-    assert!(x.len() >= m * k && w.len() >= n * k && out.len() >= m * n);
+    assert!(x.len() >= m * k && wt.len() >= n * k && out.len() >= m * n);
     if let Some(b) = b {
         for row in out[..m * n].chunks_exact_mut(n) {
             row.copy_from_slice(&b[..n]);
@@ -107,9 +109,9 @@ pub fn linear_cpu(
             x.as_ptr(),
             1,
             k as isize,
-            w.as_ptr(),
-            k as isize,
+            wt.as_ptr(),
             1,
+            n as isize,
             1.0,
             1.0,
             false,
@@ -118,6 +120,18 @@ pub fn linear_cpu(
             parallelism(m * n * k),
         );
     }
+}
+
+/// Transposes a row-major `rows × cols` matrix (a PyTorch `Linear` weight `out × in` becomes
+/// `in × out`).
+pub fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0f32; rows * cols];
+    for i in 0..rows {
+        for j in 0..cols {
+            t[j * rows + i] = w[i * cols + j];
+        }
+    }
+    t
 }
 
 /// Strided GEMM on the CPU: `dst = alpha·dst + beta·lhs·rhs` with explicit (row, column) strides.
@@ -198,6 +212,40 @@ pub fn matmul_reference(
                     2 => c[ci] + gamma[j] * v,
                     _ => v,
                 };
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn linear_cpu_matches_naive_on_odd_shapes() {
+        for (m, n, k) in [
+            (1usize, 1usize, 1usize),
+            (7, 5, 3),
+            (145, 33, 64),
+            (3, 1152, 17),
+            (145, 384, 64),
+            (25, 256, 588),
+        ] {
+            let x: Vec<f32> = (0..m * k).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+            let w: Vec<f32> = (0..n * k)
+                .map(|i| ((i * 13) % 7) as f32 * 0.25 - 0.5)
+                .collect();
+            let b: Vec<f32> = (0..n).map(|i| i as f32 * 0.1).collect();
+            let mut out = vec![f32::NAN; m * n];
+            linear_cpu(&x, &transpose(&w, n, k), Some(&b), m, n, k, &mut out);
+            for i in 0..m {
+                for j in 0..n {
+                    let want: f32 = (0..k).map(|t| x[i * k + t] * w[j * k + t]).sum::<f32>() + b[j];
+                    assert!(
+                        (out[i * n + j] - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                        "{m}x{n}x{k} at {i},{j}"
+                    );
+                }
             }
         }
     }

@@ -5,7 +5,70 @@ pub mod layernorm;
 pub mod matmul;
 pub mod softmax;
 
-/// Exact GELU, `x·Φ(x) = x/2·(1 + erf(x/√2))` (what DINOv2 uses), on the CPU.
+/// Exact GELU, `x·Φ(x) = x/2·(1 + erf(x/√2))` (what DINOv2 uses), with libm's `erff`.
 pub fn gelu(x: f32) -> f32 {
     0.5 * x * (1.0 + libm::erff(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+/// `e^x` in plain arithmetic that the compiler vectorises (libm's `expf` is a scalar call):
+/// Cody–Waite reduction `x = n·ln2 + r`, |r| ≤ ln2/2, degree-6 Taylor polynomial (relative error
+/// < 4e-7), scaled by `2^n` through the exponent bits. Inputs are clamped to [−87, 88].
+#[inline(always)]
+pub fn fast_exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    const MAGIC: f32 = 12_582_912.0; // 1.5·2²³: adding it rounds to an integer
+    let x = x.clamp(-87.0, 88.0);
+    let big = x * LOG2E + MAGIC;
+    let n = big - MAGIC;
+    // The integer n sits in the low mantissa bits of `big`: integer ops only (they vectorise; a
+    // float→int cast does not, as Rust's casts saturate).
+    let k = big.to_bits().wrapping_sub(MAGIC.to_bits()) as i32;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    p * f32::from_bits((k.wrapping_add(127) as u32) << 23)
+}
+
+/// GELU with the Abramowitz–Stegun 7.1.26 erf (|error| < 1.5e-7, the same formula as the
+/// WGSL kernels) and [`fast_exp`]: vectorisable, ≈10× faster than [`gelu`] on the CPU backend.
+#[inline(always)]
+pub fn gelu_fast(x: f32) -> f32 {
+    let z = x * std::f32::consts::FRAC_1_SQRT_2;
+    let a = z.abs();
+    let t = 1.0 / (1.0 + 0.327_591_1 * a);
+    let poly = ((((1.061_405_4 * t - 1.453_152) * t + 1.421_413_8) * t - 0.284_496_74) * t
+        + 0.254_829_6)
+        * t;
+    let e = 1.0 - poly * fast_exp(-a * a);
+    let erf = if z < 0.0 { -e } else { e };
+    0.5 * x * (1.0 + erf)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_exp_and_gelu_are_accurate() {
+        let mut x = -30.0f32;
+        while x < 30.0 {
+            let e = fast_exp(x);
+            assert!(
+                (e - x.exp()).abs() <= 5e-7 * x.exp(),
+                "exp({x}) = {e}, want {}",
+                x.exp()
+            );
+            let g = gelu_fast(x);
+            assert!(
+                (g - gelu(x)).abs() <= 2e-7 * (1.0 + x.abs()),
+                "gelu({x}) = {g}, want {}",
+                gelu(x)
+            );
+            x += 0.0137;
+        }
+    }
 }

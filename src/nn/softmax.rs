@@ -19,12 +19,12 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     prelude: &[SoftmaxParams::WGSL],
 };
 
-/// In-place softmax of one row on the CPU.
+/// In-place softmax of one row on the CPU (with [`super::fast_exp`]).
 pub fn softmax_row(r: &mut [f32]) {
     let m = r.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let mut s = 0.0;
     for v in r.iter_mut() {
-        *v = (*v - m).exp();
+        *v = super::fast_exp(*v - m);
         s += *v;
     }
     let inv = 1.0 / s;

@@ -70,6 +70,7 @@ impl Rng {
     }
 }
 
+#[allow(unused_imports)]
 pub use tinynav::geometry::synthetic::{Box3, render_depth};
 
 /// A random cluttered scene: `n` boxes, some low, some tall, some overhead, plus one tall box

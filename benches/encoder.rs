@@ -1,0 +1,138 @@
+//! Encoder timings in one run: CPU backend, GPU (whole encoder, and its matmul kernel alone) and
+//! PyTorch eager (transformers Dinov2Model, if python3 + torch + transformers are installed), at
+//! 224×126 (default) and 224×224. Prints Markdown. `cargo bench --bench encoder`.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use tinynav::encoder::cpu::CpuEncoder;
+use tinynav::encoder::gpu::GpuEncoder;
+use tinynav::encoder::weights::EncoderWeights;
+use tinynav::encoder::{EncoderConfig, InputSize};
+use tinynav::gpu::{GpuContext, time_dispatches};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+/// Multiply-adds ×2 of the encoder's matmuls (patch embedding, qkv, scores, P·V, proj, MLP).
+fn flops(cfg: &EncoderConfig, size: InputSize) -> f64 {
+    let (gh, gw) = size.grid(cfg.patch);
+    let np = (gh * gw) as f64;
+    let t = np + 1.0;
+    let (d, h) = (cfg.dim as f64, cfg.mlp_hidden as f64);
+    let block = t * d * 3.0 * d + 2.0 * t * t * d + t * d * d + 2.0 * t * d * h;
+    2.0 * (np * 3.0 * (cfg.patch * cfg.patch) as f64 * d + cfg.depth as f64 * block)
+}
+
+fn main() {
+    let reps: usize = std::env::var("TINYNAV_BENCH_REPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(7);
+    let cfg = EncoderConfig::vits();
+    let w = EncoderWeights::standin(&cfg, 1).unwrap();
+    let ctx = Arc::new(GpuContext::new().expect("a GPU adapter (lavapipe works)"));
+    println!(
+        "adapter: {}; CPU threads: {}",
+        ctx.describe(),
+        rayon::current_num_threads()
+    );
+    let cpu = CpuEncoder::new(Arc::new(w.clone()));
+    println!(
+        "| input | GFLOP | CPU backend ms | GPU encoder ms | GPU GFLOP/s | matmuls only ms | matmul GFLOP/s | PyTorch eager ms | CPU/PyTorch |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for (hh, ww) in [(126usize, 224usize), (224, 224)] {
+        let size = InputSize {
+            height: hh,
+            width: ww,
+        };
+        let fl = flops(&cfg, size);
+        let px: Vec<f32> = (0..3 * hh * ww)
+            .map(|i| ((i * 7919) % 255) as f32 / 128.0 - 1.0)
+            .collect();
+        cpu.encode_pixels(&px, size).unwrap();
+        let c = median(
+            (0..reps)
+                .map(|_| {
+                    let t = Instant::now();
+                    cpu.encode_pixels(&px, size).unwrap();
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect(),
+        );
+        let g = GpuEncoder::new(ctx.clone(), &w, size, None, false).unwrap();
+        g.encode_pixels(&px).unwrap();
+        let gt = median(
+            (0..reps.min(5))
+                .map(|_| {
+                    let t = Instant::now();
+                    g.encode_pixels(&px).unwrap();
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect(),
+        );
+        let mm_ms = {
+            let idx: Vec<usize> = (0..g.dispatches().len())
+                .filter(|&i| g.dispatches()[i].label == "matmul")
+                .collect();
+            let sub: Vec<&tinynav::gpu::Dispatch> =
+                idx.iter().map(|&i| &g.dispatches()[i]).collect();
+            median(
+                (0..3)
+                    .map(|_| {
+                        let mut total = 0.0;
+                        for d in &sub {
+                            total += time_dispatches(&ctx, std::slice::from_ref(*d), g.pool(), 1)
+                                .unwrap()
+                                .as_secs_f64()
+                                * 1e3;
+                        }
+                        total
+                    })
+                    .collect(),
+            )
+        };
+        let torch = std::process::Command::new("python3")
+            .arg(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/tools/bench_torch_encoder.py"
+            ))
+            .arg(hh.to_string())
+            .arg(ww.to_string())
+            .arg(reps.to_string())
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .and_then(|o| {
+                String::from_utf8_lossy(&o.stdout)
+                    .trim()
+                    .parse::<f64>()
+                    .ok()
+            });
+        let (ts, ratio) = match torch {
+            Some(t) => (format!("{t:.1}"), format!("{:.2}", c / t)),
+            None => ("n/a".into(), "n/a".into()),
+        };
+        println!(
+            "| {ww}x{hh} | {:.2} | {c:.1} | {gt:.1} | {:.2} | {mm_ms:.1} | {:.2} | {ts} | {ratio} |",
+            fl / 1e9,
+            fl / gt / 1e6,
+            fl / mm_ms / 1e6
+        );
+    }
+    let g = GpuEncoder::new(
+        ctx.clone(),
+        &w,
+        InputSize {
+            height: 126,
+            width: 224,
+        },
+        None,
+        false,
+    )
+    .unwrap();
+    println!("\n{}", g.pool().report());
+}

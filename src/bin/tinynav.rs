@@ -1,0 +1,231 @@
+//! `tinynav` command-line tool.
+//!
+//! - `tinynav encode --weights W.safetensors --image I.png --out F.safetensors [--size 224x126]
+//!   [--backend gpu|cpu]`: patch tokens of one image (users cache features for training with it).
+//! - `tinynav standin --out W.safetensors [--seed 0] [--layout hf|bare|original] [--dtype f32|f16|bf16]`:
+//!   seeded random encoder weights in a real checkpoint layout, for machines without the checkpoint.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use safetensors::tensor::{Dtype, TensorView};
+use tinynav::encoder::cpu::CpuEncoder;
+use tinynav::encoder::gpu::GpuEncoder;
+use tinynav::encoder::weights::{EncoderWeights, Layout};
+use tinynav::encoder::{EncoderConfig, InputSize};
+use tinynav::gpu::GpuContext;
+use tinynav::{Error, Result};
+
+#[derive(Parser)]
+#[command(
+    name = "tinynav",
+    version,
+    about = "tinynav: point-goal navigation kernels on wgpu"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Backend {
+    Gpu,
+    Cpu,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum LayoutArg {
+    Hf,
+    Bare,
+    Original,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum DtypeArg {
+    F32,
+    F16,
+    Bf16,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Encode one image into patch tokens (grid_h × grid_w × 384) and write them as safetensors.
+    Encode {
+        /// Encoder weights (Depth-Anything-V2-Small HF or original layout, or a stand-in file).
+        #[arg(long)]
+        weights: PathBuf,
+        /// Input image (PNG or JPEG, RGB).
+        #[arg(long)]
+        image: PathBuf,
+        /// Output safetensors file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Encoder input size WxH (multiples of 14); default: long side 224, aspect kept.
+        #[arg(long)]
+        size: Option<String>,
+        /// Backend.
+        #[arg(long, value_enum, default_value = "gpu")]
+        backend: Backend,
+        /// Also write the taps after blocks 2, 5, 8, 11.
+        #[arg(long)]
+        taps: bool,
+    },
+    /// Write seeded stand-in encoder weights in a real checkpoint layout.
+    Standin {
+        /// Output safetensors file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Key layout.
+        #[arg(long, value_enum, default_value = "hf")]
+        layout: LayoutArg,
+        /// Stored dtype.
+        #[arg(long, value_enum, default_value = "f32")]
+        dtype: DtypeArg,
+    },
+}
+
+fn parse_size(s: &str) -> Result<InputSize> {
+    let bad = || Error::InvalidInput {
+        what: "--size",
+        reason: format!("expected WxH, got {s:?}"),
+    };
+    let (w, h) = s.split_once('x').ok_or_else(bad)?;
+    Ok(InputSize {
+        width: w.trim().parse().map_err(|_| bad())?,
+        height: h.trim().parse().map_err(|_| bad())?,
+    })
+}
+
+fn write(path: &PathBuf, bytes: &[u8]) -> Result<()> {
+    std::fs::write(path, bytes).map_err(|e| Error::Io {
+        path: path.display().to_string(),
+        source: e,
+    })
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Standin {
+            out,
+            seed,
+            layout,
+            dtype,
+        } => {
+            let cfg = EncoderConfig::vits();
+            let w = EncoderWeights::standin(&cfg, seed)?;
+            let layout = match layout {
+                LayoutArg::Hf => Layout::HfBackbone,
+                LayoutArg::Bare => Layout::HfBare,
+                LayoutArg::Original => Layout::Original,
+            };
+            let dt = match dtype {
+                DtypeArg::F32 => Dtype::F32,
+                DtypeArg::F16 => Dtype::F16,
+                DtypeArg::Bf16 => Dtype::BF16,
+            };
+            write(&out, &w.to_safetensors(layout, dt)?)?;
+            println!(
+                "wrote stand-in ViT-S weights (seed {seed}, {layout:?}, {dt:?}, {} params) to {}",
+                cfg.parameter_count(),
+                out.display()
+            );
+        }
+        Cmd::Encode {
+            weights,
+            image,
+            out,
+            size,
+            backend,
+            taps,
+        } => {
+            let cfg = EncoderConfig::vits();
+            let w = EncoderWeights::load(&weights, &cfg)?;
+            let img = image::open(&image)?.to_rgb8();
+            let (iw, ih) = (img.width() as usize, img.height() as usize);
+            let size = match size {
+                Some(s) => parse_size(&s)?,
+                None => InputSize::for_image(iw, ih, 224, cfg.patch)?,
+            };
+            size.validate(cfg.patch)?;
+            let t0 = Instant::now();
+            let (o, name) = match backend {
+                Backend::Cpu => (
+                    CpuEncoder::new(Arc::new(w)).encode_rgb(img.as_raw(), iw, ih, size)?,
+                    "cpu".to_string(),
+                ),
+                Backend::Gpu => {
+                    let ctx = Arc::new(GpuContext::new()?);
+                    let e = GpuEncoder::new(ctx.clone(), &w, size, Some((iw, ih)), false)?;
+                    (
+                        e.encode_rgb(img.as_raw())?.0,
+                        format!("gpu: {}", ctx.describe()),
+                    )
+                }
+            };
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            let (gh, gw) = o.grid;
+            let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = vec![(
+                "tokens".into(),
+                vec![gh, gw, cfg.dim],
+                bytemuck::cast_slice(&o.tokens).to_vec(),
+            )];
+            if taps {
+                for (i, t) in cfg.taps.iter().zip(&o.taps) {
+                    bufs.push((
+                        format!("tap.{i}"),
+                        vec![gh, gw, cfg.dim],
+                        bytemuck::cast_slice(t).to_vec(),
+                    ));
+                }
+            }
+            let views: Vec<(String, TensorView<'_>)> = bufs
+                .iter()
+                .map(|(k, s, b)| TensorView::new(Dtype::F32, s.clone(), b).map(|v| (k.clone(), v)))
+                .collect::<std::result::Result<_, _>>()
+                .map_err(|e| Error::Weights {
+                    what: "output".into(),
+                    reason: e.to_string(),
+                })?;
+            let meta: HashMap<String, String> = [
+                ("weights", weights.display().to_string()),
+                ("image", image.display().to_string()),
+                ("input_size", format!("{}x{}", size.width, size.height)),
+                ("backend", name.clone()),
+                (
+                    "encoder",
+                    "dinov2-vits14 (depth-anything-v2-small layout)".into(),
+                ),
+            ]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+            let bytes =
+                safetensors::tensor::serialize(views, Some(meta)).map_err(|e| Error::Weights {
+                    what: "output".into(),
+                    reason: e.to_string(),
+                })?;
+            write(&out, &bytes)?;
+            println!(
+                "encoded {} ({iw}×{ih} → {}×{}, grid {gh}×{gw}) on {name} in {ms:.1} ms → {}",
+                image.display(),
+                size.width,
+                size.height,
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("tinynav: {e}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,49 @@
+//! Every WGSL shader (with its generated prelude) parses and validates with naga — no GPU needed,
+//! so a shader typo fails here with a readable message even on machines without an adapter.
+
+use tinynav::gpu::Shader;
+
+fn all() -> Vec<Shader> {
+    use tinynav::{encoder, geometry, nn};
+    vec![
+        geometry::camera::SHADER,
+        geometry::occupancy::SHADER,
+        geometry::edt::SHADER,
+        geometry::costmap::SHADER,
+        geometry::bspline::SHADER,
+        geometry::critic::SHADER,
+        nn::matmul::SHADER,
+        nn::layernorm::SHADER,
+        nn::softmax::SHADER,
+        encoder::preprocess::SHADER,
+        encoder::gpu::SHADER,
+    ]
+}
+
+#[test]
+fn every_shader_validates() {
+    let shaders = all();
+    let files = std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "wgsl")
+        })
+        .count();
+    // common.wgsl is a prelude, not a shader of its own.
+    assert_eq!(shaders.len(), files - 1, "a shader file is not listed here");
+    for s in shaders {
+        let src = s.full_source();
+        let module = naga::front::wgsl::parse_str(&src)
+            .unwrap_or_else(|e| panic!("{}: {}", s.name, e.emit_to_string(&src)));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::all(),
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{}: {e:?}", s.name));
+    }
+}

@@ -1,0 +1,24 @@
+#!/usr/bin/env python3
+"""Median eager fp32 time (ms) of transformers' Dinov2Model ViT-S/14 (random init) on 1x3xHxW.
+Usage: bench_torch_encoder.py H W [reps]. Prints one number (called by benches/encoder.rs)."""
+import sys
+import time
+
+import torch
+from transformers import Dinov2Config, Dinov2Model
+
+h, w = int(sys.argv[1]), int(sys.argv[2])
+reps = int(sys.argv[3]) if len(sys.argv) > 3 else 7
+cfg = Dinov2Config(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, mlp_ratio=4, image_size=518,
+                   patch_size=14, layerscale_value=1.0, layer_norm_eps=1e-6)
+model = Dinov2Model(cfg).eval()
+x = torch.randn(1, 3, h, w)
+with torch.inference_mode():
+    for _ in range(2):
+        model(pixel_values=x)
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        model(pixel_values=x)
+        ts.append((time.perf_counter() - t) * 1e3)
+print(f"{sorted(ts)[len(ts) // 2]:.2f}")
