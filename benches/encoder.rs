@@ -6,9 +6,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use tinynav::encoder::cpu::CpuEncoder;
-use tinynav::encoder::gpu::GpuEncoder;
+use tinynav::encoder::gpu::{GpuEncoder, GpuEncoderOptions};
 use tinynav::encoder::weights::EncoderWeights;
-use tinynav::encoder::{EncoderConfig, InputSize};
+use tinynav::encoder::{EncoderConfig, InputSize, Precision};
 use tinynav::gpu::{GpuContext, time_dispatches};
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -63,7 +63,7 @@ fn main() {
                 })
                 .collect(),
         );
-        let g = GpuEncoder::new(ctx.clone(), &w, size, None, false).unwrap();
+        let g = GpuEncoder::new(ctx.clone(), &w, size, GpuEncoderOptions::default()).unwrap();
         g.encode_pixels(&px).unwrap();
         let gt = median(
             (0..reps.min(5))
@@ -123,16 +123,36 @@ fn main() {
             fl / mm_ms / 1e6
         );
     }
-    let g = GpuEncoder::new(
-        ctx.clone(),
-        &w,
-        InputSize {
-            height: 126,
-            width: 224,
-        },
-        None,
-        false,
-    )
-    .unwrap();
-    println!("\n{}", g.pool().report());
+    let size = InputSize {
+        height: 126,
+        width: 224,
+    };
+    let px: Vec<f32> = (0..3 * 126 * 224)
+        .map(|i| ((i * 7919) % 255) as f32 / 128.0 - 1.0)
+        .collect();
+    for precision in [Precision::F32, Precision::F16Weights] {
+        let opts = GpuEncoderOptions {
+            precision,
+            ..Default::default()
+        };
+        match GpuEncoder::new(ctx.clone(), &w, size, opts) {
+            Ok(g) => {
+                g.encode_pixels(&px).unwrap();
+                let ms = median(
+                    (0..3)
+                        .map(|_| {
+                            let t = Instant::now();
+                            g.encode_pixels(&px).unwrap();
+                            t.elapsed().as_secs_f64() * 1e3
+                        })
+                        .collect(),
+                );
+                println!(
+                    "\n{precision:?} at 224x126: GPU encoder {ms:.1} ms; {}",
+                    g.pool().report()
+                );
+            }
+            Err(e) => println!("\n{precision:?}: {e}"),
+        }
+    }
 }

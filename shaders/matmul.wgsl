@@ -1,4 +1,5 @@
 // Tiled matmul with fused epilogues: C = A·B (·alpha) (+ bias) then none | gelu | C + gamma*(.)
+// BTYPE is f32, or f16 for the f16-weight variant (weights in f16, accumulation in f32).
 // A: M×K (row stride lda), B: K×N (row stride ldb), C: M×N (row stride ldc); batched over
 // workgroup z with per-batch element offsets. CPU twin: nn::matmul::matmul_reference (semantics)
 // and linear_cpu (the CPU backend's GEMM).
@@ -12,12 +13,12 @@
 
 @group(0) @binding(0) var<uniform> p: MatmulParams;
 @group(0) @binding(1) var<storage, read_write> A: array<f32>;
-@group(0) @binding(2) var<storage, read_write> B: array<f32>;
+@group(0) @binding(2) var<storage, read_write> B: array<BTYPE>;
 @group(0) @binding(3) var<storage, read_write> C: array<f32>;
 @group(0) @binding(4) var<storage, read_write> bias: array<f32>;
 @group(0) @binding(5) var<storage, read_write> gamma: array<f32>;
 @group(0) @binding(6) var<storage, read_write> A4: array<vec4<f32>>;
-@group(0) @binding(7) var<storage, read_write> B4: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read_write> B4: array<vec4<BTYPE>>;
 
 var<private> c_base: u32;
 
@@ -94,10 +95,10 @@ fn matmul(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
         for (var k = 0u; k < p.k; k += 4u) {
             let bk = (bb + k * p.ldb + col) / 4u;
             let s = p.ldb / 4u;
-            let b0v = B4[bk];
-            let b1v = B4[bk + s];
-            let b2v = B4[bk + 2u * s];
-            let b3v = B4[bk + 3u * s];
+            let b0v = vec4<f32>(B4[bk]);
+            let b1v = vec4<f32>(B4[bk + s]);
+            let b2v = vec4<f32>(B4[bk + 2u * s]);
+            let b3v = vec4<f32>(B4[bk + 3u * s]);
             let av0 = A4[(ra0 + k) / 4u];
             acc0 += av0.x * b0v + av0.y * b1v + av0.z * b2v + av0.w * b3v;
             let av1 = A4[(ra1 + k) / 4u];
@@ -118,7 +119,7 @@ fn matmul(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
     } else {
         for (var k = 0u; k < p.k; k++) {
             let bk = bb + k * p.ldb;
-            let bv = vec4<f32>(B[bk + col], B[bk + c1], B[bk + c2], B[bk + c3]);
+            let bv = vec4<f32>(f32(B[bk + col]), f32(B[bk + c1]), f32(B[bk + c2]), f32(B[bk + c3]));
             acc0 += A[ra0 + k] * bv;
             acc1 += A[ra1 + k] * bv;
             acc2 += A[ra2 + k] * bv;

@@ -8,9 +8,9 @@ use common::*;
 use safetensors::SafeTensors;
 use tinynav::Error;
 use tinynav::encoder::cpu::CpuEncoder;
-use tinynav::encoder::gpu::GpuEncoder;
+use tinynav::encoder::gpu::{GpuEncoder, GpuEncoderOptions};
 use tinynav::encoder::weights::{EncoderWeights, Layout};
-use tinynav::encoder::{EncoderConfig, InputSize, PosEmbedRecipe};
+use tinynav::encoder::{EncoderConfig, InputSize, PosEmbedRecipe, Precision};
 
 const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
 
@@ -57,7 +57,16 @@ fn gpu_encoder_matches_transformers_fixture() {
             height: h,
             width: wd,
         };
-        let enc = GpuEncoder::new(ctx.clone(), &w, size, Some((iw, ih)), false).unwrap();
+        let enc = GpuEncoder::new(
+            ctx.clone(),
+            &w,
+            size,
+            GpuEncoderOptions {
+                src: Some((iw, ih)),
+                ..Default::default()
+            },
+        )
+        .unwrap();
         let want = f32s(&st, &format!("tokens.{h}x{wd}.original"));
         let (out, _) = enc
             .encode_pixels(&f32s(&st, &format!("pixels.{h}x{wd}")))
@@ -126,7 +135,16 @@ fn full_vits_gpu_matches_cpu_in_both_layouts() {
         let rgb: Vec<u8> = (0..src.0 * src.1 * 3)
             .map(|_| rng.below(256) as u8)
             .collect();
-        let enc = GpuEncoder::new(ctx.clone(), &orig, size, Some(src), false).unwrap();
+        let enc = GpuEncoder::new(
+            ctx.clone(),
+            &orig,
+            size,
+            GpuEncoderOptions {
+                src: Some(src),
+                ..Default::default()
+            },
+        )
+        .unwrap();
         let (g, _) = enc.encode_rgb(&rgb).unwrap();
         let c = cpu.encode_rgb(&rgb, src.0, src.1, size).unwrap();
         let e = rel_err(&g.tokens, &c.tokens);
@@ -141,4 +159,41 @@ fn full_vits_gpu_matches_cpu_in_both_layouts() {
             assert!(rel_err(a, b) <= 1e-4);
         }
     }
+}
+
+#[test]
+fn f16_weights_match_the_fixture_within_1e_2() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    assert!(
+        ctx.has_f16() || !ctx.is_software(),
+        "lavapipe has SHADER_F16: the f16 path must be tested there"
+    );
+    let cfg = small_config();
+    let w = EncoderWeights::load(format!("{FIX}encoder_small_weights.safetensors"), &cfg).unwrap();
+    let bytes = std::fs::read(format!("{FIX}encoder_small.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let size = InputSize {
+        height: 56,
+        width: 84,
+    };
+    let opts = GpuEncoderOptions {
+        precision: Precision::F16Weights,
+        ..Default::default()
+    };
+    if !ctx.has_f16() {
+        assert!(matches!(
+            GpuEncoder::new(ctx.clone(), &w, size, opts),
+            Err(Error::InvalidConfig { .. })
+        ));
+        return;
+    }
+    let f16 = GpuEncoder::new(ctx.clone(), &w, size, opts).unwrap();
+    let f32e = GpuEncoder::new(ctx.clone(), &w, size, GpuEncoderOptions::default()).unwrap();
+    assert!(f16.pool().report().persistent_bytes < f32e.pool().report().persistent_bytes);
+    let (out, _) = f16.encode_pixels(&f32s(&st, "pixels.56x84")).unwrap();
+    let e = rel_err(&out.tokens, &f32s(&st, "tokens.56x84.original"));
+    eprintln!("f16 weights vs transformers f32: rel err {e:.2e}");
+    assert!(e <= 1e-2, "f16: rel err {e}");
+    assert!(e > 1e-7, "f16 path must actually round the weights");
 }

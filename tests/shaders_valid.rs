@@ -13,6 +13,7 @@ fn all() -> Vec<Shader> {
         geometry::bspline::SHADER,
         geometry::critic::SHADER,
         nn::matmul::SHADER,
+        nn::matmul::SHADER_F16,
         nn::layernorm::SHADER,
         nn::softmax::SHADER,
         encoder::preprocess::SHADER,
@@ -34,7 +35,8 @@ fn every_shader_validates() {
         })
         .count();
     // common.wgsl is a prelude, not a shader of its own.
-    assert_eq!(shaders.len(), files - 1, "a shader file is not listed here");
+    // common.wgsl is a prelude; matmul.wgsl appears twice (f32 and f16 variants).
+    assert_eq!(shaders.len(), files, "a shader file is not listed here");
     for s in shaders {
         let src = s.full_source();
         let module = naga::front::wgsl::parse_str(&src)

@@ -13,9 +13,9 @@ use std::time::Instant;
 use clap::{Parser, Subcommand, ValueEnum};
 use safetensors::tensor::{Dtype, TensorView};
 use tinynav::encoder::cpu::CpuEncoder;
-use tinynav::encoder::gpu::GpuEncoder;
+use tinynav::encoder::gpu::{GpuEncoder, GpuEncoderOptions};
 use tinynav::encoder::weights::{EncoderWeights, Layout};
-use tinynav::encoder::{EncoderConfig, InputSize};
+use tinynav::encoder::{EncoderConfig, InputSize, Precision};
 use tinynav::gpu::GpuContext;
 use tinynav::{Error, Result};
 
@@ -72,6 +72,9 @@ enum Cmd {
         /// Also write the taps after blocks 2, 5, 8, 11.
         #[arg(long)]
         taps: bool,
+        /// GPU backend: keep the matmul weights in f16 (needs SHADER_F16).
+        #[arg(long)]
+        f16: bool,
     },
     /// Write seeded stand-in encoder weights in a real checkpoint layout.
     Standin {
@@ -143,6 +146,7 @@ fn run(cli: Cli) -> Result<()> {
             size,
             backend,
             taps,
+            f16,
         } => {
             let cfg = EncoderConfig::vits();
             let w = EncoderWeights::load(&weights, &cfg)?;
@@ -161,7 +165,20 @@ fn run(cli: Cli) -> Result<()> {
                 ),
                 Backend::Gpu => {
                     let ctx = Arc::new(GpuContext::new()?);
-                    let e = GpuEncoder::new(ctx.clone(), &w, size, Some((iw, ih)), false)?;
+                    let e = GpuEncoder::new(
+                        ctx.clone(),
+                        &w,
+                        size,
+                        GpuEncoderOptions {
+                            src: Some((iw, ih)),
+                            precision: if f16 {
+                                Precision::F16Weights
+                            } else {
+                                Precision::F32
+                            },
+                            profile: false,
+                        },
+                    )?;
                     (
                         e.encode_rgb(img.as_raw())?.0,
                         format!("gpu: {}", ctx.describe()),

@@ -11,14 +11,16 @@ use std::sync::Arc;
 
 use crate::encoder::preprocess::{PreprocessParams, SHADER as PRE_SHADER, check_rgb};
 use crate::encoder::weights::EncoderWeights;
-use crate::encoder::{EncoderConfig, EncoderOutput, InputSize, posembed};
+use crate::encoder::{EncoderConfig, EncoderOutput, InputSize, Precision, posembed};
 use crate::error::{Error, Result};
 use crate::gpu::{
     Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Pool, PoolBuilder, Shader, TensorId,
     UniformId, groups, pool::FOREVER, submit_and_read,
 };
 use crate::nn::layernorm::{LayerNormParams, SHADER as LN_SHADER};
-use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM_SHADER, transpose};
+use crate::nn::matmul::{
+    Epilogue, MatmulParams, SHADER as MM_SHADER, SHADER_F16 as MM_SHADER_F16, transpose,
+};
 use crate::nn::softmax::{SHADER as SM_SHADER, SoftmaxParams};
 
 crate::gpu_struct! {
@@ -40,6 +42,8 @@ pub const SHADER: Shader = Shader {
     name: "encoder",
     source: include_str!("../../shaders/encoder.wgsl"),
     prelude: &[EncoderParams::WGSL],
+    specialise: &[],
+    f16: false,
 };
 
 enum Op {
@@ -65,6 +69,7 @@ enum Op {
         c: TensorId,
         bias: TensorId,
         gamma: TensorId,
+        half: bool,
     },
     Ln {
         u: UniformId,
@@ -91,6 +96,18 @@ fn flat_groups(n: u32) -> [u32; 3] {
     }
 }
 
+/// Options of [`GpuEncoder::new`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GpuEncoderOptions {
+    /// `Some((w, h))`: frames are u8 RGB of that size, preprocessed on the GPU; `None`: frames are
+    /// preprocessed pixels.
+    pub src: Option<(usize, usize)>,
+    /// Weight precision.
+    pub precision: Precision,
+    /// Per-dispatch timestamps where the adapter has them.
+    pub profile: bool,
+}
+
 /// The GPU encoder for one input size, with its own pool.
 pub struct GpuEncoder {
     ctx: Arc<GpuContext>,
@@ -115,9 +132,23 @@ impl GpuEncoder {
         ctx: Arc<GpuContext>,
         w: &EncoderWeights,
         size: InputSize,
-        src: Option<(usize, usize)>,
-        profile: bool,
+        opts: GpuEncoderOptions,
     ) -> Result<Self> {
+        let GpuEncoderOptions {
+            src,
+            precision,
+            profile,
+        } = opts;
+        let half = precision == Precision::F16Weights;
+        if half && !ctx.has_f16() {
+            return Err(Error::config(
+                "encoder precision",
+                format!(
+                    "f16 weights need SHADER_F16, which {} lacks",
+                    ctx.describe()
+                ),
+            ));
+        }
         let c = w.config.clone();
         c.validate()?;
         size.validate(c.patch)?;
@@ -135,10 +166,25 @@ impl GpuEncoder {
         let t = np + 1;
         let f = |n: usize| (n * 4) as u64;
         let mut pb = PoolBuilder::new();
-        let mut persist: Vec<(TensorId, Vec<f32>)> = Vec::new();
+        let mut persist: Vec<(TensorId, Vec<u8>)> = Vec::new();
+        let mut half_ids: Vec<TensorId> = Vec::new();
+        // Matmul weights (`.wT`) are stored in f16 for `Precision::F16Weights`; the small vectors
+        // (biases, norms, LayerScale, position table) stay f32.
         let mut wt = |pb: &mut PoolBuilder, name: String, data: Vec<f32>| {
-            let id = pb.persistent(name, f(data.len()));
-            persist.push((id, data));
+            let as_f16 = half && name.ends_with(".wT");
+            let mut bytes: Vec<u8> = if as_f16 {
+                data.iter()
+                    .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
+                    .collect()
+            } else {
+                bytemuck::cast_slice(&data).to_vec()
+            };
+            bytes.resize(bytes.len().div_ceil(4) * 4, 0);
+            let id = pb.persistent(name, bytes.len() as u64);
+            if as_f16 {
+                half_ids.push(id);
+            }
+            persist.push((id, bytes));
             id
         };
         // Persistent: weights (transposed Linear weights) and the position table for this size.
@@ -265,6 +311,7 @@ impl GpuEncoder {
                 c: cc,
                 bias: bias.unwrap_or(b),
                 gamma: gamma.unwrap_or(b),
+                half: half_ids.contains(&b),
             }
         };
         let dense =
@@ -543,9 +590,10 @@ fn to_dispatch(ctx: &GpuContext, pool: &Pool, op: &Op) -> Result<Dispatch> {
             c,
             bias,
             gamma,
+            half,
         } => {
             pool.write_uniform(ctx, *uid, p);
-            let pl = ctx.pipeline(&MM_SHADER, "matmul")?;
+            let pl = ctx.pipeline(if *half { &MM_SHADER_F16 } else { &MM_SHADER }, "matmul")?;
             let bg = ctx.bind_group(
                 "matmul",
                 &pl,

@@ -26,6 +26,17 @@ pub enum PosEmbedRecipe {
     ExactSize,
 }
 
+/// Storage precision of the GPU encoder's matmul weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// Everything f32.
+    #[default]
+    F32,
+    /// Matmul weights in f16 (half the memory and weight bandwidth), activations and accumulation
+    /// in f32. Needs `SHADER_F16` (lavapipe has it).
+    F16Weights,
+}
+
 /// Architecture of the encoder.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EncoderConfig {

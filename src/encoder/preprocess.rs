@@ -51,6 +51,8 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     name: "preprocess",
     source: include_str!("../../shaders/preprocess.wgsl"),
     prelude: &[PreprocessParams::WGSL],
+    specialise: &[],
+    f16: false,
 };
 
 /// Taps of output index `o` along one axis: first source index and normalised weights.

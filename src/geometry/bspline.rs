@@ -134,6 +134,8 @@ pub const SHADER: Shader = Shader {
     name: "bspline",
     source: include_str!("../../shaders/bspline.wgsl"),
     prelude: &[BsplineParams::WGSL],
+    specialise: &[],
+    f16: false,
 };
 
 /// The dispatch evaluating `[n_curves][n_ctrl]` control points in `ctrl` into `samples`.

@@ -349,6 +349,8 @@ pub const SHADER: Shader = Shader {
         crate::geometry::grid::GridParams::WGSL,
         GroundParams::WGSL,
     ],
+    specialise: &[],
+    f16: false,
 };
 
 /// GPU ray ∩ ground for a batch of pixels: pool tensors and the recorded dispatch.

@@ -119,6 +119,8 @@ pub const SHADER: Shader = Shader {
     name: "costmap",
     source: include_str!("../../shaders/costmap.wgsl"),
     prelude: &[GridParams::WGSL, CostmapParams::WGSL, COMMON_WGSL],
+    specialise: &[],
+    f16: false,
 };
 
 /// The costmap dispatch: `dist` (m) into `cost`.

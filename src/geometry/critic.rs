@@ -121,6 +121,8 @@ pub const SHADER: Shader = Shader {
     name: "critic",
     source: include_str!("../../shaders/critic.wgsl"),
     prelude: &[GridParams::WGSL, CriticParams::WGSL, COMMON_WGSL],
+    specialise: &[],
+    f16: false,
 };
 
 /// Pool tensors the critic reads and writes.

@@ -133,6 +133,8 @@ pub const SHADER: Shader = Shader {
     name: "edt",
     source: include_str!("../../shaders/edt.wgsl"),
     prelude: &[GridParams::WGSL, COMMON_WGSL],
+    specialise: &[],
+    f16: false,
 };
 
 /// Pool tensors of the EDT: input states, scratch, outputs.

@@ -246,6 +246,8 @@ pub const SHADER: Shader = Shader {
         OccupancyParams::WGSL,
         COMMON_WGSL,
     ],
+    specialise: &[],
+    f16: false,
 };
 
 /// The two occupancy dispatches (points, then cells): `depth` (f32, camera image size) into

@@ -63,16 +63,28 @@ pub struct Shader {
     /// WGSL text prepended to the source: struct declarations from [`GpuStruct::WGSL`] and shared
     /// helpers such as [`COMMON_WGSL`].
     pub prelude: &'static [&'static str],
+    /// Textual specialisations applied to `source` (placeholder, replacement), e.g. the scalar
+    /// type of an operand. Variants need distinct names (the pipeline cache key).
+    pub specialise: &'static [(&'static str, &'static str)],
+    /// Prepend `enable f16;` (the device must have `SHADER_F16`).
+    pub f16: bool,
 }
 
 impl Shader {
     /// The complete WGSL text handed to the compiler.
     pub fn full_source(&self) -> String {
         let mut s = String::new();
+        if self.f16 {
+            s.push_str("enable f16;\n");
+        }
         for d in self.prelude {
             s.push_str(d);
         }
-        s.push_str(self.source);
+        let mut body = self.source.to_string();
+        for (from, to) in self.specialise {
+            body = body.replace(from, to);
+        }
+        s.push_str(&body);
         s
     }
 }

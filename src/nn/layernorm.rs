@@ -22,6 +22,8 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     name: "layernorm",
     source: include_str!("../../shaders/layernorm.wgsl"),
     prelude: &[LayerNormParams::WGSL],
+    specialise: &[],
+    f16: false,
 };
 
 /// CPU LayerNorm of `rows` rows of `dim` values.

@@ -76,6 +76,17 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     name: "matmul",
     source: include_str!("../../shaders/matmul.wgsl"),
     prelude: &[MatmulParams::WGSL],
+    specialise: &[("BTYPE", "f32")],
+    f16: false,
+};
+
+/// The f16-weight variant: `B` (the weights) is f16, `A`, `C` and accumulation stay f32.
+pub const SHADER_F16: crate::gpu::Shader = crate::gpu::Shader {
+    name: "matmul_f16",
+    source: include_str!("../../shaders/matmul.wgsl"),
+    prelude: &[MatmulParams::WGSL],
+    specialise: &[("BTYPE", "f16")],
+    f16: true,
 };
 
 /// `out[M×N] = x[M×K] · wt[K×N] + b` on the CPU (gemm). `wt` is a PyTorch `Linear` weight

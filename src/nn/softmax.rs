@@ -17,6 +17,8 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     name: "softmax",
     source: include_str!("../../shaders/softmax.wgsl"),
     prelude: &[SoftmaxParams::WGSL],
+    specialise: &[],
+    f16: false,
 };
 
 /// In-place softmax of one row on the CPU (with [`super::fast_exp`]).
