@@ -385,13 +385,14 @@ impl Pool {
         &self.report
     }
 
-    /// A binding for the tensor's exact byte range.
+    /// A binding for the tensor's byte range (rounded up to 4 bytes, and to at least 16 so it can
+    /// also be viewed as `array<vec4<f32>>`; slots are 256-byte aligned, so this stays inside it).
     pub fn binding(&self, id: TensorId) -> wgpu::BindingResource<'_> {
         let s = self.slot(id);
         wgpu::BindingResource::Buffer(wgpu::BufferBinding {
             buffer: &self.chunks[s.chunk],
             offset: s.offset,
-            size: wgpu::BufferSize::new(s.bytes.div_ceil(4) * 4),
+            size: wgpu::BufferSize::new((s.bytes.div_ceil(4) * 4).max(16)),
         })
     }
 

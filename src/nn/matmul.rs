@@ -228,6 +228,162 @@ pub fn matmul_reference(
     }
 }
 
+/// Standalone GPU matmul over a pool of its own (tests and benches): `C = epilogue(A·B)` for
+/// dense row-major `A` (`M×K`), `B` (`K×N`, f32 or f16), batched.
+pub struct MatmulGpu {
+    pool: crate::gpu::Pool,
+    params: MatmulParams,
+    batches: u32,
+    a: crate::gpu::TensorId,
+    b: crate::gpu::TensorId,
+    c: crate::gpu::TensorId,
+    bias: crate::gpu::TensorId,
+    gamma: crate::gpu::TensorId,
+    f16: bool,
+    dispatch: crate::gpu::Dispatch,
+}
+
+impl MatmulGpu {
+    /// A kernel for `params` (dense strides are the caller's choice) over `batches` batches, with
+    /// `B` stored in f16 when `f16`.
+    pub fn new(
+        ctx: &crate::gpu::GpuContext,
+        params: MatmulParams,
+        batches: u32,
+        f16: bool,
+    ) -> crate::Result<Self> {
+        use crate::gpu::{PoolBuilder, pool::FOREVER};
+        if params.m == 0 || params.n == 0 || params.k == 0 || batches == 0 {
+            return Err(crate::Error::config(
+                "matmul",
+                "m, n, k and batches must be > 0",
+            ));
+        }
+        if f16 && !ctx.has_f16() {
+            return Err(crate::Error::config("matmul", "f16 needs SHADER_F16"));
+        }
+        let p = params;
+        let z = batches as u64 - 1;
+        let a_len =
+            (p.off_a as u64 + z * p.batch_a as u64 + (p.m as u64 - 1) * p.lda as u64 + p.k as u64)
+                * 4;
+        let b_elems =
+            p.off_b as u64 + z * p.batch_b as u64 + (p.k as u64 - 1) * p.ldb as u64 + p.n as u64;
+        let c_len =
+            (p.off_c as u64 + z * p.batch_c as u64 + (p.m as u64 - 1) * p.ldc as u64 + p.n as u64)
+                * 4;
+        let mut pb = PoolBuilder::new();
+        let a = pb.activation("mm.a", a_len, 0, FOREVER);
+        let b = pb.activation(
+            "mm.b",
+            (b_elems * if f16 { 2 } else { 4 }).div_ceil(4) * 4,
+            0,
+            FOREVER,
+        );
+        let c = pb.activation("mm.c", c_len, 0, FOREVER);
+        let bias = pb.activation("mm.bias", p.n as u64 * 4, 0, FOREVER);
+        let gamma = pb.activation("mm.gamma", p.n as u64 * 4, 0, FOREVER);
+        let u = pb.uniform::<MatmulParams>("mm");
+        pb.readback(c_len + 256);
+        let pool = pb.build(ctx)?;
+        pool.write_uniform(ctx, u, &p);
+        let pipeline = ctx.pipeline(if f16 { &SHADER_F16 } else { &SHADER }, "matmul")?;
+        let bind_group = ctx.bind_group(
+            "matmul",
+            &pipeline,
+            vec![
+                (0, pool.uniform_binding(u)),
+                (1, pool.binding(a)),
+                (2, pool.binding(b)),
+                (3, pool.binding(c)),
+                (4, pool.binding(bias)),
+                (5, pool.binding(gamma)),
+                (6, pool.binding(a)),
+                (7, pool.binding(b)),
+            ],
+        )?;
+        let dispatch = crate::gpu::Dispatch {
+            label: "matmul",
+            pipeline,
+            bind_group,
+            workgroups: p.workgroups(batches),
+        };
+        Ok(Self {
+            pool,
+            params: p,
+            batches,
+            a,
+            b,
+            c,
+            bias,
+            gamma,
+            f16,
+            dispatch,
+        })
+    }
+
+    /// Uploads inputs (`c_in` is the initial `C`, read by the residual epilogue) and runs once.
+    pub fn run(
+        &self,
+        ctx: &crate::gpu::GpuContext,
+        a: &[f32],
+        b: &[f32],
+        bias: &[f32],
+        gamma: &[f32],
+        c_in: &[f32],
+    ) -> crate::Result<Vec<f32>> {
+        self.pool.write(ctx, self.a, a)?;
+        if self.f16 {
+            let mut h: Vec<u8> = b
+                .iter()
+                .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
+                .collect();
+            h.resize(h.len().div_ceil(4) * 4, 0);
+            self.pool.write(ctx, self.b, &h)?;
+        } else {
+            self.pool.write(ctx, self.b, b)?;
+        }
+        self.pool.write(ctx, self.bias, bias)?;
+        self.pool.write(ctx, self.gamma, gamma)?;
+        self.pool.write(ctx, self.c, c_in)?;
+        let out = crate::gpu::submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            std::slice::from_ref(&self.dispatch),
+            None,
+            &[self.c],
+        )?;
+        Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+    }
+
+    /// The pool.
+    pub fn pool(&self) -> &crate::gpu::Pool {
+        &self.pool
+    }
+
+    /// The dispatch (benches time it).
+    pub fn dispatch(&self) -> &crate::gpu::Dispatch {
+        &self.dispatch
+    }
+
+    /// Shape.
+    pub fn params(&self) -> (&MatmulParams, u32) {
+        (&self.params, self.batches)
+    }
+
+    /// Element counts of `A`, `B` and `C` as this kernel's strides address them.
+    pub fn lens(&self) -> [usize; 3] {
+        let (p, z) = (&self.params, self.batches as usize - 1);
+        let (m, n, k) = (p.m as usize, p.n as usize, p.k as usize);
+        [
+            p.off_a as usize + z * p.batch_a as usize + (m - 1) * p.lda as usize + k,
+            p.off_b as usize + z * p.batch_b as usize + (k - 1) * p.ldb as usize + n,
+            p.off_c as usize + z * p.batch_c as usize + (m - 1) * p.ldc as usize + n,
+        ]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
