@@ -130,6 +130,42 @@ fn main() {
     let px: Vec<f32> = (0..3 * 126 * 224)
         .map(|i| ((i * 7919) % 255) as f32 / 128.0 - 1.0)
         .collect();
+    // The matmul kernel alone at the size of the notes' baseline (1024×1536×384; a plain 4×4
+    // register-tile kernel reaches ~3 GFLOP/s on this lavapipe).
+    for f16 in [false, true] {
+        let p = tinynav::nn::matmul::MatmulParams::dense(1024, 1536, 384);
+        match tinynav::nn::matmul::MatmulGpu::new(&ctx, p, 1, f16) {
+            Ok(k) => {
+                let [la, lb, lc] = k.lens();
+                k.run(
+                    &ctx,
+                    &vec![0.5; la],
+                    &vec![0.25; lb],
+                    &[0.0; 1536],
+                    &[1.0; 1536],
+                    &vec![0.0; lc],
+                )
+                .unwrap();
+                let ms = median(
+                    (0..5)
+                        .map(|_| {
+                            time_dispatches(&ctx, std::slice::from_ref(k.dispatch()), k.pool(), 1)
+                                .unwrap()
+                                .as_secs_f64()
+                                * 1e3
+                        })
+                        .collect(),
+                );
+                let fl = 2.0 * 1024.0 * 1536.0 * 384.0;
+                let kind = if f16 { "f16 weights" } else { "f32" };
+                println!(
+                    "\nmatmul 1024x1536x384 ({kind}): {ms:.1} ms, {:.2} GFLOP/s",
+                    fl / ms / 1e6
+                );
+            }
+            Err(e) => println!("\nmatmul f16={f16}: {e}"),
+        }
+    }
     for precision in [Precision::F32, Precision::F16Weights] {
         let opts = GpuEncoderOptions {
             precision,
