@@ -7,6 +7,7 @@
 //! plain-Rust CPU reference beside it. See `docs/ARCHITECTURE.md`.
 #![warn(missing_docs)]
 
+pub mod diffusion;
 pub mod encoder;
 pub mod error;
 pub mod geometry;

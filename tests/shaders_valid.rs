@@ -4,7 +4,7 @@
 use tinynav::gpu::Shader;
 
 fn all() -> Vec<Shader> {
-    use tinynav::{encoder, geometry, nn};
+    use tinynav::{diffusion, encoder, geometry, nn};
     vec![
         geometry::camera::SHADER,
         geometry::occupancy::SHADER,
@@ -18,6 +18,7 @@ fn all() -> Vec<Shader> {
         nn::softmax::SHADER,
         encoder::preprocess::SHADER,
         encoder::gpu::SHADER,
+        diffusion::ddpm::SHADER,
     ]
 }
 

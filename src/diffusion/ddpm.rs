@@ -1,0 +1,323 @@
+//! The DDPM schedule and sampler step (diffusers `DDPMScheduler` semantics, see the module docs of
+//! [`crate::diffusion`]), on the CPU and as `ddpm.wgsl`.
+//!
+//! Per step `t → t'` with `ᾱ = alphas_cumprod`: `x̂₀ = clip(model, ±clip)`,
+//! `x_{t'} = c₀·x̂₀ + c_t·x_t + σ·ε` where `c₀ = √ᾱ_{t'}·β_t/(1−ᾱ_t)`, `c_t = √α_t·(1−ᾱ_{t'})/(1−ᾱ_t)`,
+//! `σ² = max((1−ᾱ_{t'})/(1−ᾱ_t)·β_t, 1e-20)` for `t > 0` and `σ = 0` at the last step
+//! (`α_t = ᾱ_t/ᾱ_{t'}`, `β_t = 1 − α_t`, `ᾱ_{−1} = 1`). The coefficients are computed on the host
+//! in f32 in the scheduler's order, so CPU and GPU use identical numbers.
+
+use crate::diffusion::rng;
+use crate::error::{Error, Result};
+use crate::gpu::GpuStruct;
+
+/// Noise `step` id used for the initial sample `x_T` (step ids of the sampler are the timesteps).
+pub const INIT_STEP: u32 = 0xFFFF;
+
+/// Sampler settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DdpmConfig {
+    /// Training timesteps (10 in the design).
+    pub train_steps: usize,
+    /// Sampling steps (≤ train_steps; "leading" spacing).
+    pub inference_steps: usize,
+    /// `clip_sample_range`.
+    pub clip: f32,
+}
+
+impl Default for DdpmConfig {
+    fn default() -> Self {
+        Self {
+            train_steps: 10,
+            inference_steps: 10,
+            clip: 1.0,
+        }
+    }
+}
+
+/// Coefficients of one sampling step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepCoeffs {
+    /// Timestep `t`.
+    pub t: u32,
+    /// Weight of the clipped x0 prediction.
+    pub c_x0: f32,
+    /// Weight of the current sample.
+    pub c_xt: f32,
+    /// Noise standard deviation (0 at the last step).
+    pub sigma: f32,
+}
+
+/// The schedule tables and per-step coefficients.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DdpmSchedule {
+    /// Settings.
+    pub config: DdpmConfig,
+    /// β per training step (squaredcos_cap_v2, computed in f64, stored f32 as diffusers does).
+    pub betas: Vec<f32>,
+    /// ᾱ (f32 cumulative product).
+    pub alphas_cumprod: Vec<f32>,
+    /// Sampling steps, from the first (`t = T−1`) to the last (`t = 0`).
+    pub steps: Vec<StepCoeffs>,
+}
+
+crate::gpu_struct! {
+    /// One sampler step for `ddpm.wgsl` (also used by `ddpm_init` with `c_x0 = c_xt = 0`, σ = 1).
+    pub struct DdpmStepParams {
+        pub n: u32,
+        pub dim: u32,
+        pub seed_lo: u32,
+        pub seed_hi: u32,
+        pub step_id: u32,
+        pub c_x0: f32,
+        pub c_xt: f32,
+        pub sigma: f32,
+        pub clip: f32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+        pub _pad2: u32,
+    }
+}
+
+/// `ddpm.wgsl`.
+pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
+    name: "ddpm",
+    source: include_str!("../../shaders/ddpm.wgsl"),
+    prelude: &[DdpmStepParams::WGSL],
+    specialise: &[],
+    f16: false,
+};
+
+impl DdpmSchedule {
+    /// Builds the schedule.
+    pub fn new(config: DdpmConfig) -> Result<Self> {
+        let (n, k) = (config.train_steps, config.inference_steps);
+        if n == 0 || k == 0 || k > n || n > 10_000 {
+            return Err(Error::config(
+                "ddpm",
+                format!("need 0 < inference_steps ≤ train_steps ≤ 10000, got {k} / {n}"),
+            ));
+        }
+        if !(config.clip.is_finite() && config.clip > 0.0) {
+            return Err(Error::config("ddpm.clip", "must be finite and > 0"));
+        }
+        let alpha_bar = |t: f64| {
+            ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2)
+                .cos()
+                .powi(2)
+        };
+        let betas: Vec<f32> = (0..n)
+            .map(|i| {
+                let (t1, t2) = (i as f64 / n as f64, (i + 1) as f64 / n as f64);
+                (1.0 - alpha_bar(t2) / alpha_bar(t1)).min(0.999) as f32
+            })
+            .collect();
+        let mut alphas_cumprod = Vec::with_capacity(n);
+        let mut acc = 1.0f32;
+        for b in &betas {
+            acc *= 1.0 - b;
+            alphas_cumprod.push(acc);
+        }
+        let ratio = n / k;
+        let steps = (0..k)
+            .rev()
+            .map(|i| {
+                let t = i * ratio;
+                let prev = t as i64 - ratio as i64;
+                let a_t = alphas_cumprod[t];
+                let a_prev = if prev >= 0 {
+                    alphas_cumprod[prev as usize]
+                } else {
+                    1.0
+                };
+                let (b_t, b_prev) = (1.0 - a_t, 1.0 - a_prev);
+                let cur_alpha = a_t / a_prev;
+                let cur_beta = 1.0 - cur_alpha;
+                let c_x0 = (a_prev.sqrt() * cur_beta) / b_t;
+                let c_xt = cur_alpha.sqrt() * b_prev / b_t;
+                let sigma = if t > 0 {
+                    (b_prev / b_t * cur_beta).max(1e-20).sqrt()
+                } else {
+                    0.0
+                };
+                StepCoeffs {
+                    t: t as u32,
+                    c_x0,
+                    c_xt,
+                    sigma,
+                }
+            })
+            .collect();
+        Ok(Self {
+            config,
+            betas,
+            alphas_cumprod,
+            steps,
+        })
+    }
+
+    /// Uniform values for step `i` (or the initial noise for `None`) over `n` values of `dim` per
+    /// stream.
+    pub fn params(&self, step: Option<usize>, n: u32, dim: u32, seed: u64) -> DdpmStepParams {
+        let (step_id, c_x0, c_xt, sigma) = match step {
+            Some(i) => {
+                let s = self.steps[i];
+                (s.t, s.c_x0, s.c_xt, s.sigma)
+            }
+            None => (INIT_STEP, 0.0, 0.0, 1.0),
+        };
+        DdpmStepParams {
+            n,
+            dim,
+            seed_lo: seed as u32,
+            seed_hi: (seed >> 32) as u32,
+            step_id,
+            c_x0,
+            c_xt,
+            sigma,
+            clip: self.config.clip,
+            ..Default::default()
+        }
+    }
+}
+
+/// The initial sample: `streams × dim` standard normals (stream = candidate index).
+pub fn initial_noise(seed: u64, streams: u32, dim: u32) -> Vec<f32> {
+    (0..streams * dim)
+        .map(|i| rng::normal(seed, i / dim, INIT_STEP, i % dim))
+        .collect()
+}
+
+/// One sampler step on the CPU, in place on `x` (`streams × dim`), with the PRNG's noise.
+pub fn step_cpu(s: &StepCoeffs, clip: f32, model_x0: &[f32], x: &mut [f32], dim: u32, seed: u64) {
+    step_with_noise(s, clip, model_x0, x, |i| {
+        rng::normal(seed, i as u32 / dim, s.t, i as u32 % dim)
+    });
+}
+
+/// One sampler step with caller-supplied noise (tests feed diffusers' noise through this).
+pub fn step_with_noise(
+    s: &StepCoeffs,
+    clip: f32,
+    model_x0: &[f32],
+    x: &mut [f32],
+    noise: impl Fn(usize) -> f32,
+) {
+    for (i, (xv, &m)) in x.iter_mut().zip(model_x0).enumerate() {
+        let x0 = m.clamp(-clip, clip);
+        let mut v = s.c_x0 * x0 + s.c_xt * *xv;
+        if s.sigma > 0.0 {
+            v += s.sigma * noise(i);
+        }
+        *xv = v;
+    }
+}
+
+/// Standalone GPU sampler over a pool of its own (tests, benches): initial noise, then every step
+/// with a given x0 prediction per step, all in one submission. (In the navigator the generator
+/// network writes the x0 prediction between the steps.)
+pub struct DdpmGpu {
+    pool: crate::gpu::Pool,
+    x: crate::gpu::TensorId,
+    x0: Vec<crate::gpu::TensorId>,
+    dispatches: Vec<crate::gpu::Dispatch>,
+    n: u32,
+}
+
+impl DdpmGpu {
+    /// A sampler for `streams × dim` values.
+    pub fn new(
+        ctx: &crate::gpu::GpuContext,
+        schedule: &DdpmSchedule,
+        streams: u32,
+        dim: u32,
+        seed: u64,
+    ) -> Result<Self> {
+        use crate::gpu::{Dispatch, PoolBuilder, groups, pool::FOREVER};
+        let n = streams * dim;
+        if n == 0 {
+            return Err(Error::config("ddpm", "streams and dim must be > 0"));
+        }
+        let mut pb = PoolBuilder::new();
+        let x = pb.activation("ddpm.x", n as u64 * 4, 0, FOREVER);
+        let x0: Vec<_> = (0..schedule.steps.len())
+            .map(|i| pb.activation(format!("ddpm.x0.{i}"), n as u64 * 4, 0, FOREVER))
+            .collect();
+        let uinit = pb.uniform::<DdpmStepParams>("ddpm.init");
+        let usteps: Vec<_> = (0..schedule.steps.len())
+            .map(|_| pb.uniform::<DdpmStepParams>("ddpm.step"))
+            .collect();
+        pb.readback(n as u64 * 4 + 256);
+        let pool = pb.build(ctx)?;
+        let init = ctx.pipeline(&SHADER, "ddpm_init")?;
+        let step = ctx.pipeline(&SHADER, "ddpm_step")?;
+        pool.write_uniform(ctx, uinit, &schedule.params(None, n, dim, seed));
+        let mut dispatches = vec![Dispatch {
+            label: "ddpm_init",
+            bind_group: ctx.bind_group(
+                "ddpm_init",
+                &init,
+                vec![(0, pool.uniform_binding(uinit)), (1, pool.binding(x))],
+            )?,
+            pipeline: init,
+            workgroups: [groups(n, 64), 1, 1],
+        }];
+        for (i, u) in usteps.iter().enumerate() {
+            pool.write_uniform(ctx, *u, &schedule.params(Some(i), n, dim, seed));
+            dispatches.push(Dispatch {
+                label: "ddpm_step",
+                bind_group: ctx.bind_group(
+                    "ddpm_step",
+                    &step,
+                    vec![
+                        (0, pool.uniform_binding(*u)),
+                        (1, pool.binding(x)),
+                        (2, pool.binding(x0[i])),
+                    ],
+                )?,
+                pipeline: step.clone(),
+                workgroups: [groups(n, 64), 1, 1],
+            });
+        }
+        Ok(Self {
+            pool,
+            x,
+            x0,
+            dispatches,
+            n,
+        })
+    }
+
+    /// Runs the whole chain with `x0_per_step[i]` as the model output of step `i`; returns the
+    /// final sample. With `steps = Some(k)` only the initial noise and the first `k` steps run.
+    pub fn run(
+        &self,
+        ctx: &crate::gpu::GpuContext,
+        x0_per_step: &[Vec<f32>],
+        steps: Option<usize>,
+    ) -> Result<Vec<f32>> {
+        if x0_per_step.len() != self.x0.len()
+            || x0_per_step.iter().any(|v| v.len() != self.n as usize)
+        {
+            return Err(Error::Shape {
+                what: "ddpm x0 predictions",
+                expected: format!("{} steps × {}", self.x0.len(), self.n),
+                got: format!("{} steps", x0_per_step.len()),
+            });
+        }
+        for (t, v) in self.x0.iter().zip(x0_per_step) {
+            self.pool.write(ctx, *t, v)?;
+        }
+        self.pool.fill_u32(ctx, self.x, 0xDEAD_BEEF)?;
+        let k = steps.unwrap_or(self.x0.len()).min(self.x0.len());
+        let out = crate::gpu::submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            &self.dispatches[..1 + k],
+            None,
+            &[self.x],
+        )?;
+        Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+    }
+}
