@@ -91,45 +91,60 @@ pub const SHADER_F16: crate::gpu::Shader = crate::gpu::Shader {
 
 /// `out[M×N] = x[M×K] · wt[K×N] + b` on the CPU (gemm). `wt` is a PyTorch `Linear` weight
 /// transposed once with [`transpose`]: gemm runs 10–60% faster on `K×N` than on `N×K` at the
-/// encoder's shapes (measured: 213–237 vs 127–205 GFLOP/s at M = 145 on 2 AVX-512 cores).
-pub fn linear_cpu(
-    x: &[f32],
-    wt: &[f32],
-    b: Option<&[f32]>,
-    m: usize,
-    n: usize,
-    k: usize,
-    out: &mut [f32],
-) {
+/// encoder's shapes. Large products are split by column blocks over rayon's threads, each block a
+/// single-threaded gemm: at M = 145 that beat gemm's own rayon mode by 1.1–1.6× (measured on the
+/// 2-core CI machine, e.g. 145×1536×384: 233 vs 144 GFLOP/s).
+pub fn linear_cpu(x: &[f32], wt: &[f32], b: Option<&[f32]>, m: usize, n: usize, k: usize, out: &mut [f32]) {
     assert!(x.len() >= m * k && wt.len() >= n * k && out.len() >= m * n);
     if let Some(b) = b {
         for row in out[..m * n].chunks_exact_mut(n) {
             row.copy_from_slice(&b[..n]);
         }
     }
-    // SAFETY: the slices cover the strided ranges asserted above.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            out.as_mut_ptr(),
-            1,
-            n as isize,
-            b.is_some(),
-            x.as_ptr(),
-            1,
-            k as isize,
-            wt.as_ptr(),
-            1,
-            n as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism(m * n * k),
-        );
+    let threads = rayon::current_num_threads();
+    let block = if m * n * k < 1 << 20 || threads < 2 {
+        n
+    } else {
+        n.div_ceil(threads).div_ceil(16) * 16
+    };
+    struct Ptr(*mut f32, *const f32, *const f32);
+    // SAFETY: the blocks write disjoint column ranges of `out`; inputs are only read.
+    unsafe impl Sync for Ptr {}
+    let p = Ptr(out.as_mut_ptr(), x.as_ptr(), wt.as_ptr());
+    let run = |j0: usize| {
+        let w = block.min(n - j0);
+        let p = &p;
+        // SAFETY: rows of `out`/`wt` have stride n; columns j0..j0+w are in bounds (asserted
+        // above) and no other block touches them.
+        unsafe {
+            gemm::gemm(
+                m,
+                w,
+                k,
+                p.0.add(j0),
+                1,
+                n as isize,
+                b.is_some(),
+                p.1,
+                1,
+                k as isize,
+                p.2.add(j0),
+                1,
+                n as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    };
+    if block >= n {
+        run(0);
+    } else {
+        use rayon::prelude::*;
+        (0..n).step_by(block).collect::<Vec<_>>().into_par_iter().for_each(run);
     }
 }
 
