@@ -13,7 +13,7 @@ use crate::encoder::{EncoderOutput, InputSize, posembed};
 use crate::error::{Error, Result};
 use crate::nn::layernorm::layernorm_cpu;
 use crate::nn::matmul::{gemm_strided, linear_cpu, transpose};
-use crate::nn::{gelu_fast, softmax::softmax_row};
+use crate::nn::{gelu_slice, softmax::softmax_row};
 
 /// Interpolated position tables by patch grid.
 type PosCache = HashMap<(usize, usize), Arc<Vec<f32>>>;
@@ -218,8 +218,7 @@ impl CpuEncoder {
             residual(&mut x, &proj, &b.ls1, d);
             layernorm_cpu(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xn);
             linear_cpu(&xn, fc1_wt, Some(&b.fc1_b), t, hid, d, &mut hbuf);
-            hbuf.par_chunks_mut(4096)
-                .for_each(|c| c.iter_mut().for_each(|v| *v = gelu_fast(*v)));
+            hbuf.par_chunks_mut(8192).for_each(gelu_slice);
             linear_cpu(&hbuf, fc2_wt, Some(&b.fc2_b), t, d, hid, &mut proj);
             residual(&mut x, &proj, &b.ls2, d);
             if c.taps.contains(&bi) {

@@ -94,7 +94,15 @@ pub const SHADER_F16: crate::gpu::Shader = crate::gpu::Shader {
 /// encoder's shapes. Large products are split by column blocks over rayon's threads, each block a
 /// single-threaded gemm: at M = 145 that beat gemm's own rayon mode by 1.1–1.6× (measured on the
 /// 2-core CI machine, e.g. 145×1536×384: 233 vs 144 GFLOP/s).
-pub fn linear_cpu(x: &[f32], wt: &[f32], b: Option<&[f32]>, m: usize, n: usize, k: usize, out: &mut [f32]) {
+pub fn linear_cpu(
+    x: &[f32],
+    wt: &[f32],
+    b: Option<&[f32]>,
+    m: usize,
+    n: usize,
+    k: usize,
+    out: &mut [f32],
+) {
     assert!(x.len() >= m * k && wt.len() >= n * k && out.len() >= m * n);
     if let Some(b) = b {
         for row in out[..m * n].chunks_exact_mut(n) {
@@ -144,7 +152,11 @@ pub fn linear_cpu(x: &[f32], wt: &[f32], b: Option<&[f32]>, m: usize, n: usize, 
         run(0);
     } else {
         use rayon::prelude::*;
-        (0..n).step_by(block).collect::<Vec<_>>().into_par_iter().for_each(run);
+        (0..n)
+            .step_by(block)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .for_each(run);
     }
 }
 

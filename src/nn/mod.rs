@@ -48,6 +48,25 @@ pub fn gelu_fast(x: f32) -> f32 {
     0.5 * x * (1.0 + erf)
 }
 
+/// [`gelu_fast`] over a slice, compiled for AVX2+FMA when the CPU has them (runtime detection;
+/// the portable baseline target has no 8-wide vectors, and this loop is what the MLP spends its
+/// non-GEMM time on).
+pub fn gelu_slice(v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the features were detected at run time.
+        unsafe { gelu_avx2(v) };
+        return;
+    }
+    v.iter_mut().for_each(|x| *x = gelu_fast(*x));
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gelu_avx2(v: &mut [f32]) {
+    v.iter_mut().for_each(|x| *x = gelu_fast(*x));
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -69,6 +88,12 @@ mod tests {
                 gelu(x)
             );
             x += 0.0137;
+        }
+        let mut v: Vec<f32> = (0..1000).map(|i| i as f32 * 0.01 - 5.0).collect();
+        let want: Vec<f32> = v.iter().map(|&x| gelu_fast(x)).collect();
+        gelu_slice(&mut v);
+        for (a, b) in v.iter().zip(&want) {
+            assert!((a - b).abs() <= 1e-6 * (1.0 + b.abs()));
         }
     }
 }
