@@ -8,10 +8,6 @@ use safetensors::SafeTensors;
 use tinynav::Error;
 use tinynav::diffusion::ddpm::{self, DdpmConfig, DdpmGpu, DdpmSchedule};
 
-fn f32s(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
-    bytemuck::pod_collect_to_vec(st.tensor(name).unwrap().data())
-}
-
 #[test]
 fn schedule_and_steps_match_diffusers() {
     let bytes = std::fs::read(concat!(

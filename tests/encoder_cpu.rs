@@ -1,7 +1,11 @@
 //! CPU encoder vs transformers' Dinov2Model (fixture from tools/make_encoder_fixtures.py), weight
 //! layouts and dtypes, preprocessing vs torch, and bad-input errors.
 
+mod common;
+
 use std::sync::Arc;
+
+use common::*;
 
 use safetensors::{Dtype, SafeTensors};
 use tinynav::Error;
@@ -11,36 +15,6 @@ use tinynav::encoder::weights::{EncoderWeights, Layout};
 use tinynav::encoder::{EncoderConfig, InputSize, PosEmbedRecipe};
 
 const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
-
-/// The reduced config the fixture was made with.
-pub fn small_config() -> EncoderConfig {
-    EncoderConfig {
-        dim: 64,
-        depth: 2,
-        heads: 2,
-        mlp_hidden: 256,
-        patch: 14,
-        pos_grid: 7,
-        eps: 1e-6,
-        taps: vec![0, 1],
-        pos_recipe: PosEmbedRecipe::Dinov2Offset,
-    }
-}
-
-fn f32s(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
-    bytemuck::pod_collect_to_vec(st.tensor(name).unwrap().data())
-}
-
-/// Max |a−b| / max(1, |b|) — relative error with an absolute floor for values near zero.
-fn rel_err(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1.0);
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
-        / scale
-}
 
 #[test]
 fn preprocessing_matches_torch_antialiased_bilinear() {
@@ -62,7 +36,7 @@ fn preprocessing_matches_torch_antialiased_bilinear() {
 
 #[test]
 fn cpu_encoder_matches_transformers() {
-    let cfg = small_config();
+    let cfg = small_encoder_config();
     let w = Arc::new(
         EncoderWeights::load(format!("{FIX}encoder_small_weights.safetensors"), &cfg).unwrap(),
     );
@@ -110,7 +84,7 @@ fn cpu_encoder_matches_transformers() {
 
 #[test]
 fn all_layouts_and_dtypes_load_to_the_same_weights() {
-    let cfg = small_config();
+    let cfg = small_encoder_config();
     let w = EncoderWeights::standin(&cfg, 3).unwrap();
     for layout in [Layout::HfBackbone, Layout::HfBare, Layout::Original] {
         let bytes = w.to_safetensors(layout, Dtype::F32).unwrap();
@@ -133,7 +107,7 @@ fn all_layouts_and_dtypes_load_to_the_same_weights() {
 
 #[test]
 fn bad_weights_are_named_errors() {
-    let cfg = small_config();
+    let cfg = small_encoder_config();
     let w = EncoderWeights::standin(&cfg, 4).unwrap();
     let bytes = w.to_safetensors(Layout::HfBackbone, Dtype::F32).unwrap();
     // Truncated file.
@@ -184,7 +158,7 @@ fn bad_weights_are_named_errors() {
 
 #[test]
 fn bad_encoder_inputs_are_typed_errors() {
-    let cfg = small_config();
+    let cfg = small_encoder_config();
     let enc = CpuEncoder::new(Arc::new(EncoderWeights::standin(&cfg, 5).unwrap()));
     let size = InputSize {
         height: 28,

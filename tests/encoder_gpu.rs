@@ -10,43 +10,15 @@ use tinynav::Error;
 use tinynav::encoder::cpu::CpuEncoder;
 use tinynav::encoder::gpu::{GpuEncoder, GpuEncoderOptions};
 use tinynav::encoder::weights::{EncoderWeights, Layout};
-use tinynav::encoder::{EncoderConfig, InputSize, PosEmbedRecipe, Precision};
+use tinynav::encoder::{EncoderConfig, InputSize, Precision};
 
 const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
-
-fn small_config() -> EncoderConfig {
-    EncoderConfig {
-        dim: 64,
-        depth: 2,
-        heads: 2,
-        mlp_hidden: 256,
-        patch: 14,
-        pos_grid: 7,
-        eps: 1e-6,
-        taps: vec![0, 1],
-        pos_recipe: PosEmbedRecipe::Dinov2Offset,
-    }
-}
-
-fn f32s(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
-    bytemuck::pod_collect_to_vec(st.tensor(name).unwrap().data())
-}
-
-fn rel_err(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1.0);
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
-        / scale
-}
 
 #[test]
 fn gpu_encoder_matches_transformers_fixture() {
     let _g = gpu_lock();
     let ctx = ctx();
-    let cfg = small_config();
+    let cfg = small_encoder_config();
     let w = EncoderWeights::load(format!("{FIX}encoder_small_weights.safetensors"), &cfg).unwrap();
     let bytes = std::fs::read(format!("{FIX}encoder_small.safetensors")).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
@@ -169,7 +141,7 @@ fn f16_weights_match_the_fixture_within_1e_2() {
         ctx.has_f16() || !ctx.is_software(),
         "lavapipe has SHADER_F16: the f16 path must be tested there"
     );
-    let cfg = small_config();
+    let cfg = small_encoder_config();
     let w = EncoderWeights::load(format!("{FIX}encoder_small_weights.safetensors"), &cfg).unwrap();
     let bytes = std::fs::read(format!("{FIX}encoder_small.safetensors")).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();

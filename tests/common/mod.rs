@@ -131,3 +131,34 @@ pub fn small_camera(w: u32, h: u32, pitch: f32) -> Camera {
         },
     }
 }
+
+/// The reduced encoder config of tests/fixtures/encoder_small*.safetensors.
+pub fn small_encoder_config() -> tinynav::encoder::EncoderConfig {
+    tinynav::encoder::EncoderConfig {
+        dim: 64,
+        depth: 2,
+        heads: 2,
+        mlp_hidden: 256,
+        patch: 14,
+        pos_grid: 7,
+        eps: 1e-6,
+        taps: vec![0, 1],
+        pos_recipe: tinynav::encoder::PosEmbedRecipe::Dinov2Offset,
+    }
+}
+
+/// An f32 tensor of a fixture.
+pub fn f32s(st: &safetensors::SafeTensors<'_>, name: &str) -> Vec<f32> {
+    bytemuck::pod_collect_to_vec(st.tensor(name).unwrap().data())
+}
+
+/// Max |a−b| / max(1, max|b|): relative error with an absolute floor for values near zero.
+pub fn rel_err(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1.0);
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+        / scale
+}
