@@ -15,6 +15,7 @@ fn all() -> Vec<Shader> {
         nn::matmul::SHADER,
         nn::matmul::SHADER_F16,
         nn::layernorm::SHADER,
+        nn::conv2d::SHADER,
         nn::softmax::SHADER,
         encoder::preprocess::SHADER,
         encoder::gpu::SHADER,

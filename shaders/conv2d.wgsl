@@ -1,0 +1,84 @@
+// Conv2d (k 1 or 3, padding k/2, stride 1|2, groups, optional GELU) and bilinear upsampling
+// (align_corners=False). Channel-major, batch 1; one invocation per output value.
+// CPU twins: nn::conv2d::{conv2d_cpu, upsample_cpu}.
+
+@group(0) @binding(0) var<uniform> p: Conv2dParams;
+@group(0) @binding(1) var<storage, read_write> x: array<f32>;
+@group(0) @binding(2) var<storage, read_write> wt: array<f32>;
+@group(0) @binding(3) var<storage, read_write> bias: array<f32>;
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+@group(0) @binding(5) var<uniform> up: UpsampleParams;
+
+fn erf_approx(v: f32) -> f32 {
+    let s = sign(v);
+    let a = abs(v);
+    let t = 1.0 / (1.0 + 0.3275911 * a);
+    let r = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * exp(-a * a);
+    return s * r;
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * 65535u * 64u;
+    let n = p.cout * p.ho * p.wo;
+    if (i >= n) {
+        return;
+    }
+    let co = i / (p.ho * p.wo);
+    let oy = (i / p.wo) % p.ho;
+    let ox = i % p.wo;
+    let cg = p.cin / p.groups;
+    let og = p.cout / p.groups;
+    let g = co / og;
+    let pad = i32(p.k / 2u);
+    var acc = bias[co];
+    for (var cl = 0u; cl < cg; cl++) {
+        let ci = g * cg + cl;
+        for (var ky = 0u; ky < p.k; ky++) {
+            let iy = i32(oy * p.stride + ky) - pad;
+            if (iy < 0 || iy >= i32(p.h)) {
+                continue;
+            }
+            for (var kx = 0u; kx < p.k; kx++) {
+                let ix = i32(ox * p.stride + kx) - pad;
+                if (ix < 0 || ix >= i32(p.w)) {
+                    continue;
+                }
+                acc += wt[((co * cg + cl) * p.k + ky) * p.k + kx] * x[(ci * p.h + u32(iy)) * p.w + u32(ix)];
+            }
+        }
+    }
+    if (p.act == 1u) {
+        acc = 0.5 * acc * (1.0 + erf_approx(acc * 0.70710678118654752));
+    }
+    y[i] = acc;
+}
+
+fn axis(o: u32, n_in: u32, n_out: u32) -> vec3<f32> {
+    let scale = f32(n_in) / f32(n_out);
+    let src = max((f32(o) + 0.5) * scale - 0.5, 0.0);
+    let i0 = min(u32(floor(src)), n_in - 1u);
+    let i1 = min(i0 + 1u, n_in - 1u);
+    return vec3<f32>(f32(i0), f32(i1), src - f32(i0));
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn upsample(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * 65535u * 64u;
+    if (i >= up.c * up.ho * up.wo) {
+        return;
+    }
+    let c = i / (up.ho * up.wo);
+    let oy = (i / up.wo) % up.ho;
+    let ox = i % up.wo;
+    let ay = axis(oy, up.h, up.ho);
+    let ax = axis(ox, up.w, up.wo);
+    let y0 = u32(ay.x);
+    let y1 = u32(ay.y);
+    let x0 = u32(ax.x);
+    let x1 = u32(ax.y);
+    let base = c * up.h;
+    let top = (1.0 - ax.z) * x[(base + y0) * up.w + x0] + ax.z * x[(base + y0) * up.w + x1];
+    let bot = (1.0 - ax.z) * x[(base + y1) * up.w + x0] + ax.z * x[(base + y1) * up.w + x1];
+    y[i] = (1.0 - ay.z) * top + ay.z * bot;
+}
