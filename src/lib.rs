@@ -12,6 +12,7 @@ pub mod encoder;
 pub mod error;
 pub mod geometry;
 pub mod gpu;
+pub mod heads;
 pub mod nn;
 
 pub use error::{Error, Result};

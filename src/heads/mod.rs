@@ -1,0 +1,416 @@
+//! The three learned heads — egress predictor, navigation predictor, DDPM generator — as CPU
+//! references, twins of `training/tinynav_training/modules.py` (checked against it through
+//! `tests/fixtures/heads_*`). The WGSL versions and the per-frame `Navigator` come next.
+//!
+//! File layout: one safetensors file with the PyTorch state-dict names (`egress.*`, `navpred.*`,
+//! `generator.*`; Linear `out × in`, Conv2d `out × in × kh × kw`) and a JSON config
+//! (`format = "tinynav-heads/1"`, the `HeadsConfig`, parameter counts, tensor shapes, camera, grid,
+//! diffusion and encoder identity). [`HeadsWeights::load`] derives the expected tensor list from
+//! the config and checks every name and shape.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::error::{Error, Result};
+use crate::nn::conv2d::{Conv2dParams, UpsampleParams, conv2d_cpu, upsample_cpu};
+use crate::nn::matmul::{linear_cpu, transpose};
+use crate::nn::{gelu, softmax::softmax_row};
+
+/// The format tag of the JSON config.
+pub const FORMAT: &str = "tinynav-heads/1";
+
+/// Architecture of the heads (the JSON `heads` object; field names as in PyTorch's `HeadsConfig`).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+pub struct HeadsConfig {
+    /// Encoder token width.
+    pub token_dim: usize,
+    /// Goal feature count.
+    pub goal_features: usize,
+    /// Per-patch geometric feature count.
+    pub patch_features: usize,
+    /// Egress channel width.
+    pub egress_width: usize,
+    /// Egress hidden width.
+    pub egress_hidden: usize,
+    /// BEV side (cells).
+    pub bev_size: usize,
+    /// Navigation predictor state channels.
+    pub np_width: usize,
+    /// Recurrent refinement steps K.
+    pub np_steps: usize,
+    /// B-spline control points.
+    pub gen_ctrl: usize,
+    /// Generator MLP width.
+    pub gen_hidden: usize,
+    /// Posterior code width.
+    pub gen_post: usize,
+    /// Goal/velocity and step embedding widths.
+    pub gen_cond: usize,
+    /// Sinusoidal step features.
+    pub step_embed: usize,
+    /// Metres per unit of the residual.
+    pub residual_scale: f32,
+}
+
+impl HeadsConfig {
+    /// Residual size `(gen_ctrl − 2) · 2`.
+    pub fn delta_dim(&self) -> usize {
+        (self.gen_ctrl - 2) * 2
+    }
+
+    /// Every tensor the heads need, with its shape.
+    pub fn expected_tensors(&self) -> Vec<(String, Vec<usize>)> {
+        let (w, hd, np) = (self.egress_width, self.egress_hidden, self.np_width);
+        let side = self.bev_size / 16;
+        let mut t: Vec<(String, Vec<usize>)> = Vec::new();
+        let mut lin = |name: &str, o: usize, i: usize| {
+            t.push((format!("{name}.weight"), vec![o, i]));
+            t.push((format!("{name}.bias"), vec![o]));
+        };
+        lin("egress.token_proj", w, self.token_dim);
+        lin("egress.geo_proj", w, self.patch_features);
+        lin("egress.film1", 64, self.goal_features);
+        lin("egress.film2", 2 * w, 64);
+        lin("egress.pw", w, w);
+        lin("egress.head1", hd, w);
+        lin("egress.head2", 1, hd);
+        lin("generator.post_fc", self.gen_post, 64 * side * side);
+        lin("generator.cond", self.gen_cond, 4);
+        lin("generator.step", self.gen_cond, self.step_embed);
+        lin(
+            "generator.fc1",
+            self.gen_hidden,
+            self.delta_dim() + self.gen_post + 2 * self.gen_cond,
+        );
+        lin("generator.fc2", self.gen_hidden, self.gen_hidden);
+        lin("generator.fc3", self.delta_dim(), self.gen_hidden);
+        let mut conv = |name: &str, o: usize, i: usize, k: usize| {
+            t.push((format!("{name}.weight"), vec![o, i, k, k]));
+            t.push((format!("{name}.bias"), vec![o]));
+        };
+        conv("egress.dw", w, 1, 3);
+        conv("navpred.conv1", 32, 5, 3);
+        conv("navpred.conv2", np, 32, 3);
+        conv("navpred.ref_a", np, 2 * np + 1, 3);
+        conv("navpred.ref_b", np, np, 3);
+        conv("navpred.out", 3, np, 1);
+        for (i, (o, c)) in [(16, 1), (32, 16), (64, 32), (64, 64)]
+            .into_iter()
+            .enumerate()
+        {
+            conv(&format!("generator.post.{i}"), o, c, 3);
+        }
+        t
+    }
+}
+
+#[derive(Deserialize)]
+struct ConfigFile {
+    format: String,
+    heads: HeadsConfig,
+}
+
+/// A Linear layer with its weight transposed once for [`linear_cpu`].
+#[derive(Clone, Debug)]
+struct Linear {
+    wt: Vec<f32>,
+    b: Vec<f32>,
+    inp: usize,
+    out: usize,
+}
+
+impl Linear {
+    fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
+        let mut y = vec![0.0f32; rows * self.out];
+        linear_cpu(x, &self.wt, Some(&self.b), rows, self.out, self.inp, &mut y);
+        y
+    }
+}
+
+/// Loaded heads weights (f32) and their config.
+#[derive(Clone, Debug)]
+pub struct HeadsWeights {
+    /// The architecture.
+    pub config: HeadsConfig,
+    tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+}
+
+fn gelu_all(v: &mut [f32]) {
+    v.iter_mut().for_each(|x| *x = gelu(*x));
+}
+
+impl HeadsWeights {
+    /// Loads `weights` (safetensors) against `config` (JSON); every tensor is checked.
+    pub fn load(weights: impl AsRef<Path>, config: impl AsRef<Path>) -> Result<Self> {
+        let cp = config.as_ref();
+        let text = std::fs::read_to_string(cp).map_err(|e| Error::Io {
+            path: cp.display().to_string(),
+            source: e,
+        })?;
+        let cfg: ConfigFile = serde_json::from_str(&text).map_err(|e| Error::Weights {
+            what: cp.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        if cfg.format != FORMAT {
+            return Err(Error::Weights {
+                what: cp.display().to_string(),
+                reason: format!("format {:?}, expected {FORMAT:?}", cfg.format),
+            });
+        }
+        let wp = weights.as_ref();
+        let bytes = std::fs::read(wp).map_err(|e| Error::Io {
+            path: wp.display().to_string(),
+            source: e,
+        })?;
+        Self::from_bytes(&bytes, cfg.heads)
+    }
+
+    /// Parses safetensors bytes for `config`.
+    pub fn from_bytes(bytes: &[u8], config: HeadsConfig) -> Result<Self> {
+        let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| Error::Weights {
+            what: "heads safetensors".into(),
+            reason: e.to_string(),
+        })?;
+        let mut tensors = BTreeMap::new();
+        for (name, shape) in config.expected_tensors() {
+            let t = st
+                .tensor(&name)
+                .map_err(|_| Error::MissingTensor { name: name.clone() })?;
+            if t.shape() != shape.as_slice() {
+                return Err(Error::TensorShape {
+                    name,
+                    expected: shape,
+                    got: t.shape().to_vec(),
+                });
+            }
+            if t.dtype() != safetensors::Dtype::F32 {
+                return Err(Error::TensorDtype {
+                    name,
+                    dtype: format!("{:?}", t.dtype()),
+                });
+            }
+            tensors.insert(name, (shape, bytemuck::pod_collect_to_vec(t.data())));
+        }
+        Ok(Self { config, tensors })
+    }
+
+    fn t(&self, name: &str) -> &[f32] {
+        // Presence was checked at load time against the same list.
+        &self.tensors[name].1
+    }
+
+    fn linear(&self, name: &str) -> Linear {
+        let (shape, w) = &self.tensors[&format!("{name}.weight")];
+        Linear {
+            wt: transpose(w, shape[0], shape[1]),
+            b: self.t(&format!("{name}.bias")).to_vec(),
+            inp: shape[1],
+            out: shape[0],
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)] // a convolution's input shape and options
+    fn conv(
+        &self,
+        name: &str,
+        x: &[f32],
+        cin: usize,
+        h: usize,
+        w: usize,
+        stride: u32,
+        groups: u32,
+        act: bool,
+    ) -> Result<(Vec<f32>, usize, usize)> {
+        let shape = &self.tensors[&format!("{name}.weight")].0;
+        let p = Conv2dParams::new(
+            cin as u32,
+            shape[0] as u32,
+            h as u32,
+            w as u32,
+            shape[2] as u32,
+            stride,
+            groups,
+            act,
+        )?;
+        let y = conv2d_cpu(
+            &p,
+            x,
+            self.t(&format!("{name}.weight")),
+            self.t(&format!("{name}.bias")),
+        )?;
+        Ok((y, p.ho as usize, p.wo as usize))
+    }
+
+    /// Egress logits over the patch grid. `tokens`: `gh·gw × token_dim`; `goal_feat`: 8;
+    /// `patch_feat`: `gh·gw × 4`.
+    pub fn egress(
+        &self,
+        tokens: &[f32],
+        goal_feat: &[f32],
+        patch_feat: &[f32],
+        gh: usize,
+        gw: usize,
+    ) -> Result<Vec<f32>> {
+        let c = &self.config;
+        let n = gh * gw;
+        let w = c.egress_width;
+        if tokens.len() != n * c.token_dim
+            || goal_feat.len() != c.goal_features
+            || patch_feat.len() != n * c.patch_features
+        {
+            return Err(Error::Shape {
+                what: "egress inputs",
+                expected: format!("{n}×{} tokens", c.token_dim),
+                got: format!("{}", tokens.len()),
+            });
+        }
+        let mut x = self.linear("egress.token_proj").forward(tokens, n);
+        let geo = self.linear("egress.geo_proj").forward(patch_feat, n);
+        let mut f = self.linear("egress.film1").forward(goal_feat, 1);
+        gelu_all(&mut f);
+        let film = self.linear("egress.film2").forward(&f, 1);
+        let (gamma, beta) = film.split_at(w);
+        for (i, v) in x.iter_mut().enumerate() {
+            let j = i % w;
+            *v = gelu((*v + geo[i]) * (1.0 + gamma[j]) + beta[j]);
+        }
+        // Depthwise 3×3 over the grid (channel-major), residual.
+        let cm = transpose(&x, n, w);
+        let (d, _, _) = self.conv("egress.dw", &cm, w, gh, gw, 1, w as u32, false)?;
+        let d = transpose(&d, w, n);
+        x.iter_mut().zip(&d).for_each(|(a, b)| *a += b);
+        let mut x = self.linear("egress.pw").forward(&x, n);
+        gelu_all(&mut x);
+        let mut h = self.linear("egress.head1").forward(&x, n);
+        gelu_all(&mut h);
+        Ok(self.linear("egress.head2").forward(&h, n))
+    }
+
+    /// Navigation predictor: `bev` is `3 × n × n` (occupied, observed-free, goal heat-map); returns
+    /// K pairs (route logits `n × n`, heading `2 × n × n`).
+    pub fn navpred(&self, bev: &[f32]) -> Result<Vec<(Vec<f32>, Vec<f32>)>> {
+        let c = &self.config;
+        let n = c.bev_size;
+        if bev.len() != 3 * n * n {
+            return Err(Error::Shape {
+                what: "BEV input",
+                expected: format!("3×{n}×{n}"),
+                got: format!("{}", bev.len()),
+            });
+        }
+        let mut x = bev.to_vec();
+        for ch in 0..2 {
+            for r in 0..n {
+                for col in 0..n {
+                    let i = if ch == 0 { r } else { col };
+                    x.push(1.0 - (i as f32 + 0.5) * 2.0 / n as f32);
+                }
+            }
+        }
+        let (f1, h1, w1) = self.conv("navpred.conv1", &x, 5, n, n, 2, 1, true)?;
+        let (f, h2, w2) = self.conv("navpred.conv2", &f1, 32, h1, w1, 2, 1, true)?;
+        let wch = c.np_width;
+        let cells = h2 * w2;
+        let mut h = vec![0.0f32; wch * cells];
+        let mut prev = vec![0.0f32; cells];
+        let mut outs = Vec::with_capacity(c.np_steps);
+        let up = UpsampleParams {
+            c: 3,
+            h: h2 as u32,
+            w: w2 as u32,
+            ho: n as u32,
+            wo: n as u32,
+            ..Default::default()
+        };
+        for _ in 0..c.np_steps {
+            let z: Vec<f32> = f.iter().chain(&h).chain(&prev).copied().collect();
+            let (a, _, _) = self.conv("navpred.ref_a", &z, 2 * wch + 1, h2, w2, 1, 1, true)?;
+            let (b, _, _) = self.conv("navpred.ref_b", &a, wch, h2, w2, 1, 1, false)?;
+            h.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+            let (o, _, _) = self.conv("navpred.out", &h, wch, h2, w2, 1, 1, false)?;
+            prev.copy_from_slice(&o[..cells]);
+            let u = upsample_cpu(&up, &o);
+            outs.push((u[..n * n].to_vec(), u[n * n..].to_vec()));
+        }
+        Ok(outs)
+    }
+
+    /// Softmax of route logits over the whole grid (the posterior P).
+    pub fn posterior(logits: &[f32]) -> Vec<f32> {
+        let mut p = logits.to_vec();
+        softmax_row(&mut p);
+        p
+    }
+
+    /// The generator's posterior code (`gen_post`) from P (`n × n` probabilities).
+    pub fn encode_posterior(&self, post: &[f32]) -> Result<Vec<f32>> {
+        let n = self.config.bev_size;
+        if post.len() != n * n {
+            return Err(Error::Shape {
+                what: "posterior",
+                expected: format!("{n}×{n}"),
+                got: format!("{}", post.len()),
+            });
+        }
+        let (mut x, mut h, mut w, mut c) = (post.to_vec(), n, n, 1usize);
+        for i in 0..4 {
+            let (y, ho, wo) = self.conv(&format!("generator.post.{i}"), &x, c, h, w, 2, 1, true)?;
+            c = self.tensors[&format!("generator.post.{i}.weight")].0[0];
+            (x, h, w) = (y, ho, wo);
+        }
+        Ok(self.linear("generator.post_fc").forward(&x, 1))
+    }
+
+    /// x0 prediction for `delta` (`N × delta_dim`) at step `t`.
+    pub fn generator(
+        &self,
+        delta: &[f32],
+        t: u32,
+        code: &[f32],
+        goal: [f32; 2],
+        vel: [f32; 2],
+    ) -> Result<Vec<f32>> {
+        let c = &self.config;
+        let dd = c.delta_dim();
+        if delta.is_empty() || !delta.len().is_multiple_of(dd) || code.len() != c.gen_post {
+            return Err(Error::Shape {
+                what: "generator inputs",
+                expected: format!("N×{dd}"),
+                got: format!("{}", delta.len()),
+            });
+        }
+        let cond = self
+            .linear("generator.cond")
+            .forward(&[goal[0] / 10.0, goal[1] / 10.0, vel[0], vel[1]], 1);
+        let s = self
+            .linear("generator.step")
+            .forward(&step_embedding(t, c.step_embed), 1);
+        let rows = delta.len() / dd;
+        let mut x = Vec::with_capacity(rows * (dd + code.len() + 2 * c.gen_cond));
+        for r in 0..rows {
+            x.extend_from_slice(&delta[r * dd..(r + 1) * dd]);
+            x.extend_from_slice(code);
+            x.extend_from_slice(&cond);
+            x.extend_from_slice(&s);
+        }
+        let mut h = self.linear("generator.fc1").forward(&x, rows);
+        gelu_all(&mut h);
+        let mut h = self.linear("generator.fc2").forward(&h, rows);
+        gelu_all(&mut h);
+        Ok(self.linear("generator.fc3").forward(&h, rows))
+    }
+}
+
+/// Sinusoidal step features `[sin(t·ω_i), cos(t·ω_i)]`, `ω_i = 1000^(−i/(dim/2))`.
+pub fn step_embedding(t: u32, dim: usize) -> Vec<f32> {
+    let half = dim / 2;
+    let a: Vec<f32> = (0..half)
+        .map(|i| t as f32 * (-(1000.0f32).ln() * i as f32 / half as f32).exp())
+        .collect();
+    a.iter()
+        .map(|v| v.sin())
+        .chain(a.iter().map(|v| v.cos()))
+        .collect()
+}
