@@ -13,6 +13,8 @@ pub mod error;
 pub mod geometry;
 pub mod gpu;
 pub mod heads;
+pub mod navigator;
 pub mod nn;
 
 pub use error::{Error, Result};
+pub use navigator::{Navigator, NavigatorConfig, Plan};

@@ -60,6 +60,17 @@ pub fn argmin(scores: &[f32]) -> Option<usize> {
     best
 }
 
+/// Index of the highest finite value (ties to the lowest index).
+pub fn argmax(v: &[f32]) -> Option<usize> {
+    let mut best: Option<usize> = None;
+    for (i, &s) in v.iter().enumerate() {
+        if s.is_finite() && best.is_none_or(|b| s > v[b]) {
+            best = Some(i);
+        }
+    }
+    best
+}
+
 /// CPU reference of `critic.wgsl`. `samples` is `[n_curves][n_samples][2]` (robot frame, m);
 /// `dist` the EDT in metres; `state` the occupancy grid.
 pub fn critic_cpu(

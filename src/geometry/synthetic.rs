@@ -88,3 +88,52 @@ pub fn demo_scene() -> Vec<Box3> {
         },
     ]
 }
+
+/// RGB of the same scene (`H × W × 3` u8): a checkered floor, each box a colour of its own,
+/// darkened with distance, and a pale sky where nothing is hit.
+pub fn render_rgb(cam: &Camera, boxes: &[Box3]) -> Vec<u8> {
+    const PALETTE: [[f32; 3]; 6] = [
+        [200.0, 80.0, 60.0],
+        [70.0, 140.0, 200.0],
+        [90.0, 170.0, 90.0],
+        [210.0, 180.0, 70.0],
+        [150.0, 90.0, 170.0],
+        [80.0, 180.0, 170.0],
+    ];
+    let i = cam.intrinsics;
+    let r = cam.rotation();
+    let o = cam.position();
+    let mut out = Vec::with_capacity((i.width * i.height * 3) as usize);
+    for v in 0..i.height {
+        for u in 0..i.width {
+            let d = r * Vec3::new(
+                (u as f32 + 0.5 - i.cx) / i.fx,
+                (v as f32 + 0.5 - i.cy) / i.fy,
+                1.0,
+            );
+            let mut best = (f32::INFINITY, None);
+            if d.z < -1e-9 {
+                best = (-o.z / d.z, None);
+            }
+            for (k, b) in boxes.iter().enumerate() {
+                if let Some(t) = ray_box(o, d, b)
+                    && t < best.0
+                {
+                    best = (t, Some(k));
+                }
+            }
+            let rgb = match best {
+                (t, _) if !t.is_finite() => [200.0, 215.0, 235.0],
+                (t, Some(k)) => PALETTE[k % PALETTE.len()].map(|c| c / (1.0 + 0.15 * t)),
+                (t, None) => {
+                    let p = o + d * t;
+                    let check = ((p.x * 2.0).floor() + (p.y * 2.0).floor()) as i64 & 1;
+                    let g = if check == 0 { 150.0 } else { 110.0 };
+                    [g / (1.0 + 0.1 * t); 3]
+                }
+            };
+            out.extend(rgb.map(|c| c.clamp(0.0, 255.0) as u8));
+        }
+    }
+    out
+}

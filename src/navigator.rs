@@ -1,0 +1,371 @@
+//! The per-frame pipeline a robot app calls: `plan(rgb, depth, goal, velocity)` → [`Plan`].
+//!
+//! This is the **CPU backend** (every stage's CPU reference chained); the single-submission GPU
+//! backend over one pool is the next step (its kernels exist: encoder, geometry, matmul, conv2d,
+//! softmax, B-spline, critic, DDPM). Stages, in order:
+//! 1. encoder Φ on the RGB image → patch tokens;
+//! 2. egress head (tokens + goal features + per-patch ray features) → logits → argmax patch →
+//!    ray through its centre ∩ ground → `g_t` (clamped along the bearing into the BEV window);
+//! 3. geometry: depth → occupancy → EDT → costmap;
+//! 4. navigation predictor on (occupied, observed-free, goal heat-map) → posterior `P_K`;
+//! 5. generator: DDPM over the 6×2 residual of N candidates, conditioned on `P_K`, `g_t`, `v_t`;
+//! 6. B-spline decoding (origin and `g_t` pinned) → critic → best candidate, or a stop/rotate
+//!    fallback when every candidate crosses an occupied cell.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use glam::Vec2;
+
+use crate::diffusion::ddpm::{self, DdpmConfig, DdpmSchedule};
+use crate::encoder::InputSize;
+use crate::encoder::cpu::CpuEncoder;
+use crate::encoder::weights::EncoderWeights;
+use crate::error::{Error, Result};
+use crate::geometry::GeometryConfig;
+use crate::geometry::bspline::{self, BsplineParams};
+use crate::geometry::critic::{self, CriticParams};
+use crate::geometry::occupancy::{FREE, OCCUPIED};
+use crate::geometry::stage::geometry_cpu;
+use crate::heads::HeadsWeights;
+
+/// Navigator settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NavigatorConfig {
+    /// Camera, grid, occupancy and costmap settings.
+    pub geometry: GeometryConfig,
+    /// Long side of the encoder input (multiples of 14 are kept per side).
+    pub encoder_long_side: usize,
+    /// DDPM settings.
+    pub ddpm: DdpmConfig,
+    /// Candidates per frame.
+    pub candidates: u32,
+    /// Samples per candidate for the critic.
+    pub samples: u32,
+    /// Standard deviation of the goal heat-map (m).
+    pub goal_sigma: f32,
+    /// Seed of the sampler's noise (the frame counter is mixed in per call).
+    pub seed: u64,
+}
+
+impl Default for NavigatorConfig {
+    fn default() -> Self {
+        Self {
+            geometry: GeometryConfig::default(),
+            encoder_long_side: 224,
+            ddpm: DdpmConfig::default(),
+            candidates: 16,
+            samples: 32,
+            goal_sigma: 0.3,
+            seed: 0,
+        }
+    }
+}
+
+/// Wall time of each stage of one call (ms).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StageTimings {
+    /// Encoder (with preprocessing).
+    pub encoder: f64,
+    /// Egress head, argmax and ray ∩ ground.
+    pub egress: f64,
+    /// Geometry stage.
+    pub geometry: f64,
+    /// Navigation predictor.
+    pub navpred: f64,
+    /// Generator and DDPM sampling.
+    pub generator: f64,
+    /// B-spline decoding and critic.
+    pub critic: f64,
+    /// Whole call.
+    pub total: f64,
+}
+
+/// One frame's plan, robot frame (x forward, y left, metres).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// Samples of the chosen trajectory (empty when `fallback`).
+    pub trajectory: Vec<Vec2>,
+    /// Its control points.
+    pub control_points: Vec<Vec2>,
+    /// All candidates' samples (`candidates × samples`).
+    pub candidates: Vec<Vec<Vec2>>,
+    /// Critic score per candidate (`+∞` = rejected).
+    pub scores: Vec<f32>,
+    /// Index of the chosen candidate.
+    pub best: Option<usize>,
+    /// The egress patch (row, col) in the encoder grid.
+    pub egress_cell: (usize, usize),
+    /// The local goal `g_t`.
+    pub local_goal: Vec2,
+    /// True when every candidate was rejected: stop, or rotate in place towards the goal.
+    pub fallback: bool,
+    /// The posterior P_K over the BEV grid.
+    pub posterior: Vec<f32>,
+    /// Occupancy states of this frame.
+    pub occupancy: Vec<u32>,
+    /// Costmap of this frame.
+    pub cost: Vec<f32>,
+    /// Stage timings.
+    pub timings: StageTimings,
+}
+
+/// The navigator (CPU backend).
+pub struct Navigator {
+    cfg: NavigatorConfig,
+    encoder: CpuEncoder,
+    heads: HeadsWeights,
+    schedule: DdpmSchedule,
+    frame: u64,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+impl Navigator {
+    /// Builds a CPU navigator; checks that the heads fit the encoder and the grid.
+    pub fn new_cpu(
+        encoder: EncoderWeights,
+        heads: HeadsWeights,
+        cfg: NavigatorConfig,
+    ) -> Result<Self> {
+        cfg.geometry.validate()?;
+        let hc = &heads.config;
+        if hc.token_dim != encoder.config.dim {
+            return Err(Error::config(
+                "heads",
+                format!(
+                    "heads expect {}-wide tokens, the encoder gives {}",
+                    hc.token_dim, encoder.config.dim
+                ),
+            ));
+        }
+        let g = &cfg.geometry.grid;
+        if g.rows as usize != hc.bev_size || g.cols as usize != hc.bev_size {
+            return Err(Error::config(
+                "heads",
+                format!(
+                    "heads expect a {0}×{0} BEV, the grid is {1}×{2}",
+                    hc.bev_size, g.rows, g.cols
+                ),
+            ));
+        }
+        if hc.delta_dim() != 12 || cfg.candidates == 0 || cfg.samples < 2 {
+            return Err(Error::config(
+                "navigator",
+                "need 8 control points, ≥1 candidate, ≥2 samples",
+            ));
+        }
+        let schedule = DdpmSchedule::new(cfg.ddpm)?;
+        Ok(Self {
+            encoder: CpuEncoder::new(Arc::new(encoder)),
+            heads,
+            schedule,
+            cfg,
+            frame: 0,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &NavigatorConfig {
+        &self.cfg
+    }
+
+    /// Plans one frame. `rgb`: `H × W × 3` u8 and `depth`: `H × W` metres, both of the camera's
+    /// size; `goal`: the episode goal in the robot frame (m); `velocity`: (v, ω).
+    pub fn plan(
+        &mut self,
+        rgb: &[u8],
+        depth: &[f32],
+        goal: Vec2,
+        velocity: [f32; 2],
+    ) -> Result<Plan> {
+        let t_all = Instant::now();
+        let cam = self.cfg.geometry.camera;
+        let (iw, ih) = (
+            cam.intrinsics.width as usize,
+            cam.intrinsics.height as usize,
+        );
+        crate::encoder::preprocess::check_rgb(rgb, iw, ih)?;
+        if !(goal.is_finite() && velocity.iter().all(|v| v.is_finite())) {
+            return Err(Error::InvalidInput {
+                what: "goal/velocity",
+                reason: "must be finite".into(),
+            });
+        }
+        if goal.length() < 1e-3 {
+            return Err(Error::InvalidInput {
+                what: "goal",
+                reason: "at the robot (closer than 1 mm)".into(),
+            });
+        }
+        let mut timings = StageTimings::default();
+        // 1. Encoder.
+        let t = Instant::now();
+        let size = InputSize::for_image(
+            iw,
+            ih,
+            self.cfg.encoder_long_side,
+            self.encoder.weights().config.patch,
+        )?;
+        let enc = self.encoder.encode_rgb(rgb, iw, ih, size)?;
+        timings.encoder = ms(t);
+        // 2. Egress → g_t.
+        let t = Instant::now();
+        let (gh, gw) = enc.grid;
+        let half_fov = cam
+            .intrinsics
+            .half_fov_left()
+            .max(cam.intrinsics.half_fov_right());
+        let gf = goal_features(goal, half_fov);
+        let goal_bearing = goal.y.atan2(goal.x);
+        let (sx, sy) = (
+            iw as f32 / size.width as f32,
+            ih as f32 / size.height as f32,
+        );
+        let patch = self.encoder.weights().config.patch as f32;
+        let mut pf = Vec::with_capacity(gh * gw * 4);
+        let mut centres = Vec::with_capacity(gh * gw);
+        for r in 0..gh {
+            for c in 0..gw {
+                let (u, v) = ((c as f32 + 0.5) * patch * sx, (r as f32 + 0.5) * patch * sy);
+                let d = cam.rotation()
+                    * glam::Vec3::new(
+                        (u - cam.intrinsics.cx) / cam.intrinsics.fx,
+                        (v - cam.intrinsics.cy) / cam.intrinsics.fy,
+                        1.0,
+                    );
+                let b = d.y.atan2(d.x) - goal_bearing;
+                pf.extend_from_slice(&[
+                    (c as f32 + 0.5) / gw as f32 * 2.0 - 1.0,
+                    (r as f32 + 0.5) / gh as f32 * 2.0 - 1.0,
+                    b.cos(),
+                    b.sin(),
+                ]);
+                centres.push((u, v));
+            }
+        }
+        let logits = self.heads.egress(&enc.tokens, &gf, &pf, gh, gw)?;
+        let best_patch = critic::argmax(&logits).ok_or_else(|| Error::InvalidInput {
+            what: "egress logits",
+            reason: "not finite".into(),
+        })?;
+        let grid = self.cfg.geometry.grid;
+        let range = grid.x_max() - cam.position().x;
+        let (gt, _) = cam.ray_ground(centres[best_patch].0, centres[best_patch].1, &grid, range);
+        timings.egress = ms(t);
+        // 3. Geometry.
+        let t = Instant::now();
+        let geo = geometry_cpu(&self.cfg.geometry, depth)?;
+        timings.geometry = ms(t);
+        // 4. Navigation predictor.
+        let t = Instant::now();
+        let n = grid.cells();
+        let mut bev = vec![0.0f32; 3 * n];
+        let inv2s2 = 1.0 / (2.0 * self.cfg.goal_sigma * self.cfg.goal_sigma);
+        for i in 0..n {
+            bev[i] = (geo.occupancy[i] == OCCUPIED) as u32 as f32;
+            bev[n + i] = (geo.occupancy[i] == FREE) as u32 as f32;
+            let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);
+            bev[2 * n + i] = (-(p - gt).length_squared() * inv2s2).exp();
+        }
+        let outs = self.heads.navpred(&bev)?;
+        let posterior = HeadsWeights::posterior(
+            &outs
+                .last()
+                .ok_or_else(|| Error::config("heads", "np_steps is 0"))?
+                .0,
+        );
+        timings.navpred = ms(t);
+        // 5. Generator + DDPM.
+        let t = Instant::now();
+        let code = self.heads.encode_posterior(&posterior)?;
+        let nc = self.cfg.candidates;
+        let seed = self.cfg.seed ^ self.frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let mut x = ddpm::initial_noise(seed, nc, 12);
+        for st in &self.schedule.steps {
+            let x0 = self
+                .heads
+                .generator(&x, st.t, &code, [gt.x, gt.y], velocity)?;
+            ddpm::step_cpu(st, self.cfg.ddpm.clip, &x0, &mut x, 12, seed);
+        }
+        timings.generator = ms(t);
+        // 6. Decode, critic.
+        let t = Instant::now();
+        let scale = self.heads.config.residual_scale;
+        let mut ctrl = Vec::with_capacity(nc as usize * 16);
+        for cand in x.chunks_exact(12) {
+            for i in 0..8 {
+                let line = gt * (i as f32 / 7.0);
+                let (dx, dy) = if (1..7).contains(&i) {
+                    (cand[2 * (i - 1)], cand[2 * (i - 1) + 1])
+                } else {
+                    (0.0, 0.0)
+                };
+                ctrl.extend_from_slice(&[line.x + scale * dx, line.y + scale * dy]);
+            }
+        }
+        let bp = BsplineParams {
+            n_curves: nc,
+            n_ctrl: 8,
+            n_samples: self.cfg.samples,
+            _pad: 0,
+        };
+        let samples = bspline::eval_cpu(&bp, &ctrl)?;
+        let cp = CriticParams {
+            n_curves: nc,
+            n_samples: self.cfg.samples,
+            inv_lambda: 1.0 / self.cfg.geometry.costmap.lambda_d,
+            _pad: 0,
+        };
+        let cr = critic::critic_cpu(&cp, &grid.params(), &samples, &geo.dist, &geo.occupancy)?;
+        timings.critic = ms(t);
+        let pts = |s: &[f32]| {
+            s.chunks_exact(2)
+                .map(|q| Vec2::new(q[0], q[1]))
+                .collect::<Vec<_>>()
+        };
+        let candidates: Vec<Vec<Vec2>> = samples
+            .chunks_exact(self.cfg.samples as usize * 2)
+            .map(pts)
+            .collect();
+        let (trajectory, control_points) = match cr.best {
+            Some(b) => (candidates[b].clone(), pts(&ctrl[b * 16..(b + 1) * 16])),
+            None => (Vec::new(), Vec::new()),
+        };
+        self.frame += 1;
+        timings.total = ms(t_all);
+        Ok(Plan {
+            trajectory,
+            control_points,
+            candidates,
+            scores: cr.scores,
+            best: cr.best,
+            egress_cell: (best_patch / gw, best_patch % gw),
+            local_goal: gt,
+            fallback: cr.best.is_none(),
+            posterior,
+            occupancy: geo.occupancy,
+            cost: geo.cost,
+            timings,
+        })
+    }
+}
+
+/// The egress head's goal features (twin of `goal_features` in the training package): x/10, y/10,
+/// d/10, cos b, sin b, in-FOV, log1p d, 1.
+pub fn goal_features(goal: Vec2, half_fov: f32) -> [f32; 8] {
+    let d = goal.length().max(1e-6);
+    let b = goal.y.atan2(goal.x);
+    [
+        goal.x / 10.0,
+        goal.y / 10.0,
+        d / 10.0,
+        b.cos(),
+        b.sin(),
+        (b.abs() <= half_fov) as u32 as f32,
+        d.ln_1p(),
+        1.0,
+    ]
+}

@@ -1,0 +1,107 @@
+//! The CPU navigator end to end on the synthetic scene with stand-in encoder weights and
+//! random-init heads (the fixtures): plans are well-formed, deterministic, and bad input is typed.
+
+use glam::Vec2;
+use tinynav::encoder::EncoderConfig;
+use tinynav::encoder::weights::EncoderWeights;
+use tinynav::geometry::occupancy::OCCUPIED;
+use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
+use tinynav::heads::HeadsWeights;
+use tinynav::{Error, Navigator, NavigatorConfig};
+
+const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
+
+fn navigator(seed: u64) -> Navigator {
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let heads = HeadsWeights::load(
+        format!("{FIX}heads_random.safetensors"),
+        format!("{FIX}heads_random.json"),
+    )
+    .unwrap();
+    Navigator::new_cpu(
+        enc,
+        heads,
+        NavigatorConfig {
+            seed,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+}
+
+#[test]
+fn plans_are_well_formed_and_deterministic() {
+    let cfg = NavigatorConfig::default();
+    let cam = cfg.geometry.camera;
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let mut nav = navigator(7);
+    let plan = nav
+        .plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.2, 0.0])
+        .unwrap();
+    assert_eq!(plan.candidates.len(), 16);
+    assert_eq!(plan.scores.len(), 16);
+    let g = plan.local_goal;
+    let grid = cfg.geometry.grid;
+    assert!(
+        grid.cell_of(g.x, g.y).is_some(),
+        "g_t {g} inside the BEV window"
+    );
+    for c in &plan.candidates {
+        assert_eq!(c.len(), 32);
+        assert!(c[0].length() < 1e-5, "starts at the robot");
+        assert!((c[31] - g).length() < 1e-4, "ends at g_t");
+    }
+    let s: f32 = plan.posterior.iter().sum();
+    assert!((s - 1.0).abs() < 1e-4, "posterior sums to 1");
+    match plan.best {
+        Some(b) => {
+            assert!(!plan.fallback && plan.trajectory == plan.candidates[b]);
+            for p in &plan.trajectory {
+                if let Some((r, c)) = grid.cell_of(p.x, p.y) {
+                    assert_ne!(
+                        plan.occupancy[(r * grid.cols + c) as usize],
+                        OCCUPIED,
+                        "chosen path crosses an obstacle"
+                    );
+                }
+            }
+            assert!(
+                plan.scores
+                    .iter()
+                    .all(|&x| x >= plan.scores[b] || !x.is_finite())
+            );
+        }
+        None => assert!(plan.fallback && plan.trajectory.is_empty()),
+    }
+    assert!(plan.timings.total >= plan.timings.encoder);
+    // Same seed and frame → same plan.
+    let again = navigator(7)
+        .plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.2, 0.0])
+        .unwrap();
+    assert_eq!(again.candidates, plan.candidates);
+    // Bad input.
+    assert!(matches!(
+        nav.plan(&rgb[1..], &depth, Vec2::new(3.0, 0.0), [0.0, 0.0]),
+        Err(Error::Shape { .. })
+    ));
+    assert!(matches!(
+        nav.plan(&rgb, &depth[1..], Vec2::new(3.0, 0.0), [0.0, 0.0]),
+        Err(Error::Shape { .. })
+    ));
+    assert!(matches!(
+        nav.plan(&rgb, &depth, Vec2::ZERO, [0.0, 0.0]),
+        Err(Error::InvalidInput { .. })
+    ));
+    assert!(matches!(
+        nav.plan(&rgb, &depth, Vec2::new(f32::NAN, 0.0), [0.0, 0.0]),
+        Err(Error::InvalidInput { .. })
+    ));
+    // Goal behind the robot and all-invalid depth still give a plan (documented safe behaviour).
+    let nan = vec![f32::NAN; depth.len()];
+    let p = nav
+        .plan(&rgb, &nan, Vec2::new(-4.0, 0.5), [0.0, 0.0])
+        .unwrap();
+    assert!(p.occupancy.iter().all(|&s| s == 0));
+    assert_eq!(p.candidates.len(), 16);
+}
