@@ -7,7 +7,7 @@ use common::*;
 use safetensors::SafeTensors;
 use tinynav::Error;
 use tinynav::nn::conv2d::{
-    Conv2dGpu, Conv2dParams, UpsampleGpu, UpsampleParams, conv2d_cpu, upsample_cpu,
+    Conv2dGpu, Conv2dParams, UpsampleGpu, UpsampleParams, conv2d_cpu, conv2d_gemm, upsample_cpu,
 };
 
 fn meta(st: &SafeTensors<'_>, name: &str) -> Vec<u32> {
@@ -37,6 +37,15 @@ fn cpu_references_match_torch() {
         .unwrap();
         let e = rel_err(&y, &f32s(&st, &format!("conv.{i}.y")));
         assert!(e <= 1e-5, "conv {i} {m:?}: rel err {e}");
+        let yg = conv2d_gemm(
+            &p,
+            &f32s(&st, &format!("conv.{i}.x")),
+            &f32s(&st, &format!("conv.{i}.w")),
+            &f32s(&st, &format!("conv.{i}.b")),
+        )
+        .unwrap();
+        let e = rel_err(&yg, &f32s(&st, &format!("conv.{i}.y")));
+        assert!(e <= 1e-5, "conv (gemm) {i} {m:?}: rel err {e}");
     }
     for i in 0..3 {
         let m = meta(&st, &format!("up.{i}.meta"));

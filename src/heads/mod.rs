@@ -14,7 +14,7 @@ use std::path::Path;
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
-use crate::nn::conv2d::{Conv2dParams, UpsampleParams, conv2d_cpu, upsample_cpu};
+use crate::nn::conv2d::{Conv2dParams, UpsampleParams, conv2d_gemm, upsample_cpu};
 use crate::nn::matmul::{linear_cpu, transpose};
 use crate::nn::{gelu, softmax::softmax_row};
 
@@ -135,6 +135,7 @@ pub struct HeadsWeights {
     /// The architecture.
     pub config: HeadsConfig,
     tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    linears: BTreeMap<String, Linear>,
 }
 
 fn gelu_all(v: &mut [f32]) {
@@ -193,7 +194,29 @@ impl HeadsWeights {
             }
             tensors.insert(name, (shape, bytemuck::pod_collect_to_vec(t.data())));
         }
-        Ok(Self { config, tensors })
+        let mut h = Self {
+            config,
+            tensors,
+            linears: BTreeMap::new(),
+        };
+        // Linear layers, transposed once for the GEMM.
+        let names: Vec<String> = h
+            .tensors
+            .iter()
+            .filter(|(k, (s, _))| s.len() == 2 && k.ends_with(".weight"))
+            .map(|(k, _)| k.trim_end_matches(".weight").to_string())
+            .collect();
+        for n in names {
+            let (shape, w) = &h.tensors[&format!("{n}.weight")];
+            let l = Linear {
+                wt: transpose(w, shape[0], shape[1]),
+                b: h.tensors[&format!("{n}.bias")].1.clone(),
+                inp: shape[1],
+                out: shape[0],
+            };
+            h.linears.insert(n, l);
+        }
+        Ok(h)
     }
 
     fn t(&self, name: &str) -> &[f32] {
@@ -201,14 +224,9 @@ impl HeadsWeights {
         &self.tensors[name].1
     }
 
-    fn linear(&self, name: &str) -> Linear {
-        let (shape, w) = &self.tensors[&format!("{name}.weight")];
-        Linear {
-            wt: transpose(w, shape[0], shape[1]),
-            b: self.t(&format!("{name}.bias")).to_vec(),
-            inp: shape[1],
-            out: shape[0],
-        }
+    fn linear(&self, name: &str) -> &Linear {
+        // Every 2-D weight got its transposed Linear at load time.
+        &self.linears[name]
     }
 
     #[allow(clippy::too_many_arguments)] // a convolution's input shape and options
@@ -234,7 +252,7 @@ impl HeadsWeights {
             groups,
             act,
         )?;
-        let y = conv2d_cpu(
+        let y = conv2d_gemm(
             &p,
             x,
             self.t(&format!("{name}.weight")),

@@ -152,6 +152,79 @@ pub fn conv2d_cpu(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> 
     Ok(out)
 }
 
+/// The same convolution through im2col + GEMM ([`crate::nn::matmul::linear_cpu`]): what the CPU
+/// backend runs (the direct [`conv2d_cpu`] is the reference it is tested against). Grouped
+/// convolutions run group by group.
+pub fn conv2d_gemm(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> Result<Vec<f32>> {
+    if x.len() != (p.cin * p.h * p.w) as usize
+        || weight.len() != p.weight_len()
+        || bias.len() != p.cout as usize
+    {
+        return Err(Error::Shape {
+            what: "conv2d operands",
+            expected: format!(
+                "x {}×{}×{}, w {}, b {}",
+                p.cin,
+                p.h,
+                p.w,
+                p.weight_len(),
+                p.cout
+            ),
+            got: format!("x {}, w {}, b {}", x.len(), weight.len(), bias.len()),
+        });
+    }
+    let (cg, og) = ((p.cin / p.groups) as usize, (p.cout / p.groups) as usize);
+    let (k, pad) = (p.k as usize, (p.k / 2) as i64);
+    let (h, w, ho, wo) = (p.h as usize, p.w as usize, p.ho as usize, p.wo as usize);
+    let kk = cg * k * k;
+    let npix = ho * wo;
+    let mut out = vec![0.0f32; p.cout as usize * npix];
+    let mut cols = vec![0.0f32; npix * kk];
+    let mut res = vec![0.0f32; npix * og];
+    for g in 0..p.groups as usize {
+        // im2col: row = output pixel, column = (c, ky, kx) as in the weight layout.
+        for oy in 0..ho {
+            for ox in 0..wo {
+                let row = &mut cols[(oy * wo + ox) * kk..(oy * wo + ox + 1) * kk];
+                for cl in 0..cg {
+                    let ci = g * cg + cl;
+                    for ky in 0..k {
+                        let iy = (oy * p.stride as usize + ky) as i64 - pad;
+                        for kx in 0..k {
+                            let ix = (ox * p.stride as usize + kx) as i64 - pad;
+                            let inside = iy >= 0 && iy < h as i64 && ix >= 0 && ix < w as i64;
+                            row[(cl * k + ky) * k + kx] = if inside {
+                                x[ci * h * w + iy as usize * w + ix as usize]
+                            } else {
+                                0.0
+                            };
+                        }
+                    }
+                }
+            }
+        }
+        let wg = &weight[g * og * kk..(g + 1) * og * kk];
+        let wt = crate::nn::matmul::transpose(wg, og, kk);
+        crate::nn::matmul::linear_cpu(
+            &cols,
+            &wt,
+            Some(&bias[g * og..(g + 1) * og]),
+            npix,
+            og,
+            kk,
+            &mut res,
+        );
+        for o in 0..og {
+            let dst = &mut out[(g * og + o) * npix..(g * og + o + 1) * npix];
+            for (i, d) in dst.iter_mut().enumerate() {
+                let v = res[i * og + o];
+                *d = if p.act == 1 { super::gelu_fast(v) } else { v };
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Source index and weight of the upper neighbour along one axis (PyTorch bilinear,
 /// align_corners = False, negative source clamped to 0).
 pub fn bilinear_axis(o: u32, n_in: u32, n_out: u32) -> (u32, u32, f32) {

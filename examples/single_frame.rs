@@ -1,0 +1,254 @@
+//! One frame through the whole navigator (CPU backend), with a PNG panel.
+//!
+//! No arguments: renders the built-in synthetic scene (RGB + depth), uses seeded **stand-in**
+//! encoder weights and the **random-init** heads in `weights/`, plans towards a goal 8 m ahead,
+//! prints the plan and per-stage timings and writes `single_frame.png`:
+//! RGB with the egress patch | occupancy | costmap | posterior P_K | candidates (grey) and the
+//! chosen trajectory (green) on the costmap. With untrained heads the plan is not meaningful
+//! navigation; the run shows the pipeline working end to end.
+//!
+//! With arguments: `--rgb a.png --depth d.png --goal x,y [--weights encoder.safetensors]
+//! [--heads h.safetensors --heads-config h.json] [--depth-scale 0.001] [--out p.png]`; depth is a
+//! 16-bit PNG in millimetres (scaled by `--depth-scale` to metres); the images must be 640×360
+//! (the default camera). `--backend gpu` is refused until the GPU navigator exists.
+
+use glam::Vec2;
+use image::{Rgb, RgbImage};
+use tinynav::encoder::EncoderConfig;
+use tinynav::encoder::weights::EncoderWeights;
+use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
+use tinynav::heads::HeadsWeights;
+use tinynav::{Error, Navigator, NavigatorConfig, Plan, Result};
+
+fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .cloned()
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("single_frame: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    if arg(&args, "--backend").is_some_and(|b| b != "cpu") {
+        return Err(Error::config(
+            "--backend",
+            "only the CPU navigator exists so far",
+        ));
+    }
+    let root = env!("CARGO_MANIFEST_DIR");
+    let cfg = NavigatorConfig::default();
+    let cam = cfg.geometry.camera;
+    let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+    let (rgb, depth, source) = match (arg(&args, "--rgb"), arg(&args, "--depth")) {
+        (Some(r), Some(d)) => {
+            let img = image::open(&r)?.to_rgb8();
+            let dimg = image::open(&d)?.to_luma16();
+            if img.dimensions() != (w, h) || dimg.dimensions() != (w, h) {
+                return Err(Error::Shape {
+                    what: "input images",
+                    expected: format!("{w}×{h}"),
+                    got: format!("rgb {:?}, depth {:?}", img.dimensions(), dimg.dimensions()),
+                });
+            }
+            let scale: f32 = arg(&args, "--depth-scale")
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(0.001);
+            let depth = dimg
+                .as_raw()
+                .iter()
+                .map(|&mm| if mm == 0 { 0.0 } else { mm as f32 * scale })
+                .collect();
+            (img.into_raw(), depth, format!("{r} + {d}"))
+        }
+        (None, None) => {
+            let scene = demo_scene();
+            (
+                render_rgb(&cam, &scene),
+                render_depth(&cam, &scene),
+                "built-in synthetic scene".into(),
+            )
+        }
+        _ => {
+            return Err(Error::config(
+                "arguments",
+                "give both --rgb and --depth, or neither",
+            ));
+        }
+    };
+    let goal = match arg(&args, "--goal") {
+        Some(g) => {
+            let v: Vec<f32> = g.split(',').filter_map(|s| s.trim().parse().ok()).collect();
+            if v.len() != 2 {
+                return Err(Error::config("--goal", format!("expected x,y, got {g:?}")));
+            }
+            Vec2::new(v[0], v[1])
+        }
+        None => Vec2::new(8.0, 1.0),
+    };
+    let enc_cfg = EncoderConfig::vits();
+    let (encoder, enc_label) = match arg(&args, "--weights") {
+        Some(p) => (EncoderWeights::load(&p, &enc_cfg)?, p),
+        None => (
+            EncoderWeights::standin(&enc_cfg, 0)?,
+            "STAND-IN encoder (seeded random, not the real checkpoint)".into(),
+        ),
+    };
+    let hw =
+        arg(&args, "--heads").unwrap_or(format!("{root}/weights/heads_random_init.safetensors"));
+    let hc =
+        arg(&args, "--heads-config").unwrap_or(format!("{root}/weights/heads_random_init.json"));
+    let heads = HeadsWeights::load(&hw, &hc)?;
+    println!("input: {source}; goal ({:.2}, {:.2}) m", goal.x, goal.y);
+    println!("encoder: {enc_label}");
+    println!(
+        "heads: {hw}{}",
+        if hw.contains("random_init") {
+            " (RANDOM INIT: untrained, plans are not meaningful)"
+        } else {
+            ""
+        }
+    );
+    let mut nav = Navigator::new_cpu(encoder, heads, cfg)?;
+    nav.plan(&rgb, &depth, goal, [0.0, 0.0])?; // warm-up (thread pool, caches)
+    let plan = nav.plan(&rgb, &depth, goal, [0.0, 0.0])?;
+    report(&plan);
+    let out = arg(&args, "--out").unwrap_or("single_frame.png".into());
+    panel(&nav, &rgb, &plan).save(&out)?;
+    println!("wrote {out}");
+    Ok(())
+}
+
+fn report(p: &Plan) {
+    println!(
+        "egress patch (row, col) = {:?}; local goal g_t = ({:.2}, {:.2}) m",
+        p.egress_cell, p.local_goal.x, p.local_goal.y
+    );
+    let ok = p.scores.iter().filter(|s| s.is_finite()).count();
+    match p.best {
+        Some(b) => println!(
+            "chosen candidate {b} of {} ({ok} not through obstacles), score {:.4}",
+            p.candidates.len(),
+            p.scores[b]
+        ),
+        None => println!(
+            "all {} candidates cross obstacles: STOP / rotate in place (fallback)",
+            p.candidates.len()
+        ),
+    }
+    if !p.control_points.is_empty() {
+        let cps: Vec<String> = p
+            .control_points
+            .iter()
+            .map(|c| format!("({:.2},{:.2})", c.x, c.y))
+            .collect();
+        println!("control points: {}", cps.join(" "));
+    }
+    let t = &p.timings;
+    println!(
+        "timings (CPU): encoder {:.1} ms, egress {:.1}, geometry {:.1}, navpred {:.1}, generator {:.1}, critic {:.1}; total {:.1} ms",
+        t.encoder, t.egress, t.geometry, t.navpred, t.generator, t.critic, t.total
+    );
+}
+
+fn ramp(t: f32) -> Rgb<u8> {
+    let t = t.clamp(0.0, 1.0);
+    let f = |c: f32| (255.0 * (1.5 - (4.0 * t - c).abs()).clamp(0.0, 1.0)) as u8;
+    Rgb([f(3.0), f(2.0), f(1.0)])
+}
+
+fn panel(nav: &Navigator, rgb: &[u8], p: &Plan) -> RgbImage {
+    let cfg = nav.config();
+    let cam = cfg.geometry.camera;
+    let g = cfg.geometry.grid;
+    let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+    let side = h; // BEV panels as tall as the image
+    let mut img = RgbImage::from_pixel(w + 4 * (side + 6), h, Rgb([25, 25, 25]));
+    for y in 0..h {
+        for x in 0..w {
+            let i = ((y * w + x) * 3) as usize;
+            img.put_pixel(x, y, Rgb([rgb[i], rgb[i + 1], rgb[i + 2]]));
+        }
+    }
+    // Egress patch outline (encoder grid over the raw image).
+    let (gr, gc) = p.egress_cell;
+    let size =
+        tinynav::encoder::InputSize::for_image(w as usize, h as usize, cfg.encoder_long_side, 14)
+            .unwrap_or(tinynav::encoder::InputSize {
+                height: 126,
+                width: 224,
+            });
+    let (pw, ph) = (
+        w as f32 * 14.0 / size.width as f32,
+        h as f32 * 14.0 / size.height as f32,
+    );
+    let (x0, y0) = ((gc as f32 * pw) as u32, (gr as f32 * ph) as u32);
+    for k in 0..(pw as u32) {
+        for (xx, yy) in [(x0 + k, y0), (x0 + k, y0 + ph as u32 - 1)] {
+            if xx < w && yy < h {
+                img.put_pixel(xx, yy, Rgb([255, 255, 0]));
+            }
+        }
+    }
+    for k in 0..(ph as u32) {
+        for (xx, yy) in [(x0, y0 + k), (x0 + pw as u32 - 1, y0 + k)] {
+            if xx < w && yy < h {
+                img.put_pixel(xx, yy, Rgb([255, 255, 0]));
+            }
+        }
+    }
+    let pmax = p
+        .posterior
+        .iter()
+        .copied()
+        .fold(0.0f32, f32::max)
+        .max(1e-12);
+    for k in 0..4u32 {
+        let ox = w + 6 + k * (side + 6);
+        for y in 0..side {
+            for x in 0..side {
+                let i = ((y * g.rows / side) * g.cols + x * g.cols / side) as usize;
+                let c = match k {
+                    0 => match p.occupancy[i] {
+                        2 => Rgb([220, 40, 40]),
+                        1 => Rgb([235, 235, 235]),
+                        _ => Rgb([90, 90, 90]),
+                    },
+                    1 | 3 => ramp(p.cost[i]),
+                    _ => ramp((p.posterior[i] / pmax).sqrt()),
+                };
+                img.put_pixel(ox + x, y, c);
+            }
+        }
+    }
+    // Candidates and the chosen trajectory on the last panel.
+    let ox = w + 6 + 3 * (side + 6);
+    let mut dot = |pt: Vec2, c: Rgb<u8>| {
+        let fx = (g.y_max() - pt.y) / g.resolution / g.cols as f32 * side as f32;
+        let fy = (g.x_max() - pt.x) / g.resolution / g.rows as f32 * side as f32;
+        for dy in 0..2 {
+            for dx in 0..2 {
+                let (xx, yy) = (fx as i64 + dx, fy as i64 + dy);
+                if xx >= 0 && yy >= 0 && (xx as u32) < side && (yy as u32) < side {
+                    img.put_pixel(ox + xx as u32, yy as u32, c);
+                }
+            }
+        }
+    };
+    for c in &p.candidates {
+        for q in c {
+            dot(*q, Rgb([170, 170, 170]));
+        }
+    }
+    for q in &p.trajectory {
+        dot(*q, Rgb([40, 230, 60]));
+    }
+    dot(p.local_goal, Rgb([255, 255, 0]));
+    img
+}
