@@ -14,7 +14,7 @@ use std::path::Path;
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
-use crate::nn::conv2d::{Conv2dParams, UpsampleParams, conv2d_gemm, upsample_cpu};
+use crate::nn::conv2d::{Conv2dParams, UpsampleParams, conv2d_gemm_prepared, upsample_cpu};
 use crate::nn::matmul::{linear_cpu, transpose};
 use crate::nn::{gelu, softmax::softmax_row};
 
@@ -136,6 +136,8 @@ pub struct HeadsWeights {
     pub config: HeadsConfig,
     tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
     linears: BTreeMap<String, Linear>,
+    /// Conv weights rearranged for the GEMM (`prepare_weights`), by layer name.
+    convs: BTreeMap<String, Vec<f32>>,
 }
 
 fn gelu_all(v: &mut [f32]) {
@@ -198,7 +200,24 @@ impl HeadsWeights {
             config,
             tensors,
             linears: BTreeMap::new(),
+            convs: BTreeMap::new(),
         };
+        // Conv layers rearranged once for the GEMM; the only grouped one is the egress head's
+        // depthwise conv (groups = channels).
+        for (k, (s, w)) in h
+            .tensors
+            .iter()
+            .filter(|(k, (s, _))| s.len() == 4 && k.ends_with(".weight"))
+        {
+            let name = k.trim_end_matches(".weight").to_string();
+            let groups = if name == "egress.dw" { s[0] } else { 1 };
+            let (og, kk) = (s[0] / groups, s[1] * s[2] * s[3]);
+            let prepared = w
+                .chunks(og * kk)
+                .flat_map(|wg| transpose(wg, og, kk))
+                .collect();
+            h.convs.insert(name, prepared);
+        }
         // Linear layers, transposed once for the GEMM.
         let names: Vec<String> = h
             .tensors
@@ -252,12 +271,7 @@ impl HeadsWeights {
             groups,
             act,
         )?;
-        let y = conv2d_gemm(
-            &p,
-            x,
-            self.t(&format!("{name}.weight")),
-            self.t(&format!("{name}.bias")),
-        )?;
+        let y = conv2d_gemm_prepared(&p, x, &self.convs[name], self.t(&format!("{name}.bias")))?;
         Ok((y, p.ho as usize, p.wo as usize))
     }
 

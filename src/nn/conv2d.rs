@@ -156,6 +156,29 @@ pub fn conv2d_cpu(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> 
 /// backend runs (the direct [`conv2d_cpu`] is the reference it is tested against). Grouped
 /// convolutions run group by group.
 pub fn conv2d_gemm(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> Result<Vec<f32>> {
+    conv2d_gemm_prepared(p, x, &prepare_weights(p, weight), bias)
+}
+
+/// Conv weights rearranged for [`conv2d_gemm_prepared`]: per group, `(cin/groups·k·k) × (cout/groups)`.
+pub fn prepare_weights(p: &Conv2dParams, weight: &[f32]) -> Vec<f32> {
+    let (og, kk) = (
+        (p.cout / p.groups) as usize,
+        ((p.cin / p.groups) * p.k * p.k) as usize,
+    );
+    weight
+        .chunks(og * kk)
+        .flat_map(|wg| crate::nn::matmul::transpose(wg, og, kk))
+        .collect()
+}
+
+/// [`conv2d_gemm`] with weights from [`prepare_weights`] (done once at load time).
+pub fn conv2d_gemm_prepared(
+    p: &Conv2dParams,
+    x: &[f32],
+    weight_t: &[f32],
+    bias: &[f32],
+) -> Result<Vec<f32>> {
+    let weight = weight_t; // per group `kk × og` (see prepare_weights)
     if x.len() != (p.cin * p.h * p.w) as usize
         || weight.len() != p.weight_len()
         || bias.len() != p.cout as usize
@@ -177,6 +200,10 @@ pub fn conv2d_gemm(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) ->
     let (k, pad) = (p.k as usize, (p.k / 2) as i64);
     let (h, w, ho, wo) = (p.h as usize, p.w as usize, p.ho as usize, p.wo as usize);
     let kk = cg * k * k;
+    if cg == 1 && og == 1 {
+        // Depthwise: one tiny GEMM per channel would cost more in calls than the arithmetic.
+        return conv2d_cpu(p, x, weight, bias);
+    }
     let npix = ho * wo;
     let mut out = vec![0.0f32; p.cout as usize * npix];
     let mut cols = vec![0.0f32; npix * kk];
@@ -203,11 +230,10 @@ pub fn conv2d_gemm(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) ->
                 }
             }
         }
-        let wg = &weight[g * og * kk..(g + 1) * og * kk];
-        let wt = crate::nn::matmul::transpose(wg, og, kk);
+        let wt = &weight[g * og * kk..(g + 1) * og * kk];
         crate::nn::matmul::linear_cpu(
             &cols,
-            &wt,
+            wt,
             Some(&bias[g * og..(g + 1) * og]),
             npix,
             og,

@@ -1,0 +1,59 @@
+//! CPU navigator end to end at the defaults (640×360, 224×126 encoder input, 16 candidates, 10
+//! DDPM steps): median per-stage times over frames and the end-to-end / encoder ratio.
+//! `cargo bench --bench navigator`.
+
+use glam::Vec2;
+use tinynav::encoder::EncoderConfig;
+use tinynav::encoder::weights::EncoderWeights;
+use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
+use tinynav::heads::HeadsWeights;
+use tinynav::{Navigator, NavigatorConfig};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn main() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let cfg = NavigatorConfig::default();
+    let cam = cfg.geometry.camera;
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let heads = HeadsWeights::load(
+        format!("{root}/weights/heads_random_init.safetensors"),
+        format!("{root}/weights/heads_random_init.json"),
+    )
+    .unwrap();
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let mut nav = Navigator::new_cpu(enc, heads, cfg).unwrap();
+    nav.plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.0, 0.0])
+        .unwrap();
+    let frames: usize = std::env::var("TINYNAV_BENCH_REPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(15);
+    let plans: Vec<_> = (0..frames)
+        .map(|_| {
+            nav.plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.2, 0.0])
+                .unwrap()
+                .timings
+        })
+        .collect();
+    let m = |f: fn(&tinynav::navigator::StageTimings) -> f64| median(plans.iter().map(f).collect());
+    let (enc, total) = (m(|t| t.encoder), m(|t| t.total));
+    println!("CPU navigator, median of {frames} frames (ms):");
+    println!(
+        "| encoder | egress | geometry | navpred | generator (10 steps × 16) | critic | total | total/encoder |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!(
+        "| {enc:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {total:.1} | {:.2} |",
+        m(|t| t.egress),
+        m(|t| t.geometry),
+        m(|t| t.navpred),
+        m(|t| t.generator),
+        m(|t| t.critic),
+        total / enc
+    );
+}
