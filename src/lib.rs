@@ -17,4 +17,4 @@ pub mod navigator;
 pub mod nn;
 
 pub use error::{Error, Result};
-pub use navigator::{Navigator, NavigatorConfig, Plan};
+pub use navigator::{Navigator, NavigatorConfig, Plan, Pose2};

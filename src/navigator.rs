@@ -46,6 +46,38 @@ pub struct NavigatorConfig {
     pub goal_sigma: f32,
     /// Seed of the sampler's noise (the frame counter is mixed in per call).
     pub seed: u64,
+    /// Collision memory: cells within this radius (m) of a reported contact are occupied...
+    pub collision_radius: f32,
+    /// ... for this many subsequent frames.
+    pub collision_frames: u32,
+    /// Distance from the robot centre to a contact point (robot radius + margin, m).
+    pub contact_offset: f32,
+}
+
+/// A planar pose in the odometry frame (x, y in m, yaw in rad).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Pose2 {
+    /// x (m).
+    pub x: f32,
+    /// y (m).
+    pub y: f32,
+    /// Heading (rad).
+    pub yaw: f32,
+}
+
+impl Pose2 {
+    /// A robot-frame point expressed in the odometry frame.
+    pub fn to_odom(&self, p: Vec2) -> Vec2 {
+        let (s, c) = self.yaw.sin_cos();
+        Vec2::new(self.x + c * p.x - s * p.y, self.y + s * p.x + c * p.y)
+    }
+
+    /// An odometry-frame point expressed in this pose's robot frame.
+    pub fn to_robot(&self, q: Vec2) -> Vec2 {
+        let (s, c) = self.yaw.sin_cos();
+        let d = q - Vec2::new(self.x, self.y);
+        Vec2::new(c * d.x + s * d.y, -s * d.x + c * d.y)
+    }
 }
 
 impl Default for NavigatorConfig {
@@ -58,6 +90,9 @@ impl Default for NavigatorConfig {
             samples: 32,
             goal_sigma: 0.3,
             seed: 0,
+            collision_radius: 0.3,
+            collision_frames: 20,
+            contact_offset: 0.3,
         }
     }
 }
@@ -117,6 +152,8 @@ pub struct Navigator {
     heads: HeadsWeights,
     schedule: DdpmSchedule,
     frame: u64,
+    /// Reported contacts: odometry-frame point and the frame they expire at.
+    contacts: Vec<(Vec2, u64)>,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -164,6 +201,7 @@ impl Navigator {
             schedule,
             cfg,
             frame: 0,
+            contacts: Vec::new(),
         })
     }
 
@@ -172,14 +210,31 @@ impl Navigator {
         &self.cfg
     }
 
-    /// Plans one frame. `rgb`: `H × W × 3` u8 and `depth`: `H × W` metres, both of the camera's
-    /// size; `goal`: the episode goal in the robot frame (m); `velocity`: (v, ω).
+    /// Plans one frame without odometry (no collision memory). `rgb`: `H × W × 3` u8 and
+    /// `depth`: `H × W` metres, both of the camera's size; `goal`: the episode goal in the robot
+    /// frame (m); `velocity`: (v, ω).
     pub fn plan(
         &mut self,
         rgb: &[u8],
         depth: &[f32],
         goal: Vec2,
         velocity: [f32; 2],
+    ) -> Result<Plan> {
+        self.plan_with_odometry(rgb, depth, goal, velocity, None, false)
+    }
+
+    /// [`Navigator::plan`] with the robot's odometry pose and whether it is in contact now. A
+    /// contact is remembered at `contact_offset` ahead of the robot (behind it when reversing), in
+    /// the odometry frame, and for `collision_frames` frames the cells within `collision_radius` of
+    /// it (re-projected with the current pose) are occupied before the distance transform.
+    pub fn plan_with_odometry(
+        &mut self,
+        rgb: &[u8],
+        depth: &[f32],
+        goal: Vec2,
+        velocity: [f32; 2],
+        odom: Option<Pose2>,
+        collision: bool,
     ) -> Result<Plan> {
         let t_all = Instant::now();
         let cam = self.cfg.geometry.camera;
@@ -257,7 +312,42 @@ impl Navigator {
         timings.egress = ms(t);
         // 3. Geometry.
         let t = Instant::now();
-        let geo = geometry_cpu(&self.cfg.geometry, depth)?;
+        let mut geo = geometry_cpu(&self.cfg.geometry, depth)?;
+        if let Some(pose) = odom {
+            if !(pose.x.is_finite() && pose.y.is_finite() && pose.yaw.is_finite()) {
+                return Err(Error::InvalidInput {
+                    what: "odometry",
+                    reason: "must be finite".into(),
+                });
+            }
+            let frame = self.frame;
+            self.contacts.retain(|(_, until)| *until > frame);
+            if collision {
+                let ahead = if velocity[0] < 0.0 {
+                    -self.cfg.contact_offset
+                } else {
+                    self.cfg.contact_offset
+                };
+                let until = frame + self.cfg.collision_frames as u64;
+                self.contacts
+                    .push((pose.to_odom(Vec2::new(ahead, 0.0)), until));
+            }
+            if self.mark_contacts(pose, &mut geo.occupancy) {
+                let g = self.cfg.geometry.grid;
+                geo.sq_dist = crate::geometry::edt::edt_sq_cpu(
+                    &geo.occupancy,
+                    g.rows as usize,
+                    g.cols as usize,
+                )?;
+                geo.dist = geo
+                    .sq_dist
+                    .iter()
+                    .map(|&s| crate::geometry::edt::sq_to_metres(s, g.resolution))
+                    .collect();
+                let cp = self.cfg.geometry.costmap.params(&self.cfg.geometry.camera);
+                geo.cost = crate::geometry::costmap::costmap_cpu(&geo.dist, &g, &cp)?;
+            }
+        }
         timings.geometry = ms(t);
         // 4. Navigation predictor.
         let t = Instant::now();
@@ -350,6 +440,31 @@ impl Navigator {
             cost: geo.cost,
             timings,
         })
+    }
+}
+
+impl Navigator {
+    /// Marks the remembered contacts into `occupancy`; true if any cell changed.
+    fn mark_contacts(&self, pose: Pose2, occupancy: &mut [u32]) -> bool {
+        let g = self.cfg.geometry.grid;
+        let r2 = self.cfg.collision_radius * self.cfg.collision_radius;
+        let mut changed = false;
+        for (q, _) in &self.contacts {
+            let c = pose.to_robot(*q);
+            for (i, s) in occupancy.iter_mut().enumerate() {
+                let p = g.cell_centre(i as u32 / g.cols, i as u32 % g.cols);
+                if (p - c).length_squared() <= r2 && *s != OCCUPIED {
+                    *s = OCCUPIED;
+                    changed = true;
+                }
+            }
+        }
+        changed
+    }
+
+    /// Contacts currently remembered (odometry frame).
+    pub fn remembered_contacts(&self) -> Vec<Vec2> {
+        self.contacts.iter().map(|(q, _)| *q).collect()
     }
 }
 

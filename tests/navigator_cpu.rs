@@ -105,3 +105,76 @@ fn plans_are_well_formed_and_deterministic() {
     assert!(p.occupancy.iter().all(|&s| s == 0));
     assert_eq!(p.candidates.len(), 16);
 }
+
+#[test]
+fn collision_memory_follows_odometry_and_expires() {
+    use tinynav::Pose2;
+    let cfg = NavigatorConfig {
+        collision_frames: 2,
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let grid = cfg.geometry.grid;
+    let rgb = render_rgb(&cam, &[]);
+    let depth = vec![f32::NAN; (cam.intrinsics.width * cam.intrinsics.height) as usize]; // sees nothing
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let heads = HeadsWeights::load(
+        format!("{FIX}heads_random.safetensors"),
+        format!("{FIX}heads_random.json"),
+    )
+    .unwrap();
+    let mut nav = Navigator::new_cpu(enc, heads, cfg).unwrap();
+    let goal = Vec2::new(5.0, 0.0);
+    let occupied_near = |p: &tinynav::Plan, at: Vec2| {
+        let (r, c) = grid.cell_of(at.x, at.y).unwrap();
+        p.occupancy[(r * grid.cols + c) as usize] == OCCUPIED
+    };
+    let home = Pose2 {
+        x: 2.0,
+        y: 1.0,
+        yaw: std::f32::consts::FRAC_PI_2,
+    };
+    let p = nav
+        .plan_with_odometry(&rgb, &depth, goal, [0.3, 0.0], Some(home), true)
+        .unwrap();
+    assert!(
+        occupied_near(&p, Vec2::new(0.3, 0.0)),
+        "contact 0.3 m ahead is occupied"
+    );
+    assert!(p.occupancy.iter().filter(|&&s| s == OCCUPIED).count() > 3);
+    let q = nav.remembered_contacts()[0];
+    assert!(
+        (q - Vec2::new(2.0, 1.3)).length() < 1e-5,
+        "stored in the odometry frame: {q}"
+    );
+    // The robot (facing odom +y) backed up 1 m: the remembered contact is now 1.3 m ahead.
+    let back = Pose2 {
+        x: 2.0,
+        y: 0.0,
+        yaw: std::f32::consts::FRAC_PI_2,
+    };
+    let p = nav
+        .plan_with_odometry(&rgb, &depth, goal, [0.0, 0.0], Some(back), false)
+        .unwrap();
+    assert!(occupied_near(&p, Vec2::new(1.3, 0.0)) && !occupied_near(&p, Vec2::new(0.3, 0.0)));
+    assert!(
+        p.cost[{
+            let (r, c) = grid.cell_of(1.3, 0.0).unwrap();
+            (r * grid.cols + c) as usize
+        }] == 1.0
+    );
+    // Expired after collision_frames frames.
+    let p = nav
+        .plan_with_odometry(&rgb, &depth, goal, [0.0, 0.0], Some(back), false)
+        .unwrap();
+    assert!(p.occupancy.iter().all(|&s| s != OCCUPIED), "memory expired");
+    assert!(nav.remembered_contacts().is_empty());
+    let bad = Pose2 {
+        x: f32::NAN,
+        ..back
+    };
+    assert!(matches!(
+        nav.plan_with_odometry(&rgb, &depth, goal, [0.0, 0.0], Some(bad), false),
+        Err(Error::InvalidInput { .. })
+    ));
+}
