@@ -1,4 +1,4 @@
-// Conv2d (k 1 or 3, padding k/2, stride 1|2, groups, optional GELU) and bilinear upsampling
+// Conv2d (k 1 or 3, padding k/2, stride 1|2, groups, act: 0 none, 1 GELU, 2 residual y += conv) and bilinear upsampling
 // (align_corners=False). Channel-major, batch 1; one invocation per output value.
 // CPU twins: nn::conv2d::{conv2d_cpu, upsample_cpu}.
 
@@ -50,6 +50,9 @@ fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     if (p.act == 1u) {
         acc = 0.5 * acc * (1.0 + erf_approx(acc * 0.70710678118654752));
+    }
+    if (p.act == 2u) {
+        acc += y[i]; // residual: y += conv(x)
     }
     y[i] = acc;
 }

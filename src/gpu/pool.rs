@@ -396,6 +396,42 @@ impl Pool {
         })
     }
 
+    /// A binding for `bytes` bytes at `offset` inside a tensor (a view; `offset` must keep the
+    /// adapter's storage offset alignment, 256 bytes is always safe).
+    pub fn binding_range(
+        &self,
+        id: TensorId,
+        offset: u64,
+        bytes: u64,
+    ) -> Result<wgpu::BindingResource<'_>> {
+        let s = self.slot(id);
+        if !offset.is_multiple_of(256) || offset + bytes > s.bytes.div_ceil(4) * 4 || bytes == 0 {
+            return Err(Error::Pool(format!(
+                "view [{offset}, {}) of tensor {} ({} bytes) is out of range or unaligned",
+                offset + bytes,
+                s.name,
+                s.bytes
+            )));
+        }
+        Ok(wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+            buffer: &self.chunks[s.chunk],
+            offset: s.offset + offset,
+            size: wgpu::BufferSize::new((bytes.div_ceil(4) * 4).max(16)),
+        }))
+    }
+
+    /// Records a clear (zero) of `bytes` bytes at `offset` inside a tensor (4-byte multiples).
+    pub fn clear_range(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        id: TensorId,
+        offset: u64,
+        bytes: u64,
+    ) {
+        let s = self.slot(id);
+        enc.clear_buffer(&self.chunks[s.chunk], s.offset + offset, Some(bytes));
+    }
+
     /// A binding for a uniform slot.
     pub fn uniform_binding(&self, id: UniformId) -> wgpu::BindingResource<'_> {
         let (_, off, bytes) = &self.uniform_slots[id.0 as usize];

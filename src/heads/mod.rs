@@ -8,6 +8,8 @@
 //! diffusion and encoder identity). [`HeadsWeights::load`] derives the expected tensor list from
 //! the config and checks every name and shape.
 
+pub mod gpu;
+
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -238,6 +240,11 @@ impl HeadsWeights {
         Ok(h)
     }
 
+    /// A tensor by name (PyTorch layout); panics on a name outside [`HeadsConfig::expected_tensors`].
+    pub fn tensor(&self, name: &str) -> &[f32] {
+        &self.tensors[name].1
+    }
+
     fn t(&self, name: &str) -> &[f32] {
         // Presence was checked at load time against the same list.
         &self.tensors[name].1
@@ -333,14 +340,7 @@ impl HeadsWeights {
             });
         }
         let mut x = bev.to_vec();
-        for ch in 0..2 {
-            for r in 0..n {
-                for col in 0..n {
-                    let i = if ch == 0 { r } else { col };
-                    x.push(1.0 - (i as f32 + 0.5) * 2.0 / n as f32);
-                }
-            }
-        }
+        x.extend(bev_coordinates(n));
         let (f1, h1, w1) = self.conv("navpred.conv1", &x, 5, n, n, 2, 1, true)?;
         let (f, h2, w2) = self.conv("navpred.conv2", &f1, 32, h1, w1, 2, 1, true)?;
         let wch = c.np_width;
@@ -433,6 +433,21 @@ impl HeadsWeights {
         gelu_all(&mut h);
         Ok(self.linear("generator.fc3").forward(&h, rows))
     }
+}
+
+/// The navigation predictor's two coordinate channels for an `n × n` BEV: forward (row 0, the far
+/// edge, is +1) and left (column 0 is +1), in [−1, 1].
+pub fn bev_coordinates(n: usize) -> Vec<f32> {
+    let mut v = Vec::with_capacity(2 * n * n);
+    for ch in 0..2 {
+        for r in 0..n {
+            for col in 0..n {
+                let i = if ch == 0 { r } else { col };
+                v.push(1.0 - (i as f32 + 0.5) * 2.0 / n as f32);
+            }
+        }
+    }
+    v
 }
 
 /// Sinusoidal step features `[sin(t·ω_i), cos(t·ω_i)]`, `ω_i = 1000^(−i/(dim/2))`.

@@ -7,7 +7,7 @@ use crate::error::{Error, Result};
 use crate::gpu::GpuStruct;
 
 crate::gpu_struct! {
-    /// Shape of one convolution (`act`: 0 none, 1 GELU).
+    /// Shape of one convolution (`act`: 0 none, 1 GELU, 2 residual `y += conv(x)`).
     pub struct Conv2dParams {
         pub cin: u32,
         pub cout: u32,

@@ -1,0 +1,41 @@
+//! GPU heads vs the CPU twins (which match PyTorch), on lavapipe in CI.
+
+mod common;
+
+use common::*;
+use safetensors::SafeTensors;
+use tinynav::heads::HeadsWeights;
+use tinynav::heads::gpu::NavPredictorGpu;
+
+const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
+
+#[test]
+fn navpred_gpu_matches_cpu_and_pytorch() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let h = HeadsWeights::load(
+        format!("{FIX}heads_random.safetensors"),
+        format!("{FIX}heads_random.json"),
+    )
+    .unwrap();
+    let bytes = std::fs::read(format!("{FIX}heads_io.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let k = NavPredictorGpu::new(&ctx, &h).unwrap();
+    let bev = f32s(&st, "bev");
+    let gpu = k.run(&ctx, &bev).unwrap();
+    let cpu = h.navpred(&bev).unwrap();
+    for (s, ((gl, gh), (cl, ch))) in gpu.iter().zip(&cpu).enumerate() {
+        let (e1, e2) = (rel_err(gl, cl), rel_err(gh, ch));
+        eprintln!("navpred step {s}: GPU vs CPU logits {e1:.2e} heading {e2:.2e}");
+        assert!(e1 <= 1e-4 && e2 <= 1e-4, "step {s}: {e1} {e2}");
+        assert!(rel_err(gl, &f32s(&st, &format!("navpred.{s}.logits"))) <= 1e-4);
+    }
+    // A second frame with other input: the recurrent state is reset, not carried over.
+    let mut rng = Rng::fresh("navpred_gpu");
+    let bev2: Vec<f32> = (0..bev.len())
+        .map(|_| (rng.f32() < 0.3) as u32 as f32)
+        .collect();
+    let g2 = k.run(&ctx, &bev2).unwrap();
+    let c2 = h.navpred(&bev2).unwrap();
+    assert!(rel_err(&g2[3].0, &c2[3].0) <= 1e-4);
+}
