@@ -39,3 +39,38 @@ fn navpred_gpu_matches_cpu_and_pytorch() {
     let c2 = h.navpred(&bev2).unwrap();
     assert!(rel_err(&g2[3].0, &c2[3].0) <= 1e-4);
 }
+
+#[test]
+fn generator_and_sampler_gpu_match_cpu() {
+    use tinynav::diffusion::ddpm::{self, DdpmConfig, DdpmSchedule};
+    use tinynav::heads::gpu::GeneratorGpu;
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let h = HeadsWeights::load(
+        format!("{FIX}heads_random.safetensors"),
+        format!("{FIX}heads_random.json"),
+    )
+    .unwrap();
+    let bytes = std::fs::read(format!("{FIX}heads_io.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let post = f32s(&st, "posterior");
+    let mut rng = Rng::fresh("generator_gpu");
+    let seed = rng.next_u64();
+    let schedule = DdpmSchedule::new(DdpmConfig::default()).unwrap();
+    for (cands, goal, vel) in [
+        (16u32, [3.5f32, -1.25f32], [0.3f32, 0.1f32]),
+        (5, [1.0, 2.0], [0.0, -0.4]),
+    ] {
+        let k = GeneratorGpu::new(&ctx, &h, &schedule, cands, seed).unwrap();
+        let gpu = k.sample(&ctx, &post, goal, vel).unwrap();
+        let code = h.encode_posterior(&post).unwrap();
+        let mut x = ddpm::initial_noise(seed, cands, 12);
+        for s in &schedule.steps {
+            let x0 = h.generator(&x, s.t, &code, goal, vel).unwrap();
+            ddpm::step_cpu(s, 1.0, &x0, &mut x, 12, seed);
+        }
+        let e = rel_err(&gpu, &x);
+        eprintln!("{cands} candidates: GPU vs CPU sampled residuals rel err {e:.2e}");
+        assert!(e <= 1e-4, "{e}");
+    }
+}

@@ -241,3 +241,334 @@ impl NavPredictorGpu {
             .collect())
     }
 }
+
+/// The generator and the DDPM sampler on the GPU: posterior encoder, conditioning, and all
+/// sampling steps in one submission (initial noise, then per step: context row, fc1 + GELU, fc2 +
+/// GELU, fc3 → x0 prediction, DDPM update).
+///
+/// No concatenation either: `fc1([δ, code, c, s_t]) = δ·W_δ + (code·W_code + c·W_c + b) + s_t·W_s`.
+/// The middle term is computed once per frame; `s_t·W_s` depends only on the weights and t, so a
+/// table of it is built at construction; `W_*` are row ranges of the transposed `fc1` weight
+/// (matmul offsets, no copies). The per-step context row is a K = 1 matmul (`1·table[t] + base`).
+pub struct GeneratorGpu {
+    pool: Pool,
+    post: TensorId,
+    gv: TensorId,
+    x: TensorId,
+    dispatches: Vec<Dispatch>,
+    n_cand: u32,
+}
+
+impl GeneratorGpu {
+    /// Builds the generator for `candidates` per frame with `schedule` and noise `seed`.
+    pub fn new(
+        ctx: &GpuContext,
+        heads: &HeadsWeights,
+        schedule: &crate::diffusion::ddpm::DdpmSchedule,
+        candidates: u32,
+        seed: u64,
+    ) -> Result<Self> {
+        use crate::diffusion::ddpm::{DdpmStepParams, SHADER as DDPM};
+        use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM};
+        let c = &heads.config;
+        let n = c.bev_size as u32;
+        let dd = c.delta_dim() as u32;
+        let (hid, post_w, cond_w) = (c.gen_hidden as u32, c.gen_post as u32, c.gen_cond as u32);
+        if candidates == 0 {
+            return Err(Error::config("generator", "need at least one candidate"));
+        }
+        let mut pb = PoolBuilder::new();
+        let mut uploads: Vec<(TensorId, Vec<f32>)> = Vec::new();
+        let mut put = |pb: &mut PoolBuilder, name: &str, data: Vec<f32>| {
+            let id = pb.persistent(name.to_string(), data.len() as u64 * 4);
+            uploads.push((id, data));
+            id
+        };
+        // Posterior encoder convs (PyTorch layout) and the Linears (transposed).
+        let mut convw = Vec::new();
+        for i in 0..4 {
+            let w = put(
+                &mut pb,
+                &format!("generator.post.{i}.weight"),
+                heads.tensor(&format!("generator.post.{i}.weight")).to_vec(),
+            );
+            let b = put(
+                &mut pb,
+                &format!("generator.post.{i}.bias"),
+                heads.tensor(&format!("generator.post.{i}.bias")).to_vec(),
+            );
+            convw.push((w, b));
+        }
+        let mut lin = |pb: &mut PoolBuilder, name: &str| {
+            let (wt, b, _, _) = heads.linear_t(name);
+            (
+                put(pb, &format!("{name}.wT"), wt.to_vec()),
+                put(pb, &format!("{name}.b"), b.to_vec()),
+            )
+        };
+        let post_fc = lin(&mut pb, "generator.post_fc");
+        let cond = lin(&mut pb, "generator.cond");
+        let fc1 = lin(&mut pb, "generator.fc1");
+        let fc2 = lin(&mut pb, "generator.fc2");
+        let fc3 = lin(&mut pb, "generator.fc3");
+        // s_t·W_s for every sampling step.
+        let (w1t, _, _, _) = heads.linear_t("generator.fc1");
+        let s_row0 = (dd + post_w + cond_w) as usize;
+        let mut table = Vec::with_capacity(schedule.steps.len() * hid as usize);
+        for st in &schedule.steps {
+            let s = heads.step_vector(st.t);
+            let mut row = vec![0.0f32; hid as usize];
+            crate::nn::matmul::linear_cpu(
+                &s,
+                &w1t[s_row0 * hid as usize..],
+                None,
+                1,
+                hid as usize,
+                s.len(),
+                &mut row,
+            );
+            table.extend(row);
+        }
+        let steps = schedule.steps.len() as u32;
+        let table = put(&mut pb, "generator.step_table", table);
+        let ones = put(
+            &mut pb,
+            "generator.ones",
+            vec![1.0; hid.max(post_w).max(cond_w) as usize],
+        );
+        let post = pb.activation("generator.posterior", (n * n) as u64 * 4, 0, FOREVER);
+        let sizes = [n.div_ceil(2), n.div_ceil(4), n.div_ceil(8), n.div_ceil(16)];
+        let chans = [16u32, 32, 64, 64];
+        let feats: Vec<TensorId> = (0..4)
+            .map(|i| {
+                pb.activation(
+                    format!("generator.post{i}"),
+                    (chans[i] * sizes[i] * sizes[i]) as u64 * 4,
+                    0,
+                    FOREVER,
+                )
+            })
+            .collect();
+        let code = pb.activation("generator.code", post_w as u64 * 4, 0, FOREVER);
+        let gv = pb.activation("generator.goal_vel", 16, 0, FOREVER);
+        let cvec = pb.activation("generator.cond_vec", cond_w as u64 * 4, 0, FOREVER);
+        let base = pb.activation("generator.base", hid as u64 * 4, 0, FOREVER);
+        let ctxrow = pb.activation("generator.ctx", hid as u64 * 4, 0, FOREVER);
+        let x = pb.activation("generator.x", (candidates * dd) as u64 * 4, 0, FOREVER);
+        let h1 = pb.activation("generator.h1", (candidates * hid) as u64 * 4, 0, FOREVER);
+        let h2 = pb.activation("generator.h2", (candidates * hid) as u64 * 4, 0, FOREVER);
+        let x0 = pb.activation("generator.x0", (candidates * dd) as u64 * 4, 0, FOREVER);
+        // Uniform slots.
+        let conv_p: Vec<Conv2dParams> = (0..4)
+            .map(|i| {
+                let (cin, h) = if i == 0 {
+                    (1, n)
+                } else {
+                    (chans[i - 1], sizes[i - 1])
+                };
+                Conv2dParams::new(cin, chans[i], h, h, 3, 2, 1, true)
+            })
+            .collect::<Result<_>>()?;
+        let conv_u: Vec<UniformId> = (0..4)
+            .map(|_| pb.uniform::<Conv2dParams>("generator.conv"))
+            .collect();
+        let flat_in = chans[3] * sizes[3] * sizes[3];
+        let dense = MatmulParams::dense;
+        let mm_post = MatmulParams {
+            has_bias: 1,
+            ..dense(1, post_w, flat_in)
+        };
+        let mm_cond = MatmulParams {
+            has_bias: 1,
+            ..dense(1, cond_w, 4)
+        };
+        // base = code·W_code + b1, then += c·W_c (residual epilogue with γ = 1).
+        let mm_base = MatmulParams {
+            has_bias: 1,
+            off_b: dd * hid,
+            ..dense(1, hid, post_w)
+        };
+        let mm_base_c = MatmulParams {
+            epilogue: Epilogue::ScaledResidual as u32,
+            off_b: (dd + post_w) * hid,
+            ..dense(1, hid, cond_w)
+        };
+        let mm_fc1 = MatmulParams {
+            has_bias: 1,
+            epilogue: Epilogue::Gelu as u32,
+            ..dense(candidates, hid, dd)
+        };
+        let mm_fc2 = MatmulParams {
+            has_bias: 1,
+            epilogue: Epilogue::Gelu as u32,
+            ..dense(candidates, hid, hid)
+        };
+        let mm_fc3 = MatmulParams {
+            has_bias: 1,
+            ..dense(candidates, dd, hid)
+        };
+        let fixed: Vec<(MatmulParams, UniformId)> =
+            [mm_post, mm_cond, mm_base, mm_base_c, mm_fc1, mm_fc2, mm_fc3]
+                .into_iter()
+                .map(|p| (p, pb.uniform::<MatmulParams>("generator.mm")))
+                .collect();
+        let ctx_u: Vec<(MatmulParams, UniformId)> = (0..steps)
+            .map(|i| {
+                (
+                    MatmulParams {
+                        has_bias: 1,
+                        off_b: i * hid,
+                        ..dense(1, hid, 1)
+                    },
+                    pb.uniform::<MatmulParams>("generator.ctx"),
+                )
+            })
+            .collect();
+        let ddpm_u: Vec<UniformId> = (0..=steps)
+            .map(|_| pb.uniform::<DdpmStepParams>("generator.ddpm"))
+            .collect();
+        pb.readback((candidates * dd) as u64 * 4 + 256);
+        let pool = pb.build(ctx)?;
+        for (id, d) in &uploads {
+            pool.write(ctx, *id, d)?;
+        }
+        for (p, u) in conv_p.iter().zip(&conv_u) {
+            pool.write_uniform(ctx, *u, p);
+        }
+        for (p, u) in fixed.iter().chain(&ctx_u) {
+            pool.write_uniform(ctx, *u, p);
+        }
+        let total = candidates * dd;
+        pool.write_uniform(ctx, ddpm_u[0], &schedule.params(None, total, dd, seed));
+        for i in 0..steps as usize {
+            pool.write_uniform(
+                ctx,
+                ddpm_u[i + 1],
+                &schedule.params(Some(i), total, dd, seed),
+            );
+        }
+        let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
+        let mm_pl = ctx.pipeline(&MM, "matmul")?;
+        let init_pl = ctx.pipeline(&DDPM, "ddpm_init")?;
+        let step_pl = ctx.pipeline(&DDPM, "ddpm_step")?;
+        let b = |id: TensorId| pool.binding(id);
+        let mm = |(p, u): &(MatmulParams, UniformId),
+                  a: TensorId,
+                  bm: TensorId,
+                  cm: TensorId,
+                  bias: TensorId,
+                  gamma: TensorId,
+                  batches: u32|
+         -> Result<Dispatch> {
+            let bg = ctx.bind_group(
+                "generator matmul",
+                &mm_pl,
+                vec![
+                    (0, pool.uniform_binding(*u)),
+                    (1, b(a)),
+                    (2, b(bm)),
+                    (3, b(cm)),
+                    (4, b(bias)),
+                    (5, b(gamma)),
+                    (6, b(a)),
+                    (7, b(bm)),
+                ],
+            )?;
+            Ok(Dispatch {
+                label: "generator_matmul",
+                pipeline: mm_pl.clone(),
+                bind_group: bg,
+                workgroups: p.workgroups(batches),
+            })
+        };
+        let mut d = Vec::new();
+        let mut src = post;
+        for i in 0..4 {
+            let bg = ctx.bind_group(
+                "generator conv",
+                &conv_pl,
+                vec![
+                    (0, pool.uniform_binding(conv_u[i])),
+                    (1, b(src)),
+                    (2, b(convw[i].0)),
+                    (3, b(convw[i].1)),
+                    (4, b(feats[i])),
+                ],
+            )?;
+            let p = &conv_p[i];
+            d.push(Dispatch {
+                label: "generator_conv",
+                pipeline: conv_pl.clone(),
+                bind_group: bg,
+                workgroups: flat(p.cout * p.ho * p.wo),
+            });
+            src = feats[i];
+        }
+        d.push(mm(
+            &fixed[0], feats[3], post_fc.0, code, post_fc.1, ones, 1,
+        )?);
+        d.push(mm(&fixed[1], gv, cond.0, cvec, cond.1, ones, 1)?);
+        d.push(mm(&fixed[2], code, fc1.0, base, fc1.1, ones, 1)?);
+        d.push(mm(&fixed[3], cvec, fc1.0, base, fc1.1, ones, 1)?);
+        let bg = ctx.bind_group(
+            "ddpm_init",
+            &init_pl,
+            vec![(0, pool.uniform_binding(ddpm_u[0])), (1, b(x))],
+        )?;
+        d.push(Dispatch {
+            label: "ddpm_init",
+            pipeline: init_pl,
+            bind_group: bg,
+            workgroups: flat(total),
+        });
+        for i in 0..steps as usize {
+            d.push(mm(&ctx_u[i], ones, table, ctxrow, base, ones, 1)?);
+            d.push(mm(&fixed[4], x, fc1.0, h1, ctxrow, ones, 1)?);
+            d.push(mm(&fixed[5], h1, fc2.0, h2, fc2.1, ones, 1)?);
+            d.push(mm(&fixed[6], h2, fc3.0, x0, fc3.1, ones, 1)?);
+            let bg = ctx.bind_group(
+                "ddpm_step",
+                &step_pl,
+                vec![
+                    (0, pool.uniform_binding(ddpm_u[i + 1])),
+                    (1, b(x)),
+                    (2, b(x0)),
+                ],
+            )?;
+            d.push(Dispatch {
+                label: "ddpm_step",
+                pipeline: step_pl.clone(),
+                bind_group: bg,
+                workgroups: flat(total),
+            });
+        }
+        Ok(Self {
+            pool,
+            post,
+            gv,
+            x,
+            dispatches: d,
+            n_cand: candidates,
+        })
+    }
+
+    /// Samples the residuals (`candidates × delta_dim`) for posterior `p` (`n × n`), goal `g_t`
+    /// and velocity.
+    pub fn sample(
+        &self,
+        ctx: &GpuContext,
+        p: &[f32],
+        goal: [f32; 2],
+        vel: [f32; 2],
+    ) -> Result<Vec<f32>> {
+        self.pool.write(ctx, self.post, p)?;
+        self.pool.write(
+            ctx,
+            self.gv,
+            &[goal[0] / 10.0, goal[1] / 10.0, vel[0], vel[1]],
+        )?;
+        let r = submit_and_read(ctx, &self.pool, |_| {}, &self.dispatches, None, &[self.x])?;
+        let _ = self.n_cand;
+        Ok(bytemuck::cast_slice(&r.outputs[0]).to_vec())
+    }
+}

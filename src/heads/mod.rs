@@ -250,6 +250,18 @@ impl HeadsWeights {
         &self.tensors[name].1
     }
 
+    /// A Linear layer as (weight transposed to `in × out`, bias, in, out), e.g. to upload it.
+    pub fn linear_t(&self, name: &str) -> (&[f32], &[f32], usize, usize) {
+        let l = &self.linears[name];
+        (&l.wt, &l.b, l.inp, l.out)
+    }
+
+    /// The generator's projected step embedding `step(embed(t))` (`gen_cond` values).
+    pub fn step_vector(&self, t: u32) -> Vec<f32> {
+        self.linear("generator.step")
+            .forward(&step_embedding(t, self.config.step_embed), 1)
+    }
+
     fn linear(&self, name: &str) -> &Linear {
         // Every 2-D weight got its transposed Linear at load time.
         &self.linears[name]
@@ -416,9 +428,7 @@ impl HeadsWeights {
         let cond = self
             .linear("generator.cond")
             .forward(&[goal[0] / 10.0, goal[1] / 10.0, vel[0], vel[1]], 1);
-        let s = self
-            .linear("generator.step")
-            .forward(&step_embedding(t, c.step_embed), 1);
+        let s = self.step_vector(t);
         let rows = delta.len() / dd;
         let mut x = Vec::with_capacity(rows * (dd + code.len() + 2 * c.gen_cond));
         for r in 0..rows {
