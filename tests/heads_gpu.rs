@@ -74,3 +74,35 @@ fn generator_and_sampler_gpu_match_cpu() {
         assert!(e <= 1e-4, "{e}");
     }
 }
+
+#[test]
+fn egress_gpu_matches_cpu() {
+    use tinynav::heads::gpu::EgressGpu;
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let h = HeadsWeights::load(
+        format!("{FIX}heads_random.safetensors"),
+        format!("{FIX}heads_random.json"),
+    )
+    .unwrap();
+    let bytes = std::fs::read(format!("{FIX}heads_io.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let (t, g, p) = (
+        f32s(&st, "tokens"),
+        f32s(&st, "goal_feat"),
+        f32s(&st, "patch_feat"),
+    );
+    let k = EgressGpu::new(&ctx, &h, 9, 16).unwrap();
+    let gpu = k.run(&ctx, &t, &g, &p).unwrap();
+    let e = rel_err(&gpu, &f32s(&st, "egress.logits"));
+    eprintln!("egress GPU vs PyTorch rel err {e:.2e}");
+    assert!(e <= 1e-4);
+    let mut rng = Rng::fresh("egress_gpu");
+    let (gh, gw) = (5usize, 7usize);
+    let t2: Vec<f32> = (0..gh * gw * 384).map(|_| rng.range(-2.0, 2.0)).collect();
+    let p2: Vec<f32> = (0..gh * gw * 4).map(|_| rng.range(-1.0, 1.0)).collect();
+    let k2 = EgressGpu::new(&ctx, &h, gh, gw).unwrap();
+    let a = k2.run(&ctx, &t2, &g, &p2).unwrap();
+    let b = h.egress(&t2, &g, &p2, gh, gw).unwrap();
+    assert!(rel_err(&a, &b) <= 1e-4);
+}

@@ -4,7 +4,7 @@
 use tinynav::gpu::Shader;
 
 fn all() -> Vec<Shader> {
-    use tinynav::{diffusion, encoder, geometry, nn};
+    use tinynav::{diffusion, encoder, geometry, heads, nn};
     vec![
         geometry::camera::SHADER,
         geometry::occupancy::SHADER,
@@ -20,6 +20,7 @@ fn all() -> Vec<Shader> {
         encoder::preprocess::SHADER,
         encoder::gpu::SHADER,
         diffusion::ddpm::SHADER,
+        heads::gpu::SHADER,
     ]
 }
 

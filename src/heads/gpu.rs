@@ -572,3 +572,260 @@ impl GeneratorGpu {
         Ok(bytemuck::cast_slice(&r.outputs[0]).to_vec())
     }
 }
+
+crate::gpu_struct! {
+    /// Sizes for `heads.wgsl` (tokens, channels).
+    pub struct HeadsGlueParams {
+        pub n: u32,
+        pub w: u32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+    }
+}
+
+/// `heads.wgsl`.
+pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
+    name: "heads",
+    source: include_str!("../../shaders/heads.wgsl"),
+    prelude: &[<HeadsGlueParams as crate::gpu::GpuStruct>::WGSL],
+    specialise: &[],
+    f16: false,
+};
+
+/// The egress head on the GPU for a `gh × gw` patch grid.
+pub struct EgressGpu {
+    pool: Pool,
+    tokens: TensorId,
+    goal_feat: TensorId,
+    patch_feat: TensorId,
+    logits: TensorId,
+    dispatches: Vec<Dispatch>,
+    n: usize,
+}
+
+impl EgressGpu {
+    /// Uploads the weights and records the dispatches.
+    pub fn new(ctx: &GpuContext, heads: &HeadsWeights, gh: usize, gw: usize) -> Result<Self> {
+        use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM};
+        let c = &heads.config;
+        let n = (gh * gw) as u32;
+        let (w, hd) = (c.egress_width as u32, c.egress_hidden as u32);
+        if n == 0 {
+            return Err(Error::config("egress", "empty patch grid"));
+        }
+        let mut pb = PoolBuilder::new();
+        let mut uploads: Vec<(TensorId, Vec<f32>)> = Vec::new();
+        let mut put = |pb: &mut PoolBuilder, name: String, data: Vec<f32>| {
+            let id = pb.persistent(name, data.len() as u64 * 4);
+            uploads.push((id, data));
+            id
+        };
+        let mut lin = |pb: &mut PoolBuilder, name: &str| {
+            let (wt, b, _, _) = heads.linear_t(name);
+            (
+                put(pb, format!("{name}.wT"), wt.to_vec()),
+                put(pb, format!("{name}.b"), b.to_vec()),
+            )
+        };
+        let tp = lin(&mut pb, "egress.token_proj");
+        let geo = lin(&mut pb, "egress.geo_proj");
+        let f1 = lin(&mut pb, "egress.film1");
+        let f2 = lin(&mut pb, "egress.film2");
+        let pw = lin(&mut pb, "egress.pw");
+        let h1 = lin(&mut pb, "egress.head1");
+        let h2 = lin(&mut pb, "egress.head2");
+        let dw_w = put(
+            &mut pb,
+            "egress.dw.weight".into(),
+            heads.tensor("egress.dw.weight").to_vec(),
+        );
+        let dw_b = put(
+            &mut pb,
+            "egress.dw.bias".into(),
+            heads.tensor("egress.dw.bias").to_vec(),
+        );
+        let ones = put(&mut pb, "egress.ones".into(), vec![1.0; w as usize]);
+        let f = |v: u32| v as u64 * 4;
+        let tokens = pb.activation("egress.tokens", f(n * c.token_dim as u32), 0, FOREVER);
+        let goal_feat = pb.activation("egress.goal_feat", f(c.goal_features as u32), 0, FOREVER);
+        let patch_feat = pb.activation(
+            "egress.patch_feat",
+            f(n * c.patch_features as u32),
+            0,
+            FOREVER,
+        );
+        let x = pb.activation("egress.x", f(n * w), 0, FOREVER);
+        let xc = pb.activation("egress.xc", f(n * w), 0, FOREVER);
+        let dwo = pb.activation("egress.dw_out", f(n * w), 0, FOREVER);
+        let fa = pb.activation("egress.film_hidden", f(64), 0, FOREVER);
+        let film = pb.activation("egress.film", f(2 * w), 0, FOREVER);
+        let y = pb.activation("egress.pw_out", f(n * w), 0, FOREVER);
+        let q = pb.activation("egress.hidden", f(n * hd), 0, FOREVER);
+        let logits = pb.activation("egress.logits", f(n), 0, FOREVER);
+        let dense = MatmulParams::dense;
+        let gelu = Epilogue::Gelu as u32;
+        let mms = [
+            MatmulParams {
+                has_bias: 1,
+                ..dense(n, w, c.token_dim as u32)
+            },
+            MatmulParams {
+                has_bias: 1,
+                epilogue: Epilogue::ScaledResidual as u32,
+                ..dense(n, w, c.patch_features as u32)
+            },
+            MatmulParams {
+                has_bias: 1,
+                epilogue: gelu,
+                ..dense(1, 64, c.goal_features as u32)
+            },
+            MatmulParams {
+                has_bias: 1,
+                ..dense(1, 2 * w, 64)
+            },
+            MatmulParams {
+                has_bias: 1,
+                epilogue: gelu,
+                ..dense(n, w, w)
+            },
+            MatmulParams {
+                has_bias: 1,
+                epilogue: gelu,
+                ..dense(n, hd, w)
+            },
+            MatmulParams {
+                has_bias: 1,
+                ..dense(n, 1, hd)
+            },
+        ];
+        let mm_u: Vec<UniformId> = mms
+            .iter()
+            .map(|_| pb.uniform::<MatmulParams>("egress.mm"))
+            .collect();
+        let glue_u = pb.uniform::<HeadsGlueParams>("egress.glue");
+        let conv_u = pb.uniform::<Conv2dParams>("egress.dw");
+        let dwp = Conv2dParams::new(w, w, gh as u32, gw as u32, 3, 1, w, false)?;
+        pb.readback(f(n) + 256);
+        let pool = pb.build(ctx)?;
+        for (id, d) in &uploads {
+            pool.write(ctx, *id, d)?;
+        }
+        for (p, u) in mms.iter().zip(&mm_u) {
+            pool.write_uniform(ctx, *u, p);
+        }
+        pool.write_uniform(
+            ctx,
+            glue_u,
+            &HeadsGlueParams {
+                n,
+                w,
+                _pad0: 0,
+                _pad1: 0,
+            },
+        );
+        pool.write_uniform(ctx, conv_u, &dwp);
+        let mm_pl = ctx.pipeline(&MM, "matmul")?;
+        let b = |id: TensorId| pool.binding(id);
+        let mm = |i: usize,
+                  a: TensorId,
+                  (wt, bias): (TensorId, TensorId),
+                  cm: TensorId|
+         -> Result<Dispatch> {
+            let bg = ctx.bind_group(
+                "egress matmul",
+                &mm_pl,
+                vec![
+                    (0, pool.uniform_binding(mm_u[i])),
+                    (1, b(a)),
+                    (2, b(wt)),
+                    (3, b(cm)),
+                    (4, b(bias)),
+                    (5, b(ones)),
+                    (6, b(a)),
+                    (7, b(wt)),
+                ],
+            )?;
+            Ok(Dispatch {
+                label: "egress_matmul",
+                pipeline: mm_pl.clone(),
+                bind_group: bg,
+                workgroups: mms[i].workgroups(1),
+            })
+        };
+        let glue = |entry: &'static str, film_t: TensorId, xc_t: TensorId| -> Result<Dispatch> {
+            let pl = ctx.pipeline(&SHADER, entry)?;
+            let mut res = vec![(0, pool.uniform_binding(glue_u)), (1, b(x)), (3, b(xc_t))];
+            if entry == "film_gelu" {
+                res.push((2, b(film_t)));
+            }
+            let bg = ctx.bind_group(entry, &pl, res)?;
+            Ok(Dispatch {
+                label: entry,
+                pipeline: pl,
+                bind_group: bg,
+                workgroups: flat(n * w),
+            })
+        };
+        let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
+        let dw_bg = ctx.bind_group(
+            "egress dw",
+            &conv_pl,
+            vec![
+                (0, pool.uniform_binding(conv_u)),
+                (1, b(xc)),
+                (2, b(dw_w)),
+                (3, b(dw_b)),
+                (4, b(dwo)),
+            ],
+        )?;
+        let dispatches = vec![
+            mm(0, tokens, tp, x)?,
+            mm(1, patch_feat, geo, x)?,
+            mm(2, goal_feat, f1, fa)?,
+            mm(3, fa, f2, film)?,
+            glue("film_gelu", film, xc)?,
+            Dispatch {
+                label: "egress_dw",
+                pipeline: conv_pl,
+                bind_group: dw_bg,
+                workgroups: flat(n * w),
+            },
+            glue("add_transposed", film, dwo)?,
+            mm(4, x, pw, y)?,
+            mm(5, y, h1, q)?,
+            mm(6, q, h2, logits)?,
+        ];
+        Ok(Self {
+            pool,
+            tokens,
+            goal_feat,
+            patch_feat,
+            logits,
+            dispatches,
+            n: n as usize,
+        })
+    }
+
+    /// Logits over the patch grid (see [`HeadsWeights::egress`]).
+    pub fn run(
+        &self,
+        ctx: &GpuContext,
+        tokens: &[f32],
+        goal_feat: &[f32],
+        patch_feat: &[f32],
+    ) -> Result<Vec<f32>> {
+        self.pool.write(ctx, self.tokens, tokens)?;
+        self.pool.write(ctx, self.goal_feat, goal_feat)?;
+        self.pool.write(ctx, self.patch_feat, patch_feat)?;
+        let r = submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            &self.dispatches,
+            None,
+            &[self.logits],
+        )?;
+        let v: Vec<f32> = bytemuck::cast_slice(&r.outputs[0]).to_vec();
+        Ok(v[..self.n].to_vec())
+    }
+}
