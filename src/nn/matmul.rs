@@ -91,8 +91,8 @@ pub const SHADER_F16: crate::gpu::Shader = crate::gpu::Shader {
 
 /// `out[M×N] = x[M×K] · wt[K×N] + b` on the CPU (gemm). `wt` is a PyTorch `Linear` weight
 /// transposed once with [`transpose`]: gemm runs 10–60% faster on `K×N` than on `N×K` at the
-/// encoder's shapes. Large products are split by column blocks over rayon's threads, each block a
-/// single-threaded gemm: at M = 145 that beat gemm's own rayon mode by 1.1–1.6× (measured on the
+/// encoder's shapes. Large products are split into column (or, when N is narrow, row) blocks over
+/// rayon's threads, each block a single-threaded gemm: at M = 145 that beat gemm's own rayon mode by 1.1–1.6× (measured on the
 /// 2-core CI machine, e.g. 145×1536×384: 233 vs 144 GFLOP/s).
 pub fn linear_cpu(
     x: &[f32],
@@ -110,30 +110,36 @@ pub fn linear_cpu(
         }
     }
     let threads = rayon::current_num_threads();
-    let block = if m * n * k < 1 << 20 || threads < 2 {
-        n
+    let small = m * n * k < 1 << 20 || threads < 2;
+    // Split the wider side: column blocks when N is wide, row blocks when it is narrow (a
+    // 32-column GEMM block wastes the micro-kernel).
+    let by_rows = n < 128 * threads && m >= 2 * threads;
+    let (rows_blk, cols_blk) = if small {
+        (m, n)
+    } else if by_rows {
+        (m.div_ceil(threads), n)
     } else {
-        n.div_ceil(threads).div_ceil(16) * 16
+        (m, n.div_ceil(threads).div_ceil(16) * 16)
     };
     struct Ptr(*mut f32, *const f32, *const f32);
-    // SAFETY: the blocks write disjoint column ranges of `out`; inputs are only read.
+    // SAFETY: the blocks write disjoint parts of `out`; inputs are only read.
     unsafe impl Sync for Ptr {}
     let p = Ptr(out.as_mut_ptr(), x.as_ptr(), wt.as_ptr());
-    let run = |j0: usize| {
-        let w = block.min(n - j0);
+    let run = |(i0, j0): (usize, usize)| {
+        let (mb, nb) = (rows_blk.min(m - i0), cols_blk.min(n - j0));
         let p = &p;
-        // SAFETY: rows of `out`/`wt` have stride n; columns j0..j0+w are in bounds (asserted
-        // above) and no other block touches them.
+        // SAFETY: rows of `out` have stride n, of `x` stride k, of `wt` stride n; the block
+        // [i0, i0+mb) × [j0, j0+nb) is in bounds (asserted above) and no other block touches it.
         unsafe {
             gemm::gemm(
-                m,
-                w,
+                mb,
+                nb,
                 k,
-                p.0.add(j0),
+                p.0.add(i0 * n + j0),
                 1,
                 n as isize,
                 b.is_some(),
-                p.1,
+                p.1.add(i0 * k),
                 1,
                 k as isize,
                 p.2.add(j0),
@@ -148,15 +154,15 @@ pub fn linear_cpu(
             );
         }
     };
-    if block >= n {
-        run(0);
+    let blocks: Vec<(usize, usize)> = (0..m)
+        .step_by(rows_blk)
+        .flat_map(|i| (0..n).step_by(cols_blk).map(move |j| (i, j)))
+        .collect();
+    if blocks.len() == 1 {
+        run(blocks[0]);
     } else {
         use rayon::prelude::*;
-        (0..n)
-            .step_by(block)
-            .collect::<Vec<_>>()
-            .into_par_iter()
-            .for_each(run);
+        blocks.into_par_iter().for_each(run);
     }
 }
 
