@@ -85,3 +85,30 @@ fn upsample(@builtin(global_invocation_id) gid: vec3<u32>) {
     let bot = (1.0 - ax.z) * x[(base + y1) * up.w + x0] + ax.z * x[(base + y1) * up.w + x1];
     y[i] = (1.0 - ay.z) * top + ay.z * bot;
 }
+
+// im2col, transposed: y[(c*k*k + ky*k + kx) * (ho*wo) + pixel] = x[c, iy, ix] (0 outside), so
+// that conv(x) = W (cout × cin*k*k, PyTorch layout) · y runs on the tiled matmul kernel.
+@compute @workgroup_size(64, 1, 1)
+fn im2col_t(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let npix = p.ho * p.wo;
+    let kk = p.cin * p.k * p.k;
+    let i = gid.x + gid.y * 65535u * 64u;
+    if (i >= kk * npix) {
+        return;
+    }
+    let row = i / npix;
+    let pix = i % npix;
+    let c = row / (p.k * p.k);
+    let ky = (row / p.k) % p.k;
+    let kx = row % p.k;
+    let oy = pix / p.wo;
+    let ox = pix % p.wo;
+    let pad = i32(p.k / 2u);
+    let iy = i32(oy * p.stride + ky) - pad;
+    let ix = i32(ox * p.stride + kx) - pad;
+    var v = 0.0;
+    if (iy >= 0 && iy < i32(p.h) && ix >= 0 && ix < i32(p.w)) {
+        v = x[(c * p.h + u32(iy)) * p.w + u32(ix)];
+    }
+    y[i] = v;
+}

@@ -31,10 +31,13 @@ fn erf_approx(x: f32) -> f32 {
     return s * y;
 }
 
-fn finish(j: u32, v: f32, ci: u32) -> f32 {
+fn finish(i: u32, j: u32, v: f32, ci: u32) -> f32 {
     var x = v * p.alpha;
-    if (p.has_bias != 0u) {
+    if (p.has_bias == 1u) {
         x += bias[j];
+    }
+    if (p.has_bias == 2u) {
+        x += bias[i]; // per-row bias (convolutions as W · im2col)
     }
     if (p.epilogue == 1u) {
         return 0.5 * x * (1.0 + erf_approx(x * 0.70710678118654752));
@@ -54,7 +57,7 @@ fn store_row(i: u32, col: u32, acc: vec4<f32>) {
         let j = col + q;
         if (j < p.n) {
             let ci = base + j;
-            C[ci] = finish(j, acc[q], ci);
+            C[ci] = finish(i, j, acc[q], ci);
         }
     }
 }

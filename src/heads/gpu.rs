@@ -22,7 +22,8 @@ fn flat(n: u32) -> [u32; 3] {
     }
 }
 
-/// The navigation predictor on the GPU.
+/// The navigation predictor on the GPU. Each 3×3 convolution is `im2col_t` + the tiled matmul
+/// (`W · cols`, per-row bias, GELU or residual epilogue), the 1×1 head a plain matmul on `h`.
 pub struct NavPredictorGpu {
     pool: Pool,
     input: TensorId,
@@ -37,23 +38,18 @@ pub struct NavPredictorGpu {
 impl NavPredictorGpu {
     /// Uploads the weights and records the dispatches.
     pub fn new(ctx: &GpuContext, heads: &HeadsWeights) -> Result<Self> {
+        use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM};
         let c = &heads.config;
         let (n, w) = (c.bev_size as u32, c.np_width as u32);
-        if !n.is_multiple_of(4) || n < 8 {
+        if !n.is_multiple_of(32) {
             return Err(Error::config(
                 "heads.bev_size",
-                "must be a multiple of 4, at least 8",
+                "the GPU navigation predictor needs a multiple of 32",
             ));
         }
-        let (n1, n2) = (n.div_ceil(2), n.div_ceil(4));
+        let (n1, n2) = (n / 2, n / 4);
         let cells2 = (n2 * n2) as u64;
-        let chan = cells2 * 4; // bytes per channel at the refinement resolution
-        if !chan.is_multiple_of(256) {
-            return Err(Error::config(
-                "heads.bev_size",
-                "refinement channels must be 256-byte aligned (bev_size multiple of 32)",
-            ));
-        }
+        let chan = cells2 * 4; // bytes per channel at the refinement resolution (256-aligned)
         let mut pb = PoolBuilder::new();
         let mut weights: Vec<(TensorId, &[f32])> = Vec::new();
         let mut wt = |pb: &mut PoolBuilder, name: &str| {
@@ -71,10 +67,24 @@ impl NavPredictorGpu {
         let ref_a = wt(&mut pb, "ref_a");
         let ref_b = wt(&mut pb, "ref_b");
         let out = wt(&mut pb, "out");
+        let ones_len = (n * n) as usize;
+        let ones = pb.persistent("navpred.ones", ones_len as u64 * 4);
         let input = pb.activation("navpred.input", 5 * (n * n) as u64 * 4, 0, FOREVER);
         let f1 = pb.activation("navpred.f1", 32 * (n1 * n1) as u64 * 4, 0, FOREVER);
         let zz = pb.activation("navpred.zz", (2 * w as u64 + 3) * chan, 0, FOREVER);
         let a = pb.activation("navpred.a", w as u64 * chan, 0, FOREVER);
+        let p1 = Conv2dParams::new(5, 32, n, n, 3, 2, 1, true)?;
+        let p2 = Conv2dParams::new(32, w, n1, n1, 3, 2, 1, true)?;
+        let pa = Conv2dParams::new(2 * w + 1, w, n2, n2, 3, 1, 1, true)?;
+        let pbp = Conv2dParams::new(w, w, n2, n2, 3, 1, 1, false)?;
+        let kk = |p: &Conv2dParams| p.cin * p.k * p.k;
+        let npx = |p: &Conv2dParams| p.ho * p.wo;
+        let cols_len = [&p1, &p2, &pa, &pbp]
+            .iter()
+            .map(|p| kk(p) * npx(p))
+            .max()
+            .unwrap_or(1);
+        let cols = pb.activation("navpred.cols", cols_len as u64 * 4, 0, FOREVER);
         let outs: Vec<TensorId> = (0..c.np_steps)
             .map(|k| {
                 pb.activation(
@@ -85,34 +95,44 @@ impl NavPredictorGpu {
                 )
             })
             .collect();
-        let mut convs: Vec<(Conv2dParams, UniformId)> = Vec::new();
-        let mut uconv = |pb: &mut PoolBuilder, p: Conv2dParams| {
-            let u = pb.uniform::<Conv2dParams>("navpred.conv");
-            convs.push((p, u));
-            u
+        let mm_of = |p: &Conv2dParams, epi: Epilogue| MatmulParams {
+            has_bias: 2,
+            epilogue: epi as u32,
+            ..MatmulParams::dense(p.cout, npx(p), kk(p))
         };
-        let p1 = Conv2dParams::new(5, 32, n, n, 3, 2, 1, true)?;
-        let p2 = Conv2dParams::new(32, w, n1, n1, 3, 2, 1, true)?;
-        let pa = Conv2dParams::new(2 * w + 1, w, n2, n2, 3, 1, 1, true)?;
-        let pbp = Conv2dParams {
-            act: 2,
-            ..Conv2dParams::new(w, w, n2, n2, 3, 1, 1, false)?
+        let convs = [
+            (p1, mm_of(&p1, Epilogue::Gelu)),
+            (p2, mm_of(&p2, Epilogue::Gelu)),
+            (pa, mm_of(&pa, Epilogue::Gelu)),
+            (pbp, mm_of(&pbp, Epilogue::ScaledResidual)),
+        ];
+        let uconv: Vec<(UniformId, UniformId)> = convs
+            .iter()
+            .map(|_| {
+                (
+                    pb.uniform::<Conv2dParams>("navpred.im2col"),
+                    pb.uniform::<MatmulParams>("navpred.mm"),
+                )
+            })
+            .collect();
+        // 1×1 head: out[3 × cells] = W_out (3 × w) · h (w × cells).
+        let mm_out = MatmulParams {
+            has_bias: 2,
+            ..MatmulParams::dense(3, cells2 as u32, w)
         };
-        let po = Conv2dParams::new(w, 3, n2, n2, 1, 1, 1, false)?;
-        let u1 = uconv(&mut pb, p1);
-        let u2 = uconv(&mut pb, p2);
-        let ua = uconv(&mut pb, pa);
-        let ub = uconv(&mut pb, pbp);
-        let uo = uconv(&mut pb, po);
+        let u_out = pb.uniform::<MatmulParams>("navpred.out");
         let uu = pb.uniform::<UpsampleParams>("navpred.up");
         pb.readback(c.np_steps as u64 * (3 * (n * n) as u64 * 4 + 256) + 256);
         let pool = pb.build(ctx)?;
         for (id, data) in &weights {
             pool.write(ctx, *id, data)?;
         }
-        for (p, u) in &convs {
-            pool.write_uniform(ctx, *u, p);
+        pool.write(ctx, ones, &vec![1.0f32; ones_len])?;
+        for ((cp, mp), (uc, um)) in convs.iter().zip(&uconv) {
+            pool.write_uniform(ctx, *uc, cp);
+            pool.write_uniform(ctx, *um, mp);
         }
+        pool.write_uniform(ctx, u_out, &mm_out);
         let up = UpsampleParams {
             c: 3,
             h: n2,
@@ -122,65 +142,106 @@ impl NavPredictorGpu {
             ..Default::default()
         };
         pool.write_uniform(ctx, uu, &up);
-        let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
+        let im_pl = ctx.pipeline(&CONV, "im2col_t")?;
+        let mm_pl = ctx.pipeline(&MM, "matmul")?;
         let up_pl = ctx.pipeline(&CONV, "upsample")?;
-        let conv = |u: UniformId,
-                    p: &Conv2dParams,
+        let ones_b = || pool.binding(ones);
+        let conv = |i: usize,
                     x: wgpu::BindingResource<'_>,
                     (wi, bi): (TensorId, TensorId),
-                    y: wgpu::BindingResource<'_>|
-         -> Result<Dispatch> {
+                    y: wgpu::BindingResource<'_>,
+                    y4: wgpu::BindingResource<'_>|
+         -> Result<[Dispatch; 2]> {
+            let (cp, mp) = &convs[i];
+            let (uc, um) = uconv[i];
             let bg = ctx.bind_group(
-                "navpred conv",
-                &conv_pl,
+                "navpred im2col",
+                &im_pl,
                 vec![
-                    (0, pool.uniform_binding(u)),
+                    (0, pool.uniform_binding(uc)),
                     (1, x),
-                    (2, pool.binding(wi)),
-                    (3, pool.binding(bi)),
-                    (4, y),
+                    (4, pool.binding(cols)),
                 ],
             )?;
-            Ok(Dispatch {
-                label: "navpred_conv",
-                pipeline: conv_pl.clone(),
+            let im = Dispatch {
+                label: "navpred_im2col",
+                pipeline: im_pl.clone(),
                 bind_group: bg,
-                workgroups: flat(p.cout * p.ho * p.wo),
-            })
+                workgroups: flat(kk(cp) * npx(cp)),
+            };
+            let bg = ctx.bind_group(
+                "navpred matmul",
+                &mm_pl,
+                vec![
+                    (0, pool.uniform_binding(um)),
+                    (1, pool.binding(wi)),
+                    (2, pool.binding(cols)),
+                    (3, y),
+                    (4, pool.binding(bi)),
+                    (5, ones_b()),
+                    (6, pool.binding(wi)),
+                    (7, y4),
+                ],
+            )?;
+            let mm = Dispatch {
+                label: "navpred_matmul",
+                pipeline: mm_pl.clone(),
+                bind_group: bg,
+                workgroups: mp.workgroups(1),
+            };
+            Ok([im, mm])
         };
         let (wb, cw) = (w as u64, chan);
-        let mut d = vec![
-            conv(u1, &p1, pool.binding(input), conv1, pool.binding(f1))?,
-            conv(
-                u2,
-                &p2,
-                pool.binding(f1),
-                conv2,
-                pool.binding_range(zz, 0, wb * cw)?,
-            )?,
-        ];
+        let mut d = Vec::new();
+        d.extend(conv(
+            0,
+            pool.binding(input),
+            conv1,
+            pool.binding(f1),
+            pool.binding(cols),
+        )?);
+        d.extend(conv(
+            1,
+            pool.binding(f1),
+            conv2,
+            pool.binding_range(zz, 0, wb * cw)?,
+            pool.binding(cols),
+        )?);
         for &o in &outs {
-            d.push(conv(
-                ua,
-                &pa,
+            d.extend(conv(
+                2,
                 pool.binding_range(zz, 0, (2 * wb + 1) * cw)?,
                 ref_a,
                 pool.binding(a),
+                pool.binding(cols),
             )?);
-            d.push(conv(
-                ub,
-                &pbp,
+            d.extend(conv(
+                3,
                 pool.binding(a),
                 ref_b,
                 pool.binding_range(zz, wb * cw, wb * cw)?,
+                pool.binding(cols),
             )?);
-            d.push(conv(
-                uo,
-                &po,
-                pool.binding_range(zz, wb * cw, wb * cw)?,
-                out,
-                pool.binding_range(zz, 2 * wb * cw, 3 * cw)?,
-            )?);
+            let bg = ctx.bind_group(
+                "navpred out",
+                &mm_pl,
+                vec![
+                    (0, pool.uniform_binding(u_out)),
+                    (1, pool.binding(out.0)),
+                    (2, pool.binding_range(zz, wb * cw, wb * cw)?),
+                    (3, pool.binding_range(zz, 2 * wb * cw, 3 * cw)?),
+                    (4, pool.binding(out.1)),
+                    (5, ones_b()),
+                    (6, pool.binding(out.0)),
+                    (7, pool.binding_range(zz, wb * cw, wb * cw)?),
+                ],
+            )?;
+            d.push(Dispatch {
+                label: "navpred_out",
+                pipeline: mm_pl.clone(),
+                bind_group: bg,
+                workgroups: mm_out.workgroups(1),
+            });
             let bg = ctx.bind_group(
                 "navpred upsample",
                 &up_pl,

@@ -36,6 +36,7 @@ crate::gpu_struct! {
         pub off_c: u32,
         pub alpha: f32,
         pub epilogue: u32,
+        /// 0 none, 1 per column (`bias[j]`), 2 per row (`bias[i]`).
         pub has_bias: u32,
         pub _pad: u32,
     }
@@ -247,8 +248,10 @@ pub fn matmul_reference(
                     acc += av as f64 * bv as f64;
                 }
                 let mut v = acc as f32 * p.alpha;
-                if p.has_bias != 0 {
-                    v += bias[j];
+                match p.has_bias {
+                    1 => v += bias[j],
+                    2 => v += bias[i],
+                    _ => {}
                 }
                 let ci = p.off_c as usize + z * p.batch_c as usize + i * p.ldc as usize + j;
                 c[ci] = match p.epilogue {
