@@ -9,13 +9,6 @@
 @group(0) @binding(4) var<storage, read_write> y: array<f32>;
 @group(0) @binding(5) var<uniform> up: UpsampleParams;
 
-fn erf_approx(v: f32) -> f32 {
-    let s = sign(v);
-    let a = abs(v);
-    let t = 1.0 / (1.0 + 0.3275911 * a);
-    let r = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * exp(-a * a);
-    return s * r;
-}
 
 @compute @workgroup_size(64, 1, 1)
 fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -49,7 +42,7 @@ fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     }
     if (p.act == 1u) {
-        acc = 0.5 * acc * (1.0 + erf_approx(acc * 0.70710678118654752));
+        acc = gelu(acc);
     }
     if (p.act == 2u) {
         acc += y[i]; // residual: y += conv(x)

@@ -22,14 +22,6 @@
 
 var<private> c_base: u32;
 
-fn erf_approx(x: f32) -> f32 {
-    // Abramowitz & Stegun 7.1.26, |error| < 1.5e-7.
-    let s = sign(x);
-    let a = abs(x);
-    let t = 1.0 / (1.0 + 0.3275911 * a);
-    let y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * exp(-a * a);
-    return s * y;
-}
 
 fn finish(i: u32, j: u32, v: f32, ci: u32) -> f32 {
     var x = v * p.alpha;
@@ -40,7 +32,7 @@ fn finish(i: u32, j: u32, v: f32, ci: u32) -> f32 {
         x += bias[i]; // per-row bias (convolutions as W · im2col)
     }
     if (p.epilogue == 1u) {
-        return 0.5 * x * (1.0 + erf_approx(x * 0.70710678118654752));
+        return gelu(x);
     }
     if (p.epilogue == 2u) {
         return C[ci] + gamma[j] * x;

@@ -11,12 +11,7 @@ const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
 
 #[test]
 fn heads_match_pytorch() {
-    let h = HeadsWeights::load(
-        format!("{FIX}heads_random.safetensors"),
-        format!("{FIX}heads_random.json"),
-    )
-    .unwrap();
-    let bytes = std::fs::read(format!("{FIX}heads_io.safetensors")).unwrap();
+    let (h, bytes) = fixture_heads();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let logits = h
         .egress(

@@ -4,21 +4,13 @@ mod common;
 
 use common::*;
 use safetensors::SafeTensors;
-use tinynav::heads::HeadsWeights;
 use tinynav::heads::gpu::NavPredictorGpu;
-
-const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
 
 #[test]
 fn navpred_gpu_matches_cpu_and_pytorch() {
     let _g = gpu_lock();
     let ctx = ctx();
-    let h = HeadsWeights::load(
-        format!("{FIX}heads_random.safetensors"),
-        format!("{FIX}heads_random.json"),
-    )
-    .unwrap();
-    let bytes = std::fs::read(format!("{FIX}heads_io.safetensors")).unwrap();
+    let (h, bytes) = fixture_heads();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let k = NavPredictorGpu::new(&ctx, &h).unwrap();
     let bev = f32s(&st, "bev");
@@ -46,12 +38,7 @@ fn generator_and_sampler_gpu_match_cpu() {
     use tinynav::heads::gpu::GeneratorGpu;
     let _g = gpu_lock();
     let ctx = ctx();
-    let h = HeadsWeights::load(
-        format!("{FIX}heads_random.safetensors"),
-        format!("{FIX}heads_random.json"),
-    )
-    .unwrap();
-    let bytes = std::fs::read(format!("{FIX}heads_io.safetensors")).unwrap();
+    let (h, bytes) = fixture_heads();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let post = f32s(&st, "posterior");
     let mut rng = Rng::fresh("generator_gpu");
@@ -80,12 +67,7 @@ fn egress_gpu_matches_cpu() {
     use tinynav::heads::gpu::EgressGpu;
     let _g = gpu_lock();
     let ctx = ctx();
-    let h = HeadsWeights::load(
-        format!("{FIX}heads_random.safetensors"),
-        format!("{FIX}heads_random.json"),
-    )
-    .unwrap();
-    let bytes = std::fs::read(format!("{FIX}heads_io.safetensors")).unwrap();
+    let (h, bytes) = fixture_heads();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let (t, g, p) = (
         f32s(&st, "tokens"),

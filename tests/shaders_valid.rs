@@ -27,19 +27,15 @@ fn all() -> Vec<Shader> {
 #[test]
 fn every_shader_validates() {
     let shaders = all();
+    // Preludes (shared helpers) are not shaders of their own; matmul.wgsl is listed twice
+    // (f32 and f16 variants).
+    let preludes = ["common.wgsl", "gelu.wgsl"];
     let files = std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders"))
         .unwrap()
-        .filter(|e| {
-            e.as_ref()
-                .unwrap()
-                .path()
-                .extension()
-                .is_some_and(|x| x == "wgsl")
-        })
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.ends_with(".wgsl") && !preludes.contains(&n.as_str()))
         .count();
-    // common.wgsl is a prelude, not a shader of its own.
-    // common.wgsl is a prelude; matmul.wgsl appears twice (f32 and f16 variants).
-    assert_eq!(shaders.len(), files, "a shader file is not listed here");
+    assert_eq!(shaders.len(), files + 1, "a shader file is not listed here");
     for s in shaders {
         let src = s.full_source();
         let module = naga::front::wgsl::parse_str(&src)

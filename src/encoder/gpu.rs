@@ -86,16 +86,6 @@ enum Op {
     },
 }
 
-/// Workgroups for `n` one-per-item invocations of 64, folded into y past the x limit.
-fn flat_groups(n: u32) -> [u32; 3] {
-    let g = groups(n, 64);
-    if g <= 65535 {
-        [g, 1, 1]
-    } else {
-        [65535, g.div_ceil(65535), 1]
-    }
-}
-
 /// Options of [`GpuEncoder::new`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct GpuEncoderOptions {
@@ -578,7 +568,7 @@ fn to_dispatch(ctx: &GpuContext, pool: &Pool, op: &Op) -> Result<Dispatch> {
                 label: entry,
                 pipeline: pl,
                 bind_group: bg,
-                workgroups: flat_groups(*n),
+                workgroups: crate::gpu::flat_groups(*n),
             }
         }
         Op::Mm {

@@ -276,6 +276,20 @@ pub fn record(
     Ok(())
 }
 
+/// Exact-GELU helpers (`erf_approx`, `gelu`) shared by the matmul, conv and heads shaders.
+pub const GELU_WGSL: &str = include_str!("../../shaders/gelu.wgsl");
+
+/// Number of 64-wide workgroups for `n` one-per-item invocations, folded into y past the 65535
+/// x limit (kernels index `gid.x + gid.y * 65535 * 64`).
+pub fn flat_groups(n: u32) -> [u32; 3] {
+    let g = n.div_ceil(64).max(1);
+    if g <= 65535 {
+        [g, 1, 1]
+    } else {
+        [65535, g.div_ceil(65535), 1]
+    }
+}
+
 /// Helpers shared by several shaders (grid cell lookup, finiteness by bit pattern). Requires
 /// `GridParams` in the prelude before it.
 pub const COMMON_WGSL: &str = include_str!("../../shaders/common.wgsl");

@@ -13,15 +13,6 @@ use crate::gpu::{
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV, UpsampleParams};
 
-fn flat(n: u32) -> [u32; 3] {
-    let g = n.div_ceil(64).max(1);
-    if g <= 65535 {
-        [g, 1, 1]
-    } else {
-        [65535, g.div_ceil(65535), 1]
-    }
-}
-
 /// The navigation predictor on the GPU. Each 3×3 convolution is `im2col_t` + the tiled matmul
 /// (`W · cols`, per-row bias, GELU or residual epilogue), the 1×1 head a plain matmul on `h`.
 pub struct NavPredictorGpu {
@@ -167,7 +158,7 @@ impl NavPredictorGpu {
                 label: "navpred_im2col",
                 pipeline: im_pl.clone(),
                 bind_group: bg,
-                workgroups: flat(kk(cp) * npx(cp)),
+                workgroups: crate::gpu::flat_groups(kk(cp) * npx(cp)),
             };
             let bg = ctx.bind_group(
                 "navpred matmul",
@@ -255,7 +246,7 @@ impl NavPredictorGpu {
                 label: "navpred_upsample",
                 pipeline: up_pl.clone(),
                 bind_group: bg,
-                workgroups: flat(3 * n * n),
+                workgroups: crate::gpu::flat_groups(3 * n * n),
             });
         }
         Ok(Self {
@@ -561,7 +552,7 @@ impl GeneratorGpu {
                 label: "generator_conv",
                 pipeline: conv_pl.clone(),
                 bind_group: bg,
-                workgroups: flat(p.cout * p.ho * p.wo),
+                workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
             });
             src = feats[i];
         }
@@ -580,7 +571,7 @@ impl GeneratorGpu {
             label: "ddpm_init",
             pipeline: init_pl,
             bind_group: bg,
-            workgroups: flat(total),
+            workgroups: crate::gpu::flat_groups(total),
         });
         for i in 0..steps as usize {
             d.push(mm(&ctx_u[i], ones, table, ctxrow, base, ones, 1)?);
@@ -600,7 +591,7 @@ impl GeneratorGpu {
                 label: "ddpm_step",
                 pipeline: step_pl.clone(),
                 bind_group: bg,
-                workgroups: flat(total),
+                workgroups: crate::gpu::flat_groups(total),
             });
         }
         Ok(Self {
@@ -648,7 +639,10 @@ crate::gpu_struct! {
 pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     name: "heads",
     source: include_str!("../../shaders/heads.wgsl"),
-    prelude: &[<HeadsGlueParams as crate::gpu::GpuStruct>::WGSL],
+    prelude: &[
+        <HeadsGlueParams as crate::gpu::GpuStruct>::WGSL,
+        crate::gpu::GELU_WGSL,
+    ],
     specialise: &[],
     f16: false,
 };
@@ -824,7 +818,7 @@ impl EgressGpu {
                 label: entry,
                 pipeline: pl,
                 bind_group: bg,
-                workgroups: flat(n * w),
+                workgroups: crate::gpu::flat_groups(n * w),
             })
         };
         let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
@@ -849,7 +843,7 @@ impl EgressGpu {
                 label: "egress_dw",
                 pipeline: conv_pl,
                 bind_group: dw_bg,
-                workgroups: flat(n * w),
+                workgroups: crate::gpu::flat_groups(n * w),
             },
             glue("add_transposed", film, dwo)?,
             mm(4, x, pw, y)?,

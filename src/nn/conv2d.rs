@@ -42,7 +42,11 @@ crate::gpu_struct! {
 pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     name: "conv2d",
     source: include_str!("../../shaders/conv2d.wgsl"),
-    prelude: &[Conv2dParams::WGSL, UpsampleParams::WGSL],
+    prelude: &[
+        Conv2dParams::WGSL,
+        UpsampleParams::WGSL,
+        crate::gpu::GELU_WGSL,
+    ],
     specialise: &[],
     f16: false,
 };
@@ -290,15 +294,6 @@ pub struct Conv2dGpu {
     dispatch: crate::gpu::Dispatch,
 }
 
-fn flat(n: u32) -> [u32; 3] {
-    let g = n.div_ceil(64).max(1);
-    if g <= 65535 {
-        [g, 1, 1]
-    } else {
-        [65535, g.div_ceil(65535), 1]
-    }
-}
-
 impl Conv2dGpu {
     /// A kernel for `p`.
     pub fn new(ctx: &crate::gpu::GpuContext, p: Conv2dParams) -> Result<Self> {
@@ -329,7 +324,7 @@ impl Conv2dGpu {
             label: "conv2d",
             pipeline,
             bind_group,
-            workgroups: flat(p.cout * p.ho * p.wo),
+            workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
         };
         Ok(Self {
             pool,
@@ -410,7 +405,7 @@ impl UpsampleGpu {
             label: "upsample",
             pipeline,
             bind_group,
-            workgroups: flat(p.c * p.ho * p.wo),
+            workgroups: crate::gpu::flat_groups(p.c * p.ho * p.wo),
         };
         Ok(Self {
             pool,

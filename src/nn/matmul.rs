@@ -76,7 +76,7 @@ impl MatmulParams {
 pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     name: "matmul",
     source: include_str!("../../shaders/matmul.wgsl"),
-    prelude: &[MatmulParams::WGSL],
+    prelude: &[MatmulParams::WGSL, crate::gpu::GELU_WGSL],
     specialise: &[("BTYPE", "f32")],
     f16: false,
 };
@@ -85,7 +85,7 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
 pub const SHADER_F16: crate::gpu::Shader = crate::gpu::Shader {
     name: "matmul_f16",
     source: include_str!("../../shaders/matmul.wgsl"),
-    prelude: &[MatmulParams::WGSL],
+    prelude: &[MatmulParams::WGSL, crate::gpu::GELU_WGSL],
     specialise: &[("BTYPE", "f16")],
     f16: true,
 };

@@ -162,3 +162,17 @@ pub fn rel_err(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
         / scale
 }
+
+/// The random-init heads fixture (tools/make_heads_fixtures.py) and its input/output tensors.
+pub fn fixture_heads() -> (tinynav::heads::HeadsWeights, Vec<u8>) {
+    let fix = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
+    let h = tinynav::heads::HeadsWeights::load(
+        format!("{fix}heads_random.safetensors"),
+        format!("{fix}heads_random.json"),
+    )
+    .unwrap();
+    (
+        h,
+        std::fs::read(format!("{fix}heads_io.safetensors")).unwrap(),
+    )
+}
