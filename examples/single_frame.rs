@@ -1,4 +1,4 @@
-//! One frame through the whole navigator (CPU backend), with a PNG panel.
+//! One frame through the whole navigator (CPU or GPU backend), with a PNG panel.
 //!
 //! No arguments: renders the built-in synthetic scene (RGB + depth), uses seeded **stand-in**
 //! encoder weights and the **random-init** heads in `weights/`, plans towards a goal 8 m ahead,
@@ -10,7 +10,7 @@
 //! With arguments: `--rgb a.png --depth d.png --goal x,y [--weights encoder.safetensors]
 //! [--heads h.safetensors --heads-config h.json] [--depth-scale 0.001] [--out p.png]`; depth is a
 //! 16-bit PNG in millimetres (scaled by `--depth-scale` to metres); the images must be 640×360
-//! (the default camera). `--backend gpu` is refused until the GPU navigator exists.
+//! (the default camera). `--backend gpu` runs every stage as WGSL kernels (default: cpu).
 
 use glam::Vec2;
 use image::{Rgb, RgbImage};
@@ -36,10 +36,11 @@ fn main() {
 
 fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    if arg(&args, "--backend").is_some_and(|b| b != "cpu") {
+    let backend = arg(&args, "--backend").unwrap_or("cpu".into());
+    if backend != "cpu" && backend != "gpu" {
         return Err(Error::config(
             "--backend",
-            "only the CPU navigator exists so far",
+            format!("cpu or gpu, got {backend:?}"),
         ));
     }
     let root = env!("CARGO_MANIFEST_DIR");
@@ -115,7 +116,17 @@ fn run() -> Result<()> {
             ""
         }
     );
-    let mut nav = Navigator::new_cpu(encoder, heads, cfg)?;
+    let mut nav = if backend == "gpu" {
+        let ctx = std::sync::Arc::new(tinynav::gpu::GpuContext::new()?);
+        println!(
+            "backend: GPU ({}), stages as separate submissions",
+            ctx.describe()
+        );
+        Navigator::new_gpu(ctx, encoder, heads, cfg, tinynav::encoder::Precision::F32)?
+    } else {
+        println!("backend: CPU");
+        Navigator::new_cpu(encoder, heads, cfg)?
+    };
     nav.plan(&rgb, &depth, goal, [0.0, 0.0])?; // warm-up (thread pool, caches)
     let plan = nav.plan(&rgb, &depth, goal, [0.0, 0.0])?;
     report(&plan);
@@ -152,7 +163,7 @@ fn report(p: &Plan) {
     }
     let t = &p.timings;
     println!(
-        "timings (CPU): encoder {:.1} ms, egress {:.1}, geometry {:.1}, navpred {:.1}, generator {:.1}, critic {:.1}; total {:.1} ms",
+        "timings: encoder {:.1} ms, egress {:.1}, geometry {:.1}, navpred {:.1}, generator {:.1}, critic {:.1}; total {:.1} ms",
         t.encoder, t.egress, t.geometry, t.navpred, t.generator, t.critic, t.total
     );
 }

@@ -1,8 +1,10 @@
 //! The per-frame pipeline a robot app calls: `plan(rgb, depth, goal, velocity)` → [`Plan`].
 //!
-//! This is the **CPU backend** (every stage's CPU reference chained); the single-submission GPU
-//! backend over one pool is the next step (its kernels exist: encoder, geometry, matmul, conv2d,
-//! softmax, B-spline, critic, DDPM). Stages, in order:
+//! Two backends: [`Navigator::new_cpu`] chains every stage's CPU reference; [`Navigator::new_gpu`]
+//! runs every stage as WGSL kernels — for now each stage over its own pool and submission, with the
+//! small host glue (argmax, ray ∩ ground, BEV input, grid softmax, control points) in between; the
+//! single-submission version over one pool is the next step. A test checks both give the same
+//! plan. Stages, in order:
 //! 1. encoder Φ on the RGB image → patch tokens;
 //! 2. egress head (tokens + goal features + per-patch ray features) → logits → argmax patch →
 //!    ray through its centre ∩ ground → `g_t` (clamped along the bearing into the BEV window);
@@ -19,15 +21,22 @@ use glam::Vec2;
 
 use crate::diffusion::ddpm::{self, DdpmConfig, DdpmSchedule};
 use crate::encoder::InputSize;
+use crate::encoder::Precision;
 use crate::encoder::cpu::CpuEncoder;
+use crate::encoder::gpu::{GpuEncoder, GpuEncoderOptions};
 use crate::encoder::weights::EncoderWeights;
 use crate::error::{Error, Result};
 use crate::geometry::GeometryConfig;
+use crate::geometry::GeometryRunner;
+use crate::geometry::bspline::BsplineGpu;
 use crate::geometry::bspline::{self, BsplineParams};
+use crate::geometry::critic::CriticGpu;
 use crate::geometry::critic::{self, CriticParams};
 use crate::geometry::occupancy::{FREE, OCCUPIED};
 use crate::geometry::stage::geometry_cpu;
+use crate::gpu::GpuContext;
 use crate::heads::HeadsWeights;
+use crate::heads::gpu::{EgressGpu, GeneratorGpu, NavPredictorGpu};
 
 /// Navigator settings.
 #[derive(Clone, Debug, PartialEq)]
@@ -148,12 +157,33 @@ pub struct Plan {
 /// The navigator (CPU backend).
 pub struct Navigator {
     cfg: NavigatorConfig,
-    encoder: CpuEncoder,
+    engine: Engine,
+    patch: usize,
     heads: HeadsWeights,
     schedule: DdpmSchedule,
     frame: u64,
     /// Reported contacts: odometry-frame point and the frame they expire at.
     contacts: Vec<(Vec2, u64)>,
+}
+
+/// Where the stages run.
+enum Engine {
+    Cpu(CpuEncoder),
+    Gpu(Box<GpuEngine>),
+}
+
+/// The GPU backend: every stage's kernels, each over its own pool and submission for now (the
+/// single-submission version over one pool is the next step; this one fixes the numbers it must
+/// reproduce).
+struct GpuEngine {
+    ctx: Arc<GpuContext>,
+    encoder: GpuEncoder,
+    egress: EgressGpu,
+    geometry: GeometryRunner,
+    navpred: NavPredictorGpu,
+    generator: GeneratorGpu,
+    bspline: BsplineGpu,
+    critic: CriticGpu,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -167,6 +197,83 @@ impl Navigator {
         heads: HeadsWeights,
         cfg: NavigatorConfig,
     ) -> Result<Self> {
+        Self::check(&encoder, &heads, &cfg)?;
+        let schedule = DdpmSchedule::new(cfg.ddpm)?;
+        Ok(Self {
+            patch: encoder.config.patch,
+            engine: Engine::Cpu(CpuEncoder::new(Arc::new(encoder))),
+            heads,
+            schedule,
+            cfg,
+            frame: 0,
+            contacts: Vec::new(),
+        })
+    }
+
+    /// Builds a GPU navigator: every stage runs as WGSL kernels (the stages are separate
+    /// submissions for now). Same plans as [`Navigator::new_cpu`] within float tolerance.
+    pub fn new_gpu(
+        ctx: Arc<GpuContext>,
+        encoder: EncoderWeights,
+        heads: HeadsWeights,
+        cfg: NavigatorConfig,
+        precision: Precision,
+    ) -> Result<Self> {
+        Self::check(&encoder, &heads, &cfg)?;
+        let schedule = DdpmSchedule::new(cfg.ddpm)?;
+        let cam = cfg.geometry.camera.intrinsics;
+        let (iw, ih) = (cam.width as usize, cam.height as usize);
+        let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
+        let (gh, gw) = size.grid(encoder.config.patch);
+        let opts = GpuEncoderOptions {
+            src: Some((iw, ih)),
+            precision,
+            profile: false,
+        };
+        let engine = GpuEngine {
+            encoder: GpuEncoder::new(ctx.clone(), &encoder, size, opts)?,
+            egress: EgressGpu::new(&ctx, &heads, gh, gw)?,
+            geometry: GeometryRunner::new(ctx.clone(), &cfg.geometry, false)?,
+            navpred: NavPredictorGpu::new(&ctx, &heads)?,
+            generator: GeneratorGpu::new(&ctx, &heads, &schedule, cfg.candidates, cfg.seed)?,
+            bspline: BsplineGpu::new(
+                &ctx,
+                BsplineParams {
+                    n_curves: cfg.candidates,
+                    n_ctrl: 8,
+                    n_samples: cfg.samples,
+                    _pad: 0,
+                },
+            )?,
+            critic: CriticGpu::new(
+                &ctx,
+                &cfg.geometry.grid,
+                CriticParams {
+                    n_curves: cfg.candidates,
+                    n_samples: cfg.samples,
+                    inv_lambda: 1.0 / cfg.geometry.costmap.lambda_d,
+                    _pad: 0,
+                },
+            )?,
+            ctx,
+        };
+        Ok(Self {
+            patch: encoder.config.patch,
+            engine: Engine::Gpu(Box::new(engine)),
+            heads,
+            schedule,
+            cfg,
+            frame: 0,
+            contacts: Vec::new(),
+        })
+    }
+
+    /// True for the GPU backend.
+    pub fn is_gpu(&self) -> bool {
+        matches!(self.engine, Engine::Gpu(_))
+    }
+
+    fn check(encoder: &EncoderWeights, heads: &HeadsWeights, cfg: &NavigatorConfig) -> Result<()> {
         cfg.geometry.validate()?;
         let hc = &heads.config;
         if hc.token_dim != encoder.config.dim {
@@ -194,15 +301,7 @@ impl Navigator {
                 "need 8 control points, ≥1 candidate, ≥2 samples",
             ));
         }
-        let schedule = DdpmSchedule::new(cfg.ddpm)?;
-        Ok(Self {
-            encoder: CpuEncoder::new(Arc::new(encoder)),
-            heads,
-            schedule,
-            cfg,
-            frame: 0,
-            contacts: Vec::new(),
-        })
+        Ok(())
     }
 
     /// The configuration.
@@ -258,13 +357,11 @@ impl Navigator {
         let mut timings = StageTimings::default();
         // 1. Encoder.
         let t = Instant::now();
-        let size = InputSize::for_image(
-            iw,
-            ih,
-            self.cfg.encoder_long_side,
-            self.encoder.weights().config.patch,
-        )?;
-        let enc = self.encoder.encode_rgb(rgb, iw, ih, size)?;
+        let size = InputSize::for_image(iw, ih, self.cfg.encoder_long_side, self.patch)?;
+        let enc = match &self.engine {
+            Engine::Cpu(e) => e.encode_rgb(rgb, iw, ih, size)?,
+            Engine::Gpu(g) => g.encoder.encode_rgb(rgb)?.0,
+        };
         timings.encoder = ms(t);
         // 2. Egress → g_t.
         let t = Instant::now();
@@ -279,7 +376,7 @@ impl Navigator {
             iw as f32 / size.width as f32,
             ih as f32 / size.height as f32,
         );
-        let patch = self.encoder.weights().config.patch as f32;
+        let patch = self.patch as f32;
         let mut pf = Vec::with_capacity(gh * gw * 4);
         let mut centres = Vec::with_capacity(gh * gw);
         for r in 0..gh {
@@ -301,7 +398,10 @@ impl Navigator {
                 centres.push((u, v));
             }
         }
-        let logits = self.heads.egress(&enc.tokens, &gf, &pf, gh, gw)?;
+        let logits = match &self.engine {
+            Engine::Cpu(_) => self.heads.egress(&enc.tokens, &gf, &pf, gh, gw)?,
+            Engine::Gpu(g) => g.egress.run(&g.ctx, &enc.tokens, &gf, &pf)?,
+        };
         let best_patch = critic::argmax(&logits).ok_or_else(|| Error::InvalidInput {
             what: "egress logits",
             reason: "not finite".into(),
@@ -312,7 +412,10 @@ impl Navigator {
         timings.egress = ms(t);
         // 3. Geometry.
         let t = Instant::now();
-        let mut geo = geometry_cpu(&self.cfg.geometry, depth)?;
+        let mut geo = match &self.engine {
+            Engine::Cpu(_) => geometry_cpu(&self.cfg.geometry, depth)?,
+            Engine::Gpu(g) => g.geometry.run(depth)?,
+        };
         if let Some(pose) = odom {
             if !(pose.x.is_finite() && pose.y.is_finite() && pose.yaw.is_finite()) {
                 return Err(Error::InvalidInput {
@@ -360,7 +463,10 @@ impl Navigator {
             let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);
             bev[2 * n + i] = (-(p - gt).length_squared() * inv2s2).exp();
         }
-        let outs = self.heads.navpred(&bev)?;
+        let outs = match &self.engine {
+            Engine::Cpu(_) => self.heads.navpred(&bev)?,
+            Engine::Gpu(g) => g.navpred.run(&g.ctx, &bev)?,
+        };
         let posterior = HeadsWeights::posterior(
             &outs
                 .last()
@@ -370,16 +476,26 @@ impl Navigator {
         timings.navpred = ms(t);
         // 5. Generator + DDPM.
         let t = Instant::now();
-        let code = self.heads.encode_posterior(&posterior)?;
         let nc = self.cfg.candidates;
         let seed = self.cfg.seed ^ self.frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        let mut x = ddpm::initial_noise(seed, nc, 12);
-        for st in &self.schedule.steps {
-            let x0 = self
-                .heads
-                .generator(&x, st.t, &code, [gt.x, gt.y], velocity)?;
-            ddpm::step_cpu(st, self.cfg.ddpm.clip, &x0, &mut x, 12, seed);
-        }
+        let x = match &self.engine {
+            Engine::Cpu(_) => {
+                let code = self.heads.encode_posterior(&posterior)?;
+                let mut x = ddpm::initial_noise(seed, nc, 12);
+                for st in &self.schedule.steps {
+                    let x0 = self
+                        .heads
+                        .generator(&x, st.t, &code, [gt.x, gt.y], velocity)?;
+                    ddpm::step_cpu(st, self.cfg.ddpm.clip, &x0, &mut x, 12, seed);
+                }
+                x
+            }
+            Engine::Gpu(g) => {
+                g.generator.set_seed(&g.ctx, seed);
+                g.generator
+                    .sample(&g.ctx, &posterior, [gt.x, gt.y], velocity)?
+            }
+        };
         timings.generator = ms(t);
         // 6. Decode, critic.
         let t = Instant::now();
@@ -402,14 +518,22 @@ impl Navigator {
             n_samples: self.cfg.samples,
             _pad: 0,
         };
-        let samples = bspline::eval_cpu(&bp, &ctrl)?;
+        let samples = match &self.engine {
+            Engine::Cpu(_) => bspline::eval_cpu(&bp, &ctrl)?,
+            Engine::Gpu(g) => g.bspline.run(&g.ctx, &ctrl)?,
+        };
         let cp = CriticParams {
             n_curves: nc,
             n_samples: self.cfg.samples,
             inv_lambda: 1.0 / self.cfg.geometry.costmap.lambda_d,
             _pad: 0,
         };
-        let cr = critic::critic_cpu(&cp, &grid.params(), &samples, &geo.dist, &geo.occupancy)?;
+        let cr = match &self.engine {
+            Engine::Cpu(_) => {
+                critic::critic_cpu(&cp, &grid.params(), &samples, &geo.dist, &geo.occupancy)?
+            }
+            Engine::Gpu(g) => g.critic.run(&g.ctx, &samples, &geo.dist, &geo.occupancy)?,
+        };
         timings.critic = ms(t);
         let pts = |s: &[f32]| {
             s.chunks_exact(2)

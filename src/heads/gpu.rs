@@ -309,6 +309,9 @@ pub struct GeneratorGpu {
     x: TensorId,
     dispatches: Vec<Dispatch>,
     n_cand: u32,
+    schedule: crate::diffusion::ddpm::DdpmSchedule,
+    ddpm_u: Vec<UniformId>,
+    dd: u32,
 }
 
 impl GeneratorGpu {
@@ -601,7 +604,27 @@ impl GeneratorGpu {
             x,
             dispatches: d,
             n_cand: candidates,
+            schedule: schedule.clone(),
+            ddpm_u,
+            dd,
         })
+    }
+
+    /// Changes the noise seed (rewrites the sampler's uniforms; takes effect at the next sample).
+    pub fn set_seed(&self, ctx: &GpuContext, seed: u64) {
+        let total = self.n_cand * self.dd;
+        self.pool.write_uniform(
+            ctx,
+            self.ddpm_u[0],
+            &self.schedule.params(None, total, self.dd, seed),
+        );
+        for i in 0..self.schedule.steps.len() {
+            self.pool.write_uniform(
+                ctx,
+                self.ddpm_u[i + 1],
+                &self.schedule.params(Some(i), total, self.dd, seed),
+            );
+        }
     }
 
     /// Samples the residuals (`candidates × delta_dim`) for posterior `p` (`n × n`), goal `g_t`
@@ -620,7 +643,6 @@ impl GeneratorGpu {
             &[goal[0] / 10.0, goal[1] / 10.0, vel[0], vel[1]],
         )?;
         let r = submit_and_read(ctx, &self.pool, |_| {}, &self.dispatches, None, &[self.x])?;
-        let _ = self.n_cand;
         Ok(bytemuck::cast_slice(&r.outputs[0]).to_vec())
     }
 }
