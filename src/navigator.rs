@@ -158,12 +158,52 @@ pub struct Plan {
 pub struct Navigator {
     cfg: NavigatorConfig,
     engine: Engine,
-    patch: usize,
+    /// Encoder input size (fixed by the camera).
+    size: InputSize,
+    /// Per patch of the encoder grid: its centre in raw-image pixels, normalised grid coordinates
+    /// and the bearing of its ray — fixed by the camera, so computed once.
+    patches: Vec<PatchRay>,
     heads: HeadsWeights,
     schedule: DdpmSchedule,
     frame: u64,
     /// Reported contacts: odometry-frame point and the frame they expire at.
     contacts: Vec<(Vec2, u64)>,
+}
+
+/// Geometry of one encoder patch (see [`Navigator`]'s `patches`).
+#[derive(Clone, Copy, Debug)]
+struct PatchRay {
+    pixel: Vec2,
+    uv: [f32; 2],
+    bearing: f32,
+}
+
+/// The patch rays of a camera and encoder input size.
+fn patch_rays(cam: &crate::geometry::Camera, size: InputSize, patch: usize) -> Vec<PatchRay> {
+    let i = cam.intrinsics;
+    let (gh, gw) = size.grid(patch);
+    let (sx, sy) = (
+        i.width as f32 / size.width as f32,
+        i.height as f32 / size.height as f32,
+    );
+    let rot = cam.rotation();
+    let p = patch as f32;
+    let mut out = Vec::with_capacity(gh * gw);
+    for r in 0..gh {
+        for c in 0..gw {
+            let (u, v) = ((c as f32 + 0.5) * p * sx, (r as f32 + 0.5) * p * sy);
+            let d = rot * glam::Vec3::new((u - i.cx) / i.fx, (v - i.cy) / i.fy, 1.0);
+            out.push(PatchRay {
+                pixel: Vec2::new(u, v),
+                uv: [
+                    (c as f32 + 0.5) / gw as f32 * 2.0 - 1.0,
+                    (r as f32 + 0.5) / gh as f32 * 2.0 - 1.0,
+                ],
+                bearing: d.y.atan2(d.x),
+            });
+        }
+    }
+    out
 }
 
 /// Where the stages run.
@@ -199,8 +239,15 @@ impl Navigator {
     ) -> Result<Self> {
         Self::check(&encoder, &heads, &cfg)?;
         let schedule = DdpmSchedule::new(cfg.ddpm)?;
+        let cam = cfg.geometry.camera;
+        let (iw, ih) = (
+            cam.intrinsics.width as usize,
+            cam.intrinsics.height as usize,
+        );
+        let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
         Ok(Self {
-            patch: encoder.config.patch,
+            size,
+            patches: patch_rays(&cam, size, encoder.config.patch),
             engine: Engine::Cpu(CpuEncoder::new(Arc::new(encoder))),
             heads,
             schedule,
@@ -258,7 +305,8 @@ impl Navigator {
             ctx,
         };
         Ok(Self {
-            patch: encoder.config.patch,
+            size,
+            patches: patch_rays(&cfg.geometry.camera, size, encoder.config.patch),
             engine: Engine::Gpu(Box::new(engine)),
             heads,
             schedule,
@@ -357,7 +405,7 @@ impl Navigator {
         let mut timings = StageTimings::default();
         // 1. Encoder.
         let t = Instant::now();
-        let size = InputSize::for_image(iw, ih, self.cfg.encoder_long_side, self.patch)?;
+        let size = self.size;
         let enc = match &self.engine {
             Engine::Cpu(e) => e.encode_rgb(rgb, iw, ih, size)?,
             Engine::Gpu(g) => g.encoder.encode_rgb(rgb)?.0,
@@ -372,31 +420,10 @@ impl Navigator {
             .max(cam.intrinsics.half_fov_right());
         let gf = goal_features(goal, half_fov);
         let goal_bearing = goal.y.atan2(goal.x);
-        let (sx, sy) = (
-            iw as f32 / size.width as f32,
-            ih as f32 / size.height as f32,
-        );
-        let patch = self.patch as f32;
         let mut pf = Vec::with_capacity(gh * gw * 4);
-        let mut centres = Vec::with_capacity(gh * gw);
-        for r in 0..gh {
-            for c in 0..gw {
-                let (u, v) = ((c as f32 + 0.5) * patch * sx, (r as f32 + 0.5) * patch * sy);
-                let d = cam.rotation()
-                    * glam::Vec3::new(
-                        (u - cam.intrinsics.cx) / cam.intrinsics.fx,
-                        (v - cam.intrinsics.cy) / cam.intrinsics.fy,
-                        1.0,
-                    );
-                let b = d.y.atan2(d.x) - goal_bearing;
-                pf.extend_from_slice(&[
-                    (c as f32 + 0.5) / gw as f32 * 2.0 - 1.0,
-                    (r as f32 + 0.5) / gh as f32 * 2.0 - 1.0,
-                    b.cos(),
-                    b.sin(),
-                ]);
-                centres.push((u, v));
-            }
+        for pr in &self.patches {
+            let b = pr.bearing - goal_bearing;
+            pf.extend_from_slice(&[pr.uv[0], pr.uv[1], b.cos(), b.sin()]);
         }
         let logits = match &self.engine {
             Engine::Cpu(_) => self.heads.egress(&enc.tokens, &gf, &pf, gh, gw)?,
@@ -408,7 +435,8 @@ impl Navigator {
         })?;
         let grid = self.cfg.geometry.grid;
         let range = grid.x_max() - cam.position().x;
-        let (gt, _) = cam.ray_ground(centres[best_patch].0, centres[best_patch].1, &grid, range);
+        let px = self.patches[best_patch].pixel;
+        let (gt, _) = cam.ray_ground(px.x, px.y, &grid, range);
         timings.egress = ms(t);
         // 3. Geometry.
         let t = Instant::now();
