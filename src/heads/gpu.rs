@@ -264,15 +264,7 @@ impl NavPredictorGpu {
     /// [`HeadsWeights::navpred`].
     pub fn run(&self, ctx: &GpuContext, bev: &[f32]) -> Result<Vec<(Vec<f32>, Vec<f32>)>> {
         let n = self.n;
-        if bev.len() != 3 * n * n {
-            return Err(Error::Shape {
-                what: "BEV input",
-                expected: format!("3×{n}×{n}"),
-                got: format!("{}", bev.len()),
-            });
-        }
-        let mut x = bev.to_vec();
-        x.extend(crate::heads::bev_coordinates(n));
+        let x = crate::heads::navpred_input(bev, n)?;
         self.pool.write(ctx, self.input, &x)?;
         let (off, len) = self.state_range;
         let zz = self.zz;
@@ -494,14 +486,6 @@ impl GeneratorGpu {
             pool.write_uniform(ctx, *u, p);
         }
         let total = candidates * dd;
-        pool.write_uniform(ctx, ddpm_u[0], &schedule.params(None, total, dd, seed));
-        for i in 0..steps as usize {
-            pool.write_uniform(
-                ctx,
-                ddpm_u[i + 1],
-                &schedule.params(Some(i), total, dd, seed),
-            );
-        }
         let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
         let mm_pl = ctx.pipeline(&MM, "matmul")?;
         let init_pl = ctx.pipeline(&DDPM, "ddpm_init")?;
@@ -597,7 +581,7 @@ impl GeneratorGpu {
                 workgroups: crate::gpu::flat_groups(total),
             });
         }
-        Ok(Self {
+        let g = Self {
             pool,
             post,
             gv,
@@ -607,7 +591,9 @@ impl GeneratorGpu {
             schedule: schedule.clone(),
             ddpm_u,
             dd,
-        })
+        };
+        g.set_seed(ctx, seed);
+        Ok(g)
     }
 
     /// Changes the noise seed (rewrites the sampler's uniforms; takes effect at the next sample).

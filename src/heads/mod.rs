@@ -344,15 +344,7 @@ impl HeadsWeights {
     pub fn navpred(&self, bev: &[f32]) -> Result<Vec<(Vec<f32>, Vec<f32>)>> {
         let c = &self.config;
         let n = c.bev_size;
-        if bev.len() != 3 * n * n {
-            return Err(Error::Shape {
-                what: "BEV input",
-                expected: format!("3×{n}×{n}"),
-                got: format!("{}", bev.len()),
-            });
-        }
-        let mut x = bev.to_vec();
-        x.extend(bev_coordinates(n));
+        let x = navpred_input(bev, n)?;
         let (f1, h1, w1) = self.conv("navpred.conv1", &x, 5, n, n, 2, 1, true)?;
         let (f, h2, w2) = self.conv("navpred.conv2", &f1, 32, h1, w1, 2, 1, true)?;
         let wch = c.np_width;
@@ -443,6 +435,22 @@ impl HeadsWeights {
         gelu_all(&mut h);
         Ok(self.linear("generator.fc3").forward(&h, rows))
     }
+}
+
+/// The navigation predictor's 5-channel input: `bev` (`3 × n × n`: occupied, observed-free, goal
+/// heat-map) followed by [`bev_coordinates`]. Shared by the CPU and GPU versions.
+pub fn navpred_input(bev: &[f32], n: usize) -> Result<Vec<f32>> {
+    if bev.len() != 3 * n * n {
+        return Err(Error::Shape {
+            what: "BEV input",
+            expected: format!("3×{n}×{n}"),
+            got: format!("{}", bev.len()),
+        });
+    }
+    let mut x = Vec::with_capacity(5 * n * n);
+    x.extend_from_slice(bev);
+    x.extend(bev_coordinates(n));
+    Ok(x)
 }
 
 /// The navigation predictor's two coordinate channels for an `n × n` BEV: forward (row 0, the far
