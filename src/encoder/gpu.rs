@@ -478,9 +478,14 @@ impl GpuEncoder {
             });
         };
         check_rgb(rgb, w, h)?;
-        let mut padded = rgb.to_vec();
-        padded.resize(rgb.len().div_ceil(4) * 4, 0);
-        self.pool.write(&self.ctx, id, &padded)?;
+        // Uploads are in 4-byte words: only an odd-sized image needs a padded copy.
+        if rgb.len().is_multiple_of(4) {
+            self.pool.write(&self.ctx, id, rgb)?;
+        } else {
+            let mut padded = rgb.to_vec();
+            padded.resize(rgb.len().div_ceil(4) * 4, 0);
+            self.pool.write(&self.ctx, id, &padded)?;
+        }
         self.run(&self.dispatches)
     }
 
