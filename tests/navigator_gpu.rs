@@ -7,12 +7,67 @@ use glam::Vec2;
 use tinynav::encoder::weights::EncoderWeights;
 use tinynav::encoder::{EncoderConfig, Precision};
 use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
+use tinynav::navigator::{Plan, Pose2};
 use tinynav::{Navigator, NavigatorConfig};
+
+/// Asserts the GPU plan equals the CPU plan within the written tolerances: egress patch and
+/// occupancy identical, g_t ≤ 1e-4 m, posterior ≤ 1e-4 relative, candidate points ≤ 1e-3 m,
+/// scores ≤ 1e-4, the same best candidate (or one scoring within 1e-4).
+fn assert_same_plan(g: &Plan, c: &Plan, what: &str) {
+    assert_eq!(g.egress_cell, c.egress_cell, "{what}: egress patch");
+    assert!(
+        (g.local_goal - c.local_goal).length() < 1e-4,
+        "{what}: g_t {} vs {}",
+        g.local_goal,
+        c.local_goal
+    );
+    assert_eq!(g.occupancy, c.occupancy, "{what}: occupancy");
+    let cost_err = g
+        .cost
+        .iter()
+        .zip(&c.cost)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(cost_err <= 1e-5, "{what}: costmap differs by {cost_err}");
+    assert!(
+        rel_err(&g.posterior, &c.posterior) <= 1e-4,
+        "{what}: posterior"
+    );
+    assert_eq!(g.candidates.len(), c.candidates.len());
+    for (a, b) in g.candidates.iter().zip(&c.candidates) {
+        for (p, q) in a.iter().zip(b) {
+            assert!(
+                (*p - *q).length() <= 1e-3,
+                "{what}: candidate point {p} vs {q}"
+            );
+        }
+    }
+    for (a, b) in g.scores.iter().zip(&c.scores) {
+        assert!(a == b || (a - b).abs() <= 1e-4, "{what}: score {a} vs {b}");
+    }
+    match (g.best, c.best) {
+        (Some(a), Some(b)) => assert!(a == b || (c.scores[a] - c.scores[b]).abs() <= 1e-4),
+        (a, b) => assert_eq!(a, b),
+    }
+    assert_eq!(g.fallback, c.fallback);
+    if let Some(b) = g.best {
+        assert_eq!(g.trajectory, g.candidates[b]);
+        assert_eq!(g.control_points.len(), 8);
+    }
+}
+
+fn navigators(cfg: &NavigatorConfig) -> (Navigator, Navigator) {
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let (heads, _) = fixture_heads();
+    let cpu = Navigator::new_cpu(enc.clone(), heads.clone(), cfg.clone()).unwrap();
+    let gpu = Navigator::new_gpu(ctx(), enc, heads, cfg.clone(), Precision::F32).unwrap();
+    assert!(gpu.is_gpu() && !cpu.is_gpu());
+    (cpu, gpu)
+}
 
 #[test]
 fn gpu_plan_equals_cpu_plan() {
     let _g = gpu_lock();
-    let ctx = ctx();
     let cfg = NavigatorConfig {
         seed: 3,
         ..Default::default()
@@ -23,11 +78,7 @@ fn gpu_plan_equals_cpu_plan() {
         hi: [2.8, 0.1, 0.8],
     }];
     let scenes = [demo_scene(), boxes];
-    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let (heads, _) = fixture_heads();
-    let mut cpu = Navigator::new_cpu(enc.clone(), heads.clone(), cfg.clone()).unwrap();
-    let mut gpu = Navigator::new_gpu(ctx.clone(), enc, heads, cfg, Precision::F32).unwrap();
-    assert!(gpu.is_gpu() && !cpu.is_gpu());
+    let (mut cpu, mut gpu) = navigators(&cfg);
     for (i, scene) in scenes.iter().enumerate() {
         let (rgb, depth) = (render_rgb(&cam, scene), render_depth(&cam, scene));
         let goal = Vec2::new(6.0, 1.5 - i as f32);
@@ -37,36 +88,96 @@ fn gpu_plan_equals_cpu_plan() {
             "frame {i}: egress {:?}, g_t {}, best {:?}, GPU timings {:?}",
             g.egress_cell, g.local_goal, g.best, g.timings
         );
-        assert_eq!(g.egress_cell, c.egress_cell, "frame {i}: egress patch");
-        assert!(
-            (g.local_goal - c.local_goal).length() < 1e-4,
-            "frame {i}: g_t {} vs {}",
-            g.local_goal,
-            c.local_goal
-        );
-        assert_eq!(g.occupancy, c.occupancy, "frame {i}: occupancy");
-        assert!(
-            rel_err(&g.posterior, &c.posterior) <= 1e-4,
-            "frame {i}: posterior"
-        );
-        for (a, b) in g.candidates.iter().zip(&c.candidates) {
-            for (p, q) in a.iter().zip(b) {
-                assert!(
-                    (*p - *q).length() <= 1e-3,
-                    "frame {i}: candidate point {p} vs {q}"
-                );
-            }
-        }
-        for (a, b) in g.scores.iter().zip(&c.scores) {
-            assert!(
-                a == b || (a - b).abs() <= 1e-4,
-                "frame {i}: score {a} vs {b}"
-            );
-        }
-        match (g.best, c.best) {
-            (Some(a), Some(b)) => assert!(a == b || (c.scores[a] - c.scores[b]).abs() <= 1e-4),
-            (a, b) => assert_eq!(a, b),
-        }
-        assert_eq!(g.fallback, c.fallback);
+        assert_same_plan(&g, &c, &format!("frame {i}"));
     }
+}
+
+/// Collision memory on the GPU (`mark_contacts` before the EDT) gives the CPU's plan, frame after
+/// frame with the robot moving; and a whole frame creates no buffer.
+#[test]
+fn gpu_collision_memory_and_no_buffers_per_frame() {
+    let _g = gpu_lock();
+    let cfg = NavigatorConfig {
+        seed: 11,
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let (mut cpu, mut gpu) = navigators(&cfg);
+    let (pool, dispatches) = gpu.gpu_pool().unwrap();
+    eprintln!(
+        "GPU navigator: {dispatches} dispatches per frame; {}",
+        pool.report()
+    );
+    let ctx = ctx();
+    let mut created = None;
+    let mut occupied0 = 0;
+    for f in 0..4 {
+        let pose = Pose2 {
+            x: 0.1 * f as f32,
+            y: 0.02 * f as f32,
+            yaw: 0.05 * f as f32,
+        };
+        let hit = f == 1 || f == 2;
+        let goal = Vec2::new(5.0, -0.5);
+        let c = cpu
+            .plan_with_odometry(&rgb, &depth, goal, [0.3, 0.0], Some(pose), hit)
+            .unwrap();
+        let g = gpu
+            .plan_with_odometry(&rgb, &depth, goal, [0.3, 0.0], Some(pose), hit)
+            .unwrap();
+        assert_same_plan(&g, &c, &format!("odometry frame {f}"));
+        // Same depth every frame: extra occupied cells come from the remembered contacts.
+        let occupied = g.occupancy.iter().filter(|&&s| s == 2).count();
+        eprintln!("frame {f}: {occupied} occupied cells");
+        if f == 0 {
+            occupied0 = occupied;
+        } else {
+            assert!(occupied > occupied0, "frame {f}: contacts not marked");
+        }
+        // The first frame may create driver-side objects lazily; none after it.
+        match created {
+            None => created = Some(ctx.buffers_created()),
+            Some(n) => assert_eq!(ctx.buffers_created(), n, "frame {f} created buffers"),
+        }
+    }
+    assert_eq!(cpu.remembered_contacts().len(), 2);
+    // Per-stage GPU timestamps where the adapter has them.
+    if gpu.set_profiling(true) {
+        let g = gpu
+            .plan(&rgb, &depth, Vec2::new(5.0, 0.0), [0.0; 2])
+            .unwrap();
+        let t = &g.timings;
+        eprintln!("profiled GPU frame: {t:?}");
+        assert!(t.encoder > 0.0 && t.geometry > 0.0 && t.generator > 0.0);
+        assert!(t.encoder + t.egress + t.geometry + t.navpred + t.generator + t.critic <= t.total);
+    } else {
+        eprintln!("adapter has no timestamps: per-stage GPU timings unavailable");
+    }
+}
+
+/// Bad input to the GPU navigator: typed errors, and all-invalid depth plans without panicking.
+#[test]
+fn gpu_bad_input() {
+    let _g = gpu_lock();
+    let cfg = NavigatorConfig::default();
+    let cam = cfg.geometry.camera;
+    let (mut cpu, mut gpu) = navigators(&cfg);
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let goal = Vec2::new(4.0, 0.0);
+    assert!(gpu.plan(&rgb[3..], &depth, goal, [0.0; 2]).is_err());
+    assert!(gpu.plan(&rgb, &depth[1..], goal, [0.0; 2]).is_err());
+    assert!(gpu.plan(&rgb, &depth, Vec2::ZERO, [0.0; 2]).is_err());
+    assert!(gpu.plan(&rgb, &depth, goal, [f32::NAN, 0.0]).is_err());
+    let nan = vec![f32::NAN; depth.len()];
+    let c = cpu
+        .plan(&rgb, &nan, Vec2::new(-3.0, 1.0), [0.0; 2])
+        .unwrap();
+    let g = gpu
+        .plan(&rgb, &nan, Vec2::new(-3.0, 1.0), [0.0; 2])
+        .unwrap();
+    assert_same_plan(&g, &c, "all-invalid depth, goal behind");
+    assert!(g.occupancy.iter().all(|&s| s == 0), "nothing observed");
 }

@@ -4,7 +4,7 @@
 use tinynav::gpu::Shader;
 
 fn all() -> Vec<Shader> {
-    use tinynav::{diffusion, encoder, geometry, heads, nn};
+    use tinynav::{diffusion, encoder, geometry, heads, navigator, nn};
     vec![
         geometry::camera::SHADER,
         geometry::occupancy::SHADER,
@@ -21,6 +21,7 @@ fn all() -> Vec<Shader> {
         encoder::gpu::SHADER,
         diffusion::ddpm::SHADER,
         heads::gpu::SHADER,
+        navigator::SHADER,
     ]
 }
 
@@ -29,7 +30,7 @@ fn every_shader_validates() {
     let shaders = all();
     // Preludes (shared helpers) are not shaders of their own; matmul.wgsl is listed twice
     // (f32 and f16 variants).
-    let preludes = ["common.wgsl", "gelu.wgsl"];
+    let preludes = ["common.wgsl", "gelu.wgsl", "ground.wgsl"];
     let files = std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders"))
         .unwrap()
         .map(|e| e.unwrap().file_name().into_string().unwrap())

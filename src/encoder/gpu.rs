@@ -105,13 +105,66 @@ pub struct GpuEncoder {
     size: InputSize,
     src: Option<(usize, usize)>,
     pool: Pool,
-    rgb: Option<TensorId>,
-    pixels: TensorId,
-    out: TensorId,
-    taps: Vec<TensorId>,
-    dispatches: Vec<Dispatch>,
-    pixel_start: usize,
+    stage: EncoderStage,
     timer: Option<GpuTimer>,
+}
+
+/// The encoder declared on a [`PoolBuilder`] (see [`GpuEncoder::declare`]), not yet bound.
+pub struct EncoderDecl {
+    /// Patch grid (rows, columns).
+    pub grid: (usize, usize),
+    /// The u8 RGB input (host-written), when declared for a source image size.
+    pub rgb: Option<TensorId>,
+    /// The preprocessed pixels (`3 × H × W`).
+    pub pixels: TensorId,
+    /// Output patch tokens (`grid_h·grid_w × dim`), alive to the end of the frame.
+    pub tokens: TensorId,
+    /// Intermediate-layer taps, alive to the end of the frame.
+    pub taps: Vec<TensorId>,
+    pixel_start: usize,
+    persist: Vec<(TensorId, Vec<u8>)>,
+    ops: Vec<Op>,
+}
+
+/// The encoder bound to a pool: its dispatches in recording order.
+pub struct EncoderStage {
+    /// Patch grid (rows, columns).
+    pub grid: (usize, usize),
+    /// See [`EncoderDecl::rgb`].
+    pub rgb: Option<TensorId>,
+    /// See [`EncoderDecl::pixels`].
+    pub pixels: TensorId,
+    /// See [`EncoderDecl::tokens`].
+    pub tokens: TensorId,
+    /// See [`EncoderDecl::taps`].
+    pub taps: Vec<TensorId>,
+    /// All dispatches (preprocessing first when declared for RGB).
+    pub dispatches: Vec<Dispatch>,
+    /// Index of the first dispatch after preprocessing.
+    pub pixel_start: usize,
+}
+
+impl EncoderDecl {
+    /// Writes the weights and uniforms into `pool` and creates the dispatches.
+    pub fn bind(self, ctx: &GpuContext, pool: &Pool) -> Result<EncoderStage> {
+        for (id, data) in &self.persist {
+            pool.write(ctx, *id, data)?;
+        }
+        let dispatches = self
+            .ops
+            .iter()
+            .map(|op| to_dispatch(ctx, pool, op))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(EncoderStage {
+            grid: self.grid,
+            rgb: self.rgb,
+            pixels: self.pixels,
+            tokens: self.tokens,
+            taps: self.taps,
+            dispatches,
+            pixel_start: self.pixel_start,
+        })
+    }
 }
 
 impl GpuEncoder {
@@ -124,11 +177,43 @@ impl GpuEncoder {
         size: InputSize,
         opts: GpuEncoderOptions,
     ) -> Result<Self> {
-        let GpuEncoderOptions {
-            src,
-            precision,
-            profile,
-        } = opts;
+        let mut pb = PoolBuilder::new();
+        let decl = Self::declare(&ctx, &mut pb, w, size, opts.src, opts.precision)?;
+        let timer = if opts.profile {
+            GpuTimerDecl::declare(&ctx, &mut pb, decl.ops.len() as u32)
+        } else {
+            None
+        };
+        let np = (decl.grid.0 * decl.grid.1) as u64;
+        let outs = 1 + decl.taps.len() as u64;
+        pb.readback(
+            np * w.config.dim as u64 * 4 * outs + 256 * (1 + outs) + 16 * decl.ops.len() as u64,
+        );
+        let pool = pb.build(&ctx)?;
+        let stage = decl.bind(&ctx, &pool)?;
+        let timer = timer.map(|t| t.build(&ctx)).transpose()?;
+        Ok(Self {
+            ctx,
+            cfg: w.config.clone(),
+            size,
+            src: opts.src,
+            pool,
+            stage,
+            timer,
+        })
+    }
+
+    /// Declares the encoder's tensors (weights, position table, activations) and uniforms on a
+    /// shared pool builder, for frames of `src` u8 RGB (preprocessed on the GPU) or, with `None`,
+    /// preprocessed pixels. The host-written input is alive from step 0; outputs live to the end.
+    pub fn declare(
+        ctx: &GpuContext,
+        pb: &mut PoolBuilder,
+        w: &EncoderWeights,
+        size: InputSize,
+        src: Option<(usize, usize)>,
+        precision: Precision,
+    ) -> Result<EncoderDecl> {
         let half = precision == Precision::F16Weights;
         if half && !ctx.has_f16() {
             return Err(Error::config(
@@ -155,7 +240,6 @@ impl GpuEncoder {
         let np = gh * gw;
         let t = np + 1;
         let f = |n: usize| (n * 4) as u64;
-        let mut pb = PoolBuilder::new();
         let mut persist: Vec<(TensorId, Vec<u8>)> = Vec::new();
         let mut half_ids: Vec<TensorId> = Vec::new();
         // Matmul weights (`.wT`) are stored in f16 for `Precision::F16Weights`; the small vectors
@@ -179,15 +263,11 @@ impl GpuEncoder {
         };
         // Persistent: weights (transposed Linear weights) and the position table for this size.
         let pos = posembed::interpolate(&w.pos, c.pos_grid, d, gh, gw, c.pos_recipe);
-        let pos_t = wt(&mut pb, "encoder.pos".into(), pos);
-        let cls_t = wt(&mut pb, "encoder.cls".into(), w.cls.clone());
+        let pos_t = wt(pb, "encoder.pos".into(), pos);
+        let cls_t = wt(pb, "encoder.cls".into(), w.cls.clone());
         let kp = 3 * p * p;
-        let patch_w = wt(
-            &mut pb,
-            "encoder.patch.wT".into(),
-            transpose(&w.patch_w, d, kp),
-        );
-        let patch_b = wt(&mut pb, "encoder.patch.b".into(), w.patch_b.clone());
+        let patch_w = wt(pb, "encoder.patch.wT".into(), transpose(&w.patch_w, d, kp));
+        let patch_b = wt(pb, "encoder.patch.b".into(), w.patch_b.clone());
         struct Bw {
             n1w: TensorId,
             n1b: TensorId,
@@ -208,43 +288,51 @@ impl GpuEncoder {
         for (i, b) in w.blocks.iter().enumerate() {
             let n = |s: &str| format!("encoder.block{i}.{s}");
             bws.push(Bw {
-                n1w: wt(&mut pb, n("norm1.w"), b.norm1_w.clone()),
-                n1b: wt(&mut pb, n("norm1.b"), b.norm1_b.clone()),
-                qkv_w: wt(&mut pb, n("qkv.wT"), transpose(&b.qkv_w, 3 * d, d)),
-                qkv_b: wt(&mut pb, n("qkv.b"), b.qkv_b.clone()),
-                proj_w: wt(&mut pb, n("proj.wT"), transpose(&b.proj_w, d, d)),
-                proj_b: wt(&mut pb, n("proj.b"), b.proj_b.clone()),
-                ls1: wt(&mut pb, n("ls1"), b.ls1.clone()),
-                n2w: wt(&mut pb, n("norm2.w"), b.norm2_w.clone()),
-                n2b: wt(&mut pb, n("norm2.b"), b.norm2_b.clone()),
-                fc1_w: wt(&mut pb, n("fc1.wT"), transpose(&b.fc1_w, hid, d)),
-                fc1_b: wt(&mut pb, n("fc1.b"), b.fc1_b.clone()),
-                fc2_w: wt(&mut pb, n("fc2.wT"), transpose(&b.fc2_w, d, hid)),
-                fc2_b: wt(&mut pb, n("fc2.b"), b.fc2_b.clone()),
-                ls2: wt(&mut pb, n("ls2"), b.ls2.clone()),
+                n1w: wt(pb, n("norm1.w"), b.norm1_w.clone()),
+                n1b: wt(pb, n("norm1.b"), b.norm1_b.clone()),
+                qkv_w: wt(pb, n("qkv.wT"), transpose(&b.qkv_w, 3 * d, d)),
+                qkv_b: wt(pb, n("qkv.b"), b.qkv_b.clone()),
+                proj_w: wt(pb, n("proj.wT"), transpose(&b.proj_w, d, d)),
+                proj_b: wt(pb, n("proj.b"), b.proj_b.clone()),
+                ls1: wt(pb, n("ls1"), b.ls1.clone()),
+                n2w: wt(pb, n("norm2.w"), b.norm2_w.clone()),
+                n2b: wt(pb, n("norm2.b"), b.norm2_b.clone()),
+                fc1_w: wt(pb, n("fc1.wT"), transpose(&b.fc1_w, hid, d)),
+                fc1_b: wt(pb, n("fc1.b"), b.fc1_b.clone()),
+                fc2_w: wt(pb, n("fc2.wT"), transpose(&b.fc2_w, d, hid)),
+                fc2_b: wt(pb, n("fc2.b"), b.fc2_b.clone()),
+                ls2: wt(pb, n("ls2"), b.ls2.clone()),
             });
         }
-        let norm_w = wt(&mut pb, "encoder.norm.w".into(), w.norm_w.clone());
-        let norm_b = wt(&mut pb, "encoder.norm.b".into(), w.norm_b.clone());
+        let norm_w = wt(pb, "encoder.norm.w".into(), w.norm_w.clone());
+        let norm_b = wt(pb, "encoder.norm.b".into(), w.norm_b.clone());
 
-        // Activations. Steps: 0 preprocess, 1 patchify, 2 patch matmul, 3.. blocks.
-        let rgb = src.map(|(sw, sh)| {
-            pb.activation("encoder.rgb", ((sw * sh * 3).div_ceil(4) * 4) as u64, 0, 0)
-        });
-        let pixels = pb.activation("encoder.pixels", f(3 * size.height * size.width), 0, 1);
-        let patches = pb.activation("encoder.patches", f(np * kp), 1, 2);
-        let x = pb.activation("encoder.x", f(t * d), 2, FOREVER);
-        let xn = pb.activation("encoder.xn", f(t * d), 3, FOREVER);
-        let qkv = pb.activation("encoder.qkv", f(t * 3 * d), 3, FOREVER);
-        let kt = pb.activation("encoder.kT", f(t * d), 3, FOREVER);
-        let s = pb.activation("encoder.scores", f(nh * t * t), 3, FOREVER);
-        let attn = pb.activation("encoder.attn", f(t * d), 3, FOREVER);
-        let hbuf = pb.activation("encoder.mlp", f(t * hid), 3, FOREVER);
-        let out = pb.activation("encoder.tokens", f(np * d), 3, FOREVER);
+        // Activations. Steps: preprocess, patchify, patch matmul, then one per block; the block
+        // tensors live until the last block.
+        let s_pre = pb.step();
+        let s_patch = pb.step();
+        let s_mm = pb.step();
+        let s_blocks: Vec<u32> = w.blocks.iter().map(|_| pb.step()).collect();
+        let (s_first, s_last) = (
+            s_blocks.first().copied().unwrap_or(s_mm),
+            s_blocks.last().copied().unwrap_or(s_mm),
+        );
+        let rgb = src
+            .map(|(sw, sh)| pb.input("encoder.rgb", ((sw * sh * 3).div_ceil(4) * 4) as u64, s_pre));
+        let pixels = pb.input("encoder.pixels", f(3 * size.height * size.width), s_patch);
+        let patches = pb.activation("encoder.patches", f(np * kp), s_patch, s_mm);
+        let x = pb.activation("encoder.x", f(t * d), s_mm, s_last);
+        let xn = pb.activation("encoder.xn", f(t * d), s_first, s_last);
+        let qkv = pb.activation("encoder.qkv", f(t * 3 * d), s_first, s_last);
+        let kt = pb.activation("encoder.kT", f(t * d), s_first, s_last);
+        let s = pb.activation("encoder.scores", f(nh * t * t), s_first, s_last);
+        let attn = pb.activation("encoder.attn", f(t * d), s_first, s_last);
+        let hbuf = pb.activation("encoder.mlp", f(t * hid), s_first, s_last);
+        let out = pb.activation("encoder.tokens", f(np * d), s_first, FOREVER);
         let taps: Vec<TensorId> = c
             .taps
             .iter()
-            .map(|i| pb.activation(format!("encoder.tap{i}"), f(np * d), 3, FOREVER))
+            .map(|i| pb.activation(format!("encoder.tap{i}"), f(np * d), s_first, FOREVER))
             .collect();
 
         let ep = EncoderParams {
@@ -277,7 +365,7 @@ impl GpuEncoder {
                 io,
             };
         ops.push(glue(
-            &mut pb,
+            pb,
             "patchify",
             np * kp,
             [pixels, patches, patches, patches],
@@ -307,7 +395,7 @@ impl GpuEncoder {
         let dense =
             |m: usize, n: usize, k: usize| MatmulParams::dense(m as u32, n as u32, k as u32);
         ops.push(mm(
-            &mut pb,
+            pb,
             MatmulParams {
                 off_c: d as u32,
                 ..dense(np, d, kp)
@@ -317,7 +405,7 @@ impl GpuEncoder {
             Some(patch_b),
             None,
         ));
-        ops.push(glue(&mut pb, "embed", t * d, [x, x, pos_t, cls_t]));
+        ops.push(glue(pb, "embed", t * d, [x, x, pos_t, cls_t]));
         let ln = |pb: &mut PoolBuilder,
                   rows: usize,
                   skip: usize,
@@ -343,16 +431,16 @@ impl GpuEncoder {
         };
         let scale = 1.0 / (hd as f32).sqrt();
         for (bi, bw) in bws.iter().enumerate() {
-            ops.push(ln(&mut pb, t, 0, x, xn, bw.n1w, bw.n1b));
+            ops.push(ln(pb, t, 0, x, xn, bw.n1w, bw.n1b));
             ops.push(mm(
-                &mut pb,
+                pb,
                 dense(t, 3 * d, d),
                 1,
                 [xn, bw.qkv_w, qkv],
                 Some(bw.qkv_b),
                 None,
             ));
-            ops.push(glue(&mut pb, "transpose_k", t * d, [qkv, kt, kt, kt]));
+            ops.push(glue(pb, "transpose_k", t * d, [qkv, kt, kt, kt]));
             let scores = MatmulParams {
                 lda: (3 * d) as u32,
                 batch_a: hd as u32,
@@ -361,7 +449,7 @@ impl GpuEncoder {
                 alpha: scale,
                 ..dense(t, t, hd)
             };
-            ops.push(mm(&mut pb, scores, nh, [qkv, kt, s], None, None));
+            ops.push(mm(pb, scores, nh, [qkv, kt, s], None, None));
             ops.push(Op::Sm {
                 u: pb.uniform::<SoftmaxParams>("softmax"),
                 p: SoftmaxParams {
@@ -381,38 +469,31 @@ impl GpuEncoder {
                 batch_c: hd as u32,
                 ..dense(t, hd, t)
             };
-            ops.push(mm(&mut pb, pv, nh, [s, qkv, attn], None, None));
+            ops.push(mm(pb, pv, nh, [s, qkv, attn], None, None));
             let res = MatmulParams {
                 epilogue: Epilogue::ScaledResidual as u32,
                 ..dense(t, d, d)
             };
             ops.push(mm(
-                &mut pb,
+                pb,
                 res,
                 1,
                 [attn, bw.proj_w, x],
                 Some(bw.proj_b),
                 Some(bw.ls1),
             ));
-            ops.push(ln(&mut pb, t, 0, x, xn, bw.n2w, bw.n2b));
+            ops.push(ln(pb, t, 0, x, xn, bw.n2w, bw.n2b));
             let fc1 = MatmulParams {
                 epilogue: Epilogue::Gelu as u32,
                 ..dense(t, hid, d)
             };
-            ops.push(mm(
-                &mut pb,
-                fc1,
-                1,
-                [xn, bw.fc1_w, hbuf],
-                Some(bw.fc1_b),
-                None,
-            ));
+            ops.push(mm(pb, fc1, 1, [xn, bw.fc1_w, hbuf], Some(bw.fc1_b), None));
             let fc2 = MatmulParams {
                 epilogue: Epilogue::ScaledResidual as u32,
                 ..dense(t, d, hid)
             };
             ops.push(mm(
-                &mut pb,
+                pb,
                 fc2,
                 1,
                 [hbuf, bw.fc2_w, x],
@@ -420,42 +501,19 @@ impl GpuEncoder {
                 Some(bw.ls2),
             ));
             if let Some(ti) = c.taps.iter().position(|&k| k == bi) {
-                ops.push(ln(&mut pb, np, 1, x, taps[ti], norm_w, norm_b));
+                ops.push(ln(pb, np, 1, x, taps[ti], norm_w, norm_b));
             }
         }
-        ops.push(ln(&mut pb, np, 1, x, out, norm_w, norm_b));
-        let timer = if profile {
-            GpuTimerDecl::declare(&ctx, &mut pb, ops.len() as u32)
-        } else {
-            None
-        };
-        pb.readback(
-            f(np * d) * (1 + taps.len() as u64)
-                + 256 * (2 + taps.len() as u64)
-                + 16 * ops.len() as u64,
-        );
-        let pool = pb.build(&ctx)?;
-        for (id, data) in &persist {
-            pool.write(&ctx, *id, data)?;
-        }
-        let dispatches = ops
-            .iter()
-            .map(|op| to_dispatch(&ctx, &pool, op))
-            .collect::<Result<Vec<_>>>()?;
-        let timer = timer.map(|t| t.build(&ctx)).transpose()?;
-        Ok(Self {
-            ctx,
-            cfg: c,
-            size,
-            src,
-            pool,
+        ops.push(ln(pb, np, 1, x, out, norm_w, norm_b));
+        Ok(EncoderDecl {
+            grid: (gh, gw),
             rgb,
             pixels,
-            out,
+            tokens: out,
             taps,
-            dispatches,
             pixel_start,
-            timer,
+            persist,
+            ops,
         })
     }
 
@@ -466,12 +524,12 @@ impl GpuEncoder {
 
     /// Dispatches per frame.
     pub fn dispatches(&self) -> &[Dispatch] {
-        &self.dispatches
+        &self.stage.dispatches
     }
 
     /// Encodes a u8 RGB frame of the size given at construction.
     pub fn encode_rgb(&self, rgb: &[u8]) -> Result<(EncoderOutput, Vec<f64>)> {
-        let (Some(id), Some((w, h))) = (self.rgb, self.src) else {
+        let (Some(id), Some((w, h))) = (self.stage.rgb, self.src) else {
             return Err(Error::InvalidInput {
                 what: "rgb",
                 reason: "encoder was built for preprocessed pixels".into(),
@@ -486,7 +544,7 @@ impl GpuEncoder {
             padded.resize(rgb.len().div_ceil(4) * 4, 0);
             self.pool.write(&self.ctx, id, &padded)?;
         }
-        self.run(&self.dispatches)
+        self.run(&self.stage.dispatches)
     }
 
     /// Encodes preprocessed pixels (`3 × H × W`).
@@ -499,17 +557,17 @@ impl GpuEncoder {
                 got: format!("{}", pixels.len()),
             });
         }
-        self.pool.write(&self.ctx, self.pixels, pixels)?;
-        self.run(&self.dispatches[self.pixel_start..])
+        self.pool.write(&self.ctx, self.stage.pixels, pixels)?;
+        self.run(&self.stage.dispatches[self.stage.pixel_start..])
     }
 
     fn run(&self, dispatches: &[Dispatch]) -> Result<(EncoderOutput, Vec<f64>)> {
-        let mut ids = vec![self.out];
-        ids.extend(&self.taps);
+        let mut ids = vec![self.stage.tokens];
+        ids.extend(&self.stage.taps);
         let timer = self
             .timer
             .as_ref()
-            .filter(|_| dispatches.len() == self.dispatches.len());
+            .filter(|_| dispatches.len() == self.stage.dispatches.len());
         let r = submit_and_read(&self.ctx, &self.pool, |_| {}, dispatches, timer, &ids)?;
         let mut outs = r
             .outputs

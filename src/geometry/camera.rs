@@ -340,6 +340,10 @@ crate::gpu_struct! {
     }
 }
 
+/// `ground.wgsl`: `ground_point`, the pixel ray ∩ ground function shared by `camera.wgsl` and
+/// `navigator.wgsl` (needs `CameraParams` and `GridParams` before it).
+pub const GROUND_WGSL: &str = include_str!("../../shaders/ground.wgsl");
+
 /// `camera.wgsl`.
 pub const SHADER: Shader = Shader {
     name: "camera",
@@ -348,6 +352,7 @@ pub const SHADER: Shader = Shader {
         CameraParams::WGSL,
         crate::geometry::grid::GridParams::WGSL,
         GroundParams::WGSL,
+        GROUND_WGSL,
     ],
     specialise: &[],
     f16: false,

@@ -88,14 +88,11 @@ impl GeometryStage {
         let s2 = pb.step(); // edt_columns
         let _s3 = pb.step(); // edt_rows
         let s4 = pb.step(); // costmap
-        let depth = pb.activation("geometry.depth", (i.width * i.height) as u64 * 4, s0, s0);
-        let reach = pb.activation(
-            "geometry.reach",
-            cfg.occupancy.bins(i.width) as u64 * 4,
-            s0,
-            s1,
-        );
-        let state = pb.activation("geometry.occupancy", cells * 4, s0, FOREVER);
+        // The depth is written by the host and `reach` / `state` are cleared by `record_pre`, both
+        // before the frame's first dispatch: alive from step 0 so no earlier stage shares them.
+        let depth = pb.input("geometry.depth", (i.width * i.height) as u64 * 4, s0);
+        let reach = pb.input("geometry.reach", cfg.occupancy.bins(i.width) as u64 * 4, s1);
+        let state = pb.input("geometry.occupancy", cells * 4, FOREVER);
         let edt = EdtTensors::declare(pb, cells, state, s2);
         let cost = pb.activation("geometry.costmap", cells * 4, s4, FOREVER);
         let uniforms = Uniforms {

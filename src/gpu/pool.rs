@@ -165,6 +165,12 @@ impl PoolBuilder {
         )
     }
 
+    /// Declares a tensor the host writes before each frame's submission and that stays alive until
+    /// step `last` — alive from step 0, so nothing recorded earlier in the frame may share it.
+    pub fn input(&mut self, name: impl Into<String>, bytes: u64, last: u32) -> TensorId {
+        self.activation(name, bytes, 0, last)
+    }
+
     fn push(
         &mut self,
         name: String,

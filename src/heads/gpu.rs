@@ -8,7 +8,8 @@
 
 use crate::error::{Error, Result};
 use crate::gpu::{
-    Dispatch, GpuContext, Pool, PoolBuilder, TensorId, UniformId, pool::FOREVER, submit_and_read,
+    Bound, Declared, Dispatch, GpuContext, Pool, PoolBuilder, TensorId, UniformId, pool::FOREVER,
+    submit_and_read,
 };
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV, UpsampleParams};
@@ -17,18 +18,39 @@ use crate::nn::conv2d::{Conv2dParams, SHADER as CONV, UpsampleParams};
 /// (`W · cols`, per-row bias, GELU or residual epilogue), the 1×1 head a plain matmul on `h`.
 pub struct NavPredictorGpu {
     pool: Pool,
-    input: TensorId,
-    zz: TensorId,
-    outs: Vec<TensorId>,
-    /// (offset, bytes) of `h` and the head output inside `zz`, cleared each frame.
-    state_range: (u64, u64),
-    dispatches: Vec<Dispatch>,
+    stage: Bound<NavPredIo>,
     n: usize,
 }
 
+/// The navigation predictor's tensors in a pool.
+#[derive(Clone, Debug)]
+pub struct NavPredIo {
+    /// Input `5 × n × n`: occupied, observed-free, goal heat-map, the two coordinate channels.
+    pub input: TensorId,
+    /// The recurrent state `[f | h | out]` at the refinement resolution.
+    pub zz: TensorId,
+    /// (offset, bytes) of `h` and the head output inside `zz`: cleared before each frame.
+    pub state_range: (u64, u64),
+    /// Per refinement step `3 × n × n` (route logits, heading cos/sin).
+    pub outs: Vec<TensorId>,
+}
+
 impl NavPredictorGpu {
-    /// Uploads the weights and records the dispatches.
+    /// Uploads the weights and records the dispatches over a pool of its own.
     pub fn new(ctx: &GpuContext, heads: &HeadsWeights) -> Result<Self> {
+        let c = &heads.config;
+        let n = c.bev_size;
+        let mut pb = PoolBuilder::new();
+        let decl = Self::declare(&mut pb, heads)?;
+        pb.readback(c.np_steps as u64 * (3 * (n * n) as u64 * 4 + 256) + 256);
+        let pool = pb.build(ctx)?;
+        let stage = decl.bind(ctx, &pool)?;
+        Ok(Self { pool, stage, n })
+    }
+
+    /// Declares the predictor on a shared pool builder (its input is written by the host or by
+    /// an earlier dispatch; every tensor lives for the whole frame).
+    pub fn declare(pb: &mut PoolBuilder, heads: &HeadsWeights) -> Result<Declared<NavPredIo>> {
         use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM};
         let c = &heads.config;
         let (n, w) = (c.bev_size as u32, c.np_width as u32);
@@ -41,26 +63,25 @@ impl NavPredictorGpu {
         let (n1, n2) = (n / 2, n / 4);
         let cells2 = (n2 * n2) as u64;
         let chan = cells2 * 4; // bytes per channel at the refinement resolution (256-aligned)
-        let mut pb = PoolBuilder::new();
-        let mut weights: Vec<(TensorId, &[f32])> = Vec::new();
+        let mut weights: Vec<(TensorId, Vec<f32>)> = Vec::new();
         let mut wt = |pb: &mut PoolBuilder, name: &str| {
             let wn = format!("navpred.{name}.weight");
             let bn = format!("navpred.{name}.bias");
             let (w_, b_) = (heads.tensor(&wn), heads.tensor(&bn));
             let wi = pb.persistent(wn, w_.len() as u64 * 4);
             let bi = pb.persistent(bn, b_.len() as u64 * 4);
-            weights.push((wi, w_));
-            weights.push((bi, b_));
+            weights.push((wi, w_.to_vec()));
+            weights.push((bi, b_.to_vec()));
             (wi, bi)
         };
-        let conv1 = wt(&mut pb, "conv1");
-        let conv2 = wt(&mut pb, "conv2");
-        let ref_a = wt(&mut pb, "ref_a");
-        let ref_b = wt(&mut pb, "ref_b");
-        let out = wt(&mut pb, "out");
+        let conv1 = wt(pb, "conv1");
+        let conv2 = wt(pb, "conv2");
+        let ref_a = wt(pb, "ref_a");
+        let ref_b = wt(pb, "ref_b");
+        let out = wt(pb, "out");
         let ones_len = (n * n) as usize;
         let ones = pb.persistent("navpred.ones", ones_len as u64 * 4);
-        let input = pb.activation("navpred.input", 5 * (n * n) as u64 * 4, 0, FOREVER);
+        let input = pb.input("navpred.input", 5 * (n * n) as u64 * 4, FOREVER);
         let f1 = pb.activation("navpred.f1", 32 * (n1 * n1) as u64 * 4, 0, FOREVER);
         let zz = pb.activation("navpred.zz", (2 * w as u64 + 3) * chan, 0, FOREVER);
         let a = pb.activation("navpred.a", w as u64 * chan, 0, FOREVER);
@@ -113,151 +134,150 @@ impl NavPredictorGpu {
         };
         let u_out = pb.uniform::<MatmulParams>("navpred.out");
         let uu = pb.uniform::<UpsampleParams>("navpred.up");
-        pb.readback(c.np_steps as u64 * (3 * (n * n) as u64 * 4 + 256) + 256);
-        let pool = pb.build(ctx)?;
-        for (id, data) in &weights {
-            pool.write(ctx, *id, data)?;
-        }
-        pool.write(ctx, ones, &vec![1.0f32; ones_len])?;
-        for ((cp, mp), (uc, um)) in convs.iter().zip(&uconv) {
-            pool.write_uniform(ctx, *uc, cp);
-            pool.write_uniform(ctx, *um, mp);
-        }
-        pool.write_uniform(ctx, u_out, &mm_out);
-        let up = UpsampleParams {
-            c: 3,
-            h: n2,
-            w: n2,
-            ho: n,
-            wo: n,
-            ..Default::default()
-        };
-        pool.write_uniform(ctx, uu, &up);
-        let im_pl = ctx.pipeline(&CONV, "im2col_t")?;
-        let mm_pl = ctx.pipeline(&MM, "matmul")?;
-        let up_pl = ctx.pipeline(&CONV, "upsample")?;
-        let ones_b = || pool.binding(ones);
-        let conv = |i: usize,
-                    x: wgpu::BindingResource<'_>,
-                    (wi, bi): (TensorId, TensorId),
-                    y: wgpu::BindingResource<'_>,
-                    y4: wgpu::BindingResource<'_>|
-         -> Result<[Dispatch; 2]> {
-            let (cp, mp) = &convs[i];
-            let (uc, um) = uconv[i];
-            let bg = ctx.bind_group(
-                "navpred im2col",
-                &im_pl,
-                vec![
-                    (0, pool.uniform_binding(uc)),
-                    (1, x),
-                    (4, pool.binding(cols)),
-                ],
-            )?;
-            let im = Dispatch {
-                label: "navpred_im2col",
-                pipeline: im_pl.clone(),
-                bind_group: bg,
-                workgroups: crate::gpu::flat_groups(kk(cp) * npx(cp)),
-            };
-            let bg = ctx.bind_group(
-                "navpred matmul",
-                &mm_pl,
-                vec![
-                    (0, pool.uniform_binding(um)),
-                    (1, pool.binding(wi)),
-                    (2, pool.binding(cols)),
-                    (3, y),
-                    (4, pool.binding(bi)),
-                    (5, ones_b()),
-                    (6, pool.binding(wi)),
-                    (7, y4),
-                ],
-            )?;
-            let mm = Dispatch {
-                label: "navpred_matmul",
-                pipeline: mm_pl.clone(),
-                bind_group: bg,
-                workgroups: mp.workgroups(1),
-            };
-            Ok([im, mm])
-        };
         let (wb, cw) = (w as u64, chan);
-        let mut d = Vec::new();
-        d.extend(conv(
-            0,
-            pool.binding(input),
-            conv1,
-            pool.binding(f1),
-            pool.binding(cols),
-        )?);
-        d.extend(conv(
-            1,
-            pool.binding(f1),
-            conv2,
-            pool.binding_range(zz, 0, wb * cw)?,
-            pool.binding(cols),
-        )?);
-        for &o in &outs {
-            d.extend(conv(
-                2,
-                pool.binding_range(zz, 0, (2 * wb + 1) * cw)?,
-                ref_a,
-                pool.binding(a),
-                pool.binding(cols),
-            )?);
-            d.extend(conv(
-                3,
-                pool.binding(a),
-                ref_b,
-                pool.binding_range(zz, wb * cw, wb * cw)?,
-                pool.binding(cols),
-            )?);
-            let bg = ctx.bind_group(
-                "navpred out",
-                &mm_pl,
-                vec![
-                    (0, pool.uniform_binding(u_out)),
-                    (1, pool.binding(out.0)),
-                    (2, pool.binding_range(zz, wb * cw, wb * cw)?),
-                    (3, pool.binding_range(zz, 2 * wb * cw, 3 * cw)?),
-                    (4, pool.binding(out.1)),
-                    (5, ones_b()),
-                    (6, pool.binding(out.0)),
-                    (7, pool.binding_range(zz, wb * cw, wb * cw)?),
-                ],
-            )?;
-            d.push(Dispatch {
-                label: "navpred_out",
-                pipeline: mm_pl.clone(),
-                bind_group: bg,
-                workgroups: mm_out.workgroups(1),
-            });
-            let bg = ctx.bind_group(
-                "navpred upsample",
-                &up_pl,
-                vec![
-                    (1, pool.binding_range(zz, 2 * wb * cw, 3 * cw)?),
-                    (4, pool.binding(o)),
-                    (5, pool.uniform_binding(uu)),
-                ],
-            )?;
-            d.push(Dispatch {
-                label: "navpred_upsample",
-                pipeline: up_pl.clone(),
-                bind_group: bg,
-                workgroups: crate::gpu::flat_groups(3 * n * n),
-            });
-        }
-        Ok(Self {
-            pool,
+        let io = NavPredIo {
             input,
             zz,
-            outs,
             state_range: (wb * cw, (wb + 3) * cw),
-            dispatches: d,
-            n: n as usize,
-        })
+            outs: outs.clone(),
+        };
+        let bind = move |ctx: &GpuContext, pool: &Pool| -> Result<Vec<Dispatch>> {
+            for (id, data) in &weights {
+                pool.write(ctx, *id, data)?;
+            }
+            pool.write(ctx, ones, &vec![1.0f32; ones_len])?;
+            for ((cp, mp), (uc, um)) in convs.iter().zip(&uconv) {
+                pool.write_uniform(ctx, *uc, cp);
+                pool.write_uniform(ctx, *um, mp);
+            }
+            pool.write_uniform(ctx, u_out, &mm_out);
+            let up = UpsampleParams {
+                c: 3,
+                h: n2,
+                w: n2,
+                ho: n,
+                wo: n,
+                ..Default::default()
+            };
+            pool.write_uniform(ctx, uu, &up);
+            let im_pl = ctx.pipeline(&CONV, "im2col_t")?;
+            let mm_pl = ctx.pipeline(&MM, "matmul")?;
+            let up_pl = ctx.pipeline(&CONV, "upsample")?;
+            let ones_b = || pool.binding(ones);
+            let conv = |i: usize,
+                        x: wgpu::BindingResource<'_>,
+                        (wi, bi): (TensorId, TensorId),
+                        y: wgpu::BindingResource<'_>,
+                        y4: wgpu::BindingResource<'_>|
+             -> Result<[Dispatch; 2]> {
+                let (cp, mp) = &convs[i];
+                let (uc, um) = uconv[i];
+                let bg = ctx.bind_group(
+                    "navpred im2col",
+                    &im_pl,
+                    vec![
+                        (0, pool.uniform_binding(uc)),
+                        (1, x),
+                        (4, pool.binding(cols)),
+                    ],
+                )?;
+                let im = Dispatch {
+                    label: "navpred_im2col",
+                    pipeline: im_pl.clone(),
+                    bind_group: bg,
+                    workgroups: crate::gpu::flat_groups(kk(cp) * npx(cp)),
+                };
+                let bg = ctx.bind_group(
+                    "navpred matmul",
+                    &mm_pl,
+                    vec![
+                        (0, pool.uniform_binding(um)),
+                        (1, pool.binding(wi)),
+                        (2, pool.binding(cols)),
+                        (3, y),
+                        (4, pool.binding(bi)),
+                        (5, ones_b()),
+                        (6, pool.binding(wi)),
+                        (7, y4),
+                    ],
+                )?;
+                let mm = Dispatch {
+                    label: "navpred_matmul",
+                    pipeline: mm_pl.clone(),
+                    bind_group: bg,
+                    workgroups: mp.workgroups(1),
+                };
+                Ok([im, mm])
+            };
+            let mut d = Vec::new();
+            d.extend(conv(
+                0,
+                pool.binding(input),
+                conv1,
+                pool.binding(f1),
+                pool.binding(cols),
+            )?);
+            d.extend(conv(
+                1,
+                pool.binding(f1),
+                conv2,
+                pool.binding_range(zz, 0, wb * cw)?,
+                pool.binding(cols),
+            )?);
+            for &o in &outs {
+                d.extend(conv(
+                    2,
+                    pool.binding_range(zz, 0, (2 * wb + 1) * cw)?,
+                    ref_a,
+                    pool.binding(a),
+                    pool.binding(cols),
+                )?);
+                d.extend(conv(
+                    3,
+                    pool.binding(a),
+                    ref_b,
+                    pool.binding_range(zz, wb * cw, wb * cw)?,
+                    pool.binding(cols),
+                )?);
+                let bg = ctx.bind_group(
+                    "navpred out",
+                    &mm_pl,
+                    vec![
+                        (0, pool.uniform_binding(u_out)),
+                        (1, pool.binding(out.0)),
+                        (2, pool.binding_range(zz, wb * cw, wb * cw)?),
+                        (3, pool.binding_range(zz, 2 * wb * cw, 3 * cw)?),
+                        (4, pool.binding(out.1)),
+                        (5, ones_b()),
+                        (6, pool.binding(out.0)),
+                        (7, pool.binding_range(zz, wb * cw, wb * cw)?),
+                    ],
+                )?;
+                d.push(Dispatch {
+                    label: "navpred_out",
+                    pipeline: mm_pl.clone(),
+                    bind_group: bg,
+                    workgroups: mm_out.workgroups(1),
+                });
+                let bg = ctx.bind_group(
+                    "navpred upsample",
+                    &up_pl,
+                    vec![
+                        (1, pool.binding_range(zz, 2 * wb * cw, 3 * cw)?),
+                        (4, pool.binding(o)),
+                        (5, pool.uniform_binding(uu)),
+                    ],
+                )?;
+                d.push(Dispatch {
+                    label: "navpred_upsample",
+                    pipeline: up_pl.clone(),
+                    bind_group: bg,
+                    workgroups: crate::gpu::flat_groups(3 * n * n),
+                });
+            }
+            Ok(d)
+        };
+        Ok(Declared::new(io, Box::new(bind)))
     }
 
     /// Runs on `bev` (`3 × n × n`); returns K (route logits, heading) like
@@ -265,16 +285,16 @@ impl NavPredictorGpu {
     pub fn run(&self, ctx: &GpuContext, bev: &[f32]) -> Result<Vec<(Vec<f32>, Vec<f32>)>> {
         let n = self.n;
         let x = crate::heads::navpred_input(bev, n)?;
-        self.pool.write(ctx, self.input, &x)?;
-        let (off, len) = self.state_range;
-        let zz = self.zz;
+        let io = &self.stage.io;
+        self.pool.write(ctx, io.input, &x)?;
+        let (off, len) = io.state_range;
         let r = submit_and_read(
             ctx,
             &self.pool,
-            |enc| self.pool.clear_range(enc, zz, off, len),
-            &self.dispatches,
+            |enc| self.pool.clear_range(enc, io.zz, off, len),
+            &self.stage.dispatches,
             None,
-            &self.outs,
+            &io.outs,
         )?;
         Ok(r.outputs
             .iter()
@@ -296,18 +316,52 @@ impl NavPredictorGpu {
 /// (matmul offsets, no copies). The per-step context row is a K = 1 matmul (`1·table[t] + base`).
 pub struct GeneratorGpu {
     pool: Pool,
-    post: TensorId,
-    gv: TensorId,
-    x: TensorId,
-    dispatches: Vec<Dispatch>,
-    n_cand: u32,
+    stage: Bound<GeneratorIo>,
+}
+
+/// The generator's tensors in a pool.
+#[derive(Clone, Debug)]
+pub struct GeneratorIo {
+    /// Posterior P (`n × n`; a larger tensor is fine, the first `n²` values are read).
+    pub post: TensorId,
+    /// `[g_x/10, g_y/10, v, ω]`.
+    pub goal_vel: TensorId,
+    /// The sampled residuals (`candidates × delta_dim`).
+    pub x: TensorId,
+    /// The sampler's per-step uniforms (they carry the noise seed).
+    pub sampler: SamplerUniforms,
+}
+
+/// The DDPM sampler's uniform slots; [`SamplerUniforms::set_seed`] rewrites them.
+#[derive(Clone, Debug)]
+pub struct SamplerUniforms {
+    slots: Vec<UniformId>,
     schedule: crate::diffusion::ddpm::DdpmSchedule,
-    ddpm_u: Vec<UniformId>,
+    total: u32,
     dd: u32,
 }
 
+impl SamplerUniforms {
+    /// Writes the uniforms for noise `seed` (takes effect at the next submission).
+    pub fn set_seed(&self, ctx: &GpuContext, pool: &Pool, seed: u64) {
+        pool.write_uniform(
+            ctx,
+            self.slots[0],
+            &self.schedule.params(None, self.total, self.dd, seed),
+        );
+        for i in 0..self.schedule.steps.len() {
+            pool.write_uniform(
+                ctx,
+                self.slots[i + 1],
+                &self.schedule.params(Some(i), self.total, self.dd, seed),
+            );
+        }
+    }
+}
+
 impl GeneratorGpu {
-    /// Builds the generator for `candidates` per frame with `schedule` and noise `seed`.
+    /// Builds the generator for `candidates` per frame with `schedule` and noise `seed`, over a
+    /// pool of its own.
     pub fn new(
         ctx: &GpuContext,
         heads: &HeadsWeights,
@@ -315,6 +369,25 @@ impl GeneratorGpu {
         candidates: u32,
         seed: u64,
     ) -> Result<Self> {
+        let mut pb = PoolBuilder::new();
+        let decl = Self::declare(&mut pb, heads, schedule, candidates, None)?;
+        pb.readback((candidates as usize * heads.config.delta_dim()) as u64 * 4 + 256);
+        let pool = pb.build(ctx)?;
+        let stage = decl.bind(ctx, &pool)?;
+        let g = Self { pool, stage };
+        g.set_seed(ctx, seed);
+        Ok(g)
+    }
+
+    /// Declares the generator on a shared pool builder. `inputs` = (posterior, goal/velocity)
+    /// tensors written by earlier dispatches, or `None` for host-written inputs.
+    pub fn declare(
+        pb: &mut PoolBuilder,
+        heads: &HeadsWeights,
+        schedule: &crate::diffusion::ddpm::DdpmSchedule,
+        candidates: u32,
+        inputs: Option<(TensorId, TensorId)>,
+    ) -> Result<Declared<GeneratorIo>> {
         use crate::diffusion::ddpm::{DdpmStepParams, SHADER as DDPM};
         use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM};
         let c = &heads.config;
@@ -324,7 +397,6 @@ impl GeneratorGpu {
         if candidates == 0 {
             return Err(Error::config("generator", "need at least one candidate"));
         }
-        let mut pb = PoolBuilder::new();
         let mut uploads: Vec<(TensorId, Vec<f32>)> = Vec::new();
         let mut put = |pb: &mut PoolBuilder, name: &str, data: Vec<f32>| {
             let id = pb.persistent(name.to_string(), data.len() as u64 * 4);
@@ -335,12 +407,12 @@ impl GeneratorGpu {
         let mut convw = Vec::new();
         for i in 0..4 {
             let w = put(
-                &mut pb,
+                pb,
                 &format!("generator.post.{i}.weight"),
                 heads.tensor(&format!("generator.post.{i}.weight")).to_vec(),
             );
             let b = put(
-                &mut pb,
+                pb,
                 &format!("generator.post.{i}.bias"),
                 heads.tensor(&format!("generator.post.{i}.bias")).to_vec(),
             );
@@ -353,11 +425,11 @@ impl GeneratorGpu {
                 put(pb, &format!("{name}.b"), b.to_vec()),
             )
         };
-        let post_fc = lin(&mut pb, "generator.post_fc");
-        let cond = lin(&mut pb, "generator.cond");
-        let fc1 = lin(&mut pb, "generator.fc1");
-        let fc2 = lin(&mut pb, "generator.fc2");
-        let fc3 = lin(&mut pb, "generator.fc3");
+        let post_fc = lin(pb, "generator.post_fc");
+        let cond = lin(pb, "generator.cond");
+        let fc1 = lin(pb, "generator.fc1");
+        let fc2 = lin(pb, "generator.fc2");
+        let fc3 = lin(pb, "generator.fc3");
         // s_t·W_s for every sampling step.
         let (w1t, _, _, _) = heads.linear_t("generator.fc1");
         let s_row0 = (dd + post_w + cond_w) as usize;
@@ -377,13 +449,19 @@ impl GeneratorGpu {
             table.extend(row);
         }
         let steps = schedule.steps.len() as u32;
-        let table = put(&mut pb, "generator.step_table", table);
+        let table = put(pb, "generator.step_table", table);
         let ones = put(
-            &mut pb,
+            pb,
             "generator.ones",
             vec![1.0; hid.max(post_w).max(cond_w) as usize],
         );
-        let post = pb.activation("generator.posterior", (n * n) as u64 * 4, 0, FOREVER);
+        let (post, gv) = match inputs {
+            Some(t) => t,
+            None => (
+                pb.input("generator.posterior", (n * n) as u64 * 4, FOREVER),
+                pb.input("generator.goal_vel", 16, FOREVER),
+            ),
+        };
         let sizes = [n.div_ceil(2), n.div_ceil(4), n.div_ceil(8), n.div_ceil(16)];
         let chans = [16u32, 32, 64, 64];
         let feats: Vec<TensorId> = (0..4)
@@ -397,7 +475,6 @@ impl GeneratorGpu {
             })
             .collect();
         let code = pb.activation("generator.code", post_w as u64 * 4, 0, FOREVER);
-        let gv = pb.activation("generator.goal_vel", 16, 0, FOREVER);
         let cvec = pb.activation("generator.cond_vec", cond_w as u64 * 4, 0, FOREVER);
         let base = pb.activation("generator.base", hid as u64 * 4, 0, FOREVER);
         let ctxrow = pb.activation("generator.ctx", hid as u64 * 4, 0, FOREVER);
@@ -474,143 +551,131 @@ impl GeneratorGpu {
         let ddpm_u: Vec<UniformId> = (0..=steps)
             .map(|_| pb.uniform::<DdpmStepParams>("generator.ddpm"))
             .collect();
-        pb.readback((candidates * dd) as u64 * 4 + 256);
-        let pool = pb.build(ctx)?;
-        for (id, d) in &uploads {
-            pool.write(ctx, *id, d)?;
-        }
-        for (p, u) in conv_p.iter().zip(&conv_u) {
-            pool.write_uniform(ctx, *u, p);
-        }
-        for (p, u) in fixed.iter().chain(&ctx_u) {
-            pool.write_uniform(ctx, *u, p);
-        }
-        let total = candidates * dd;
-        let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
-        let mm_pl = ctx.pipeline(&MM, "matmul")?;
-        let init_pl = ctx.pipeline(&DDPM, "ddpm_init")?;
-        let step_pl = ctx.pipeline(&DDPM, "ddpm_step")?;
-        let b = |id: TensorId| pool.binding(id);
-        let mm = |(p, u): &(MatmulParams, UniformId),
-                  a: TensorId,
-                  bm: TensorId,
-                  cm: TensorId,
-                  bias: TensorId,
-                  gamma: TensorId,
-                  batches: u32|
-         -> Result<Dispatch> {
-            let bg = ctx.bind_group(
-                "generator matmul",
-                &mm_pl,
-                vec![
-                    (0, pool.uniform_binding(*u)),
-                    (1, b(a)),
-                    (2, b(bm)),
-                    (3, b(cm)),
-                    (4, b(bias)),
-                    (5, b(gamma)),
-                    (6, b(a)),
-                    (7, b(bm)),
-                ],
-            )?;
-            Ok(Dispatch {
-                label: "generator_matmul",
-                pipeline: mm_pl.clone(),
-                bind_group: bg,
-                workgroups: p.workgroups(batches),
-            })
+        let io = GeneratorIo {
+            post,
+            goal_vel: gv,
+            x,
+            sampler: SamplerUniforms {
+                slots: ddpm_u.clone(),
+                schedule: schedule.clone(),
+                total: candidates * dd,
+                dd,
+            },
         };
-        let mut d = Vec::new();
-        let mut src = post;
-        for i in 0..4 {
+        let bind = move |ctx: &GpuContext, pool: &Pool| -> Result<Vec<Dispatch>> {
+            for (id, d) in &uploads {
+                pool.write(ctx, *id, d)?;
+            }
+            for (p, u) in conv_p.iter().zip(&conv_u) {
+                pool.write_uniform(ctx, *u, p);
+            }
+            for (p, u) in fixed.iter().chain(&ctx_u) {
+                pool.write_uniform(ctx, *u, p);
+            }
+            let total = candidates * dd;
+            let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
+            let mm_pl = ctx.pipeline(&MM, "matmul")?;
+            let init_pl = ctx.pipeline(&DDPM, "ddpm_init")?;
+            let step_pl = ctx.pipeline(&DDPM, "ddpm_step")?;
+            let b = |id: TensorId| pool.binding(id);
+            let mm = |(p, u): &(MatmulParams, UniformId),
+                      a: TensorId,
+                      bm: TensorId,
+                      cm: TensorId,
+                      bias: TensorId,
+                      gamma: TensorId,
+                      batches: u32|
+             -> Result<Dispatch> {
+                let bg = ctx.bind_group(
+                    "generator matmul",
+                    &mm_pl,
+                    vec![
+                        (0, pool.uniform_binding(*u)),
+                        (1, b(a)),
+                        (2, b(bm)),
+                        (3, b(cm)),
+                        (4, b(bias)),
+                        (5, b(gamma)),
+                        (6, b(a)),
+                        (7, b(bm)),
+                    ],
+                )?;
+                Ok(Dispatch {
+                    label: "generator_matmul",
+                    pipeline: mm_pl.clone(),
+                    bind_group: bg,
+                    workgroups: p.workgroups(batches),
+                })
+            };
+            let mut d = Vec::new();
+            let mut src = post;
+            for i in 0..4 {
+                let bg = ctx.bind_group(
+                    "generator conv",
+                    &conv_pl,
+                    vec![
+                        (0, pool.uniform_binding(conv_u[i])),
+                        (1, b(src)),
+                        (2, b(convw[i].0)),
+                        (3, b(convw[i].1)),
+                        (4, b(feats[i])),
+                    ],
+                )?;
+                let p = &conv_p[i];
+                d.push(Dispatch {
+                    label: "generator_conv",
+                    pipeline: conv_pl.clone(),
+                    bind_group: bg,
+                    workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
+                });
+                src = feats[i];
+            }
+            d.push(mm(
+                &fixed[0], feats[3], post_fc.0, code, post_fc.1, ones, 1,
+            )?);
+            d.push(mm(&fixed[1], gv, cond.0, cvec, cond.1, ones, 1)?);
+            d.push(mm(&fixed[2], code, fc1.0, base, fc1.1, ones, 1)?);
+            d.push(mm(&fixed[3], cvec, fc1.0, base, fc1.1, ones, 1)?);
             let bg = ctx.bind_group(
-                "generator conv",
-                &conv_pl,
-                vec![
-                    (0, pool.uniform_binding(conv_u[i])),
-                    (1, b(src)),
-                    (2, b(convw[i].0)),
-                    (3, b(convw[i].1)),
-                    (4, b(feats[i])),
-                ],
-            )?;
-            let p = &conv_p[i];
-            d.push(Dispatch {
-                label: "generator_conv",
-                pipeline: conv_pl.clone(),
-                bind_group: bg,
-                workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
-            });
-            src = feats[i];
-        }
-        d.push(mm(
-            &fixed[0], feats[3], post_fc.0, code, post_fc.1, ones, 1,
-        )?);
-        d.push(mm(&fixed[1], gv, cond.0, cvec, cond.1, ones, 1)?);
-        d.push(mm(&fixed[2], code, fc1.0, base, fc1.1, ones, 1)?);
-        d.push(mm(&fixed[3], cvec, fc1.0, base, fc1.1, ones, 1)?);
-        let bg = ctx.bind_group(
-            "ddpm_init",
-            &init_pl,
-            vec![(0, pool.uniform_binding(ddpm_u[0])), (1, b(x))],
-        )?;
-        d.push(Dispatch {
-            label: "ddpm_init",
-            pipeline: init_pl,
-            bind_group: bg,
-            workgroups: crate::gpu::flat_groups(total),
-        });
-        for i in 0..steps as usize {
-            d.push(mm(&ctx_u[i], ones, table, ctxrow, base, ones, 1)?);
-            d.push(mm(&fixed[4], x, fc1.0, h1, ctxrow, ones, 1)?);
-            d.push(mm(&fixed[5], h1, fc2.0, h2, fc2.1, ones, 1)?);
-            d.push(mm(&fixed[6], h2, fc3.0, x0, fc3.1, ones, 1)?);
-            let bg = ctx.bind_group(
-                "ddpm_step",
-                &step_pl,
-                vec![
-                    (0, pool.uniform_binding(ddpm_u[i + 1])),
-                    (1, b(x)),
-                    (2, b(x0)),
-                ],
+                "ddpm_init",
+                &init_pl,
+                vec![(0, pool.uniform_binding(ddpm_u[0])), (1, b(x))],
             )?;
             d.push(Dispatch {
-                label: "ddpm_step",
-                pipeline: step_pl.clone(),
+                label: "ddpm_init",
+                pipeline: init_pl,
                 bind_group: bg,
                 workgroups: crate::gpu::flat_groups(total),
             });
-        }
-        let g = Self {
-            pool,
-            post,
-            gv,
-            x,
-            dispatches: d,
-            n_cand: candidates,
-            schedule: schedule.clone(),
-            ddpm_u,
-            dd,
+            for i in 0..steps as usize {
+                d.push(mm(&ctx_u[i], ones, table, ctxrow, base, ones, 1)?);
+                d.push(mm(&fixed[4], x, fc1.0, h1, ctxrow, ones, 1)?);
+                d.push(mm(&fixed[5], h1, fc2.0, h2, fc2.1, ones, 1)?);
+                d.push(mm(&fixed[6], h2, fc3.0, x0, fc3.1, ones, 1)?);
+                let bg = ctx.bind_group(
+                    "ddpm_step",
+                    &step_pl,
+                    vec![
+                        (0, pool.uniform_binding(ddpm_u[i + 1])),
+                        (1, b(x)),
+                        (2, b(x0)),
+                    ],
+                )?;
+                d.push(Dispatch {
+                    label: "ddpm_step",
+                    pipeline: step_pl.clone(),
+                    bind_group: bg,
+                    workgroups: crate::gpu::flat_groups(total),
+                });
+            }
+            Ok(d)
         };
-        g.set_seed(ctx, seed);
-        Ok(g)
+        Ok(Declared::new(io, Box::new(bind)))
     }
 
     /// Changes the noise seed (rewrites the sampler's uniforms; takes effect at the next sample).
     pub fn set_seed(&self, ctx: &GpuContext, seed: u64) {
-        let total = self.n_cand * self.dd;
-        self.pool.write_uniform(
-            ctx,
-            self.ddpm_u[0],
-            &self.schedule.params(None, total, self.dd, seed),
-        );
-        for i in 0..self.schedule.steps.len() {
-            self.pool.write_uniform(
-                ctx,
-                self.ddpm_u[i + 1],
-                &self.schedule.params(Some(i), total, self.dd, seed),
-            );
-        }
+        self.stage.io.sampler.set_seed(ctx, &self.pool, seed);
     }
 
     /// Samples the residuals (`candidates × delta_dim`) for posterior `p` (`n × n`), goal `g_t`
@@ -622,13 +687,21 @@ impl GeneratorGpu {
         goal: [f32; 2],
         vel: [f32; 2],
     ) -> Result<Vec<f32>> {
-        self.pool.write(ctx, self.post, p)?;
+        let io = &self.stage.io;
+        self.pool.write(ctx, io.post, p)?;
         self.pool.write(
             ctx,
-            self.gv,
+            io.goal_vel,
             &[goal[0] / 10.0, goal[1] / 10.0, vel[0], vel[1]],
         )?;
-        let r = submit_and_read(ctx, &self.pool, |_| {}, &self.dispatches, None, &[self.x])?;
+        let r = submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            &self.stage.dispatches,
+            None,
+            &[io.x],
+        )?;
         Ok(bytemuck::cast_slice(&r.outputs[0]).to_vec())
     }
 }
@@ -655,20 +728,50 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     f16: false,
 };
 
-/// The egress head on the GPU for a `gh × gw` patch grid.
+/// The egress head on the GPU for a `gh × gw` patch grid, over its own pool.
 pub struct EgressGpu {
     pool: Pool,
-    tokens: TensorId,
-    goal_feat: TensorId,
-    patch_feat: TensorId,
-    logits: TensorId,
-    dispatches: Vec<Dispatch>,
+    stage: Bound<EgressIo>,
     n: usize,
 }
 
+/// The egress head's tensors in a pool.
+#[derive(Clone, Copy, Debug)]
+pub struct EgressIo {
+    /// Patch tokens (`n × token_dim`): the encoder's output or a host-written input.
+    pub tokens: TensorId,
+    /// Goal features (host-written).
+    pub goal_feat: TensorId,
+    /// Per-patch features (host-written).
+    pub patch_feat: TensorId,
+    /// Logits over the patches.
+    pub logits: TensorId,
+}
+
 impl EgressGpu {
-    /// Uploads the weights and records the dispatches.
+    /// Uploads the weights and records the dispatches over a pool of its own.
     pub fn new(ctx: &GpuContext, heads: &HeadsWeights, gh: usize, gw: usize) -> Result<Self> {
+        let mut pb = PoolBuilder::new();
+        let decl = Self::declare(&mut pb, heads, gh, gw, None)?;
+        pb.readback((gh * gw) as u64 * 4 + 256);
+        let pool = pb.build(ctx)?;
+        let stage = decl.bind(ctx, &pool)?;
+        Ok(Self {
+            pool,
+            stage,
+            n: gh * gw,
+        })
+    }
+
+    /// Declares the head on a shared pool builder; `tokens` is an existing tensor of patch tokens
+    /// (e.g. the encoder's output) or `None` for a host-written input.
+    pub fn declare(
+        pb: &mut PoolBuilder,
+        heads: &HeadsWeights,
+        gh: usize,
+        gw: usize,
+        tokens: Option<TensorId>,
+    ) -> Result<Declared<EgressIo>> {
         use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM};
         let c = &heads.config;
         let n = (gh * gw) as u32;
@@ -676,7 +779,6 @@ impl EgressGpu {
         if n == 0 {
             return Err(Error::config("egress", "empty patch grid"));
         }
-        let mut pb = PoolBuilder::new();
         let mut uploads: Vec<(TensorId, Vec<f32>)> = Vec::new();
         let mut put = |pb: &mut PoolBuilder, name: String, data: Vec<f32>| {
             let id = pb.persistent(name, data.len() as u64 * 4);
@@ -690,33 +792,29 @@ impl EgressGpu {
                 put(pb, format!("{name}.b"), b.to_vec()),
             )
         };
-        let tp = lin(&mut pb, "egress.token_proj");
-        let geo = lin(&mut pb, "egress.geo_proj");
-        let f1 = lin(&mut pb, "egress.film1");
-        let f2 = lin(&mut pb, "egress.film2");
-        let pw = lin(&mut pb, "egress.pw");
-        let h1 = lin(&mut pb, "egress.head1");
-        let h2 = lin(&mut pb, "egress.head2");
+        let tp = lin(pb, "egress.token_proj");
+        let geo = lin(pb, "egress.geo_proj");
+        let f1 = lin(pb, "egress.film1");
+        let f2 = lin(pb, "egress.film2");
+        let pw = lin(pb, "egress.pw");
+        let h1 = lin(pb, "egress.head1");
+        let h2 = lin(pb, "egress.head2");
         let dw_w = put(
-            &mut pb,
+            pb,
             "egress.dw.weight".into(),
             heads.tensor("egress.dw.weight").to_vec(),
         );
         let dw_b = put(
-            &mut pb,
+            pb,
             "egress.dw.bias".into(),
             heads.tensor("egress.dw.bias").to_vec(),
         );
-        let ones = put(&mut pb, "egress.ones".into(), vec![1.0; w as usize]);
+        let ones = put(pb, "egress.ones".into(), vec![1.0; w as usize]);
         let f = |v: u32| v as u64 * 4;
-        let tokens = pb.activation("egress.tokens", f(n * c.token_dim as u32), 0, FOREVER);
-        let goal_feat = pb.activation("egress.goal_feat", f(c.goal_features as u32), 0, FOREVER);
-        let patch_feat = pb.activation(
-            "egress.patch_feat",
-            f(n * c.patch_features as u32),
-            0,
-            FOREVER,
-        );
+        let tokens =
+            tokens.unwrap_or_else(|| pb.input("egress.tokens", f(n * c.token_dim as u32), FOREVER));
+        let goal_feat = pb.input("egress.goal_feat", f(c.goal_features as u32), FOREVER);
+        let patch_feat = pb.input("egress.patch_feat", f(n * c.patch_features as u32), FOREVER);
         let x = pb.activation("egress.x", f(n * w), 0, FOREVER);
         let xc = pb.activation("egress.xc", f(n * w), 0, FOREVER);
         let dwo = pb.activation("egress.dw_out", f(n * w), 0, FOREVER);
@@ -768,105 +866,104 @@ impl EgressGpu {
         let glue_u = pb.uniform::<HeadsGlueParams>("egress.glue");
         let conv_u = pb.uniform::<Conv2dParams>("egress.dw");
         let dwp = Conv2dParams::new(w, w, gh as u32, gw as u32, 3, 1, w, false)?;
-        pb.readback(f(n) + 256);
-        let pool = pb.build(ctx)?;
-        for (id, d) in &uploads {
-            pool.write(ctx, *id, d)?;
-        }
-        for (p, u) in mms.iter().zip(&mm_u) {
-            pool.write_uniform(ctx, *u, p);
-        }
-        pool.write_uniform(
-            ctx,
-            glue_u,
-            &HeadsGlueParams {
-                n,
-                w,
-                _pad0: 0,
-                _pad1: 0,
-            },
-        );
-        pool.write_uniform(ctx, conv_u, &dwp);
-        let mm_pl = ctx.pipeline(&MM, "matmul")?;
-        let b = |id: TensorId| pool.binding(id);
-        let mm = |i: usize,
-                  a: TensorId,
-                  (wt, bias): (TensorId, TensorId),
-                  cm: TensorId|
-         -> Result<Dispatch> {
-            let bg = ctx.bind_group(
-                "egress matmul",
-                &mm_pl,
-                vec![
-                    (0, pool.uniform_binding(mm_u[i])),
-                    (1, b(a)),
-                    (2, b(wt)),
-                    (3, b(cm)),
-                    (4, b(bias)),
-                    (5, b(ones)),
-                    (6, b(a)),
-                    (7, b(wt)),
-                ],
-            )?;
-            Ok(Dispatch {
-                label: "egress_matmul",
-                pipeline: mm_pl.clone(),
-                bind_group: bg,
-                workgroups: mms[i].workgroups(1),
-            })
-        };
-        let glue = |entry: &'static str, film_t: TensorId, xc_t: TensorId| -> Result<Dispatch> {
-            let pl = ctx.pipeline(&SHADER, entry)?;
-            let mut res = vec![(0, pool.uniform_binding(glue_u)), (1, b(x)), (3, b(xc_t))];
-            if entry == "film_gelu" {
-                res.push((2, b(film_t)));
-            }
-            let bg = ctx.bind_group(entry, &pl, res)?;
-            Ok(Dispatch {
-                label: entry,
-                pipeline: pl,
-                bind_group: bg,
-                workgroups: crate::gpu::flat_groups(n * w),
-            })
-        };
-        let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
-        let dw_bg = ctx.bind_group(
-            "egress dw",
-            &conv_pl,
-            vec![
-                (0, pool.uniform_binding(conv_u)),
-                (1, b(xc)),
-                (2, b(dw_w)),
-                (3, b(dw_b)),
-                (4, b(dwo)),
-            ],
-        )?;
-        let dispatches = vec![
-            mm(0, tokens, tp, x)?,
-            mm(1, patch_feat, geo, x)?,
-            mm(2, goal_feat, f1, fa)?,
-            mm(3, fa, f2, film)?,
-            glue("film_gelu", film, xc)?,
-            Dispatch {
-                label: "egress_dw",
-                pipeline: conv_pl,
-                bind_group: dw_bg,
-                workgroups: crate::gpu::flat_groups(n * w),
-            },
-            glue("add_transposed", film, dwo)?,
-            mm(4, x, pw, y)?,
-            mm(5, y, h1, q)?,
-            mm(6, q, h2, logits)?,
-        ];
-        Ok(Self {
-            pool,
+        let io = EgressIo {
             tokens,
             goal_feat,
             patch_feat,
             logits,
-            dispatches,
-            n: n as usize,
-        })
+        };
+        let bind = move |ctx: &GpuContext, pool: &Pool| -> Result<Vec<Dispatch>> {
+            for (id, d) in &uploads {
+                pool.write(ctx, *id, d)?;
+            }
+            for (p, u) in mms.iter().zip(&mm_u) {
+                pool.write_uniform(ctx, *u, p);
+            }
+            pool.write_uniform(
+                ctx,
+                glue_u,
+                &HeadsGlueParams {
+                    n,
+                    w,
+                    _pad0: 0,
+                    _pad1: 0,
+                },
+            );
+            pool.write_uniform(ctx, conv_u, &dwp);
+            let mm_pl = ctx.pipeline(&MM, "matmul")?;
+            let b = |id: TensorId| pool.binding(id);
+            let mm = |i: usize,
+                      a: TensorId,
+                      (wt, bias): (TensorId, TensorId),
+                      cm: TensorId|
+             -> Result<Dispatch> {
+                let bg = ctx.bind_group(
+                    "egress matmul",
+                    &mm_pl,
+                    vec![
+                        (0, pool.uniform_binding(mm_u[i])),
+                        (1, b(a)),
+                        (2, b(wt)),
+                        (3, b(cm)),
+                        (4, b(bias)),
+                        (5, b(ones)),
+                        (6, b(a)),
+                        (7, b(wt)),
+                    ],
+                )?;
+                Ok(Dispatch {
+                    label: "egress_matmul",
+                    pipeline: mm_pl.clone(),
+                    bind_group: bg,
+                    workgroups: mms[i].workgroups(1),
+                })
+            };
+            let glue =
+                |entry: &'static str, film_t: TensorId, xc_t: TensorId| -> Result<Dispatch> {
+                    let pl = ctx.pipeline(&SHADER, entry)?;
+                    let mut res = vec![(0, pool.uniform_binding(glue_u)), (1, b(x)), (3, b(xc_t))];
+                    if entry == "film_gelu" {
+                        res.push((2, b(film_t)));
+                    }
+                    let bg = ctx.bind_group(entry, &pl, res)?;
+                    Ok(Dispatch {
+                        label: entry,
+                        pipeline: pl,
+                        bind_group: bg,
+                        workgroups: crate::gpu::flat_groups(n * w),
+                    })
+                };
+            let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
+            let dw_bg = ctx.bind_group(
+                "egress dw",
+                &conv_pl,
+                vec![
+                    (0, pool.uniform_binding(conv_u)),
+                    (1, b(xc)),
+                    (2, b(dw_w)),
+                    (3, b(dw_b)),
+                    (4, b(dwo)),
+                ],
+            )?;
+            Ok(vec![
+                mm(0, tokens, tp, x)?,
+                mm(1, patch_feat, geo, x)?,
+                mm(2, goal_feat, f1, fa)?,
+                mm(3, fa, f2, film)?,
+                glue("film_gelu", film, xc)?,
+                Dispatch {
+                    label: "egress_dw",
+                    pipeline: conv_pl,
+                    bind_group: dw_bg,
+                    workgroups: crate::gpu::flat_groups(n * w),
+                },
+                glue("add_transposed", film, dwo)?,
+                mm(4, x, pw, y)?,
+                mm(5, y, h1, q)?,
+                mm(6, q, h2, logits)?,
+            ])
+        };
+        Ok(Declared::new(io, Box::new(bind)))
     }
 
     /// Logits over the patch grid (see [`HeadsWeights::egress`]).
@@ -877,16 +974,17 @@ impl EgressGpu {
         goal_feat: &[f32],
         patch_feat: &[f32],
     ) -> Result<Vec<f32>> {
-        self.pool.write(ctx, self.tokens, tokens)?;
-        self.pool.write(ctx, self.goal_feat, goal_feat)?;
-        self.pool.write(ctx, self.patch_feat, patch_feat)?;
+        let io = self.stage.io;
+        self.pool.write(ctx, io.tokens, tokens)?;
+        self.pool.write(ctx, io.goal_feat, goal_feat)?;
+        self.pool.write(ctx, io.patch_feat, patch_feat)?;
         let r = submit_and_read(
             ctx,
             &self.pool,
             |_| {},
-            &self.dispatches,
+            &self.stage.dispatches,
             None,
-            &[self.logits],
+            &[io.logits],
         )?;
         let v: Vec<f32> = bytemuck::cast_slice(&r.outputs[0]).to_vec();
         Ok(v[..self.n].to_vec())

@@ -1,10 +1,9 @@
 //! The per-frame pipeline a robot app calls: `plan(rgb, depth, goal, velocity)` → [`Plan`].
 //!
 //! Two backends: [`Navigator::new_cpu`] chains every stage's CPU reference; [`Navigator::new_gpu`]
-//! runs every stage as WGSL kernels — for now each stage over its own pool and submission, with the
-//! small host glue (argmax, ray ∩ ground, BEV input, grid softmax, control points) in between; the
-//! single-submission version over one pool is the next step. A test checks both give the same
-//! plan. Stages, in order:
+//! runs every stage as WGSL kernels over one buffer pool, one submission and one read-back per
+//! frame (module `gpu`), with the glue between stages (argmax, ray ∩ ground, BEV input, grid
+//! softmax, control points) as kernels too. A test checks both give the same plan. Stages:
 //! 1. encoder Φ on the RGB image → patch tokens;
 //! 2. egress head (tokens + goal features + per-patch ray features) → logits → argmax patch →
 //!    ray through its centre ∩ ground → `g_t` (clamped along the bearing into the BEV window);
@@ -23,20 +22,19 @@ use crate::diffusion::ddpm::{self, DdpmConfig, DdpmSchedule};
 use crate::encoder::InputSize;
 use crate::encoder::Precision;
 use crate::encoder::cpu::CpuEncoder;
-use crate::encoder::gpu::{GpuEncoder, GpuEncoderOptions};
 use crate::encoder::weights::EncoderWeights;
 use crate::error::{Error, Result};
 use crate::geometry::GeometryConfig;
-use crate::geometry::GeometryRunner;
-use crate::geometry::bspline::BsplineGpu;
 use crate::geometry::bspline::{self, BsplineParams};
-use crate::geometry::critic::CriticGpu;
 use crate::geometry::critic::{self, CriticParams};
 use crate::geometry::occupancy::{FREE, OCCUPIED};
 use crate::geometry::stage::geometry_cpu;
 use crate::gpu::GpuContext;
 use crate::heads::HeadsWeights;
-use crate::heads::gpu::{EgressGpu, GeneratorGpu, NavPredictorGpu};
+
+mod gpu;
+use gpu::{FrameInputs, FrameOut, GpuPipeline, PipelineSpec};
+pub use gpu::{NavFrame, NavParams, SHADER};
 
 /// Navigator settings.
 #[derive(Clone, Debug, PartialEq)]
@@ -163,6 +161,8 @@ pub struct Navigator {
     /// Per patch of the encoder grid: its centre in raw-image pixels, normalised grid coordinates
     /// and the bearing of its ray — fixed by the camera, so computed once.
     patches: Vec<PatchRay>,
+    /// The encoder's patch size.
+    patch: usize,
     heads: HeadsWeights,
     schedule: DdpmSchedule,
     frame: u64,
@@ -209,21 +209,7 @@ fn patch_rays(cam: &crate::geometry::Camera, size: InputSize, patch: usize) -> V
 /// Where the stages run.
 enum Engine {
     Cpu(CpuEncoder),
-    Gpu(Box<GpuEngine>),
-}
-
-/// The GPU backend: every stage's kernels, each over its own pool and submission for now (the
-/// single-submission version over one pool is the next step; this one fixes the numbers it must
-/// reproduce).
-struct GpuEngine {
-    ctx: Arc<GpuContext>,
-    encoder: GpuEncoder,
-    egress: EgressGpu,
-    geometry: GeometryRunner,
-    navpred: NavPredictorGpu,
-    generator: GeneratorGpu,
-    bspline: BsplineGpu,
-    critic: CriticGpu,
+    Gpu(Box<GpuPipeline>),
 }
 
 fn ms(t: Instant) -> f64 {
@@ -248,6 +234,7 @@ impl Navigator {
         Ok(Self {
             size,
             patches: patch_rays(&cam, size, encoder.config.patch),
+            patch: encoder.config.patch,
             engine: Engine::Cpu(CpuEncoder::new(Arc::new(encoder))),
             heads,
             schedule,
@@ -257,8 +244,8 @@ impl Navigator {
         })
     }
 
-    /// Builds a GPU navigator: every stage runs as WGSL kernels (the stages are separate
-    /// submissions for now). Same plans as [`Navigator::new_cpu`] within float tolerance.
+    /// Builds a GPU navigator: every stage runs as WGSL kernels over one pool, one submission
+    /// and one read-back per frame. Same plans as [`Navigator::new_cpu`] within float tolerance.
     pub fn new_gpu(
         ctx: Arc<GpuContext>,
         encoder: EncoderWeights,
@@ -271,49 +258,48 @@ impl Navigator {
         let cam = cfg.geometry.camera.intrinsics;
         let (iw, ih) = (cam.width as usize, cam.height as usize);
         let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
-        let (gh, gw) = size.grid(encoder.config.patch);
-        let opts = GpuEncoderOptions {
-            src: Some((iw, ih)),
-            precision,
-            profile: false,
-        };
-        let engine = GpuEngine {
-            encoder: GpuEncoder::new(ctx.clone(), &encoder, size, opts)?,
-            egress: EgressGpu::new(&ctx, &heads, gh, gw)?,
-            geometry: GeometryRunner::new(ctx.clone(), &cfg.geometry, false)?,
-            navpred: NavPredictorGpu::new(&ctx, &heads)?,
-            generator: GeneratorGpu::new(&ctx, &heads, &schedule, cfg.candidates, cfg.seed)?,
-            bspline: BsplineGpu::new(
-                &ctx,
-                BsplineParams {
-                    n_curves: cfg.candidates,
-                    n_ctrl: 8,
-                    n_samples: cfg.samples,
-                    _pad: 0,
-                },
-            )?,
-            critic: CriticGpu::new(
-                &ctx,
-                &cfg.geometry.grid,
-                CriticParams {
-                    n_curves: cfg.candidates,
-                    n_samples: cfg.samples,
-                    inv_lambda: 1.0 / cfg.geometry.costmap.lambda_d,
-                    _pad: 0,
-                },
-            )?,
+        let patches = patch_rays(&cfg.geometry.camera, size, encoder.config.patch);
+        let pipeline = GpuPipeline::new(
             ctx,
-        };
+            &encoder,
+            &heads,
+            PipelineSpec {
+                cfg: &cfg,
+                size,
+                patch_pixels: patches.iter().map(|p| p.pixel).collect(),
+                schedule: &schedule,
+                precision,
+            },
+        )?;
         Ok(Self {
             size,
-            patches: patch_rays(&cfg.geometry.camera, size, encoder.config.patch),
-            engine: Engine::Gpu(Box::new(engine)),
+            patches,
+            patch: encoder.config.patch,
+            engine: Engine::Gpu(Box::new(pipeline)),
             heads,
             schedule,
             cfg,
             frame: 0,
             contacts: Vec::new(),
         })
+    }
+
+    /// GPU backend: per-stage GPU timestamps in [`Plan::timings`] from the next frame on, where
+    /// the adapter supports them (each dispatch then gets its own pass). Returns whether they
+    /// are available; the CPU backend always times its stages.
+    pub fn set_profiling(&mut self, on: bool) -> bool {
+        match &mut self.engine {
+            Engine::Gpu(g) => g.set_profiling(on),
+            Engine::Cpu(_) => true,
+        }
+    }
+
+    /// GPU backend: the pool's memory report and the number of dispatches per frame.
+    pub fn gpu_pool(&self) -> Option<(&crate::gpu::Pool, usize)> {
+        match &self.engine {
+            Engine::Gpu(g) => Some((g.pool(), g.dispatch_count())),
+            Engine::Cpu(_) => None,
+        }
     }
 
     /// True for the GPU backend.
@@ -390,6 +376,7 @@ impl Navigator {
             cam.intrinsics.height as usize,
         );
         crate::encoder::preprocess::check_rgb(rgb, iw, ih)?;
+        crate::geometry::occupancy::check_depth_shape(depth, &cam.params())?;
         if !(goal.is_finite() && velocity.iter().all(|v| v.is_finite())) {
             return Err(Error::InvalidInput {
                 what: "goal/velocity",
@@ -402,82 +389,187 @@ impl Navigator {
                 reason: "at the robot (closer than 1 mm)".into(),
             });
         }
-        let mut timings = StageTimings::default();
-        // 1. Encoder.
-        let t = Instant::now();
-        let size = self.size;
-        let enc = match &self.engine {
-            Engine::Cpu(e) => e.encode_rgb(rgb, iw, ih, size)?,
-            Engine::Gpu(g) => g.encoder.encode_rgb(rgb)?.0,
-        };
-        timings.encoder = ms(t);
-        // 2. Egress → g_t.
-        let t = Instant::now();
-        let (gh, gw) = enc.grid;
+        if let Some(pose) = odom
+            && !(pose.x.is_finite() && pose.y.is_finite() && pose.yaw.is_finite())
+        {
+            return Err(Error::InvalidInput {
+                what: "odometry",
+                reason: "must be finite".into(),
+            });
+        }
+        let contacts = self.update_contacts(odom, collision, velocity[0]);
+        // Egress features: the goal's, and per patch its ray's normalised position and bearing
+        // relative to the goal.
         let half_fov = cam
             .intrinsics
             .half_fov_left()
             .max(cam.intrinsics.half_fov_right());
         let gf = goal_features(goal, half_fov);
         let goal_bearing = goal.y.atan2(goal.x);
-        let mut pf = Vec::with_capacity(gh * gw * 4);
+        let mut pf = Vec::with_capacity(self.patches.len() * 4);
         for pr in &self.patches {
             let b = pr.bearing - goal_bearing;
             pf.extend_from_slice(&[pr.uv[0], pr.uv[1], b.cos(), b.sin()]);
         }
-        let logits = match &self.engine {
-            Engine::Cpu(_) => self.heads.egress(&enc.tokens, &gf, &pf, gh, gw)?,
-            Engine::Gpu(g) => g.egress.run(&g.ctx, &enc.tokens, &gf, &pf)?,
+        let seed = self.cfg.seed ^ self.frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let mut timings = StageTimings::default();
+        let out = match &self.engine {
+            Engine::Gpu(g) => {
+                let f = g.run(&FrameInputs {
+                    rgb,
+                    depth,
+                    goal_feat: &gf,
+                    patch_feat: &pf,
+                    velocity,
+                    contacts: &contacts,
+                    seed,
+                })?;
+                if let Some(s) = f.stage_ms {
+                    [
+                        timings.encoder,
+                        timings.egress,
+                        timings.geometry,
+                        timings.navpred,
+                        timings.generator,
+                        timings.critic,
+                    ] = s;
+                }
+                f
+            }
+            Engine::Cpu(e) => self.plan_cpu(
+                e,
+                rgb,
+                depth,
+                &gf,
+                &pf,
+                velocity,
+                &contacts,
+                seed,
+                &mut timings,
+            )?,
         };
-        let best_patch = critic::argmax(&logits).ok_or_else(|| Error::InvalidInput {
+        let best_patch = out.best_patch.ok_or_else(|| Error::InvalidInput {
             what: "egress logits",
             reason: "not finite".into(),
         })?;
+        let gw = self.size.grid(self.heads_patch()).1;
+        let pts = |s: &[f32]| {
+            s.chunks_exact(2)
+                .map(|q| Vec2::new(q[0], q[1]))
+                .collect::<Vec<_>>()
+        };
+        let candidates: Vec<Vec<Vec2>> = out
+            .samples
+            .chunks_exact(self.cfg.samples as usize * 2)
+            .map(pts)
+            .collect();
+        let (trajectory, control_points) = match out.best {
+            Some(b) => (candidates[b].clone(), pts(&out.ctrl[b * 16..(b + 1) * 16])),
+            None => (Vec::new(), Vec::new()),
+        };
+        self.frame += 1;
+        timings.total = ms(t_all);
+        Ok(Plan {
+            trajectory,
+            control_points,
+            candidates,
+            scores: out.scores,
+            best: out.best,
+            egress_cell: (best_patch / gw, best_patch % gw),
+            local_goal: out.local_goal,
+            fallback: out.best.is_none(),
+            posterior: out.posterior,
+            occupancy: out.occupancy,
+            cost: out.cost,
+            timings,
+        })
+    }
+
+    /// The encoder's patch size (the patch rays were made with it).
+    fn heads_patch(&self) -> usize {
+        self.patch
+    }
+
+    /// Drops expired contacts, remembers a new one, and returns the live ones in the current
+    /// robot frame (none without odometry).
+    fn update_contacts(&mut self, odom: Option<Pose2>, collision: bool, v: f32) -> Vec<Vec2> {
+        let Some(pose) = odom else {
+            return Vec::new();
+        };
+        let frame = self.frame;
+        self.contacts.retain(|(_, until)| *until > frame);
+        if collision {
+            let ahead = if v < 0.0 {
+                -self.cfg.contact_offset
+            } else {
+                self.cfg.contact_offset
+            };
+            let until = frame + self.cfg.collision_frames as u64;
+            self.contacts
+                .push((pose.to_odom(Vec2::new(ahead, 0.0)), until));
+            let cap = self.cfg.collision_frames.max(1) as usize;
+            if self.contacts.len() > cap {
+                self.contacts.remove(0);
+            }
+        }
+        self.contacts
+            .iter()
+            .map(|(q, _)| pose.to_robot(*q))
+            .collect()
+    }
+
+    /// The CPU backend's frame: every stage's CPU reference in turn, timed per stage.
+    #[allow(clippy::too_many_arguments)]
+    fn plan_cpu(
+        &self,
+        encoder: &CpuEncoder,
+        rgb: &[u8],
+        depth: &[f32],
+        gf: &[f32],
+        pf: &[f32],
+        velocity: [f32; 2],
+        contacts: &[Vec2],
+        seed: u64,
+        timings: &mut StageTimings,
+    ) -> Result<FrameOut> {
+        let cam = self.cfg.geometry.camera;
+        let (iw, ih) = (
+            cam.intrinsics.width as usize,
+            cam.intrinsics.height as usize,
+        );
+        // 1. Encoder.
+        let t = Instant::now();
+        let enc = encoder.encode_rgb(rgb, iw, ih, self.size)?;
+        timings.encoder = ms(t);
+        // 2. Egress → g_t.
+        let t = Instant::now();
+        let (gh, gw) = enc.grid;
+        let logits = self.heads.egress(&enc.tokens, gf, pf, gh, gw)?;
+        let best_patch = critic::argmax(&logits);
         let grid = self.cfg.geometry.grid;
         let range = grid.x_max() - cam.position().x;
-        let px = self.patches[best_patch].pixel;
-        let (gt, _) = cam.ray_ground(px.x, px.y, &grid, range);
-        timings.egress = ms(t);
-        // 3. Geometry.
-        let t = Instant::now();
-        let mut geo = match &self.engine {
-            Engine::Cpu(_) => geometry_cpu(&self.cfg.geometry, depth)?,
-            Engine::Gpu(g) => g.geometry.run(depth)?,
+        let gt = match best_patch {
+            Some(b) => {
+                let px = self.patches[b].pixel;
+                cam.ray_ground(px.x, px.y, &grid, range).0
+            }
+            None => Vec2::ZERO,
         };
-        if let Some(pose) = odom {
-            if !(pose.x.is_finite() && pose.y.is_finite() && pose.yaw.is_finite()) {
-                return Err(Error::InvalidInput {
-                    what: "odometry",
-                    reason: "must be finite".into(),
-                });
-            }
-            let frame = self.frame;
-            self.contacts.retain(|(_, until)| *until > frame);
-            if collision {
-                let ahead = if velocity[0] < 0.0 {
-                    -self.cfg.contact_offset
-                } else {
-                    self.cfg.contact_offset
-                };
-                let until = frame + self.cfg.collision_frames as u64;
-                self.contacts
-                    .push((pose.to_odom(Vec2::new(ahead, 0.0)), until));
-            }
-            if self.mark_contacts(pose, &mut geo.occupancy) {
-                let g = self.cfg.geometry.grid;
-                geo.sq_dist = crate::geometry::edt::edt_sq_cpu(
-                    &geo.occupancy,
-                    g.rows as usize,
-                    g.cols as usize,
-                )?;
-                geo.dist = geo
-                    .sq_dist
-                    .iter()
-                    .map(|&s| crate::geometry::edt::sq_to_metres(s, g.resolution))
-                    .collect();
-                let cp = self.cfg.geometry.costmap.params(&self.cfg.geometry.camera);
-                geo.cost = crate::geometry::costmap::costmap_cpu(&geo.dist, &g, &cp)?;
-            }
+        timings.egress = ms(t);
+        // 3. Geometry, with the remembered contacts marked before the distance transform.
+        let t = Instant::now();
+        let mut geo = geometry_cpu(&self.cfg.geometry, depth)?;
+        if self.mark_contacts(contacts, &mut geo.occupancy) {
+            let g = self.cfg.geometry.grid;
+            geo.sq_dist =
+                crate::geometry::edt::edt_sq_cpu(&geo.occupancy, g.rows as usize, g.cols as usize)?;
+            geo.dist = geo
+                .sq_dist
+                .iter()
+                .map(|&s| crate::geometry::edt::sq_to_metres(s, g.resolution))
+                .collect();
+            let cp = self.cfg.geometry.costmap.params(&self.cfg.geometry.camera);
+            geo.cost = crate::geometry::costmap::costmap_cpu(&geo.dist, &g, &cp)?;
         }
         timings.geometry = ms(t);
         // 4. Navigation predictor.
@@ -491,10 +583,7 @@ impl Navigator {
             let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);
             bev[2 * n + i] = (-(p - gt).length_squared() * inv2s2).exp();
         }
-        let outs = match &self.engine {
-            Engine::Cpu(_) => self.heads.navpred(&bev)?,
-            Engine::Gpu(g) => g.navpred.run(&g.ctx, &bev)?,
-        };
+        let outs = self.heads.navpred(&bev)?;
         let posterior = HeadsWeights::posterior(
             &outs
                 .last()
@@ -505,25 +594,14 @@ impl Navigator {
         // 5. Generator + DDPM.
         let t = Instant::now();
         let nc = self.cfg.candidates;
-        let seed = self.cfg.seed ^ self.frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        let x = match &self.engine {
-            Engine::Cpu(_) => {
-                let code = self.heads.encode_posterior(&posterior)?;
-                let mut x = ddpm::initial_noise(seed, nc, 12);
-                for st in &self.schedule.steps {
-                    let x0 = self
-                        .heads
-                        .generator(&x, st.t, &code, [gt.x, gt.y], velocity)?;
-                    ddpm::step_cpu(st, self.cfg.ddpm.clip, &x0, &mut x, 12, seed);
-                }
-                x
-            }
-            Engine::Gpu(g) => {
-                g.generator.set_seed(&g.ctx, seed);
-                g.generator
-                    .sample(&g.ctx, &posterior, [gt.x, gt.y], velocity)?
-            }
-        };
+        let code = self.heads.encode_posterior(&posterior)?;
+        let mut x = ddpm::initial_noise(seed, nc, 12);
+        for st in &self.schedule.steps {
+            let x0 = self
+                .heads
+                .generator(&x, st.t, &code, [gt.x, gt.y], velocity)?;
+            ddpm::step_cpu(st, self.cfg.ddpm.clip, &x0, &mut x, 12, seed);
+        }
         timings.generator = ms(t);
         // 6. Decode, critic.
         let t = Instant::now();
@@ -546,66 +624,42 @@ impl Navigator {
             n_samples: self.cfg.samples,
             _pad: 0,
         };
-        let samples = match &self.engine {
-            Engine::Cpu(_) => bspline::eval_cpu(&bp, &ctrl)?,
-            Engine::Gpu(g) => g.bspline.run(&g.ctx, &ctrl)?,
-        };
+        let samples = bspline::eval_cpu(&bp, &ctrl)?;
         let cp = CriticParams {
             n_curves: nc,
             n_samples: self.cfg.samples,
             inv_lambda: 1.0 / self.cfg.geometry.costmap.lambda_d,
             _pad: 0,
         };
-        let cr = match &self.engine {
-            Engine::Cpu(_) => {
-                critic::critic_cpu(&cp, &grid.params(), &samples, &geo.dist, &geo.occupancy)?
-            }
-            Engine::Gpu(g) => g.critic.run(&g.ctx, &samples, &geo.dist, &geo.occupancy)?,
-        };
+        let cr = critic::critic_cpu(&cp, &grid.params(), &samples, &geo.dist, &geo.occupancy)?;
         timings.critic = ms(t);
-        let pts = |s: &[f32]| {
-            s.chunks_exact(2)
-                .map(|q| Vec2::new(q[0], q[1]))
-                .collect::<Vec<_>>()
-        };
-        let candidates: Vec<Vec<Vec2>> = samples
-            .chunks_exact(self.cfg.samples as usize * 2)
-            .map(pts)
-            .collect();
-        let (trajectory, control_points) = match cr.best {
-            Some(b) => (candidates[b].clone(), pts(&ctrl[b * 16..(b + 1) * 16])),
-            None => (Vec::new(), Vec::new()),
-        };
-        self.frame += 1;
-        timings.total = ms(t_all);
-        Ok(Plan {
-            trajectory,
-            control_points,
-            candidates,
-            scores: cr.scores,
-            best: cr.best,
-            egress_cell: (best_patch / gw, best_patch % gw),
+        Ok(FrameOut {
             local_goal: gt,
-            fallback: cr.best.is_none(),
+            best_patch,
             posterior,
             occupancy: geo.occupancy,
             cost: geo.cost,
-            timings,
+            samples,
+            ctrl,
+            scores: cr.scores,
+            best: cr.best,
+            stage_ms: None,
         })
     }
 }
 
 impl Navigator {
-    /// Marks the remembered contacts into `occupancy`; true if any cell changed.
-    fn mark_contacts(&self, pose: Pose2, occupancy: &mut [u32]) -> bool {
+    /// Marks the cells within `collision_radius` of the robot-frame `contacts` occupied; true if
+    /// any cell changed (CPU twin of `mark_contacts` in `navigator.wgsl`).
+    fn mark_contacts(&self, contacts: &[Vec2], occupancy: &mut [u32]) -> bool {
         let g = self.cfg.geometry.grid;
         let r2 = self.cfg.collision_radius * self.cfg.collision_radius;
         let mut changed = false;
-        for (q, _) in &self.contacts {
-            let c = pose.to_robot(*q);
+        for c in contacts {
             for (i, s) in occupancy.iter_mut().enumerate() {
                 let p = g.cell_centre(i as u32 / g.cols, i as u32 % g.cols);
-                if (p - c).length_squared() <= r2 && *s != OCCUPIED {
+                let d = p - *c;
+                if d.x * d.x + d.y * d.y <= r2 && *s != OCCUPIED {
                     *s = OCCUPIED;
                     changed = true;
                 }

@@ -1,0 +1,523 @@
+//! The GPU backend of the navigator: every stage declared on **one** pool and recorded as one
+//! list of dispatches, submitted once per frame with one read-back.
+//!
+//! Recording order (= the order of the pool's lifetime steps, so activations are shared only
+//! between tensors whose real uses do not overlap): geometry (occupancy points, occupancy cells,
+//! `mark_contacts`, EDT columns, EDT rows, costmap) → encoder (preprocess … final LayerNorm) →
+//! egress head → `local_goal` (argmax + ray ∩ ground → `g_t`) → `bev_input` → navigation
+//! predictor → grid softmax (`P_K`) → generator + DDPM → `control_points` → B-spline → critic.
+//! Host-written inputs (RGB, depth, goal and patch features, contacts) are declared alive from
+//! step 0; the frame's clears (occupancy, reach, recurrent state) precede the first dispatch.
+
+use std::sync::Arc;
+
+use glam::Vec2;
+
+use crate::diffusion::ddpm::DdpmSchedule;
+use crate::encoder::gpu::GpuEncoder;
+use crate::encoder::weights::EncoderWeights;
+use crate::encoder::{InputSize, Precision};
+use crate::error::{Error, Result};
+use crate::geometry::bspline::{self, BsplineParams};
+use crate::geometry::camera::{CameraParams, GROUND_WGSL};
+use crate::geometry::critic::{self, CriticParams, CriticTensors};
+use crate::geometry::grid::GridParams;
+use crate::geometry::stage::{GeometryStage, GeometryTensors};
+use crate::gpu::{
+    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Pool, PoolBuilder,
+    Shader, TensorId, UniformId, flat_groups, pool::FOREVER, submit_and_read,
+};
+use crate::heads::HeadsWeights;
+use crate::heads::gpu::SamplerUniforms;
+use crate::heads::gpu::{EgressGpu, EgressIo, GeneratorGpu, NavPredIo, NavPredictorGpu};
+use crate::navigator::NavigatorConfig;
+use crate::nn::softmax::{SHADER as SM_SHADER, SoftmaxParams};
+
+crate::gpu_struct! {
+    /// Fixed sizes and constants of `navigator.wgsl`.
+    pub struct NavParams {
+        pub n_patches: u32,
+        pub cells: u32,
+        pub n_cand: u32,
+        pub _pad: u32,
+        pub max_range: f32,
+        pub inv2s2: f32,
+        pub residual_scale: f32,
+        pub contact_r2: f32,
+    }
+}
+
+crate::gpu_struct! {
+    /// Per-frame values of `navigator.wgsl`.
+    pub struct NavFrame {
+        pub v: f32,
+        pub w: f32,
+        pub n_contacts: u32,
+        pub _pad: u32,
+    }
+}
+
+/// `navigator.wgsl`.
+pub const SHADER: Shader = Shader {
+    name: "navigator",
+    source: include_str!("../../shaders/navigator.wgsl"),
+    prelude: &[
+        NavParams::WGSL,
+        NavFrame::WGSL,
+        CameraParams::WGSL,
+        GridParams::WGSL,
+        COMMON_WGSL,
+        GROUND_WGSL,
+    ],
+    specialise: &[],
+    f16: false,
+};
+
+/// Stages of the frame, in recording order, for per-stage GPU timings.
+const STAGES: usize = 6;
+
+/// Everything a frame produces before it becomes a [`super::Plan`] (both backends).
+pub(crate) struct FrameOut {
+    pub local_goal: Vec2,
+    pub best_patch: Option<usize>,
+    pub posterior: Vec<f32>,
+    pub occupancy: Vec<u32>,
+    pub cost: Vec<f32>,
+    pub samples: Vec<f32>,
+    pub ctrl: Vec<f32>,
+    pub scores: Vec<f32>,
+    pub best: Option<usize>,
+    /// Per-stage GPU milliseconds (encoder, egress, geometry, navpred, generator, critic) when
+    /// profiling on an adapter with timestamps.
+    pub stage_ms: Option<[f64; STAGES]>,
+}
+
+/// Per-frame host inputs.
+pub(crate) struct FrameInputs<'a> {
+    pub rgb: &'a [u8],
+    pub depth: &'a [f32],
+    pub goal_feat: &'a [f32],
+    pub patch_feat: &'a [f32],
+    pub velocity: [f32; 2],
+    pub contacts: &'a [Vec2],
+    pub seed: u64,
+}
+
+/// The single-pool, single-submission GPU pipeline.
+pub(crate) struct GpuPipeline {
+    ctx: Arc<GpuContext>,
+    pool: Pool,
+    geometry: GeometryStage,
+    rgb: TensorId,
+    egress: EgressIo,
+    navpred: NavPredIo,
+    sampler: SamplerUniforms,
+    frame_u: UniformId,
+    contacts: TensorId,
+    contact_cap: usize,
+    goal: TensorId,
+    ctrl: TensorId,
+    critic: CriticTensors,
+    dispatches: Vec<Dispatch>,
+    /// Dispatch index ranges per stage, in [`FrameOut::stage_ms`] order.
+    stage_ranges: [std::ops::Range<usize>; STAGES],
+    timer: Option<GpuTimer>,
+    profile: bool,
+    cells: usize,
+}
+
+/// What the pipeline needs from the navigator besides the weights.
+pub(crate) struct PipelineSpec<'a> {
+    pub cfg: &'a NavigatorConfig,
+    pub size: InputSize,
+    pub patch_pixels: Vec<Vec2>,
+    pub schedule: &'a DdpmSchedule,
+    pub precision: Precision,
+}
+
+impl GpuPipeline {
+    pub(crate) fn new(
+        ctx: Arc<GpuContext>,
+        encoder: &EncoderWeights,
+        heads: &HeadsWeights,
+        spec: PipelineSpec<'_>,
+    ) -> Result<Self> {
+        let cfg = spec.cfg;
+        let geo_cfg = &cfg.geometry;
+        let cam = geo_cfg.camera;
+        let grid = geo_cfg.grid;
+        let (iw, ih) = (
+            cam.intrinsics.width as usize,
+            cam.intrinsics.height as usize,
+        );
+        let cells = grid.cells();
+        let n_patches = spec.patch_pixels.len();
+        let nc = cfg.candidates;
+        let mut pb = PoolBuilder::new();
+        // 1. Geometry (steps first: its clears happen at the start of the frame).
+        let geometry = GeometryStage::declare(geo_cfg, &mut pb)?;
+        // 2. Encoder on the raw RGB.
+        let enc = GpuEncoder::declare(
+            &ctx,
+            &mut pb,
+            encoder,
+            spec.size,
+            Some((iw, ih)),
+            spec.precision,
+        )?;
+        let (gh, gw) = enc.grid;
+        if gh * gw != n_patches {
+            return Err(Error::config(
+                "navigator",
+                "patch rays do not match the encoder grid",
+            ));
+        }
+        // 3. Egress on the encoder's tokens.
+        let egress = EgressGpu::declare(&mut pb, heads, gh, gw, Some(enc.tokens))?;
+        // 4. Glue tensors.
+        let patch_px = pb.persistent("nav.patch_px", n_patches as u64 * 8);
+        let goal = pb.activation("nav.goal", 16, 0, FOREVER);
+        let goal_vel = pb.activation("nav.goal_vel", 16, 0, FOREVER);
+        let contact_cap = cfg.collision_frames.max(1) as usize;
+        let contacts = pb.input("nav.contacts", contact_cap as u64 * 8, FOREVER);
+        let nav_u = pb.uniform::<NavParams>("nav.params");
+        let frame_u = pb.uniform::<NavFrame>("nav.frame");
+        let cam_u = pb.uniform::<CameraParams>("nav.camera");
+        let grid_u = pb.uniform::<GridParams>("nav.grid");
+        // 5. Navigation predictor, grid softmax.
+        let navpred = NavPredictorGpu::declare(&mut pb, heads)?;
+        let post = *navpred
+            .io
+            .outs
+            .last()
+            .ok_or_else(|| Error::config("heads", "np_steps is 0"))?;
+        let sm_u = pb.uniform::<SoftmaxParams>("nav.softmax");
+        // 6. Generator on (P_K, [g_t, v]).
+        let generator =
+            GeneratorGpu::declare(&mut pb, heads, spec.schedule, nc, Some((post, goal_vel)))?;
+        // 7. Control points, B-spline, critic.
+        let ctrl = pb.activation("nav.ctrl", nc as u64 * 8 * 8, 0, FOREVER);
+        let samples_bytes = (nc * cfg.samples) as u64 * 8;
+        let samples = pb.activation("nav.samples", samples_bytes, 0, FOREVER);
+        let bs_u = pb.uniform::<BsplineParams>("nav.bspline");
+        let crit_grid_u = pb.uniform::<GridParams>("nav.critic_grid");
+        let crit_u = pb.uniform::<CriticParams>("nav.critic");
+        let scores = pb.activation("nav.scores", nc as u64 * 4, 0, FOREVER);
+        let best = pb.activation("nav.best", 4, 0, FOREVER);
+        // Dispatch count (for the timer): geometry 5 + mark 1 + encoder + egress + glue 2 +
+        // navpred + softmax 1 + generator + control points, B-spline, critic 3.
+        let timer_decl = if ctx.has_timestamps() {
+            // The exact count is known only after binding; an upper bound is enough.
+            GpuTimerDecl::declare(&ctx, &mut pb, 1024)
+        } else {
+            None
+        };
+        let rb = |b: u64| b.div_ceil(256) * 256;
+        let f = |n: usize| n as u64 * 4;
+        pb.readback(
+            rb(16)
+                + rb(f(3 * cells))
+                + 2 * rb(f(cells))
+                + rb(samples_bytes)
+                + rb(nc as u64 * 64)
+                + rb(f(nc as usize))
+                + rb(4)
+                + rb(2 * 8 * 1024),
+        );
+        let pool = pb.build(&ctx)?;
+
+        // Bind.
+        let geometry = geometry.bind(&ctx, &pool)?;
+        let enc = enc.bind(&ctx, &pool)?;
+        let rgb = enc
+            .rgb
+            .ok_or_else(|| Error::config("navigator", "encoder without RGB"))?;
+        let egress = egress.bind(&ctx, &pool)?;
+        let navpred = navpred.bind(&ctx, &pool)?;
+        let generator = generator.bind(&ctx, &pool)?;
+        let pix: Vec<f32> = spec.patch_pixels.iter().flat_map(|p| [p.x, p.y]).collect();
+        pool.write(&ctx, patch_px, &pix)?;
+        let range = grid.x_max() - cam.position().x;
+        pool.write_uniform(
+            &ctx,
+            nav_u,
+            &NavParams {
+                n_patches: n_patches as u32,
+                cells: cells as u32,
+                n_cand: nc,
+                _pad: 0,
+                max_range: range,
+                inv2s2: 1.0 / (2.0 * cfg.goal_sigma * cfg.goal_sigma),
+                residual_scale: heads.config.residual_scale,
+                contact_r2: cfg.collision_radius * cfg.collision_radius,
+            },
+        );
+        pool.write_uniform(&ctx, cam_u, &cam.params());
+        pool.write_uniform(&ctx, grid_u, &grid.params());
+        pool.write_uniform(&ctx, crit_grid_u, &grid.params());
+        pool.write_uniform(
+            &ctx,
+            sm_u,
+            &SoftmaxParams {
+                rows: 1,
+                len: cells as u32,
+                stride: cells as u32,
+                _pad: 0,
+            },
+        );
+        let bs = BsplineParams {
+            n_curves: nc,
+            n_ctrl: 8,
+            n_samples: cfg.samples,
+            _pad: 0,
+        };
+        pool.write_uniform(&ctx, bs_u, &bs);
+        pool.write_uniform(
+            &ctx,
+            crit_u,
+            &CriticParams {
+                n_curves: nc,
+                n_samples: cfg.samples,
+                inv_lambda: 1.0 / geo_cfg.costmap.lambda_d,
+                _pad: 0,
+            },
+        );
+        let gt: &GeometryTensors = geometry.tensors();
+        let glue = |entry: &'static str,
+                    n: u32,
+                    res: Vec<(u32, wgpu::BindingResource<'_>)>|
+         -> Result<Dispatch> {
+            let pl = ctx.pipeline(&SHADER, entry)?;
+            let mut all = vec![(0, pool.uniform_binding(nav_u))];
+            all.extend(res);
+            let bg = ctx.bind_group(entry, &pl, all)?;
+            Ok(Dispatch {
+                label: entry,
+                pipeline: pl,
+                bind_group: bg,
+                workgroups: if entry == "local_goal" {
+                    [1, 1, 1]
+                } else {
+                    flat_groups(n)
+                },
+            })
+        };
+        let b = |id: TensorId| pool.binding(id);
+        let u = |id: UniformId| pool.uniform_binding(id);
+        let mark = glue(
+            "mark_contacts",
+            cells as u32,
+            vec![
+                (1, u(frame_u)),
+                (3, u(grid_u)),
+                (8, b(gt.edt.state)),
+                (9, b(contacts)),
+            ],
+        )?;
+        let local_goal = glue(
+            "local_goal",
+            1,
+            vec![
+                (1, u(frame_u)),
+                (2, u(cam_u)),
+                (3, u(grid_u)),
+                (4, b(egress.io.logits)),
+                (5, b(patch_px)),
+                (6, b(goal)),
+                (7, b(goal_vel)),
+            ],
+        )?;
+        let bev = glue(
+            "bev_input",
+            cells as u32,
+            vec![
+                (3, u(grid_u)),
+                (6, b(goal)),
+                (8, b(gt.edt.state)),
+                (10, b(navpred.io.input)),
+            ],
+        )?;
+        let sm_pl = ctx.pipeline(&SM_SHADER, "softmax")?;
+        let softmax = Dispatch {
+            label: "grid_softmax",
+            bind_group: ctx.bind_group("grid softmax", &sm_pl, vec![(0, u(sm_u)), (1, b(post))])?,
+            pipeline: sm_pl,
+            workgroups: [1, 1, 1],
+        };
+        let cps = glue(
+            "control_points",
+            nc * 8,
+            vec![(6, b(goal)), (11, b(generator.io.x)), (12, b(ctrl))],
+        )?;
+        let spline = bspline::dispatch(&ctx, &pool, bs_u, &bs, ctrl, samples)?;
+        let critic_t = CriticTensors {
+            samples,
+            dist: gt.edt.dist,
+            state: gt.edt.state,
+            scores,
+            best,
+        };
+        let crit = critic::dispatch(&ctx, &pool, crit_grid_u, crit_u, &critic_t)?;
+
+        let mut d: Vec<Dispatch> = Vec::new();
+        let mut ranges: Vec<std::ops::Range<usize>> = Vec::new();
+        let mut stage = |d: &mut Vec<Dispatch>, items: Vec<Dispatch>| {
+            let s = d.len();
+            d.extend(items);
+            ranges.push(s..d.len());
+        };
+        let geo_d = geometry.dispatches().to_vec();
+        let mut geo_all = geo_d[..2].to_vec();
+        geo_all.push(mark);
+        geo_all.extend_from_slice(&geo_d[2..]);
+        // Recording order: geometry, encoder, egress (+ local goal), navpred (+ BEV, softmax),
+        // generator, decode + critic. Timings are reported in STAGES order below.
+        stage(&mut d, geo_all);
+        stage(&mut d, enc.dispatches);
+        let mut eg = egress.dispatches;
+        eg.push(local_goal);
+        stage(&mut d, eg);
+        let mut np = vec![bev];
+        np.extend(navpred.dispatches);
+        np.push(softmax);
+        stage(&mut d, np);
+        stage(&mut d, generator.dispatches);
+        stage(&mut d, vec![cps, spline, crit]);
+        let [geo_r, enc_r, eg_r, np_r, gen_r, cr_r]: [std::ops::Range<usize>; STAGES] = ranges
+            .try_into()
+            .map_err(|_| Error::Pool("stage ranges".into()))?;
+        let timer = match timer_decl {
+            Some(t) if d.len() <= 1024 => Some(t.build(&ctx)?),
+            _ => None,
+        };
+        Ok(Self {
+            pool,
+            geometry,
+            rgb,
+            egress: egress.io,
+            navpred: navpred.io,
+            sampler: generator.io.sampler,
+            frame_u,
+            contacts,
+            contact_cap,
+            goal,
+            ctrl,
+            critic: critic_t,
+            dispatches: d,
+            stage_ranges: [enc_r, eg_r, geo_r, np_r, gen_r, cr_r],
+            timer,
+            profile: false,
+            cells,
+            ctx,
+        })
+    }
+
+    /// Per-stage GPU timestamps from the next frame on (when the adapter has them); returns
+    /// whether they are available.
+    pub(crate) fn set_profiling(&mut self, on: bool) -> bool {
+        self.profile = on && self.timer.is_some();
+        self.timer.is_some()
+    }
+
+    /// The pool (memory report, counters).
+    pub(crate) fn pool(&self) -> &Pool {
+        &self.pool
+    }
+
+    /// Dispatches per frame.
+    pub(crate) fn dispatch_count(&self) -> usize {
+        self.dispatches.len()
+    }
+
+    /// Uploads the frame's inputs, submits every stage once, reads the results back once.
+    pub(crate) fn run(&self, inp: &FrameInputs<'_>) -> Result<FrameOut> {
+        let ctx = &*self.ctx;
+        let pool = &self.pool;
+        if inp.contacts.len() > self.contact_cap {
+            return Err(Error::InvalidInput {
+                what: "contacts",
+                reason: format!(
+                    "{} remembered, capacity {}",
+                    inp.contacts.len(),
+                    self.contact_cap
+                ),
+            });
+        }
+        // Uploads are in 4-byte words: only an odd-sized image needs a padded copy.
+        if inp.rgb.len().is_multiple_of(4) {
+            pool.write(ctx, self.rgb, inp.rgb)?;
+        } else {
+            let mut padded = inp.rgb.to_vec();
+            padded.resize(inp.rgb.len().div_ceil(4) * 4, 0);
+            pool.write(ctx, self.rgb, &padded)?;
+        }
+        self.geometry.upload_depth(ctx, pool, inp.depth)?;
+        pool.write(ctx, self.egress.goal_feat, inp.goal_feat)?;
+        pool.write(ctx, self.egress.patch_feat, inp.patch_feat)?;
+        if !inp.contacts.is_empty() {
+            let c: Vec<f32> = inp.contacts.iter().flat_map(|p| [p.x, p.y]).collect();
+            pool.write(ctx, self.contacts, &c)?;
+        }
+        pool.write_uniform(
+            ctx,
+            self.frame_u,
+            &NavFrame {
+                v: inp.velocity[0],
+                w: inp.velocity[1],
+                n_contacts: inp.contacts.len() as u32,
+                _pad: 0,
+            },
+        );
+        self.sampler.set_seed(ctx, pool, inp.seed);
+        let occ = self.geometry.tensors().edt.state;
+        let cost = self.geometry.tensors().cost;
+        let post = *self.navpred.outs.last().expect("declared with ≥1 step");
+        let outputs = [
+            self.goal,
+            post,
+            occ,
+            cost,
+            self.critic.samples,
+            self.ctrl,
+            self.critic.scores,
+            self.critic.best,
+        ];
+        let (off, len) = self.navpred.state_range;
+        let timer = self.timer.as_ref().filter(|_| self.profile);
+        let r = submit_and_read(
+            ctx,
+            pool,
+            |enc| {
+                self.geometry.record_pre(enc, pool);
+                pool.clear_range(enc, self.navpred.zz, off, len);
+            },
+            &self.dispatches,
+            timer,
+            &outputs,
+        )?;
+        let o = &r.outputs;
+        let g: &[f32] = bytemuck::cast_slice(&o[0]);
+        let best_patch = g[2].to_bits();
+        let f32s = |b: &Vec<u8>| bytemuck::cast_slice::<u8, f32>(b).to_vec();
+        let cr = critic::parse_result(&o[6], &o[7]);
+        let stage_ms = (!r.pass_ms.is_empty()).then(|| {
+            let mut s = [0.0; STAGES];
+            for (k, range) in self.stage_ranges.iter().enumerate() {
+                s[k] = r.pass_ms[range.clone()].iter().sum();
+            }
+            s
+        });
+        Ok(FrameOut {
+            local_goal: Vec2::new(g[0], g[1]),
+            best_patch: (best_patch != u32::MAX).then_some(best_patch as usize),
+            posterior: f32s(&o[1])[..self.cells].to_vec(),
+            occupancy: bytemuck::cast_slice::<u8, u32>(&o[2]).to_vec(),
+            cost: f32s(&o[3]),
+            samples: f32s(&o[4]),
+            ctrl: f32s(&o[5]),
+            scores: cr.scores,
+            best: cr.best,
+            stage_ms,
+        })
+    }
+}
