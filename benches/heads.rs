@@ -100,6 +100,31 @@ fn bench(c: &mut Criterion) {
         b.iter(|| gpu.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap())
     });
     grp.finish();
+    // Per-stage split of the single-submission GPU frame (timestamp queries, where available)
+    // beside the CPU backend's host timings, median of 5 frames each.
+    let median = |nav: &mut Navigator| {
+        let mut frames: Vec<_> = (0..5)
+            .map(|_| nav.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap().timings)
+            .collect();
+        frames.sort_by(|a, b| a.total.total_cmp(&b.total));
+        frames.swap_remove(2)
+    };
+    if let Some((pool, n)) = gpu.gpu_pool() {
+        println!("GPU navigator: {n} dispatches, {}", pool.report());
+    }
+    let profiled = gpu.set_profiling(true);
+    let (g, c) = (median(&mut gpu), median(&mut cpu));
+    println!("per stage (ms)      encoder  egress geometry navpred generator critic   total");
+    for (name, t) in [("CPU", &c), ("GPU (timestamps)", &g)] {
+        if name.starts_with("GPU") && !profiled {
+            println!("GPU: adapter has no timestamps; total {:.1} ms", t.total);
+            continue;
+        }
+        println!(
+            "{name:<18} {:>8.2} {:>7.2} {:>8.2} {:>7.2} {:>9.2} {:>6.2} {:>7.1}",
+            t.encoder, t.egress, t.geometry, t.navpred, t.generator, t.critic, t.total
+        );
+    }
 }
 
 criterion_group!(benches, bench);

@@ -15,6 +15,8 @@ pub mod gpu;
 pub mod heads;
 pub mod navigator;
 pub mod nn;
+#[cfg(feature = "sim")]
+pub mod sim;
 
 pub use error::{Error, Result};
 pub use navigator::{Navigator, NavigatorConfig, Plan, Pose2};

@@ -4,6 +4,10 @@
 //!   [--backend gpu|cpu]`: patch tokens of one image (users cache features for training with it).
 //! - `tinynav standin --out W.safetensors [--seed 0] [--layout hf|bare|original] [--dtype f32|f16|bf16]`:
 //!   seeded random encoder weights in a real checkpoint layout, for machines without the checkpoint.
+//! - `tinynav eval --suite smoke|standard|full --planner oracle|straight|astar|tinynav --out DIR`:
+//!   the closed-loop benchmark (Markdown table, JSON, top-down PNGs), with a progress bar.
+//! - `tinynav scene --family home --seed 3 --png scene.png [--view view.png]`: look at a scene.
+//! - `tinynav dataset --frames N --out DIR`: training frames from the training scenes.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -17,6 +21,12 @@ use tinynav::encoder::gpu::{GpuEncoder, GpuEncoderOptions};
 use tinynav::encoder::weights::{EncoderWeights, Layout};
 use tinynav::encoder::{EncoderConfig, InputSize, Precision};
 use tinynav::gpu::GpuContext;
+use tinynav::sim::bench::{PlannerFactory, RunConfig, run_suite};
+use tinynav::sim::draw::Canvas;
+use tinynav::sim::gridplan::TrueMap;
+use tinynav::sim::render::Renderer;
+use tinynav::sim::robot::RobotSpec;
+use tinynav::sim::{Episode, Family, Planner, Scene, Suite};
 use tinynav::{Error, Result};
 
 #[derive(Parser)]
@@ -50,8 +60,64 @@ enum DtypeArg {
     Bf16,
 }
 
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum PlannerArg {
+    /// Follows the ground-truth reference path (validates the simulator).
+    Oracle,
+    /// Straight line to the goal.
+    Straight,
+    /// A* on the local costmap from tinynav's geometry stage.
+    Astar,
+    /// The tinynav navigator (CPU backend; stand-in encoder and the heads in weights/ unless
+    /// given).
+    Tinynav,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
+    /// Run a benchmark suite with one planner.
+    Eval {
+        /// smoke, standard or full.
+        #[arg(long, default_value = "smoke")]
+        suite: String,
+        /// Planner.
+        #[arg(long, value_enum, default_value = "oracle")]
+        planner: PlannerArg,
+        /// Output folder (summary.md, results.json, png/).
+        #[arg(long)]
+        out: PathBuf,
+        /// Top-down PNGs of the first N episodes of each family.
+        #[arg(long, default_value_t = 1)]
+        png: usize,
+        /// Replanning rate of simulated time (Hz).
+        #[arg(long, default_value_t = 2.0)]
+        replan_hz: f32,
+        /// tinynav planner: encoder weights (default: seeded stand-in).
+        #[arg(long)]
+        encoder: Option<PathBuf>,
+        /// tinynav planner: heads weights (default: weights/heads_random_init.safetensors; the
+        /// JSON config beside it with the same stem).
+        #[arg(long)]
+        heads: Option<PathBuf>,
+        /// Run episodes one at a time (default: in parallel).
+        #[arg(long)]
+        serial: bool,
+    },
+    /// Generate a scene and draw it from above (and optionally render a camera view).
+    Scene {
+        /// home, commercial, cluttered-easy or cluttered-hard.
+        #[arg(long, default_value = "home")]
+        family: String,
+        /// Scene seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Top-down PNG.
+        #[arg(long)]
+        png: PathBuf,
+        /// Also render the camera view of the first episode's start (RGB PNG beside depth).
+        #[arg(long)]
+        view: Option<PathBuf>,
+    },
     /// Encode one image into patch tokens (grid_h × grid_w × 384) and write them as safetensors.
     Encode {
         /// Encoder weights (Depth-Anything-V2-Small HF or original layout, or a stand-in file).
@@ -112,8 +178,183 @@ fn write(path: &PathBuf, bytes: &[u8]) -> Result<()> {
     })
 }
 
+fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |e| Error::Io {
+        path: path.display().to_string(),
+        source: e,
+    }
+}
+
+fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
+    let pb = indicatif::ProgressBar::new(total);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{what} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} (eta {{eta}})"
+        ))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    pb
+}
+
+fn make_planner(
+    planner: PlannerArg,
+    encoder: &Option<PathBuf>,
+    heads: &Option<PathBuf>,
+) -> Result<Box<PlannerFactory>> {
+    use tinynav::sim::baselines::{AstarCostmap, NavigatorPlanner, Oracle, StraightLine};
+    Ok(match planner {
+        PlannerArg::Oracle => Box::new(|| Ok(Box::new(Oracle) as Box<dyn Planner + Send>)),
+        PlannerArg::Straight => Box::new(|| Ok(Box::new(StraightLine) as Box<dyn Planner + Send>)),
+        PlannerArg::Astar => Box::new(|| {
+            let cfg = tinynav::NavigatorConfig::default();
+            Ok(
+                Box::new(AstarCostmap::new(cfg.geometry, RobotSpec::default().radius))
+                    as Box<dyn Planner + Send>,
+            )
+        }),
+        PlannerArg::Tinynav => {
+            let cfg = EncoderConfig::vits();
+            let enc = match encoder {
+                Some(p) => EncoderWeights::load(p, &cfg)?,
+                None => EncoderWeights::standin(&cfg, 0)?,
+            };
+            let hp = heads.clone().unwrap_or_else(|| {
+                PathBuf::from(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/weights/heads_random_init.safetensors"
+                ))
+            });
+            let hw = tinynav::heads::HeadsWeights::load(&hp, hp.with_extension("json"))?;
+            let name = if hp.to_string_lossy().contains("random_init") {
+                "tinynav (random-init heads)"
+            } else {
+                "tinynav"
+            };
+            Box::new(move || {
+                let nav = tinynav::Navigator::new_cpu(
+                    enc.clone(),
+                    hw.clone(),
+                    tinynav::NavigatorConfig::default(),
+                )?;
+                Ok(Box::new(NavigatorPlanner::new(nav, name)) as Box<dyn Planner + Send>)
+            })
+        }
+    })
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
+        Cmd::Eval {
+            suite,
+            planner,
+            out,
+            png,
+            replan_hz,
+            encoder,
+            heads,
+            serial,
+        } => {
+            let suite = Suite::named(&suite)?;
+            let cfg = RunConfig {
+                replan_hz,
+                ..Default::default()
+            };
+            let make = make_planner(planner, &encoder, &heads)?;
+            let total = suite.scenes.len() as u64 * suite.episodes as u64;
+            let bar = progress_bar(total, "episodes");
+            let report = run_suite(&suite, &cfg, make.as_ref(), !serial, &|d, _| {
+                bar.set_position(d as u64)
+            })?;
+            bar.finish();
+            std::fs::create_dir_all(out.join("png")).map_err(io_err(&out))?;
+            let md = report.markdown();
+            std::fs::write(out.join("summary.md"), &md).map_err(io_err(&out))?;
+            let json = serde_json::to_string_pretty(&report).map_err(|e| Error::InvalidInput {
+                what: "report",
+                reason: e.to_string(),
+            })?;
+            std::fs::write(out.join("results.json"), json).map_err(io_err(&out))?;
+            for fam in Family::ALL {
+                for r in report
+                    .episodes
+                    .iter()
+                    .filter(|r| r.episode.family == fam)
+                    .take(png)
+                {
+                    let scene = Scene::generate(r.episode.family, r.episode.scene_seed);
+                    let mut c = Canvas::scene(&scene, 20.0);
+                    c.episode(r, cfg.success);
+                    let name = format!(
+                        "{}_{}_{}_{}.png",
+                        report.planner.split(' ').next().unwrap_or("planner"),
+                        fam.name(),
+                        r.episode.scene_seed,
+                        r.episode.index
+                    );
+                    c.save(&out.join("png").join(name))?;
+                }
+            }
+            println!("{md}");
+            println!("wrote {}/summary.md, results.json, png/", out.display());
+        }
+        Cmd::Scene {
+            family,
+            seed,
+            png,
+            view,
+        } => {
+            let fam = Family::parse(&family)?;
+            let scene = Scene::generate(fam, seed);
+            let spec = RobotSpec::default();
+            let map = TrueMap::new(&scene, tinynav::sim::bench::MAP_RES);
+            let mut c = Canvas::scene(&scene, 20.0);
+            let ep = Episode::sample(&scene, &map, 0, fam.goal_range(), &spec);
+            if let Some(e) = &ep {
+                c.polyline(&e.reference, [40, 170, 60]);
+                c.disc(glam::Vec2::new(e.start.x, e.start.y), 0.25, [40, 80, 220]);
+                c.disc(e.goal, 0.15, [220, 30, 30]);
+            }
+            c.save(&png)?;
+            println!(
+                "{} scene, seed {seed}: {:.1} × {:.1} m, {} obstacles → {}",
+                fam.name(),
+                scene.max.x - scene.min.x,
+                scene.max.y - scene.min.y,
+                scene.obstacles.len(),
+                png.display()
+            );
+            if let (Some(view), Some(e)) = (view, ep) {
+                let cam = tinynav::geometry::Camera::default();
+                let r = Renderer::new(cam);
+                let t0 = Instant::now();
+                let f = r.render(&scene, e.start.into());
+                let ms = t0.elapsed().as_secs_f64() * 1e3;
+                let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+                let mut img = image::RgbImage::new(2 * w, h);
+                for y in 0..h {
+                    for x in 0..w {
+                        let i = (y * w + x) as usize;
+                        img.put_pixel(
+                            x,
+                            y,
+                            image::Rgb([f.rgb[3 * i], f.rgb[3 * i + 1], f.rgb[3 * i + 2]]),
+                        );
+                        let d = f.depth[i];
+                        let g = if d.is_finite() {
+                            (255.0 * (1.0 - (d / 10.0).min(1.0))) as u8
+                        } else {
+                            0
+                        };
+                        img.put_pixel(w + x, y, image::Rgb([g, g, g]));
+                    }
+                }
+                img.save(&view)?;
+                println!(
+                    "camera view at the first episode's start ({ms:.1} ms) → {}",
+                    view.display()
+                );
+            }
+        }
         Cmd::Standin {
             out,
             seed,

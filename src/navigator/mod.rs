@@ -668,6 +668,13 @@ impl Navigator {
         changed
     }
 
+    /// Forgets the collision memory and restarts the frame counter (a new episode): the next
+    /// plans repeat those of a freshly built navigator.
+    pub fn reset(&mut self) {
+        self.contacts.clear();
+        self.frame = 0;
+    }
+
     /// Contacts currently remembered (odometry frame).
     pub fn remembered_contacts(&self) -> Vec<Vec2> {
         self.contacts.iter().map(|(q, _)| *q).collect()

@@ -1,0 +1,308 @@
+//! Baseline planners: the oracle (follows the reference path: validates the simulator), the
+//! straight line to the goal, A* on the local costmap C_t that tinynav's own geometry stage builds
+//! from the rendered depth (the paper's classical row), and the tinynav [`Navigator`] itself.
+
+use std::collections::BinaryHeap;
+
+use glam::Vec2;
+
+use crate::error::Result;
+use crate::geometry::occupancy::OCCUPIED;
+use crate::geometry::stage::geometry_cpu;
+use crate::geometry::{GeometryConfig, GridSpec};
+use crate::navigator::Navigator;
+use crate::sim::bench::{Observation, Planner, PlannerOutput};
+
+/// Follows the reference path from its point nearest to the robot, 6 m ahead.
+#[derive(Clone, Debug, Default)]
+pub struct Oracle;
+
+impl Planner for Oracle {
+    fn name(&self) -> String {
+        "oracle".into()
+    }
+
+    fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
+        let path = &obs.privileged.reference;
+        let here = Vec2::new(obs.pose.x, obs.pose.y);
+        let k = path
+            .iter()
+            .enumerate()
+            .min_by(|a, b| (*a.1 - here).length().total_cmp(&(*b.1 - here).length()))
+            .map_or(0, |(k, _)| k);
+        let mut out = Vec::new();
+        let mut len = 0.0;
+        let mut prev = here;
+        for p in &path[k..] {
+            len += (*p - prev).length();
+            prev = *p;
+            out.push(obs.pose.to_robot(*p));
+            if len > 6.0 {
+                break;
+            }
+        }
+        Ok(PlannerOutput::Trajectory(out))
+    }
+}
+
+/// Drives the straight line towards the goal.
+#[derive(Clone, Debug, Default)]
+pub struct StraightLine;
+
+impl Planner for StraightLine {
+    fn name(&self) -> String {
+        "straight".into()
+    }
+
+    fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
+        Ok(PlannerOutput::Trajectory(vec![obs.goal]))
+    }
+}
+
+/// A* on the local costmap: 8-connected over the BEV grid, cells within the robot radius of an
+/// occupied cell blocked, step cost `length · (1 + w·C_t)`, towards the goal's cell or, when the
+/// goal is outside the window, the window cell along its bearing.
+#[derive(Clone, Debug)]
+pub struct AstarCostmap {
+    /// Geometry settings (must match the rendered camera).
+    pub geometry: GeometryConfig,
+    /// Cells closer than this to an obstacle are blocked (m).
+    pub inflate: f32,
+    /// Weight of the costmap in the step cost.
+    pub cost_weight: f32,
+}
+
+impl AstarCostmap {
+    /// With the runtime's default geometry and the robot radius.
+    pub fn new(geometry: GeometryConfig, robot_radius: f32) -> Self {
+        Self {
+            geometry,
+            inflate: robot_radius,
+            cost_weight: 4.0,
+        }
+    }
+}
+
+/// The BEV cell to aim for: the goal's cell, or where the bearing to the goal leaves the window.
+pub fn target_cell(grid: &GridSpec, goal: Vec2) -> (usize, usize) {
+    let (rows, cols) = (grid.rows as usize, grid.cols as usize);
+    let eps = 1e-3;
+    let (lo, hi) = (
+        Vec2::new(grid.x_min + eps, grid.y_min + eps),
+        Vec2::new(grid.x_max() - eps, grid.y_max() - eps),
+    );
+    let mut p = goal;
+    if p.x < lo.x || p.y < lo.y || p.x > hi.x || p.y > hi.y {
+        let mut k = 1.0f32;
+        for a in 0..2 {
+            if p[a] > hi[a] {
+                k = k.min(hi[a] / p[a]);
+            }
+            if p[a] < lo[a] {
+                k = k.min(lo[a] / p[a]);
+            }
+        }
+        p = (goal * k.max(0.0)).clamp(lo, hi);
+    }
+    let r = (((grid.x_max() - p.x) / grid.resolution) as usize).min(rows - 1);
+    let c = (((grid.y_max() - p.y) / grid.resolution) as usize).min(cols - 1);
+    (r, c)
+}
+
+/// A* over a `rows × cols` grid with per-cell `blocked` and step-cost factor `factor` (≥ 1);
+/// returns the cells from `start` to `goal`, or `None`.
+pub fn astar(
+    rows: usize,
+    cols: usize,
+    blocked: &[bool],
+    factor: &[f32],
+    start: usize,
+    goal: usize,
+) -> Option<Vec<usize>> {
+    #[derive(PartialEq)]
+    struct N(f32, usize);
+    impl Eq for N {}
+    impl Ord for N {
+        fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+            o.0.total_cmp(&self.0).then_with(|| o.1.cmp(&self.1))
+        }
+    }
+    impl PartialOrd for N {
+        fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+            Some(self.cmp(o))
+        }
+    }
+    let n = rows * cols;
+    let h = |i: usize| {
+        let (dr, dc) = (
+            (i / cols) as f32 - (goal / cols) as f32,
+            (i % cols) as f32 - (goal % cols) as f32,
+        );
+        (dr * dr + dc * dc).sqrt()
+    };
+    let mut g = vec![f32::INFINITY; n];
+    let mut prev = vec![usize::MAX; n];
+    g[start] = 0.0;
+    let mut open = BinaryHeap::new();
+    open.push(N(h(start), start));
+    while let Some(N(_, a)) = open.pop() {
+        if a == goal {
+            let mut out = vec![goal];
+            let mut c = goal;
+            while c != start {
+                c = prev[c];
+                out.push(c);
+            }
+            out.reverse();
+            return Some(out);
+        }
+        let (r, c) = ((a / cols) as i32, (a % cols) as i32);
+        for (dr, dc) in [
+            (1, 0),
+            (-1, 0),
+            (0, 1),
+            (0, -1),
+            (1, 1),
+            (1, -1),
+            (-1, 1),
+            (-1, -1),
+        ] {
+            let (nr, nc) = (r + dr, c + dc);
+            if nr < 0 || nc < 0 || nr >= rows as i32 || nc >= cols as i32 {
+                continue;
+            }
+            let b = nr as usize * cols + nc as usize;
+            if blocked[b] {
+                continue;
+            }
+            let len = if dr != 0 && dc != 0 {
+                std::f32::consts::SQRT_2
+            } else {
+                1.0
+            };
+            let ng = g[a] + len * 0.5 * (factor[a] + factor[b]);
+            if ng < g[b] {
+                g[b] = ng;
+                prev[b] = a;
+                open.push(N(ng + h(b), b));
+            }
+        }
+    }
+    None
+}
+
+impl Planner for AstarCostmap {
+    fn name(&self) -> String {
+        "astar-costmap".into()
+    }
+
+    fn needs_depth(&self) -> bool {
+        true
+    }
+
+    fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
+        let geo = geometry_cpu(&self.geometry, obs.depth)?;
+        let grid = self.geometry.grid;
+        let (rows, cols) = (grid.rows as usize, grid.cols as usize);
+        let blocked: Vec<bool> = geo
+            .dist
+            .iter()
+            .zip(&geo.occupancy)
+            .map(|(d, s)| *s == OCCUPIED || *d < self.inflate)
+            .collect();
+        let factor: Vec<f32> = geo
+            .cost
+            .iter()
+            .map(|c| 1.0 + self.cost_weight * c)
+            .collect();
+        // Start: the cell just ahead of the robot on the window's near edge.
+        let start = (rows - 1) * cols + cols / 2;
+        let (tr, tc) = target_cell(&grid, obs.goal);
+        let mut goal = tr * cols + tc;
+        if blocked[goal] {
+            // Nearest free cell to the target.
+            let mut best = None;
+            for (i, _) in blocked.iter().enumerate().filter(|(_, b)| !**b) {
+                let (dr, dc) = ((i / cols) as f32 - tr as f32, (i % cols) as f32 - tc as f32);
+                let d = dr * dr + dc * dc;
+                if best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, i));
+                }
+            }
+            match best {
+                Some((_, i)) => goal = i,
+                None => return Ok(PlannerOutput::Rotate),
+            }
+        }
+        let mut blocked = blocked;
+        blocked[start] = false;
+        match astar(rows, cols, &blocked, &factor, start, goal) {
+            Some(cells) => {
+                let pts = cells
+                    .iter()
+                    .skip(1)
+                    .map(|&i| grid.cell_centre((i / cols) as u32, (i % cols) as u32))
+                    .collect::<Vec<_>>();
+                if pts.is_empty() {
+                    Ok(PlannerOutput::Rotate)
+                } else {
+                    Ok(PlannerOutput::Trajectory(pts))
+                }
+            }
+            None => Ok(PlannerOutput::Rotate),
+        }
+    }
+}
+
+/// The tinynav navigator as a benchmark planner (RGB + depth, odometry and contacts).
+pub struct NavigatorPlanner {
+    nav: Navigator,
+    name: String,
+}
+
+impl NavigatorPlanner {
+    /// Wraps a navigator.
+    pub fn new(nav: Navigator, name: impl Into<String>) -> Self {
+        Self {
+            nav,
+            name: name.into(),
+        }
+    }
+}
+
+impl Planner for NavigatorPlanner {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn needs_rgb(&self) -> bool {
+        true
+    }
+
+    fn needs_depth(&self) -> bool {
+        true
+    }
+
+    fn reset(&mut self) {
+        self.nav.reset();
+    }
+
+    fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
+        if obs.goal.length() < 1e-3 {
+            return Ok(PlannerOutput::Stop);
+        }
+        let p = self.nav.plan_with_odometry(
+            obs.rgb,
+            obs.depth,
+            obs.goal,
+            obs.velocity,
+            Some(obs.pose),
+            obs.collision,
+        )?;
+        Ok(if p.fallback {
+            PlannerOutput::Rotate
+        } else {
+            PlannerOutput::Trajectory(p.trajectory)
+        })
+    }
+}

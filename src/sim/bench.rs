@@ -1,0 +1,736 @@
+//! The closed-loop PointNav benchmark: the [`Planner`] trait, episodes, the episode runner,
+//! suites and metrics (NavDP wheeled protocol, `../shared/DESIGN.md` §6).
+
+use std::time::Instant;
+
+use glam::Vec2;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::geometry::Camera;
+use crate::navigator::Pose2;
+use crate::sim::Rng;
+use crate::sim::gridplan::{self, TrueMap};
+use crate::sim::render::{self, Renderer, SensorNoise};
+use crate::sim::robot::{self, PurePursuit, RobotSpec};
+use crate::sim::scene::{Family, Scene};
+
+/// What a planner sees each replanning step.
+pub struct Observation<'a> {
+    /// `H × W × 3` u8 RGB (empty unless [`Planner::needs_rgb`]).
+    pub rgb: &'a [u8],
+    /// `H × W` z-depth in metres (empty unless [`Planner::needs_depth`]).
+    pub depth: &'a [f32],
+    /// The episode goal in the robot frame (m).
+    pub goal: Vec2,
+    /// Last command (v, ω).
+    pub velocity: [f32; 2],
+    /// Odometry pose (here the true pose; the episode starts at the origin of no frame in
+    /// particular, so planners must only use it relatively).
+    pub pose: Pose2,
+    /// The robot touched an obstacle since the last replanning step.
+    pub collision: bool,
+    /// Simulated time (s).
+    pub time: f32,
+    /// Privileged information: only the oracle baseline may read it.
+    pub privileged: &'a Privileged,
+}
+
+/// Ground truth handed to the oracle baseline (honest planners ignore it).
+#[derive(Clone, Debug)]
+pub struct Privileged {
+    /// Reference path, world frame.
+    pub reference: Vec<Vec2>,
+}
+
+/// A planner's answer: what the tracker should do until the next replanning step.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PlannerOutput {
+    /// Follow this trajectory (robot frame at the time of the observation, from the robot on).
+    Trajectory(Vec<Vec2>),
+    /// Rotate in place towards the goal.
+    Rotate,
+    /// Stand still.
+    Stop,
+}
+
+/// A navigation policy under test.
+pub trait Planner {
+    /// Name (tables, files).
+    fn name(&self) -> String;
+    /// True if it reads RGB (the runner renders only what is needed).
+    fn needs_rgb(&self) -> bool {
+        false
+    }
+    /// True if it reads depth.
+    fn needs_depth(&self) -> bool {
+        false
+    }
+    /// Called at the start of each episode.
+    fn reset(&mut self) {}
+    /// Plans from one observation.
+    fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput>;
+}
+
+/// One episode: a scene, a start pose and a goal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Episode {
+    /// Scene family.
+    pub family: Family,
+    /// Scene seed.
+    pub scene_seed: u64,
+    /// Index within the scene.
+    pub index: u32,
+    /// Start pose.
+    pub start: Pose2Ser,
+    /// Goal (world frame).
+    pub goal: Vec2,
+    /// Straight-line start–goal distance (m).
+    pub straight: f32,
+    /// Geodesic start–goal distance on the inflated true map (m).
+    pub geodesic: f32,
+    /// Reference path (world frame).
+    #[serde(skip)]
+    pub reference: Vec<Vec2>,
+}
+
+/// Serialisable pose.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pose2Ser {
+    /// x (m).
+    pub x: f32,
+    /// y (m).
+    pub y: f32,
+    /// Heading (rad).
+    pub yaw: f32,
+}
+
+impl From<Pose2> for Pose2Ser {
+    fn from(p: Pose2) -> Self {
+        Self {
+            x: p.x,
+            y: p.y,
+            yaw: p.yaw,
+        }
+    }
+}
+
+impl From<Pose2Ser> for Pose2 {
+    fn from(p: Pose2Ser) -> Self {
+        Self {
+            x: p.x,
+            y: p.y,
+            yaw: p.yaw,
+        }
+    }
+}
+
+/// Map resolution of the ground-truth planner (m).
+pub const MAP_RES: f32 = 0.05;
+/// Planning inflation beyond the robot radius (m).
+pub const INFLATE_MARGIN: f32 = 0.05;
+
+impl Episode {
+    /// Samples episode `index` of `scene`: a start with clearance, a goal at a straight-line
+    /// distance in `range` that is reachable on the inflated map. Deterministic in (scene seed,
+    /// index); `None` if 400 tries found nothing.
+    pub fn sample(
+        scene: &Scene,
+        map: &TrueMap,
+        index: u32,
+        range: (f32, f32),
+        spec: &RobotSpec,
+    ) -> Option<Episode> {
+        let mut rng = Rng::new(scene.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ index as u64);
+        let need = spec.radius + 0.2;
+        let inflate = spec.radius + INFLATE_MARGIN;
+        let inside = |p: Vec2| {
+            p.x > scene.min.x + need
+                && p.y > scene.min.y + need
+                && p.x < scene.max.x - need
+                && p.y < scene.max.y - need
+        };
+        for _ in 0..400 {
+            let s = Vec2::new(
+                rng.range(scene.min.x, scene.max.x),
+                rng.range(scene.min.y, scene.max.y),
+            );
+            if !inside(s) || scene.clearance(s) < need {
+                continue;
+            }
+            let d = rng.range(range.0, range.1);
+            let a = rng.range(0.0, std::f32::consts::TAU);
+            let g = s + Vec2::new(a.cos(), a.sin()) * d;
+            if !inside(g) || scene.clearance(g) < need {
+                continue;
+            }
+            let Some(r) = gridplan::route(map, s, g, inflate) else {
+                continue;
+            };
+            let yaw = rng.range(-std::f32::consts::PI, std::f32::consts::PI);
+            return Some(Episode {
+                family: scene.family,
+                scene_seed: scene.seed,
+                index,
+                start: Pose2 {
+                    x: s.x,
+                    y: s.y,
+                    yaw,
+                }
+                .into(),
+                goal: g,
+                straight: d,
+                geodesic: r.geodesic,
+                reference: r.path,
+            });
+        }
+        None
+    }
+}
+
+/// How an episode ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Termination {
+    /// Within the arrival radius and stopped.
+    Arrived,
+    /// Moved less than the stuck distance over the stuck window.
+    Stuck,
+    /// Ran out of time.
+    Timeout,
+}
+
+/// Runner settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// The robot.
+    pub robot: RobotSpec,
+    /// The tracker.
+    pub tracker: PurePursuit,
+    /// Camera (render size, intrinsics, mounting).
+    #[serde(skip)]
+    pub camera: Camera,
+    /// Replanning rate in simulated time (Hz).
+    pub replan_hz: f32,
+    /// Episode time limit (s).
+    pub time_limit: f32,
+    /// Arrival radius (m): the robot stops and the episode ends inside it.
+    pub arrival: f32,
+    /// Success radius (m) on the final distance.
+    pub success: f32,
+    /// Stuck window (s) and distance (m).
+    pub stuck_window: f32,
+    /// See `stuck_window`.
+    pub stuck_dist: f32,
+    /// Turning at least this much (rad) over the stuck window is not stuck (a robot that starts
+    /// facing away needs up to π / ω_max = 6.3 s to turn round).
+    pub stuck_turn: f32,
+    /// Sensor corruption.
+    pub noise: SensorNoise,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            robot: RobotSpec::default(),
+            tracker: PurePursuit::default(),
+            camera: Camera::default(),
+            replan_hz: 2.0,
+            time_limit: 120.0,
+            arrival: 1.0,
+            success: 1.5,
+            stuck_window: 4.5,
+            stuck_dist: 0.1,
+            stuck_turn: 1.0,
+            noise: SensorNoise::default(),
+        }
+    }
+}
+
+impl RunConfig {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<()> {
+        let pos = [
+            self.replan_hz,
+            self.time_limit,
+            self.arrival,
+            self.success,
+            self.stuck_window,
+            self.robot.radius,
+            self.robot.v_max,
+            self.robot.dt,
+            self.robot.max_substep,
+        ];
+        if !pos.iter().all(|v| v.is_finite() && *v > 0.0) || self.robot.w_max < 0.0 {
+            return Err(Error::config(
+                "run config",
+                "rates, limits and sizes must be > 0",
+            ));
+        }
+        self.noise.validate()
+    }
+}
+
+/// One contact onset.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Contact {
+    /// Where the robot centre was (world).
+    pub at: Vec2,
+    /// Approach speed along the contact normal (m/s).
+    pub speed: f32,
+    /// At or above the hard-contact speed.
+    pub hard: bool,
+    /// Simulated time (s).
+    pub time: f32,
+}
+
+/// Result of one episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    /// The episode.
+    pub episode: Episode,
+    /// How it ended.
+    pub termination: Termination,
+    /// Final distance < success radius.
+    pub success: bool,
+    /// Final distance to the goal (m).
+    pub final_distance: f32,
+    /// Path length driven (m).
+    pub path_length: f32,
+    /// SPL with the straight-line distance (NavDP).
+    pub spl_straight: f32,
+    /// SPL with the geodesic distance (Anderson et al.).
+    pub spl_geodesic: f32,
+    /// Contact onsets.
+    pub contacts: Vec<Contact>,
+    /// Simulated duration (s).
+    pub time: f32,
+    /// Planner calls.
+    pub planner_calls: u32,
+    /// Planner wall time per call (ms, mean).
+    pub planner_ms: f64,
+    /// Robot positions every control step (world).
+    #[serde(skip)]
+    pub robot_path: Vec<Vec2>,
+}
+
+/// SPL of one episode: `S · ℓ / max(p, ℓ)`.
+pub fn spl(success: bool, shortest: f32, path: f32) -> f32 {
+    if !success || shortest <= 0.0 {
+        return 0.0;
+    }
+    shortest / path.max(shortest)
+}
+
+/// Runs one episode.
+pub fn run_episode(
+    scene: &Scene,
+    ep: &Episode,
+    planner: &mut dyn Planner,
+    renderer: &Renderer,
+    cfg: &RunConfig,
+) -> Result<EpisodeResult> {
+    planner.reset();
+    let spec = &cfg.robot;
+    let privileged = Privileged {
+        reference: ep.reference.clone(),
+    };
+    let mut pose: Pose2 = ep.start.into();
+    let mut t = 0.0f32;
+    let mut next_plan = 0.0f32;
+    let mut mode = PlannerOutput::Stop;
+    let mut world_path: Vec<Vec2> = Vec::new();
+    let mut vel = [0.0f32; 2];
+    let mut in_contact = false;
+    let mut contact_since_plan = false;
+    let mut contacts = Vec::new();
+    let mut length = 0.0f32;
+    let mut robot_path = vec![Vec2::new(pose.x, pose.y)];
+    // (time, position, accumulated |turn|) per control step, for the stuck test.
+    let mut history: Vec<(f32, Vec2, f32)> = vec![(0.0, Vec2::new(pose.x, pose.y), 0.0)];
+    let mut turned = 0.0f32;
+    let (mut calls, mut plan_ms) = (0u32, 0.0f64);
+    let period = 1.0 / cfg.replan_hz;
+    let steps_max = (cfg.time_limit / spec.dt).ceil() as usize;
+    let mut frame_no = 0u64;
+    let termination = loop {
+        let here = Vec2::new(pose.x, pose.y);
+        if (ep.goal - here).length() < cfg.arrival {
+            break Termination::Arrived;
+        }
+        if robot_path.len() > steps_max {
+            break Termination::Timeout;
+        }
+        if t + 1e-4 >= next_plan {
+            next_plan += period;
+            let (rgb, depth) = if planner.needs_rgb() {
+                let mut f = renderer.render(scene, pose);
+                let seed = ep.scene_seed ^ ((ep.index as u64) << 32) ^ frame_no;
+                render::corrupt(&mut f, &cfg.noise, seed);
+                (f.rgb, f.depth)
+            } else if planner.needs_depth() {
+                let mut f = render::Frame {
+                    rgb: Vec::new(),
+                    depth: renderer.render_depth(scene, pose),
+                };
+                let seed = ep.scene_seed ^ ((ep.index as u64) << 32) ^ frame_no;
+                render::corrupt(&mut f, &cfg.noise, seed);
+                (Vec::new(), f.depth)
+            } else {
+                (Vec::new(), Vec::new())
+            };
+            frame_no += 1;
+            let obs = Observation {
+                rgb: &rgb,
+                depth: &depth,
+                goal: pose.to_robot(ep.goal),
+                velocity: vel,
+                pose,
+                collision: contact_since_plan,
+                time: t,
+                privileged: &privileged,
+            };
+            let t0 = Instant::now();
+            mode = planner.plan(&obs)?;
+            plan_ms += t0.elapsed().as_secs_f64() * 1e3;
+            calls += 1;
+            contact_since_plan = false;
+            if let PlannerOutput::Trajectory(tr) = &mode {
+                world_path = std::iter::once(here)
+                    .chain(tr.iter().map(|p| pose.to_odom(*p)))
+                    .collect();
+            }
+        }
+        let (v, w) = match &mode {
+            PlannerOutput::Trajectory(_) => cfg.tracker.command(spec, pose, &world_path),
+            PlannerOutput::Rotate => {
+                let g = pose.to_robot(ep.goal);
+                (0.0, spec.w_max * g.y.atan2(g.x).signum())
+            }
+            PlannerOutput::Stop => (0.0, 0.0),
+        };
+        let (np, out) = robot::step(scene, spec, pose, v, w);
+        turned += render::wrap(np.yaw - pose.yaw).abs();
+        if out.contact && !in_contact {
+            contacts.push(Contact {
+                at: Vec2::new(np.x, np.y),
+                speed: out.approach_speed,
+                hard: out.approach_speed >= spec.hard_speed,
+                time: t,
+            });
+        }
+        contact_since_plan |= out.contact;
+        in_contact = out.contact;
+        pose = np;
+        vel = [v, w];
+        t += spec.dt;
+        length += out.travelled;
+        let p = Vec2::new(pose.x, pose.y);
+        robot_path.push(p);
+        history.push((t, p, turned));
+        // Stuck: less than stuck_dist from where the robot was stuck_window ago, and not
+        // turning either.
+        if t >= cfg.stuck_window {
+            let k = history.partition_point(|(ht, _, _)| *ht < t - cfg.stuck_window - 1e-4);
+            let (_, old, old_turned) = history[k.saturating_sub(1).min(history.len() - 1)];
+            if (p - old).length() < cfg.stuck_dist && turned - old_turned < cfg.stuck_turn {
+                break Termination::Stuck;
+            }
+        }
+    };
+    let here = Vec2::new(pose.x, pose.y);
+    let final_distance = (ep.goal - here).length();
+    let success = final_distance < cfg.success;
+    Ok(EpisodeResult {
+        episode: ep.clone(),
+        termination,
+        success,
+        final_distance,
+        path_length: length,
+        spl_straight: spl(success, ep.straight, length),
+        spl_geodesic: spl(success, ep.geodesic, length),
+        contacts,
+        time: t,
+        planner_calls: calls,
+        planner_ms: if calls > 0 {
+            plan_ms / calls as f64
+        } else {
+            0.0
+        },
+        robot_path,
+    })
+}
+
+/// A benchmark suite: scenes × episodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Suite {
+    /// Name.
+    pub name: String,
+    /// (family, scene seed) pairs.
+    pub scenes: Vec<(Family, u64)>,
+    /// Episodes per scene.
+    pub episodes: u32,
+    /// Start–goal distance override (else each family's range).
+    pub range: Option<(f32, f32)>,
+}
+
+impl Suite {
+    /// `smoke` (one short episode per family, for CI), `standard` (60 scenes × 10) or `full`
+    /// (60 scenes × 101 = the paper's 6060 episodes).
+    pub fn named(name: &str) -> Result<Suite> {
+        let scenes_of = |counts: [(Family, u32); 4]| -> Vec<(Family, u64)> {
+            counts
+                .iter()
+                .flat_map(|&(f, n)| (0..n).map(move |i| (f, f.eval_seed(i))))
+                .collect()
+        };
+        let standard = [
+            (Family::ClutteredEasy, 10),
+            (Family::ClutteredHard, 10),
+            (Family::Home, 20),
+            (Family::Commercial, 20),
+        ];
+        Ok(match name {
+            "smoke" => Suite {
+                name: name.into(),
+                scenes: scenes_of(Family::ALL.map(|f| (f, 1))),
+                episodes: 1,
+                range: Some((3.0, 6.0)),
+            },
+            "standard" => Suite {
+                name: name.into(),
+                scenes: scenes_of(standard),
+                episodes: 10,
+                range: None,
+            },
+            "full" => Suite {
+                name: name.into(),
+                scenes: scenes_of(standard),
+                episodes: 101,
+                range: None,
+            },
+            _ => {
+                return Err(Error::config(
+                    "suite",
+                    format!("{name:?}: one of smoke, standard, full"),
+                ));
+            }
+        })
+    }
+
+    /// Generates every scene and samples its episodes (in parallel; deterministic).
+    pub fn episodes(&self, spec: &RobotSpec) -> Result<Vec<(Scene, Vec<Episode>)>> {
+        self.scenes
+            .par_iter()
+            .map(|&(family, seed)| {
+                let scene = Scene::generate(family, seed);
+                let map = TrueMap::new(&scene, MAP_RES);
+                let range = self.range.unwrap_or(family.goal_range());
+                let eps = (0..self.episodes)
+                    .map(|i| {
+                        Episode::sample(&scene, &map, i, range, spec).ok_or_else(|| {
+                            Error::config(
+                                "suite",
+                                format!("scene {} {seed}: no episode {i} found", family.name()),
+                            )
+                        })
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                Ok((scene, eps))
+            })
+            .collect()
+    }
+}
+
+/// Aggregate metrics of a set of episodes.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Episodes.
+    pub episodes: usize,
+    /// Success rate (%).
+    pub sr: f32,
+    /// Mean SPL, straight-line (NavDP), %.
+    pub spl_straight: f32,
+    /// Mean SPL, geodesic (Anderson et al.), %.
+    pub spl_geodesic: f32,
+    /// Contact onsets per 10 m driven.
+    pub collisions_per_10m: f32,
+    /// Hard contact onsets per 10 m driven.
+    pub hard_per_10m: f32,
+    /// Episodes with at least one contact (%).
+    pub with_contact: f32,
+    /// Mean path length (m).
+    pub path_length: f32,
+    /// Mean planner time per call (ms).
+    pub planner_ms: f64,
+}
+
+impl Metrics {
+    /// Aggregates `results`.
+    pub fn of<'a>(results: impl IntoIterator<Item = &'a EpisodeResult>) -> Metrics {
+        let r: Vec<&EpisodeResult> = results.into_iter().collect();
+        let n = r.len();
+        if n == 0 {
+            return Metrics::default();
+        }
+        let nf = n as f32;
+        let len: f32 = r.iter().map(|e| e.path_length).sum();
+        let contacts: usize = r.iter().map(|e| e.contacts.len()).sum();
+        let hard: usize = r
+            .iter()
+            .map(|e| e.contacts.iter().filter(|c| c.hard).count())
+            .sum();
+        let calls: u32 = r.iter().map(|e| e.planner_calls).sum();
+        let ms: f64 = r
+            .iter()
+            .map(|e| e.planner_ms * e.planner_calls as f64)
+            .sum();
+        let per10 = |k: usize| {
+            if len > 0.0 {
+                10.0 * k as f32 / len
+            } else {
+                0.0
+            }
+        };
+        Metrics {
+            episodes: n,
+            sr: 100.0 * r.iter().filter(|e| e.success).count() as f32 / nf,
+            spl_straight: 100.0 * r.iter().map(|e| e.spl_straight).sum::<f32>() / nf,
+            spl_geodesic: 100.0 * r.iter().map(|e| e.spl_geodesic).sum::<f32>() / nf,
+            collisions_per_10m: per10(contacts),
+            hard_per_10m: per10(hard),
+            with_contact: 100.0 * r.iter().filter(|e| !e.contacts.is_empty()).count() as f32 / nf,
+            path_length: len / nf,
+            planner_ms: if calls > 0 { ms / calls as f64 } else { 0.0 },
+        }
+    }
+}
+
+/// A suite's results for one planner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SuiteReport {
+    /// Suite name.
+    pub suite: String,
+    /// Planner name.
+    pub planner: String,
+    /// Run settings.
+    pub config: RunConfig,
+    /// Per family, in table order.
+    pub families: Vec<(Family, Metrics)>,
+    /// All episodes.
+    pub overall: Metrics,
+    /// Wall time of the run (s).
+    pub wall_s: f64,
+    /// Every episode.
+    pub episodes: Vec<EpisodeResult>,
+}
+
+impl SuiteReport {
+    /// Builds the report from episode results.
+    pub fn new(
+        suite: &Suite,
+        planner: String,
+        config: RunConfig,
+        episodes: Vec<EpisodeResult>,
+        wall_s: f64,
+    ) -> Self {
+        let families = Family::ALL
+            .iter()
+            .filter_map(|&f| {
+                let m = Metrics::of(episodes.iter().filter(|e| e.episode.family == f));
+                (m.episodes > 0).then_some((f, m))
+            })
+            .collect();
+        Self {
+            suite: suite.name.clone(),
+            planner,
+            config,
+            families,
+            overall: Metrics::of(&episodes),
+            wall_s,
+            episodes,
+        }
+    }
+
+    /// The Markdown table (one row per family and overall).
+    pub fn markdown(&self) -> String {
+        let mut s = format!(
+            "Suite `{}`, planner `{}` ({} episodes, {:.0} s wall)\n\n\
+             | family | episodes | SR % | SPL % (straight) | SPL % (geodesic) | coll./10 m | hard/10 m | episodes w/ contact % | path m | planner ms/call |\n\
+             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+            self.suite, self.planner, self.overall.episodes, self.wall_s
+        );
+        let row = |name: &str, m: &Metrics| {
+            format!(
+                "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} |\n",
+                m.episodes,
+                m.sr,
+                m.spl_straight,
+                m.spl_geodesic,
+                m.collisions_per_10m,
+                m.hard_per_10m,
+                m.with_contact,
+                m.path_length,
+                m.planner_ms
+            )
+        };
+        for (f, m) in &self.families {
+            s += &row(f.name(), m);
+        }
+        s += &row("**overall**", &self.overall);
+        s
+    }
+}
+
+/// Makes a fresh planner (one per worker thread).
+pub type PlannerFactory = dyn Fn() -> Result<Box<dyn Planner + Send>> + Sync;
+
+/// Runs every episode of `suite` with planners from `make` (one per worker; episodes run in
+/// parallel when `parallel`). `progress(done, total)` is called after each episode. Results
+/// are in suite order and do not depend on scheduling.
+pub fn run_suite(
+    suite: &Suite,
+    cfg: &RunConfig,
+    make: &PlannerFactory,
+    parallel: bool,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SuiteReport> {
+    cfg.validate()?;
+    let t0 = Instant::now();
+    let scenes = suite.episodes(&cfg.robot)?;
+    let renderer = Renderer::new(cfg.camera);
+    let jobs: Vec<(usize, &Episode)> = scenes
+        .iter()
+        .enumerate()
+        .flat_map(|(k, (_, eps))| eps.iter().map(move |e| (k, e)))
+        .collect();
+    let total = jobs.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let name = make()?.name();
+    let run_one = |planner: &mut Box<dyn Planner + Send>, (k, ep): &(usize, &Episode)| {
+        let r = run_episode(&scenes[*k].0, ep, planner.as_mut(), &renderer, cfg);
+        let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        progress(d, total);
+        r
+    };
+    let results: Vec<EpisodeResult> = if parallel {
+        jobs.par_iter()
+            .map_init(make, |p, job| match p {
+                Ok(p) => run_one(p, job),
+                Err(e) => Err(Error::config("planner", e.to_string())),
+            })
+            .collect::<Result<_>>()?
+    } else {
+        let mut p = make()?;
+        jobs.iter()
+            .map(|j| run_one(&mut p, j))
+            .collect::<Result<_>>()?
+    };
+    Ok(SuiteReport::new(
+        suite,
+        name,
+        cfg.clone(),
+        results,
+        t0.elapsed().as_secs_f64(),
+    ))
+}

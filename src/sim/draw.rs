@@ -1,0 +1,130 @@
+//! Top-down pictures of scenes and episodes (PNG): obstacles (low ones in orange), the
+//! reference path (green), the robot's path (blue), contact onsets (red; hard ones larger),
+//! start (blue disc) and goal (red disc with the success radius).
+
+use glam::Vec2;
+
+use crate::error::{Error, Result};
+use crate::sim::bench::EpisodeResult;
+use crate::sim::scene::{Kind, Scene};
+
+/// An RGB canvas over a scene's area.
+pub struct Canvas {
+    /// Pixels per metre.
+    pub scale: f32,
+    origin: Vec2,
+    w: u32,
+    h: u32,
+    img: image::RgbImage,
+}
+
+impl Canvas {
+    /// Draws the scene's floor and obstacles at `scale` px/m.
+    pub fn scene(scene: &Scene, scale: f32) -> Self {
+        let origin = scene.min - Vec2::splat(0.5);
+        let ext = scene.max - scene.min + Vec2::splat(1.0);
+        let (w, h) = ((ext.x * scale) as u32, (ext.y * scale) as u32);
+        let mut img = image::RgbImage::new(w, h);
+        for py in 0..h {
+            for px in 0..w {
+                let p = origin + Vec2::new(px as f32 + 0.5, (h - 1 - py) as f32 + 0.5) / scale;
+                let c = match scene.nearest(p) {
+                    Some((d, i)) if d <= 0.0 => match scene.obstacles[i].kind {
+                        Kind::Low => [230, 150, 60],
+                        Kind::Wall => [70, 70, 75],
+                        _ => [120, 120, 128],
+                    },
+                    _ => [245, 245, 240],
+                };
+                img.put_pixel(px, py, image::Rgb(c));
+            }
+        }
+        Self {
+            scale,
+            origin,
+            w,
+            h,
+            img,
+        }
+    }
+
+    fn px(&self, p: Vec2) -> (f32, f32) {
+        let q = (p - self.origin) * self.scale;
+        (q.x, self.h as f32 - q.y)
+    }
+
+    /// A filled disc of `r` metres (at least 1.5 px).
+    pub fn disc(&mut self, c: Vec2, r: f32, col: [u8; 3]) {
+        let (cx, cy) = self.px(c);
+        let rp = (r * self.scale).max(1.5);
+        let (x0, x1) = (
+            (cx - rp).floor().max(0.0) as u32,
+            ((cx + rp).ceil() as u32).min(self.w),
+        );
+        let (y0, y1) = (
+            (cy - rp).floor().max(0.0) as u32,
+            ((cy + rp).ceil() as u32).min(self.h),
+        );
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let (dx, dy) = (x as f32 + 0.5 - cx, y as f32 + 0.5 - cy);
+                if dx * dx + dy * dy <= rp * rp {
+                    self.img.put_pixel(x, y, image::Rgb(col));
+                }
+            }
+        }
+    }
+
+    /// A ring of `r` metres.
+    pub fn ring(&mut self, c: Vec2, r: f32, col: [u8; 3]) {
+        let n = ((r * self.scale * 6.0) as usize).max(16);
+        let pts: Vec<Vec2> = (0..=n)
+            .map(|k| {
+                let a = k as f32 / n as f32 * std::f32::consts::TAU;
+                c + Vec2::new(a.cos(), a.sin()) * r
+            })
+            .collect();
+        self.polyline(&pts, col);
+    }
+
+    /// A 1-px polyline.
+    pub fn polyline(&mut self, pts: &[Vec2], col: [u8; 3]) {
+        for w in pts.windows(2) {
+            let (a, b) = (self.px(w[0]), self.px(w[1]));
+            let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+            for k in 0..=n {
+                let t = k as f32 / n as f32;
+                let (x, y) = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
+                if x >= 0.0 && y >= 0.0 && (x as u32) < self.w && (y as u32) < self.h {
+                    self.img.put_pixel(x as u32, y as u32, image::Rgb(col));
+                }
+            }
+        }
+    }
+
+    /// Overlays an episode.
+    pub fn episode(&mut self, r: &EpisodeResult, success_radius: f32) {
+        let e = &r.episode;
+        self.polyline(&e.reference, [40, 170, 60]);
+        self.polyline(&r.robot_path, [40, 80, 220]);
+        for c in &r.contacts {
+            self.disc(c.at, if c.hard { 0.15 } else { 0.08 }, [220, 30, 30]);
+        }
+        self.disc(Vec2::new(e.start.x, e.start.y), 0.25, [40, 80, 220]);
+        self.disc(e.goal, 0.15, [220, 30, 30]);
+        self.ring(e.goal, success_radius, [220, 30, 30]);
+    }
+
+    /// Writes the PNG.
+    pub fn save(&self, path: &std::path::Path) -> Result<()> {
+        self.img.save(path).map_err(|e| Error::Io {
+            path: path.display().to_string(),
+            source: std::io::Error::other(e.to_string()),
+        })
+    }
+
+    /// The image.
+    pub fn image(&self) -> &image::RgbImage {
+        &self.img
+    }
+}

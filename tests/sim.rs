@@ -1,0 +1,562 @@
+//! The simulator and benchmark: renderer vs analytic and brute-force ray casting, collision
+//! handling (no tunnelling at full speed, sliding), the grid planner vs Bellman–Ford, metric
+//! formulas on hand-made episodes, determinism, and the smoke suite.
+#![cfg(feature = "sim")]
+
+mod common;
+
+use common::Rng as TestRng;
+use glam::{Vec2, Vec3};
+use tinynav::navigator::Pose2;
+use tinynav::sim::baselines::{AstarCostmap, Oracle, StraightLine};
+use tinynav::sim::bench::{
+    Contact, Episode, EpisodeResult, MAP_RES, Metrics, Observation, Planner, PlannerOutput,
+    RunConfig, Suite, Termination, run_episode, run_suite, spl,
+};
+use tinynav::sim::gridplan::{self, PlanCost, TrueMap};
+use tinynav::sim::render::{self, Renderer, SensorNoise, Surface};
+use tinynav::sim::robot::{self, RobotSpec};
+use tinynav::sim::scene::{Family, Kind, Obstacle, Scene, Shape};
+
+fn empty_scene(size: f32) -> Scene {
+    Scene {
+        family: Family::ClutteredEasy,
+        seed: 7,
+        min: Vec2::ZERO,
+        max: Vec2::splat(size),
+        obstacles: Vec::new(),
+        floor: [[0.5; 3], [0.4; 3]],
+        tile: 0.5,
+        ceiling: 3.0,
+    }
+}
+
+fn obstacle(shape: Shape, height: f32) -> Obstacle {
+    Obstacle {
+        shape,
+        height,
+        color: [0.5, 0.3, 0.2],
+        kind: Kind::Clutter,
+    }
+}
+
+/// Independent ray–prism intersection for axis-aligned boxes and cylinders (3D slabs and the
+/// cylinder quadratic), plus the floor and the ceiling.
+fn analytic_t(scene: &Scene, o: Vec3, d: Vec3) -> f32 {
+    let mut best = f32::INFINITY;
+    if d.z < 0.0 {
+        best = best.min(-o.z / d.z);
+    }
+    if d.z > 0.0 {
+        best = best.min((scene.ceiling - o.z) / d.z);
+    }
+    for ob in &scene.obstacles {
+        let t = match ob.shape {
+            Shape::Box { c, half, yaw } => {
+                assert_eq!(yaw, 0.0);
+                let lo = Vec3::new(c.x - half.x, c.y - half.y, 0.0);
+                let hi = Vec3::new(c.x + half.x, c.y + half.y, ob.height);
+                let (mut t0, mut t1) = (f32::NEG_INFINITY, f32::INFINITY);
+                let mut miss = false;
+                for k in 0..3 {
+                    if d[k].abs() < 1e-12 {
+                        miss |= o[k] < lo[k] || o[k] > hi[k];
+                    } else {
+                        let (a, b) = ((lo[k] - o[k]) / d[k], (hi[k] - o[k]) / d[k]);
+                        t0 = t0.max(a.min(b));
+                        t1 = t1.min(a.max(b));
+                    }
+                }
+                if miss || t0 > t1 || t0 <= 0.0 {
+                    f32::INFINITY
+                } else {
+                    t0
+                }
+            }
+            Shape::Cylinder { c, r } => {
+                // Side: |o.xy + t d.xy − c| = r; top: z = h inside the disc.
+                let (m, dd) = ((o.truncate() - c), d.truncate());
+                let (a, b, cc) = (dd.dot(dd), 2.0 * m.dot(dd), m.dot(m) - r * r);
+                let mut t = f32::INFINITY;
+                let disc = b * b - 4.0 * a * cc;
+                if a > 0.0 && disc >= 0.0 {
+                    let ts = (-b - disc.sqrt()) / (2.0 * a);
+                    let z = o.z + ts * d.z;
+                    if ts > 0.0 && (0.0..=ob.height).contains(&z) {
+                        t = ts;
+                    }
+                }
+                if d.z < 0.0 {
+                    let tt = (ob.height - o.z) / d.z;
+                    let p = o + d * tt;
+                    if tt > 0.0 && (p.truncate() - c).length() <= r {
+                        t = t.min(tt);
+                    }
+                }
+                t
+            }
+        };
+        best = best.min(t);
+    }
+    best
+}
+
+fn random_scene(rng: &mut TestRng, rotated: bool) -> Scene {
+    let mut s = empty_scene(12.0);
+    for _ in 0..12 {
+        let c = Vec2::new(rng.range(1.0, 11.0), rng.range(1.0, 11.0));
+        let h = rng.range(0.1, 2.0);
+        let shape = if rng.range(0.0, 1.0) < 0.5 {
+            Shape::Cylinder {
+                c,
+                r: rng.range(0.1, 0.8),
+            }
+        } else {
+            Shape::Box {
+                c,
+                half: Vec2::new(rng.range(0.05, 1.0), rng.range(0.05, 1.0)),
+                yaw: if rotated { rng.range(0.0, 3.1) } else { 0.0 },
+            }
+        };
+        s.obstacles.push(obstacle(shape, h));
+    }
+    s
+}
+
+#[test]
+fn renderer_depth_matches_analytic_ray_prism_distances() {
+    let mut rng = TestRng::fresh("sim renderer");
+    let scene = random_scene(&mut rng, false);
+    // Random rays: the renderer's caster vs the independent slabs/quadratic.
+    for _ in 0..4000 {
+        let o = Vec3::new(
+            rng.range(0.0, 12.0),
+            rng.range(0.0, 12.0),
+            rng.range(0.05, 2.5),
+        );
+        if scene.clearance(o.truncate()) < 0.0 {
+            continue;
+        }
+        let d = Vec3::new(
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-0.6, 0.6),
+        );
+        let want = analytic_t(&scene, o, d);
+        let got = render::cast(&scene, o, d, 1e6, None).map_or(f32::INFINITY, |h| h.t);
+        assert!(
+            (got - want).abs() <= 1e-4 * want.max(1.0),
+            "ray {o} {d}: {got} vs analytic {want}"
+        );
+    }
+    // The rendered depth image: per pixel, the analytic z-depth along the pixel's ray.
+    let cam = tinynav::geometry::Camera::default();
+    let r = Renderer::new(cam);
+    let pose = Pose2 {
+        x: 0.5,
+        y: 6.0,
+        yaw: 0.1,
+    };
+    let frame = r.render(&scene, pose);
+    let i = cam.intrinsics;
+    let o = r.camera_origin(pose);
+    for _ in 0..500 {
+        let (u, v) = (
+            rng.below(i.width) as f32 + 0.5,
+            rng.below(i.height) as f32 + 0.5,
+        );
+        // Robot-frame point at z-depth 1 along the pixel → world direction with camera z = 1.
+        let p1 = cam.unproject(u, v, 1.0) - cam.position();
+        let dw = pose.to_odom(p1.truncate()) - Vec2::new(pose.x, pose.y);
+        let d = Vec3::new(dw.x, dw.y, p1.z);
+        let want = analytic_t(&scene, o, d);
+        let want = if want > r.max_range {
+            f32::INFINITY
+        } else {
+            want
+        };
+        let got = frame.depth[(v as usize) * i.width as usize + u as usize];
+        assert!(
+            got == want || (got - want).abs() <= 1e-3 * want.max(1.0),
+            "pixel ({u}, {v}): depth {got} vs analytic {want}"
+        );
+    }
+    assert_eq!(frame.rgb.len(), frame.depth.len() * 3);
+}
+
+/// Rotated boxes have no closed form in the test: march the ray in 1 mm steps and find the first
+/// point inside a prism (or past the floor/ceiling).
+#[test]
+fn rotated_boxes_match_ray_marching() {
+    let mut rng = TestRng::fresh("sim rotated");
+    let scene = random_scene(&mut rng, true);
+    let inside = |p: Vec3| {
+        p.z <= 0.0
+            || p.z >= scene.ceiling
+            || scene
+                .obstacles
+                .iter()
+                .any(|o| p.z <= o.height && o.distance(p.truncate()) <= 0.0)
+    };
+    let mut checked = 0;
+    while checked < 150 {
+        let o = Vec3::new(
+            rng.range(0.0, 12.0),
+            rng.range(0.0, 12.0),
+            rng.range(0.05, 2.5),
+        );
+        if inside(o) {
+            continue;
+        }
+        let d = Vec3::new(
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-0.4, 0.4),
+        )
+        .normalize();
+        let hit = render::cast(&scene, o, d, 30.0, None);
+        let step = 1e-3;
+        let mut t = 0.0;
+        while t < 30.0 && !inside(o + d * t) {
+            t += step;
+        }
+        let got = hit.map_or(30.0, |h| h.t);
+        assert!(
+            (got - t).abs() <= 2.0 * step,
+            "ray {o} {d}: cast {got} vs marched {t} ({:?})",
+            hit.map(|h| h.surface)
+        );
+        checked += 1;
+    }
+}
+
+#[test]
+fn sensor_noise_is_deterministic_and_as_configured() {
+    let scene = Scene::generate(Family::Home, Family::Home.eval_seed(3));
+    let r = Renderer::new(tinynav::geometry::Camera::default());
+    let pose = Pose2 {
+        x: (scene.min.x + scene.max.x) * 0.5,
+        y: (scene.min.y + scene.max.y) * 0.5,
+        yaw: 0.3,
+    };
+    let clean = r.render(&scene, pose);
+    let noise = SensorNoise {
+        depth_k: 0.01,
+        dropout: 0.1,
+        darken: 0.5,
+        rgb_sigma: 4.0,
+    };
+    let (mut a, mut b) = (clean.clone(), clean.clone());
+    render::corrupt(&mut a, &noise, 9);
+    render::corrupt(&mut b, &noise, 9);
+    assert_eq!(a, b, "same seed, same corruption");
+    let dropped = a.depth.iter().filter(|&&z| z == 0.0).count() as f32 / a.depth.len() as f32;
+    assert!((dropped - 0.1).abs() < 0.01, "dropout {dropped}");
+    let mean = |v: &[u8]| v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64;
+    let ratio = mean(&a.rgb) / mean(&clean.rgb);
+    assert!((ratio - 0.5).abs() < 0.03, "darkening {ratio}");
+    assert!(
+        SensorNoise {
+            dropout: 1.5,
+            ..noise
+        }
+        .validate()
+        .is_err()
+    );
+    assert!(
+        SensorNoise {
+            depth_k: f32::NAN,
+            ..noise
+        }
+        .validate()
+        .is_err()
+    );
+}
+
+#[test]
+fn collisions_never_tunnel_and_slide() {
+    let spec = RobotSpec::default();
+    let mut scene = empty_scene(10.0);
+    // A 2 cm wall at x = 3.
+    scene.obstacles.push(obstacle(
+        Shape::Box {
+            c: Vec2::new(3.0, 5.0),
+            half: Vec2::new(0.01, 4.0),
+            yaw: 0.0,
+        },
+        1.0,
+    ));
+    // Head-on at full speed, far more steps than needed to cross.
+    let mut p = Pose2 {
+        x: 1.0,
+        y: 5.0,
+        yaw: 0.0,
+    };
+    let mut onsets = 0;
+    let mut was = false;
+    for _ in 0..200 {
+        let (np, out) = robot::step(&scene, &spec, p, 10.0, 0.0);
+        assert!(scene.clearance(Vec2::new(np.x, np.y)) >= spec.radius - 1e-5);
+        assert!(
+            np.x < 3.0 - 0.01 - spec.radius + 1e-4,
+            "tunnelled to {}",
+            np.x
+        );
+        if out.contact && !was {
+            onsets += 1;
+            assert!(
+                out.approach_speed > 0.4,
+                "head-on at 0.5 m/s: {}",
+                out.approach_speed
+            );
+        }
+        was = out.contact;
+        p = np;
+    }
+    assert_eq!(onsets, 1, "one continuous contact");
+    assert!(
+        p.x > 3.0 - 0.01 - spec.radius - 0.03,
+        "stopped at the wall: {}",
+        p.x
+    );
+    // At 45°: slides along the wall (y keeps growing), never through it.
+    let mut p = Pose2 {
+        x: 2.5,
+        y: 2.0,
+        yaw: std::f32::consts::FRAC_PI_4,
+    };
+    let mut slid = 0.0;
+    for _ in 0..40 {
+        let (np, out) = robot::step(&scene, &spec, p, 0.5, 0.0);
+        assert!(np.x < 3.0 - 0.01 - spec.radius + 1e-4);
+        if out.contact {
+            slid += np.y - p.y;
+        }
+        p = np;
+    }
+    assert!(slid > 0.3, "slid {slid} m along the wall");
+}
+
+#[test]
+fn grid_planner_matches_bellman_ford() {
+    let mut rng = TestRng::fresh("sim planner");
+    for trial in 0..3 {
+        let mut scene = empty_scene(4.0);
+        for _ in 0..5 {
+            let c = Vec2::new(rng.range(0.5, 3.5), rng.range(0.5, 3.5));
+            scene.obstacles.push(obstacle(
+                Shape::Box {
+                    c,
+                    half: Vec2::new(rng.range(0.1, 0.6), rng.range(0.1, 0.6)),
+                    yaw: rng.range(0.0, 3.0),
+                },
+                1.0,
+            ));
+        }
+        let map = TrueMap::new(&scene, 0.1);
+        for cost in [PlanCost::length(0.3), PlanCost::reference(0.3)] {
+            let free: Vec<usize> = (0..map.w * map.h)
+                .filter(|&i| map.clearance[i] >= cost.inflate)
+                .collect();
+            let src = free[rng.below(free.len() as u32) as usize];
+            let (dj, _) = gridplan::dijkstra(&map, &cost, src);
+            let bf = gridplan::bellman_ford(&map, &cost, src);
+            for (i, (a, b)) in dj.iter().zip(&bf).enumerate() {
+                assert!(
+                    a == b || (a - b).abs() <= 1e-4 * b.max(1.0),
+                    "trial {trial}, cell {i}: Dijkstra {a} vs Bellman–Ford {b}"
+                );
+            }
+        }
+    }
+    // Routes: geodesic ≥ straight line, and the reference path keeps the robot clear.
+    let scene = Scene::generate(Family::Home, Family::Home.eval_seed(1));
+    let map = TrueMap::new(&scene, MAP_RES);
+    let spec = RobotSpec::default();
+    for i in 0..5 {
+        let ep = Episode::sample(&scene, &map, i, (4.0, 10.0), &spec).unwrap();
+        assert!(
+            ep.geodesic >= ep.straight - 1e-3,
+            "{} < {}",
+            ep.geodesic,
+            ep.straight
+        );
+        for p in &ep.reference {
+            assert!(
+                scene.clearance(*p) >= spec.radius,
+                "reference path through an obstacle at {p}"
+            );
+        }
+    }
+}
+
+fn result(
+    success: bool,
+    straight: f32,
+    geodesic: f32,
+    length: f32,
+    contacts: &[bool],
+) -> EpisodeResult {
+    EpisodeResult {
+        episode: Episode {
+            family: Family::Home,
+            scene_seed: 0,
+            index: 0,
+            start: Default::default(),
+            goal: Vec2::ZERO,
+            straight,
+            geodesic,
+            reference: Vec::new(),
+        },
+        termination: if success {
+            Termination::Arrived
+        } else {
+            Termination::Timeout
+        },
+        success,
+        final_distance: if success { 0.5 } else { 5.0 },
+        path_length: length,
+        spl_straight: spl(success, straight, length),
+        spl_geodesic: spl(success, geodesic, length),
+        contacts: contacts
+            .iter()
+            .map(|&hard| Contact {
+                at: Vec2::ZERO,
+                speed: if hard { 0.4 } else { 0.05 },
+                hard,
+                time: 0.0,
+            })
+            .collect(),
+        time: 10.0,
+        planner_calls: 4,
+        planner_ms: 2.5,
+        robot_path: Vec::new(),
+    }
+}
+
+#[test]
+fn metric_formulas_on_hand_made_episodes() {
+    assert_eq!(spl(true, 5.0, 10.0), 0.5);
+    assert_eq!(
+        spl(true, 5.0, 4.0),
+        1.0,
+        "a path shorter than ℓ counts as ℓ"
+    );
+    assert_eq!(spl(false, 5.0, 5.0), 0.0);
+    let eps = [
+        result(true, 5.0, 6.0, 10.0, &[]),
+        result(true, 4.0, 4.0, 4.0, &[false, true]),
+        result(false, 8.0, 9.0, 6.0, &[false]),
+    ];
+    let m = Metrics::of(&eps);
+    assert_eq!(m.episodes, 3);
+    assert!((m.sr - 200.0 / 3.0).abs() < 1e-4);
+    assert!((m.spl_straight - 100.0 * (0.5 + 1.0) / 3.0).abs() < 1e-4);
+    assert!((m.spl_geodesic - 100.0 * (0.6 + 1.0) / 3.0).abs() < 1e-4);
+    assert!((m.collisions_per_10m - 10.0 * 3.0 / 20.0).abs() < 1e-5);
+    assert!((m.hard_per_10m - 10.0 * 1.0 / 20.0).abs() < 1e-5);
+    assert!((m.with_contact - 200.0 / 3.0).abs() < 1e-4);
+    assert!((m.path_length - 20.0 / 3.0).abs() < 1e-5);
+    assert!((m.planner_ms - 2.5).abs() < 1e-9);
+}
+
+#[test]
+fn scenes_are_seeded_and_train_eval_disjoint() {
+    for f in Family::ALL {
+        let a = Scene::generate(f, f.eval_seed(2));
+        assert_eq!(a, Scene::generate(f, f.eval_seed(2)));
+        assert_ne!(a, Scene::generate(f, f.eval_seed(3)));
+        assert!(
+            a.obstacles.len() > 4,
+            "{}: {} obstacles",
+            f.name(),
+            a.obstacles.len()
+        );
+        assert!(a.obstacles.iter().any(|o| o.kind == Kind::Low) || f == Family::Home);
+    }
+    let mut train = std::collections::HashSet::new();
+    let mut eval = std::collections::HashSet::new();
+    for f in Family::ALL {
+        for i in 0..5000 {
+            train.insert(f.train_seed(i));
+            eval.insert(f.eval_seed(i));
+        }
+    }
+    assert_eq!(train.len(), 20000);
+    assert_eq!(eval.len(), 20000);
+    assert!(train.is_disjoint(&eval));
+    assert!(Family::parse("kitchen").is_err());
+    assert!(Suite::named("huge").is_err());
+}
+
+/// A planner that stands still, and panics if handed images it did not request (the runner
+/// renders only what is needed).
+struct Blind;
+impl Planner for Blind {
+    fn name(&self) -> String {
+        "blind".into()
+    }
+    fn plan(&mut self, obs: &Observation<'_>) -> tinynav::Result<PlannerOutput> {
+        assert!(obs.rgb.is_empty() && obs.depth.is_empty());
+        Ok(PlannerOutput::Stop)
+    }
+}
+
+#[test]
+fn smoke_suite_is_deterministic_and_the_oracle_succeeds() {
+    let suite = Suite::named("smoke").unwrap();
+    let cfg = RunConfig::default();
+    let none = |_: usize, _: usize| {};
+    let oracle = run_suite(&suite, &cfg, &|| Ok(Box::new(Oracle)), true, &none).unwrap();
+    eprintln!("{}", oracle.markdown());
+    assert_eq!(
+        oracle.overall.sr, 100.0,
+        "the oracle must reach every smoke goal"
+    );
+    assert_eq!(oracle.overall.collisions_per_10m, 0.0);
+    // Same seeds → identical results, whether episodes run in parallel or one by one.
+    let a = run_suite(&suite, &cfg, &|| Ok(Box::new(StraightLine)), true, &none).unwrap();
+    let b = run_suite(&suite, &cfg, &|| Ok(Box::new(StraightLine)), false, &none).unwrap();
+    let strip = |r: &tinynav::sim::SuiteReport| {
+        r.episodes
+            .iter()
+            .map(|e| {
+                let mut e = e.clone();
+                e.planner_ms = 0.0;
+                (e.robot_path.clone(), e)
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(strip(&a), strip(&b));
+    // A depth planner through the runtime's geometry stage.
+    let astar = run_suite(
+        &suite,
+        &cfg,
+        &|| {
+            Ok(Box::new(AstarCostmap::new(
+                tinynav::NavigatorConfig::default().geometry,
+                0.25,
+            )))
+        },
+        true,
+        &none,
+    )
+    .unwrap();
+    eprintln!("{}", astar.markdown());
+    assert!(astar.episodes.iter().all(|e| e.planner_calls > 0));
+    // A planner that never moves gets stuck, not a success.
+    let scene = Scene::generate(Family::Home, Family::Home.eval_seed(0));
+    let map = TrueMap::new(&scene, MAP_RES);
+    let ep = Episode::sample(&scene, &map, 0, (4.0, 10.0), &cfg.robot).unwrap();
+    let r = run_episode(&scene, &ep, &mut Blind, &Renderer::new(cfg.camera), &cfg).unwrap();
+    assert_eq!(r.termination, Termination::Stuck);
+    assert!(!r.success && r.path_length < 0.1);
+    assert!((r.time - 4.5).abs() < 0.2, "stuck after {} s", r.time);
+    // Bad settings are refused.
+    let bad = RunConfig {
+        replan_hz: 0.0,
+        ..Default::default()
+    };
+    assert!(run_suite(&suite, &bad, &|| Ok(Box::new(Oracle)), true, &none).is_err());
+    let _ = Surface::Floor;
+}
