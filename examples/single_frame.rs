@@ -1,7 +1,9 @@
 //! One frame through the whole navigator (CPU or GPU backend), with a PNG panel.
 //!
-//! No arguments: renders the built-in synthetic scene (RGB + depth), uses seeded **stand-in**
-//! encoder weights and the **random-init** heads in `weights/`, plans towards a goal 8 m ahead,
+//! No arguments: renders a frame of the built-in simulator (the first Home evaluation scene, from
+//! its first episode's start; the synthetic box scene when built without the `sim` feature), uses
+//! seeded **stand-in** encoder weights and the **random-init** heads in `weights/`, plans towards
+//! that episode's goal,
 //! prints the plan and per-stage timings and writes `single_frame.png`:
 //! RGB with the egress patch | occupancy | costmap | posterior P_K | candidates (grey) and the
 //! chosen trajectory (green) on the costmap. With untrained heads the plan is not meaningful
@@ -19,6 +21,49 @@ use tinynav::encoder::weights::EncoderWeights;
 use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
 use tinynav::heads::HeadsWeights;
 use tinynav::{Error, Navigator, NavigatorConfig, Plan, Result};
+
+type Frame = (Vec<u8>, Vec<f32>, (String, Option<Vec2>));
+
+/// The frame used without arguments: the simulator's first Home evaluation scene seen from its
+/// first episode's start, with that episode's goal (the synthetic scene without `sim`).
+#[cfg(feature = "sim")]
+fn default_frame(cam: &tinynav::geometry::Camera) -> Frame {
+    use tinynav::sim::bench::MAP_RES;
+    use tinynav::sim::gridplan::TrueMap;
+    use tinynav::sim::render::Renderer;
+    use tinynav::sim::robot::RobotSpec;
+    use tinynav::sim::{Episode, Family, Scene};
+    let fam = Family::Home;
+    let scene = Scene::generate(fam, fam.eval_seed(0));
+    let map = TrueMap::new(&scene, MAP_RES);
+    match Episode::sample(&scene, &map, 0, fam.goal_range(), &RobotSpec::default()) {
+        Some(ep) => {
+            let pose: tinynav::navigator::Pose2 = ep.start.into();
+            let f = Renderer::new(*cam).render(&scene, pose);
+            let label = format!(
+                "simulator: home scene {}, episode 0 start ({:.1}, {:.1}), goal {:.1} m away",
+                scene.seed, pose.x, pose.y, ep.straight
+            );
+            (f.rgb, f.depth, (label, Some(pose.to_robot(ep.goal))))
+        }
+        None => synthetic_frame(cam),
+    }
+}
+
+#[cfg(not(feature = "sim"))]
+fn default_frame(cam: &tinynav::geometry::Camera) -> Frame {
+    synthetic_frame(cam)
+}
+
+#[allow(dead_code)]
+fn synthetic_frame(cam: &tinynav::geometry::Camera) -> Frame {
+    let scene = demo_scene();
+    (
+        render_rgb(cam, &scene),
+        render_depth(cam, &scene),
+        ("built-in synthetic scene".into(), None),
+    )
+}
 
 fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter()
@@ -66,16 +111,9 @@ fn run() -> Result<()> {
                 .iter()
                 .map(|&mm| if mm == 0 { 0.0 } else { mm as f32 * scale })
                 .collect();
-            (img.into_raw(), depth, format!("{r} + {d}"))
+            (img.into_raw(), depth, (format!("{r} + {d}"), None))
         }
-        (None, None) => {
-            let scene = demo_scene();
-            (
-                render_rgb(&cam, &scene),
-                render_depth(&cam, &scene),
-                "built-in synthetic scene".into(),
-            )
-        }
+        (None, None) => default_frame(&cam),
         _ => {
             return Err(Error::config(
                 "arguments",
@@ -83,6 +121,7 @@ fn run() -> Result<()> {
             ));
         }
     };
+    let (rgb, depth, source, sim_goal) = (rgb, depth, source.0, source.1);
     let goal = match arg(&args, "--goal") {
         Some(g) => {
             let v: Vec<f32> = g.split(',').filter_map(|s| s.trim().parse().ok()).collect();
@@ -91,7 +130,7 @@ fn run() -> Result<()> {
             }
             Vec2::new(v[0], v[1])
         }
-        None => Vec2::new(8.0, 1.0),
+        None => sim_goal.unwrap_or(Vec2::new(8.0, 1.0)),
     };
     let enc_cfg = EncoderConfig::vits();
     let (encoder, enc_label) = match arg(&args, "--weights") {

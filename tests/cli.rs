@@ -49,3 +49,68 @@ fn standin_then_encode_writes_tokens() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("multiple of 14"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `tinynav scene`, `eval` (smoke suite, straight line) and `dataset` write their files; bad
+/// names are refused.
+#[test]
+fn scene_eval_and_dataset_commands() {
+    let dir = std::env::temp_dir().join(format!("tinynav-cli-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bin = env!("CARGO_BIN_EXE_tinynav");
+    let run = |args: &[&str]| Command::new(bin).args(args).output().unwrap();
+    let png = dir.join("scene.png");
+    let o = run(&[
+        "scene",
+        "--family",
+        "commercial",
+        "--seed",
+        "4",
+        "--png",
+        png.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(image::open(&png).unwrap().width() > 100);
+    let out = dir.join("eval");
+    let o = run(&[
+        "eval",
+        "--suite",
+        "smoke",
+        "--planner",
+        "straight",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(md.contains("| **overall** | 4 |"), "{md}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(json["episodes"].as_array().unwrap().len(), 4);
+    assert_eq!(std::fs::read_dir(out.join("png")).unwrap().count(), 4);
+    let ds = dir.join("ds");
+    let o = run(&[
+        "dataset",
+        "--frames",
+        "3",
+        "--shard-size",
+        "2",
+        "--out",
+        ds.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(ds.join("shard_00001.safetensors").exists() && ds.join("manifest.json").exists());
+    for bad in [
+        &["scene", "--family", "castle", "--png", "x.png"][..],
+        &["eval", "--suite", "tiny", "--out", "x"][..],
+        &["eval", "--suite", "smoke", "--replan-hz", "0", "--out", "x"][..],
+        &["dataset", "--frames", "0", "--out", "x"][..],
+    ] {
+        let o = run(bad);
+        assert!(!o.status.success(), "{bad:?} should fail");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains("tinynav:"),
+            "{bad:?}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

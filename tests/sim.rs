@@ -560,3 +560,103 @@ fn smoke_suite_is_deterministic_and_the_oracle_succeeds() {
     assert!(run_suite(&suite, &bad, &|| Ok(Box::new(Oracle)), true, &none).is_err());
     let _ = Surface::Floor;
 }
+
+#[test]
+fn dataset_export_writes_consistent_deterministic_shards() {
+    use tinynav::sim::dataset::{DatasetConfig, PATH_POINTS, export};
+    let dir = std::env::temp_dir().join(format!("tinynav_ds_{}", std::process::id()));
+    let cfg = DatasetConfig {
+        frames: 6,
+        shard_size: 4,
+        seed: 5,
+        ..Default::default()
+    };
+    let m = export(&cfg, &dir.join("a"), &|_, _| {}).unwrap();
+    assert_eq!(m.frames, 6);
+    assert_eq!(
+        m.shards,
+        vec![
+            ("shard_00000.safetensors".into(), 4),
+            ("shard_00001.safetensors".into(), 2)
+        ]
+    );
+    let again = export(&cfg, &dir.join("b"), &|_, _| {}).unwrap();
+    assert_eq!(again.with_egress, m.with_egress);
+    let bytes = std::fs::read(dir.join("a/shard_00000.safetensors")).unwrap();
+    assert_eq!(
+        bytes,
+        std::fs::read(dir.join("b/shard_00000.safetensors")).unwrap(),
+        "deterministic"
+    );
+    assert!(dir.join("a/manifest.json").exists());
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let cam = cfg.geometry.camera;
+    let (w, h) = (
+        cam.intrinsics.width as usize,
+        cam.intrinsics.height as usize,
+    );
+    assert_eq!(st.tensor("rgb").unwrap().shape(), &[4, h, w, 3]);
+    assert_eq!(st.tensor("depth_mm").unwrap().shape(), &[4, h, w]);
+    assert_eq!(st.tensor("path").unwrap().shape(), &[4, PATH_POINTS, 2]);
+    assert_eq!(st.tensor("occupancy").unwrap().shape(), &[4, 64, 64]);
+    let f32s = |k: &str| -> Vec<f32> { bytemuck::pod_collect_to_vec(st.tensor(k).unwrap().data()) };
+    let i32s = |k: &str| -> Vec<i32> { bytemuck::pod_collect_to_vec(st.tensor(k).unwrap().data()) };
+    let seeds: Vec<u64> = bytemuck::pod_collect_to_vec(st.tensor("scene_seed").unwrap().data());
+    let fams = st.tensor("family").unwrap().data().to_vec();
+    let (pose, path, valid, cell, ep) = (
+        f32s("pose"),
+        f32s("path"),
+        i32s("path_valid"),
+        i32s("egress_cell"),
+        f32s("egress_point"),
+    );
+    let renderer = Renderer::new(cam);
+    let grid = cfg.geometry.grid;
+    for k in 0..4 {
+        assert!(seeds[k] < 1_000_000, "training seeds only");
+        let scene = Scene::generate(Family::ALL[fams[k] as usize], seeds[k]);
+        let p = Pose2 {
+            x: pose[3 * k],
+            y: pose[3 * k + 1],
+            yaw: pose[3 * k + 2],
+        };
+        assert!(scene.clearance(Vec2::new(p.x, p.y)) >= 0.25);
+        // The egress target is the farthest stored path point that is visible, in the window and
+        // within the cap; everything beyond it is not.
+        let pts: Vec<Vec2> = (0..valid[k] as usize)
+            .map(|j| {
+                Vec2::new(
+                    path[(k * PATH_POINTS + j) * 2],
+                    path[(k * PATH_POINTS + j) * 2 + 1],
+                )
+            })
+            .collect();
+        let ok = |q: &Vec2| {
+            q.x >= grid.x_min
+                && q.x < grid.x_max()
+                && q.y >= grid.y_min
+                && q.y < grid.y_max()
+                && q.length() <= cfg.egress_cap
+                && {
+                    let wq = p.to_odom(*q);
+                    renderer
+                        .visible(&scene, p, Vec3::new(wq.x, wq.y, 0.0), 0.05)
+                        .is_some()
+                }
+        };
+        let last = pts.iter().rposition(ok);
+        match last {
+            Some(j) => {
+                assert_eq!(Vec2::new(ep[2 * k], ep[2 * k + 1]), pts[j]);
+                assert!(
+                    cell[2 * k] >= 0
+                        && cell[2 * k] < 9
+                        && cell[2 * k + 1] >= 0
+                        && cell[2 * k + 1] < 16
+                );
+            }
+            None => assert_eq!(cell[2 * k], -1),
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -73,6 +73,34 @@ enum PlannerArg {
     Tinynav,
 }
 
+/// Sensor corruption flags (all off by default).
+#[derive(clap::Args, Clone, Copy)]
+struct NoiseArgs {
+    /// Depth Gaussian noise σ = k·z² (m).
+    #[arg(long, default_value_t = 0.0)]
+    depth_noise: f32,
+    /// Depth dropout probability.
+    #[arg(long, default_value_t = 0.0)]
+    dropout: f32,
+    /// RGB darkening factor (1 = none).
+    #[arg(long, default_value_t = 1.0)]
+    darken: f32,
+    /// RGB Gaussian noise σ (0–255 units).
+    #[arg(long, default_value_t = 0.0)]
+    rgb_noise: f32,
+}
+
+impl NoiseArgs {
+    fn noise(&self) -> tinynav::sim::render::SensorNoise {
+        tinynav::sim::render::SensorNoise {
+            depth_k: self.depth_noise,
+            dropout: self.dropout,
+            darken: self.darken,
+            rgb_sigma: self.rgb_noise,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Run a benchmark suite with one planner.
@@ -102,6 +130,25 @@ enum Cmd {
         /// Run episodes one at a time (default: in parallel).
         #[arg(long)]
         serial: bool,
+        #[command(flatten)]
+        noise: NoiseArgs,
+    },
+    /// Export training frames from the training scenes (sharded safetensors + manifest.json).
+    Dataset {
+        /// Frames in all.
+        #[arg(long, default_value_t = 1000)]
+        frames: usize,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Frames per shard.
+        #[arg(long, default_value_t = 256)]
+        shard_size: usize,
+        /// Seed of pose noise, velocities and route choice.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[command(flatten)]
+        noise: NoiseArgs,
     },
     /// Generate a scene and draw it from above (and optionally render a camera view).
     Scene {
@@ -253,10 +300,12 @@ fn run(cli: Cli) -> Result<()> {
             encoder,
             heads,
             serial,
+            noise,
         } => {
             let suite = Suite::named(&suite)?;
             let cfg = RunConfig {
                 replan_hz,
+                noise: noise.noise(),
                 ..Default::default()
             };
             let make = make_planner(planner, &encoder, &heads)?;
@@ -296,6 +345,35 @@ fn run(cli: Cli) -> Result<()> {
             }
             println!("{md}");
             println!("wrote {}/summary.md, results.json, png/", out.display());
+        }
+        Cmd::Dataset {
+            frames,
+            out,
+            shard_size,
+            seed,
+            noise,
+        } => {
+            let cfg = tinynav::sim::dataset::DatasetConfig {
+                frames,
+                shard_size,
+                seed,
+                noise: noise.noise(),
+                ..Default::default()
+            };
+            let bar = progress_bar(frames as u64, "frames");
+            let m = tinynav::sim::dataset::export(&cfg, &out, &|d, _| bar.set_position(d as u64))?;
+            bar.finish();
+            println!(
+                "wrote {} frames in {} shards ({} with an egress target) from {} training scenes to {} \
+                 in {:.1} s ({:.1} frames/s)",
+                m.frames,
+                m.shards.len(),
+                m.with_egress,
+                m.scenes.len(),
+                out.display(),
+                m.wall_s,
+                m.frames_per_s
+            );
         }
         Cmd::Scene {
             family,

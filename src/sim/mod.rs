@@ -10,12 +10,13 @@
 //! - [`gridplan`]: the exact grid planner on the true map (geodesic distances, reference paths);
 //! - [`bench`]: the `Planner` trait, episodes, the runner, suites and metrics;
 //! - [`baselines`]: oracle, straight line, A* on the runtime's costmap, and the navigator;
-//! - [`draw`]: top-down PNGs.
+//! - [`draw`]: top-down PNGs; [`dataset`]: training-frame export (sharded safetensors).
 //!
 //! [`Camera`]: crate::geometry::Camera
 
 pub mod baselines;
 pub mod bench;
+pub mod dataset;
 pub mod draw;
 pub mod gridplan;
 pub mod render;
