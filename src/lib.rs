@@ -1,10 +1,13 @@
 //! tinynav: point-goal visual navigation for small robots as WGSL compute kernels on wgpu.
 //!
-//! Today the crate holds the GPU runtime ([`gpu`]), the closed-form geometry stage ([`geometry`]:
-//! camera model, depth unprojection to a BEV occupancy grid, exact Euclidean distance transform,
-//! costmap, clamped cubic B-splines, the trajectory critic), the tensor ops of the learned parts
-//! ([`nn`]) and the frozen ViT-S encoder ([`encoder`], GPU and CPU backends). Every kernel has a
-//! plain-Rust CPU reference beside it. See `docs/ARCHITECTURE.md`.
+//! [`Navigator`] is what a robot app uses: per frame `plan(rgb, depth, goal, velocity)` → a
+//! trajectory in the robot frame, on the CPU or — every stage as WGSL kernels, one submission over
+//! one buffer pool — on the GPU. Inside: the GPU runtime ([`gpu`]), the closed-form geometry stage
+//! ([`geometry`]: camera model, depth → BEV occupancy, exact EDT, costmap, B-splines, the critic),
+//! the tensor ops of the learned parts ([`nn`]), the frozen ViT-S encoder ([`encoder`]), the three
+//! learned heads ([`heads`]) and the DDPM sampler ([`diffusion`]); every kernel has a plain-Rust CPU
+//! reference beside it. Feature `sim` adds the procedural simulator and closed-loop benchmark
+//! ([`sim`]). See `docs/ARCHITECTURE.md`.
 #![warn(missing_docs)]
 
 pub mod diffusion;

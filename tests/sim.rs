@@ -551,7 +551,12 @@ fn smoke_suite_is_deterministic_and_the_oracle_succeeds() {
     let r = run_episode(&scene, &ep, &mut Blind, &Renderer::new(cfg.camera), &cfg).unwrap();
     assert_eq!(r.termination, Termination::Stuck);
     assert!(!r.success && r.path_length < 0.1);
-    assert!((r.time - 4.5).abs() < 0.2, "stuck after {} s", r.time);
+    assert!(
+        (r.time - cfg.stuck_grace).abs() < 0.2,
+        "stuck after {} s (grace {})",
+        r.time,
+        cfg.stuck_grace
+    );
     // Bad settings are refused.
     let bad = RunConfig {
         replan_hz: 0.0,

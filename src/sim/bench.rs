@@ -222,9 +222,9 @@ pub struct RunConfig {
     pub stuck_window: f32,
     /// See `stuck_window`.
     pub stuck_dist: f32,
-    /// Turning at least this much (rad) over the stuck window is not stuck (a robot that starts
-    /// facing away needs up to π / ω_max = 6.3 s to turn round).
-    pub stuck_turn: f32,
+    /// The stuck rule applies from this time on (s): a robot that starts facing away needs up to
+    /// π / ω_max = 6.3 s to turn round before it can move.
+    pub stuck_grace: f32,
     /// Sensor corruption.
     pub noise: SensorNoise,
 }
@@ -241,7 +241,7 @@ impl Default for RunConfig {
             success: 1.5,
             stuck_window: 4.5,
             stuck_dist: 0.1,
-            stuck_turn: 1.0,
+            stuck_grace: std::f32::consts::PI / 0.5,
             noise: SensorNoise::default(),
         }
     }
@@ -256,6 +256,7 @@ impl RunConfig {
             self.arrival,
             self.success,
             self.stuck_window,
+            self.stuck_grace.max(1e-3),
             self.robot.radius,
             self.robot.v_max,
             self.robot.dt,
@@ -346,9 +347,8 @@ pub fn run_episode(
     let mut contacts = Vec::new();
     let mut length = 0.0f32;
     let mut robot_path = vec![Vec2::new(pose.x, pose.y)];
-    // (time, position, accumulated |turn|) per control step, for the stuck test.
-    let mut history: Vec<(f32, Vec2, f32)> = vec![(0.0, Vec2::new(pose.x, pose.y), 0.0)];
-    let mut turned = 0.0f32;
+    // (time, position) per control step, for the stuck test.
+    let mut history: Vec<(f32, Vec2)> = vec![(0.0, Vec2::new(pose.x, pose.y))];
     let (mut calls, mut plan_ms) = (0u32, 0.0f64);
     let period = 1.0 / cfg.replan_hz;
     let steps_max = (cfg.time_limit / spec.dt).ceil() as usize;
@@ -410,7 +410,6 @@ pub fn run_episode(
             PlannerOutput::Stop => (0.0, 0.0),
         };
         let (np, out) = robot::step(scene, spec, pose, v, w);
-        turned += render::wrap(np.yaw - pose.yaw).abs();
         if out.contact && !in_contact {
             contacts.push(Contact {
                 at: Vec2::new(np.x, np.y),
@@ -420,20 +419,23 @@ pub fn run_episode(
             });
         }
         contact_since_plan |= out.contact;
-        in_contact = out.contact;
+        // Hysteresis: a contact lasts until the robot is 1 cm clear again, so sliding along a wall
+        // is one contact, not one per step.
+        in_contact = out.contact
+            || (in_contact && scene.clearance(Vec2::new(np.x, np.y)) < spec.radius + 0.01);
         pose = np;
         vel = [v, w];
         t += spec.dt;
         length += out.travelled;
         let p = Vec2::new(pose.x, pose.y);
         robot_path.push(p);
-        history.push((t, p, turned));
-        // Stuck: less than stuck_dist from where the robot was stuck_window ago, and not
-        // turning either.
-        if t >= cfg.stuck_window {
-            let k = history.partition_point(|(ht, _, _)| *ht < t - cfg.stuck_window - 1e-4);
-            let (_, old, old_turned) = history[k.saturating_sub(1).min(history.len() - 1)];
-            if (p - old).length() < cfg.stuck_dist && turned - old_turned < cfg.stuck_turn {
+        history.push((t, p));
+        // Stuck: less than stuck_dist from where the robot was stuck_window ago (after the
+        // initial grace).
+        if t >= cfg.stuck_window.max(cfg.stuck_grace) {
+            let k = history.partition_point(|(ht, _)| *ht < t - cfg.stuck_window - 1e-4);
+            let old = history[k.saturating_sub(1).min(history.len() - 1)].1;
+            if (p - old).length() < cfg.stuck_dist {
                 break Termination::Stuck;
             }
         }

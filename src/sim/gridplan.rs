@@ -35,8 +35,7 @@ impl TrueMap {
         let ext = scene.max - scene.min + Vec2::splat(1.0);
         let (w, h) = ((ext.x / res).ceil() as usize, (ext.y / res).ceil() as usize);
         let mut state = vec![0u32; w * h];
-        for (k, o) in scene.obstacles.iter().enumerate() {
-            let _ = k;
+        for o in &scene.obstacles {
             let c = o.centre();
             let r = o.bound_radius() + res;
             let (x0, x1) = (

@@ -7,7 +7,7 @@
 //! obstacle, edges and distance cues. Per frame the obstacles are culled to the view wedge and,
 //! per image column, to the columns' azimuth range, so each pixel tests a handful of prisms.
 
-use glam::{Vec2, Vec3};
+use glam::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -455,9 +455,4 @@ pub fn corrupt(frame: &mut Frame, noise: &SensorNoise, seed: u64) {
                 }
             });
     }
-}
-
-/// Convenience: robot-frame 2D point to world.
-pub fn to_world(pose: Pose2, p: Vec2) -> Vec2 {
-    pose.to_odom(p)
 }
