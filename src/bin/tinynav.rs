@@ -243,6 +243,11 @@ fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
     pb
 }
 
+/// Pixels per metre so that a top-down picture is about 640 px wide.
+fn png_scale(scene: &Scene) -> f32 {
+    (640.0 / (scene.max.x - scene.min.x + 1.0)).clamp(10.0, 60.0)
+}
+
 fn make_planner(
     planner: PlannerArg,
     encoder: &Option<PathBuf>,
@@ -331,7 +336,7 @@ fn run(cli: Cli) -> Result<()> {
                     .take(png)
                 {
                     let scene = Scene::generate(r.episode.family, r.episode.scene_seed);
-                    let mut c = Canvas::scene(&scene, 20.0);
+                    let mut c = Canvas::scene(&scene, png_scale(&scene));
                     c.episode(r, cfg.success);
                     let name = format!(
                         "{}_{}_{}_{}.png",
@@ -385,7 +390,7 @@ fn run(cli: Cli) -> Result<()> {
             let scene = Scene::generate(fam, seed);
             let spec = RobotSpec::default();
             let map = TrueMap::new(&scene, tinynav::sim::bench::MAP_RES);
-            let mut c = Canvas::scene(&scene, 20.0);
+            let mut c = Canvas::scene(&scene, png_scale(&scene));
             let ep = Episode::sample(&scene, &map, 0, fam.goal_range(), &spec);
             if let Some(e) = &ep {
                 c.polyline(&e.reference, [40, 170, 60]);
