@@ -8,7 +8,7 @@ mod common;
 use common::Rng as TestRng;
 use glam::{Vec2, Vec3};
 use tinynav::navigator::Pose2;
-use tinynav::sim::baselines::{AstarCostmap, Oracle, StraightLine};
+use tinynav::sim::baselines::{AstarCostmap, Dwa, Oracle, StraightLine};
 use tinynav::sim::bench::{
     Contact, Episode, EpisodeResult, MAP_RES, Metrics, Observation, Planner, PlannerOutput,
     RunConfig, Suite, Termination, run_episode, run_suite, spl,
@@ -544,6 +544,27 @@ fn smoke_suite_is_deterministic_and_the_oracle_succeeds() {
     .unwrap();
     eprintln!("{}", astar.markdown());
     assert!(astar.episodes.iter().all(|e| e.planner_calls > 0));
+    let dwa = run_suite(
+        &suite,
+        &cfg,
+        &|| {
+            Ok(Box::new(Dwa::new(
+                tinynav::NavigatorConfig::default().geometry,
+                0.25,
+                0.5,
+                0.5,
+            )))
+        },
+        true,
+        &none,
+    )
+    .unwrap();
+    eprintln!("{}", dwa.markdown());
+    assert!(
+        dwa.episodes
+            .iter()
+            .all(|e| e.planner_calls > 0 && e.path_length > 0.5)
+    );
     // A planner that never moves gets stuck, not a success.
     let scene = Scene::generate(Family::Home, Family::Home.eval_seed(0));
     let map = TrueMap::new(&scene, MAP_RES);

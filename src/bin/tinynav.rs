@@ -4,7 +4,7 @@
 //!   [--backend gpu|cpu]`: patch tokens of one image (users cache features for training with it).
 //! - `tinynav standin --out W.safetensors [--seed 0] [--layout hf|bare|original] [--dtype f32|f16|bf16]`:
 //!   seeded random encoder weights in a real checkpoint layout, for machines without the checkpoint.
-//! - `tinynav eval --suite smoke|standard|full --planner oracle|straight|astar|tinynav --out DIR`:
+//! - `tinynav eval --suite smoke|standard|full --planner oracle|straight|astar|dwa|tinynav --out DIR`:
 //!   the closed-loop benchmark (Markdown table, JSON, top-down PNGs), with a progress bar.
 //! - `tinynav scene --family home --seed 3 --png scene.png [--view view.png]`: look at a scene.
 //! - `tinynav dataset --frames N --out DIR`: training frames from the training scenes.
@@ -68,6 +68,8 @@ enum PlannerArg {
     Straight,
     /// A* on the local costmap from tinynav's geometry stage.
     Astar,
+    /// Dynamic window approach on the same costmap.
+    Dwa,
     /// The tinynav navigator (CPU backend; stand-in encoder and the heads in weights/ unless
     /// given).
     Tinynav,
@@ -253,7 +255,7 @@ fn make_planner(
     encoder: &Option<PathBuf>,
     heads: &Option<PathBuf>,
 ) -> Result<Box<PlannerFactory>> {
-    use tinynav::sim::baselines::{AstarCostmap, NavigatorPlanner, Oracle, StraightLine};
+    use tinynav::sim::baselines::{AstarCostmap, Dwa, NavigatorPlanner, Oracle, StraightLine};
     Ok(match planner {
         PlannerArg::Oracle => Box::new(|| Ok(Box::new(Oracle) as Box<dyn Planner + Send>)),
         PlannerArg::Straight => Box::new(|| Ok(Box::new(StraightLine) as Box<dyn Planner + Send>)),
@@ -263,6 +265,12 @@ fn make_planner(
                 Box::new(AstarCostmap::new(cfg.geometry, RobotSpec::default().radius))
                     as Box<dyn Planner + Send>,
             )
+        }),
+        PlannerArg::Dwa => Box::new(|| {
+            let cfg = tinynav::NavigatorConfig::default();
+            let r = RobotSpec::default();
+            Ok(Box::new(Dwa::new(cfg.geometry, r.radius, r.v_max, r.w_max))
+                as Box<dyn Planner + Send>)
         }),
         PlannerArg::Tinynav => {
             let cfg = EncoderConfig::vits();

@@ -254,6 +254,107 @@ impl Planner for AstarCostmap {
     }
 }
 
+/// Dynamic window approach on the local costmap: roll out constant (v, ω) commands from the
+/// current velocity's reachable window for `horizon` seconds, drop rollouts that come within the
+/// robot radius of an occupied cell (or leave the observed window by more than a cell), score
+/// the rest by progress towards the goal (and closeness of the rollout's end to it), clearance and
+/// speed, and hand the best rollout to the tracker.
+#[derive(Clone, Debug)]
+pub struct Dwa {
+    /// Geometry settings (must match the rendered camera).
+    pub geometry: GeometryConfig,
+    /// Robot radius (m).
+    pub radius: f32,
+    /// Speed and turn-rate limits.
+    pub v_max: f32,
+    /// See `v_max`.
+    pub w_max: f32,
+    /// Rollout horizon (s).
+    pub horizon: f32,
+    /// Weights: goal progress, clearance, speed.
+    pub weights: [f32; 3],
+}
+
+impl Dwa {
+    /// With the runtime's default geometry and the robot's limits.
+    pub fn new(geometry: GeometryConfig, radius: f32, v_max: f32, w_max: f32) -> Self {
+        Self {
+            geometry,
+            radius,
+            v_max,
+            w_max,
+            horizon: 3.0,
+            weights: [1.0, 0.6, 0.3],
+        }
+    }
+}
+
+impl Planner for Dwa {
+    fn name(&self) -> String {
+        "dwa-costmap".into()
+    }
+
+    fn needs_depth(&self) -> bool {
+        true
+    }
+
+    fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
+        let geo = geometry_cpu(&self.geometry, obs.depth)?;
+        let grid = self.geometry.grid;
+        let cols = grid.cols as usize;
+        let lookup = |p: Vec2| -> Option<usize> {
+            let r = ((grid.x_max() - p.x) / grid.resolution).floor();
+            let c = ((grid.y_max() - p.y) / grid.resolution).floor();
+            (r >= 0.0 && c >= 0.0 && r < grid.rows as f32 && c < grid.cols as f32)
+                .then(|| r as usize * cols + c as usize)
+        };
+        let goal_dir = obs.goal.normalize_or_zero();
+        let dt = 0.1;
+        let steps = (self.horizon / dt) as usize;
+        let mut best: Option<(f32, Vec<Vec2>)> = None;
+        for iv in 0..=5 {
+            let v = self.v_max * iv as f32 / 5.0;
+            for iw in -6..=6 {
+                let w = self.w_max * iw as f32 / 6.0;
+                let (mut p, mut yaw) = (Vec2::ZERO, 0.0f32);
+                let mut pts = Vec::with_capacity(steps);
+                let mut clear = f32::INFINITY;
+                let mut ok = true;
+                for _ in 0..steps {
+                    yaw += w * dt;
+                    p += Vec2::new(yaw.cos(), yaw.sin()) * (v * dt);
+                    // Outside the BEV window nothing is known: those points are not checked.
+                    if let Some(i) = lookup(p) {
+                        let d = geo.dist[i];
+                        if geo.occupancy[i] == OCCUPIED || d < self.radius {
+                            ok = false;
+                            break;
+                        }
+                        clear = clear.min(d);
+                    }
+                    pts.push(p);
+                }
+                if !ok || v == 0.0 {
+                    continue;
+                }
+                let end = *pts.last().unwrap_or(&Vec2::ZERO);
+                let progress = end.dot(goal_dir) / (self.v_max * self.horizon);
+                let miss = (end - obs.goal).length() / obs.goal.length().max(1e-3);
+                let score = self.weights[0] * (progress - 0.5 * miss)
+                    + self.weights[1] * clear.min(1.0)
+                    + self.weights[2] * v / self.v_max;
+                if best.as_ref().is_none_or(|(b, _)| score > *b) {
+                    best = Some((score, pts));
+                }
+            }
+        }
+        Ok(match best {
+            Some((_, pts)) => PlannerOutput::Trajectory(pts),
+            None => PlannerOutput::Rotate,
+        })
+    }
+}
+
 /// The tinynav navigator as a benchmark planner (RGB + depth, odometry and contacts).
 pub struct NavigatorPlanner {
     nav: Navigator,
