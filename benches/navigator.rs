@@ -42,7 +42,19 @@ fn main() {
         .collect();
     let m = |f: fn(&tinynav::navigator::StageTimings) -> f64| median(plans.iter().map(f).collect());
     let (enc, total) = (m(|t| t.encoder), m(|t| t.total));
-    println!("CPU navigator, median of {frames} frames (ms):");
+    let glue = median(
+        plans
+            .iter()
+            .map(|t| {
+                t.total - (t.encoder + t.egress + t.geometry + t.navpred + t.generator + t.critic)
+            })
+            .collect(),
+    );
+    let ratio = median(plans.iter().map(|t| t.total / t.encoder).collect());
+    println!(
+        "CPU navigator, median of {frames} frames (ms); outside the stages: {glue:.2} ms; \
+         median per-frame total/encoder: {ratio:.3}"
+    );
     println!(
         "| encoder | egress | geometry | navpred | generator (10 steps × 16) | critic | total | total/encoder |"
     );

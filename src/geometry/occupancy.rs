@@ -194,31 +194,50 @@ pub fn occupancy_cpu(
     cfg: &OccupancyParams,
 ) -> Result<Vec<u32>> {
     check_depth_shape(depth, cam)?;
-    let mut state = vec![UNKNOWN; grid.rows as usize * grid.cols as usize];
-    let mut reach = vec![0.0f32; cfg.n_bins as usize];
+    use rayon::prelude::*;
+    let cells = grid.rows as usize * grid.cols as usize;
     let w = cam.width as usize;
-    // Pass 1: obstacles and per-bin reach.
-    for (idx, &d) in depth.iter().enumerate() {
-        let (u, v) = ((idx % w) as f32 + 0.5, (idx / w) as f32 + 0.5);
-        let (p, sees_floor) = match classify(d, cfg) {
-            DepthReading::Invalid => continue,
-            DepthReading::Far => (unproject_params(cam, u, v, cfg.max_depth), false),
-            DepthReading::Hit(z) => (unproject_params(cam, u, v, z), true),
-        };
-        if p.z > cfg.max_height {
-            continue;
-        }
-        if sees_floor && p.z >= cfg.min_height {
-            let fr = ((grid.x_max - p.x) / grid.res).floor();
-            let fc = ((grid.y_max - p.y) / grid.res).floor();
-            if fr >= 0.0 && fc >= 0.0 && fr < grid.rows as f32 && fc < grid.cols as f32 {
-                state[fr as usize * grid.cols as usize + fc as usize] = OCCUPIED;
+    // Pass 1: obstacles and per-bin reach, over bands of rows in parallel; partial grids merge by
+    // `max`, so the result does not depend on the split (as with the shader's atomics).
+    let band = w * (cam.height as usize).div_ceil(8).max(1);
+    let (mut state, reach) = depth
+        .par_chunks(band)
+        .enumerate()
+        .map(|(k, chunk)| {
+            let mut state = vec![UNKNOWN; cells];
+            let mut reach = vec![0.0f32; cfg.n_bins as usize];
+            for (j, &d) in chunk.iter().enumerate() {
+                let idx = k * band + j;
+                let (u, v) = ((idx % w) as f32 + 0.5, (idx / w) as f32 + 0.5);
+                let (p, sees_floor) = match classify(d, cfg) {
+                    DepthReading::Invalid => continue,
+                    DepthReading::Far => (unproject_params(cam, u, v, cfg.max_depth), false),
+                    DepthReading::Hit(z) => (unproject_params(cam, u, v, z), true),
+                };
+                if p.z > cfg.max_height {
+                    continue;
+                }
+                if sees_floor && p.z >= cfg.min_height {
+                    let fr = ((grid.x_max - p.x) / grid.res).floor();
+                    let fc = ((grid.y_max - p.y) / grid.res).floor();
+                    if fr >= 0.0 && fc >= 0.0 && fr < grid.rows as f32 && fc < grid.cols as f32 {
+                        state[fr as usize * grid.cols as usize + fc as usize] = OCCUPIED;
+                    }
+                }
+                if let Some((b, r)) = bearing_bin(cam, cfg, p.x, p.y) {
+                    reach[b] = reach[b].max(r);
+                }
             }
-        }
-        if let Some((b, r)) = bearing_bin(cam, cfg, p.x, p.y) {
-            reach[b] = reach[b].max(r);
-        }
-    }
+            (state, reach)
+        })
+        .reduce(
+            || (vec![UNKNOWN; cells], vec![0.0f32; cfg.n_bins as usize]),
+            |(mut s1, mut r1), (s2, r2)| {
+                s1.iter_mut().zip(&s2).for_each(|(a, b)| *a = (*a).max(*b));
+                r1.iter_mut().zip(&r2).for_each(|(a, b)| *a = a.max(*b));
+                (s1, r1)
+            },
+        );
     // Pass 2: free cells.
     for (i, s) in state.iter_mut().enumerate() {
         let (r, c) = (
