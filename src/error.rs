@@ -122,7 +122,7 @@ pub enum Error {
     Image(#[from] image::ImageError),
 }
 
-/// Result with [`Error`].
+/// Result with [`enum@Error`].
 pub type Result<T> = std::result::Result<T, Error>;
 
 impl Error {

@@ -8,7 +8,7 @@ use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::gpu::pool::{Pool, PoolBuilder, TensorId};
 
-/// A Rust struct with a WGSL twin generated from the same field list (see [`gpu_struct!`]).
+/// A Rust struct with a WGSL twin generated from the same field list (see [`crate::gpu_struct!`]).
 pub trait GpuStruct: bytemuck::Pod {
     /// The WGSL declaration of this struct.
     const WGSL: &'static str;

@@ -8,7 +8,7 @@
 //! - [`robot`]: the disk robot, unicycle motion with contact handling that never tunnels, and a
 //!   pure-pursuit tracker;
 //! - [`gridplan`]: the exact grid planner on the true map (geodesic distances, reference paths);
-//! - [`bench`]: the `Planner` trait, episodes, the runner, suites and metrics;
+//! - [`mod@bench`]: the `Planner` trait, episodes, the runner, suites and metrics;
 //! - [`baselines`]: oracle, straight line, A* on the runtime's costmap, and the navigator;
 //! - [`draw`]: top-down PNGs; [`dataset`]: training-frame export (sharded safetensors).
 //!
