@@ -26,8 +26,8 @@ pub struct Observation<'a> {
     pub goal: Vec2,
     /// Last command (v, ω).
     pub velocity: [f32; 2],
-    /// Odometry pose (here the true pose; the episode starts at the origin of no frame in
-    /// particular, so planners must only use it relatively).
+    /// Odometry pose: the true world pose here (no drift). Planners should use it only
+    /// relatively, as they would a robot's odometry.
     pub pose: Pose2,
     /// The robot touched an obstacle since the last replanning step.
     pub collision: bool,
