@@ -684,5 +684,21 @@ fn dataset_export_writes_consistent_deterministic_shards() {
             None => assert_eq!(cell[2 * k], -1),
         }
     }
+    for bad in [
+        DatasetConfig {
+            patch_grid: (0, 16),
+            ..cfg.clone()
+        },
+        DatasetConfig {
+            lateral_sigma: f32::NAN,
+            ..cfg.clone()
+        },
+        DatasetConfig {
+            shard_size: 0,
+            ..cfg.clone()
+        },
+    ] {
+        assert!(export(&bad, &dir.join("bad"), &|_, _| {}).is_err());
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -293,6 +293,19 @@ pub fn export(
             "frames and shard size must be > 0",
         ));
     }
+    let finite_pos = |v: f32| v.is_finite() && v >= 0.0;
+    if cfg.patch_grid.0 == 0
+        || cfg.patch_grid.1 == 0
+        || !finite_pos(cfg.lateral_sigma)
+        || !finite_pos(cfg.heading_sigma)
+        || !(cfg.path_length.is_finite() && cfg.path_length > 0.0)
+        || !(cfg.egress_cap.is_finite() && cfg.egress_cap > 0.0)
+    {
+        return Err(Error::config(
+            "dataset",
+            "patch grid must be non-empty; noise σ ≥ 0, path length and egress cap > 0, all finite",
+        ));
+    }
     cfg.noise.validate()?;
     cfg.geometry.validate()?;
     let io = |e: std::io::Error| Error::Io {
