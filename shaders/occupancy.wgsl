@@ -1,8 +1,9 @@
 // Depth unprojection -> BEV occupancy. CPU twin: occupancy_cpu.
-// occupancy_points: one invocation per depth pixel; marks obstacle cells and raises the reach
-//   (farthest floor/obstacle range, f32 bits, which order like u32 for positive values) of its
-//   bearing bin. occupancy_cells: one invocation per cell; free if closer than its bin's reach.
-// States combine with atomicMax (unknown 0 < free 1 < occupied 2): order-independent.
+// occupancy_points: one invocation per depth pixel; counts obstacle points per cell (in `state`,
+//   cleared before the frame) and raises the reach (farthest floor/obstacle range, f32 bits, which
+//   order like u32 for positive values) of its bearing bin. occupancy_cells: one invocation per
+//   cell; replaces the count by the state: occupied (2) with ≥ min_points points, else free (1)
+//   if closer than its bin's reach, else unknown (0). atomicAdd / atomicMax: order-independent.
 
 @group(0) @binding(0) var<uniform> cam: CameraParams;
 @group(0) @binding(1) var<uniform> grid: GridParams;
@@ -62,7 +63,7 @@ fn occupancy_points(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (!far && p.z >= cfg.min_height) {
         let c = cell_of(grid, p.x, p.y);
         if (c.x >= 0) {
-            atomicMax(&state[u32(c.x) * grid.cols + u32(c.y)], 2u);
+            atomicAdd(&state[u32(c.x) * grid.cols + u32(c.y)], 1u);
         }
     }
     let b = bearing_bin(p.x, p.y);
@@ -80,7 +81,11 @@ fn occupancy_cells(@builtin(global_invocation_id) gid: vec3<u32>) {
     let x = grid.x_max - (f32(i / grid.cols) + 0.5) * grid.res;
     let y = grid.y_max - (f32(i % grid.cols) + 0.5) * grid.res;
     let b = bearing_bin(x, y);
-    if (b.x >= 0 && bitcast<f32>(b.y) < bitcast<f32>(atomicLoad(&reach[u32(b.x)]))) {
-        atomicMax(&state[i], 1u);
+    var st = 0u;
+    if (atomicLoad(&state[i]) >= cfg.min_points) {
+        st = 2u;
+    } else if (b.x >= 0 && bitcast<f32>(b.y) < bitcast<f32>(atomicLoad(&reach[u32(b.x)]))) {
+        st = 1u;
     }
+    atomicStore(&state[i], st);
 }

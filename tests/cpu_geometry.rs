@@ -428,3 +428,53 @@ fn configs_are_validated() {
     ));
     assert!(GeometryConfig::default().validate().is_ok());
 }
+
+/// `min_points`: one stray obstacle point (a noisy floor pixel) makes an obstacle cell only when
+/// a single point is enough; a real obstacle (many points per cell) survives the filter.
+#[test]
+fn occupancy_min_points_filters_isolated_points() {
+    use tinynav::geometry::occupancy::OccupancyConfig;
+    use tinynav::geometry::synthetic::{Box3, render_depth};
+    let cam = Camera::default();
+    let floor = render_depth(&cam, &[]);
+    let w = cam.intrinsics.width as usize;
+    // A pixel below the horizon, pulled 30 % closer: 0.45 · 0.3 = 13.5 cm above the floor.
+    let mut depth = floor.clone();
+    let k = 300 * w + 200;
+    assert!(floor[k].is_finite() && floor[k] < 5.0);
+    depth[k] *= 0.7;
+    let occ = |d: &[f32], min_points: u32| {
+        let cfg = GeometryConfig {
+            occupancy: OccupancyConfig {
+                min_points,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        geometry_cpu(&cfg, d).unwrap().occupancy
+    };
+    let count = |s: &[u32]| s.iter().filter(|&&x| x == OCCUPIED).count();
+    assert_eq!(count(&occ(&floor, 1)), 0);
+    assert_eq!(
+        count(&occ(&depth, 1)),
+        1,
+        "one point is an obstacle with min_points 1"
+    );
+    assert_eq!(count(&occ(&depth, 2)), 0, "and noise with min_points 2");
+    let wall = render_depth(
+        &cam,
+        &[Box3 {
+            lo: [2.0, -0.5, 0.0],
+            hi: [2.2, 0.5, 0.6],
+        }],
+    );
+    assert!(count(&occ(&wall, 4)) >= 8, "a real obstacle survives");
+    let bad = GeometryConfig {
+        occupancy: OccupancyConfig {
+            min_points: 0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    assert!(geometry_cpu(&bad, &floor).is_err());
+}

@@ -63,8 +63,9 @@ fn geometry_stage_matches_cpu_on_random_scenes() {
     let _g = gpu_lock();
     let ctx = ctx();
     let mut rng = Rng::fresh("geometry_stage");
+    // (width, height, pitch, grid, occupancy min_points)
     let cases = [
-        (97u32, 61u32, 0.0f32, GridSpec::default()),
+        (97u32, 61u32, 0.0f32, GridSpec::default(), 1u32),
         (
             160,
             90,
@@ -76,13 +77,18 @@ fn geometry_stage_matches_cpu_on_random_scenes() {
                 x_min: 0.0,
                 y_min: -3.4,
             },
+            3,
         ),
-        (640, 360, 0.0, GridSpec::default()),
+        (640, 360, 0.0, GridSpec::default(), 2),
     ];
-    for (w, h, pitch, grid) in cases {
+    for (w, h, pitch, grid, min_points) in cases {
         let cfg = GeometryConfig {
             camera: small_camera(w, h, pitch),
             grid,
+            occupancy: tinynav::geometry::occupancy::OccupancyConfig {
+                min_points,
+                ..Default::default()
+            },
             ..Default::default()
         };
         let runner = GeometryRunner::new(ctx.clone(), &cfg, false).expect("runner");

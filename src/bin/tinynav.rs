@@ -132,6 +132,9 @@ enum Cmd {
         /// Run episodes one at a time (default: in parallel).
         #[arg(long)]
         serial: bool,
+        /// Costmap planners and tinynav: obstacle points a BEV cell needs to be occupied.
+        #[arg(long, default_value_t = 1)]
+        min_points: u32,
         #[command(flatten)]
         noise: NoiseArgs,
     },
@@ -254,23 +257,23 @@ fn make_planner(
     planner: PlannerArg,
     encoder: &Option<PathBuf>,
     heads: &Option<PathBuf>,
+    min_points: u32,
 ) -> Result<Box<PlannerFactory>> {
+    let mut nav_cfg = tinynav::NavigatorConfig::default();
+    nav_cfg.geometry.occupancy.min_points = min_points;
+    nav_cfg.geometry.validate()?;
+    let geometry = nav_cfg.geometry;
     use tinynav::sim::baselines::{AstarCostmap, Dwa, NavigatorPlanner, Oracle, StraightLine};
     Ok(match planner {
         PlannerArg::Oracle => Box::new(|| Ok(Box::new(Oracle) as Box<dyn Planner + Send>)),
         PlannerArg::Straight => Box::new(|| Ok(Box::new(StraightLine) as Box<dyn Planner + Send>)),
-        PlannerArg::Astar => Box::new(|| {
-            let cfg = tinynav::NavigatorConfig::default();
-            Ok(
-                Box::new(AstarCostmap::new(cfg.geometry, RobotSpec::default().radius))
-                    as Box<dyn Planner + Send>,
-            )
-        }),
-        PlannerArg::Dwa => Box::new(|| {
-            let cfg = tinynav::NavigatorConfig::default();
+        PlannerArg::Astar => Box::new(move || {
             let r = RobotSpec::default();
-            Ok(Box::new(Dwa::new(cfg.geometry, r.radius, r.v_max, r.w_max))
-                as Box<dyn Planner + Send>)
+            Ok(Box::new(AstarCostmap::new(geometry, r.radius)) as Box<dyn Planner + Send>)
+        }),
+        PlannerArg::Dwa => Box::new(move || {
+            let r = RobotSpec::default();
+            Ok(Box::new(Dwa::new(geometry, r.radius, r.v_max, r.w_max)) as Box<dyn Planner + Send>)
         }),
         PlannerArg::Tinynav => {
             let cfg = EncoderConfig::vits();
@@ -291,11 +294,7 @@ fn make_planner(
                 "tinynav"
             };
             Box::new(move || {
-                let nav = tinynav::Navigator::new_cpu(
-                    enc.clone(),
-                    hw.clone(),
-                    tinynav::NavigatorConfig::default(),
-                )?;
+                let nav = tinynav::Navigator::new_cpu(enc.clone(), hw.clone(), nav_cfg.clone())?;
                 Ok(Box::new(NavigatorPlanner::new(nav, name)) as Box<dyn Planner + Send>)
             })
         }
@@ -313,6 +312,7 @@ fn run(cli: Cli) -> Result<()> {
             encoder,
             heads,
             serial,
+            min_points,
             noise,
         } => {
             let suite = Suite::named(&suite)?;
@@ -321,7 +321,7 @@ fn run(cli: Cli) -> Result<()> {
                 noise: noise.noise(),
                 ..Default::default()
             };
-            let make = make_planner(planner, &encoder, &heads)?;
+            let make = make_planner(planner, &encoder, &heads, min_points)?;
             let total = suite.scenes.len() as u64 * suite.episodes as u64;
             let bar = progress_bar(total, "episodes");
             let report = run_suite(&suite, &cfg, make.as_ref(), !serial, &|d, _| {

@@ -46,6 +46,9 @@ pub struct OccupancyConfig {
     /// Width of a free-space bearing bin in image columns. 2 leaves no empty bins for pitches up
     /// to ~0.5 rad and is 2.7 cm wide at 6.4 m for the default camera.
     pub bin_px: u32,
+    /// A cell is occupied when at least this many obstacle points fall in it (1 = any point;
+    /// more filters depth noise: an isolated noisy floor pixel no longer makes an obstacle).
+    pub min_points: u32,
 }
 
 impl Default for OccupancyConfig {
@@ -56,6 +59,7 @@ impl Default for OccupancyConfig {
             min_height: 0.05,
             max_height: 1.0,
             bin_px: 2,
+            min_points: 1,
         }
     }
 }
@@ -91,6 +95,9 @@ impl OccupancyConfig {
         if self.bin_px == 0 || self.bin_px > 64 {
             return Err(Error::config("occupancy.bin_px", "must be in 1..=64"));
         }
+        if self.min_points == 0 {
+            return Err(Error::config("occupancy.min_points", "must be ≥ 1"));
+        }
         Ok(())
     }
 
@@ -109,7 +116,7 @@ impl OccupancyConfig {
             max_height: self.max_height,
             bin_px: self.bin_px as f32,
             n_bins: self.bins(width),
-            _pad0: 0,
+            min_points: self.min_points,
             _pad1: 0,
         }
     }
@@ -124,7 +131,7 @@ crate::gpu_struct! {
         pub max_height: f32,
         pub bin_px: f32,
         pub n_bins: u32,
-        pub _pad0: u32,
+        pub min_points: u32,
         pub _pad1: u32,
     }
 }
@@ -197,14 +204,15 @@ pub fn occupancy_cpu(
     use rayon::prelude::*;
     let cells = grid.rows as usize * grid.cols as usize;
     let w = cam.width as usize;
-    // Pass 1: obstacles and per-bin reach, over bands of rows in parallel; partial grids merge by
-    // `max`, so the result does not depend on the split (as with the shader's atomics).
+    // Pass 1: obstacle points per cell and per-bin reach, over bands of rows in parallel; partial
+    // grids merge by sum and `max`, so the result does not depend on the split (as with the
+    // shader's atomics).
     let band = w * (cam.height as usize).div_ceil(8).max(1);
-    let (mut state, reach) = depth
+    let (count, reach) = depth
         .par_chunks(band)
         .enumerate()
         .map(|(k, chunk)| {
-            let mut state = vec![UNKNOWN; cells];
+            let mut count = vec![0u32; cells];
             let mut reach = vec![0.0f32; cfg.n_bins as usize];
             for (j, &d) in chunk.iter().enumerate() {
                 let idx = k * band + j;
@@ -221,24 +229,34 @@ pub fn occupancy_cpu(
                     let fr = ((grid.x_max - p.x) / grid.res).floor();
                     let fc = ((grid.y_max - p.y) / grid.res).floor();
                     if fr >= 0.0 && fc >= 0.0 && fr < grid.rows as f32 && fc < grid.cols as f32 {
-                        state[fr as usize * grid.cols as usize + fc as usize] = OCCUPIED;
+                        count[fr as usize * grid.cols as usize + fc as usize] += 1;
                     }
                 }
                 if let Some((b, r)) = bearing_bin(cam, cfg, p.x, p.y) {
                     reach[b] = reach[b].max(r);
                 }
             }
-            (state, reach)
+            (count, reach)
         })
         .reduce(
-            || (vec![UNKNOWN; cells], vec![0.0f32; cfg.n_bins as usize]),
+            || (vec![0u32; cells], vec![0.0f32; cfg.n_bins as usize]),
             |(mut s1, mut r1), (s2, r2)| {
-                s1.iter_mut().zip(&s2).for_each(|(a, b)| *a = (*a).max(*b));
+                s1.iter_mut().zip(&s2).for_each(|(a, b)| *a += *b);
                 r1.iter_mut().zip(&r2).for_each(|(a, b)| *a = a.max(*b));
                 (s1, r1)
             },
         );
-    // Pass 2: free cells.
+    // Pass 2: occupied cells (enough points), then free cells.
+    let mut state: Vec<u32> = count
+        .iter()
+        .map(|&n| {
+            if n >= cfg.min_points {
+                OCCUPIED
+            } else {
+                UNKNOWN
+            }
+        })
+        .collect();
     for (i, s) in state.iter_mut().enumerate() {
         let (r, c) = (
             (i / grid.cols as usize) as f32,
