@@ -18,9 +18,7 @@ use crate::gpu::{
     UniformId, groups, pool::FOREVER, submit_and_read,
 };
 use crate::nn::layernorm::{LayerNormParams, SHADER as LN_SHADER};
-use crate::nn::matmul::{
-    Epilogue, MatmulParams, SHADER as MM_SHADER, SHADER_F16 as MM_SHADER_F16, transpose,
-};
+use crate::nn::matmul::{Epilogue, MatmulOperands, MatmulParams, transpose};
 use crate::nn::softmax::{SHADER as SM_SHADER, SoftmaxParams};
 
 crate::gpu_struct! {
@@ -646,27 +644,22 @@ fn to_dispatch(ctx: &GpuContext, pool: &Pool, op: &Op) -> Result<Dispatch> {
             half,
         } => {
             pool.write_uniform(ctx, *uid, p);
-            let pl = ctx.pipeline(if *half { &MM_SHADER_F16 } else { &MM_SHADER }, "matmul")?;
-            let bg = ctx.bind_group(
+            crate::nn::matmul::dispatch(
+                ctx,
+                pool,
                 "matmul",
-                &pl,
-                vec![
-                    (0, u(*uid)),
-                    (1, b(*a)),
-                    (2, b(*bb)),
-                    (3, b(*c)),
-                    (4, b(*bias)),
-                    (5, b(*gamma)),
-                    (6, b(*a)),
-                    (7, b(*bb)),
-                ],
-            )?;
-            Dispatch {
-                label: "matmul",
-                pipeline: pl,
-                bind_group: bg,
-                workgroups: p.workgroups(*batches),
-            }
+                *uid,
+                p,
+                *batches,
+                MatmulOperands {
+                    a: b(*a),
+                    b: b(*bb),
+                    c: b(*c),
+                    bias: b(*bias),
+                    gamma: b(*gamma),
+                    half_b: *half,
+                },
+            )?
         }
         Op::Ln {
             u: uid,

@@ -13,6 +13,7 @@ use crate::gpu::{
 };
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV, UpsampleParams};
+use crate::nn::matmul::{MatmulOperands, dispatch as mm_dispatch};
 
 /// The navigation predictor on the GPU. Each 3×3 convolution is `im2col_t` + the tiled matmul
 /// (`W · cols`, per-row bias, GELU or residual epilogue), the 1×1 head a plain matmul on `h`.
@@ -51,7 +52,7 @@ impl NavPredictorGpu {
     /// Declares the predictor on a shared pool builder (its input is written by the host or by
     /// an earlier dispatch; every tensor lives for the whole frame).
     pub fn declare(pb: &mut PoolBuilder, heads: &HeadsWeights) -> Result<Declared<NavPredIo>> {
-        use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM};
+        use crate::nn::matmul::{Epilogue, MatmulParams};
         let c = &heads.config;
         let (n, w) = (c.bev_size as u32, c.np_width as u32);
         if !n.is_multiple_of(32) {
@@ -161,14 +162,12 @@ impl NavPredictorGpu {
             };
             pool.write_uniform(ctx, uu, &up);
             let im_pl = ctx.pipeline(&CONV, "im2col_t")?;
-            let mm_pl = ctx.pipeline(&MM, "matmul")?;
             let up_pl = ctx.pipeline(&CONV, "upsample")?;
             let ones_b = || pool.binding(ones);
             let conv = |i: usize,
                         x: wgpu::BindingResource<'_>,
                         (wi, bi): (TensorId, TensorId),
-                        y: wgpu::BindingResource<'_>,
-                        y4: wgpu::BindingResource<'_>|
+                        y: wgpu::BindingResource<'_>|
              -> Result<[Dispatch; 2]> {
                 let (cp, mp) = &convs[i];
                 let (uc, um) = uconv[i];
@@ -187,42 +186,32 @@ impl NavPredictorGpu {
                     bind_group: bg,
                     workgroups: crate::gpu::flat_groups(kk(cp) * npx(cp)),
                 };
-                let bg = ctx.bind_group(
-                    "navpred matmul",
-                    &mm_pl,
-                    vec![
-                        (0, pool.uniform_binding(um)),
-                        (1, pool.binding(wi)),
-                        (2, pool.binding(cols)),
-                        (3, y),
-                        (4, pool.binding(bi)),
-                        (5, ones_b()),
-                        (6, pool.binding(wi)),
-                        (7, y4),
-                    ],
+                // W (cout × k·k·cin) · cols (k·k·cin × pixels), per-row bias.
+                let mm = mm_dispatch(
+                    ctx,
+                    pool,
+                    "navpred_matmul",
+                    um,
+                    mp,
+                    1,
+                    MatmulOperands {
+                        a: pool.binding(wi),
+                        b: pool.binding(cols),
+                        c: y,
+                        bias: pool.binding(bi),
+                        gamma: ones_b(),
+                        half_b: false,
+                    },
                 )?;
-                let mm = Dispatch {
-                    label: "navpred_matmul",
-                    pipeline: mm_pl.clone(),
-                    bind_group: bg,
-                    workgroups: mp.workgroups(1),
-                };
                 Ok([im, mm])
             };
             let mut d = Vec::new();
-            d.extend(conv(
-                0,
-                pool.binding(input),
-                conv1,
-                pool.binding(f1),
-                pool.binding(cols),
-            )?);
+            d.extend(conv(0, pool.binding(input), conv1, pool.binding(f1))?);
             d.extend(conv(
                 1,
                 pool.binding(f1),
                 conv2,
                 pool.binding_range(zz, 0, wb * cw)?,
-                pool.binding(cols),
             )?);
             for &o in &outs {
                 d.extend(conv(
@@ -230,35 +219,30 @@ impl NavPredictorGpu {
                     pool.binding_range(zz, 0, (2 * wb + 1) * cw)?,
                     ref_a,
                     pool.binding(a),
-                    pool.binding(cols),
                 )?);
                 d.extend(conv(
                     3,
                     pool.binding(a),
                     ref_b,
                     pool.binding_range(zz, wb * cw, wb * cw)?,
-                    pool.binding(cols),
                 )?);
-                let bg = ctx.bind_group(
-                    "navpred out",
-                    &mm_pl,
-                    vec![
-                        (0, pool.uniform_binding(u_out)),
-                        (1, pool.binding(out.0)),
-                        (2, pool.binding_range(zz, wb * cw, wb * cw)?),
-                        (3, pool.binding_range(zz, 2 * wb * cw, 3 * cw)?),
-                        (4, pool.binding(out.1)),
-                        (5, ones_b()),
-                        (6, pool.binding(out.0)),
-                        (7, pool.binding_range(zz, wb * cw, wb * cw)?),
-                    ],
-                )?;
-                d.push(Dispatch {
-                    label: "navpred_out",
-                    pipeline: mm_pl.clone(),
-                    bind_group: bg,
-                    workgroups: mm_out.workgroups(1),
-                });
+                // 1×1 head: W_out (3 × w) · h (w × cells) → the head slice of `zz`.
+                d.push(mm_dispatch(
+                    ctx,
+                    pool,
+                    "navpred_out",
+                    u_out,
+                    &mm_out,
+                    1,
+                    MatmulOperands {
+                        a: pool.binding(out.0),
+                        b: pool.binding_range(zz, wb * cw, wb * cw)?,
+                        c: pool.binding_range(zz, 2 * wb * cw, 3 * cw)?,
+                        bias: pool.binding(out.1),
+                        gamma: ones_b(),
+                        half_b: false,
+                    },
+                )?);
                 let bg = ctx.bind_group(
                     "navpred upsample",
                     &up_pl,
@@ -389,7 +373,7 @@ impl GeneratorGpu {
         inputs: Option<(TensorId, TensorId)>,
     ) -> Result<Declared<GeneratorIo>> {
         use crate::diffusion::ddpm::{DdpmStepParams, SHADER as DDPM};
-        use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM};
+        use crate::nn::matmul::{Epilogue, MatmulParams};
         let c = &heads.config;
         let n = c.bev_size as u32;
         let dd = c.delta_dim() as u32;
@@ -574,7 +558,6 @@ impl GeneratorGpu {
             }
             let total = candidates * dd;
             let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
-            let mm_pl = ctx.pipeline(&MM, "matmul")?;
             let init_pl = ctx.pipeline(&DDPM, "ddpm_init")?;
             let step_pl = ctx.pipeline(&DDPM, "ddpm_step")?;
             let b = |id: TensorId| pool.binding(id);
@@ -586,26 +569,15 @@ impl GeneratorGpu {
                       gamma: TensorId,
                       batches: u32|
              -> Result<Dispatch> {
-                let bg = ctx.bind_group(
-                    "generator matmul",
-                    &mm_pl,
-                    vec![
-                        (0, pool.uniform_binding(*u)),
-                        (1, b(a)),
-                        (2, b(bm)),
-                        (3, b(cm)),
-                        (4, b(bias)),
-                        (5, b(gamma)),
-                        (6, b(a)),
-                        (7, b(bm)),
-                    ],
-                )?;
-                Ok(Dispatch {
-                    label: "generator_matmul",
-                    pipeline: mm_pl.clone(),
-                    bind_group: bg,
-                    workgroups: p.workgroups(batches),
-                })
+                let ops = MatmulOperands {
+                    a: b(a),
+                    b: b(bm),
+                    c: b(cm),
+                    bias: b(bias),
+                    gamma: b(gamma),
+                    half_b: false,
+                };
+                mm_dispatch(ctx, pool, "generator_matmul", *u, p, batches, ops)
             };
             let mut d = Vec::new();
             let mut src = post;
@@ -772,7 +744,7 @@ impl EgressGpu {
         gw: usize,
         tokens: Option<TensorId>,
     ) -> Result<Declared<EgressIo>> {
-        use crate::nn::matmul::{Epilogue, MatmulParams, SHADER as MM};
+        use crate::nn::matmul::{Epilogue, MatmulParams};
         let c = &heads.config;
         let n = (gh * gw) as u32;
         let (w, hd) = (c.egress_width as u32, c.egress_hidden as u32);
@@ -890,33 +862,21 @@ impl EgressGpu {
                 },
             );
             pool.write_uniform(ctx, conv_u, &dwp);
-            let mm_pl = ctx.pipeline(&MM, "matmul")?;
             let b = |id: TensorId| pool.binding(id);
             let mm = |i: usize,
                       a: TensorId,
                       (wt, bias): (TensorId, TensorId),
                       cm: TensorId|
              -> Result<Dispatch> {
-                let bg = ctx.bind_group(
-                    "egress matmul",
-                    &mm_pl,
-                    vec![
-                        (0, pool.uniform_binding(mm_u[i])),
-                        (1, b(a)),
-                        (2, b(wt)),
-                        (3, b(cm)),
-                        (4, b(bias)),
-                        (5, b(ones)),
-                        (6, b(a)),
-                        (7, b(wt)),
-                    ],
-                )?;
-                Ok(Dispatch {
-                    label: "egress_matmul",
-                    pipeline: mm_pl.clone(),
-                    bind_group: bg,
-                    workgroups: mms[i].workgroups(1),
-                })
+                let ops = MatmulOperands {
+                    a: b(a),
+                    b: b(wt),
+                    c: b(cm),
+                    bias: b(bias),
+                    gamma: b(ones),
+                    half_b: false,
+                };
+                mm_dispatch(ctx, pool, "egress_matmul", mm_u[i], &mms[i], 1, ops)
             };
             let glue =
                 |entry: &'static str, film_t: TensorId, xc_t: TensorId| -> Result<Dispatch> {

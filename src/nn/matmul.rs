@@ -264,6 +264,59 @@ pub fn matmul_reference(
     }
 }
 
+/// The pool views one matmul dispatch reads and writes: `a`, `b`, `c`, per-column (or per-row)
+/// `bias`, and `gamma` for the scaled-residual epilogue. `a` and `b` are bound twice (bindings 6
+/// and 7 are their vec4 views).
+pub struct MatmulOperands<'a> {
+    /// A (`m × k`).
+    pub a: wgpu::BindingResource<'a>,
+    /// B (`k × n`; f16 when the f16 shader is used).
+    pub b: wgpu::BindingResource<'a>,
+    /// C (`m × n`).
+    pub c: wgpu::BindingResource<'a>,
+    /// Bias (read when `has_bias` ≠ 0).
+    pub bias: wgpu::BindingResource<'a>,
+    /// LayerScale γ (read by the scaled-residual epilogue).
+    pub gamma: wgpu::BindingResource<'a>,
+    /// B is stored in f16 (the `SHADER_F16` variant).
+    pub half_b: bool,
+}
+
+/// One `matmul.wgsl` dispatch over `batches` batches with the parameters already written to
+/// uniform slot `u` (`p` sizes the grid). Every stage that records a matmul builds it here.
+pub fn dispatch(
+    ctx: &crate::gpu::GpuContext,
+    pool: &crate::gpu::Pool,
+    label: &'static str,
+    u: crate::gpu::UniformId,
+    p: &MatmulParams,
+    batches: u32,
+    ops: MatmulOperands<'_>,
+) -> crate::Result<crate::gpu::Dispatch> {
+    let shader = if ops.half_b { &SHADER_F16 } else { &SHADER };
+    let pipeline = ctx.pipeline(shader, "matmul")?;
+    let bind_group = ctx.bind_group(
+        label,
+        &pipeline,
+        vec![
+            (0, pool.uniform_binding(u)),
+            (1, ops.a.clone()),
+            (2, ops.b.clone()),
+            (3, ops.c),
+            (4, ops.bias),
+            (5, ops.gamma),
+            (6, ops.a),
+            (7, ops.b),
+        ],
+    )?;
+    Ok(crate::gpu::Dispatch {
+        label,
+        pipeline,
+        bind_group,
+        workgroups: p.workgroups(batches),
+    })
+}
+
 /// Standalone GPU matmul over a pool of its own (tests and benches): `C = epilogue(A·B)` for
 /// dense row-major `A` (`M×K`), `B` (`K×N`, f32 or f16), batched.
 pub struct MatmulGpu {
@@ -323,27 +376,22 @@ impl MatmulGpu {
         pb.readback(c_len + 256);
         let pool = pb.build(ctx)?;
         pool.write_uniform(ctx, u, &p);
-        let pipeline = ctx.pipeline(if f16 { &SHADER_F16 } else { &SHADER }, "matmul")?;
-        let bind_group = ctx.bind_group(
+        let dispatch = dispatch(
+            ctx,
+            &pool,
             "matmul",
-            &pipeline,
-            vec![
-                (0, pool.uniform_binding(u)),
-                (1, pool.binding(a)),
-                (2, pool.binding(b)),
-                (3, pool.binding(c)),
-                (4, pool.binding(bias)),
-                (5, pool.binding(gamma)),
-                (6, pool.binding(a)),
-                (7, pool.binding(b)),
-            ],
+            u,
+            &p,
+            batches,
+            MatmulOperands {
+                a: pool.binding(a),
+                b: pool.binding(b),
+                c: pool.binding(c),
+                bias: pool.binding(bias),
+                gamma: pool.binding(gamma),
+                half_b: f16,
+            },
         )?;
-        let dispatch = crate::gpu::Dispatch {
-            label: "matmul",
-            pipeline,
-            bind_group,
-            workgroups: p.workgroups(batches),
-        };
         Ok(Self {
             pool,
             params: p,
