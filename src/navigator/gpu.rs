@@ -204,10 +204,9 @@ impl GpuPipeline {
         let crit_u = pb.uniform::<CriticParams>("nav.critic");
         let scores = pb.activation("nav.scores", nc as u64 * 4, 0, FOREVER);
         let best = pb.activation("nav.best", 4, 0, FOREVER);
-        // Dispatch count (for the timer): geometry 5 + mark 1 + encoder + egress + glue 2 +
-        // navpred + softmax 1 + generator + control points, B-spline, critic 3.
         let timer_decl = if ctx.has_timestamps() {
-            // The exact count is known only after binding; an upper bound is enough.
+            // The dispatch count is known only after binding (238 at the defaults); the timer
+            // is declared for an upper bound and used only if the frame fits.
             GpuTimerDecl::declare(&ctx, &mut pb, 1024)
         } else {
             None
@@ -284,7 +283,7 @@ impl GpuPipeline {
         );
         let gt: &GeometryTensors = geometry.tensors();
         let glue = |entry: &'static str,
-                    n: u32,
+                    workgroups: [u32; 3],
                     res: Vec<(u32, wgpu::BindingResource<'_>)>|
          -> Result<Dispatch> {
             let pl = ctx.pipeline(&SHADER, entry)?;
@@ -295,18 +294,14 @@ impl GpuPipeline {
                 label: entry,
                 pipeline: pl,
                 bind_group: bg,
-                workgroups: if entry == "local_goal" {
-                    [1, 1, 1]
-                } else {
-                    flat_groups(n)
-                },
+                workgroups,
             })
         };
         let b = |id: TensorId| pool.binding(id);
         let u = |id: UniformId| pool.uniform_binding(id);
         let mark = glue(
             "mark_contacts",
-            cells as u32,
+            flat_groups(cells as u32),
             vec![
                 (1, u(frame_u)),
                 (3, u(grid_u)),
@@ -314,9 +309,10 @@ impl GpuPipeline {
                 (9, b(contacts)),
             ],
         )?;
+        // One workgroup: the argmax is a workgroup reduction.
         let local_goal = glue(
             "local_goal",
-            1,
+            [1, 1, 1],
             vec![
                 (1, u(frame_u)),
                 (2, u(cam_u)),
@@ -329,7 +325,7 @@ impl GpuPipeline {
         )?;
         let bev = glue(
             "bev_input",
-            cells as u32,
+            flat_groups(cells as u32),
             vec![
                 (3, u(grid_u)),
                 (6, b(goal)),
@@ -346,7 +342,7 @@ impl GpuPipeline {
         };
         let cps = glue(
             "control_points",
-            nc * 8,
+            flat_groups(nc * 8),
             vec![(6, b(goal)), (11, b(generator.io.x)), (12, b(ctrl))],
         )?;
         let spline = bspline::dispatch(&ctx, &pool, bs_u, &bs, ctrl, samples)?;

@@ -452,7 +452,7 @@ impl Navigator {
             what: "egress logits",
             reason: "not finite".into(),
         })?;
-        let gw = self.size.grid(self.heads_patch()).1;
+        let gw = self.size.grid(self.patch).1;
         let pts = |s: &[f32]| {
             s.chunks_exact(2)
                 .map(|q| Vec2::new(q[0], q[1]))
@@ -485,11 +485,6 @@ impl Navigator {
         })
     }
 
-    /// The encoder's patch size (the patch rays were made with it).
-    fn heads_patch(&self) -> usize {
-        self.patch
-    }
-
     /// Drops expired contacts, remembers a new one, and returns the live ones in the current
     /// robot frame (none without odometry).
     fn update_contacts(&mut self, odom: Option<Pose2>, collision: bool, v: f32) -> Vec<Vec2> {
@@ -505,12 +500,10 @@ impl Navigator {
                 self.cfg.contact_offset
             };
             let until = frame + self.cfg.collision_frames as u64;
+            // At most one contact per frame, each alive `collision_frames` frames: never more
+            // than the GPU pipeline's `nav.contacts` capacity.
             self.contacts
                 .push((pose.to_odom(Vec2::new(ahead, 0.0)), until));
-            let cap = self.cfg.collision_frames.max(1) as usize;
-            if self.contacts.len() > cap {
-                self.contacts.remove(0);
-            }
         }
         self.contacts
             .iter()

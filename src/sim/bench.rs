@@ -363,26 +363,22 @@ pub fn run_episode(
         }
         if t + 1e-4 >= next_plan {
             next_plan += period;
-            let (rgb, depth) = if planner.needs_rgb() {
-                let mut f = renderer.render(scene, pose);
-                let seed = ep.scene_seed ^ ((ep.index as u64) << 32) ^ frame_no;
-                render::corrupt(&mut f, &cfg.noise, seed);
-                (f.rgb, f.depth)
+            let mut frame = if planner.needs_rgb() {
+                renderer.render(scene, pose)
             } else if planner.needs_depth() {
-                let mut f = render::Frame {
+                render::Frame {
                     rgb: Vec::new(),
                     depth: renderer.render_depth(scene, pose),
-                };
-                let seed = ep.scene_seed ^ ((ep.index as u64) << 32) ^ frame_no;
-                render::corrupt(&mut f, &cfg.noise, seed);
-                (Vec::new(), f.depth)
+                }
             } else {
-                (Vec::new(), Vec::new())
+                render::Frame::default()
             };
+            let seed = ep.scene_seed ^ ((ep.index as u64) << 32) ^ frame_no;
+            render::corrupt(&mut frame, &cfg.noise, seed);
             frame_no += 1;
             let obs = Observation {
-                rgb: &rgb,
-                depth: &depth,
+                rgb: &frame.rgb,
+                depth: &frame.depth,
                 goal: pose.to_robot(ep.goal),
                 velocity: vel,
                 pose,
@@ -708,7 +704,9 @@ pub fn run_suite(
         .collect();
     let total = jobs.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let name = make()?.name();
+    // The first planner names the run (and runs the serial case).
+    let mut first = make()?;
+    let name = first.name();
     let run_one = |planner: &mut Box<dyn Planner + Send>, (k, ep): &(usize, &Episode)| {
         let r = run_episode(&scenes[*k].0, ep, planner.as_mut(), &renderer, cfg);
         let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
@@ -723,9 +721,8 @@ pub fn run_suite(
             })
             .collect::<Result<_>>()?
     } else {
-        let mut p = make()?;
         jobs.iter()
-            .map(|j| run_one(&mut p, j))
+            .map(|j| run_one(&mut first, j))
             .collect::<Result<_>>()?
     };
     Ok(SuiteReport::new(

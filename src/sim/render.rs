@@ -53,7 +53,7 @@ impl SensorNoise {
 }
 
 /// One rendered frame.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Frame {
     /// `H × W × 3` u8, row-major.
     pub rgb: Vec<u8>,
