@@ -1,6 +1,7 @@
 // Glue between the navigator's stages, so that a whole frame is one submission.
 // CPU twins: the matching steps of Navigator::plan_with_odometry (navigator/mod.rs).
-//   local_goal      egress logits → argmax patch → its ray ∩ ground → g_t; the generator's
+//   local_goal      egress logits → argmax patch → soft arg-max pixel (3×3) → its ray ∩ ground,
+//                   no farther than the observed depth → g_t; the generator's
 //                   [g_x/10, g_y/10, v, ω] row
 //   mark_contacts   remembered contacts (robot frame) → occupied cells, before the EDT
 //   bev_input       occupancy + g_t → the navigation predictor's 5 input channels
@@ -20,10 +21,13 @@
 @group(0) @binding(10) var<storage, read_write> bev: array<f32>;
 @group(0) @binding(11) var<storage, read_write> x: array<f32>;
 @group(0) @binding(12) var<storage, read_write> ctrl: array<f32>;
+@group(0) @binding(13) var<storage, read_write> depth: array<f32>;
 
 const NO_PATCH: u32 = 0xffffffffu;
 const FREE: u32 = 1u;
 const OCCUPIED: u32 = 2u;
+const OCCLUSION_TOL: f32 = 0.2;    // local_goal::OCCLUSION_TOL
+const OCCLUSION_MARGIN: f32 = 0.3; // local_goal::OCCLUSION_MARGIN
 
 var<workgroup> red_v: array<f32, 64>;
 var<workgroup> red_i: array<u32, 64>;
@@ -62,7 +66,7 @@ fn local_goal(@builtin(local_invocation_id) lid3: vec3<u32>) {
         let best = red_i[0];
         var g = vec4<f32>(0.0, 0.0, 0.0, 0.0);
         if (best != NO_PATCH) {
-            g = ground_point(cam, grid, patch_px[best], p.max_range);
+            g = goal_from_pixel(soft_argmax_pixel(best));
         }
         goal[0] = g.x;
         goal[1] = g.y;
@@ -73,6 +77,50 @@ fn local_goal(@builtin(local_invocation_id) lid3: vec3<u32>) {
         goal_vel[2] = fr.v;
         goal_vel[3] = fr.w;
     }
+}
+
+// Softmax-weighted mean of the patch centres in the 3×3 neighbourhood of the arg-max patch
+// (CPU twin: local_goal::soft_argmax_pixel).
+fn soft_argmax_pixel(best: u32) -> vec2<f32> {
+    let gw = p.grid_w;
+    let gh = p.n_patches / gw;
+    let r0 = best / gw;
+    let c0 = best % gw;
+    let m = logits[best];
+    var wsum = 0.0;
+    var acc = vec2<f32>(0.0, 0.0);
+    for (var r = max(r0, 1u) - 1u; r <= min(r0 + 1u, gh - 1u); r++) {
+        for (var c = max(c0, 1u) - 1u; c <= min(c0 + 1u, gw - 1u); c++) {
+            let z = logits[r * gw + c];
+            if (!is_finite_bits(bitcast<u32>(z))) {
+                continue;
+            }
+            let w = exp(z - m);
+            wsum += w;
+            acc += patch_px[r * gw + c] * w;
+        }
+    }
+    return acc / wsum;
+}
+
+// Ray ∩ ground of a pixel, then no farther than the depth seen along the ray
+// (CPU twin: local_goal::goal_from_pixel).
+fn goal_from_pixel(px: vec2<f32>) -> vec4<f32> {
+    var g = ground_point(cam, grid, px, p.max_range);
+    let ui = min(u32(max(px.x, 0.0)), cam.width - 1u);
+    let vi = min(u32(max(px.y, 0.0)), cam.height - 1u);
+    let z_obs = depth[vi * cam.width + ui];
+    let t = vec3<f32>(cam.tx, cam.ty, cam.tz);
+    let fwd = vec3<f32>(cam.r02, cam.r12, cam.r22);
+    let rel = vec3<f32>(g.x, g.y, 0.0) - t;
+    let z_g = dot(rel, fwd);
+    if (is_finite_bits(bitcast<u32>(z_obs)) && z_obs > 0.0 && z_g > 0.0
+        && z_obs < z_g - OCCLUSION_TOL) {
+        let s = max((z_obs - OCCLUSION_MARGIN) / z_g, 0.0);
+        let q = t + rel * s;
+        g = vec4<f32>(q.x, q.y, g.z, g.w);
+    }
+    return g;
 }
 
 fn cell_centre(i: u32) -> vec2<f32> {
@@ -126,7 +174,9 @@ fn control_points(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let cand = k / 8u;
     let i = k % 8u;
-    let t = f32(i) / 7.0;
+    // Greville abscissae: the straight line at uniform speed (bspline::GREVILLE_8).
+    var greville = array<f32, 8>(0.0, 1.0 / 15.0, 0.2, 0.4, 0.6, 0.8, 14.0 / 15.0, 1.0);
+    let t = greville[i];
     var q = vec2<f32>(goal[0] * t, goal[1] * t);
     if (i >= 1u && i <= 6u) {
         let r = cand * 12u + 2u * (i - 1u);

@@ -22,4 +22,4 @@ pub mod nn;
 pub mod sim;
 
 pub use error::{Error, Result};
-pub use navigator::{Navigator, NavigatorConfig, Plan, Pose2};
+pub use navigator::{ContactReport, Navigator, NavigatorConfig, Plan, Pose2};

@@ -177,4 +177,35 @@ fn collision_memory_follows_odometry_and_expires() {
         nav.plan_with_odometry(&rgb, &depth, goal, [0.0, 0.0], Some(bad), false),
         Err(Error::InvalidInput { .. })
     ));
+    // A contact with a known direction (the robot's left side) is remembered on that side, not
+    // ahead.
+    use tinynav::ContactReport;
+    nav.reset();
+    let p = nav
+        .plan_with_odometry(
+            &rgb,
+            &depth,
+            goal,
+            [0.0, 0.0],
+            Some(home),
+            ContactReport::Towards(Vec2::new(0.0, 2.0)),
+        )
+        .unwrap();
+    let q = nav.remembered_contacts()[0];
+    assert!(
+        (q - Vec2::new(1.7, 1.0)).length() < 1e-5,
+        "left of a robot facing odom +y is odom -x: {q}"
+    );
+    assert!(!occupied_near(&p, Vec2::new(0.3, 0.0)));
+    assert!(matches!(
+        nav.plan_with_odometry(
+            &rgb,
+            &depth,
+            goal,
+            [0.0, 0.0],
+            Some(home),
+            ContactReport::Towards(Vec2::ZERO)
+        ),
+        Err(Error::InvalidInput { .. })
+    ));
 }

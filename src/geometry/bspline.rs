@@ -23,6 +23,13 @@ crate::gpu_struct! {
     }
 }
 
+/// Greville abscissae of the 8-point clamped cubic B-spline, as fractions of the curve:
+/// `ξ_i = (t_{i+1} + t_{i+2} + t_{i+3}) / 3 / 5` = (0, 1/3, 1, 2, 3, 4, 14/3, 5) / 5. Control points
+/// `ξ_i · g` give the straight segment origin → `g` at **uniform speed** (the spline of a linear
+/// function's Greville samples is that function), so a straight path has a zero residual and the
+/// critic's samples are evenly spaced along it. The generator's straight-line prior τ₀(g_t).
+pub const GREVILLE_8: [f32; 8] = [0.0, 1.0 / 15.0, 0.2, 0.4, 0.6, 0.8, 14.0 / 15.0, 1.0];
+
 /// Knot `i` of the clamped uniform cubic knot vector for `n` control points.
 pub fn knot(i: i32, n: u32) -> f32 {
     (i - 3).clamp(0, n as i32 - 3) as f32

@@ -77,6 +77,13 @@ pub struct GeometryStage {
     dispatches: Vec<Dispatch>,
 }
 
+impl GeometryDecl {
+    /// Pool tensors (declared, not yet bound).
+    pub fn tensors(&self) -> &GeometryTensors {
+        &self.tensors
+    }
+}
+
 impl GeometryStage {
     /// Reserves the stage's tensors (5 steps) and uniforms.
     pub fn declare(cfg: &GeometryConfig, pb: &mut PoolBuilder) -> Result<GeometryDecl> {

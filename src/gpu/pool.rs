@@ -171,6 +171,13 @@ impl PoolBuilder {
         self.activation(name, bytes, 0, last)
     }
 
+    /// Extends a declared activation's lifetime to at least step `last` (a later stage reads it).
+    pub fn extend_to(&mut self, id: TensorId, last: u32) {
+        if let Some(r) = self.reqs.get_mut(id.0 as usize) {
+            r.last = r.last.max(last);
+        }
+    }
+
     fn push(
         &mut self,
         name: String,

@@ -112,6 +112,40 @@ impl HeadsConfig {
 struct ConfigFile {
     format: String,
     heads: HeadsConfig,
+    #[serde(default)]
+    encoder: EncoderInfo,
+    #[serde(default)]
+    training: Option<TrainingInfo>,
+}
+
+#[derive(Deserialize, Default)]
+struct EncoderInfo {
+    #[serde(default)]
+    identity: Option<String>,
+}
+
+#[derive(Deserialize)]
+struct TrainingInfo {
+    #[serde(default)]
+    trained: bool,
+}
+
+/// Identity of the seeded stand-in encoder with `seed`, as the heads JSON records it.
+pub fn standin_identity(seed: u64) -> String {
+    format!("standin-vits14-seed{seed}")
+}
+
+/// Identity of an encoder checkpoint file: the FNV-1a 64 hash of its bytes (`fnv64-…`).
+pub fn file_identity(path: impl AsRef<Path>) -> Result<String> {
+    let p = path.as_ref();
+    let bytes = std::fs::read(p).map_err(|e| Error::Io {
+        path: p.display().to_string(),
+        source: e,
+    })?;
+    let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    });
+    Ok(format!("fnv64-{h:016x}"))
 }
 
 /// A Linear layer with its weight transposed once for [`linear_cpu`].
@@ -140,6 +174,10 @@ pub struct HeadsWeights {
     linears: BTreeMap<String, Linear>,
     /// Conv weights rearranged for the GEMM (`prepare_weights`), by layer name.
     convs: BTreeMap<String, Vec<f32>>,
+    /// The encoder the heads were trained against (`None`: not recorded, e.g. random init).
+    pub encoder_identity: Option<String>,
+    /// True when the JSON says the heads were trained (false for random-init heads).
+    pub trained: bool,
 }
 
 fn gelu_all(v: &mut [f32]) {
@@ -169,7 +207,27 @@ impl HeadsWeights {
             path: wp.display().to_string(),
             source: e,
         })?;
-        Self::from_bytes(&bytes, cfg.heads)
+        let mut h = Self::from_bytes(&bytes, cfg.heads)?;
+        h.encoder_identity = cfg.encoder.identity;
+        h.trained = cfg.training.is_some_and(|t| t.trained);
+        Ok(h)
+    }
+
+    /// Checks that these heads were trained against the encoder `identity` (see
+    /// [`standin_identity`], [`file_identity`]): heads trained on another encoder's features give
+    /// meaningless plans. Heads that record no identity (random init) pass.
+    pub fn check_encoder(&self, identity: &str) -> Result<()> {
+        match &self.encoder_identity {
+            Some(id) if id != identity => Err(Error::config(
+                "heads",
+                format!(
+                    "the heads were trained against encoder {id:?} but the navigator runs {identity:?}: \
+                     retrain with `tinynav train --encoder <checkpoint>`, or override the check \
+                     (--allow-encoder-mismatch) if you know better"
+                ),
+            )),
+            _ => Ok(()),
+        }
     }
 
     /// Parses safetensors bytes for `config`.
@@ -198,11 +256,20 @@ impl HeadsWeights {
             }
             tensors.insert(name, (shape, bytemuck::pod_collect_to_vec(t.data())));
         }
+        // The generator reads the posterior at the scale `P · cells` (mean 1, not ~1/4096, which
+        // its biases would drown): folded into its first convolution once, exactly (a convolution
+        // with zero padding is linear in its input), so both backends feed it raw P.
+        let cells = (config.bev_size * config.bev_size) as f32;
+        if let Some((_, w)) = tensors.get_mut("generator.post.0.weight") {
+            w.iter_mut().for_each(|v| *v *= cells);
+        }
         let mut h = Self {
             config,
             tensors,
             linears: BTreeMap::new(),
             convs: BTreeMap::new(),
+            encoder_identity: None,
+            trained: false,
         };
         // Conv layers rearranged once for the GEMM; the only grouped one is the egress head's
         // depthwise conv (groups = channels).
@@ -380,7 +447,8 @@ impl HeadsWeights {
         p
     }
 
-    /// The generator's posterior code (`gen_post`) from P (`n × n` probabilities).
+    /// The generator's posterior code (`gen_post`) from P (`n × n` probabilities; the `P · cells`
+    /// input scale is folded into `generator.post.0` at load).
     pub fn encode_posterior(&self, post: &[f32]) -> Result<Vec<f32>> {
         let n = self.config.bev_size;
         if post.len() != n * n {

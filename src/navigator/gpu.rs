@@ -39,7 +39,7 @@ crate::gpu_struct! {
         pub n_patches: u32,
         pub cells: u32,
         pub n_cand: u32,
-        pub _pad: u32,
+        pub grid_w: u32,
         pub max_range: f32,
         pub inv2s2: f32,
         pub residual_scale: f32,
@@ -174,6 +174,9 @@ impl GpuPipeline {
         }
         // 3. Egress on the encoder's tokens.
         let egress = EgressGpu::declare(&mut pb, heads, gh, gw, Some(enc.tokens))?;
+        // `local_goal` (the next step) reads the depth along the soft arg-max ray.
+        let local_goal_step = pb.step();
+        pb.extend_to(geometry.tensors().depth, local_goal_step);
         // 4. Glue tensors.
         let patch_px = pb.persistent("nav.patch_px", n_patches as u64 * 8);
         let goal = pb.activation("nav.goal", 16, 0, FOREVER);
@@ -244,7 +247,7 @@ impl GpuPipeline {
                 n_patches: n_patches as u32,
                 cells: cells as u32,
                 n_cand: nc,
-                _pad: 0,
+                grid_w: gw as u32,
                 max_range: range,
                 inv2s2: 1.0 / (2.0 * cfg.goal_sigma * cfg.goal_sigma),
                 residual_scale: heads.config.residual_scale,
@@ -321,6 +324,7 @@ impl GpuPipeline {
                 (5, b(patch_px)),
                 (6, b(goal)),
                 (7, b(goal_vel)),
+                (13, b(gt.depth)),
             ],
         )?;
         let bev = glue(

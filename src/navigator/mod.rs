@@ -5,8 +5,9 @@
 //! frame (module `gpu`), with the glue between stages (argmax, ray ∩ ground, BEV input, grid
 //! softmax, control points) as kernels too. A test checks both give the same plan. Stages:
 //! 1. encoder Φ on the RGB image → patch tokens;
-//! 2. egress head (tokens + goal features + per-patch ray features) → logits → argmax patch →
-//!    ray through its centre ∩ ground → `g_t` (clamped along the bearing into the BEV window);
+//! 2. egress head (tokens + goal features + per-patch ray features) → logits → soft arg-max pixel
+//!    around the arg-max patch → its ray ∩ ground → `g_t` (clamped along the bearing into the BEV
+//!    window, and no farther than the depth seen along the ray: [`local_goal`]);
 //! 3. geometry: depth → occupancy → EDT → costmap;
 //! 4. navigation predictor on (occupied, observed-free, goal heat-map) → posterior `P_K`;
 //! 5. generator: DDPM over the 6×2 residual of N candidates, conditioned on `P_K`, `g_t`, `v_t`;
@@ -33,8 +34,10 @@ use crate::gpu::GpuContext;
 use crate::heads::HeadsWeights;
 
 mod gpu;
+pub mod local_goal;
 use gpu::{FrameInputs, FrameOut, GpuPipeline, PipelineSpec};
 pub use gpu::{NavFrame, NavParams, SHADER};
+use local_goal::LocalGoal;
 
 /// Navigator settings.
 #[derive(Clone, Debug, PartialEq)]
@@ -104,6 +107,30 @@ impl Default for NavigatorConfig {
     }
 }
 
+/// What the robot knows of a collision this cycle (for the collision memory).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum ContactReport {
+    /// No contact.
+    #[default]
+    None,
+    /// A contact of unknown direction (a bump sensor): remembered ahead of the robot, behind it
+    /// when reversing.
+    Ahead,
+    /// A contact in this robot-frame direction from the robot's centre (a bumper ring, the contact
+    /// normal): remembered `contact_offset` along it.
+    Towards(Vec2),
+}
+
+impl From<bool> for ContactReport {
+    fn from(hit: bool) -> Self {
+        if hit {
+            ContactReport::Ahead
+        } else {
+            ContactReport::None
+        }
+    }
+}
+
 /// Wall time of each stage of one call (ms).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StageTimings {
@@ -164,6 +191,8 @@ pub struct Navigator {
     /// The encoder's patch size.
     patch: usize,
     heads: HeadsWeights,
+    /// Egress logits → `g_t` (soft arg-max, ray ∩ ground, depth clamp).
+    local_goal: LocalGoal,
     schedule: DdpmSchedule,
     frame: u64,
     /// Reported contacts: odometry-frame point and the frame they expire at.
@@ -206,6 +235,22 @@ fn patch_rays(cam: &crate::geometry::Camera, size: InputSize, patch: usize) -> V
     out
 }
 
+fn local_goal_of(
+    cfg: &NavigatorConfig,
+    size: InputSize,
+    patch: usize,
+    patches: &[PatchRay],
+) -> LocalGoal {
+    let (gh, gw) = size.grid(patch);
+    LocalGoal::new(
+        &cfg.geometry.camera,
+        cfg.geometry.grid,
+        gh,
+        gw,
+        patches.iter().map(|p| p.pixel).collect(),
+    )
+}
+
 /// Where the stages run.
 enum Engine {
     Cpu(CpuEncoder),
@@ -231,9 +276,11 @@ impl Navigator {
             cam.intrinsics.height as usize,
         );
         let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
+        let patches = patch_rays(&cam, size, encoder.config.patch);
         Ok(Self {
             size,
-            patches: patch_rays(&cam, size, encoder.config.patch),
+            local_goal: local_goal_of(&cfg, size, encoder.config.patch, &patches),
+            patches,
             patch: encoder.config.patch,
             engine: Engine::Cpu(CpuEncoder::new(Arc::new(encoder))),
             heads,
@@ -273,6 +320,7 @@ impl Navigator {
         )?;
         Ok(Self {
             size,
+            local_goal: local_goal_of(&cfg, size, encoder.config.patch, &patches),
             patches,
             patch: encoder.config.patch,
             engine: Engine::Gpu(Box::new(pipeline)),
@@ -353,13 +401,15 @@ impl Navigator {
         goal: Vec2,
         velocity: [f32; 2],
     ) -> Result<Plan> {
-        self.plan_with_odometry(rgb, depth, goal, velocity, None, false)
+        self.plan_with_odometry(rgb, depth, goal, velocity, None, ContactReport::None)
     }
 
-    /// [`Navigator::plan`] with the robot's odometry pose and whether it is in contact now. A
-    /// contact is remembered at `contact_offset` ahead of the robot (behind it when reversing), in
-    /// the odometry frame, and for `collision_frames` frames the cells within `collision_radius` of
-    /// it (re-projected with the current pose) are occupied before the distance transform.
+    /// [`Navigator::plan`] with the robot's odometry pose and what it knows of a contact now
+    /// ([`ContactReport`]; a `bool` converts: `true` = direction unknown). A contact is remembered
+    /// at `contact_offset` from the robot's centre along its direction (ahead when unknown, behind
+    /// when reversing), in the odometry frame, and for `collision_frames` frames the cells within
+    /// `collision_radius` of it (re-projected with the current pose) are occupied before the
+    /// distance transform.
     pub fn plan_with_odometry(
         &mut self,
         rgb: &[u8],
@@ -367,8 +417,9 @@ impl Navigator {
         goal: Vec2,
         velocity: [f32; 2],
         odom: Option<Pose2>,
-        collision: bool,
+        contact: impl Into<ContactReport>,
     ) -> Result<Plan> {
+        let contact = contact.into();
         let t_all = Instant::now();
         let cam = self.cfg.geometry.camera;
         let (iw, ih) = (
@@ -397,7 +448,15 @@ impl Navigator {
                 reason: "must be finite".into(),
             });
         }
-        let contacts = self.update_contacts(odom, collision, velocity[0]);
+        if let ContactReport::Towards(d) = contact
+            && !(d.is_finite() && d.length() > 1e-6)
+        {
+            return Err(Error::InvalidInput {
+                what: "contact direction",
+                reason: "must be finite and non-zero".into(),
+            });
+        }
+        let contacts = self.update_contacts(odom, contact, velocity[0]);
         // Egress features: the goal's, and per patch its ray's normalised position and bearing
         // relative to the goal.
         let half_fov = cam
@@ -487,23 +546,29 @@ impl Navigator {
 
     /// Drops expired contacts, remembers a new one, and returns the live ones in the current
     /// robot frame (none without odometry).
-    fn update_contacts(&mut self, odom: Option<Pose2>, collision: bool, v: f32) -> Vec<Vec2> {
+    fn update_contacts(
+        &mut self,
+        odom: Option<Pose2>,
+        contact: ContactReport,
+        v: f32,
+    ) -> Vec<Vec2> {
         let Some(pose) = odom else {
             return Vec::new();
         };
         let frame = self.frame;
         self.contacts.retain(|(_, until)| *until > frame);
-        if collision {
-            let ahead = if v < 0.0 {
-                -self.cfg.contact_offset
-            } else {
-                self.cfg.contact_offset
-            };
+        let off = self.cfg.contact_offset;
+        let at = match contact {
+            ContactReport::None => None,
+            ContactReport::Ahead if v < 0.0 => Some(Vec2::new(-off, 0.0)),
+            ContactReport::Ahead => Some(Vec2::new(off, 0.0)),
+            ContactReport::Towards(d) => Some(d.normalize() * off),
+        };
+        if let Some(p) = at {
             let until = frame + self.cfg.collision_frames as u64;
             // At most one contact per frame, each alive `collision_frames` frames: never more
             // than the GPU pipeline's `nav.contacts` capacity.
-            self.contacts
-                .push((pose.to_odom(Vec2::new(ahead, 0.0)), until));
+            self.contacts.push((pose.to_odom(p), until));
         }
         self.contacts
             .iter()
@@ -538,16 +603,10 @@ impl Navigator {
         let t = Instant::now();
         let (gh, gw) = enc.grid;
         let logits = self.heads.egress(&enc.tokens, gf, pf, gh, gw)?;
-        let best_patch = critic::argmax(&logits);
         let grid = self.cfg.geometry.grid;
-        let range = grid.x_max() - cam.position().x;
-        let gt = match best_patch {
-            Some(b) => {
-                let px = self.patches[b].pixel;
-                cam.ray_ground(px.x, px.y, &grid, range).0
-            }
-            None => Vec2::ZERO,
-        };
+        let soft = self.local_goal.from_logits(&logits, depth);
+        let best_patch = soft.map(|(b, _, _)| b);
+        let gt = soft.map_or(Vec2::ZERO, |(_, _, g)| g);
         timings.egress = ms(t);
         // 3. Geometry, with the remembered contacts marked before the distance transform.
         let t = Instant::now();
@@ -601,8 +660,8 @@ impl Navigator {
         let scale = self.heads.config.residual_scale;
         let mut ctrl = Vec::with_capacity(nc as usize * 16);
         for cand in x.chunks_exact(12) {
-            for i in 0..8 {
-                let line = gt * (i as f32 / 7.0);
+            for (i, g) in bspline::GREVILLE_8.iter().enumerate() {
+                let line = gt * *g;
                 let (dx, dy) = if (1..7).contains(&i) {
                     (cand[2 * (i - 1)], cand[2 * (i - 1) + 1])
                 } else {

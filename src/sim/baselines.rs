@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::geometry::occupancy::OCCUPIED;
 use crate::geometry::stage::geometry_cpu;
 use crate::geometry::{GeometryConfig, GridSpec};
-use crate::navigator::Navigator;
+use crate::navigator::{ContactReport, Navigator};
 use crate::sim::bench::{Observation, Planner, PlannerOutput};
 
 /// Follows the reference path from its point nearest to the robot, 6 m ahead.
@@ -398,7 +398,10 @@ impl Planner for NavigatorPlanner {
             obs.goal,
             obs.velocity,
             Some(obs.pose),
-            obs.collision,
+            match (obs.collision, obs.contact_direction) {
+                (true, Some(d)) => ContactReport::Towards(d),
+                (c, _) => c.into(),
+            },
         )?;
         Ok(if p.fallback {
             PlannerOutput::Rotate

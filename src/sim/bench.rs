@@ -31,6 +31,9 @@ pub struct Observation<'a> {
     pub pose: Pose2,
     /// The robot touched an obstacle since the last replanning step.
     pub collision: bool,
+    /// Robot-frame unit direction from the robot's centre towards the last such contact (what a
+    /// bumper ring or the contact normal tells); `None` without a contact.
+    pub contact_direction: Option<Vec2>,
     /// Simulated time (s).
     pub time: f32,
     /// Privileged information: only the oracle baseline may read it.
@@ -344,6 +347,7 @@ pub fn run_episode(
     let mut vel = [0.0f32; 2];
     let mut in_contact = false;
     let mut contact_since_plan = false;
+    let mut contact_normal: Option<Vec2> = None;
     let mut contacts = Vec::new();
     let mut length = 0.0f32;
     let mut robot_path = vec![Vec2::new(pose.x, pose.y)];
@@ -383,6 +387,9 @@ pub fn run_episode(
                 velocity: vel,
                 pose,
                 collision: contact_since_plan,
+                contact_direction: contact_normal
+                    .filter(|_| contact_since_plan)
+                    .map(|n| pose.to_robot(Vec2::new(pose.x, pose.y) - n)),
                 time: t,
                 privileged: &privileged,
             };
@@ -391,6 +398,7 @@ pub fn run_episode(
             plan_ms += t0.elapsed().as_secs_f64() * 1e3;
             calls += 1;
             contact_since_plan = false;
+            contact_normal = None;
             if let PlannerOutput::Trajectory(tr) = &mode {
                 world_path = std::iter::once(here)
                     .chain(tr.iter().map(|p| pose.to_odom(*p)))
@@ -415,6 +423,9 @@ pub fn run_episode(
             });
         }
         contact_since_plan |= out.contact;
+        if out.contact {
+            contact_normal = out.contact_normal.or(contact_normal);
+        }
         // Hysteresis: a contact lasts until the robot is 1 cm clear again, so sliding along a wall
         // is one contact, not one per step.
         in_contact = out.contact

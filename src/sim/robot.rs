@@ -49,6 +49,8 @@ pub struct StepOutcome {
     pub approach_speed: f32,
     /// Distance actually travelled (m).
     pub travelled: f32,
+    /// Unit normal of the last contact (world frame, from the obstacle towards the robot).
+    pub contact_normal: Option<Vec2>,
 }
 
 /// Applies command `(v, ω)` for one control step from `pose`; returns the new pose and what
@@ -81,6 +83,7 @@ pub fn step(scene: &Scene, spec: &RobotSpec, pose: Pose2, v: f32, w: f32) -> (Po
             out.contact = true;
             let (_, i) = scene.nearest(target).expect("a contact needs an obstacle");
             let nrm = scene.obstacles[i].normal(target);
+            out.contact_normal = Some(nrm);
             let into = -delta.dot(nrm) / h;
             out.approach_speed = out.approach_speed.max(into);
             // Slide: drop the component into the obstacle.
@@ -104,6 +107,9 @@ pub fn step(scene: &Scene, spec: &RobotSpec, pose: Pose2, v: f32, w: f32) -> (Po
         let ahead = Vec2::new(p.x, p.y) + Vec2::new(p.yaw.cos(), p.yaw.sin()) * 0.01;
         if scene.clearance(ahead) < spec.radius {
             out.contact = true;
+            if let Some((_, i)) = scene.nearest(ahead) {
+                out.contact_normal = Some(scene.obstacles[i].normal(ahead));
+            }
         }
     }
     (p, out)

@@ -5,7 +5,8 @@ Knots for n control points: [0,0,0,0,1,...,n-4,n-3,n-3,n-3,n-3]; S samples at u_
 The trajectory is B @ P with B = basis_matrix(n, S) (rows sum to 1, B[0] = e_0, B[-1] = e_{n-1}).
 
 Residual parameterisation (DESIGN.md §3.8): P_0 = origin and P_{n-1} = g_t are pinned; the n-2
-interior points are the straight line from origin to g_t (evenly spaced) plus `scale * delta`,
+interior points are the straight line from origin to g_t (at the Greville abscissae, i.e. uniform
+speed) plus `scale * delta`,
 with delta in roughly [-1, 1] (what the DDPM samples; clipped to ±1).
 """
 import torch
@@ -39,9 +40,19 @@ def basis_matrix(n_ctrl: int = 8, n_samples: int = 32, dtype=torch.float32) -> t
     return torch.tensor(rows, dtype=torch.float64).to(dtype)
 
 
+def greville(n_ctrl: int = 8) -> torch.Tensor:
+    """Greville abscissae of the clamped cubic knots, as fractions in [0, 1]:
+    xi_i = (t_{i+1} + t_{i+2} + t_{i+3}) / 3 / (n - 3); for 8 points (0, 1/3, 1, 2, 3, 4, 14/3, 5) / 5."""
+    last = n_ctrl - 3
+    knots = [min(max(i - 3, 0), last) for i in range(n_ctrl + 4)]
+    return torch.tensor([(knots[i + 1] + knots[i + 2] + knots[i + 3]) / 3 / last for i in range(n_ctrl)],
+                        dtype=torch.float64)
+
+
 def straight_line_control_points(goal: torch.Tensor, n_ctrl: int = 8) -> torch.Tensor:
-    """(..., 2) goals -> (..., n, 2) control points evenly spaced on the segment origin -> goal."""
-    t = torch.linspace(0.0, 1.0, n_ctrl, dtype=goal.dtype, device=goal.device)
+    """(..., 2) goals -> (..., n, 2) control points of the segment origin -> goal at the Greville
+    abscissae: the spline is then the segment at uniform speed, so a straight path has residual 0."""
+    t = greville(n_ctrl).to(dtype=goal.dtype, device=goal.device)
     return goal.unsqueeze(-2) * t.unsqueeze(-1)
 
 

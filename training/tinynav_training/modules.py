@@ -146,8 +146,10 @@ class Generator(nn.Module):
         self.fc3 = nn.Linear(c.gen_hidden, c.delta_dim)
 
     def encode_posterior(self, p):
-        """p (B, n, n) probabilities -> (B, gen_post)."""
-        x = p.unsqueeze(1)
+        """p (B, n, n) probabilities -> (B, gen_post). P is read at the scale P * cells (mean 1):
+        raw probabilities (~1/4096 per cell) would be drowned by the conv biases. (The Rust
+        runtime folds this factor into post.0's weights at load.)"""
+        x = p.unsqueeze(1) * (p.shape[-1] * p.shape[-2])
         for conv in self.post:
             x = F.gelu(conv(x))
         return self.post_fc(x.flatten(1))
