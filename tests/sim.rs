@@ -310,6 +310,13 @@ fn collisions_never_tunnel_and_slide() {
                 out.approach_speed
             );
         }
+        if out.contact {
+            let n = out.contact_normal.expect("a contact has a normal");
+            assert!(
+                (n - Vec2::new(-1.0, 0.0)).length() < 1e-3,
+                "wall normal {n}"
+            );
+        }
         was = out.contact;
         p = np;
     }
@@ -597,7 +604,7 @@ fn dataset_export_writes_consistent_deterministic_shards() {
         seed: 5,
         ..Default::default()
     };
-    let m = export(&cfg, &dir.join("a"), &|_, _| {}).unwrap();
+    let m = export(&cfg, &dir.join("a"), None, &|_, _| {}).unwrap();
     assert_eq!(m.frames, 6);
     assert_eq!(
         m.shards,
@@ -606,13 +613,20 @@ fn dataset_export_writes_consistent_deterministic_shards() {
             ("shard_00001.safetensors".into(), 2)
         ]
     );
-    let again = export(&cfg, &dir.join("b"), &|_, _| {}).unwrap();
-    assert_eq!(again.with_egress, m.with_egress);
+    let again = export(&cfg, &dir.join("b"), None, &|_, _| {}).unwrap();
+    assert_eq!(again.with_walk_label, m.with_walk_label);
     let bytes = std::fs::read(dir.join("a/shard_00000.safetensors")).unwrap();
     assert_eq!(
         bytes,
         std::fs::read(dir.join("b/shard_00000.safetensors")).unwrap(),
         "deterministic"
+    );
+    // Resumable: a finished shard is kept; a missing one is remade identically.
+    std::fs::remove_file(dir.join("b/shard_00001.safetensors")).unwrap();
+    export(&cfg, &dir.join("b"), None, &|_, _| {}).unwrap();
+    assert_eq!(
+        std::fs::read(dir.join("a/shard_00001.safetensors")).unwrap(),
+        std::fs::read(dir.join("b/shard_00001.safetensors")).unwrap()
     );
     assert!(dir.join("a/manifest.json").exists());
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
@@ -625,16 +639,25 @@ fn dataset_export_writes_consistent_deterministic_shards() {
     assert_eq!(st.tensor("depth_mm").unwrap().shape(), &[4, h, w]);
     assert_eq!(st.tensor("path").unwrap().shape(), &[4, PATH_POINTS, 2]);
     assert_eq!(st.tensor("occupancy").unwrap().shape(), &[4, 64, 64]);
+    assert_eq!(st.tensor("costmap").unwrap().shape(), &[4, 64, 64]);
+    assert_eq!(st.tensor("egress_target").unwrap().shape(), &[4, 9, 16]);
     let f32s = |k: &str| -> Vec<f32> { bytemuck::pod_collect_to_vec(st.tensor(k).unwrap().data()) };
     let i32s = |k: &str| -> Vec<i32> { bytemuck::pod_collect_to_vec(st.tensor(k).unwrap().data()) };
     let seeds: Vec<u64> = bytemuck::pod_collect_to_vec(st.tensor("scene_seed").unwrap().data());
     let fams = st.tensor("family").unwrap().data().to_vec();
-    let (pose, path, valid, cell, ep) = (
+    let kinds = st.tensor("egress_kind").unwrap().data().to_vec();
+    let (pose, path, valid, cell, px) = (
         f32s("pose"),
         f32s("path"),
         i32s("path_valid"),
         i32s("egress_cell"),
-        f32s("egress_point"),
+        f32s("egress_pixel"),
+    );
+    let (target, g_t, vel, cost) = (
+        f32s("egress_target"),
+        f32s("local_goal"),
+        f32s("velocity"),
+        f32s("costmap"),
     );
     let renderer = Renderer::new(cam);
     let grid = cfg.geometry.grid;
@@ -647,8 +670,6 @@ fn dataset_export_writes_consistent_deterministic_shards() {
             yaw: pose[3 * k + 2],
         };
         assert!(scene.clearance(Vec2::new(p.x, p.y)) >= 0.25);
-        // The egress target is the farthest stored path point that is visible, in the window and
-        // within the cap; everything beyond it is not.
         let pts: Vec<Vec2> = (0..valid[k] as usize)
             .map(|j| {
                 Vec2::new(
@@ -657,31 +678,39 @@ fn dataset_export_writes_consistent_deterministic_shards() {
                 )
             })
             .collect();
-        let ok = |q: &Vec2| {
-            q.x >= grid.x_min
-                && q.x < grid.x_max()
-                && q.y >= grid.y_min
-                && q.y < grid.y_max()
-                && q.length() <= cfg.egress_cap
-                && {
-                    let wq = p.to_odom(*q);
-                    renderer
-                        .visible(&scene, p, Vec3::new(wq.x, wq.y, 0.0), 0.05)
-                        .is_some()
-                }
-        };
-        let last = pts.iter().rposition(ok);
-        match last {
-            Some(j) => {
-                assert_eq!(Vec2::new(ep[2 * k], ep[2 * k + 1]), pts[j]);
-                assert!(
-                    cell[2 * k] >= 0
-                        && cell[2 * k] < 9
-                        && cell[2 * k + 1] >= 0
-                        && cell[2 * k + 1] < 16
-                );
-            }
-            None => assert_eq!(cell[2 * k], -1),
+        // The path starts at the robot.
+        assert!(
+            pts[0].length() < 1e-4,
+            "path starts at the robot: {:?}",
+            pts[0]
+        );
+        assert!(vel[2 * k] >= 0.0 && vel[2 * k] <= 0.5 && vel[2 * k + 1].abs() <= 0.5);
+        let t = &target[k * 144..(k + 1) * 144];
+        assert!((t.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        let best = (cell[2 * k] * 16 + cell[2 * k + 1]) as usize;
+        assert!(t.iter().all(|&v| v <= t[best]));
+        let g = Vec2::new(g_t[2 * k], g_t[2 * k + 1]);
+        assert!(g.x >= grid.x_min && g.x <= grid.x_max() && g.y.abs() <= grid.y_max());
+        assert!(
+            cost[k * 4096..(k + 1) * 4096]
+                .iter()
+                .all(|c| (0.0..=1.0).contains(c))
+        );
+        let pix = Vec2::new(px[2 * k], px[2 * k + 1]);
+        if kinds[k] == 0 {
+            // A walk label is the projection of a visible path point.
+            let hit = pts.iter().any(|q| {
+                let wq = p.to_odom(*q);
+                renderer
+                    .visible(&scene, p, Vec3::new(wq.x, wq.y, 0.0), 0.05)
+                    .is_some_and(|(u, v)| (Vec2::new(u, v) - pix).length() < 1e-3)
+            });
+            assert!(
+                hit,
+                "frame {k}: walk label {pix:?} is no visible path point"
+            );
+        } else {
+            assert_eq!(pix.y, h as f32 - 1.0, "turn labels sit on the bottom row");
         }
     }
     for bad in [
@@ -697,8 +726,86 @@ fn dataset_export_writes_consistent_deterministic_shards() {
             shard_size: 0,
             ..cfg.clone()
         },
+        DatasetConfig {
+            uniform_yaw_fraction: 1.5,
+            ..cfg.clone()
+        },
+        DatasetConfig {
+            store_images: false,
+            ..cfg.clone()
+        },
     ] {
-        assert!(export(&bad, &dir.join("bad"), &|_, _| {}).is_err());
+        assert!(export(&bad, &dir.join("bad"), None, &|_, _| {}).is_err());
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// An empty 20 m × 20 m room with optional obstacles.
+fn room(obstacles: Vec<Obstacle>) -> Scene {
+    Scene {
+        family: Family::Home,
+        seed: 0,
+        min: Vec2::new(-10.0, -10.0),
+        max: Vec2::new(10.0, 10.0),
+        obstacles,
+        floor: [[0.5; 3], [0.4; 3]],
+        tile: 0.5,
+        ceiling: 2.6,
+    }
+}
+
+fn line(a: Vec2, b: Vec2) -> Vec<Vec2> {
+    let n = ((b - a).length() / 0.1).round() as usize;
+    (0..=n)
+        .map(|i| a + (b - a) * (i as f32 / n as f32))
+        .collect()
+}
+
+#[test]
+fn egress_label_rules_on_hand_made_scenes() {
+    use tinynav::sim::dataset::{EgressKind, egress_label};
+    let cam = tinynav::geometry::Camera::default();
+    let renderer = Renderer::new(cam);
+    let grid = tinynav::geometry::GridSpec::default();
+    let pose = Pose2::default();
+    let project = |q: Vec2| cam.project(q.extend(0.0)).unwrap().0;
+    // Straight ahead in an empty room: the path leaves the window at x = 6.4 m, but the cap (6 m)
+    // comes first: the label is the path point at 6 m.
+    let path = line(Vec2::ZERO, Vec2::new(8.0, 0.0));
+    let (px, kind) = egress_label(&renderer, &room(vec![]), pose, &path, &grid, 6.0);
+    assert_eq!(kind, EgressKind::Walk);
+    assert!((px - project(Vec2::new(6.0, 0.0))).length() < 0.5, "{px:?}");
+    // A box across the path at 3 m: the label is the last point before the path passes behind
+    // it, not the farthest visible point beyond.
+    let wall = Obstacle {
+        shape: Shape::Box {
+            c: Vec2::new(3.3, 0.0),
+            half: Vec2::new(0.1, 0.5),
+            yaw: 0.0,
+        },
+        height: 1.0,
+        color: [0.8; 3],
+        kind: Kind::Furniture,
+    };
+    let (px, kind) = egress_label(&renderer, &room(vec![wall]), pose, &path, &grid, 6.0);
+    assert_eq!(kind, EgressKind::Walk);
+    let x_label = {
+        // Invert the projection along the optical axis: v - cy = fy h / x.
+        let i = cam.intrinsics;
+        i.fy * cam.extrinsics.height / (px.y - i.cy)
+    };
+    assert!(
+        x_label <= 3.25 && x_label > 2.9,
+        "label at {x_label} m, box face at 3.2 m"
+    );
+    // A path that turns left right away (never in the image): a turn label on the bottom row,
+    // left edge.
+    let left = line(Vec2::ZERO, Vec2::new(0.0, 3.0));
+    let (px, kind) = egress_label(&renderer, &room(vec![]), pose, &left, &grid, 6.0);
+    assert_eq!(kind, EgressKind::Turn);
+    assert_eq!(px, Vec2::new(0.0, cam.intrinsics.height as f32 - 1.0));
+    // Goal behind, route turning right: the right edge.
+    let back = line(Vec2::ZERO, Vec2::new(-0.3, -3.0));
+    let (px, _) = egress_label(&renderer, &room(vec![]), pose, &back, &grid, 6.0);
+    assert_eq!(px.x, cam.intrinsics.width as f32 - 1.0);
 }

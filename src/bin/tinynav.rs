@@ -110,6 +110,9 @@ enum Cmd {
         /// smoke, standard or full.
         #[arg(long, default_value = "smoke")]
         suite: String,
+        /// Episodes per scene instead of the suite's (the first N of each scene's list).
+        #[arg(long)]
+        episodes: Option<u32>,
         /// Planner.
         #[arg(long, value_enum, default_value = "oracle")]
         planner: PlannerArg,
@@ -125,10 +128,13 @@ enum Cmd {
         /// tinynav planner: encoder weights (default: seeded stand-in).
         #[arg(long)]
         encoder: Option<PathBuf>,
-        /// tinynav planner: heads weights (default: weights/heads_random_init.safetensors; the
-        /// JSON config beside it with the same stem).
+        /// tinynav planner: heads weights (default: the shipped trained weights/heads.safetensors;
+        /// the JSON config beside it with the same stem).
         #[arg(long)]
         heads: Option<PathBuf>,
+        /// tinynav planner: run heads next to an encoder other than the one they were trained on.
+        #[arg(long)]
+        allow_encoder_mismatch: bool,
         /// Run episodes one at a time (default: in parallel).
         #[arg(long)]
         serial: bool,
@@ -149,11 +155,44 @@ enum Cmd {
         /// Frames per shard.
         #[arg(long, default_value_t = 256)]
         shard_size: usize,
-        /// Seed of pose noise, velocities and route choice.
+        /// Seed of the rollouts (start states, kicks) and route choice.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Also cache the frozen encoder's patch tokens (f16) beside each shard.
+        #[arg(long)]
+        features: bool,
+        /// Encoder weights for the feature cache (default: the seeded stand-in, seed 0).
+        #[arg(long)]
+        encoder: Option<PathBuf>,
+        /// Leave RGB and depth out of the shards (needs --features).
+        #[arg(long)]
+        no_images: bool,
         #[command(flatten)]
         noise: NoiseArgs,
+    },
+    /// Train the three heads end to end: export frames with the feature cache (resumable), then
+    /// the PyTorch phases (egress, navigation predictor, posterior targets, generator) and the
+    /// export of safetensors + JSON into `--out`.
+    Train {
+        /// Output folder of heads.safetensors / heads.json.
+        #[arg(long, default_value = "weights")]
+        out: PathBuf,
+        /// Working folder (dataset shards, feature cache, checkpoints).
+        #[arg(long, default_value = "train_work")]
+        work: PathBuf,
+        /// Training frames.
+        #[arg(long, default_value_t = 12288)]
+        frames: usize,
+        /// Encoder checkpoint (default: the seeded stand-in, seed 0 — the weights are then
+        /// labelled as trained against it).
+        #[arg(long)]
+        encoder: Option<PathBuf>,
+        /// Seed of the dataset and of training.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Extra arguments for `python3 -m tinynav_training.train` (e.g. "--epochs-scale 0.1").
+        #[arg(long, default_value = "")]
+        train_args: String,
     },
     /// Generate a scene and draw it from above (and optionally render a camera view).
     Scene {
@@ -253,11 +292,64 @@ fn png_scale(scene: &Scene) -> f32 {
     (640.0 / (scene.max.x - scene.min.x + 1.0)).clamp(10.0, 60.0)
 }
 
+/// The frozen encoder for a feature cache, with its identity: `standin-vits14-seed0` or the
+/// checkpoint file's FNV-1a 64 hash.
+fn feature_encoder(
+    encoder: &Option<PathBuf>,
+    cfg: &tinynav::sim::dataset::DatasetConfig,
+) -> Result<tinynav::sim::dataset::FeatureEncoder> {
+    let ec = EncoderConfig::vits();
+    let (w, identity) = match encoder {
+        Some(p) => (
+            EncoderWeights::load(p, &ec)?,
+            tinynav::heads::file_identity(p)?,
+        ),
+        None => (
+            EncoderWeights::standin(&ec, 0)?,
+            tinynav::heads::standin_identity(0),
+        ),
+    };
+    let cam = cfg.geometry.camera.intrinsics;
+    let size = InputSize::for_image(cam.width as usize, cam.height as usize, 224, ec.patch)?;
+    Ok(tinynav::sim::dataset::FeatureEncoder {
+        encoder: tinynav::encoder::cpu::CpuEncoder::new(std::sync::Arc::new(w)),
+        size,
+        identity,
+    })
+}
+
+fn export_dataset(
+    cfg: &tinynav::sim::dataset::DatasetConfig,
+    out: &std::path::Path,
+    fe: Option<&tinynav::sim::dataset::FeatureEncoder>,
+) -> Result<()> {
+    let bar = progress_bar(cfg.frames as u64, "frames");
+    let m = tinynav::sim::dataset::export(cfg, out, fe, &|d, _| bar.set_position(d as u64))?;
+    bar.finish();
+    eprintln!(
+        "wrote {} frames in {} shards ({} walk labels, the rest turn labels) from {} training \
+         scenes to {} in {:.1} s ({:.1} frames/s){}",
+        m.frames,
+        m.shards.len(),
+        m.with_walk_label,
+        m.scenes.len(),
+        out.display(),
+        m.wall_s,
+        m.frames_per_s,
+        m.encoder
+            .as_ref()
+            .map(|e| format!(", features of {e}"))
+            .unwrap_or_default()
+    );
+    Ok(())
+}
+
 fn make_planner(
     planner: PlannerArg,
     encoder: &Option<PathBuf>,
     heads: &Option<PathBuf>,
     min_points: u32,
+    allow_encoder_mismatch: bool,
 ) -> Result<Box<PlannerFactory>> {
     let mut nav_cfg = tinynav::NavigatorConfig::default();
     nav_cfg.geometry.occupancy.min_points = min_points;
@@ -277,19 +369,34 @@ fn make_planner(
         }),
         PlannerArg::Tinynav => {
             let cfg = EncoderConfig::vits();
-            let enc = match encoder {
-                Some(p) => EncoderWeights::load(p, &cfg)?,
-                None => EncoderWeights::standin(&cfg, 0)?,
+            let (enc, identity) = match encoder {
+                Some(p) => (
+                    EncoderWeights::load(p, &cfg)?,
+                    tinynav::heads::file_identity(p)?,
+                ),
+                None => (
+                    EncoderWeights::standin(&cfg, 0)?,
+                    tinynav::heads::standin_identity(0),
+                ),
             };
             let hp = heads.clone().unwrap_or_else(|| {
                 PathBuf::from(concat!(
                     env!("CARGO_MANIFEST_DIR"),
-                    "/weights/heads_random_init.safetensors"
+                    "/weights/heads.safetensors"
                 ))
             });
             let hw = tinynav::heads::HeadsWeights::load(&hp, hp.with_extension("json"))?;
-            let name = if hp.to_string_lossy().contains("random_init") {
+            if !allow_encoder_mismatch {
+                hw.check_encoder(&identity)?;
+            }
+            let name = if !hw.trained {
                 "tinynav (random-init heads)"
+            } else if hw
+                .encoder_identity
+                .as_deref()
+                .is_some_and(|i| i.starts_with("standin"))
+            {
+                "tinynav (trained on the stand-in encoder)"
             } else {
                 "tinynav"
             };
@@ -305,23 +412,38 @@ fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Eval {
             suite,
+            episodes,
             planner,
             out,
             png,
             replan_hz,
             encoder,
             heads,
+            allow_encoder_mismatch,
             serial,
             min_points,
             noise,
         } => {
-            let suite = Suite::named(&suite)?;
+            let mut suite = Suite::named(&suite)?;
+            if let Some(n) = episodes {
+                if n == 0 {
+                    return Err(Error::config("--episodes", "must be ≥ 1"));
+                }
+                suite.episodes = n;
+                suite.name = format!("{}-{n}", suite.name);
+            }
             let cfg = RunConfig {
                 replan_hz,
                 noise: noise.noise(),
                 ..Default::default()
             };
-            let make = make_planner(planner, &encoder, &heads, min_points)?;
+            let make = make_planner(
+                planner,
+                &encoder,
+                &heads,
+                min_points,
+                allow_encoder_mismatch,
+            )?;
             let total = suite.scenes.len() as u64 * suite.episodes as u64;
             let bar = progress_bar(total, "episodes");
             let report = run_suite(&suite, &cfg, make.as_ref(), !serial, &|d, _| {
@@ -364,6 +486,9 @@ fn run(cli: Cli) -> Result<()> {
             out,
             shard_size,
             seed,
+            features,
+            encoder,
+            no_images,
             noise,
         } => {
             let cfg = tinynav::sim::dataset::DatasetConfig {
@@ -371,21 +496,68 @@ fn run(cli: Cli) -> Result<()> {
                 shard_size,
                 seed,
                 noise: noise.noise(),
+                store_images: !no_images,
                 ..Default::default()
             };
-            let bar = progress_bar(frames as u64, "frames");
-            let m = tinynav::sim::dataset::export(&cfg, &out, &|d, _| bar.set_position(d as u64))?;
-            bar.finish();
-            println!(
-                "wrote {} frames in {} shards ({} with an egress target) from {} training scenes to {} \
-                 in {:.1} s ({:.1} frames/s)",
-                m.frames,
-                m.shards.len(),
-                m.with_egress,
-                m.scenes.len(),
+            let fe = if features || no_images {
+                Some(feature_encoder(&encoder, &cfg)?)
+            } else {
+                None
+            };
+            export_dataset(&cfg, &out, fe.as_ref())?;
+        }
+        Cmd::Train {
+            out,
+            work,
+            frames,
+            encoder,
+            seed,
+            train_args,
+        } => {
+            let t0 = std::time::Instant::now();
+            let cfg = tinynav::sim::dataset::DatasetConfig {
+                frames,
+                shard_size: 512,
+                seed,
+                store_images: false,
+                ..Default::default()
+            };
+            let fe = feature_encoder(&encoder, &cfg)?;
+            let data = work.join("data");
+            eprintln!("== phase 1/2: frames + feature cache ({}) ==", fe.identity);
+            export_dataset(&cfg, &data, Some(&fe))?;
+            let t_data = t0.elapsed().as_secs_f64();
+            eprintln!("== phase 2/2: PyTorch training (python3 -m tinynav_training.train) ==");
+            let status = std::process::Command::new("python3")
+                .args(["-m", "tinynav_training.train", "--data"])
+                .arg(&data)
+                .arg("--work")
+                .arg(work.join("train"))
+                .arg("--out")
+                .arg(&out)
+                .args(["--seed", &seed.to_string()])
+                .args(["--data-wall-s", &format!("{t_data:.1}")])
+                .arg("--loss-png")
+                .arg(out.join("training_losses.png"))
+                .args(train_args.split_whitespace())
+                .status()
+                .map_err(|e| Error::Io {
+                    path: "python3".into(),
+                    source: e,
+                })?;
+            if !status.success() {
+                return Err(Error::config(
+                    "train",
+                    format!(
+                        "the PyTorch phase failed ({status}); finished phases are kept, rerun to resume"
+                    ),
+                ));
+            }
+            eprintln!(
+                "trained heads in {} ({:.1} min in all, frames + cache {:.1} min)",
                 out.display(),
-                m.wall_s,
-                m.frames_per_s
+                t0.elapsed().as_secs_f64() / 60.0,
+                t_data / 60.0
             );
         }
         Cmd::Scene {

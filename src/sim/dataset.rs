@@ -1,7 +1,10 @@
-//! Training-frame export: single-frame states sampled along reference paths in the training
-//! scenes (with pose noise), each with RGB, depth, camera pose, goal, velocity, the 0–6 m
-//! reference path in the robot frame, the egress target and the occupancy computed by the
-//! runtime's own geometry stage. Sharded safetensors + a JSON manifest.
+//! Training-frame export: single-frame states from perturbed rollouts of the oracle tracker in
+//! the training scenes (start offset and turned — a fraction at a uniform yaw, as the benchmark
+//! starts — then 0–`rollout_steps` tracker steps with random kicks), each with the goal, the
+//! executed velocity, the 0–6 m ground-truth path from the robot, the egress label (walking the
+//! path forward, [`egress_label`]) with its patch target and the runtime's `g_t`, the runtime's
+//! occupancy and costmap, optionally RGB and depth, and the frozen encoder's patch tokens (f16,
+//! the feature cache). Sharded safetensors + a JSON manifest.
 //!
 //! Frame `f` is a pure function of (seed, f): it uses training scene `f / FRAMES_PER_SCENE`
 //! (families in turn), one of the scene's `EPISODES_PER_SCENE` reference routes, and a point
@@ -16,14 +19,19 @@ use rayon::prelude::*;
 use safetensors::tensor::{Dtype, TensorView};
 use serde::Serialize;
 
+use crate::encoder::InputSize;
+use crate::encoder::cpu::CpuEncoder;
 use crate::error::{Error, Result};
 use crate::geometry::GeometryConfig;
 use crate::geometry::stage::geometry_cpu;
 use crate::navigator::Pose2;
+use crate::navigator::local_goal::{self, LocalGoal};
+use crate::sim::bench::INFLATE_MARGIN;
 use crate::sim::bench::{Episode, MAP_RES};
-use crate::sim::gridplan::{TrueMap, resample};
+use crate::sim::gridplan::{PlanCost, TrueMap, dijkstra, resample};
 use crate::sim::render::{self, Renderer, SensorNoise};
 use crate::sim::robot::RobotSpec;
+use crate::sim::robot::{self, PurePursuit};
 use crate::sim::scene::{Family, Scene};
 use crate::sim::{Rng, render::wrap};
 
@@ -41,18 +49,28 @@ pub struct DatasetConfig {
     pub frames: usize,
     /// Frames per shard file.
     pub shard_size: usize,
-    /// Seed of the pose noise, velocities and route choice.
+    /// Seed of the start states, rollouts, kicks and route choice.
     pub seed: u64,
-    /// Lateral offset noise σ (m).
+    /// Lateral offset σ of a rollout's start from the route (m).
     pub lateral_sigma: f32,
-    /// Heading noise σ (rad).
+    /// Heading σ of a rollout's start about the route tangent (rad)...
     pub heading_sigma: f32,
+    /// ... except for this fraction of rollouts, which start at a uniform yaw (the benchmark's
+    /// episode starts).
+    pub uniform_yaw_fraction: f32,
+    /// Control steps of a rollout before the frame is taken: uniform in `0..=rollout_steps`.
+    pub rollout_steps: u32,
+    /// Per-step probability of a kick (a random command replaces the tracker's).
+    pub kick_prob: f32,
     /// Length of the stored reference path (m).
     pub path_length: f32,
     /// Egress targets farther than this from the robot are not used (m).
     pub egress_cap: f32,
     /// Sensor corruption of the stored images.
     pub noise: SensorNoise,
+    /// Store RGB and depth in the shards (1.1 MB per frame; training needs neither once the
+    /// feature cache exists).
+    pub store_images: bool,
     /// Camera, grid and occupancy settings (the runtime's).
     #[serde(skip)]
     pub geometry: GeometryConfig,
@@ -68,13 +86,30 @@ impl Default for DatasetConfig {
             seed: 0,
             lateral_sigma: 0.15,
             heading_sigma: 0.3,
+            uniform_yaw_fraction: 0.3,
+            rollout_steps: 30,
+            kick_prob: 0.08,
             path_length: 6.0,
             egress_cap: 6.0,
             noise: SensorNoise::default(),
+            store_images: true,
             geometry: GeometryConfig::default(),
             patch_grid: (9, 16),
         }
     }
+}
+
+/// How a frame's egress target was found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum EgressKind {
+    /// The last visible point walking the path forward from the robot, before it leaves the BEV
+    /// window, passes behind an obstacle, leaves the image or reaches the cap.
+    Walk = 0,
+    /// No point of the path is visible (it turns sideways or behind the robot, or is hidden
+    /// right after the blind zone in front of the robot): the bottom-row patch in the path's
+    /// direction (its edge column when that is outside the view), so the head learns to turn the
+    /// robot towards the route.
+    Turn = 1,
 }
 
 /// One exported frame.
@@ -92,23 +127,42 @@ pub struct Sample {
     pub depth_mm: Vec<u16>,
     /// Goal in the robot frame.
     pub goal: Vec2,
-    /// (v, ω).
+    /// (v, ω): the command the robot executed last in its rollout ((0, 0) at a rollout's start).
     pub velocity: [f32; 2],
-    /// Reference path from the robot's projection onto it, robot frame, `PATH_POINTS` points
-    /// (padded with the last).
+    /// Ground-truth path from the robot's position (its first point) towards the goal, robot
+    /// frame, every 0.1 m, `PATH_POINTS` points (padded with the last).
     pub path: Vec<Vec2>,
     /// Valid points of `path`.
     pub path_valid: u32,
-    /// Egress target (robot frame), its pixel and its patch cell (row, col); `None` when no
-    /// point of the path is visible.
-    pub egress: Option<(Vec2, Vec2, (usize, usize))>,
+    /// Egress label: its pixel (u, v), how it was found, the patch target (bilinear splat of the
+    /// pixel over the patch centres, `gh × gw`), and its arg-max cell (row, col).
+    pub egress_pixel: Vec2,
+    /// See [`EgressKind`].
+    pub egress_kind: EgressKind,
+    /// See `egress_pixel`.
+    pub egress_target: Vec<f32>,
+    /// See `egress_pixel`.
+    pub egress_cell: (usize, usize),
+    /// The local goal `g_t` the runtime derives from `egress_target` (the same function and
+    /// depth clamp as at inference): what the navigation predictor and generator train on.
+    pub local_goal: Vec2,
+    /// The same before the depth clamp (ray ∩ ground only), to score predictions without depth.
+    pub local_goal_ray: Vec2,
     /// Occupancy (0 unknown, 1 free, 2 occupied) from the runtime's geometry stage.
     pub occupancy: Vec<u8>,
+    /// The runtime's costmap C_t (row 0 = far, column 0 = left).
+    pub costmap: Vec<f32>,
+    /// Encoder input pixels (for the feature cache; not stored).
+    pub rgb_for_cache: Vec<u8>,
 }
 
 struct SceneData {
     scene: Scene,
+    map: TrueMap,
     episodes: Vec<Episode>,
+    /// Per episode: predecessors of the reference-cost Dijkstra from its goal, so the route from
+    /// any free cell to the goal is a walk along them.
+    to_goal: Vec<Vec<usize>>,
 }
 
 fn scene_of(k: usize) -> (Family, u64) {
@@ -120,20 +174,146 @@ fn build_scene(k: usize, spec: &RobotSpec) -> SceneData {
     let (family, seed) = scene_of(k);
     let scene = Scene::generate(family, seed);
     let map = TrueMap::new(&scene, MAP_RES);
-    let episodes = (0..EPISODES_PER_SCENE)
+    let episodes: Vec<Episode> = (0..EPISODES_PER_SCENE)
         .filter_map(|i| Episode::sample(&scene, &map, i, family.goal_range(), spec))
         .collect();
-    SceneData { scene, episodes }
+    let cost = PlanCost::reference(spec.radius + INFLATE_MARGIN);
+    let to_goal = episodes
+        .iter()
+        .map(|ep| match map.cell(ep.goal) {
+            Some(g) => dijkstra(&map, &cost, g).1,
+            None => vec![usize::MAX; map.w * map.h],
+        })
+        .collect();
+    SceneData {
+        scene,
+        map,
+        episodes,
+        to_goal,
+    }
 }
 
-/// Makes frame `f`.
+/// The reference route from `p` to the goal along the goal-rooted predecessors, world frame,
+/// `p` first; `None` when `p`'s cell is blocked or cut off.
+fn route_from(sd: &SceneData, ep: usize, p: Vec2) -> Option<Vec<Vec2>> {
+    let prev = &sd.to_goal[ep];
+    let goal = sd.episodes[ep].goal;
+    let g = sd.map.cell(goal)?;
+    let mut c = sd.map.cell(p)?;
+    let mut out = vec![p];
+    let mut guard = 0;
+    while c != g {
+        c = prev[c];
+        if c == usize::MAX || guard > sd.map.w * sd.map.h {
+            return None;
+        }
+        out.push(sd.map.centre(c));
+        guard += 1;
+    }
+    out.push(goal);
+    Some(out)
+}
+
+/// Moving average over 5 points (keeps the first and last): grid routes turn in 45° steps.
+fn smooth(p: &[Vec2]) -> Vec<Vec2> {
+    let n = p.len();
+    (0..n)
+        .map(|i| {
+            if i == 0 || i + 1 == n {
+                return p[i];
+            }
+            let h = 2.min(i).min(n - 1 - i);
+            let s: Vec2 = p[i - h..=i + h].iter().copied().sum();
+            s / (2 * h + 1) as f32
+        })
+        .collect()
+}
+
+/// The oracle tracker's path from the robot: the reference from its nearest point, 6 m ahead.
+fn oracle_path(reference: &[Vec2], here: Vec2) -> Vec<Vec2> {
+    let k = reference
+        .iter()
+        .enumerate()
+        .min_by(|a, b| (*a.1 - here).length().total_cmp(&(*b.1 - here).length()))
+        .map_or(0, |(k, _)| k);
+    let mut out = vec![here];
+    let mut len = 0.0;
+    for w in reference[k..].windows(2) {
+        len += (w[1] - w[0]).length();
+        out.push(w[1]);
+        if len > 6.0 {
+            break;
+        }
+    }
+    out
+}
+
+/// The egress label for a robot-frame path (see [`EgressKind`]): the label pixel and its kind.
+pub fn egress_label(
+    renderer: &Renderer,
+    scene: &Scene,
+    pose: Pose2,
+    path: &[Vec2],
+    grid: &crate::geometry::GridSpec,
+    cap: f32,
+) -> (Vec2, EgressKind) {
+    let cam = renderer.camera();
+    let (iw, ih) = (cam.intrinsics.width as f32, cam.intrinsics.height as f32);
+    let mut last: Option<Vec2> = None;
+    for q in path {
+        let inside =
+            q.x >= grid.x_min && q.x < grid.x_max() && q.y >= grid.y_min && q.y < grid.y_max();
+        if !inside || q.length() > cap {
+            break;
+        }
+        let w = pose.to_odom(*q);
+        match renderer.visible(scene, pose, Vec3::new(w.x, w.y, 0.0), 0.05) {
+            Some((u, v)) => last = Some(Vec2::new(u, v)),
+            None => {
+                // Still in the blind zone (under the image's bottom edge, or within the robot's
+                // footprint where the camera cannot look): walk on.
+                let below = q.length() < 0.5
+                    || cam
+                        .project(q.extend(0.0))
+                        .is_some_and(|(uv, _)| uv.y >= ih && uv.x >= 0.0 && uv.x < iw);
+                if last.is_none() && below {
+                    continue;
+                }
+                break;
+            }
+        }
+    }
+    if let Some(px) = last {
+        return (px, EgressKind::Walk);
+    }
+    // Turn label: the path's direction at 1.5 m along it (or its end).
+    let mut len = 0.0;
+    let mut dir = *path.last().unwrap_or(&Vec2::X);
+    for w in path.windows(2) {
+        len += (w[1] - w[0]).length();
+        if len >= 1.5 {
+            dir = w[1];
+            break;
+        }
+    }
+    let u = match cam.project(dir.extend(0.0)) {
+        Some((uv, _)) if uv.x >= 0.0 && uv.x < iw => uv.x,
+        _ if dir.y > 0.0 => 0.0,
+        _ => iw - 1.0,
+    };
+    (Vec2::new(u, ih - 1.0), EgressKind::Turn)
+}
+
+/// Makes frame `f`: a perturbed rollout of the oracle tracker, then the frame at its end.
 fn make_frame(
     cfg: &DatasetConfig,
     renderer: &Renderer,
     sd: &SceneData,
+    lg: &LocalGoal,
     f: usize,
 ) -> Result<Sample> {
     let spec = RobotSpec::default();
+    let tracker = PurePursuit::default();
     let mut rng = Rng::new(cfg.seed ^ (f as u64).wrapping_mul(0xD134_2543_DE82_EF95));
     if sd.episodes.is_empty() {
         return Err(Error::config(
@@ -141,32 +321,61 @@ fn make_frame(
             format!("scene {} has no route", sd.scene.seed),
         ));
     }
+    let grid = cfg.geometry.grid;
+    let (gh, gw) = cfg.patch_grid;
+    let cam = *renderer.camera();
+    let (iw, ih) = (cam.intrinsics.width as f32, cam.intrinsics.height as f32);
     for _ in 0..200 {
-        let ep = &sd.episodes[rng.below(sd.episodes.len() as u32) as usize];
-        let path = &ep.reference;
-        if path.len() < 3 {
+        let ei = rng.below(sd.episodes.len() as u32) as usize;
+        let ep = &sd.episodes[ei];
+        let reference = &ep.reference;
+        if reference.len() < 12 {
             continue;
         }
-        // A point along the route (not in the last metre), its tangent, and pose noise.
-        let k = rng.below((path.len() as u32).saturating_sub(10).max(1)) as usize;
-        let a = path[k];
-        let b = path[(k + 2).min(path.len() - 1)];
+        // Start: a point along the route (not in the last metre), offset and turned.
+        let k = rng.below((reference.len() as u32).saturating_sub(10).max(1)) as usize;
+        let a = reference[k];
+        let b = reference[(k + 2).min(reference.len() - 1)];
         let tan = (b - a).try_normalize().unwrap_or(Vec2::X);
         let nrm = Vec2::new(-tan.y, tan.x);
         let p = a + nrm * (cfg.lateral_sigma * rng.normal());
-        if sd.scene.clearance(p) < spec.radius {
+        if sd.scene.clearance(p) < spec.radius + 0.02 {
             continue;
         }
-        let yaw = wrap(tan.y.atan2(tan.x) + cfg.heading_sigma * rng.normal());
-        let pose = Pose2 {
+        let yaw = if rng.unit() < cfg.uniform_yaw_fraction {
+            rng.range(-std::f32::consts::PI, std::f32::consts::PI)
+        } else {
+            wrap(tan.y.atan2(tan.x) + cfg.heading_sigma * rng.normal())
+        };
+        let mut pose = Pose2 {
             x: p.x,
             y: p.y,
             yaw,
         };
-        // Reference path ahead, robot frame, every 0.1 m.
-        let mut ahead = vec![a];
+        // Rollout: the oracle tracker with kicks; the frame's velocity is the last command.
+        let mut vel = [0.0f32; 2];
+        for _ in 0..rng.below(cfg.rollout_steps + 1) {
+            let here = Vec2::new(pose.x, pose.y);
+            let (mut v, mut w) = tracker.command(&spec, pose, &oracle_path(reference, here));
+            if rng.unit() < cfg.kick_prob {
+                v = rng.range(0.0, spec.v_max);
+                w = rng.range(-spec.w_max, spec.w_max);
+            }
+            let (np, _) = robot::step(&sd.scene, &spec, pose, v, w);
+            pose = np;
+            vel = [v.clamp(0.0, spec.v_max), w.clamp(-spec.w_max, spec.w_max)];
+        }
+        let here = Vec2::new(pose.x, pose.y);
+        if (ep.goal - here).length() < 1.0 || sd.scene.clearance(here) < spec.radius {
+            continue;
+        }
+        // Ground-truth path from the robot, robot frame, every 0.1 m, up to path_length.
+        let Some(world) = route_from(sd, ei, here) else {
+            continue;
+        };
+        let mut ahead = vec![world[0]];
         let mut len = 0.0;
-        for w in path[k..].windows(2) {
+        for w in smooth(&resample(&world, 0.1)).windows(2) {
             len += (w[1] - w[0]).length();
             ahead.push(w[1]);
             if len >= cfg.path_length {
@@ -181,60 +390,62 @@ fn make_frame(
         let valid = pts.len() as u32;
         let last = *pts.last().unwrap_or(&Vec2::ZERO);
         pts.resize(PATH_POINTS, last);
-        // Render, corrupt, occupancy.
+        // Render, corrupt, geometry.
         let mut frame = renderer.render(&sd.scene, pose);
         render::corrupt(&mut frame, &cfg.noise, cfg.seed ^ f as u64);
         let geo = geometry_cpu(&cfg.geometry, &frame.depth)?;
-        // Egress target: the farthest path point still visible, in the BEV window, within the cap.
-        let grid = cfg.geometry.grid;
-        let cam = renderer.camera();
-        let (gh, gw) = cfg.patch_grid;
-        let iw = cam.intrinsics.width as f32;
-        let ih = cam.intrinsics.height as f32;
-        let mut egress = None;
-        for q in pts[..valid as usize].iter().rev() {
-            let inside =
-                q.x >= grid.x_min && q.x < grid.x_max() && q.y >= grid.y_min && q.y < grid.y_max();
-            if !inside || q.length() > cfg.egress_cap {
-                continue;
-            }
-            let w = pose.to_odom(*q);
-            if let Some((u, v)) = renderer.visible(&sd.scene, pose, Vec3::new(w.x, w.y, 0.0), 0.05)
-            {
-                let cell = (
-                    ((v / ih * gh as f32) as usize).min(gh - 1),
-                    ((u / iw * gw as f32) as usize).min(gw - 1),
-                );
-                egress = Some((*q, Vec2::new(u, v), cell));
-                break;
-            }
-        }
-        let depth_mm = frame
-            .depth
-            .iter()
-            .map(|&z| {
-                if z.is_finite() && z > 0.0 {
-                    (z * 1000.0).round().min(65535.0) as u16
-                } else {
-                    0
-                }
-            })
-            .collect();
+        let (px, kind) = egress_label(
+            renderer,
+            &sd.scene,
+            pose,
+            &pts[..valid as usize],
+            &grid,
+            cfg.egress_cap,
+        );
+        let target = local_goal::splat_target(px, gh, gw, iw, ih);
+        let (best, spx, g_t) = lg
+            .from_target(&target, &frame.depth)
+            .ok_or_else(|| Error::config("dataset", "empty egress target"))?;
+        let g_ray = lg.goal_from_pixel(spx, &[]);
+        let depth_mm = if cfg.store_images {
+            frame
+                .depth
+                .iter()
+                .map(|&z| {
+                    if z.is_finite() && z > 0.0 {
+                        (z * 1000.0).round().min(65535.0) as u16
+                    } else {
+                        0
+                    }
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let rgb_for_cache = frame.rgb;
         return Ok(Sample {
             family: sd.scene.family,
             scene_seed: sd.scene.seed,
             pose,
-            rgb: frame.rgb,
+            rgb: if cfg.store_images {
+                rgb_for_cache.clone()
+            } else {
+                Vec::new()
+            },
             depth_mm,
             goal: pose.to_robot(ep.goal),
-            velocity: [
-                rng.range(0.0, spec.v_max),
-                rng.range(-0.5, 0.5) * spec.w_max,
-            ],
+            velocity: vel,
             path: pts,
             path_valid: valid,
-            egress,
+            egress_pixel: px,
+            egress_kind: kind,
+            egress_target: target,
+            egress_cell: (best / gw, best % gw),
+            local_goal: g_t,
+            local_goal_ray: g_ray,
             occupancy: geo.occupancy.iter().map(|&s| s as u8).collect(),
+            costmap: geo.cost,
+            rgb_for_cache,
         });
     }
     Err(Error::config(
@@ -246,6 +457,16 @@ fn make_frame(
     ))
 }
 
+/// The frozen encoder for the feature cache, with the identity recorded beside its features.
+pub struct FeatureEncoder {
+    /// The CPU encoder.
+    pub encoder: CpuEncoder,
+    /// Encoder input size.
+    pub size: InputSize,
+    /// Identity (e.g. `standin-seed0`, or the checkpoint's hash), checked by the training side.
+    pub identity: String,
+}
+
 /// The manifest written beside the shards.
 #[derive(Clone, Debug, Serialize)]
 pub struct Manifest {
@@ -255,8 +476,10 @@ pub struct Manifest {
     pub frames: usize,
     /// Shard files and their frame counts.
     pub shards: Vec<(String, usize)>,
-    /// Frames with an egress target.
-    pub with_egress: usize,
+    /// Frames whose egress label is a walk-end point (the rest are turn labels).
+    pub with_walk_label: usize,
+    /// Encoder identity of the feature cache (`None`: no cache).
+    pub encoder: Option<String>,
     /// Training scenes used: (family, seed).
     pub scenes: Vec<(Family, u64)>,
     /// Settings.
@@ -273,6 +496,31 @@ pub struct Manifest {
     pub frames_per_s: f64,
 }
 
+/// A finished shard of `n` frames already in `out` (and its features by the same encoder):
+/// returns its count of walk-labelled frames; `None` means make it (again).
+fn existing_shard(
+    out: &Path,
+    name: &str,
+    n: usize,
+    features: Option<(&str, &FeatureEncoder)>,
+) -> Option<usize> {
+    let bytes = std::fs::read(out.join(name)).ok()?;
+    let st = safetensors::SafeTensors::deserialize(&bytes).ok()?;
+    let kind = st.tensor("egress_kind").ok()?;
+    if kind.shape() != [n] {
+        return None;
+    }
+    if let Some((fname, fe)) = features {
+        let fb = std::fs::read(out.join(fname)).ok()?;
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&fb).ok()?;
+        let id = meta.metadata().as_ref()?.get("encoder")?;
+        if *id != fe.identity {
+            return None;
+        }
+    }
+    Some(kind.data().iter().filter(|&&k| k == 0).count())
+}
+
 fn view<'a>(dt: Dtype, shape: Vec<usize>, data: &'a [u8]) -> Result<TensorView<'a>> {
     TensorView::new(dt, shape, data).map_err(|e| Error::Weights {
         what: "dataset shard".into(),
@@ -280,11 +528,14 @@ fn view<'a>(dt: Dtype, shape: Vec<usize>, data: &'a [u8]) -> Result<TensorView<'
     })
 }
 
-/// Writes `cfg.frames` frames into `out` (shards `shard_XXXXX.safetensors` + `manifest.json`);
-/// `progress(done, total)` after each shard.
+/// Writes `cfg.frames` frames into `out` (shards `shard_XXXXX.safetensors` + `manifest.json`,
+/// and with `features` the encoder's patch tokens as f16 in `features_XXXXX.safetensors`);
+/// `progress(done, total)` after each shard. Resumable: a shard (and its features, made by the
+/// same encoder) already on disk is kept, not remade.
 pub fn export(
     cfg: &DatasetConfig,
     out: &Path,
+    features: Option<&FeatureEncoder>,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Manifest> {
     if cfg.frames == 0 || cfg.shard_size == 0 {
@@ -298,12 +549,22 @@ pub fn export(
         || cfg.patch_grid.1 == 0
         || !finite_pos(cfg.lateral_sigma)
         || !finite_pos(cfg.heading_sigma)
+        || !(0.0..=1.0).contains(&cfg.uniform_yaw_fraction)
+        || !(0.0..=1.0).contains(&cfg.kick_prob)
+        || cfg.rollout_steps > 10_000
         || !(cfg.path_length.is_finite() && cfg.path_length > 0.0)
         || !(cfg.egress_cap.is_finite() && cfg.egress_cap > 0.0)
     {
         return Err(Error::config(
             "dataset",
-            "patch grid must be non-empty; noise σ ≥ 0, path length and egress cap > 0, all finite",
+            "patch grid must be non-empty; noise σ ≥ 0, fractions in [0, 1], rollout ≤ 10000 \
+             steps, path length and egress cap > 0, all finite",
+        ));
+    }
+    if !cfg.store_images && features.is_none() {
+        return Err(Error::config(
+            "dataset",
+            "without images the frames need the feature cache (an encoder)",
         ));
     }
     cfg.noise.validate()?;
@@ -321,13 +582,38 @@ pub fn export(
         cam.intrinsics.width as usize,
         cam.intrinsics.height as usize,
     );
+    let (gh, gw) = cfg.patch_grid;
+    // Patch centres in raw pixels (as the navigator computes them).
+    let (pw, ph) = (w as f32 / gw as f32, h as f32 / gh as f32);
+    let patches: Vec<Vec2> = (0..gh * gw)
+        .map(|i| Vec2::new(((i % gw) as f32 + 0.5) * pw, ((i / gw) as f32 + 0.5) * ph))
+        .collect();
+    let lg = LocalGoal::new(&cam, cfg.geometry.grid, gh, gw, patches);
+    if let Some(fe) = features
+        && fe.size.grid(fe.encoder.weights().config.patch) != cfg.patch_grid
+    {
+        return Err(Error::config(
+            "dataset",
+            "the encoder's patch grid differs from the dataset's",
+        ));
+    }
     let n_scenes = cfg.frames.div_ceil(FRAMES_PER_SCENE);
     let mut shards = Vec::new();
-    let mut with_egress = 0;
+    let mut with_walk = 0;
     let mut done = 0;
     let mut cache: BTreeMap<usize, SceneData> = BTreeMap::new();
     for (si, start) in (0..cfg.frames).step_by(cfg.shard_size).enumerate() {
         let end = (start + cfg.shard_size).min(cfg.frames);
+        let name = format!("shard_{si:05}.safetensors");
+        let fname = format!("features_{si:05}.safetensors");
+        if let Some(walk) = existing_shard(out, &name, end - start, features.map(|f| (&*fname, f)))
+        {
+            with_walk += walk;
+            shards.push((name, end - start));
+            done += end - start;
+            progress(done, cfg.frames);
+            continue;
+        }
         // Scenes this shard needs, built in parallel; older ones dropped.
         let need: Vec<usize> = (start / FRAMES_PER_SCENE..=(end - 1) / FRAMES_PER_SCENE)
             .filter(|k| !cache.contains_key(k))
@@ -338,17 +624,57 @@ pub fn export(
             .collect();
         cache.extend(built);
         cache.retain(|&k, _| k >= start / FRAMES_PER_SCENE);
-        let samples: Vec<Sample> = (start..end)
+        let mut samples: Vec<Sample> = (start..end)
             .into_par_iter()
-            .map(|f| make_frame(cfg, &renderer, &cache[&(f / FRAMES_PER_SCENE)], f))
+            .map(|f| make_frame(cfg, &renderer, &cache[&(f / FRAMES_PER_SCENE)], &lg, f))
             .collect::<Result<_>>()?;
         let n = samples.len();
-        with_egress += samples.iter().filter(|s| s.egress.is_some()).count();
-        let mut rgb = Vec::with_capacity(n * w * h * 3);
-        let mut depth: Vec<u16> = Vec::with_capacity(n * w * h);
+        // Feature cache: the frozen encoder once per frame (its GEMMs use every core).
+        if let Some(fe) = features {
+            let mut tok: Vec<half::f16> =
+                Vec::with_capacity(n * gh * gw * fe.encoder.weights().config.dim);
+            for s in &mut samples {
+                let e = fe.encoder.encode_rgb(&s.rgb_for_cache, w, h, fe.size)?;
+                tok.extend(e.tokens.iter().map(|&v| half::f16::from_f32(v)));
+                s.rgb_for_cache = Vec::new();
+            }
+            let views = vec![(
+                "tokens".to_string(),
+                view(
+                    Dtype::F16,
+                    vec![n, gh, gw, fe.encoder.weights().config.dim],
+                    bytemuck::cast_slice(&tok),
+                )?,
+            )];
+            let meta = [
+                ("encoder".to_string(), fe.identity.clone()),
+                ("first_frame".to_string(), start.to_string()),
+                (
+                    "input".to_string(),
+                    format!("{}x{}", fe.size.width, fe.size.height),
+                ),
+            ]
+            .into_iter()
+            .collect();
+            let bytes =
+                safetensors::tensor::serialize(views, Some(meta)).map_err(|e| Error::Weights {
+                    what: "feature cache".into(),
+                    reason: e.to_string(),
+                })?;
+            // Written first: a shard without its features is remade on resume.
+            std::fs::write(out.join(&fname), bytes).map_err(io)?;
+        }
+        with_walk += samples
+            .iter()
+            .filter(|s| s.egress_kind == EgressKind::Walk)
+            .count();
+        let mut rgb = Vec::new();
+        let mut depth: Vec<u16> = Vec::new();
         let (mut pose, mut goal, mut vel, mut path) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut valid, mut cell, mut epoint, mut epix) =
+        let (mut valid, mut cell, mut epix, mut kind) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut target, mut g_t, mut g_ray, mut cost) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let (mut occ, mut seeds, mut fam) = (Vec::new(), Vec::new(), Vec::new());
         for s in &samples {
@@ -359,50 +685,37 @@ pub fn export(
             vel.extend(s.velocity);
             path.extend(s.path.iter().flat_map(|p| [p.x, p.y]));
             valid.push(s.path_valid as i32);
-            match s.egress {
-                Some((p, px, (r, c))) => {
-                    cell.extend([r as i32, c as i32]);
-                    epoint.extend([p.x, p.y]);
-                    epix.extend([px.x, px.y]);
-                }
-                None => {
-                    cell.extend([-1, -1]);
-                    epoint.extend([f32::NAN; 2]);
-                    epix.extend([f32::NAN; 2]);
-                }
-            }
+            cell.extend([s.egress_cell.0 as i32, s.egress_cell.1 as i32]);
+            epix.extend([s.egress_pixel.x, s.egress_pixel.y]);
+            kind.push(s.egress_kind as u8);
+            target.extend_from_slice(&s.egress_target);
+            g_t.extend([s.local_goal.x, s.local_goal.y]);
+            g_ray.extend([s.local_goal_ray.x, s.local_goal_ray.y]);
+            cost.extend_from_slice(&s.costmap);
             occ.extend_from_slice(&s.occupancy);
             seeds.push(s.scene_seed);
             fam.push(Family::ALL.iter().position(|f| *f == s.family).unwrap_or(0) as u8);
         }
         let b = |v: &[f32]| bytemuck::cast_slice::<f32, u8>(v).to_vec();
         let bi = |v: &[i32]| bytemuck::cast_slice::<i32, u8>(v).to_vec();
-        let bufs: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
-            ("rgb", Dtype::U8, vec![n, h, w, 3], rgb),
-            (
-                "depth_mm",
-                Dtype::U16,
-                vec![n, h, w],
-                bytemuck::cast_slice(&depth).to_vec(),
-            ),
+        let (rows, cols) = (
+            cfg.geometry.grid.rows as usize,
+            cfg.geometry.grid.cols as usize,
+        );
+        let mut bufs: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
             ("pose", Dtype::F32, vec![n, 3], b(&pose)),
             ("goal", Dtype::F32, vec![n, 2], b(&goal)),
             ("velocity", Dtype::F32, vec![n, 2], b(&vel)),
             ("path", Dtype::F32, vec![n, PATH_POINTS, 2], b(&path)),
             ("path_valid", Dtype::I32, vec![n], bi(&valid)),
             ("egress_cell", Dtype::I32, vec![n, 2], bi(&cell)),
-            ("egress_point", Dtype::F32, vec![n, 2], b(&epoint)),
             ("egress_pixel", Dtype::F32, vec![n, 2], b(&epix)),
-            (
-                "occupancy",
-                Dtype::U8,
-                vec![
-                    n,
-                    cfg.geometry.grid.rows as usize,
-                    cfg.geometry.grid.cols as usize,
-                ],
-                occ,
-            ),
+            ("egress_kind", Dtype::U8, vec![n], kind),
+            ("egress_target", Dtype::F32, vec![n, gh, gw], b(&target)),
+            ("local_goal", Dtype::F32, vec![n, 2], b(&g_t)),
+            ("local_goal_ray", Dtype::F32, vec![n, 2], b(&g_ray)),
+            ("occupancy", Dtype::U8, vec![n, rows, cols], occ),
+            ("costmap", Dtype::F32, vec![n, rows, cols], b(&cost)),
             (
                 "scene_seed",
                 Dtype::U64,
@@ -411,11 +724,19 @@ pub fn export(
             ),
             ("family", Dtype::U8, vec![n], fam),
         ];
+        if cfg.store_images {
+            bufs.push(("rgb", Dtype::U8, vec![n, h, w, 3], rgb));
+            bufs.push((
+                "depth_mm",
+                Dtype::U16,
+                vec![n, h, w],
+                bytemuck::cast_slice(&depth).to_vec(),
+            ));
+        }
         let views = bufs
             .iter()
             .map(|(k, dt, s, d)| view(*dt, s.clone(), d).map(|v| (k.to_string(), v)))
             .collect::<Result<Vec<_>>>()?;
-        let name = format!("shard_{si:05}.safetensors");
         let meta = [("first_frame".to_string(), start.to_string())]
             .into_iter()
             .collect();
@@ -424,7 +745,10 @@ pub fn export(
                 what: "dataset shard".into(),
                 reason: e.to_string(),
             })?;
-        std::fs::write(out.join(&name), bytes).map_err(io)?;
+        // Atomic: a half-written shard never looks finished.
+        let tmp = out.join(format!("{name}.tmp"));
+        std::fs::write(&tmp, bytes).map_err(io)?;
+        std::fs::rename(&tmp, out.join(&name)).map_err(io)?;
         shards.push((name, n));
         done += n;
         progress(done, cfg.frames);
@@ -434,10 +758,11 @@ pub fn export(
     let e = cam.extrinsics;
     let g = cfg.geometry.grid;
     let manifest = Manifest {
-        format: "tinynav-dataset/1",
+        format: "tinynav-dataset/2",
         frames: cfg.frames,
         shards,
-        with_egress,
+        with_walk_label: with_walk,
+        encoder: features.map(|f| f.identity.clone()),
         scenes: (0..n_scenes).map(scene_of).collect(),
         config: cfg.clone(),
         camera: [
@@ -463,19 +788,24 @@ pub fn export(
         .into_iter()
         .collect(),
         tensors: [
-            ("rgb", "u8 [N,H,W,3]"),
-            ("depth_mm", "u16 [N,H,W] z-depth in mm, 0 = invalid"),
+            ("rgb", "u8 [N,H,W,3] (only with store_images)"),
+            ("depth_mm", "u16 [N,H,W] z-depth in mm, 0 = invalid (only with store_images)"),
             ("pose", "f32 [N,3] world x, y (m), yaw (rad) of the robot"),
             ("goal", "f32 [N,2] episode goal, robot frame (m)"),
-            ("velocity", "f32 [N,2] (v m/s, ω rad/s), sampled"),
-            ("path", "f32 [N,61,2] reference path from the robot's projection, robot frame, every 0.1 m, padded"),
+            ("velocity", "f32 [N,2] (v m/s, ω rad/s): the last command of the rollout"),
+            ("path", "f32 [N,61,2] ground-truth path from the robot (first point) to the goal, robot frame, every 0.1 m, padded"),
             ("path_valid", "i32 [N] valid points of path"),
-            ("egress_cell", "i32 [N,2] (row, col) in the encoder patch grid, -1 = none visible"),
-            ("egress_point", "f32 [N,2] egress target, robot frame (NaN = none)"),
-            ("egress_pixel", "f32 [N,2] its pixel (u, v)"),
+            ("egress_cell", "i32 [N,2] (row, col): arg-max of egress_target"),
+            ("egress_pixel", "f32 [N,2] label pixel (u, v) in the raw image"),
+            ("egress_kind", "u8 [N] 0 = walk-end point, 1 = turn label (no path point visible)"),
+            ("egress_target", "f32 [N,gh,gw] bilinear splat of egress_pixel over the patch centres (sums to 1)"),
+            ("local_goal", "f32 [N,2] g_t the runtime derives from egress_target (soft arg-max, ray ∩ ground, depth clamp)"),
+            ("local_goal_ray", "f32 [N,2] the same before the depth clamp"),
             ("occupancy", "u8 [N,rows,cols] 0 unknown, 1 free, 2 occupied (runtime geometry stage)"),
+            ("costmap", "f32 [N,rows,cols] the runtime's C_t, row 0 = far, column 0 = left"),
             ("scene_seed", "u64 [N] training scene seed"),
             ("family", "u8 [N] 0 cluttered-easy, 1 cluttered-hard, 2 home, 3 commercial"),
+            ("tokens (features_XXXXX)", "f16 [N,gh,gw,384] final-norm patch tokens of the frozen encoder"),
         ]
         .into_iter()
         .collect(),
