@@ -1,0 +1,228 @@
+"""Loss pieces, the posterior path sampler and B-spline fit, the dataset reader's errors, and a
+tiny end-to-end training run on a synthetic dataset (losses fall, the export reloads)."""
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+import torch
+from safetensors.numpy import save_file
+
+from tinynav_training import losses as L
+from tinynav_training.bspline import basis_matrix, decode_residual, encode_residual, greville, straight_line_control_points
+from tinynav_training.data import DataError, Dataset
+from tinynav_training.export import load
+from tinynav_training.train import TrainError, check_finite, main, sample_paths
+
+G = L.Grid()
+
+
+def test_raster_sums_to_one_and_equals_prior_at_k0():
+    torch.manual_seed(0)
+    g = torch.tensor([[4.0, 1.0], [2.0, -2.0]])
+    s = torch.linspace(0, 1, 48).view(1, -1, 1)
+    prior = s * g.unsqueeze(1)
+    gt = prior + torch.stack([torch.zeros(48), 0.8 * torch.sin(math.pi * s[0, :, 0])], -1)
+    taus = L.annealed_routes(prior, gt, 4)
+    assert len(taus) == 4 and torch.allclose(taus[-1], gt)
+    # alpha_0 = 0 is the prior itself.
+    t0 = (1 - 0 / 4) * prior + 0 * gt
+    assert torch.allclose(L.raster(t0, G), L.raster(prior, G))
+    for tau in taus:
+        t = L.raster(tau, G)
+        assert torch.allclose(t.sum((1, 2)), torch.ones(2), atol=1e-5)
+        assert (t >= 0).all()
+    # Mass lies along the route: the cell under the route's midpoint beats a far corner.
+    t = L.raster(prior, G)
+    r, c = G.to_cell(prior[0, 24]).round().long().tolist()
+    assert t[0, r, c] > 100 * t[0, 0, 0]
+
+
+def test_heading_targets_on_a_circle_are_tangent():
+    a = torch.linspace(-1.2, 1.2, 200)
+    circ = torch.stack([3.0 + 2.0 * torch.cos(a), 2.0 * torch.sin(a)], -1).unsqueeze(0)  # centre (3, 0), r 2
+    th = L.tangent_targets(circ, G, samples=200)
+    cells = G.centres().view(64, 64, 2)
+    # Cells near the circle: the target is perpendicular to the radius.
+    rad = cells - torch.tensor([3.0, 0.0])
+    dist = rad.norm(dim=-1)
+    ang = torch.atan2(rad[..., 1], rad[..., 0])
+    near = ((dist - 2.0).abs() < 0.15) & (ang.abs() < 1.1)
+    t = th[0].permute(1, 2, 0)
+    dot = (t * rad / dist.unsqueeze(-1)).sum(-1)
+    assert near.sum() > 50
+    assert dot[near].abs().max() < 0.1
+    assert torch.allclose(t[near].norm(dim=-1), torch.ones(int(near.sum())), atol=1e-5)
+    # Counter-clockwise (increasing angle): at the far point (x = 5, y = 0) it points left (+y).
+    r, c = G.to_cell(torch.tensor([5.0, 0.0])).round().long().tolist()
+    assert t[r, c, 1] > 0.9
+
+
+def test_collision_mass_and_coll_on_hand_made_maps():
+    occ = torch.zeros(1, 64, 64)
+    occ[0, :32] = 1  # the far half is occupied
+    logits = torch.zeros(1, 64, 64)
+    assert abs(L.collision_mass(logits, occ).item() - 0.5) < 1e-6
+    logits[0, 32:] = 50.0  # all mass on the near half
+    assert L.collision_mass(logits, occ).item() < 1e-6
+    # coll: mean cost along the curve; a costmap that is 1 on the left half (y > 0).
+    cost = torch.zeros(1, 64, 64)
+    cost[0, :, :32] = 1.0  # column 0 = left
+    basis = basis_matrix(8, 32)
+    left = straight_line_control_points(torch.tensor([[4.0, 2.0]])).unsqueeze(1)
+    right = straight_line_control_points(torch.tensor([[4.0, -2.0]])).unsqueeze(1)
+    cl, cr = L.coll(cost, left, G, basis), L.coll(cost, right, G, basis)
+    assert cl.item() > 0.85 and cr.item() < 0.15
+
+
+def test_coll_is_differentiable():
+    cost = torch.rand(2, 64, 64)
+    delta = torch.zeros(2, 3, 6, 2, requires_grad=True)
+    goal = torch.tensor([[4.0, 0.5], [3.0, -1.0]])
+    line = greville(8).float().view(1, 1, -1, 1) * goal.view(-1, 1, 1, 2)
+    ctrl = line.expand(-1, 3, -1, -1).clone()
+    ctrl[:, :, 1:-1] = ctrl[:, :, 1:-1] + delta
+    L.coll(cost, ctrl, G, basis_matrix(8, 32)).sum().backward()
+    assert delta.grad is not None and delta.grad.abs().sum() > 0
+    assert torch.isfinite(delta.grad).all()
+
+
+def test_pinned_fit_reproduces_the_spline_it_was_made_from():
+    torch.manual_seed(1)
+    goal = torch.tensor([[4.5, -1.0], [2.0, 2.5]])
+    delta = 0.4 * torch.randn(2, 6, 2)
+    ctrl = decode_residual(delta, goal, scale=2.0)
+    pts = basis_matrix(8, 32) @ ctrl  # uniform parameter: samples of the curve
+    fit = L.fit_pinned_residual(pts, goal, scale=2.0)
+    assert (fit - delta).abs().max() < 1e-4
+    # The NumPy twin (used by the target workers) agrees.
+    fit = L.pinned_fit_matrix(8, 32)
+    for k in range(2):
+        d = L.fit_pinned_residual_np(pts[k].double().numpy(), goal[k].numpy(), fit, scale=2.0)
+        assert np.abs(d - delta[k].numpy()).max() < 1e-4
+        assert np.allclose(L.resample_np(pts[k].double().numpy(), 32), L.resample(pts[k:k + 1], 32)[0].numpy(), atol=1e-5)
+    # The straight line has a zero residual (Greville prior).
+    line = basis_matrix(8, 32) @ straight_line_control_points(goal)
+    assert L.fit_pinned_residual(line, goal).abs().max() < 1e-5
+    assert encode_residual(straight_line_control_points(goal)).abs().max() < 1e-6
+
+
+def test_posterior_paths_follow_the_corridor():
+    # Posterior mass on a bent corridor: up the left side, then across to the goal.
+    post = np.full((64, 64), 1e-6)
+    post[20:64, 10:14] = 1.0   # rows 20..63 (x 0..4.4 m), cols 10..13 (y ~ +1.9..+2.2 m)
+    post[16:22, 10:40] = 1.0   # across at x ~ 4.4..4.8 m
+    post /= post.sum()
+    goal = (4.6, -0.5)
+    paths = sample_paths(post, goal, 3, np.random.default_rng(0), G)
+    assert len(paths) == 3
+    for p in paths:
+        assert np.allclose(p[0], 0) and np.allclose(p[-1], goal)
+        # Most of the way through the corridor, not the straight line (y stays near 0 on it).
+        assert (p[:, 1] > 1.5).mean() > 0.4
+
+
+def _write_synthetic(folder, n=96, seed=0, encoder="standin-vits14-seed0", break_shard=None):
+    """A dataset folder in the export format with learnable synthetic structure: the egress target
+    is the patch whose token carries a marker; the path bends by the sign of the goal's y."""
+    rng = np.random.default_rng(seed)
+    os.makedirs(folder, exist_ok=True)
+    gh, gw, shard = 9, 16, 48
+    shards = []
+    for si, start in enumerate(range(0, n, shard)):
+        m = min(shard, n - start)
+        tokens = rng.standard_normal((m, gh, gw, 384)).astype(np.float16) * 0.1
+        cell = np.stack([rng.integers(5, 9, m), rng.integers(0, gw, m)], 1).astype(np.int32)
+        tokens[np.arange(m), cell[:, 0], cell[:, 1], :8] = 3.0
+        target = np.zeros((m, gh, gw), np.float32)
+        target[np.arange(m), cell[:, 0], cell[:, 1]] = 1.0
+        goal = np.stack([rng.uniform(3, 9, m), rng.uniform(-3, 3, m)], 1).astype(np.float32)
+        g_t = np.stack([rng.uniform(2, 5, m), rng.uniform(-1.5, 1.5, m)], 1).astype(np.float32)
+        s = np.linspace(0, 1, 61)[None, :, None]
+        path = (s * np.concatenate([g_t * 1.2], 1)[:, None, :]).astype(np.float32)
+        path[:, :, 1] += (np.sign(goal[:, 1:2]) * 0.6 * np.sin(np.pi * s[..., 0])).astype(np.float32)
+        occ = np.ones((m, 64, 64), np.uint8)
+        occ[:, :10, :10] = 2
+        t = {
+            "goal": goal, "velocity": rng.uniform(0, 0.5, (m, 2)).astype(np.float32), "path": path,
+            "path_valid": np.full(m, 61, np.int32), "egress_cell": cell, "egress_target": target,
+            "egress_kind": np.zeros(m, np.uint8), "local_goal": g_t, "local_goal_ray": g_t,
+            "occupancy": occ, "costmap": rng.uniform(0, 1, (m, 64, 64)).astype(np.float32),
+            "scene_seed": (np.arange(start, start + m) // 8).astype(np.uint64), "family": np.zeros(m, np.uint8),
+            "egress_pixel": np.zeros((m, 2), np.float32), "pose": np.zeros((m, 3), np.float32),
+        }
+        name = f"shard_{si:05d}.safetensors"
+        save_file(t, os.path.join(folder, name), metadata={"first_frame": str(start)})
+        save_file({"tokens": tokens}, os.path.join(folder, f"features_{si:05d}.safetensors"),
+                  metadata={"encoder": encoder})
+        shards.append([name, m])
+    if break_shard is not None:
+        p = os.path.join(folder, shards[break_shard][0])
+        with open(p, "rb") as f:
+            b = f.read()
+        with open(p, "wb") as f:
+            f.write(b[: len(b) // 2])
+    manifest = {
+        "format": "tinynav-dataset/2", "frames": n, "shards": shards, "encoder": encoder,
+        "scenes": [["home", i] for i in range(n // 8)],
+        "config": {"patch_grid": [gh, gw], "seed": seed},
+        "camera": {"width": 640, "height": 360, "fx": 476.6, "fy": 476.6, "cx": 320, "cy": 180,
+                   "height_m": 0.45, "pitch_rad": 0.0, "forward_offset_m": 0.0},
+    }
+    with open(os.path.join(folder, "manifest.json"), "w") as f:
+        json.dump(manifest, f)
+    return folder
+
+
+def test_dataset_errors_are_clear(tmp_path):
+    with pytest.raises(DataError, match="no manifest"):
+        Dataset(str(tmp_path / "none"))
+    bad = _write_synthetic(str(tmp_path / "trunc"), break_shard=1)
+    with pytest.raises(DataError, match="cannot read shard"):
+        Dataset(bad)
+    ok = _write_synthetic(str(tmp_path / "ok"))
+    os.remove(os.path.join(ok, "features_00001.safetensors"))
+    with pytest.raises(DataError, match="feature cache"):
+        Dataset(ok)
+    other = _write_synthetic(str(tmp_path / "other"))
+    with pytest.raises(DataError, match="made by encoder"):
+        Dataset(other, expect_encoder="fnv64-0123456789abcdef")
+    # A cache written by another encoder than the manifest names.
+    mixed = _write_synthetic(str(tmp_path / "mixed"))
+    save_file({"tokens": np.zeros((48, 9, 16, 384), np.float16)}, os.path.join(mixed, "features_00001.safetensors"),
+              metadata={"encoder": "fnv64-ffffffffffffffff"})
+    with pytest.raises(DataError, match="made by encoder"):
+        Dataset(mixed)
+
+
+def test_nan_loss_stops_with_a_clear_error():
+    with pytest.raises(TrainError, match="finished phases are kept"):
+        check_finite("navpred", torch.tensor(float("nan")))
+
+
+def test_tiny_end_to_end_run_learns_and_exports(tmp_path):
+    data = _write_synthetic(str(tmp_path / "data"), n=96)
+    work, out = str(tmp_path / "work"), str(tmp_path / "out")
+    args = ["--data", data, "--work", work, "--out", out, "--epochs-egress", "6", "--epochs-navpred", "3",
+            "--epochs-generator", "6", "--paths", "2", "--threads", "2"]
+    main(args)
+    st = {k: torch.load(os.path.join(work, f"{k}.pt"), weights_only=False) for k in ("egress", "navpred", "generator")}
+    for k, s in st.items():
+        assert s["hist"][-1] < s["hist"][0], f"{k} loss did not fall: {s['hist']}"
+    cfg = json.load(open(os.path.join(out, "heads.json")))
+    assert cfg["training"]["trained"] and cfg["encoder"]["standin"]
+    assert "STAND-IN" in cfg["training"]["note"]
+    assert cfg["heads"]["residual_scale"] == 2.0
+    heads = load(os.path.join(out, "heads.safetensors"), os.path.join(out, "heads.json"))
+    ref = torch.load(os.path.join(work, "egress.pt"), weights_only=False)["model"]
+    for k, v in ref.items():
+        assert torch.equal(heads.egress.state_dict()[k], v)
+    # Resuming a finished run redoes nothing and gives the same weights.
+    before = open(os.path.join(out, "heads.safetensors"), "rb").read()
+    main(args)
+    assert open(os.path.join(out, "heads.safetensors"), "rb").read() == before
+    # The work folder belongs to this data: another dataset is refused.
+    other = _write_synthetic(str(tmp_path / "data2"), n=48, encoder="fnv64-0000000000000001")
+    with pytest.raises(SystemExit, match="use another --work"):
+        main(["--data", other, "--work", work, "--out", out])

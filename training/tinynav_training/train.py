@@ -1,0 +1,632 @@
+"""Trains the three heads on a dataset folder (frames + feature cache), phase by phase, resumable:
+
+  egress      cross-entropy over the patch grid against the label target (the bilinear splat of
+              the label pixel c_t, so the runtime's soft arg-max recovers the pixel);
+  navpred     sum_k [H(T_k, P_k) + lambda_theta <T_k, 1 - cossim(theta_k, theta*_k)>] + lambda_c Omega(P_K),
+              tau_k annealed from the straight line to the ground truth, on the runtime's g_t;
+  targets     N stochastic paths per frame through the trained predictor's posterior (Dijkstra on
+              noisy -log P from the origin to g_t), each fitted to the pinned residual B-spline;
+  generator   x0-prediction MSE over t in {0..9} + lambda_c coll(C_t, tau_0 + B delta_hat_0);
+  export      safetensors + JSON (encoder identity, dataset, seeds, loss weights, final losses,
+              validation metrics, phase wall times) and a loss-curve PNG.
+
+Each phase writes a checkpoint per epoch under --work and is skipped when its final checkpoint
+exists, so an interrupted run resumes where it stopped. Deterministic for a given seed (CPU).
+
+  python -m tinynav_training.train --data DIR --work DIR --out weights/ [--epochs-scale 1.0]
+"""
+import argparse
+import json
+import math
+import os
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from . import losses as L
+from .bspline import basis_matrix, greville
+from .data import DataError, Dataset, soft_argmax_pixel
+from .ddpm import DdpmSchedule
+from .export import default_metadata, export
+from .modules import HeadsConfig, TinyNavHeads, goal_features, patch_features
+
+
+class TrainError(RuntimeError):
+    pass
+
+
+def log(msg):
+    print(msg, flush=True)
+
+
+def bar(phase, epoch, epochs, i, n, loss, t0):
+    if i % max(1, n // 10) == 0 or i == n:
+        el = time.time() - t0
+        log(f"[{phase}] epoch {epoch + 1}/{epochs} {i}/{n} loss {loss:.4f} ({el:.0f} s)")
+
+
+def check_finite(phase, loss):
+    if not torch.isfinite(loss):
+        raise TrainError(f"{phase}: loss is {loss.item()} — stopping; finished phases are kept")
+
+
+class Phase:
+    """Checkpointed epochs of one phase: `work/<name>.pt` holds model/optimiser state, epoch and
+    the loss history; `done` marks a finished phase."""
+
+    def __init__(self, work, name):
+        self.path = os.path.join(work, f"{name}.pt")
+        self.name = name
+
+    def load(self):
+        if os.path.exists(self.path):
+            try:
+                return torch.load(self.path, weights_only=False)
+            except Exception as e:
+                raise TrainError(f"{self.path}: corrupt checkpoint ({e}); delete it to redo {self.name}") from e
+        return None
+
+    def save(self, state):
+        tmp = self.path + ".tmp"
+        torch.save(state, tmp)
+        os.replace(tmp, self.path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Inputs shared by the phases
+
+
+class Inputs:
+    def __init__(self, ds: Dataset, cfg: HeadsConfig, goal_sigma=0.3):
+        self.ds = ds
+        gh, gw = ds.patch_grid
+        self.gh, self.gw = gh, gw
+        self.pixels, self.uv, self.bearings = ds.camera.patch_geometry(gh, gw)
+        self.half_fov = ds.camera.half_fov()
+        self.grid = L.Grid()
+        self.cells = self.grid.centres()
+        self.inv2s2 = 1.0 / (2 * goal_sigma * goal_sigma)
+        self.max_range = self.grid.x_max - ds.camera.forward
+
+    def egress(self, idx):
+        t = self.ds.t
+        goal = t["goal"][idx]
+        gb = torch.atan2(goal[:, 1], goal[:, 0])
+        tokens = self.ds.tokens[idx].float()
+        return tokens, goal_features(goal, self.half_fov), patch_features(self.bearings, gb, self.uv)
+
+    def bev(self, idx, g_t=None):
+        t = self.ds.t
+        occ = t["occupancy"][idx]
+        g = t["local_goal"][idx] if g_t is None else g_t
+        d2 = ((self.cells.unsqueeze(0) - g.unsqueeze(1)) ** 2).sum(-1)
+        heat = torch.exp(-d2 * self.inv2s2).view(-1, self.grid.rows, self.grid.cols)
+        return torch.stack([(occ == 2).float(), (occ == 1).float(), heat], 1)
+
+    def routes(self, idx, n=48):
+        """(tau_prior, tau_gt) (B, n, 2): the straight line origin -> g_t and the ground-truth path
+        from the robot cut at its point nearest to g_t."""
+        t = self.ds.t
+        path = t["path"][idx]
+        valid = t["path_valid"][idx]
+        g = t["local_goal"][idx]
+        j = torch.arange(path.shape[1]).view(1, -1)
+        d = (path - g.unsqueeze(1)).norm(dim=-1)
+        d = torch.where(j < valid.view(-1, 1), d, torch.full_like(d, 1e9))
+        cut = d.argmin(1).clamp(min=1)
+        keep = (j <= cut.view(-1, 1)).unsqueeze(-1)
+        last = torch.gather(path, 1, cut.view(-1, 1, 1).expand(-1, 1, 2))
+        gt = torch.where(keep, path, last)
+        s = torch.linspace(0, 1, n).view(1, n, 1)
+        prior = s * g.unsqueeze(1)
+        return prior, L.resample(gt, n)
+
+
+# ---------------------------------------------------------------------------------------------
+# Phases
+
+
+def batches(idx, bs, gen):
+    perm = idx[torch.randperm(len(idx), generator=gen)]
+    return [perm[i:i + bs] for i in range(0, len(perm), bs)]
+
+
+def train_egress(heads, inp: Inputs, tr, epochs, work, gen, lr=2e-3, bs=128):
+    ph = Phase(work, "egress")
+    st = ph.load()
+    m = heads.egress
+    opt = torch.optim.AdamW(m.parameters(), lr=lr, weight_decay=1e-4)
+    steps = epochs * math.ceil(len(tr) / bs)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(steps, 1), pct_start=0.1)
+    hist, start, wall0 = [], 0, 0.0
+    if st:
+        m.load_state_dict(st["model"]), opt.load_state_dict(st["opt"]), sched.load_state_dict(st["sched"])
+        hist, start, wall0 = st["hist"], st["epoch"], st.get("wall", 0.0)
+        gen.set_state(st["gen"])
+    t0 = time.time()
+    for ep in range(start, epochs):
+        bl = batches(tr, bs, gen)
+        tot = 0.0
+        for i, b in enumerate(bl):
+            tokens, gf, pf = inp.egress(b)
+            logits = m(tokens, gf, pf).flatten(1)
+            target = inp.ds.t["egress_target"][b].flatten(1)
+            loss = -(target * F.log_softmax(logits, -1)).sum(-1).mean()
+            check_finite("egress", loss)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            tot += loss.item()
+            bar("egress", ep, epochs, i + 1, len(bl), tot / (i + 1), t0)
+        hist.append(tot / len(bl))
+        ph.save({"model": m.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "hist": hist,
+                 "epoch": ep + 1, "gen": gen.get_state(), "wall": wall0 + time.time() - t0})
+    return ph.load()
+
+
+def route_targets(inp: Inputs, idx, k_steps, bs=256):
+    """Per frame and refinement step k: T_k = raster(tau_k) and theta*_k, as f16
+    (B, K, n, n) and (B, K, 2, n, n). Fixed per frame, so computed once before training."""
+    ts, hs = [], []
+    for i in range(0, len(idx), bs):
+        b = idx[i:i + bs]
+        prior, gt = inp.routes(b)
+        taus = L.annealed_routes(prior, gt, k_steps)
+        ts.append(torch.stack([L.raster(tau, inp.grid) for tau in taus], 1).half())
+        hs.append(torch.stack([L.tangent_targets(tau, inp.grid, samples=64) for tau in taus], 1).half())
+    return torch.cat(ts), torch.cat(hs)
+
+
+def navpred_loss(heads, inp: Inputs, b, targets, lam_theta, lam_c):
+    """The navigation predictor's loss on frames `b` with their precomputed (T_k, theta*_k)."""
+    bev = inp.bev(b)
+    outs = heads.navpred(bev)
+    tk, hk = targets
+    total = 0.0
+    for k in range(len(outs)):
+        lk = L.route_loss(outs[k][0], outs[k][1], tk[:, k].float(), hk[:, k].float(), lam_theta)
+        total = total + lk.mean()
+    omega = L.collision_mass(outs[-1][0], bev[:, 0])
+    return total + lam_c * omega.mean(), outs, omega
+
+
+def train_navpred(heads, inp, tr, epochs, work, gen, lam_theta, lam_c, lr=2e-3, bs=64):
+    ph = Phase(work, "navpred")
+    st = ph.load()
+    m = heads.navpred
+    opt = torch.optim.AdamW(m.parameters(), lr=lr, weight_decay=1e-4)
+    steps = epochs * math.ceil(len(tr) / bs)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(steps, 1), pct_start=0.1)
+    hist, start, wall0 = [], 0, 0.0
+    if st:
+        m.load_state_dict(st["model"]), opt.load_state_dict(st["opt"]), sched.load_state_dict(st["sched"])
+        hist, start, wall0 = st["hist"], st["epoch"], st.get("wall", 0.0)
+        gen.set_state(st["gen"])
+    t0 = time.time()
+    if start < epochs:
+        tk, hk = route_targets(inp, tr, heads.config.np_steps)
+        pos = torch.full((inp.ds.n,), -1, dtype=torch.long)
+        pos[tr] = torch.arange(len(tr))
+        log(f"[navpred] route targets of {len(tr)} frames in {time.time() - t0:.0f} s")
+    for ep in range(start, epochs):
+        bl = batches(tr, bs, gen)
+        tot = 0.0
+        for i, b in enumerate(bl):
+            loss, _, _ = navpred_loss(heads, inp, b, (tk[pos[b]], hk[pos[b]]), lam_theta, lam_c)
+            check_finite("navpred", loss)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(m.parameters(), 5.0)
+            opt.step()
+            sched.step()
+            tot += loss.item()
+            bar("navpred", ep, epochs, i + 1, len(bl), tot / (i + 1), t0)
+        hist.append(tot / len(bl))
+        ph.save({"model": m.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "hist": hist,
+                 "epoch": ep + 1, "gen": gen.get_state(), "wall": wall0 + time.time() - t0})
+    return ph.load()
+
+
+# Posterior path sampling --------------------------------------------------------------------
+
+def _grid_graph(rows, cols):
+    """8-neighbour edges (src, dst, length in cells) sorted by src, and the CSR row pointers."""
+    src, dst, ln = [], [], []
+    for r in range(rows):
+        for c in range(cols):
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    if dr == 0 and dc == 0:
+                        continue
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < rows and 0 <= cc < cols:
+                        src.append(r * cols + c)
+                        dst.append(rr * cols + cc)
+                        ln.append(math.hypot(dr, dc))
+    src, dst, ln = np.array(src), np.array(dst), np.array(ln)
+    indptr = np.searchsorted(src, np.arange(rows * cols + 1))
+    return src, dst, ln, indptr
+
+
+_GRAPH = None
+
+
+def sample_paths(post, g_t, n_paths, rng, grid: L.Grid, noise_sigma=0.6, floor=0.05):
+    """N stochastic paths through a posterior's high-probability corridor from the origin to g_t:
+    Dijkstra over the 8-connected grid with cell cost floor + (-log(P / max P + 1e-4)), each path
+    with its own smooth log-normal noise field. post (rows, cols) numpy; -> list of (m, 2) robot-
+    frame polylines (origin first, g_t last)."""
+    from scipy.ndimage import gaussian_filter
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    global _GRAPH
+    if _GRAPH is None:
+        _GRAPH = _grid_graph(grid.rows, grid.cols)
+    src, dst, ln, indptr = _GRAPH
+    base = floor - np.log(post / post.max() + 1e-4)
+    base = base.reshape(-1)
+    cell = lambda p: (int(min(max((grid.x_max - p[0]) / grid.res, 0), grid.rows - 1)),
+                      int(min(max((grid.y_max - p[1]) / grid.res, 0), grid.cols - 1)))
+    s_rc = cell((0.05, 0.0))
+    g_rc = cell(g_t)
+    s_i, g_i = s_rc[0] * grid.cols + s_rc[1], g_rc[0] * grid.cols + g_rc[1]
+    out = []
+    for _ in range(n_paths):
+        z = gaussian_filter(rng.standard_normal((grid.rows, grid.cols)), 3.0)
+        z = z / (z.std() + 1e-9)
+        c = base * np.exp(noise_sigma * z.reshape(-1))
+        w = ln * 0.5 * (c[src] + c[dst])
+        g = csr_matrix((w, dst, indptr), shape=(grid.rows * grid.cols,) * 2)
+        _, pred = dijkstra(g, directed=True, indices=s_i, return_predecessors=True)
+        cells = [g_i]
+        while cells[-1] != s_i and pred[cells[-1]] >= 0:
+            cells.append(pred[cells[-1]])
+        cells = cells[::-1]
+        pts = np.array([[grid.x_max - (i // grid.cols + 0.5) * grid.res, grid.y_max - (i % grid.cols + 0.5) * grid.res]
+                        for i in cells], dtype=np.float32)
+        pts[0] = 0.0
+        pts = np.concatenate([pts, np.asarray(g_t, np.float32).reshape(1, 2)])
+        out.append(pts)
+    return out
+
+
+def _smooth(p, h=2):
+    q = p.copy()
+    for i in range(1, len(p) - 1):
+        k = min(h, i, len(p) - 1 - i)
+        q[i] = p[i - k:i + k + 1].mean(0)
+    return q
+
+
+def _targets_chunk(args):
+    """Worker (a forked process: NumPy/SciPy only, no torch — torch's thread pool does not survive
+    a fork): posterior paths of a chunk of frames, fitted to residuals."""
+    posts, gts, n_paths, seed, scale, fit = args
+    rng = np.random.default_rng(seed)
+    grid = L.Grid()
+    out = np.zeros((len(posts), n_paths, 6, 2), np.float32)
+    for i, (post, g) in enumerate(zip(posts, gts)):
+        for j, p in enumerate(sample_paths(post.astype(np.float64), g, n_paths, rng, grid)):
+            p = _smooth(p.astype(np.float64))
+            if len(p) < 2:
+                p = np.concatenate([p, p])
+            out[i, j] = L.fit_pinned_residual_np(L.resample_np(p, 32), g, fit, scale)
+    return out
+
+
+def make_targets(heads, inp, work, n_paths, seed, scale, bs=256):
+    ph = Phase(work, "targets")
+    st = ph.load()
+    if st is not None:
+        return st
+    t0 = time.time()
+    ds = inp.ds
+    posts = torch.empty(ds.n, 64, 64, dtype=torch.float16)
+    with torch.no_grad():
+        for i in range(0, ds.n, bs):
+            b = torch.arange(i, min(i + bs, ds.n))
+            lg = heads.navpred(inp.bev(b))[-1][0]
+            posts[b] = torch.softmax(lg.flatten(1), -1).view(-1, 64, 64).half()
+    log(f"[targets] posteriors of {ds.n} frames in {time.time() - t0:.0f} s")
+    gts = ds.t["local_goal"].numpy()
+    chunk = 256
+    fit = L.pinned_fit_matrix(8, 32)
+    jobs = [(posts[i:i + chunk].float().numpy(), gts[i:i + chunk], n_paths, seed * 1000003 + i, scale, fit)
+            for i in range(0, ds.n, chunk)]
+    import multiprocessing as mp
+    deltas = []
+    with mp.get_context("fork").Pool(max(1, min(2, os.cpu_count() or 1))) as pool:
+        for k, d in enumerate(pool.imap(_targets_chunk, jobs)):
+            deltas.append(torch.from_numpy(d))
+            if k % 8 == 0:
+                log(f"[targets] {min((k + 1) * chunk, ds.n)}/{ds.n} frames ({time.time() - t0:.0f} s)")
+    st = {"posterior": posts, "delta": torch.cat(deltas).clamp(-1, 1), "wall": time.time() - t0,
+          "clipped": float((torch.cat(deltas).abs() > 1).float().mean())}
+    ph.save(st)
+    return st
+
+
+def decode(delta, goal, scale):
+    """(B, M, 6, 2) residuals + (B, 2) goals -> (B, M, 8, 2) control points (Greville line)."""
+    g = greville(delta.shape[-2] + 2).float().view(1, 1, -1, 1)
+    line = g * goal.view(-1, 1, 1, 2)
+    ctrl = line.expand(-1, delta.shape[1], -1, -1).clone()
+    ctrl[:, :, 1:-1] = ctrl[:, :, 1:-1] + scale * delta
+    return ctrl
+
+
+def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr=1e-3, bs=128, m_per=4):
+    ph = Phase(work, "generator")
+    st = ph.load()
+    m = heads.generator
+    sch = DdpmSchedule(10, 10)
+    basis = basis_matrix(8, 32)
+    opt = torch.optim.AdamW(m.parameters(), lr=lr, weight_decay=1e-4)
+    steps = epochs * math.ceil(len(tr) / bs)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(steps, 1), pct_start=0.1)
+    hist, start, wall0 = [], 0, 0.0
+    if st:
+        m.load_state_dict(st["model"]), opt.load_state_dict(st["opt"]), sched.load_state_dict(st["sched"])
+        hist, start, wall0 = st["hist"], st["epoch"], st.get("wall", 0.0)
+        gen.set_state(st["gen"])
+    t0 = time.time()
+    posts, deltas = targets["posterior"], targets["delta"]
+    t = inp.ds.t
+    for ep in range(start, epochs):
+        bl = batches(tr, bs, gen)
+        tot = 0.0
+        for i, b in enumerate(bl):
+            n = len(b)
+            pick = torch.randint(deltas.shape[1], (n, m_per), generator=gen)
+            x0 = deltas[b.view(-1, 1), pick].reshape(n, m_per, 12)
+            step = torch.randint(10, (n,), generator=gen)
+            noise = torch.randn(x0.shape, generator=gen)
+            xt = sch.add_noise(x0, noise, step)
+            code = m.encode_posterior(posts[b].float())
+            goal, vel = t["local_goal"][b], t["velocity"][b]
+            x0_hat = m(xt, step, code, goal, vel)
+            mse = ((x0_hat - x0) ** 2).mean()
+            ctrl = decode(x0_hat.clamp(-1, 1).view(n, m_per, 6, 2), goal, scale)
+            col = L.coll(t["costmap"][b], ctrl, inp.grid, basis).mean()
+            loss = mse + lam_c * col
+            check_finite("generator", loss)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            tot += loss.item()
+            bar("generator", ep, epochs, i + 1, len(bl), tot / (i + 1), t0)
+        hist.append(tot / len(bl))
+        ph.save({"model": m.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "hist": hist,
+                 "epoch": ep + 1, "gen": gen.get_state(), "wall": wall0 + time.time() - t0})
+    return ph.load()
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation
+
+
+@torch.no_grad()
+def validate(heads, inp: Inputs, va, targets, lam_theta, lam_c, scale, n_gen=256, seed=0):
+    ds, t = inp.ds, inp.ds.t
+    out = {"frames": int(len(va))}
+    # Egress.
+    top1 = near = 0
+    gerr = []
+    for i in range(0, len(va), 256):
+        b = va[i:i + 256]
+        logits = heads.egress(*inp.egress(b)).flatten(1)
+        best, px = soft_argmax_pixel(logits, inp.pixels, inp.gh, inp.gw)
+        cell = t["egress_cell"][b]
+        r, c = best // inp.gw, best % inp.gw
+        top1 += int(((r == cell[:, 0]) & (c == cell[:, 1])).sum())
+        near += int((((r - cell[:, 0]).abs() <= 1) & ((c - cell[:, 1]).abs() <= 1)).sum())
+        g = ds.camera.ray_ground(px, inp.grid, inp.max_range)
+        gerr.append((g - t["local_goal_ray"][b]).norm(dim=-1))
+    gerr = torch.cat(gerr)
+    within5 = t["local_goal_ray"][va].norm(dim=-1) <= 5.0
+    out["egress_top1"] = top1 / len(va)
+    out["egress_within_one_patch"] = near / len(va)
+    out["g_t_error_m_median"] = float(gerr.median())
+    out["g_t_error_m_mean"] = float(gerr.mean())
+    out["g_t_error_m_median_within_5m_labels"] = float(gerr[within5].median()) if within5.any() else None
+    out["walk_label_fraction"] = float((t["egress_kind"][va] == 0).float().mean())
+    # Navigation predictor.
+    nll, mass, omega = [], [], []
+    for i in range(0, len(va), 128):
+        b = va[i:i + 128]
+        _, outs, om = navpred_loss(heads, inp, b, route_targets(inp, b, heads.config.np_steps), lam_theta, lam_c)
+        _, gt = inp.routes(b)
+        lg = outs[-1][0].flatten(1)
+        logp = F.log_softmax(lg, -1)
+        target = L.raster(gt, inp.grid).flatten(1)
+        nll.append(-(target * logp).sum(-1))
+        d = torch.cdist(inp.cells.unsqueeze(0).expand(len(b), -1, -1), L.resample(gt, 96)).min(-1).values
+        mass.append((logp.exp() * (d <= 0.3)).sum(-1))
+        omega.append(om)
+    out["route_nll"] = float(torch.cat(nll).mean())
+    out["posterior_mass_on_gt_corridor_0.3m"] = float(torch.cat(mass).mean())
+    out["posterior_mass_on_occupied"] = float(torch.cat(omega).mean())
+    # Generator: 16 candidates per frame, 10 DDPM steps, on the navigation predictor's posterior.
+    gen = torch.Generator().manual_seed(seed)
+    sch = DdpmSchedule(10, 10)
+    basis = basis_matrix(8, 32)
+    b = va[:n_gen]
+    n = len(b)
+    lg = heads.navpred(inp.bev(b))[-1][0]
+    post = torch.softmax(lg.flatten(1), -1).view(n, 64, 64)
+    code = heads.generator.encode_posterior(post)
+    goal, vel = t["local_goal"][b], t["velocity"][b]
+    x = torch.randn(n, 16, 12, generator=gen)
+    for st in sch.timesteps:
+        x0 = heads.generator(x, torch.full((n,), st), code, goal, vel)
+        x = sch.step(x0, st, x, torch.randn(x.shape, generator=gen))
+    ctrl = decode(x.view(n, 16, 6, 2), goal, scale)
+    curves = torch.einsum("sk,bmkd->bmsd", basis, ctrl)
+    _, gt = inp.routes(b, 32)
+    ade = (curves - gt.unsqueeze(1)).norm(dim=-1).mean(-1)
+    fde = (curves[:, :, -1] - gt[:, -1].unsqueeze(1)).norm(dim=-1)
+    occ = (t["occupancy"][b] == 2).float()
+    rc = inp.grid.to_cell(curves).round().long()
+    inside = (rc[..., 0] >= 0) & (rc[..., 0] < 64) & (rc[..., 1] >= 0) & (rc[..., 1] < 64)
+    hit = occ[torch.arange(n).view(-1, 1, 1), rc[..., 0].clamp(0, 63), rc[..., 1].clamp(0, 63)] * inside
+    through = hit.amax(-1) > 0
+    cost = L.coll(t["costmap"][b], ctrl, inp.grid, basis)
+    cost = torch.where(through, torch.full_like(cost, float("inf")), cost)
+    pick = cost.argmin(-1)
+    ar = torch.arange(n)
+    out["gen_min_ade_m"] = float(ade.min(-1).values.mean())
+    out["gen_min_fde_m"] = float(fde.min(-1).values.mean())
+    out["gen_pick_ade_m"] = float(ade[ar, pick].mean())
+    out["gen_pick_fde_m"] = float(fde[ar, pick].mean())
+    out["gen_fraction_through_occupied"] = float(through.float().mean())
+    out["gen_frames_all_rejected"] = float(through.all(-1).float().mean())
+    # The straight line (zero residual) for reference.
+    line = decode(torch.zeros(n, 1, 6, 2), goal, scale)
+    lc = torch.einsum("sk,bmkd->bmsd", basis, line)
+    out["straight_line_ade_m"] = float((lc[:, 0] - gt).norm(dim=-1).mean())
+    tgt_ctrl = decode(targets["delta"][b][:, :1], goal, scale)
+    tc = torch.einsum("sk,bmkd->bmsd", basis, tgt_ctrl)
+    out["posterior_target_ade_m"] = float((tc[:, 0] - gt).norm(dim=-1).mean())
+    return out
+
+
+def plot_losses(hists, path):
+    """Loss curves (one panel per phase) as a PNG, with PIL only."""
+    from PIL import Image, ImageDraw
+    w, h, pad = 300, 200, 30
+    img = Image.new("RGB", (w * len(hists), h + 20), "white")
+    d = ImageDraw.Draw(img)
+    for k, (name, ys) in enumerate(hists.items()):
+        x0 = k * w
+        d.text((x0 + pad, 4), f"{name} (epoch loss)", fill="black")
+        if not ys:
+            continue
+        lo, hi = min(ys), max(ys)
+        span = (hi - lo) or 1.0
+        pts = [(x0 + pad + (w - 2 * pad) * (i / max(1, len(ys) - 1)), 20 + pad + (h - 2 * pad) * (1 - (y - lo) / span))
+               for i, y in enumerate(ys)]
+        d.rectangle([x0 + pad, 20 + pad, x0 + w - pad, 20 + h - pad], outline="gray")
+        d.line(pts, fill="blue", width=2)
+        d.text((x0 + pad, 20 + h - pad + 2), f"{hi:.3f} -> {ys[-1]:.3f}", fill="black")
+    img.save(path)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--work", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--epochs-egress", type=int, default=12)
+    ap.add_argument("--epochs-navpred", type=int, default=5)
+    ap.add_argument("--epochs-generator", type=int, default=30)
+    ap.add_argument("--epochs-scale", type=float, default=1.0, help="multiply every phase's epochs (smoke runs)")
+    ap.add_argument("--max-frames", type=int, default=0, help="use only the first N frames (0 = all)")
+    ap.add_argument("--paths", type=int, default=6, help="posterior paths per frame (generator targets)")
+    ap.add_argument("--lambda-theta", type=float, default=0.5)
+    ap.add_argument("--lambda-c-np", type=float, default=2.0)
+    ap.add_argument("--lambda-c-gen", type=float, default=0.1)
+    ap.add_argument("--residual-scale", type=float, default=2.0)
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--data-wall-s", type=float, default=None, help="wall time of the export (recorded)")
+    ap.add_argument("--loss-png", default=None)
+    a = ap.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    os.makedirs(a.work, exist_ok=True)
+    os.makedirs(a.out, exist_ok=True)
+    walls = {}
+    t0 = time.time()
+    try:
+        ds = Dataset(a.data)
+    except DataError as e:
+        raise SystemExit(f"error: {e}")
+    meta_path = os.path.join(a.work, "run.json")
+    run = {"data": os.path.abspath(a.data), "encoder": ds.encoder, "frames": ds.n}
+    if os.path.exists(meta_path):
+        with open(meta_path) as f:
+            prev = json.load(f)
+        if prev.get("encoder") != ds.encoder or prev.get("frames") != ds.n:
+            raise SystemExit(f"error: {a.work} holds a run on {prev.get('frames')} frames of encoder "
+                             f"{prev.get('encoder')!r}, the data has {ds.n} of {ds.encoder!r}: use another --work")
+    with open(meta_path, "w") as f:
+        json.dump(run, f)
+    walls["load_s"] = time.time() - t0
+    cfg = HeadsConfig(residual_scale=a.residual_scale)
+    heads = TinyNavHeads(cfg)
+    inp = Inputs(ds, cfg)
+    tr, va = ds.split()
+    if a.max_frames:
+        tr, va = tr[tr < a.max_frames], va[va < a.max_frames]
+    if len(va) == 0:  # too few scenes to hold one out: the last tenth of the frames
+        k = max(1, len(tr) // 10)
+        tr, va = tr[:-k], tr[-k:]
+    log(f"{ds.n} frames ({len(tr)} train, {len(va)} validation), encoder {ds.encoder}")
+    E = lambda e: max(1, round(e * a.epochs_scale))
+    gen = torch.Generator().manual_seed(a.seed)
+
+    t = time.time()
+    st = train_egress(heads, inp, tr, E(a.epochs_egress), a.work, gen)
+    heads.egress.load_state_dict(st["model"])
+    walls["egress_s"] = st.get("wall", time.time() - t)
+    t = time.time()
+    st_np = train_navpred(heads, inp, tr, E(a.epochs_navpred), a.work, gen, a.lambda_theta, a.lambda_c_np)
+    heads.navpred.load_state_dict(st_np["model"])
+    walls["navpred_s"] = st_np.get("wall", time.time() - t)
+    heads.eval()
+    t = time.time()
+    targets = make_targets(heads, inp, a.work, a.paths, a.seed, a.residual_scale)
+    walls["targets_s"] = targets.get("wall", time.time() - t)
+    heads.train()
+    t = time.time()
+    st_gen = train_generator(heads, inp, tr, targets, E(a.epochs_generator), a.work, gen, a.lambda_c_gen,
+                             a.residual_scale)
+    heads.generator.load_state_dict(st_gen["model"])
+    walls["generator_s"] = st_gen.get("wall", time.time() - t)
+    heads.eval()
+    t = time.time()
+    val = validate(heads, inp, va, targets, a.lambda_theta, a.lambda_c_np, a.residual_scale, seed=a.seed)
+    walls["validate_s"] = time.time() - t
+    walls["this_run_s"] = time.time() - t0
+    walls["training_total_s"] = sum(walls[k] for k in ("load_s", "egress_s", "navpred_s", "targets_s",
+                                                       "generator_s", "validate_s"))
+    if a.data_wall_s is not None:
+        walls["frames_and_cache_s"] = a.data_wall_s
+    hists = {"egress": st["hist"], "navpred": st_np["hist"], "generator": st_gen["hist"]}
+    meta = default_metadata()
+    standin = ds.encoder.startswith("standin")
+    meta["encoder"].update({"identity": ds.encoder, "standin": standin})
+    meta["training"] = {
+        "trained": True,
+        "note": ("trained against the seeded STAND-IN encoder (random ViT-S weights), not Depth Anything V2: "
+                 "retrain with `tinynav train --encoder <checkpoint>` for the real one") if standin else
+                "trained against the encoder checkpoint named by encoder.identity",
+        "dataset": {"frames": ds.n, "train": int(len(tr)), "validation": int(len(va)),
+                    "scenes": len(ds.manifest["scenes"]), "seed": ds.manifest["config"]["seed"],
+                    "format": ds.manifest["format"]},
+        "seed": a.seed,
+        "epochs": {"egress": E(a.epochs_egress), "navpred": E(a.epochs_navpred), "generator": E(a.epochs_generator)},
+        "loss_weights": {"lambda_theta": a.lambda_theta, "lambda_c_navpred": a.lambda_c_np,
+                         "lambda_c_generator": a.lambda_c_gen},
+        "posterior_paths_per_frame": a.paths,
+        "final_losses": {k: v[-1] for k, v in hists.items()},
+        "loss_history": hists,
+        "validation": val,
+        "wall_s": walls,
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+    }
+    cfg_out = export(heads, os.path.join(a.out, "heads.safetensors"), os.path.join(a.out, "heads.json"), meta)
+    if a.loss_png:
+        plot_losses(hists, a.loss_png)
+    log(json.dumps({"validation": val, "wall_s": walls, "parameters": cfg_out["parameters"]}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
