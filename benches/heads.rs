@@ -26,8 +26,8 @@ fn timed(n: u64, mut f: impl FnMut()) -> Duration {
 fn bench(c: &mut Criterion) {
     let root = env!("CARGO_MANIFEST_DIR");
     let h = HeadsWeights::load(
-        format!("{root}/weights/heads_random_init.safetensors"),
-        format!("{root}/weights/heads_random_init.json"),
+        format!("{root}/weights/heads.safetensors"),
+        format!("{root}/weights/heads.json"),
     )
     .unwrap();
     let ctx = Arc::new(GpuContext::new().expect("a GPU adapter (lavapipe works)"));
@@ -78,7 +78,7 @@ fn bench(c: &mut Criterion) {
         })
     });
     grp.finish();
-    // End to end (stand-in encoder, random-init heads), both backends.
+    // End to end (stand-in encoder, the shipped heads trained against it), both backends.
     let cfg = NavigatorConfig::default();
     let cam = cfg.geometry.camera;
     let (rgb, depth) = (

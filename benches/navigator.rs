@@ -21,8 +21,8 @@ fn main() {
     let scene = demo_scene();
     let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
     let heads = HeadsWeights::load(
-        format!("{root}/weights/heads_random_init.safetensors"),
-        format!("{root}/weights/heads_random_init.json"),
+        format!("{root}/weights/heads.safetensors"),
+        format!("{root}/weights/heads.json"),
     )
     .unwrap();
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();

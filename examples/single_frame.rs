@@ -2,12 +2,13 @@
 //!
 //! No arguments: renders a frame of the built-in simulator (the first Home evaluation scene, from
 //! its first episode's start; the synthetic box scene when built without the `sim` feature), uses
-//! seeded **stand-in** encoder weights and the **random-init** heads in `weights/`, plans towards
-//! that episode's goal,
+//! seeded **stand-in** encoder weights and the shipped **trained** heads in `weights/` (trained
+//! against that stand-in encoder by `tinynav train`), plans towards that episode's goal,
 //! prints the plan and per-stage timings and writes `single_frame.png`:
 //! RGB with the egress patch | occupancy | costmap | posterior P_K | candidates (grey) and the
-//! chosen trajectory (green) on the costmap. With untrained heads the plan is not meaningful
-//! navigation; the run shows the pipeline working end to end.
+//! chosen trajectory (green) on the costmap. Heads trained on the stand-in encoder's features need
+//! the stand-in encoder: with `--weights` (a real checkpoint) retrain first, or pass
+//! `--allow-encoder-mismatch`.
 //!
 //! With arguments: `--rgb a.png --depth d.png --goal x,y [--weights encoder.safetensors]
 //! [--heads h.safetensors --heads-config h.json] [--depth-scale 0.001] [--out p.png]`; depth is a
@@ -133,28 +134,35 @@ fn run() -> Result<()> {
         None => sim_goal.unwrap_or(Vec2::new(8.0, 1.0)),
     };
     let enc_cfg = EncoderConfig::vits();
-    let (encoder, enc_label) = match arg(&args, "--weights") {
-        Some(p) => (EncoderWeights::load(&p, &enc_cfg)?, p),
+    let (encoder, enc_label, identity) = match arg(&args, "--weights") {
+        Some(p) => (
+            EncoderWeights::load(&p, &enc_cfg)?,
+            p.clone(),
+            tinynav::heads::file_identity(&p)?,
+        ),
         None => (
             EncoderWeights::standin(&enc_cfg, 0)?,
             "STAND-IN encoder (seeded random, not the real checkpoint)".into(),
+            tinynav::heads::standin_identity(0),
         ),
     };
-    let hw =
-        arg(&args, "--heads").unwrap_or(format!("{root}/weights/heads_random_init.safetensors"));
-    let hc =
-        arg(&args, "--heads-config").unwrap_or(format!("{root}/weights/heads_random_init.json"));
+    let hw = arg(&args, "--heads").unwrap_or(format!("{root}/weights/heads.safetensors"));
+    let hc = arg(&args, "--heads-config").unwrap_or(format!("{root}/weights/heads.json"));
     let heads = HeadsWeights::load(&hw, &hc)?;
+    if !args.iter().any(|a| a == "--allow-encoder-mismatch") {
+        heads.check_encoder(&identity)?;
+    }
     println!("input: {source}; goal ({:.2}, {:.2}) m", goal.x, goal.y);
     println!("encoder: {enc_label}");
-    println!(
-        "heads: {hw}{}",
-        if hw.contains("random_init") {
-            " (RANDOM INIT: untrained, plans are not meaningful)"
-        } else {
-            ""
+    let label = match (&heads.encoder_identity, heads.trained) {
+        (_, false) => " (RANDOM INIT: untrained, plans are not meaningful)".to_string(),
+        (Some(id), true) if id.starts_with("standin") => {
+            format!(" (trained against the STAND-IN encoder {id})")
         }
-    );
+        (Some(id), true) => format!(" (trained against encoder {id})"),
+        (None, true) => " (trained)".to_string(),
+    };
+    println!("heads: {hw}{label}");
     let mut nav = if backend == "gpu" {
         let ctx = std::sync::Arc::new(tinynav::gpu::GpuContext::new()?);
         println!(

@@ -12,7 +12,35 @@ const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
 #[test]
 fn heads_match_pytorch() {
     let (h, bytes) = fixture_heads();
-    let st = SafeTensors::deserialize(&bytes).unwrap();
+    check_against_pytorch(&h, &bytes, 1e-4);
+}
+
+/// The shipped trained heads (weights/heads.*) against PyTorch on the same weights
+/// (tests/fixtures/heads_trained_io.safetensors, tools/make_heads_fixtures.py).
+#[test]
+fn trained_heads_match_pytorch() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let h = HeadsWeights::load(
+        format!("{root}/weights/heads.safetensors"),
+        format!("{root}/weights/heads.json"),
+    )
+    .unwrap();
+    assert!(h.trained, "weights/heads.json records training");
+    assert!(
+        h.encoder_identity
+            .as_deref()
+            .is_some_and(|i| i.starts_with("standin")),
+        "labelled as trained against the stand-in encoder"
+    );
+    h.check_encoder(&tinynav::heads::standin_identity(0))
+        .unwrap();
+    assert!(h.check_encoder("fnv64-0123456789abcdef").is_err());
+    let bytes = std::fs::read(format!("{FIX}heads_trained_io.safetensors")).unwrap();
+    check_against_pytorch(&h, &bytes, 1e-5);
+}
+
+fn check_against_pytorch(h: &HeadsWeights, bytes: &[u8], tol: f32) {
+    let st = SafeTensors::deserialize(bytes).unwrap();
     let logits = h
         .egress(
             &f32s(&st, "tokens"),
@@ -24,20 +52,20 @@ fn heads_match_pytorch() {
         .unwrap();
     let e = rel_err(&logits, &f32s(&st, "egress.logits"));
     eprintln!("egress rel err {e:.2e}");
-    assert!(e <= 1e-4, "egress: {e}");
+    assert!(e <= tol, "egress: {e}");
     let outs = h.navpred(&f32s(&st, "bev")).unwrap();
     assert_eq!(outs.len(), 4);
     for (k, (lg, hd)) in outs.iter().enumerate() {
         let e1 = rel_err(lg, &f32s(&st, &format!("navpred.{k}.logits")));
         let e2 = rel_err(hd, &f32s(&st, &format!("navpred.{k}.heading")));
         eprintln!("navpred step {k}: logits {e1:.2e} heading {e2:.2e}");
-        assert!(e1 <= 1e-4 && e2 <= 1e-4, "navpred step {k}: {e1} {e2}");
+        assert!(e1 <= tol && e2 <= tol, "navpred step {k}: {e1} {e2}");
     }
     let post = HeadsWeights::posterior(&outs[3].0);
-    assert!(rel_err(&post, &f32s(&st, "posterior")) <= 1e-4);
+    assert!(rel_err(&post, &f32s(&st, "posterior")) <= tol);
     let code = h.encode_posterior(&f32s(&st, "posterior")).unwrap();
     assert!(
-        rel_err(&code, &f32s(&st, "generator.code")) <= 1e-4,
+        rel_err(&code, &f32s(&st, "generator.code")) <= tol,
         "posterior code"
     );
     let (g, v) = (f32s(&st, "goal"), f32s(&st, "vel"));
@@ -47,7 +75,7 @@ fn heads_match_pytorch() {
             .unwrap();
         let e = rel_err(&x0, &f32s(&st, &format!("generator.x0.t{t}")));
         eprintln!("generator t={t}: rel err {e:.2e}");
-        assert!(e <= 1e-4, "generator t={t}: {e}");
+        assert!(e <= tol, "generator t={t}: {e}");
     }
 }
 

@@ -7,6 +7,7 @@ use glam::Vec2;
 use tinynav::encoder::weights::EncoderWeights;
 use tinynav::encoder::{EncoderConfig, Precision};
 use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
+use tinynav::heads::HeadsWeights;
 use tinynav::navigator::{Plan, Pose2};
 use tinynav::{Navigator, NavigatorConfig};
 
@@ -57,8 +58,11 @@ fn assert_same_plan(g: &Plan, c: &Plan, what: &str) {
 }
 
 fn navigators(cfg: &NavigatorConfig) -> (Navigator, Navigator) {
+    navigators_with(cfg, fixture_heads().0)
+}
+
+fn navigators_with(cfg: &NavigatorConfig, heads: HeadsWeights) -> (Navigator, Navigator) {
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let (heads, _) = fixture_heads();
     let cpu = Navigator::new_cpu(enc.clone(), heads.clone(), cfg.clone()).unwrap();
     let gpu = Navigator::new_gpu(ctx(), enc, heads, cfg.clone(), Precision::F32).unwrap();
     assert!(gpu.is_gpu() && !cpu.is_gpu());
@@ -89,6 +93,76 @@ fn gpu_plan_equals_cpu_plan() {
             g.egress_cell, g.local_goal, g.best, g.timings
         );
         assert_same_plan(&g, &c, &format!("frame {i}"));
+    }
+}
+
+/// The same on the shipped trained heads, with one frame whose depth is a wall 1.5 m ahead (so
+/// the local goal's depth clamp acts on both backends).
+#[test]
+fn gpu_plan_equals_cpu_plan_on_trained_heads() {
+    let _g = gpu_lock();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let heads = HeadsWeights::load(
+        format!("{root}/weights/heads.safetensors"),
+        format!("{root}/weights/heads.json"),
+    )
+    .unwrap();
+    let cfg = NavigatorConfig {
+        seed: 5,
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let (mut cpu, mut gpu) = navigators_with(&cfg, heads);
+    // A simulator frame (what the heads were trained on) whose egress lands beyond the blind
+    // zone (row ≤ 7: the first such start, turned towards its goal), and the same RGB with its
+    // depth replaced by a wall 1.5 m ahead — so the depth clamp of g_t acts on both backends.
+    use tinynav::sim::{Episode, Family, Scene, gridplan::TrueMap, render::Renderer};
+    let fam = Family::Commercial;
+    let scene = Scene::generate(fam, fam.eval_seed(1));
+    let map = TrueMap::new(&scene, tinynav::sim::bench::MAP_RES);
+    let renderer = Renderer::new(cam);
+    let (frame, goal) = (0..10)
+        .filter_map(|i| Episode::sample(&scene, &map, i, fam.goal_range(), &Default::default()))
+        .find_map(|ep| {
+            let mut pose: Pose2 = ep.start.into();
+            let to_goal = ep.goal - Vec2::new(pose.x, pose.y);
+            pose.yaw = to_goal.y.atan2(to_goal.x);
+            let f = renderer.render(&scene, pose);
+            let goal = pose.to_robot(ep.goal);
+            let p = cpu.plan(&f.rgb, &f.depth, goal, [0.25, -0.1]).unwrap();
+            (p.egress_cell.0 <= 7).then_some((f, goal))
+        })
+        .expect("a start whose egress lands beyond the blind zone");
+    cpu.reset();
+    let wall = vec![1.5f32; frame.depth.len()];
+    let synth = (
+        render_rgb(&cam, &demo_scene()),
+        render_depth(&cam, &demo_scene()),
+    );
+    let frames = [
+        (&frame.rgb, &frame.depth, goal),
+        (&frame.rgb, &wall, goal),
+        (&synth.0, &synth.1, Vec2::new(7.0, -1.0)),
+    ];
+    for (i, (rgb, d, goal)) in frames.into_iter().enumerate() {
+        let c = cpu.plan(rgb, d, goal, [0.25, -0.1]).unwrap();
+        let g = gpu.plan(rgb, d, goal, [0.25, -0.1]).unwrap();
+        eprintln!(
+            "trained frame {i}: egress {:?}, g_t {}, best {:?}",
+            g.egress_cell, g.local_goal, g.best
+        );
+        assert_same_plan(&g, &c, &format!("trained frame {i}"));
+        if i == 1 {
+            // Either clamped to 0.3 m before the wall, or a ground point no more than
+            // OCCLUSION_TOL beyond the observed depth.
+            assert!(
+                c.local_goal.x <= 1.5 + 0.2 + 1e-3,
+                "g_t beyond the wall: {}",
+                c.local_goal
+            );
+            assert!(c.egress_cell.0 <= 7);
+            assert!(c.local_goal.x <= 1.2 + 1e-3, "clamped: {}", c.local_goal);
+        }
     }
 }
 

@@ -191,7 +191,7 @@ enum Cmd {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Extra arguments for `python3 -m tinynav_training.train` (e.g. "--epochs-scale 0.1").
-        #[arg(long, default_value = "")]
+        #[arg(long, default_value = "", allow_hyphen_values = true)]
         train_args: String,
     },
     /// Generate a scene and draw it from above (and optionally render a camera view).
