@@ -133,10 +133,13 @@ def batches(idx, bs, gen):
     return [perm[i:i + bs] for i in range(0, len(perm), bs)]
 
 
-def train_egress(heads, inp: Inputs, tr, epochs, work, gen, lr=2e-3, bs=128):
-    ph = Phase(work, "egress")
+def fit(name, m, tr, epochs, work, gen, lr, bs, loss_of, clip=None, prepare=None):
+    """One phase's epochs on module `m`: AdamW + one-cycle LR over `epochs`, batches of `bs` frames
+    of `tr` shuffled by `gen`, `loss_of(batch)` per step; a checkpoint (model, optimiser, schedule,
+    losses, RNG state, wall time) after each epoch, resumed from when present. `prepare()` runs
+    once before the first epoch still to do. Returns the final checkpoint."""
+    ph = Phase(work, name)
     st = ph.load()
-    m = heads.egress
     opt = torch.optim.AdamW(m.parameters(), lr=lr, weight_decay=1e-4)
     steps = epochs * math.ceil(len(tr) / bs)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(steps, 1), pct_start=0.1)
@@ -146,25 +149,38 @@ def train_egress(heads, inp: Inputs, tr, epochs, work, gen, lr=2e-3, bs=128):
         hist, start, wall0 = st["hist"], st["epoch"], st.get("wall", 0.0)
         gen.set_state(st["gen"])
     t0 = time.time()
+    if start < epochs and prepare is not None:
+        prepare()
     for ep in range(start, epochs):
         bl = batches(tr, bs, gen)
         tot = 0.0
         for i, b in enumerate(bl):
-            tokens, gf, pf = inp.egress(b)
-            logits = m(tokens, gf, pf).flatten(1)
-            target = inp.ds.t["egress_target"][b].flatten(1)
-            loss = -(target * F.log_softmax(logits, -1)).sum(-1).mean()
-            check_finite("egress", loss)
+            loss = loss_of(b)
+            check_finite(name, loss)
             opt.zero_grad()
             loss.backward()
+            if clip is not None:
+                torch.nn.utils.clip_grad_norm_(m.parameters(), clip)
             opt.step()
             sched.step()
             tot += loss.item()
-            bar("egress", ep, epochs, i + 1, len(bl), tot / (i + 1), t0)
+            bar(name, ep, epochs, i + 1, len(bl), tot / (i + 1), t0)
         hist.append(tot / len(bl))
         ph.save({"model": m.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "hist": hist,
                  "epoch": ep + 1, "gen": gen.get_state(), "wall": wall0 + time.time() - t0})
     return ph.load()
+
+
+def train_egress(heads, inp: Inputs, tr, epochs, work, gen, lr=2e-3, bs=128):
+    """Cross-entropy over the patch grid against the label target."""
+    m = heads.egress
+
+    def loss_of(b):
+        logits = m(*inp.egress(b)).flatten(1)
+        target = inp.ds.t["egress_target"][b].flatten(1)
+        return -(target * F.log_softmax(logits, -1)).sum(-1).mean()
+
+    return fit("egress", m, tr, epochs, work, gen, lr, bs, loss_of)
 
 
 def route_targets(inp: Inputs, idx, k_steps, bs=256):
@@ -194,40 +210,21 @@ def navpred_loss(heads, inp: Inputs, b, targets, lam_theta, lam_c):
 
 
 def train_navpred(heads, inp, tr, epochs, work, gen, lam_theta, lam_c, lr=2e-3, bs=64):
-    ph = Phase(work, "navpred")
-    st = ph.load()
-    m = heads.navpred
-    opt = torch.optim.AdamW(m.parameters(), lr=lr, weight_decay=1e-4)
-    steps = epochs * math.ceil(len(tr) / bs)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(steps, 1), pct_start=0.1)
-    hist, start, wall0 = [], 0, 0.0
-    if st:
-        m.load_state_dict(st["model"]), opt.load_state_dict(st["opt"]), sched.load_state_dict(st["sched"])
-        hist, start, wall0 = st["hist"], st["epoch"], st.get("wall", 0.0)
-        gen.set_state(st["gen"])
-    t0 = time.time()
-    if start < epochs:
-        tk, hk = route_targets(inp, tr, heads.config.np_steps)
-        pos = torch.full((inp.ds.n,), -1, dtype=torch.long)
-        pos[tr] = torch.arange(len(tr))
+    """The annealed route losses on precomputed targets, + lambda_c Omega(P_K)."""
+    cache = {}
+
+    def prepare():
+        t0 = time.time()
+        cache["t"] = route_targets(inp, tr, heads.config.np_steps)
+        cache["pos"] = torch.full((inp.ds.n,), -1, dtype=torch.long)
+        cache["pos"][tr] = torch.arange(len(tr))
         log(f"[navpred] route targets of {len(tr)} frames in {time.time() - t0:.0f} s")
-    for ep in range(start, epochs):
-        bl = batches(tr, bs, gen)
-        tot = 0.0
-        for i, b in enumerate(bl):
-            loss, _, _ = navpred_loss(heads, inp, b, (tk[pos[b]], hk[pos[b]]), lam_theta, lam_c)
-            check_finite("navpred", loss)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(m.parameters(), 5.0)
-            opt.step()
-            sched.step()
-            tot += loss.item()
-            bar("navpred", ep, epochs, i + 1, len(bl), tot / (i + 1), t0)
-        hist.append(tot / len(bl))
-        ph.save({"model": m.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "hist": hist,
-                 "epoch": ep + 1, "gen": gen.get_state(), "wall": wall0 + time.time() - t0})
-    return ph.load()
+
+    def loss_of(b):
+        (tk, hk), pos = cache["t"], cache["pos"]
+        return navpred_loss(heads, inp, b, (tk[pos[b]], hk[pos[b]]), lam_theta, lam_c)[0]
+
+    return fit("navpred", heads.navpred, tr, epochs, work, gen, lr, bs, loss_of, clip=5.0, prepare=prepare)
 
 
 # Posterior path sampling --------------------------------------------------------------------
@@ -360,50 +357,29 @@ def decode(delta, goal, scale):
 
 
 def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr=1e-3, bs=128, m_per=4):
-    ph = Phase(work, "generator")
-    st = ph.load()
+    """x0-prediction MSE over t in {0..9} against `m_per` posterior targets per frame, + lambda_c
+    times the mean costmap along the decoded prediction."""
     m = heads.generator
     sch = DdpmSchedule(10, 10)
     basis = basis_matrix(8, 32)
-    opt = torch.optim.AdamW(m.parameters(), lr=lr, weight_decay=1e-4)
-    steps = epochs * math.ceil(len(tr) / bs)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(steps, 1), pct_start=0.1)
-    hist, start, wall0 = [], 0, 0.0
-    if st:
-        m.load_state_dict(st["model"]), opt.load_state_dict(st["opt"]), sched.load_state_dict(st["sched"])
-        hist, start, wall0 = st["hist"], st["epoch"], st.get("wall", 0.0)
-        gen.set_state(st["gen"])
-    t0 = time.time()
     posts, deltas = targets["posterior"], targets["delta"]
     t = inp.ds.t
-    for ep in range(start, epochs):
-        bl = batches(tr, bs, gen)
-        tot = 0.0
-        for i, b in enumerate(bl):
-            n = len(b)
-            pick = torch.randint(deltas.shape[1], (n, m_per), generator=gen)
-            x0 = deltas[b.view(-1, 1), pick].reshape(n, m_per, 12)
-            step = torch.randint(10, (n,), generator=gen)
-            noise = torch.randn(x0.shape, generator=gen)
-            xt = sch.add_noise(x0, noise, step)
-            code = m.encode_posterior(posts[b].float())
-            goal, vel = t["local_goal"][b], t["velocity"][b]
-            x0_hat = m(xt, step, code, goal, vel)
-            mse = ((x0_hat - x0) ** 2).mean()
-            ctrl = decode(x0_hat.clamp(-1, 1).view(n, m_per, 6, 2), goal, scale)
-            col = L.coll(t["costmap"][b], ctrl, inp.grid, basis).mean()
-            loss = mse + lam_c * col
-            check_finite("generator", loss)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-            tot += loss.item()
-            bar("generator", ep, epochs, i + 1, len(bl), tot / (i + 1), t0)
-        hist.append(tot / len(bl))
-        ph.save({"model": m.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "hist": hist,
-                 "epoch": ep + 1, "gen": gen.get_state(), "wall": wall0 + time.time() - t0})
-    return ph.load()
+
+    def loss_of(b):
+        n = len(b)
+        pick = torch.randint(deltas.shape[1], (n, m_per), generator=gen)
+        x0 = deltas[b.view(-1, 1), pick].reshape(n, m_per, 12)
+        step = torch.randint(10, (n,), generator=gen)
+        noise = torch.randn(x0.shape, generator=gen)
+        xt = sch.add_noise(x0, noise, step)
+        code = m.encode_posterior(posts[b].float())
+        goal, vel = t["local_goal"][b], t["velocity"][b]
+        x0_hat = m(xt, step, code, goal, vel)
+        mse = ((x0_hat - x0) ** 2).mean()
+        ctrl = decode(x0_hat.clamp(-1, 1).view(n, m_per, 6, 2), goal, scale)
+        return mse + lam_c * L.coll(t["costmap"][b], ctrl, inp.grid, basis).mean()
+
+    return fit("generator", m, tr, epochs, work, gen, lr, bs, loss_of)
 
 
 # ---------------------------------------------------------------------------------------------
