@@ -114,3 +114,39 @@ fn scene_eval_and_dataset_commands() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A closed or full stdout is an error exit, never a panic (`| head`, `> /dev/full`).
+#[test]
+fn full_or_closed_stdout_is_an_error_not_a_panic() {
+    let bin = env!("CARGO_BIN_EXE_tinynav");
+    let dir = std::env::temp_dir().join(format!("tinynav-cli-full-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let out = Command::new(bin)
+        .args(["scene", "--family", "home", "--seed", "1", "--png"])
+        .arg(dir.join("s.png"))
+        .stdout(full)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(err.contains("stdout"), "{err}");
+    // Closed pipe: the reader is gone before the writer prints.
+    let mut child = Command::new(bin)
+        .args(["scene", "--family", "home", "--seed", "1", "--png"])
+        .arg(dir.join("s2.png"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(out.status.code(), Some(1), "a closed stdout exits 1: {err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -29,6 +29,26 @@ use tinynav::sim::robot::RobotSpec;
 use tinynav::sim::{Episode, Family, Planner, Scene, Suite};
 use tinynav::{Error, Result};
 
+/// `println!` that returns an error instead of panicking when stdout is closed or full (`| head`,
+/// `> /dev/full`): a robot's wrapper script must see a non-zero exit, not an abort.
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*).map_err(|e| Error::Io {
+            path: "stdout".into(),
+            source: e,
+        })?
+    }};
+}
+
+/// `eprintln!` that never panics (a closed stderr is ignored).
+macro_rules! note {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr().lock(), $($arg)*);
+    }};
+}
+
 #[derive(Parser)]
 #[command(
     name = "tinynav",
@@ -326,7 +346,7 @@ fn export_dataset(
     let bar = progress_bar(cfg.frames as u64, "frames");
     let m = tinynav::sim::dataset::export(cfg, out, fe, &|d, _| bar.set_position(d as u64))?;
     bar.finish();
-    eprintln!(
+    note!(
         "wrote {} frames in {} shards ({} walk labels, the rest turn labels) from {} training \
          scenes to {} in {:.1} s ({:.1} frames/s){}",
         m.frames,
@@ -478,8 +498,8 @@ fn run(cli: Cli) -> Result<()> {
                     c.save(&out.join("png").join(name))?;
                 }
             }
-            println!("{md}");
-            println!("wrote {}/summary.md, results.json, png/", out.display());
+            out!("{md}");
+            out!("wrote {}/summary.md, results.json, png/", out.display());
         }
         Cmd::Dataset {
             frames,
@@ -524,10 +544,10 @@ fn run(cli: Cli) -> Result<()> {
             };
             let fe = feature_encoder(&encoder, &cfg)?;
             let data = work.join("data");
-            eprintln!("== phase 1/2: frames + feature cache ({}) ==", fe.identity);
+            note!("== phase 1/2: frames + feature cache ({}) ==", fe.identity);
             export_dataset(&cfg, &data, Some(&fe))?;
             let t_data = t0.elapsed().as_secs_f64();
-            eprintln!("== phase 2/2: PyTorch training (python3 -m tinynav_training.train) ==");
+            note!("== phase 2/2: PyTorch training (python3 -m tinynav_training.train) ==");
             let status = std::process::Command::new("python3")
                 .args(["-m", "tinynav_training.train", "--data"])
                 .arg(&data)
@@ -553,7 +573,7 @@ fn run(cli: Cli) -> Result<()> {
                     ),
                 ));
             }
-            eprintln!(
+            note!(
                 "trained heads in {} ({:.1} min in all, frames + cache {:.1} min)",
                 out.display(),
                 t0.elapsed().as_secs_f64() / 60.0,
@@ -578,7 +598,7 @@ fn run(cli: Cli) -> Result<()> {
                 c.disc(e.goal, 0.15, [220, 30, 30]);
             }
             c.save(&png)?;
-            println!(
+            out!(
                 "{} scene, seed {seed}: {:.1} × {:.1} m, {} obstacles → {}",
                 fam.name(),
                 scene.max.x - scene.min.x,
@@ -612,7 +632,7 @@ fn run(cli: Cli) -> Result<()> {
                     }
                 }
                 img.save(&view)?;
-                println!(
+                out!(
                     "camera view at the first episode's start ({ms:.1} ms) → {}",
                     view.display()
                 );
@@ -637,7 +657,7 @@ fn run(cli: Cli) -> Result<()> {
                 DtypeArg::Bf16 => Dtype::BF16,
             };
             write(&out, &w.to_safetensors(layout, dt)?)?;
-            println!(
+            out!(
                 "wrote stand-in ViT-S weights (seed {seed}, {layout:?}, {dt:?}, {} params) to {}",
                 cfg.parameter_count(),
                 out.display()
@@ -732,7 +752,7 @@ fn run(cli: Cli) -> Result<()> {
                     reason: e.to_string(),
                 })?;
             write(&out, &bytes)?;
-            println!(
+            out!(
                 "encoded {} ({iw}×{ih} → {}×{}, grid {gh}×{gw}) on {name} in {ms:.1} ms → {}",
                 image.display(),
                 size.width,
@@ -745,8 +765,18 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() {
-    if let Err(e) = run(Cli::parse()) {
-        eprintln!("tinynav: {e}");
-        std::process::exit(1);
-    }
+    let code = match run(Cli::parse()).and_then(|()| {
+        use std::io::Write as _;
+        std::io::stdout().flush().map_err(|e| Error::Io {
+            path: "stdout".into(),
+            source: e,
+        })
+    }) {
+        Ok(()) => 0,
+        Err(e) => {
+            note!("tinynav: {e}");
+            1
+        }
+    };
+    std::process::exit(code);
 }
