@@ -197,6 +197,25 @@ fn collision_memory_follows_odometry_and_expires() {
         "left of a robot facing odom +y is odom -x: {q}"
     );
     assert!(!occupied_near(&p, Vec2::new(0.3, 0.0)));
+    // collision_frames = 0: no memory at all, not even this frame.
+    let mut off = Navigator::new_cpu(
+        EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap(),
+        HeadsWeights::load(
+            format!("{FIX}heads_random.safetensors"),
+            format!("{FIX}heads_random.json"),
+        )
+        .unwrap(),
+        NavigatorConfig {
+            collision_frames: 0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let p = off
+        .plan_with_odometry(&rgb, &depth, goal, [0.3, 0.0], Some(home), true)
+        .unwrap();
+    assert!(p.occupancy.iter().all(|&s| s != OCCUPIED));
+    assert!(off.remembered_contacts().is_empty());
     assert!(matches!(
         nav.plan_with_odometry(
             &rgb,

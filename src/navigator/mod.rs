@@ -58,7 +58,7 @@ pub struct NavigatorConfig {
     pub seed: u64,
     /// Collision memory: cells within this radius (m) of a reported contact are occupied...
     pub collision_radius: f32,
-    /// ... for this many subsequent frames.
+    /// ... for this many frames, the current one included (0 = no collision memory).
     pub collision_frames: u32,
     /// Distance from the robot centre to a contact point (robot radius + margin, m).
     pub contact_offset: f32,
@@ -564,7 +564,8 @@ impl Navigator {
             ContactReport::Ahead => Some(Vec2::new(off, 0.0)),
             ContactReport::Towards(d) => Some(d.normalize() * off),
         };
-        if let Some(p) = at {
+        // collision_frames = 0 switches the memory off (not even the current frame is marked).
+        if let Some(p) = at.filter(|_| self.cfg.collision_frames > 0) {
             let until = frame + self.cfg.collision_frames as u64;
             // At most one contact per frame, each alive `collision_frames` frames: never more
             // than the GPU pipeline's `nav.contacts` capacity.
