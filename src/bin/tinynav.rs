@@ -155,6 +155,10 @@ enum Cmd {
         /// tinynav planner: run heads next to an encoder other than the one they were trained on.
         #[arg(long)]
         allow_encoder_mismatch: bool,
+        /// tinynav planner: where its stages run (gpu: every stage as WGSL kernels, one
+        /// submission per frame; one GPU context shared by the episodes).
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: Backend,
         /// Run episodes one at a time (default: in parallel).
         #[arg(long)]
         serial: bool,
@@ -370,6 +374,7 @@ fn make_planner(
     heads: &Option<PathBuf>,
     min_points: u32,
     allow_encoder_mismatch: bool,
+    backend: Backend,
 ) -> Result<Box<PlannerFactory>> {
     let mut nav_cfg = tinynav::NavigatorConfig::default();
     nav_cfg.geometry.occupancy.min_points = min_points;
@@ -420,8 +425,21 @@ fn make_planner(
             } else {
                 "tinynav"
             };
+            let ctx = match backend {
+                Backend::Gpu => Some(Arc::new(GpuContext::new()?)),
+                Backend::Cpu => None,
+            };
             Box::new(move || {
-                let nav = tinynav::Navigator::new_cpu(enc.clone(), hw.clone(), nav_cfg.clone())?;
+                let nav = match &ctx {
+                    Some(ctx) => tinynav::Navigator::new_gpu(
+                        ctx.clone(),
+                        enc.clone(),
+                        hw.clone(),
+                        nav_cfg.clone(),
+                        Precision::F32,
+                    )?,
+                    None => tinynav::Navigator::new_cpu(enc.clone(), hw.clone(), nav_cfg.clone())?,
+                };
                 Ok(Box::new(NavigatorPlanner::new(nav, name)) as Box<dyn Planner + Send>)
             })
         }
@@ -440,6 +458,7 @@ fn run(cli: Cli) -> Result<()> {
             encoder,
             heads,
             allow_encoder_mismatch,
+            backend,
             serial,
             min_points,
             noise,
@@ -463,6 +482,7 @@ fn run(cli: Cli) -> Result<()> {
                 &heads,
                 min_points,
                 allow_encoder_mismatch,
+                backend,
             )?;
             let total = suite.scenes.len() as u64 * suite.episodes as u64;
             let bar = progress_bar(total, "episodes");
