@@ -132,3 +132,23 @@ fn greville_prior_is_a_uniform_speed_straight_line() {
         }
     }
 }
+
+#[test]
+fn episode_goal_is_clamped_along_its_bearing_into_the_window() {
+    use tinynav::navigator::local_goal::clamp_into_window;
+    let grid = GridSpec::default();
+    // Inside: unchanged.
+    let p = Vec2::new(3.0, -1.0);
+    assert!((clamp_into_window(&grid, p) - p).length() < 1e-6);
+    // Far ahead: on the far edge, same bearing.
+    let q = clamp_into_window(&grid, Vec2::new(12.8, 2.0));
+    assert!((q.x - (grid.x_max() - 1e-3)).abs() < 1e-4);
+    assert!((q.y / q.x - 2.0 / 12.8).abs() < 1e-5);
+    // Far to the side: on the side edge, same bearing.
+    let q = clamp_into_window(&grid, Vec2::new(2.0, -8.0));
+    assert!((q.y - (grid.y_min + 1e-3)).abs() < 1e-4);
+    assert!((q.y / q.x - -4.0).abs() < 1e-3);
+    // Behind: the near edge on its side.
+    let q = clamp_into_window(&grid, Vec2::new(-5.0, 1.0));
+    assert!(q.x < 0.01 && q.y > 0.0);
+}

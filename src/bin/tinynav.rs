@@ -159,6 +159,10 @@ enum Cmd {
         /// submission per frame; one GPU context shared by the episodes).
         #[arg(long, value_enum, default_value = "cpu")]
         backend: Backend,
+        /// tinynav planner, the paper's "no egress predictor" ablation: g_t = the episode goal
+        /// clamped along its bearing into the BEV window (CPU backend).
+        #[arg(long)]
+        no_egress: bool,
         /// Run episodes one at a time (default: in parallel).
         #[arg(long)]
         serial: bool,
@@ -375,8 +379,12 @@ fn make_planner(
     min_points: u32,
     allow_encoder_mismatch: bool,
     backend: Backend,
+    no_egress: bool,
 ) -> Result<Box<PlannerFactory>> {
     let mut nav_cfg = tinynav::NavigatorConfig::default();
+    if no_egress {
+        nav_cfg.goal_source = tinynav::navigator::GoalSource::EpisodeGoal;
+    }
     nav_cfg.geometry.occupancy.min_points = min_points;
     nav_cfg.geometry.validate()?;
     let geometry = nav_cfg.geometry;
@@ -414,7 +422,9 @@ fn make_planner(
             if !allow_encoder_mismatch {
                 hw.check_encoder(&identity)?;
             }
-            let name = if !hw.trained {
+            let name = if no_egress {
+                "tinynav, no egress predictor (ablation)"
+            } else if !hw.trained {
                 "tinynav (random-init heads)"
             } else if hw
                 .encoder_identity
@@ -459,6 +469,7 @@ fn run(cli: Cli) -> Result<()> {
             heads,
             allow_encoder_mismatch,
             backend,
+            no_egress,
             serial,
             min_points,
             noise,
@@ -483,6 +494,7 @@ fn run(cli: Cli) -> Result<()> {
                 min_points,
                 allow_encoder_mismatch,
                 backend,
+                no_egress,
             )?;
             let total = suite.scenes.len() as u64 * suite.episodes as u64;
             let bar = progress_bar(total, "episodes");

@@ -78,6 +78,26 @@ pub fn goal_from_pixel(
     g
 }
 
+/// A robot-frame point clamped along its bearing from the robot into the BEV window (the "no
+/// egress predictor" ablation's `g_t`); points behind the robot land on the window's near edge.
+pub fn clamp_into_window(grid: &GridSpec, p: Vec2) -> Vec2 {
+    const EPS: f32 = 1e-3;
+    let (lox, hix) = (grid.x_min + EPS, grid.x_max() - EPS);
+    let (loy, hiy) = (grid.y_min + EPS, grid.y_max() - EPS);
+    let mut k = 1.0f32;
+    if p.x > hix {
+        k = k.min(hix / p.x);
+    }
+    if p.y > hiy {
+        k = k.min(hiy / p.y);
+    }
+    if p.y < loy {
+        k = k.min(loy / p.y);
+    }
+    let q = p * k.max(0.0);
+    Vec2::new(q.x.clamp(lox, hix), q.y.clamp(loy, hiy))
+}
+
 /// The training target of the egress head for a label pixel: its bilinear splat over the patch
 /// centres (`gh × gw` weights summing to 1; pixels beyond the outer centres clamp to the edge).
 pub fn splat_target(px: Vec2, gh: usize, gw: usize, width: f32, height: f32) -> Vec<f32> {

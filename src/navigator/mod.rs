@@ -62,6 +62,19 @@ pub struct NavigatorConfig {
     pub collision_frames: u32,
     /// Distance from the robot centre to a contact point (robot radius + margin, m).
     pub contact_offset: f32,
+    /// Where `g_t` comes from: the egress head (the system) or, for the paper's "no egress
+    /// predictor" ablation, the episode goal clamped along its bearing into the BEV window.
+    pub goal_source: GoalSource,
+}
+
+/// See [`NavigatorConfig::goal_source`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum GoalSource {
+    /// The egress head's soft arg-max → ray ∩ ground → depth clamp ([`local_goal`]).
+    #[default]
+    Egress,
+    /// Ablation: the episode goal itself, clamped along its bearing into the window (CPU backend).
+    EpisodeGoal,
 }
 
 /// A planar pose in the odometry frame (x, y in m, yaw in rad).
@@ -103,6 +116,7 @@ impl Default for NavigatorConfig {
             collision_radius: 0.3,
             collision_frames: 20,
             contact_offset: 0.3,
+            goal_source: GoalSource::Egress,
         }
     }
 }
@@ -301,6 +315,12 @@ impl Navigator {
         precision: Precision,
     ) -> Result<Self> {
         Self::check(&encoder, &heads, &cfg)?;
+        if cfg.goal_source != GoalSource::Egress {
+            return Err(Error::config(
+                "navigator",
+                "goal_source = EpisodeGoal (an ablation) runs on the CPU backend only",
+            ));
+        }
         let schedule = DdpmSchedule::new(cfg.ddpm)?;
         let cam = cfg.geometry.camera.intrinsics;
         let (iw, ih) = (cam.width as usize, cam.height as usize);
@@ -499,6 +519,7 @@ impl Navigator {
                 e,
                 rgb,
                 depth,
+                goal,
                 &gf,
                 &pf,
                 velocity,
@@ -584,6 +605,7 @@ impl Navigator {
         encoder: &CpuEncoder,
         rgb: &[u8],
         depth: &[f32],
+        goal: Vec2,
         gf: &[f32],
         pf: &[f32],
         velocity: [f32; 2],
@@ -607,7 +629,10 @@ impl Navigator {
         let grid = self.cfg.geometry.grid;
         let soft = self.local_goal.from_logits(&logits, depth);
         let best_patch = soft.map(|(b, _, _)| b);
-        let gt = soft.map_or(Vec2::ZERO, |(_, _, g)| g);
+        let gt = match self.cfg.goal_source {
+            GoalSource::Egress => soft.map_or(Vec2::ZERO, |(_, _, g)| g),
+            GoalSource::EpisodeGoal => local_goal::clamp_into_window(&grid, goal),
+        };
         timings.egress = ms(t);
         // 3. Geometry, with the remembered contacts marked before the distance transform.
         let t = Instant::now();
