@@ -134,18 +134,11 @@ fn run() -> Result<()> {
         None => sim_goal.unwrap_or(Vec2::new(8.0, 1.0)),
     };
     let enc_cfg = EncoderConfig::vits();
-    let (encoder, enc_label, identity) = match arg(&args, "--weights") {
-        Some(p) => (
-            EncoderWeights::load(&p, &enc_cfg)?,
-            p.clone(),
-            tinynav::heads::file_identity(&p)?,
-        ),
-        None => (
-            EncoderWeights::standin(&enc_cfg, 0)?,
-            "STAND-IN encoder (seeded random, not the real checkpoint)".into(),
-            tinynav::heads::standin_identity(0),
-        ),
-    };
+    let weights = arg(&args, "--weights");
+    let (encoder, identity) =
+        EncoderWeights::load_or_standin(weights.as_deref().map(std::path::Path::new), &enc_cfg)?;
+    let enc_label = weights
+        .unwrap_or_else(|| "STAND-IN encoder (seeded random, not the real checkpoint)".into());
     let hw = arg(&args, "--heads").unwrap_or(format!("{root}/weights/heads.safetensors"));
     let hc = arg(&args, "--heads-config").unwrap_or(format!("{root}/weights/heads.json"));
     let heads = HeadsWeights::load(&hw, &hc)?;

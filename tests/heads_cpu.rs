@@ -32,7 +32,7 @@ fn trained_heads_match_pytorch() {
             .is_some_and(|i| i.starts_with("standin")),
         "labelled as trained against the stand-in encoder"
     );
-    h.check_encoder(&tinynav::heads::standin_identity(0))
+    h.check_encoder(&tinynav::encoder::weights::standin_identity(0))
         .unwrap();
     assert!(h.check_encoder("fnv64-0123456789abcdef").is_err());
     let bytes = std::fs::read(format!("{FIX}heads_trained_io.safetensors")).unwrap();

@@ -61,7 +61,7 @@ fn local_goal_is_accurate_within_5m_and_stops_before_occluders() {
     let range = grid.x_max() - cam.position().x;
     let (gh, gw) = (9, 16);
     let (w, h) = (cam.intrinsics.width as f32, cam.intrinsics.height as f32);
-    let lg = LocalGoal::new(&cam, grid, gh, gw, patch_pixels(gh, gw, w, h));
+    let lg = LocalGoal::new(&cam, grid, gh, gw);
     let mut rng = Rng::fresh("local_goal");
     let mut worst = 0.0f32;
     let mut n = 0;

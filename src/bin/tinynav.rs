@@ -327,16 +327,7 @@ fn feature_encoder(
     cfg: &tinynav::sim::dataset::DatasetConfig,
 ) -> Result<tinynav::sim::dataset::FeatureEncoder> {
     let ec = EncoderConfig::vits();
-    let (w, identity) = match encoder {
-        Some(p) => (
-            EncoderWeights::load(p, &ec)?,
-            tinynav::heads::file_identity(p)?,
-        ),
-        None => (
-            EncoderWeights::standin(&ec, 0)?,
-            tinynav::heads::standin_identity(0),
-        ),
-    };
+    let (w, identity) = EncoderWeights::load_or_standin(encoder.as_deref(), &ec)?;
     let cam = cfg.geometry.camera.intrinsics;
     let size = InputSize::for_image(cam.width as usize, cam.height as usize, 224, ec.patch)?;
     Ok(tinynav::sim::dataset::FeatureEncoder {
@@ -402,16 +393,7 @@ fn make_planner(
         }),
         PlannerArg::Tinynav => {
             let cfg = EncoderConfig::vits();
-            let (enc, identity) = match encoder {
-                Some(p) => (
-                    EncoderWeights::load(p, &cfg)?,
-                    tinynav::heads::file_identity(p)?,
-                ),
-                None => (
-                    EncoderWeights::standin(&cfg, 0)?,
-                    tinynav::heads::standin_identity(0),
-                ),
-            };
+            let (enc, identity) = EncoderWeights::load_or_standin(encoder.as_deref(), &cfg)?;
             let hp = heads.clone().unwrap_or_else(|| {
                 PathBuf::from(concat!(
                     env!("CARGO_MANIFEST_DIR"),

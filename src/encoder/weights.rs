@@ -147,7 +147,34 @@ fn one(s: String) -> Vec<String> {
     vec![s]
 }
 
+/// Identity of the seeded stand-in encoder with `seed`, as heads trained on it record it.
+pub fn standin_identity(seed: u64) -> String {
+    format!("standin-vits14-seed{seed}")
+}
+
+/// Identity of an encoder checkpoint file: the FNV-1a 64 hash of its bytes (`fnv64-…`).
+pub fn file_identity(path: impl AsRef<Path>) -> Result<String> {
+    let p = path.as_ref();
+    let bytes = std::fs::read(p).map_err(|e| Error::Io {
+        path: p.display().to_string(),
+        source: e,
+    })?;
+    let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    });
+    Ok(format!("fnv64-{h:016x}"))
+}
+
 impl EncoderWeights {
+    /// The checkpoint at `path`, or the seed-0 stand-in without one, with its identity
+    /// ([`file_identity`] / [`standin_identity`]) — what heads record and are checked against.
+    pub fn load_or_standin(path: Option<&Path>, config: &EncoderConfig) -> Result<(Self, String)> {
+        Ok(match path {
+            Some(p) => (Self::load(p, config)?, file_identity(p)?),
+            None => (Self::standin(config, 0)?, standin_identity(0)),
+        })
+    }
+
     /// Loads a safetensors file (memory-mapped).
     pub fn load(path: impl AsRef<Path>, config: &EncoderConfig) -> Result<Self> {
         let path = path.as_ref();

@@ -130,24 +130,6 @@ struct TrainingInfo {
     trained: bool,
 }
 
-/// Identity of the seeded stand-in encoder with `seed`, as the heads JSON records it.
-pub fn standin_identity(seed: u64) -> String {
-    format!("standin-vits14-seed{seed}")
-}
-
-/// Identity of an encoder checkpoint file: the FNV-1a 64 hash of its bytes (`fnv64-…`).
-pub fn file_identity(path: impl AsRef<Path>) -> Result<String> {
-    let p = path.as_ref();
-    let bytes = std::fs::read(p).map_err(|e| Error::Io {
-        path: p.display().to_string(),
-        source: e,
-    })?;
-    let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
-    });
-    Ok(format!("fnv64-{h:016x}"))
-}
-
 /// A Linear layer with its weight transposed once for [`linear_cpu`].
 #[derive(Clone, Debug)]
 struct Linear {
@@ -214,7 +196,8 @@ impl HeadsWeights {
     }
 
     /// Checks that these heads were trained against the encoder `identity` (see
-    /// [`standin_identity`], [`file_identity`]): heads trained on another encoder's features give
+    /// [`crate::encoder::weights::standin_identity`], [`crate::encoder::weights::file_identity`],
+    /// [`EncoderWeights::load_or_standin`](crate::encoder::weights::EncoderWeights::load_or_standin)): heads trained on another encoder's features give
     /// meaningless plans. Heads that record no identity (random init) pass.
     pub fn check_encoder(&self, identity: &str) -> Result<()> {
         match &self.encoder_identity {

@@ -114,6 +114,17 @@ pub fn splat_target(px: Vec2, gh: usize, gw: usize, width: f32, height: f32) -> 
     t
 }
 
+/// Centres of a `gh × gw` patch grid in raw-image pixels, row-major: the pixels the egress head's
+/// patches stand for (the navigator's patch rays, the soft arg-max and the training labels all use
+/// this one definition).
+pub fn patch_centres(cam: &Camera, gh: usize, gw: usize) -> Vec<Vec2> {
+    let i = cam.intrinsics;
+    let (pw, ph) = (i.width as f32 / gw as f32, i.height as f32 / gh as f32);
+    (0..gh * gw)
+        .map(|k| Vec2::new(((k % gw) as f32 + 0.5) * pw, ((k / gw) as f32 + 0.5) * ph))
+        .collect()
+}
+
 /// The local-goal function of one camera, grid and encoder patch grid (fixed at construction).
 #[derive(Clone, Debug)]
 pub struct LocalGoal {
@@ -126,33 +137,24 @@ pub struct LocalGoal {
 }
 
 impl LocalGoal {
-    /// For `cam`, the BEV `grid` and a `gh × gw` patch grid whose centres are `pixels`; ground
-    /// points are clamped to the window's far edge along their bearing.
-    pub fn new(cam: &Camera, grid: GridSpec, gh: usize, gw: usize, pixels: Vec<Vec2>) -> Self {
+    /// For `cam`, the BEV `grid` and a `gh × gw` patch grid ([`patch_centres`]); ground points are
+    /// clamped to the window's far edge along their bearing.
+    pub fn new(cam: &Camera, grid: GridSpec, gh: usize, gw: usize) -> Self {
         Self {
             cam: cam.params(),
             max_range: grid.x_max() - cam.position().x,
             grid,
             gh,
             gw,
-            pixels,
+            pixels: patch_centres(cam, gh, gw),
         }
-    }
-
-    /// Patch centres (raw-image pixels).
-    pub fn pixels(&self) -> &[Vec2] {
-        &self.pixels
     }
 
     /// The runtime's `g_t` from egress logits: (arg-max patch, soft arg-max pixel, `g_t`);
     /// `None` when no logit is finite.
     pub fn from_logits(&self, logits: &[f32], depth: &[f32]) -> Option<(usize, Vec2, Vec2)> {
         let (best, px) = soft_argmax_pixel(logits, self.gh, self.gw, &self.pixels)?;
-        Some((
-            best,
-            px,
-            goal_from_pixel(&self.cam, &self.grid, px, depth, self.max_range),
-        ))
+        Some((best, px, self.goal_from_pixel(px, depth)))
     }
 
     /// The `g_t` the runtime derives from a target distribution over the patches (as if the head

@@ -225,44 +225,23 @@ struct PatchRay {
 fn patch_rays(cam: &crate::geometry::Camera, size: InputSize, patch: usize) -> Vec<PatchRay> {
     let i = cam.intrinsics;
     let (gh, gw) = size.grid(patch);
-    let (sx, sy) = (
-        i.width as f32 / size.width as f32,
-        i.height as f32 / size.height as f32,
-    );
     let rot = cam.rotation();
-    let p = patch as f32;
-    let mut out = Vec::with_capacity(gh * gw);
-    for r in 0..gh {
-        for c in 0..gw {
-            let (u, v) = ((c as f32 + 0.5) * p * sx, (r as f32 + 0.5) * p * sy);
-            let d = rot * glam::Vec3::new((u - i.cx) / i.fx, (v - i.cy) / i.fy, 1.0);
-            out.push(PatchRay {
-                pixel: Vec2::new(u, v),
+    local_goal::patch_centres(cam, gh, gw)
+        .into_iter()
+        .enumerate()
+        .map(|(k, px)| {
+            let (r, c) = (k / gw, k % gw);
+            let d = rot * glam::Vec3::new((px.x - i.cx) / i.fx, (px.y - i.cy) / i.fy, 1.0);
+            PatchRay {
+                pixel: px,
                 uv: [
                     (c as f32 + 0.5) / gw as f32 * 2.0 - 1.0,
                     (r as f32 + 0.5) / gh as f32 * 2.0 - 1.0,
                 ],
                 bearing: d.y.atan2(d.x),
-            });
-        }
-    }
-    out
-}
-
-fn local_goal_of(
-    cfg: &NavigatorConfig,
-    size: InputSize,
-    patch: usize,
-    patches: &[PatchRay],
-) -> LocalGoal {
-    let (gh, gw) = size.grid(patch);
-    LocalGoal::new(
-        &cfg.geometry.camera,
-        cfg.geometry.grid,
-        gh,
-        gw,
-        patches.iter().map(|p| p.pixel).collect(),
-    )
+            }
+        })
+        .collect()
 }
 
 /// Where the stages run.
@@ -293,7 +272,10 @@ impl Navigator {
         let patches = patch_rays(&cam, size, encoder.config.patch);
         Ok(Self {
             size,
-            local_goal: local_goal_of(&cfg, size, encoder.config.patch, &patches),
+            local_goal: {
+                let (gh, gw) = size.grid(encoder.config.patch);
+                LocalGoal::new(&cfg.geometry.camera, cfg.geometry.grid, gh, gw)
+            },
             patches,
             patch: encoder.config.patch,
             engine: Engine::Cpu(CpuEncoder::new(Arc::new(encoder))),
@@ -340,7 +322,10 @@ impl Navigator {
         )?;
         Ok(Self {
             size,
-            local_goal: local_goal_of(&cfg, size, encoder.config.patch, &patches),
+            local_goal: {
+                let (gh, gw) = size.grid(encoder.config.patch);
+                LocalGoal::new(&cfg.geometry.camera, cfg.geometry.grid, gh, gw)
+            },
             patches,
             patch: encoder.config.patch,
             engine: Engine::Gpu(Box::new(pipeline)),

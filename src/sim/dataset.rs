@@ -521,6 +521,17 @@ fn existing_shard(
     Some(kind.data().iter().filter(|&&k| k == 0).count())
 }
 
+fn serialize(
+    views: Vec<(String, TensorView<'_>)>,
+    meta: std::collections::HashMap<String, String>,
+    what: &str,
+) -> Result<Vec<u8>> {
+    safetensors::tensor::serialize(views, Some(meta)).map_err(|e| Error::Weights {
+        what: what.into(),
+        reason: e.to_string(),
+    })
+}
+
 fn view<'a>(dt: Dtype, shape: Vec<usize>, data: &'a [u8]) -> Result<TensorView<'a>> {
     TensorView::new(dt, shape, data).map_err(|e| Error::Weights {
         what: "dataset shard".into(),
@@ -583,12 +594,7 @@ pub fn export(
         cam.intrinsics.height as usize,
     );
     let (gh, gw) = cfg.patch_grid;
-    // Patch centres in raw pixels (as the navigator computes them).
-    let (pw, ph) = (w as f32 / gw as f32, h as f32 / gh as f32);
-    let patches: Vec<Vec2> = (0..gh * gw)
-        .map(|i| Vec2::new(((i % gw) as f32 + 0.5) * pw, ((i / gw) as f32 + 0.5) * ph))
-        .collect();
-    let lg = LocalGoal::new(&cam, cfg.geometry.grid, gh, gw, patches);
+    let lg = LocalGoal::new(&cam, cfg.geometry.grid, gh, gw);
     if let Some(fe) = features
         && fe.size.grid(fe.encoder.weights().config.patch) != cfg.patch_grid
     {
@@ -656,11 +662,7 @@ pub fn export(
             ]
             .into_iter()
             .collect();
-            let bytes =
-                safetensors::tensor::serialize(views, Some(meta)).map_err(|e| Error::Weights {
-                    what: "feature cache".into(),
-                    reason: e.to_string(),
-                })?;
+            let bytes = serialize(views, meta, "feature cache")?;
             // Written first: a shard without its features is remade on resume.
             std::fs::write(out.join(&fname), bytes).map_err(io)?;
         }
@@ -740,11 +742,7 @@ pub fn export(
         let meta = [("first_frame".to_string(), start.to_string())]
             .into_iter()
             .collect();
-        let bytes =
-            safetensors::tensor::serialize(views, Some(meta)).map_err(|e| Error::Weights {
-                what: "dataset shard".into(),
-                reason: e.to_string(),
-            })?;
+        let bytes = serialize(views, meta, "dataset shard")?;
         // Atomic: a half-written shard never looks finished.
         let tmp = out.join(format!("{name}.tmp"));
         std::fs::write(&tmp, bytes).map_err(io)?;

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from . import losses as L
-from .bspline import basis_matrix, greville
+from .bspline import basis_matrix, decode_residual
 from .data import DataError, Dataset, soft_argmax_pixel
 from .ddpm import DdpmSchedule
 from .export import default_metadata, export
@@ -348,12 +348,9 @@ def make_targets(heads, inp, work, n_paths, seed, scale, bs=256):
 
 
 def decode(delta, goal, scale):
-    """(B, M, 6, 2) residuals + (B, 2) goals -> (B, M, 8, 2) control points (Greville line)."""
-    g = greville(delta.shape[-2] + 2).float().view(1, 1, -1, 1)
-    line = g * goal.view(-1, 1, 1, 2)
-    ctrl = line.expand(-1, delta.shape[1], -1, -1).clone()
-    ctrl[:, :, 1:-1] = ctrl[:, :, 1:-1] + scale * delta
-    return ctrl
+    """(B, M, 6, 2) residuals + (B, 2) goals -> (B, M, 8, 2) control points: `decode_residual`
+    with each frame's goal shared by its M residuals."""
+    return decode_residual(delta, goal.unsqueeze(1).expand(-1, delta.shape[1], -1), scale)
 
 
 def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr=1e-3, bs=128, m_per=4):
