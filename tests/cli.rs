@@ -104,6 +104,16 @@ fn scene_eval_and_dataset_commands() {
         &["eval", "--suite", "tiny", "--out", "x"][..],
         &["eval", "--suite", "smoke", "--replan-hz", "0", "--out", "x"][..],
         &["dataset", "--frames", "0", "--out", "x"][..],
+        &["eval", "--suite", "smoke", "--episodes", "0", "--out", "x"][..],
+        &[
+            "eval",
+            "--suite",
+            "smoke",
+            "--episodes",
+            "4294967295",
+            "--out",
+            "x",
+        ][..],
     ] {
         let o = run(bad);
         assert!(!o.status.success(), "{bad:?} should fail");

@@ -458,8 +458,9 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let mut suite = Suite::named(&suite)?;
             if let Some(n) = episodes {
-                if n == 0 {
-                    return Err(Error::config("--episodes", "must be ≥ 1"));
+                // Episodes are sampled up front: bound them (the full suite has 101 per scene).
+                if !(1..=1000).contains(&n) {
+                    return Err(Error::config("--episodes", "must be in 1..=1000"));
                 }
                 suite.episodes = n;
                 suite.name = format!("{}-{n}", suite.name);
