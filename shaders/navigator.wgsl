@@ -68,6 +68,12 @@ fn local_goal(@builtin(local_invocation_id) lid3: vec3<u32>) {
         if (best != NO_PATCH) {
             g = goal_from_pixel(soft_argmax_pixel(best));
         }
+        // A g_t closer than min_local_goal says nothing: the goal clamped into the window
+        // (host-computed) replaces it (CPU twin: Navigator::plan_cpu).
+        if (length(g.xy) < fr.min_local_goal) {
+            g.x = fr.fallback_goal_x;
+            g.y = fr.fallback_goal_y;
+        }
         goal[0] = g.x;
         goal[1] = g.y;
         goal[2] = bitcast<f32>(best);

@@ -11,6 +11,7 @@ use tinynav::geometry::bspline::{self, BsplineParams};
 use tinynav::geometry::camera::GroundFlags;
 use tinynav::geometry::costmap::{bearing_ramp, costmap_cpu};
 use tinynav::geometry::critic::{self, CriticParams};
+use tinynav::geometry::depth_filter::{self, DepthFilter};
 use tinynav::geometry::edt::{self, NO_OBSTACLE};
 use tinynav::geometry::occupancy::{FREE, OCCUPIED, UNKNOWN, occupancy_cpu};
 use tinynav::geometry::stage::geometry_cpu;
@@ -477,4 +478,92 @@ fn occupancy_min_points_filters_isolated_points() {
         ..Default::default()
     };
     assert!(geometry_cpu(&bad, &floor).is_err());
+}
+
+#[test]
+fn depth_median_matches_scipy_fixture() {
+    let bytes = fixture();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let mut checked = 0;
+    for name in st.names() {
+        let Some(case) = name
+            .strip_prefix("median.")
+            .and_then(|n| n.strip_suffix(".depth"))
+        else {
+            continue;
+        };
+        let t = st.tensor(name).unwrap();
+        let (h, w) = (t.shape()[0] as u32, t.shape()[1] as u32);
+        let depth = f32s(&st, name);
+        let want = f32s(&st, &format!("median.{case}.out"));
+        let cam = small_camera(w, h, 0.0).params();
+        let got = depth_filter::median3_cpu(&depth, &cam).unwrap();
+        // The median of an even count is (a + b) / 2: exact in f32 up to the final rounding,
+        // which numpy's f64 mean then f32 cast does the same way — so equality is expected.
+        assert_eq!(got, want, "median case {case} ({h}x{w})");
+        checked += 1;
+    }
+    assert_eq!(checked, 5);
+}
+
+#[test]
+fn depth_median_removes_floor_outliers_and_keeps_obstacles() {
+    // A floor seen by the default camera, with 2 % of its pixels pulled 30 % closer (each would be
+    // an obstacle ~13 cm above the floor), and a box: with the median the outliers are gone and
+    // the box is still there.
+    let cam = Camera::default();
+    let boxes = [tinynav::geometry::synthetic::Box3 {
+        lo: [2.0, -0.4, 0.0],
+        hi: [2.3, 0.4, 0.5],
+    }];
+    let clean = tinynav::geometry::synthetic::render_depth(&cam, &boxes);
+    let mut rng = Rng::fresh("median_outliers");
+    let mut noisy = clean.clone();
+    for d in noisy.iter_mut() {
+        if d.is_finite() && rng.f32() < 0.02 {
+            *d *= 0.7;
+        }
+    }
+    let occupied = |depth: &[f32], filter| {
+        let cfg = GeometryConfig {
+            depth_filter: filter,
+            ..Default::default()
+        };
+        let g = geometry_cpu(&cfg, depth).unwrap();
+        let n = g.occupancy.iter().filter(|&&s| s == OCCUPIED).count();
+        let far = (0..g.occupancy.len())
+            .filter(|&i| g.occupancy[i] == OCCUPIED)
+            .filter(|&i| {
+                let gs = cfg.grid;
+                let p = gs.cell_centre(i as u32 / gs.cols, i as u32 % gs.cols);
+                !(p.x > 1.9 && p.x < 2.4 && p.y.abs() < 0.5)
+            })
+            .count();
+        (n, far)
+    };
+    let (box_clean, stray_clean) = occupied(&clean, DepthFilter::None);
+    let (_, stray_noisy) = occupied(&noisy, DepthFilter::None);
+    let (box_median, stray_median) = occupied(&noisy, DepthFilter::Median3);
+    assert_eq!(stray_clean, 0);
+    assert!(
+        stray_noisy > 20,
+        "the outliers make obstacles: {stray_noisy}"
+    );
+    println!("stray cells: clean {stray_clean}, noisy {stray_noisy}, median {stray_median}");
+    // A window with 5 outliers of 9 still passes one (~1e-7 per interior pixel; on the border
+    // rows, repeated by the clamp, ~1e-4): a handful of cells at most, against hundreds.
+    assert!(
+        stray_median <= 6,
+        "the median removes them: {stray_median} left"
+    );
+    assert!(
+        box_median + 2 >= box_clean,
+        "the box stays: {box_median} vs {box_clean} cells"
+    );
+    // Wrong size: a typed error, not a panic.
+    let small = small_camera(5, 4, 0.0).params();
+    assert!(matches!(
+        depth_filter::median3_cpu(&[1.0; 19], &small),
+        Err(Error::Shape { .. })
+    ));
 }

@@ -8,6 +8,7 @@ use tinynav::Error;
 use tinynav::geometry::bspline::{self, BsplineGpu, BsplineParams};
 use tinynav::geometry::camera::RayGroundGpu;
 use tinynav::geometry::critic::{self, CriticGpu, CriticParams};
+use tinynav::geometry::depth_filter::{self, DepthFilter, MedianGpu};
 use tinynav::geometry::edt::{self, NO_OBSTACLE};
 use tinynav::geometry::occupancy::{FREE, OCCUPIED, UNKNOWN};
 use tinynav::geometry::stage::geometry_cpu;
@@ -361,5 +362,73 @@ fn ray_ground_gpu_matches_cpu() {
                 "{p} vs {pc}"
             );
         }
+    }
+}
+
+#[test]
+fn depth_median_gpu_matches_cpu_on_odd_sizes() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let mut rng = Rng::fresh("depth_median_gpu");
+    for (w, h, frac) in [
+        (1u32, 1u32, 0.0f32),
+        (1, 9, 0.3),
+        (13, 1, 0.3),
+        (37, 23, 0.1),
+        (97, 61, 0.6),
+    ] {
+        let cam = small_camera(w, h, 0.0);
+        let k = MedianGpu::new(&ctx, &cam).unwrap();
+        let mut depth: Vec<f32> = (0..w * h).map(|_| 0.2 + 6.0 * rng.f32()).collect();
+        corrupt(&mut rng, &mut depth, frac);
+        k.pool().fill_u32(&ctx, k.output(), POISON).unwrap();
+        let gpu = k.run(&ctx, &depth).unwrap();
+        let cpu = depth_filter::median3_cpu(&depth, &cam.params()).unwrap();
+        // Same comparisons and the same (a + b) · 0.5: identical values expected.
+        assert_eq!(gpu, cpu, "{w}x{h}, {frac} invalid");
+    }
+    assert!(matches!(
+        MedianGpu::new(&ctx, &small_camera(5, 4, 0.0))
+            .unwrap()
+            .run(&ctx, &[1.0; 7]),
+        Err(Error::Shape { .. })
+    ));
+}
+
+#[test]
+fn geometry_stage_with_median_matches_cpu() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let mut rng = Rng::fresh("geometry_median");
+    let cfg = GeometryConfig {
+        camera: small_camera(161, 89, 0.1),
+        depth_filter: DepthFilter::Median3,
+        ..Default::default()
+    };
+    let runner = GeometryRunner::new(ctx.clone(), &cfg, false).unwrap();
+    assert_eq!(runner.stage().dispatches()[0].label, "depth_median3");
+    for _ in 0..2 {
+        let boxes = random_boxes(&mut rng, 6);
+        let mut depth = render_depth(&cfg.camera, &boxes);
+        corrupt(&mut rng, &mut depth, 0.1);
+        let t = runner.stage().tensors();
+        for id in [t.depth, t.edt.sq, t.cost] {
+            runner.pool().fill_u32(&ctx, id, POISON).unwrap();
+        }
+        let gpu = runner.run(&depth).unwrap();
+        let cpu = geometry_cpu(&cfg, &depth).unwrap();
+        let (rows, cols) = (cfg.grid.rows as usize, cfg.grid.cols as usize);
+        let bad = occupancy_mismatch(&gpu.occupancy, &cpu.occupancy, rows, cols);
+        assert!(bad * 200 <= rows * cols, "{bad} occupancy cells differ");
+        // The filter changed something, so the test is not vacuous.
+        let plain = geometry_cpu(
+            &GeometryConfig {
+                depth_filter: DepthFilter::None,
+                ..cfg
+            },
+            &depth,
+        )
+        .unwrap();
+        assert_ne!(plain.occupancy, cpu.occupancy);
     }
 }

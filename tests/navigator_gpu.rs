@@ -96,6 +96,79 @@ fn gpu_plan_equals_cpu_plan() {
     }
 }
 
+/// The depth median on both backends: a noisy frame (σ = 0.05·z², a few dropouts) gives the same
+/// plan, and the filter changed the occupancy the plan saw.
+#[test]
+fn gpu_plan_equals_cpu_plan_with_median_depth() {
+    let _g = gpu_lock();
+    let mut cfg = NavigatorConfig {
+        seed: 11,
+        ..Default::default()
+    };
+    cfg.geometry.depth_filter = tinynav::geometry::DepthFilter::Median3;
+    let cam = cfg.geometry.camera;
+    let scene = demo_scene();
+    let rgb = render_rgb(&cam, &scene);
+    let mut depth = render_depth(&cam, &scene);
+    let mut rng = Rng::fresh("navigator_median");
+    for d in depth.iter_mut() {
+        if rng.f32() < 0.03 {
+            *d = 0.0;
+        } else if d.is_finite() {
+            // Uniform with σ = 0.05·z² (√3 σ half-width).
+            *d += 0.05 * *d * *d * 1.732 * rng.range(-1.0, 1.0);
+        }
+    }
+    let (mut cpu, mut gpu) = navigators(&cfg);
+    let goal = Vec2::new(6.0, 0.5);
+    let c = cpu.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
+    let g = gpu.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
+    assert_same_plan(&g, &c, "median frame");
+    let plain = NavigatorConfig {
+        geometry: tinynav::geometry::GeometryConfig {
+            depth_filter: tinynav::geometry::DepthFilter::None,
+            ..cfg.geometry
+        },
+        ..cfg.clone()
+    };
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let mut unfiltered = Navigator::new_cpu(enc, fixture_heads().0, plain).unwrap();
+    let u = unfiltered.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
+    assert_ne!(u.occupancy, c.occupancy, "the filter acted");
+}
+
+/// `min_local_goal` on both backends: a wall 0.5 m ahead clamps g_t onto the robot, so the goal
+/// clamped into the window replaces it — the same plan on the CPU and the GPU.
+#[test]
+fn gpu_plan_equals_cpu_plan_with_min_local_goal() {
+    let _g = gpu_lock();
+    let cfg = NavigatorConfig {
+        seed: 13,
+        min_local_goal: 1.0,
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let rgb = render_rgb(&cam, &demo_scene());
+    let wall = vec![0.5f32; (cam.intrinsics.width * cam.intrinsics.height) as usize];
+    let (mut cpu, mut gpu) = navigators(&cfg);
+    let goal = Vec2::new(9.0, 2.0);
+    let c = cpu.plan(&rgb, &wall, goal, [0.1, 0.0]).unwrap();
+    let g = gpu.plan(&rgb, &wall, goal, [0.1, 0.0]).unwrap();
+    assert_same_plan(&g, &c, "wall frame");
+    let want = tinynav::navigator::local_goal::clamp_into_window(&cfg.geometry.grid, goal);
+    assert!(
+        (c.local_goal - want).length() < 1e-5,
+        "{} vs {want}",
+        c.local_goal
+    );
+    let bad = NavigatorConfig {
+        min_local_goal: f32::NAN,
+        ..cfg
+    };
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    assert!(Navigator::new_cpu(enc, fixture_heads().0, bad).is_err());
+}
+
 /// The same on the shipped trained heads, with one frame whose depth is a wall 1.5 m ahead (so
 /// the local goal's depth clamp acts on both backends).
 #[test]

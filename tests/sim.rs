@@ -437,6 +437,8 @@ fn result(
         time: 10.0,
         planner_calls: 4,
         planner_ms: 2.5,
+        fallbacks: 0,
+        plans: Vec::new(),
         robot_path: Vec::new(),
     }
 }

@@ -5,6 +5,10 @@
   Stored: `edt.<name>.occupied` (u8 mask, rows x cols) and `edt.<name>.sq` (u32 squared distance in
   cells, exact: round(d**2)). scipy measures the distance of each non-zero element to the nearest
   zero, so it is called on `~occupied`.
+- Depth median: scipy.ndimage.generic_filter(numpy.nanmedian, size 3, mode "nearest") on seeded
+  random depth images with invalid values (NaN, +-Inf, 0, negatives -> NaN before filtering; an
+  all-NaN window -> 0). Stored: `median.<name>.depth` (f32, H x W, the raw values) and
+  `median.<name>.out`. On the clean case it is also checked against ndimage.median_filter.
 - B-spline: scipy.interpolate.BSpline, clamped uniform cubic knots, seeded random control points.
   Stored: `bspline.<name>.ctrl` (f32, n x 2) and `bspline.<name>.samples` (f32, S x 2).
 
@@ -14,6 +18,7 @@ committed file, exit 1 on a difference). Needs numpy, scipy, safetensors.
 import argparse
 import os
 import sys
+import warnings
 
 import numpy as np
 from scipy import interpolate, ndimage
@@ -45,6 +50,21 @@ def build():
         u = (n - 3) * np.arange(s) / (s - 1)
         t[f"bspline.{name}.ctrl"] = ctrl
         t[f"bspline.{name}.samples"] = spline(u).astype(np.float32)
+    mrng = np.random.default_rng(20261215)
+    for name, (h, w, bad) in {"a": (23, 37, 0.15), "b": (1, 9, 0.2), "c": (17, 1, 0.3),
+                              "clean": (19, 29, 0.0), "holes": (11, 13, 0.7)}.items():
+        d = mrng.uniform(0.2, 6.0, size=(h, w)).astype(np.float32)
+        mask = mrng.random((h, w)) < bad
+        d[mask] = mrng.choice(np.array([np.nan, np.inf, -np.inf, 0.0, -1.5], np.float32), mask.sum())
+        x = np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            m = ndimage.generic_filter(x, np.nanmedian, size=3, mode="nearest")
+        m = np.where(np.isnan(m), 0.0, m).astype(np.float32)
+        if bad == 0.0:
+            assert np.array_equal(m, ndimage.median_filter(d, size=3, mode="nearest"))
+        t[f"median.{name}.depth"] = d
+        t[f"median.{name}.out"] = m
     return t
 
 
@@ -55,7 +75,7 @@ def main():
     t = build()
     if args.check:
         old = load_file(OUT)
-        bad = [k for k in t if k not in old or not np.array_equal(old[k], t[k])]
+        bad = [k for k in t if k not in old or not np.array_equal(old[k], t[k], equal_nan=True)]
         bad += [k for k in old if k not in t]
         if bad:
             print("fixture differs from regenerated:", bad)

@@ -95,6 +95,50 @@ enum PlannerArg {
     Tinynav,
 }
 
+/// The paper's ablations of the navigator (`--planner tinynav`; CPU backend).
+#[derive(Clone, Copy, ValueEnum, PartialEq, Debug)]
+enum Ablation {
+    /// The full system.
+    None,
+    /// No egress predictor: g_t = the episode goal clamped along its bearing into the window.
+    NoEgress,
+    /// g_t from a patch sampled from the egress distribution instead of the soft arg-max.
+    EgressSampling,
+    /// Collision memory off (no contact is marked in the occupancy, not even this frame's).
+    NoCollisionMemory,
+}
+
+/// Planner settings shared by `eval` and `explore`.
+#[derive(clap::Args, Clone)]
+struct PlannerOpts {
+    /// tinynav planner: encoder weights (default: seeded stand-in).
+    #[arg(long)]
+    encoder: Option<PathBuf>,
+    /// tinynav planner: heads weights (default: the shipped trained weights/heads.safetensors;
+    /// the JSON config beside it with the same stem).
+    #[arg(long)]
+    heads: Option<PathBuf>,
+    /// tinynav planner: run heads next to an encoder other than the one they were trained on.
+    #[arg(long)]
+    allow_encoder_mismatch: bool,
+    /// tinynav planner: where its stages run (gpu: every stage as WGSL kernels, one
+    /// submission per frame; one GPU context shared by the episodes).
+    #[arg(long, value_enum, default_value = "cpu")]
+    backend: Backend,
+    /// tinynav planner: one of the paper's ablations.
+    #[arg(long, value_enum, default_value = "none")]
+    ablation: Ablation,
+    /// Costmap planners and tinynav: obstacle points a BEV cell needs to be occupied.
+    #[arg(long, default_value_t = 1)]
+    min_points: u32,
+    /// Costmap planners and tinynav: 3×3 median filter on the depth before the geometry stage.
+    #[arg(long)]
+    depth_median: bool,
+    /// tinynav planner: a g_t closer than this (m) is replaced by the goal clamped into the window.
+    #[arg(long)]
+    min_local_goal: Option<f32>,
+}
+
 /// Sensor corruption flags (all off by default).
 #[derive(clap::Args, Clone, Copy)]
 struct NoiseArgs {
@@ -133,42 +177,35 @@ enum Cmd {
         /// Episodes per scene instead of the suite's (the first N of each scene's list).
         #[arg(long)]
         episodes: Option<u32>,
+        /// Only the scenes of these families (comma-separated: cluttered-easy, cluttered-hard,
+        /// home, commercial).
+        #[arg(long, value_delimiter = ',')]
+        family: Vec<String>,
+        /// Only scene K of each family (0-based; repeatable, comma-separated) — to rerun chosen
+        /// episodes.
+        #[arg(long, value_delimiter = ',')]
+        scene: Vec<u32>,
         /// Planner.
         #[arg(long, value_enum, default_value = "oracle")]
         planner: PlannerArg,
         /// Output folder (summary.md, results.json, png/).
         #[arg(long)]
         out: PathBuf,
-        /// Top-down PNGs of the first N episodes of each family.
+        /// Top-down PNGs of the first N episodes of each family (with every replanning step's
+        /// chosen trajectory, candidates and local goal).
         #[arg(long, default_value_t = 1)]
         png: usize,
+        /// Also PNGs of the first N failed episodes of each family (png/fail_*).
+        #[arg(long, default_value_t = 0)]
+        png_failures: usize,
         /// Replanning rate of simulated time (Hz).
         #[arg(long, default_value_t = 2.0)]
         replan_hz: f32,
-        /// tinynav planner: encoder weights (default: seeded stand-in).
-        #[arg(long)]
-        encoder: Option<PathBuf>,
-        /// tinynav planner: heads weights (default: the shipped trained weights/heads.safetensors;
-        /// the JSON config beside it with the same stem).
-        #[arg(long)]
-        heads: Option<PathBuf>,
-        /// tinynav planner: run heads next to an encoder other than the one they were trained on.
-        #[arg(long)]
-        allow_encoder_mismatch: bool,
-        /// tinynav planner: where its stages run (gpu: every stage as WGSL kernels, one
-        /// submission per frame; one GPU context shared by the episodes).
-        #[arg(long, value_enum, default_value = "cpu")]
-        backend: Backend,
-        /// tinynav planner, the paper's "no egress predictor" ablation: g_t = the episode goal
-        /// clamped along its bearing into the BEV window (CPU backend).
-        #[arg(long)]
-        no_egress: bool,
+        #[command(flatten)]
+        opts: PlannerOpts,
         /// Run episodes one at a time (default: in parallel).
         #[arg(long)]
         serial: bool,
-        /// Costmap planners and tinynav: obstacle points a BEV cell needs to be occupied.
-        #[arg(long, default_value_t = 1)]
-        min_points: u32,
         #[command(flatten)]
         noise: NoiseArgs,
     },
@@ -363,20 +400,57 @@ fn export_dataset(
     Ok(())
 }
 
-fn make_planner(
-    planner: PlannerArg,
-    encoder: &Option<PathBuf>,
-    heads: &Option<PathBuf>,
-    min_points: u32,
-    allow_encoder_mismatch: bool,
-    backend: Backend,
-    no_egress: bool,
-) -> Result<Box<PlannerFactory>> {
+/// The replanning steps of an episode as JSON (world frame): what its PNG shows, in numbers.
+fn plans_json(r: &tinynav::sim::bench::EpisodeResult) -> serde_json::Value {
+    use tinynav::sim::bench::PlannerOutput;
+    let xy = |p: &glam::Vec2| [p.x, p.y];
+    let steps: Vec<serde_json::Value> = r
+        .plans
+        .iter()
+        .map(|p| {
+            let (kind, traj) = match &p.output {
+                PlannerOutput::Trajectory(t) => ("trajectory", t.iter().map(xy).collect()),
+                PlannerOutput::Rotate => ("rotate", Vec::new()),
+                PlannerOutput::Turn(_) => ("turn", Vec::new()),
+                PlannerOutput::Stop => ("stop", Vec::new()),
+            };
+            let d = p.detail.as_ref();
+            serde_json::json!({
+                "time": p.time,
+                "pose": [p.pose.x, p.pose.y, p.pose.yaw],
+                "output": kind,
+                "trajectory": traj,
+                "local_goal": d.and_then(|d| d.local_goal).map(|g| xy(&g)),
+                "candidates": d.map_or(0, |d| d.candidates.len()),
+                "rejected": d.map_or(0, |d| d.rejected.iter().filter(|x| **x).count()),
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "goal": xy(&r.episode.goal),
+        "termination": format!("{:?}", r.termination),
+        "success": r.success,
+        "steps": steps,
+    })
+}
+
+fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFactory>> {
     let mut nav_cfg = tinynav::NavigatorConfig::default();
-    if no_egress {
-        nav_cfg.goal_source = tinynav::navigator::GoalSource::EpisodeGoal;
+    match opts.ablation {
+        Ablation::None => {}
+        Ablation::NoEgress => nav_cfg.goal_source = tinynav::navigator::GoalSource::EpisodeGoal,
+        Ablation::EgressSampling => {
+            nav_cfg.goal_source = tinynav::navigator::GoalSource::EgressSample
+        }
+        Ablation::NoCollisionMemory => nav_cfg.collision_frames = 0,
     }
-    nav_cfg.geometry.occupancy.min_points = min_points;
+    if let Some(m) = opts.min_local_goal {
+        nav_cfg.min_local_goal = m;
+    }
+    if opts.depth_median {
+        nav_cfg.geometry.depth_filter = tinynav::geometry::DepthFilter::Median3;
+    }
+    nav_cfg.geometry.occupancy.min_points = opts.min_points;
     nav_cfg.geometry.validate()?;
     let geometry = nav_cfg.geometry;
     use tinynav::sim::baselines::{AstarCostmap, Dwa, NavigatorPlanner, Oracle, StraightLine};
@@ -393,31 +467,51 @@ fn make_planner(
         }),
         PlannerArg::Tinynav => {
             let cfg = EncoderConfig::vits();
-            let (enc, identity) = EncoderWeights::load_or_standin(encoder.as_deref(), &cfg)?;
-            let hp = heads.clone().unwrap_or_else(|| {
+            let (enc, identity) = EncoderWeights::load_or_standin(opts.encoder.as_deref(), &cfg)?;
+            let hp = opts.heads.clone().unwrap_or_else(|| {
                 PathBuf::from(concat!(
                     env!("CARGO_MANIFEST_DIR"),
                     "/weights/heads.safetensors"
                 ))
             });
             let hw = tinynav::heads::HeadsWeights::load(&hp, hp.with_extension("json"))?;
-            if !allow_encoder_mismatch {
+            if !opts.allow_encoder_mismatch {
                 hw.check_encoder(&identity)?;
             }
-            let name = if no_egress {
-                "tinynav, no egress predictor (ablation)"
-            } else if !hw.trained {
-                "tinynav (random-init heads)"
+            let mut name = if !hw.trained {
+                "tinynav (random-init heads)".to_string()
             } else if hw
                 .encoder_identity
                 .as_deref()
                 .is_some_and(|i| i.starts_with("standin"))
             {
-                "tinynav (trained on the stand-in encoder)"
+                "tinynav (trained on the stand-in encoder)".to_string()
             } else {
-                "tinynav"
+                "tinynav".to_string()
             };
-            let ctx = match backend {
+            // What is ablated: at run time (flags) or in training (the heads' JSON says so).
+            let inputs = hw.inputs;
+            let ablated: Vec<&str> = [
+                (opts.ablation == Ablation::NoEgress, "no egress predictor"),
+                (opts.ablation == Ablation::EgressSampling, "egress sampling"),
+                (
+                    opts.ablation == Ablation::NoCollisionMemory,
+                    "no collision memory",
+                ),
+                (
+                    inputs.generator == tinynav::heads::GeneratorInput::Occupancy,
+                    "no navigation predictor",
+                ),
+                (!inputs.velocity, "no velocity conditioning"),
+                (!inputs.goal, "no goal conditioning"),
+            ]
+            .into_iter()
+            .filter_map(|(on, what)| on.then_some(what))
+            .collect();
+            if !ablated.is_empty() {
+                name = format!("{name}, ablation: {}", ablated.join(", "));
+            }
+            let ctx = match opts.backend {
                 Backend::Gpu => Some(Arc::new(GpuContext::new()?)),
                 Backend::Cpu => None,
             };
@@ -432,7 +526,7 @@ fn make_planner(
                     )?,
                     None => tinynav::Navigator::new_cpu(enc.clone(), hw.clone(), nav_cfg.clone())?,
                 };
-                Ok(Box::new(NavigatorPlanner::new(nav, name)) as Box<dyn Planner + Send>)
+                Ok(Box::new(NavigatorPlanner::new(nav, name.clone())) as Box<dyn Planner + Send>)
             })
         }
     })
@@ -443,17 +537,15 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Eval {
             suite,
             episodes,
+            family,
+            scene,
             planner,
             out,
             png,
+            png_failures,
             replan_hz,
-            encoder,
-            heads,
-            allow_encoder_mismatch,
-            backend,
-            no_egress,
+            opts,
             serial,
-            min_points,
             noise,
         } => {
             let mut suite = Suite::named(&suite)?;
@@ -465,20 +557,36 @@ fn run(cli: Cli) -> Result<()> {
                 suite.episodes = n;
                 suite.name = format!("{}-{n}", suite.name);
             }
+            if !family.is_empty() {
+                let fams = family
+                    .iter()
+                    .map(|f| Family::parse(f))
+                    .collect::<Result<Vec<_>>>()?;
+                suite.scenes.retain(|(f, _)| fams.contains(f));
+                suite.name = format!("{} ({})", suite.name, family.join(","));
+            }
+            if !scene.is_empty() {
+                let mut kept = Vec::new();
+                for fam in Family::ALL {
+                    let of: Vec<_> = suite.scenes.iter().filter(|(f, _)| *f == fam).collect();
+                    kept.extend(scene.iter().filter_map(|&k| of.get(k as usize).copied()));
+                }
+                suite.scenes = kept.into_iter().copied().collect();
+                suite.name = format!("{} (scenes {scene:?})", suite.name);
+            }
+            if suite.scenes.is_empty() {
+                return Err(Error::config(
+                    "--family / --scene",
+                    "no scene of the suite is left",
+                ));
+            }
             let cfg = RunConfig {
                 replan_hz,
                 noise: noise.noise(),
+                record_plans: png > 0 || png_failures > 0,
                 ..Default::default()
             };
-            let make = make_planner(
-                planner,
-                &encoder,
-                &heads,
-                min_points,
-                allow_encoder_mismatch,
-                backend,
-                no_egress,
-            )?;
+            let make = make_planner(planner, &opts)?;
             let total = suite.scenes.len() as u64 * suite.episodes as u64;
             let bar = progress_bar(total, "episodes");
             let report = run_suite(&suite, &cfg, make.as_ref(), !serial, &|d, _| {
@@ -493,24 +601,26 @@ fn run(cli: Cli) -> Result<()> {
                 reason: e.to_string(),
             })?;
             std::fs::write(out.join("results.json"), json).map_err(io_err(&out))?;
+            let planner_tag = report.planner.split(' ').next().unwrap_or("planner");
             for fam in Family::ALL {
-                for r in report
-                    .episodes
-                    .iter()
-                    .filter(|r| r.episode.family == fam)
-                    .take(png)
-                {
+                let of_fam = || report.episodes.iter().filter(|r| r.episode.family == fam);
+                let firsts = of_fam().take(png).map(|r| ("", r));
+                let failures = of_fam().filter(|r| !r.success).take(png_failures);
+                for (prefix, r) in firsts.chain(failures.map(|r| ("fail_", r))) {
                     let scene = Scene::generate(r.episode.family, r.episode.scene_seed);
                     let mut c = Canvas::scene(&scene, png_scale(&scene));
+                    c.plans(r);
                     c.episode(r, cfg.success);
                     let name = format!(
-                        "{}_{}_{}_{}.png",
-                        report.planner.split(' ').next().unwrap_or("planner"),
+                        "{prefix}{planner_tag}_{}_{}_{}.png",
                         fam.name(),
                         r.episode.scene_seed,
                         r.episode.index
                     );
-                    c.save(&out.join("png").join(name))?;
+                    c.save(&out.join("png").join(&name))?;
+                    let trace = plans_json(r);
+                    let path = out.join("png").join(name.replace(".png", ".plans.json"));
+                    std::fs::write(&path, trace.to_string()).map_err(io_err(&path))?;
                 }
             }
             out!("{md}");

@@ -5,6 +5,7 @@ pub mod bspline;
 pub mod camera;
 pub mod costmap;
 pub mod critic;
+pub mod depth_filter;
 pub mod edt;
 pub mod grid;
 pub mod occupancy;
@@ -13,6 +14,7 @@ pub mod synthetic;
 
 pub use camera::{Camera, Extrinsics, Intrinsics};
 pub use costmap::CostmapConfig;
+pub use depth_filter::DepthFilter;
 pub use grid::GridSpec;
 pub use occupancy::OccupancyConfig;
 pub use stage::{GeometryConfig, GeometryOutput, GeometryRunner, GeometryStage};

@@ -1,4 +1,5 @@
-//! The geometry stage: depth → occupancy → EDT → costmap, recorded as one submission over the pool.
+//! The geometry stage: depth (→ optional median filter) → occupancy → EDT → costmap, recorded as
+//! one submission over the pool.
 //!
 //! Two-phase construction so it can share a pool with other stages: [`GeometryStage::declare`]
 //! reserves tensors and uniforms on a [`PoolBuilder`]; after the pool is built,
@@ -11,6 +12,7 @@ use std::sync::Arc;
 use crate::error::Result;
 use crate::geometry::camera::{Camera, CameraParams};
 use crate::geometry::costmap::{self, CostmapConfig, CostmapParams};
+use crate::geometry::depth_filter::{self, DepthFilter};
 use crate::geometry::edt::{self, EdtTensors};
 use crate::geometry::grid::{GridParams, GridSpec};
 use crate::geometry::occupancy::{self, OccupancyConfig, OccupancyParams, check_depth_shape};
@@ -30,6 +32,8 @@ pub struct GeometryConfig {
     pub occupancy: OccupancyConfig,
     /// Costmap settings.
     pub costmap: CostmapConfig,
+    /// Filter on the depth before unprojection (off by default; `Median3` for noisy depth).
+    pub depth_filter: DepthFilter,
 }
 
 impl GeometryConfig {
@@ -45,7 +49,10 @@ impl GeometryConfig {
 /// Pool tensors of the stage.
 #[derive(Clone, Copy, Debug)]
 pub struct GeometryTensors {
-    /// Depth image (f32, metres), uploaded per frame.
+    /// Depth image (f32, metres) as uploaded per frame.
+    pub depth_in: TensorId,
+    /// The depth the stage unprojects: `depth_in` itself, or the filter's output when
+    /// [`GeometryConfig::depth_filter`] is on.
     pub depth: TensorId,
     /// Per-bearing-bin reach (f32 bits), scratch of the occupancy passes.
     pub reach: TensorId,
@@ -85,11 +92,16 @@ impl GeometryDecl {
 }
 
 impl GeometryStage {
-    /// Reserves the stage's tensors (5 steps) and uniforms.
+    /// Reserves the stage's tensors (5 steps, 6 with the depth filter) and uniforms.
     pub fn declare(cfg: &GeometryConfig, pb: &mut PoolBuilder) -> Result<GeometryDecl> {
         cfg.validate()?;
         let i = &cfg.camera.intrinsics;
         let cells = cfg.grid.cells() as u64;
+        let depth_bytes = (i.width * i.height) as u64 * 4;
+        let filter_step = match cfg.depth_filter {
+            DepthFilter::None => None,
+            DepthFilter::Median3 => Some(pb.step()), // depth_median3
+        };
         let s0 = pb.step(); // occupancy_points
         let s1 = pb.step(); // occupancy_cells
         let s2 = pb.step(); // edt_columns
@@ -97,7 +109,16 @@ impl GeometryStage {
         let s4 = pb.step(); // costmap
         // The depth is written by the host and `reach` / `state` are cleared by `record_pre`, both
         // before the frame's first dispatch: alive from step 0 so no earlier stage shares them.
-        let depth = pb.input("geometry.depth", (i.width * i.height) as u64 * 4, s0);
+        let (depth_in, depth) = match filter_step {
+            None => {
+                let d = pb.input("geometry.depth", depth_bytes, s0);
+                (d, d)
+            }
+            Some(sf) => (
+                pb.input("geometry.depth_in", depth_bytes, sf),
+                pb.activation("geometry.depth", depth_bytes, sf, s0),
+            ),
+        };
         let reach = pb.input("geometry.reach", cfg.occupancy.bins(i.width) as u64 * 4, s1);
         let state = pb.input("geometry.occupancy", cells * 4, FOREVER);
         let edt = EdtTensors::declare(pb, cells, state, s2);
@@ -111,6 +132,7 @@ impl GeometryStage {
         Ok(GeometryDecl {
             cfg: *cfg,
             tensors: GeometryTensors {
+                depth_in,
                 depth,
                 reach,
                 edt,
@@ -130,8 +152,8 @@ impl GeometryStage {
         &self.tensors
     }
 
-    /// The dispatches, in order (occupancy_points, occupancy_cells, edt_columns, edt_rows,
-    /// costmap).
+    /// The dispatches, in order (depth_median3 when the filter is on, then occupancy_points,
+    /// occupancy_cells, edt_columns, edt_rows, costmap).
     pub fn dispatches(&self) -> &[Dispatch] {
         &self.dispatches
     }
@@ -139,7 +161,7 @@ impl GeometryStage {
     /// Queues the depth upload (checks its size first).
     pub fn upload_depth(&self, ctx: &GpuContext, pool: &Pool, depth: &[f32]) -> Result<()> {
         check_depth_shape(depth, &self.cfg.camera.params())?;
-        pool.write(ctx, self.tensors.depth, depth)
+        pool.write(ctx, self.tensors.depth_in, depth)
     }
 
     /// Records what must precede the dispatches (clearing the occupancy grid and the reach).
@@ -173,10 +195,17 @@ impl GeometryDecl {
         )?;
         let [cols, rows] = edt::dispatches(ctx, pool, u.grid, &cfg.grid, &t.edt)?;
         let cost = costmap::dispatch(ctx, pool, [u.grid, u.cost], &cfg.grid, t.edt.dist, t.cost)?;
+        let mut dispatches = match cfg.depth_filter {
+            DepthFilter::None => Vec::new(),
+            DepthFilter::Median3 => vec![depth_filter::dispatch(
+                ctx, pool, u.cam, &cam, t.depth_in, t.depth,
+            )?],
+        };
+        dispatches.extend([points, cells, cols, rows, cost]);
         Ok(GeometryStage {
             cfg,
             tensors: t,
-            dispatches: vec![points, cells, cols, rows, cost],
+            dispatches,
         })
     }
 }
@@ -211,7 +240,8 @@ impl GeometryRunner {
         let mut pb = PoolBuilder::new();
         let decl = GeometryStage::declare(cfg, &mut pb)?;
         let timer = if profile {
-            GpuTimerDecl::declare(&ctx, &mut pb, 5)
+            let passes = 5 + u32::from(cfg.depth_filter != DepthFilter::None);
+            GpuTimerDecl::declare(&ctx, &mut pb, passes)
         } else {
             None
         };
@@ -271,8 +301,16 @@ impl GeometryRunner {
     }
 }
 
-/// The CPU path of the whole stage (the references chained).
+/// The CPU path of the whole stage (the references chained), the depth filter included.
 pub fn geometry_cpu(cfg: &GeometryConfig, depth: &[f32]) -> Result<GeometryOutput> {
+    cfg.validate()?;
+    let depth = depth_filter::apply_cpu(cfg.depth_filter, depth, &cfg.camera.params())?;
+    geometry_cpu_filtered(cfg, &depth)
+}
+
+/// [`geometry_cpu`] on a depth image already through [`GeometryConfig::depth_filter`] (the
+/// navigator filters once and reads the result twice).
+pub fn geometry_cpu_filtered(cfg: &GeometryConfig, depth: &[f32]) -> Result<GeometryOutput> {
     cfg.validate()?;
     let g = cfg.grid;
     let occupancy = occupancy::occupancy_cpu(

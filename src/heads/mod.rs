@@ -128,6 +128,50 @@ struct EncoderInfo {
 struct TrainingInfo {
     #[serde(default)]
     trained: bool,
+    #[serde(default)]
+    inputs: HeadsInputs,
+}
+
+/// What the generator reads besides the noisy residual, goal and velocity.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GeneratorInput {
+    /// The navigation predictor's posterior P_K (the system).
+    #[default]
+    Posterior,
+    /// The occupancy map instead (occupied 1, unknown 0.5, free 0), the navigation predictor
+    /// skipped: the paper's "no navigation predictor" ablation, retrained so (CPU backend).
+    Occupancy,
+}
+
+/// How the heads were trained to be fed (the JSON's `training.inputs`; absent = the system).
+/// The navigator feeds them the same way, so an ablation's heads run without further flags.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+pub struct HeadsInputs {
+    /// See [`GeneratorInput`].
+    #[serde(default)]
+    pub generator: GeneratorInput,
+    /// The generator sees the last command (v, ω); false: zeros (the "no velocity" ablation).
+    #[serde(default = "yes")]
+    pub velocity: bool,
+    /// The egress head sees the goal; false: goal features and bearings zeroed (no-goal
+    /// exploration).
+    #[serde(default = "yes")]
+    pub goal: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for HeadsInputs {
+    fn default() -> Self {
+        Self {
+            generator: GeneratorInput::Posterior,
+            velocity: true,
+            goal: true,
+        }
+    }
 }
 
 /// A Linear layer with its weight transposed once for [`linear_cpu`].
@@ -160,6 +204,8 @@ pub struct HeadsWeights {
     pub encoder_identity: Option<String>,
     /// True when the JSON says the heads were trained (false for random-init heads).
     pub trained: bool,
+    /// How the heads are fed (ablations change it).
+    pub inputs: HeadsInputs,
 }
 
 fn gelu_all(v: &mut [f32]) {
@@ -191,7 +237,10 @@ impl HeadsWeights {
         })?;
         let mut h = Self::from_bytes(&bytes, cfg.heads)?;
         h.encoder_identity = cfg.encoder.identity;
-        h.trained = cfg.training.is_some_and(|t| t.trained);
+        if let Some(t) = cfg.training {
+            h.trained = t.trained;
+            h.inputs = t.inputs;
+        }
         Ok(h)
     }
 
@@ -253,6 +302,7 @@ impl HeadsWeights {
             convs: BTreeMap::new(),
             encoder_identity: None,
             trained: false,
+            inputs: HeadsInputs::default(),
         };
         // Conv layers rearranged once for the GEMM; the only grouped one is the egress head's
         // depthwise conv (groups = channels).

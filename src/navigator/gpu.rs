@@ -53,7 +53,11 @@ crate::gpu_struct! {
         pub v: f32,
         pub w: f32,
         pub n_contacts: u32,
-        pub _pad: u32,
+        pub min_local_goal: f32,
+        pub fallback_goal_x: f32,
+        pub fallback_goal_y: f32,
+        pub _pad0: u32,
+        pub _pad1: u32,
     }
 }
 
@@ -101,6 +105,10 @@ pub(crate) struct FrameInputs<'a> {
     pub velocity: [f32; 2],
     pub contacts: &'a [Vec2],
     pub seed: u64,
+    /// `NavigatorConfig::min_local_goal` and the goal clamped into the window that replaces a
+    /// closer `g_t`.
+    pub min_local_goal: f32,
+    pub fallback_goal: Vec2,
 }
 
 /// The single-pool, single-submission GPU pipeline.
@@ -465,7 +473,11 @@ impl GpuPipeline {
                 v: inp.velocity[0],
                 w: inp.velocity[1],
                 n_contacts: inp.contacts.len() as u32,
-                _pad: 0,
+                min_local_goal: inp.min_local_goal,
+                fallback_goal_x: inp.fallback_goal.x,
+                fallback_goal_y: inp.fallback_goal.y,
+                _pad0: 0,
+                _pad1: 0,
             },
         );
         self.sampler.set_seed(ctx, pool, inp.seed);

@@ -157,6 +157,29 @@ impl LocalGoal {
         Some((best, px, self.goal_from_pixel(px, depth)))
     }
 
+    /// The paper's "sampling" ablation: a patch drawn from softmax(`logits`) by the uniform `u`
+    /// in [0, 1) (inverse CDF), its centre pixel (no soft refinement) → `g_t`. Returns (patch,
+    /// pixel, `g_t`); `None` when no logit is finite.
+    pub fn sample(&self, logits: &[f32], u: f32, depth: &[f32]) -> Option<(usize, Vec2, Vec2)> {
+        let m = crate::geometry::critic::argmax(logits).map(|i| logits[i])?;
+        let w: Vec<f32> = logits
+            .iter()
+            .map(|&z| if z.is_finite() { (z - m).exp() } else { 0.0 })
+            .collect();
+        let total: f32 = w.iter().sum();
+        let mut left = u.clamp(0.0, 1.0) * total;
+        let mut pick = w.iter().rposition(|&x| x > 0.0)?;
+        for (i, &x) in w.iter().enumerate() {
+            if left < x {
+                pick = i;
+                break;
+            }
+            left -= x;
+        }
+        let px = self.pixels[pick];
+        Some((pick, px, self.goal_from_pixel(px, depth)))
+    }
+
     /// The `g_t` the runtime derives from a target distribution over the patches (as if the head
     /// output `ln target`): what the navigation predictor and generator are trained on.
     pub fn from_target(&self, target: &[f32], depth: &[f32]) -> Option<(usize, Vec2, Vec2)> {

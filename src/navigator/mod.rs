@@ -25,13 +25,13 @@ use crate::encoder::Precision;
 use crate::encoder::cpu::CpuEncoder;
 use crate::encoder::weights::EncoderWeights;
 use crate::error::{Error, Result};
-use crate::geometry::GeometryConfig;
 use crate::geometry::bspline::{self, BsplineParams};
 use crate::geometry::critic::{self, CriticParams};
 use crate::geometry::occupancy::{FREE, OCCUPIED};
-use crate::geometry::stage::geometry_cpu;
+use crate::geometry::stage::geometry_cpu_filtered;
+use crate::geometry::{GeometryConfig, GridSpec};
 use crate::gpu::GpuContext;
-use crate::heads::HeadsWeights;
+use crate::heads::{GeneratorInput, HeadsWeights};
 
 mod gpu;
 pub mod local_goal;
@@ -65,6 +65,13 @@ pub struct NavigatorConfig {
     /// Where `g_t` comes from: the egress head (the system) or, for the paper's "no egress
     /// predictor" ablation, the episode goal clamped along its bearing into the BEV window.
     pub goal_source: GoalSource,
+    /// A `g_t` from the egress head closer than this (m) says nothing about where to go — the
+    /// chosen pixel lies in the camera's blind zone or the depth clamp pulled it onto the robot
+    /// (an obstacle right ahead) — so the navigator aims at the episode goal clamped into the
+    /// window instead. 0 = never; the default 0.5 m is the dataset's blind zone (no walk label
+    /// is closer), and lifted SR on 60 Home / Cluttered-Hard episodes from 63 % (off) to 70 %
+    /// (BENCHMARKS.md).
+    pub min_local_goal: f32,
 }
 
 /// See [`NavigatorConfig::goal_source`].
@@ -73,6 +80,9 @@ pub enum GoalSource {
     /// The egress head's soft arg-max → ray ∩ ground → depth clamp ([`local_goal`]).
     #[default]
     Egress,
+    /// Ablation: a patch sampled from the egress distribution (its centre pixel) instead of
+    /// the soft arg-max (CPU backend).
+    EgressSample,
     /// Ablation: the episode goal itself, clamped along its bearing into the window (CPU backend).
     EpisodeGoal,
 }
@@ -117,6 +127,7 @@ impl Default for NavigatorConfig {
             collision_frames: 20,
             contact_offset: 0.3,
             goal_source: GoalSource::Egress,
+            min_local_goal: 0.5,
         }
     }
 }
@@ -181,8 +192,14 @@ pub struct Plan {
     pub egress_cell: (usize, usize),
     /// The local goal `g_t`.
     pub local_goal: Vec2,
-    /// True when every candidate was rejected: stop, or rotate in place towards the goal.
+    /// True when every candidate was rejected: stop, or rotate in place (see `turn`).
     pub fallback: bool,
+    /// With `fallback`: the side to rotate in place to, +1 = left (counter-clockwise), −1 =
+    /// right; else 0. The first fallback frame picks the side with fewer occupied cells within
+    /// 2 m (the goal's side on a tie), and later ones keep it until a candidate is accepted —
+    /// turning towards the goal instead faces the same obstacle again (a deadlock where the goal
+    /// lies straight behind a wall).
+    pub turn: f32,
     /// The posterior P_K over the BEV grid.
     pub posterior: Vec<f32>,
     /// Occupancy states of this frame.
@@ -211,6 +228,8 @@ pub struct Navigator {
     frame: u64,
     /// Reported contacts: odometry-frame point and the frame they expire at.
     contacts: Vec<(Vec2, u64)>,
+    /// The turn direction of the last frame if it was a fallback (kept while fallbacks last).
+    last_turn: Option<f32>,
 }
 
 /// Geometry of one encoder patch (see [`Navigator`]'s `patches`).
@@ -284,6 +303,7 @@ impl Navigator {
             cfg,
             frame: 0,
             contacts: Vec::new(),
+            last_turn: None,
         })
     }
 
@@ -297,10 +317,17 @@ impl Navigator {
         precision: Precision,
     ) -> Result<Self> {
         Self::check(&encoder, &heads, &cfg)?;
+        if heads.inputs.generator != GeneratorInput::Posterior {
+            return Err(Error::config(
+                "navigator",
+                "heads whose generator reads the occupancy map (an ablation) run on the CPU \
+                 backend only",
+            ));
+        }
         if cfg.goal_source != GoalSource::Egress {
             return Err(Error::config(
                 "navigator",
-                "goal_source = EpisodeGoal (an ablation) runs on the CPU backend only",
+                "goal_source EpisodeGoal / EgressSample (ablations) run on the CPU backend only",
             ));
         }
         let schedule = DdpmSchedule::new(cfg.ddpm)?;
@@ -334,6 +361,7 @@ impl Navigator {
             cfg,
             frame: 0,
             contacts: Vec::new(),
+            last_turn: None,
         })
     }
 
@@ -386,6 +414,12 @@ impl Navigator {
             return Err(Error::config(
                 "navigator",
                 "need 8 control points, ≥1 candidate, ≥2 samples",
+            ));
+        }
+        if !(cfg.min_local_goal.is_finite() && cfg.min_local_goal >= 0.0) {
+            return Err(Error::config(
+                "navigator.min_local_goal",
+                format!("must be finite and ≥ 0, got {}", cfg.min_local_goal),
             ));
         }
         Ok(())
@@ -468,13 +502,27 @@ impl Navigator {
             .intrinsics
             .half_fov_left()
             .max(cam.intrinsics.half_fov_right());
-        let gf = goal_features(goal, half_fov);
+        // Heads trained without the goal (no-goal exploration) get zeros where it would be.
+        let inputs = self.heads.inputs;
+        let gf = if inputs.goal {
+            goal_features(goal, half_fov)
+        } else {
+            [0.0; 8]
+        };
         let goal_bearing = goal.y.atan2(goal.x);
         let mut pf = Vec::with_capacity(self.patches.len() * 4);
         for pr in &self.patches {
             let b = pr.bearing - goal_bearing;
-            pf.extend_from_slice(&[pr.uv[0], pr.uv[1], b.cos(), b.sin()]);
+            let (c, s) = if inputs.goal {
+                (b.cos(), b.sin())
+            } else {
+                (0.0, 0.0)
+            };
+            pf.extend_from_slice(&[pr.uv[0], pr.uv[1], c, s]);
         }
+        // Heads trained without velocity conditioning get zeros (the collision memory above
+        // still used the real command).
+        let velocity = if inputs.velocity { velocity } else { [0.0; 2] };
         let seed = self.cfg.seed ^ self.frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let mut timings = StageTimings::default();
         let out = match &self.engine {
@@ -487,6 +535,8 @@ impl Navigator {
                     velocity,
                     contacts: &contacts,
                     seed,
+                    min_local_goal: self.cfg.min_local_goal,
+                    fallback_goal: local_goal::clamp_into_window(&self.cfg.geometry.grid, goal),
                 })?;
                 if let Some(s) = f.stage_ms {
                     [
@@ -532,9 +582,21 @@ impl Navigator {
             Some(b) => (candidates[b].clone(), pts(&out.ctrl[b * 16..(b + 1) * 16])),
             None => (Vec::new(), Vec::new()),
         };
+        let fallback = out.best.is_none();
+        let turn = if fallback {
+            let t = self
+                .last_turn
+                .unwrap_or_else(|| turn_side(&self.cfg.geometry.grid, &out.occupancy, goal));
+            self.last_turn = Some(t);
+            t
+        } else {
+            self.last_turn = None;
+            0.0
+        };
         self.frame += 1;
         timings.total = ms(t_all);
         Ok(Plan {
+            turn,
             trajectory,
             control_points,
             candidates,
@@ -612,16 +674,40 @@ impl Navigator {
         let (gh, gw) = enc.grid;
         let logits = self.heads.egress(&enc.tokens, gf, pf, gh, gw)?;
         let grid = self.cfg.geometry.grid;
-        let soft = self.local_goal.from_logits(&logits, depth);
+        // The configured depth filter runs once: the depth clamp of g_t and the geometry stage
+        // read the same (filtered) depth, as on the GPU.
+        let depth = crate::geometry::depth_filter::apply_cpu(
+            self.cfg.geometry.depth_filter,
+            depth,
+            &cam.params(),
+        )?;
+        let soft = match self.cfg.goal_source {
+            GoalSource::EgressSample => {
+                // A uniform from its own philox stream of the frame's seed (the DDPM noise uses
+                // streams from 0 up).
+                let r = crate::diffusion::rng::philox4x32(
+                    [0, 0, u32::MAX, 0],
+                    [seed as u32, (seed >> 32) as u32],
+                );
+                let u = (r[0] >> 8) as f32 * (1.0 / 16_777_216.0);
+                self.local_goal.sample(&logits, u, &depth)
+            }
+            _ => self.local_goal.from_logits(&logits, &depth),
+        };
         let best_patch = soft.map(|(b, _, _)| b);
         let gt = match self.cfg.goal_source {
-            GoalSource::Egress => soft.map_or(Vec2::ZERO, |(_, _, g)| g),
+            GoalSource::Egress | GoalSource::EgressSample => soft.map_or(Vec2::ZERO, |(_, _, g)| g),
             GoalSource::EpisodeGoal => local_goal::clamp_into_window(&grid, goal),
+        };
+        let gt = if gt.length() < self.cfg.min_local_goal {
+            local_goal::clamp_into_window(&grid, goal)
+        } else {
+            gt
         };
         timings.egress = ms(t);
         // 3. Geometry, with the remembered contacts marked before the distance transform.
         let t = Instant::now();
-        let mut geo = geometry_cpu(&self.cfg.geometry, depth)?;
+        let mut geo = geometry_cpu_filtered(&self.cfg.geometry, &depth)?;
         if self.mark_contacts(contacts, &mut geo.occupancy) {
             let g = self.cfg.geometry.grid;
             geo.sq_dist =
@@ -635,24 +721,42 @@ impl Navigator {
             geo.cost = crate::geometry::costmap::costmap_cpu(&geo.dist, &g, &cp)?;
         }
         timings.geometry = ms(t);
-        // 4. Navigation predictor.
+        // 4. Navigation predictor (or, for heads trained on the occupancy instead, its map).
         let t = Instant::now();
         let n = grid.cells();
-        let mut bev = vec![0.0f32; 3 * n];
-        let inv2s2 = 1.0 / (2.0 * self.cfg.goal_sigma * self.cfg.goal_sigma);
-        for i in 0..n {
-            bev[i] = (geo.occupancy[i] == OCCUPIED) as u32 as f32;
-            bev[n + i] = (geo.occupancy[i] == FREE) as u32 as f32;
-            let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);
-            bev[2 * n + i] = (-(p - gt).length_squared() * inv2s2).exp();
-        }
-        let outs = self.heads.navpred(&bev)?;
-        let posterior = HeadsWeights::posterior(
-            &outs
-                .last()
-                .ok_or_else(|| Error::config("heads", "np_steps is 0"))?
-                .0,
-        );
+        let posterior = match self.heads.inputs.generator {
+            GeneratorInput::Posterior => {
+                let mut bev = vec![0.0f32; 3 * n];
+                let inv2s2 = 1.0 / (2.0 * self.cfg.goal_sigma * self.cfg.goal_sigma);
+                for i in 0..n {
+                    bev[i] = (geo.occupancy[i] == OCCUPIED) as u32 as f32;
+                    bev[n + i] = (geo.occupancy[i] == FREE) as u32 as f32;
+                    let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);
+                    bev[2 * n + i] = (-(p - gt).length_squared() * inv2s2).exp();
+                }
+                let outs = self.heads.navpred(&bev)?;
+                HeadsWeights::posterior(
+                    &outs
+                        .last()
+                        .ok_or_else(|| Error::config("heads", "np_steps is 0"))?
+                        .0,
+                )
+            }
+            // The generator's first convolution is scaled by `cells` at load (it reads P·cells):
+            // divide here so it sees the occupancy field itself, as in training.
+            GeneratorInput::Occupancy => geo
+                .occupancy
+                .iter()
+                .map(|&s| {
+                    let v = match s {
+                        OCCUPIED => 1.0,
+                        FREE => 0.0,
+                        _ => 0.5,
+                    };
+                    v / n as f32
+                })
+                .collect(),
+        };
         timings.navpred = ms(t);
         // 5. Generator + DDPM.
         let t = Instant::now();
@@ -736,11 +840,33 @@ impl Navigator {
     pub fn reset(&mut self) {
         self.contacts.clear();
         self.frame = 0;
+        self.last_turn = None;
     }
 
     /// Contacts currently remembered (odometry frame).
     pub fn remembered_contacts(&self) -> Vec<Vec2> {
         self.contacts.iter().map(|(q, _)| *q).collect()
+    }
+}
+
+/// The side a fallback frame rotates to (see [`Plan::turn`]).
+fn turn_side(grid: &GridSpec, occupancy: &[u32], goal: Vec2) -> f32 {
+    let (mut left, mut right) = (0u32, 0u32);
+    for (i, &s) in occupancy.iter().enumerate() {
+        let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);
+        if s == OCCUPIED && p.length() < 2.0 {
+            if p.y > 0.0 {
+                left += 1;
+            } else {
+                right += 1;
+            }
+        }
+    }
+    match left.cmp(&right) {
+        std::cmp::Ordering::Less => 1.0,
+        std::cmp::Ordering::Greater => -1.0,
+        std::cmp::Ordering::Equal if goal.y < 0.0 => -1.0,
+        std::cmp::Ordering::Equal => 1.0,
     }
 }
 

@@ -11,7 +11,7 @@ use crate::geometry::occupancy::OCCUPIED;
 use crate::geometry::stage::geometry_cpu;
 use crate::geometry::{GeometryConfig, GridSpec};
 use crate::navigator::{ContactReport, Navigator};
-use crate::sim::bench::{Observation, Planner, PlannerOutput};
+use crate::sim::bench::{Observation, PlanDetail, Planner, PlannerOutput};
 
 /// Follows the reference path from its point nearest to the robot, 6 m ahead.
 #[derive(Clone, Debug, Default)]
@@ -359,6 +359,7 @@ impl Planner for Dwa {
 pub struct NavigatorPlanner {
     nav: Navigator,
     name: String,
+    last: Option<PlanDetail>,
 }
 
 impl NavigatorPlanner {
@@ -367,6 +368,7 @@ impl NavigatorPlanner {
         Self {
             nav,
             name: name.into(),
+            last: None,
         }
     }
 }
@@ -386,9 +388,15 @@ impl Planner for NavigatorPlanner {
 
     fn reset(&mut self) {
         self.nav.reset();
+        self.last = None;
+    }
+
+    fn detail(&self) -> Option<PlanDetail> {
+        self.last.clone()
     }
 
     fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
+        self.last = None;
         if obs.goal.length() < 1e-3 {
             return Ok(PlannerOutput::Stop);
         }
@@ -403,8 +411,13 @@ impl Planner for NavigatorPlanner {
                 (c, _) => c.into(),
             },
         )?;
+        self.last = Some(PlanDetail {
+            rejected: p.scores.iter().map(|s| !s.is_finite()).collect(),
+            candidates: p.candidates,
+            local_goal: Some(p.local_goal),
+        });
         Ok(if p.fallback {
-            PlannerOutput::Rotate
+            PlannerOutput::Turn(p.turn)
         } else {
             PlannerOutput::Trajectory(p.trajectory)
         })

@@ -54,6 +54,8 @@ pub enum PlannerOutput {
     Trajectory(Vec<Vec2>),
     /// Rotate in place towards the goal.
     Rotate,
+    /// Rotate in place to this side (+1 left, −1 right).
+    Turn(f32),
     /// Stand still.
     Stop,
 }
@@ -74,6 +76,55 @@ pub trait Planner {
     fn reset(&mut self) {}
     /// Plans from one observation.
     fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput>;
+    /// What the last [`plan`](Planner::plan) weighed (robot frame), for pictures and diagnosis;
+    /// planners without candidates leave it `None`.
+    fn detail(&self) -> Option<PlanDetail> {
+        None
+    }
+}
+
+/// A planner's view of one step beyond its answer (robot frame at the observation).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlanDetail {
+    /// Candidate trajectories.
+    pub candidates: Vec<Vec<Vec2>>,
+    /// Per candidate: rejected by the planner's critic.
+    pub rejected: Vec<bool>,
+    /// The intermediate goal the planner aimed at (tinynav: `g_t`).
+    pub local_goal: Option<Vec2>,
+}
+
+/// One replanning step as the runner saw it (world frame), kept when
+/// [`RunConfig::record_plans`] is set.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlanRecord {
+    /// Simulated time (s).
+    pub time: f32,
+    /// Robot pose at the observation.
+    pub pose: Pose2,
+    /// The answer, its trajectory in the world frame.
+    pub output: PlannerOutput,
+    /// [`Planner::detail`], candidates and local goal in the world frame.
+    pub detail: Option<PlanDetail>,
+}
+
+impl PlanRecord {
+    fn new(time: f32, pose: Pose2, output: &PlannerOutput, detail: Option<PlanDetail>) -> Self {
+        let world = |v: &[Vec2]| v.iter().map(|p| pose.to_odom(*p)).collect::<Vec<_>>();
+        Self {
+            time,
+            pose,
+            output: match output {
+                PlannerOutput::Trajectory(t) => PlannerOutput::Trajectory(world(t)),
+                o => o.clone(),
+            },
+            detail: detail.map(|d| PlanDetail {
+                candidates: d.candidates.iter().map(|c| world(c)).collect(),
+                rejected: d.rejected,
+                local_goal: d.local_goal.map(|g| pose.to_odom(g)),
+            }),
+        }
+    }
 }
 
 /// One episode: a scene, a start pose and a goal.
@@ -230,6 +281,9 @@ pub struct RunConfig {
     pub stuck_grace: f32,
     /// Sensor corruption.
     pub noise: SensorNoise,
+    /// Keep every replanning step in [`EpisodeResult::plans`] (pictures, diagnosis).
+    #[serde(default)]
+    pub record_plans: bool,
 }
 
 impl Default for RunConfig {
@@ -246,6 +300,7 @@ impl Default for RunConfig {
             stuck_dist: 0.1,
             stuck_grace: std::f32::consts::PI / 0.5,
             noise: SensorNoise::default(),
+            record_plans: false,
         }
     }
 }
@@ -313,6 +368,13 @@ pub struct EpisodeResult {
     pub planner_calls: u32,
     /// Planner wall time per call (ms, mean).
     pub planner_ms: f64,
+    /// Replanning steps answered with "rotate in place" or "stop" (tinynav: every candidate
+    /// rejected).
+    #[serde(default)]
+    pub fallbacks: u32,
+    /// Every replanning step, when [`RunConfig::record_plans`] is set.
+    #[serde(skip)]
+    pub plans: Vec<PlanRecord>,
     /// Robot positions every control step (world).
     #[serde(skip)]
     pub robot_path: Vec<Vec2>,
@@ -353,7 +415,8 @@ pub fn run_episode(
     let mut robot_path = vec![Vec2::new(pose.x, pose.y)];
     // (time, position) per control step, for the stuck test.
     let mut history: Vec<(f32, Vec2)> = vec![(0.0, Vec2::new(pose.x, pose.y))];
-    let (mut calls, mut plan_ms) = (0u32, 0.0f64);
+    let (mut calls, mut plan_ms, mut fallbacks) = (0u32, 0.0f64, 0u32);
+    let mut plans = Vec::new();
     let period = 1.0 / cfg.replan_hz;
     let steps_max = (cfg.time_limit / spec.dt).ceil() as usize;
     let mut frame_no = 0u64;
@@ -397,6 +460,12 @@ pub fn run_episode(
             mode = planner.plan(&obs)?;
             plan_ms += t0.elapsed().as_secs_f64() * 1e3;
             calls += 1;
+            if !matches!(mode, PlannerOutput::Trajectory(_)) {
+                fallbacks += 1;
+            }
+            if cfg.record_plans {
+                plans.push(PlanRecord::new(t, pose, &mode, planner.detail()));
+            }
             contact_since_plan = false;
             contact_normal = None;
             if let PlannerOutput::Trajectory(tr) = &mode {
@@ -411,6 +480,7 @@ pub fn run_episode(
                 let g = pose.to_robot(ep.goal);
                 (0.0, spec.w_max * g.y.atan2(g.x).signum())
             }
+            PlannerOutput::Turn(side) => (0.0, spec.w_max * side.signum()),
             PlannerOutput::Stop => (0.0, 0.0),
         };
         let (np, out) = robot::step(scene, spec, pose, v, w);
@@ -466,6 +536,8 @@ pub fn run_episode(
         } else {
             0.0
         },
+        fallbacks,
+        plans,
         robot_path,
     })
 }

@@ -5,7 +5,7 @@
 use glam::Vec2;
 
 use crate::error::{Error, Result};
-use crate::sim::bench::EpisodeResult;
+use crate::sim::bench::{EpisodeResult, PlannerOutput};
 use crate::sim::scene::{Kind, Scene};
 
 /// An RGB canvas over a scene's area.
@@ -113,6 +113,40 @@ impl Canvas {
         self.disc(Vec2::new(e.start.x, e.start.y), 0.25, [40, 80, 220]);
         self.disc(e.goal, 0.15, [220, 30, 30]);
         self.ring(e.goal, success_radius, [220, 30, 30]);
+    }
+
+    /// Overlays every recorded replanning step ([`EpisodeResult::plans`]) under the driven path:
+    /// candidates faint (rejected ones fainter), the chosen trajectory in purple, the local goal
+    /// as a small dark-yellow disc and a "rotate in place" step as a purple ring.
+    pub fn plans(&mut self, r: &EpisodeResult) {
+        for p in &r.plans {
+            if let Some(d) = &p.detail {
+                for (k, c) in d.candidates.iter().enumerate() {
+                    let rejected = d.rejected.get(k).copied().unwrap_or(false);
+                    self.polyline(
+                        c,
+                        if rejected {
+                            [235, 215, 215]
+                        } else {
+                            [200, 200, 225]
+                        },
+                    );
+                }
+            }
+        }
+        for p in &r.plans {
+            let at = Vec2::new(p.pose.x, p.pose.y);
+            match &p.output {
+                PlannerOutput::Trajectory(t) => {
+                    let pts: Vec<Vec2> = std::iter::once(at).chain(t.iter().copied()).collect();
+                    self.polyline(&pts, [150, 40, 170]);
+                }
+                _ => self.ring(at, 0.12, [150, 40, 170]),
+            }
+            if let Some(g) = p.detail.as_ref().and_then(|d| d.local_goal) {
+                self.disc(g, 0.04, [170, 140, 0]);
+            }
+        }
     }
 
     /// Writes the PNG.

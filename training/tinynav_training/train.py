@@ -353,9 +353,23 @@ def decode(delta, goal, scale):
     return decode_residual(delta, goal.unsqueeze(1).expand(-1, delta.shape[1], -1), scale)
 
 
-def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr=1e-3, bs=128, m_per=4):
+def generator_condition(heads, inp, b, posts, gen_input):
+    """The generator's map code for frames `b`: its encoding of the posterior (the system) or, for
+    the "no navigation predictor" ablation, of the occupancy field (occupied 1, unknown 0.5, free
+    0), passed divided by the cell count because `encode_posterior` multiplies by it."""
+    m = heads.generator
+    if gen_input == "occupancy":
+        occ = inp.ds.t["occupancy"][b]
+        field = torch.where(occ == 2, 1.0, torch.where(occ == 1, 0.0, 0.5)).float()
+        return m.encode_posterior(field / (field.shape[-1] * field.shape[-2]))
+    return m.encode_posterior(posts[b].float())
+
+
+def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr=1e-3, bs=128, m_per=4,
+                    gen_input="posterior", velocity=True, name="generator"):
     """x0-prediction MSE over t in {0..9} against `m_per` posterior targets per frame, + lambda_c
-    times the mean costmap along the decoded prediction."""
+    times the mean costmap along the decoded prediction. Ablations: `gen_input="occupancy"`
+    (conditioned on the occupancy map), `velocity=False` (zeros for (v, w))."""
     m = heads.generator
     sch = DdpmSchedule(10, 10)
     basis = basis_matrix(8, 32)
@@ -369,14 +383,41 @@ def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr
         step = torch.randint(10, (n,), generator=gen)
         noise = torch.randn(x0.shape, generator=gen)
         xt = sch.add_noise(x0, noise, step)
-        code = m.encode_posterior(posts[b].float())
+        code = generator_condition(heads, inp, b, posts, gen_input)
         goal, vel = t["local_goal"][b], t["velocity"][b]
+        if not velocity:
+            vel = torch.zeros_like(vel)
         x0_hat = m(xt, step, code, goal, vel)
         mse = ((x0_hat - x0) ** 2).mean()
         ctrl = decode(x0_hat.clamp(-1, 1).view(n, m_per, 6, 2), goal, scale)
         return mse + lam_c * L.coll(t["costmap"][b], ctrl, inp.grid, basis).mean()
 
-    return fit("generator", m, tr, epochs, work, gen, lr, bs, loss_of)
+    return fit(name, m, tr, epochs, work, gen, lr, bs, loss_of)
+
+
+def gt_targets(inp, targets, scale, work, bs=512):
+    """The "generator trained on tau_gt" ablation's targets: each frame's ground-truth path (cut
+    at g_t) fitted to the pinned residual spline, one per frame, beside the posterior targets'
+    posteriors (the generator still reads P)."""
+    ph = Phase(work, "targets_gt")
+    st = ph.load()
+    if st is not None:
+        return st
+    t0 = time.time()
+    fit = L.pinned_fit_matrix(8, 32)
+    gts = inp.ds.t["local_goal"].numpy()
+    out = np.zeros((inp.ds.n, 1, 6, 2), np.float32)
+    for i in range(0, inp.ds.n, bs):
+        b = torch.arange(i, min(i + bs, inp.ds.n))
+        _, route = inp.routes(b, 32)
+        for k, j in enumerate(b.tolist()):
+            out[j, 0] = L.fit_pinned_residual_np(route[k].double().numpy(), gts[j], fit, scale)
+    delta = torch.from_numpy(out)
+    st = {"posterior": targets["posterior"], "delta": delta.clamp(-1, 1), "wall": time.time() - t0,
+          "clipped": float((delta.abs() > 1).float().mean())}
+    ph.save(st)
+    log(f"[targets_gt] {inp.ds.n} ground-truth paths fitted in {st['wall']:.0f} s")
+    return st
 
 
 # ---------------------------------------------------------------------------------------------
@@ -384,7 +425,8 @@ def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr
 
 
 @torch.no_grad()
-def validate(heads, inp: Inputs, va, targets, lam_theta, lam_c, scale, n_gen=256, seed=0):
+def validate(heads, inp: Inputs, va, targets, lam_theta, lam_c, scale, n_gen=256, seed=0,
+             gen_input="posterior", velocity=True):
     ds, t = inp.ds, inp.ds.t
     out = {"frames": int(len(va))}
     # Egress.
@@ -432,8 +474,13 @@ def validate(heads, inp: Inputs, va, targets, lam_theta, lam_c, scale, n_gen=256
     n = len(b)
     lg = heads.navpred(inp.bev(b))[-1][0]
     post = torch.softmax(lg.flatten(1), -1).view(n, 64, 64)
-    code = heads.generator.encode_posterior(post)
+    if gen_input == "occupancy":
+        code = generator_condition(heads, inp, b, None, gen_input)
+    else:
+        code = heads.generator.encode_posterior(post)
     goal, vel = t["local_goal"][b], t["velocity"][b]
+    if not velocity:
+        vel = torch.zeros_like(vel)
     x = torch.randn(n, 16, 12, generator=gen)
     for st in sch.timesteps:
         x0 = heads.generator(x, torch.full((n,), st), code, goal, vel)
@@ -508,12 +555,31 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--data-wall-s", type=float, default=None, help="wall time of the export (recorded)")
     ap.add_argument("--loss-png", default=None)
+    ap.add_argument("--from-work", default=None,
+                    help="ablations: reuse the egress, navigation-predictor and posterior-target checkpoints of "
+                         "this finished run (copied into --work) and retrain only what the ablation changes")
+    ap.add_argument("--generator-targets", choices=["posterior", "gt"], default="posterior",
+                    help="ablation: train the generator on the ground-truth path instead of posterior samples")
+    ap.add_argument("--generator-input", choices=["posterior", "occupancy"], default="posterior",
+                    help="ablation (no navigation predictor): condition the generator on the occupancy map")
+    ap.add_argument("--no-velocity", action="store_true",
+                    help="ablation: the generator sees zeros instead of (v, w)")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     os.makedirs(a.work, exist_ok=True)
     os.makedirs(a.out, exist_ok=True)
+    if a.from_work:
+        import shutil
+        for ph in ("run.json", "egress.pt", "navpred.pt", "targets.pt"):
+            src, dst = os.path.join(a.from_work, ph), os.path.join(a.work, ph)
+            if not os.path.exists(src):
+                raise SystemExit(f"error: --from-work {a.from_work} has no {ph}: finish that run first")
+            if not os.path.exists(dst):
+                shutil.copyfile(src, dst)
+    ablation = {"generator_targets": a.generator_targets, "generator_input": a.generator_input,
+                "velocity": not a.no_velocity}
     walls = {}
     t0 = time.time()
     try:
@@ -555,16 +621,19 @@ def main(argv=None):
     heads.eval()
     t = time.time()
     targets = make_targets(heads, inp, a.work, a.paths, a.seed, a.residual_scale)
+    if a.generator_targets == "gt":
+        targets = gt_targets(inp, targets, a.residual_scale, a.work)
     walls["targets_s"] = targets.get("wall", time.time() - t)
     heads.train()
     t = time.time()
     st_gen = train_generator(heads, inp, tr, targets, E(a.epochs_generator), a.work, gen, a.lambda_c_gen,
-                             a.residual_scale)
+                             a.residual_scale, gen_input=a.generator_input, velocity=not a.no_velocity)
     heads.generator.load_state_dict(st_gen["model"])
     walls["generator_s"] = st_gen.get("wall", time.time() - t)
     heads.eval()
     t = time.time()
-    val = validate(heads, inp, va, targets, a.lambda_theta, a.lambda_c_np, a.residual_scale, seed=a.seed)
+    val = validate(heads, inp, va, targets, a.lambda_theta, a.lambda_c_np, a.residual_scale, seed=a.seed,
+                   gen_input=a.generator_input, velocity=not a.no_velocity)
     walls["validate_s"] = time.time() - t
     walls["this_run_s"] = time.time() - t0
     walls["training_total_s"] = sum(walls[k] for k in ("load_s", "egress_s", "navpred_s", "targets_s",
@@ -588,6 +657,10 @@ def main(argv=None):
         "loss_weights": {"lambda_theta": a.lambda_theta, "lambda_c_navpred": a.lambda_c_np,
                          "lambda_c_generator": a.lambda_c_gen},
         "posterior_paths_per_frame": a.paths,
+        # How the heads are fed (the Rust navigator reads this and feeds them the same way).
+        "inputs": {"generator": a.generator_input, "velocity": not a.no_velocity, "goal": True},
+        "ablation": None if ablation == {"generator_targets": "posterior", "generator_input": "posterior",
+                                         "velocity": True} else ablation,
         "final_losses": {k: v[-1] for k, v in hists.items()},
         "loss_history": hists,
         "validation": val,
