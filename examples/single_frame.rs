@@ -14,6 +14,11 @@
 //! [--heads h.safetensors --heads-config h.json] [--depth-scale 0.001] [--out p.png]`; depth is a
 //! 16-bit PNG in millimetres (scaled by `--depth-scale` to metres); the images must be 640×360
 //! (the default camera). `--backend gpu` runs every stage as WGSL kernels (default: cpu).
+//!
+//! `--record N [--out run.gif]`: drives the first N episodes of the simulator's smoke suite (one
+//! per family, then the next of each) with the navigator in closed loop and writes the panel of
+//! every replanning step, at a third of its size, as an animated GIF (one frame per plan, 0.25 s
+//! each).
 
 use glam::Vec2;
 use image::{Rgb, RgbImage};
@@ -167,6 +172,15 @@ fn run() -> Result<()> {
         println!("backend: CPU");
         Navigator::new_cpu(encoder, heads, cfg)?
     };
+    if let Some(n) = arg(&args, "--record") {
+        let n: usize = n
+            .parse()
+            .ok()
+            .filter(|n| (1..=40).contains(n))
+            .ok_or_else(|| Error::config("--record", format!("episodes in 1..=40, got {n:?}")))?;
+        let out = arg(&args, "--out").unwrap_or("single_frame.gif".into());
+        return record(nav, n, &out);
+    }
     nav.plan(&rgb, &depth, goal, [0.0, 0.0])?; // warm-up (thread pool, caches)
     let plan = nav.plan(&rgb, &depth, goal, [0.0, 0.0])?;
     report(&plan);
@@ -174,6 +188,101 @@ fn run() -> Result<()> {
     panel(&nav, &rgb, &plan).save(&out)?;
     println!("wrote {out}");
     Ok(())
+}
+
+/// `--record N`: closed-loop episodes of the smoke suite, the panel of every plan into a GIF.
+#[cfg(feature = "sim")]
+fn record(nav: Navigator, n: usize, out: &str) -> Result<()> {
+    use image::codecs::gif::{GifEncoder, Repeat};
+    use image::{Delay, Frame as GifFrame, imageops};
+    use tinynav::sim::baselines::NavigatorPlanner;
+    use tinynav::sim::bench::{Observation, PlanDetail, Planner, PlannerOutput, RunConfig};
+    use tinynav::sim::render::Renderer;
+
+    /// The navigator as a planner that keeps the panel of every plan.
+    struct Recorder {
+        inner: NavigatorPlanner,
+        frames: Vec<RgbImage>,
+    }
+    impl Planner for Recorder {
+        fn name(&self) -> String {
+            self.inner.name()
+        }
+        fn needs_rgb(&self) -> bool {
+            true
+        }
+        fn needs_depth(&self) -> bool {
+            true
+        }
+        fn reset(&mut self) {
+            self.inner.reset();
+        }
+        fn detail(&self) -> Option<PlanDetail> {
+            self.inner.detail()
+        }
+        fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
+            let out = self.inner.plan(obs)?;
+            if let Some(p) = self.inner.last_plan() {
+                let img = panel(self.inner.navigator(), obs.rgb, p);
+                let (w, h) = (img.width() / 3, img.height() / 3);
+                self.frames
+                    .push(imageops::resize(&img, w, h, imageops::FilterType::Triangle));
+            }
+            Ok(out)
+        }
+    }
+    let mut suite = tinynav::sim::Suite::named("smoke")?;
+    suite.episodes = n.div_ceil(suite.scenes.len()) as u32;
+    let cfg = RunConfig::default();
+    let renderer = Renderer::new(cfg.camera);
+    let mut rec = Recorder {
+        inner: NavigatorPlanner::new(nav, "tinynav"),
+        frames: Vec::new(),
+    };
+    let scenes = suite.episodes(&cfg.robot)?;
+    let mut order = Vec::new();
+    for k in 0..suite.episodes as usize {
+        for (scene, eps) in &scenes {
+            if let Some(ep) = eps.get(k) {
+                order.push((scene, ep));
+            }
+        }
+    }
+    for (scene, ep) in order.into_iter().take(n) {
+        let r = tinynav::sim::bench::run_episode(scene, ep, &mut rec, &renderer, &cfg)?;
+        println!(
+            "{} scene {} episode {}: {:?}, success {}, {} plans",
+            ep.family.name(),
+            ep.scene_seed,
+            ep.index,
+            r.termination,
+            r.success,
+            r.planner_calls
+        );
+    }
+    let file = std::fs::File::create(out).map_err(|e| Error::Io {
+        path: out.into(),
+        source: e,
+    })?;
+    let mut enc = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
+    enc.set_repeat(Repeat::Infinite)?;
+    let frames = rec.frames.len();
+    for f in rec.frames {
+        let rgba = image::DynamicImage::ImageRgb8(f).to_rgba8();
+        enc.encode_frame(GifFrame::from_parts(
+            rgba,
+            0,
+            0,
+            Delay::from_numer_denom_ms(250, 1),
+        ))?;
+    }
+    println!("wrote {out} ({frames} frames)");
+    Ok(())
+}
+
+#[cfg(not(feature = "sim"))]
+fn record(_nav: Navigator, _n: usize, _out: &str) -> Result<()> {
+    Err(Error::config("--record", "needs the `sim` feature"))
 }
 
 fn report(p: &Plan) {

@@ -228,3 +228,85 @@ fn collision_memory_follows_odometry_and_expires() {
         Err(Error::InvalidInput { .. })
     ));
 }
+
+/// Heads whose JSON records ablated inputs (`training.inputs`) are fed as trained: zero
+/// velocity, no goal features, or the occupancy map instead of the posterior (CPU only).
+#[test]
+fn heads_inputs_from_the_json_are_honoured() {
+    use tinynav::heads::GeneratorInput;
+    let dir = std::env::temp_dir().join(format!("tinynav_inputs_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let base: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{FIX}heads_random.json")).unwrap())
+            .unwrap();
+    let load = |inputs: serde_json::Value| {
+        let mut j = base.clone();
+        j["training"] = serde_json::json!({ "trained": true, "inputs": inputs });
+        let p = dir.join("heads.json");
+        std::fs::write(&p, j.to_string()).unwrap();
+        HeadsWeights::load(format!("{FIX}heads_random.safetensors"), &p).unwrap()
+    };
+    let cfg = NavigatorConfig {
+        seed: 4,
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let nav = |h: HeadsWeights| Navigator::new_cpu(enc.clone(), h, cfg.clone()).unwrap();
+
+    // No velocity: two commands give the same plan; with velocity they differ.
+    let h = load(serde_json::json!({ "velocity": false }));
+    assert!(!h.inputs.velocity && h.inputs.goal);
+    let (mut a, mut b) = (nav(h.clone()), nav(h));
+    let goal = Vec2::new(7.0, 1.0);
+    let pa = a.plan(&rgb, &depth, goal, [0.0, 0.0]).unwrap();
+    let pb = b.plan(&rgb, &depth, goal, [0.4, 0.3]).unwrap();
+    assert_eq!(pa.candidates, pb.candidates);
+    let full = load(serde_json::json!({}));
+    assert_eq!(full.inputs, tinynav::heads::HeadsInputs::default());
+    let (mut c, mut d) = (nav(full.clone()), nav(full));
+    let pc = c.plan(&rgb, &depth, goal, [0.0, 0.0]).unwrap();
+    let pd = d.plan(&rgb, &depth, goal, [0.4, 0.3]).unwrap();
+    assert_ne!(
+        pc.candidates, pd.candidates,
+        "velocity conditions the generator"
+    );
+
+    // No goal: the egress cell does not depend on the goal.
+    let h = load(serde_json::json!({ "goal": false }));
+    let mut e = nav(h);
+    let p1 = e
+        .plan(&rgb, &depth, Vec2::new(7.0, 3.0), [0.2, 0.0])
+        .unwrap();
+    let p2 = e
+        .plan(&rgb, &depth, Vec2::new(2.0, -4.0), [0.2, 0.0])
+        .unwrap();
+    assert_eq!(p1.egress_cell, p2.egress_cell);
+
+    // Occupancy instead of the posterior: the "posterior" is the occupancy field.
+    let h = load(serde_json::json!({ "generator": "occupancy" }));
+    assert_eq!(h.inputs.generator, GeneratorInput::Occupancy);
+    let mut f = nav(h.clone());
+    let p = f.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
+    let n = p.occupancy.len() as f32;
+    for (q, s) in p.posterior.iter().zip(&p.occupancy) {
+        let want = match *s {
+            OCCUPIED => 1.0,
+            1 => 0.0,
+            _ => 0.5,
+        } / n;
+        assert_eq!(*q, want);
+    }
+    // A misspelt input is a typed error, not a silent default.
+    let mut j = base.clone();
+    j["training"] = serde_json::json!({ "trained": true, "inputs": { "generator": "occupncy" } });
+    let p = dir.join("bad.json");
+    std::fs::write(&p, j.to_string()).unwrap();
+    assert!(matches!(
+        HeadsWeights::load(format!("{FIX}heads_random.safetensors"), &p),
+        Err(Error::Weights { .. })
+    ));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -811,3 +811,84 @@ fn egress_label_rules_on_hand_made_scenes() {
     let (px, _) = egress_label(&renderer, &room(vec![]), pose, &back, &grid, 6.0);
     assert_eq!(px.x, cam.intrinsics.width as f32 - 1.0);
 }
+
+/// Stands still: sees its first view over and over.
+struct StandStill;
+impl Planner for StandStill {
+    fn name(&self) -> String {
+        "stand-still".into()
+    }
+    fn plan(&mut self, _: &Observation<'_>) -> tinynav::Result<PlannerOutput> {
+        Ok(PlannerOutput::Stop)
+    }
+}
+
+#[test]
+fn exploration_measures_seen_floor_and_ends_at_contact_or_stuck() {
+    use tinynav::sim::baselines::FrontierExplorer;
+    use tinynav::sim::explore::{ExploreConfig, ExploreEnd, ExploreMetrics, run_explore};
+    let cfg = RunConfig::default();
+    let renderer = Renderer::new(cfg.camera);
+    let fam = Family::ClutteredEasy;
+    let scene = Scene::generate(fam, fam.eval_seed(0));
+    let map = TrueMap::new(&scene, tinynav::sim::bench::MAP_RES);
+    let ep = Episode::sample(&scene, &map, 0, fam.goal_range(), &cfg.robot).unwrap();
+    let ex = ExploreConfig {
+        time_limit: 20.0,
+        ..Default::default()
+    };
+    let still = run_explore(&scene, &ep, &mut StandStill, &renderer, &cfg, &ex).unwrap();
+    assert_eq!(
+        still.end,
+        ExploreEnd::Stuck,
+        "a robot that never moves is stuck"
+    );
+    assert!(still.time_to_contact.is_none() && still.path_length == 0.0);
+    // One view of an open arena: several m², at most the window (6.4 × 6.4 m).
+    assert!(
+        still.area_m2 > 3.0 && still.area_m2 <= 6.4 * 6.4,
+        "{}",
+        still.area_m2
+    );
+    let geometry = tinynav::geometry::GeometryConfig {
+        camera: cfg.camera,
+        ..Default::default()
+    };
+    let mut frontier = FrontierExplorer::new(geometry, cfg.robot.radius);
+    let f = run_explore(&scene, &ep, &mut frontier, &renderer, &cfg, &ex).unwrap();
+    assert!(
+        f.area_m2 > 1.5 * still.area_m2,
+        "frontier exploration sees more: {} vs {}",
+        f.area_m2,
+        still.area_m2
+    );
+    assert!(f.path_length > 1.0);
+    if f.end == ExploreEnd::Contact {
+        assert!(f.time_to_contact.is_some_and(|t| t <= f.time + 1e-3));
+    }
+    let m = ExploreMetrics::of([&still, &f]);
+    assert_eq!(m.respawns, 2);
+    assert!((m.area_mean - 0.5 * (still.area_m2 + f.area_m2)).abs() < 1e-3);
+    assert_eq!(
+        m.stuck,
+        if f.end == ExploreEnd::Stuck {
+            100.0
+        } else {
+            50.0
+        }
+    );
+}
+
+#[test]
+fn bar_chart_svg_has_one_bar_per_value() {
+    let groups = vec!["a".to_string(), "b & c".to_string(), "overall".to_string()];
+    let series = vec![
+        ("planner <1>".to_string(), vec![10.0, 50.0, 30.0]),
+        ("planner 2".to_string(), vec![100.0, f32::NAN, 0.0]),
+    ];
+    let svg = tinynav::sim::draw::bar_chart_svg("SR", "SR %", &groups, &series);
+    assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+    // 5 finite bars + 2 legend swatches + the background.
+    assert_eq!(svg.matches("<rect").count(), 5 + 2 + 1);
+    assert!(svg.contains("b &amp; c") && svg.contains("planner &lt;1&gt;"));
+}

@@ -60,6 +60,14 @@ struct Cli {
     cmd: Cmd,
 }
 
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum Task {
+    /// Point-goal navigation (the main table).
+    Pointnav,
+    /// No-goal exploration: explored area and time to the first contact per respawn.
+    Explore,
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum Backend {
     Gpu,
@@ -90,6 +98,8 @@ enum PlannerArg {
     Astar,
     /// Dynamic window approach on the same costmap.
     Dwa,
+    /// Frontier exploration on the same costmap (for `--task explore`).
+    Frontier,
     /// The tinynav navigator (CPU backend; stand-in encoder and the heads in weights/ unless
     /// given).
     Tinynav,
@@ -188,6 +198,12 @@ enum Cmd {
         /// Planner.
         #[arg(long, value_enum, default_value = "oracle")]
         planner: PlannerArg,
+        /// What the episodes ask for.
+        #[arg(long, value_enum, default_value = "pointnav")]
+        task: Task,
+        /// `--task explore`: time limit per respawn (s).
+        #[arg(long, default_value_t = 60.0)]
+        time_limit: f32,
         /// Output folder (summary.md, results.json, png/).
         #[arg(long)]
         out: PathBuf,
@@ -208,6 +224,18 @@ enum Cmd {
         serial: bool,
         #[command(flatten)]
         noise: NoiseArgs,
+    },
+    /// A grouped bar chart (SVG) of SR per family from `eval` output folders.
+    Chart {
+        /// `eval --out` folders (each with results.json), one bar series each.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// SVG file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Chart title.
+        #[arg(long, default_value = "Success rate per family")]
+        title: String,
     },
     /// Export training frames from the training scenes (sharded safetensors + manifest.json).
     Dataset {
@@ -400,6 +428,65 @@ fn export_dataset(
     Ok(())
 }
 
+/// `eval --task explore`: the respawns of `suite`, a table, JSON and PNGs of the driven paths.
+fn explore(
+    suite: &Suite,
+    cfg: &RunConfig,
+    make: &PlannerFactory,
+    time_limit: f32,
+    out: &std::path::Path,
+    png: usize,
+) -> Result<()> {
+    use tinynav::sim::explore::{ExploreConfig, run_explore_suite};
+    let ex = ExploreConfig {
+        time_limit,
+        ..Default::default()
+    };
+    let total = suite.scenes.len() as u64 * suite.episodes as u64;
+    let bar = progress_bar(total, "respawns");
+    let report = run_explore_suite(suite, cfg, &ex, make, &|d, _| bar.set_position(d as u64))?;
+    bar.finish();
+    std::fs::create_dir_all(out.join("png")).map_err(io_err(out))?;
+    let md = report.markdown();
+    std::fs::write(out.join("summary.md"), &md).map_err(io_err(out))?;
+    let json = serde_json::to_string_pretty(&report).map_err(|e| Error::InvalidInput {
+        what: "report",
+        reason: e.to_string(),
+    })?;
+    std::fs::write(out.join("results.json"), json).map_err(io_err(out))?;
+    let tag = report.planner.split(' ').next().unwrap_or("planner");
+    for fam in Family::ALL {
+        for r in report
+            .respawns
+            .iter()
+            .filter(|r| r.episode.family == fam)
+            .take(png)
+        {
+            let scene = Scene::generate(fam, r.episode.scene_seed);
+            let mut c = Canvas::scene(&scene, png_scale(&scene));
+            c.polyline(&r.robot_path, [40, 80, 220]);
+            c.disc(
+                glam::Vec2::new(r.episode.start.x, r.episode.start.y),
+                0.25,
+                [40, 80, 220],
+            );
+            if let Some(p) = r.robot_path.last().filter(|_| r.time_to_contact.is_some()) {
+                c.disc(*p, 0.12, [220, 30, 30]);
+            }
+            let name = format!(
+                "explore_{tag}_{}_{}_{}.png",
+                fam.name(),
+                r.episode.scene_seed,
+                r.episode.index
+            );
+            c.save(&out.join("png").join(name))?;
+        }
+    }
+    out!("{md}");
+    out!("wrote {}/summary.md, results.json, png/", out.display());
+    Ok(())
+}
+
 /// The replanning steps of an episode as JSON (world frame): what its PNG shows, in numbers.
 fn plans_json(r: &tinynav::sim::bench::EpisodeResult) -> serde_json::Value {
     use tinynav::sim::bench::PlannerOutput;
@@ -453,7 +540,9 @@ fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFa
     nav_cfg.geometry.occupancy.min_points = opts.min_points;
     nav_cfg.geometry.validate()?;
     let geometry = nav_cfg.geometry;
-    use tinynav::sim::baselines::{AstarCostmap, Dwa, NavigatorPlanner, Oracle, StraightLine};
+    use tinynav::sim::baselines::{
+        AstarCostmap, Dwa, FrontierExplorer, NavigatorPlanner, Oracle, StraightLine,
+    };
     Ok(match planner {
         PlannerArg::Oracle => Box::new(|| Ok(Box::new(Oracle) as Box<dyn Planner + Send>)),
         PlannerArg::Straight => Box::new(|| Ok(Box::new(StraightLine) as Box<dyn Planner + Send>)),
@@ -464,6 +553,10 @@ fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFa
         PlannerArg::Dwa => Box::new(move || {
             let r = RobotSpec::default();
             Ok(Box::new(Dwa::new(geometry, r.radius, r.v_max, r.w_max)) as Box<dyn Planner + Send>)
+        }),
+        PlannerArg::Frontier => Box::new(move || {
+            let r = RobotSpec::default();
+            Ok(Box::new(FrontierExplorer::new(geometry, r.radius)) as Box<dyn Planner + Send>)
         }),
         PlannerArg::Tinynav => {
             let cfg = EncoderConfig::vits();
@@ -540,6 +633,8 @@ fn run(cli: Cli) -> Result<()> {
             family,
             scene,
             planner,
+            task,
+            time_limit,
             out,
             png,
             png_failures,
@@ -587,6 +682,9 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             let make = make_planner(planner, &opts)?;
+            if task == Task::Explore {
+                return explore(&suite, &cfg, make.as_ref(), time_limit, &out, png);
+            }
             let total = suite.scenes.len() as u64 * suite.episodes as u64;
             let bar = progress_bar(total, "episodes");
             let report = run_suite(&suite, &cfg, make.as_ref(), !serial, &|d, _| {
@@ -625,6 +723,39 @@ fn run(cli: Cli) -> Result<()> {
             }
             out!("{md}");
             out!("wrote {}/summary.md, results.json, png/", out.display());
+        }
+        Cmd::Chart { runs, out, title } => {
+            let mut series = Vec::new();
+            let mut groups: Vec<String> = Vec::new();
+            for dir in &runs {
+                let path = dir.join("results.json");
+                let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+                let r: tinynav::sim::SuiteReport =
+                    serde_json::from_str(&text).map_err(|e| Error::InvalidInput {
+                        what: "eval results.json",
+                        reason: format!("{}: {e}", path.display()),
+                    })?;
+                let mut names: Vec<String> = r
+                    .families
+                    .iter()
+                    .map(|(f, _)| f.name().to_string())
+                    .collect();
+                names.push("overall".into());
+                if groups.is_empty() {
+                    groups = names;
+                } else if groups != names {
+                    return Err(Error::config(
+                        "chart",
+                        format!("{} has other families than the first run", dir.display()),
+                    ));
+                }
+                let mut vals: Vec<f32> = r.families.iter().map(|(_, m)| m.sr).collect();
+                vals.push(r.overall.sr);
+                series.push((r.planner.clone(), vals));
+            }
+            let svg = tinynav::sim::draw::bar_chart_svg(&title, "SR %", &groups, &series);
+            std::fs::write(&out, svg).map_err(io_err(&out))?;
+            out!("wrote {}", out.display());
         }
         Cmd::Dataset {
             frames,

@@ -147,6 +147,7 @@ pub enum GeneratorInput {
 /// How the heads were trained to be fed (the JSON's `training.inputs`; absent = the system).
 /// The navigator feeds them the same way, so an ablation's heads run without further flags.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct HeadsInputs {
     /// See [`GeneratorInput`].
     #[serde(default)]

@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::geometry::occupancy::OCCUPIED;
 use crate::geometry::stage::geometry_cpu;
 use crate::geometry::{GeometryConfig, GridSpec};
-use crate::navigator::{ContactReport, Navigator};
+use crate::navigator::{ContactReport, Navigator, Plan};
 use crate::sim::bench::{Observation, PlanDetail, Planner, PlannerOutput};
 
 /// Follows the reference path from its point nearest to the robot, 6 m ahead.
@@ -359,7 +359,7 @@ impl Planner for Dwa {
 pub struct NavigatorPlanner {
     nav: Navigator,
     name: String,
-    last: Option<PlanDetail>,
+    last: Option<Plan>,
 }
 
 impl NavigatorPlanner {
@@ -370,6 +370,16 @@ impl NavigatorPlanner {
             name: name.into(),
             last: None,
         }
+    }
+
+    /// The navigator.
+    pub fn navigator(&self) -> &Navigator {
+        &self.nav
+    }
+
+    /// The last plan (`None` before the first, or when the goal was reached).
+    pub fn last_plan(&self) -> Option<&Plan> {
+        self.last.as_ref()
     }
 }
 
@@ -392,7 +402,11 @@ impl Planner for NavigatorPlanner {
     }
 
     fn detail(&self) -> Option<PlanDetail> {
-        self.last.clone()
+        self.last.as_ref().map(|p| PlanDetail {
+            rejected: p.scores.iter().map(|s| !s.is_finite()).collect(),
+            candidates: p.candidates.clone(),
+            local_goal: Some(p.local_goal),
+        })
     }
 
     fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
@@ -411,15 +425,128 @@ impl Planner for NavigatorPlanner {
                 (c, _) => c.into(),
             },
         )?;
-        self.last = Some(PlanDetail {
-            rejected: p.scores.iter().map(|s| !s.is_finite()).collect(),
-            candidates: p.candidates,
-            local_goal: Some(p.local_goal),
-        });
-        Ok(if p.fallback {
+        let out = if p.fallback {
             PlannerOutput::Turn(p.turn)
         } else {
-            PlannerOutput::Trajectory(p.trajectory)
+            PlannerOutput::Trajectory(p.trajectory.clone())
+        };
+        self.last = Some(p);
+        Ok(out)
+    }
+}
+
+/// Classical frontier exploration (Yamauchi) on the same costmap, the baseline of the
+/// exploration table: it keeps a world map (odometry frame, 0.1 m) of what the geometry stage
+/// saw free or occupied, aims at the nearest frontier cell (seen free, next to never-seen) at
+/// least `min_distance` away and `clearance` from any seen obstacle, and drives there with
+/// [`AstarCostmap`] on the current frame's costmap.
+pub struct FrontierExplorer {
+    astar: AstarCostmap,
+    res: f32,
+    /// Never aim closer than this (m).
+    pub min_distance: f32,
+    /// Frontier cells this close to a seen obstacle are skipped (m).
+    pub clearance: f32,
+    /// World cells seen: `true` occupied, `false` free.
+    map: std::collections::HashMap<(i32, i32), bool>,
+    last: Option<PlanDetail>,
+}
+
+impl FrontierExplorer {
+    /// With the runtime's geometry and the robot radius.
+    pub fn new(geometry: GeometryConfig, robot_radius: f32) -> Self {
+        Self {
+            astar: AstarCostmap::new(geometry, robot_radius),
+            res: 0.1,
+            min_distance: 1.0,
+            clearance: robot_radius + 0.1,
+            map: Default::default(),
+            last: None,
+        }
+    }
+
+    fn key(&self, p: Vec2) -> (i32, i32) {
+        (
+            (p.x / self.res).floor() as i32,
+            (p.y / self.res).floor() as i32,
+        )
+    }
+}
+
+impl Planner for FrontierExplorer {
+    fn name(&self) -> String {
+        "frontier".into()
+    }
+
+    fn needs_depth(&self) -> bool {
+        true
+    }
+
+    fn reset(&mut self) {
+        self.map.clear();
+        self.last = None;
+    }
+
+    fn detail(&self) -> Option<PlanDetail> {
+        self.last.clone()
+    }
+
+    fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
+        self.last = None;
+        let geo = geometry_cpu(&self.astar.geometry, obs.depth)?;
+        let g = self.astar.geometry.grid;
+        for (i, &s) in geo.occupancy.iter().enumerate() {
+            if s == OCCUPIED || s == crate::geometry::occupancy::FREE {
+                let w = obs
+                    .pose
+                    .to_odom(g.cell_centre(i as u32 / g.cols, i as u32 % g.cols));
+                let k = self.key(w);
+                let occ = self.map.get(&k).copied().unwrap_or(false) || s == OCCUPIED;
+                self.map.insert(k, occ);
+            }
+        }
+        let here = Vec2::new(obs.pose.x, obs.pose.y);
+        let reach = (self.clearance / self.res).ceil() as i32;
+        let mut best: Option<(f32, Vec2)> = None;
+        for (&(x, y), &occ) in &self.map {
+            if occ {
+                continue;
+            }
+            let frontier = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+                .iter()
+                .any(|(dx, dy)| !self.map.contains_key(&(x + dx, y + dy)));
+            if !frontier {
+                continue;
+            }
+            let c = Vec2::new((x as f32 + 0.5) * self.res, (y as f32 + 0.5) * self.res);
+            let d = (c - here).length();
+            if d < self.min_distance || best.is_some_and(|(bd, _)| d >= bd) {
+                continue;
+            }
+            let near_obstacle = (-reach..=reach).any(|dx| {
+                (-reach..=reach).any(|dy| self.map.get(&(x + dx, y + dy)) == Some(&true))
+            });
+            if !near_obstacle {
+                best = Some((d, c));
+            }
+        }
+        let Some((_, target)) = best else {
+            return Ok(PlannerOutput::Turn(1.0));
+        };
+        let local = obs.pose.to_robot(target);
+        let sub = Observation {
+            goal: local,
+            ..*obs
+        };
+        let out = self.astar.plan(&sub)?;
+        self.last = Some(PlanDetail {
+            candidates: Vec::new(),
+            rejected: Vec::new(),
+            local_goal: Some(local),
+        });
+        Ok(match out {
+            PlannerOutput::Rotate => PlannerOutput::Turn(local.y.signum()),
+            o => o,
         })
     }
 }

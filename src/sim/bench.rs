@@ -109,7 +109,12 @@ pub struct PlanRecord {
 }
 
 impl PlanRecord {
-    fn new(time: f32, pose: Pose2, output: &PlannerOutput, detail: Option<PlanDetail>) -> Self {
+    pub(crate) fn new(
+        time: f32,
+        pose: Pose2,
+        output: &PlannerOutput,
+        detail: Option<PlanDetail>,
+    ) -> Self {
         let world = |v: &[Vec2]| v.iter().map(|p| pose.to_odom(*p)).collect::<Vec<_>>();
         Self {
             time,

@@ -162,3 +162,101 @@ impl Canvas {
         &self.img
     }
 }
+
+/// A grouped bar chart as SVG text (no font or plotting dependency: the viewer renders the
+/// labels): one group per entry of `groups`, one bar per series in each, values in `0..=max`.
+pub fn bar_chart_svg(
+    title: &str,
+    unit: &str,
+    groups: &[String],
+    series: &[(String, Vec<f32>)],
+) -> String {
+    const COLOURS: [&str; 8] = [
+        "#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860", "#da8bc3", "#8c8c8c",
+    ];
+    let esc = |s: &str| {
+        s.replace('&', "&amp;")
+            .replace('<', "&lt;")
+            .replace('>', "&gt;")
+    };
+    let max = series
+        .iter()
+        .flat_map(|(_, v)| v.iter().copied())
+        .filter(|v| v.is_finite())
+        .fold(0.0f32, f32::max)
+        .max(1e-6);
+    let top = if max <= 100.0 && max > 50.0 {
+        100.0
+    } else {
+        max * 1.1
+    };
+    let (left, right, upper, lower) = (60.0f32, 20.0f32, 40.0f32, 60.0f32);
+    let bar = 14.0f32;
+    let group_w = bar * series.len() as f32 + 24.0;
+    let plot_h = 260.0f32;
+    let legend_h = 18.0 * series.len() as f32;
+    let w = left + right + group_w * groups.len() as f32;
+    let h = upper + plot_h + lower + legend_h;
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w:.0}\" height=\"{h:.0}\" \
+         font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
+         <text x=\"{:.0}\" y=\"22\" font-size=\"15\" text-anchor=\"middle\">{}</text>\n",
+        w / 2.0,
+        esc(title)
+    );
+    let y_of = |v: f32| upper + plot_h * (1.0 - (v / top).clamp(0.0, 1.0));
+    for k in 0..=5 {
+        let v = top * k as f32 / 5.0;
+        let y = y_of(v);
+        s += &format!(
+            "<line x1=\"{left}\" x2=\"{:.0}\" y1=\"{y:.1}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>\
+             <text x=\"{:.0}\" y=\"{:.1}\" text-anchor=\"end\">{v:.0}</text>\n",
+            w - right,
+            left - 6.0,
+            y + 4.0
+        );
+    }
+    s += &format!(
+        "<text x=\"14\" y=\"{:.0}\" transform=\"rotate(-90 14 {:.0})\" text-anchor=\"middle\">{}</text>\n",
+        upper + plot_h / 2.0,
+        upper + plot_h / 2.0,
+        esc(unit)
+    );
+    for (g, name) in groups.iter().enumerate() {
+        let x0 = left + g as f32 * group_w + 12.0;
+        for (k, (_, vals)) in series.iter().enumerate() {
+            let v = vals.get(g).copied().unwrap_or(f32::NAN);
+            if !v.is_finite() {
+                continue;
+            }
+            let (x, y) = (x0 + k as f32 * bar, y_of(v));
+            s += &format!(
+                "<rect x=\"{x:.1}\" y=\"{y:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"{}\">\
+                 <title>{}: {v:.1}</title></rect>\n",
+                bar - 2.0,
+                upper + plot_h - y,
+                COLOURS[k % COLOURS.len()],
+                esc(&series[k].0)
+            );
+        }
+        s += &format!(
+            "<text x=\"{:.1}\" y=\"{:.0}\" text-anchor=\"middle\">{}</text>\n",
+            x0 + bar * series.len() as f32 / 2.0,
+            upper + plot_h + 18.0,
+            esc(name)
+        );
+    }
+    for (k, (name, _)) in series.iter().enumerate() {
+        let y = upper + plot_h + lower - 10.0 + 18.0 * k as f32;
+        s += &format!(
+            "<rect x=\"{left}\" y=\"{:.0}\" width=\"12\" height=\"12\" fill=\"{}\"/>\
+             <text x=\"{:.0}\" y=\"{:.0}\">{}</text>\n",
+            y - 10.0,
+            COLOURS[k % COLOURS.len()],
+            left + 18.0,
+            y,
+            esc(name)
+        );
+    }
+    s + "</svg>\n"
+}

@@ -9,7 +9,9 @@
 //!   pure-pursuit tracker;
 //! - [`gridplan`]: the exact grid planner on the true map (geodesic distances, reference paths);
 //! - [`mod@bench`]: the `Planner` trait, episodes, the runner, suites and metrics;
-//! - [`baselines`]: oracle, straight line, A* on the runtime's costmap, and the navigator;
+//! - [`baselines`]: oracle, straight line, A* and DWA on the runtime's costmap, frontier
+//!   exploration, and the navigator;
+//! - [`explore`]: no-goal exploration (explored area, time to first contact);
 //! - [`draw`]: top-down PNGs; [`dataset`]: training-frame export (sharded safetensors).
 //!
 //! [`Camera`]: crate::geometry::Camera
@@ -18,6 +20,7 @@ pub mod baselines;
 pub mod bench;
 pub mod dataset;
 pub mod draw;
+pub mod explore;
 pub mod gridplan;
 pub mod render;
 pub mod robot;

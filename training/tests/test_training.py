@@ -226,3 +226,44 @@ def test_tiny_end_to_end_run_learns_and_exports(tmp_path):
     other = _write_synthetic(str(tmp_path / "data2"), n=48, encoder="fnv64-0000000000000001")
     with pytest.raises(SystemExit, match="use another --work"):
         main(["--data", other, "--work", work, "--out", out])
+
+
+def test_ablations_retrain_only_the_generator_and_record_their_inputs(tmp_path):
+    data = _write_synthetic(str(tmp_path / "data"), n=96)
+    base, out = str(tmp_path / "base"), str(tmp_path / "out")
+    common = ["--data", data, "--epochs-egress", "2", "--epochs-navpred", "1", "--epochs-generator", "3",
+              "--paths", "2", "--threads", "2"]
+    main(common + ["--work", base, "--out", out])
+    assert json.load(open(os.path.join(out, "heads.json")))["training"]["ablation"] is None
+    for flags, inputs, targets in [
+        (["--generator-targets", "gt"], {"generator": "posterior", "velocity": True, "goal": True}, "gt"),
+        (["--generator-input", "occupancy"], {"generator": "occupancy", "velocity": True, "goal": True}, "posterior"),
+        (["--no-velocity"], {"generator": "posterior", "velocity": False, "goal": True}, "posterior"),
+    ]:
+        work, aout = str(tmp_path / f"w{len(flags)}{flags[-1]}"), str(tmp_path / f"o{len(flags)}{flags[-1]}")
+        main(common + ["--work", work, "--out", aout, "--from-work", base] + flags)
+        cfg = json.load(open(os.path.join(aout, "heads.json")))
+        assert cfg["training"]["inputs"] == inputs
+        assert cfg["training"]["ablation"]["generator_targets"] == targets
+        # Egress and navigation predictor are the base run's; the generator is retrained.
+        a = load(os.path.join(aout, "heads.safetensors"), os.path.join(aout, "heads.json"))
+        b = load(os.path.join(out, "heads.safetensors"), os.path.join(out, "heads.json"))
+        for part in ("egress", "navpred"):
+            for k, v in getattr(b, part).state_dict().items():
+                assert torch.equal(getattr(a, part).state_dict()[k], v), f"{flags}: {part}.{k} changed"
+        assert any(not torch.equal(a.generator.state_dict()[k], v) for k, v in b.generator.state_dict().items())
+    # No-goal exploration: only the egress head is retrained, on zeroed goal inputs.
+    ng, ngo = str(tmp_path / "ng"), str(tmp_path / "ngo")
+    main(common + ["--work", ng, "--out", ngo, "--from-work", base, "--no-goal"])
+    cfg = json.load(open(os.path.join(ngo, "heads.json")))
+    assert cfg["training"]["inputs"] == {"generator": "posterior", "velocity": True, "goal": False}
+    a = load(os.path.join(ngo, "heads.safetensors"), os.path.join(ngo, "heads.json"))
+    for part in ("navpred", "generator"):
+        for k, v in getattr(b, part).state_dict().items():
+            assert torch.equal(getattr(a, part).state_dict()[k], v), f"no-goal: {part}.{k} changed"
+    assert any(not torch.equal(a.egress.state_dict()[k], v) for k, v in b.egress.state_dict().items())
+    # The ground-truth targets reproduce each frame's route: decoded, they lie on the path.
+    gt = torch.load(os.path.join(str(tmp_path / "w2gt"), "targets_gt.pt"), weights_only=False)
+    assert gt["delta"].shape == (96, 1, 6, 2) and gt["clipped"] < 0.05
+    with pytest.raises(SystemExit, match="has no"):
+        main(common + ["--work", str(tmp_path / "x"), "--out", aout, "--from-work", str(tmp_path / "nothing")])

@@ -89,13 +89,19 @@ class Inputs:
         self.cells = self.grid.centres()
         self.inv2s2 = 1.0 / (2 * goal_sigma * goal_sigma)
         self.max_range = self.grid.x_max - ds.camera.forward
+        self.goal = True  # False: the egress head sees no goal (no-goal exploration)
 
     def egress(self, idx):
         t = self.ds.t
         goal = t["goal"][idx]
         gb = torch.atan2(goal[:, 1], goal[:, 0])
         tokens = self.ds.tokens[idx].float()
-        return tokens, goal_features(goal, self.half_fov), patch_features(self.bearings, gb, self.uv)
+        gf, pf = goal_features(goal, self.half_fov), patch_features(self.bearings, gb, self.uv)
+        if not self.goal:
+            # What the Rust navigator feeds heads whose JSON says inputs.goal = false.
+            gf = torch.zeros_like(gf)
+            pf = torch.cat([pf[..., :2], torch.zeros_like(pf[..., 2:])], -1)
+        return tokens, gf, pf
 
     def bev(self, idx, g_t=None):
         t = self.ds.t
@@ -564,6 +570,9 @@ def main(argv=None):
                     help="ablation (no navigation predictor): condition the generator on the occupancy map")
     ap.add_argument("--no-velocity", action="store_true",
                     help="ablation: the generator sees zeros instead of (v, w)")
+    ap.add_argument("--no-goal", action="store_true",
+                    help="no-goal exploration: retrain only the egress head with the goal conditioning zeroed "
+                         "(with --from-work the other heads are the base run's)")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -572,14 +581,18 @@ def main(argv=None):
     os.makedirs(a.out, exist_ok=True)
     if a.from_work:
         import shutil
-        for ph in ("run.json", "egress.pt", "navpred.pt", "targets.pt"):
+        gen_ablated = (a.generator_targets, a.generator_input, a.no_velocity) != ("posterior", "posterior", False)
+        reuse = ["run.json", "navpred.pt", "targets.pt"]
+        reuse += [] if a.no_goal else ["egress.pt"]
+        reuse += [] if gen_ablated else ["generator.pt"]
+        for ph in reuse:
             src, dst = os.path.join(a.from_work, ph), os.path.join(a.work, ph)
             if not os.path.exists(src):
                 raise SystemExit(f"error: --from-work {a.from_work} has no {ph}: finish that run first")
             if not os.path.exists(dst):
                 shutil.copyfile(src, dst)
     ablation = {"generator_targets": a.generator_targets, "generator_input": a.generator_input,
-                "velocity": not a.no_velocity}
+                "velocity": not a.no_velocity, "goal": not a.no_goal}
     walls = {}
     t0 = time.time()
     try:
@@ -600,6 +613,7 @@ def main(argv=None):
     cfg = HeadsConfig(residual_scale=a.residual_scale)
     heads = TinyNavHeads(cfg)
     inp = Inputs(ds, cfg)
+    inp.goal = not a.no_goal
     tr, va = ds.split()
     if a.max_frames:
         tr, va = tr[tr < a.max_frames], va[va < a.max_frames]
@@ -658,9 +672,9 @@ def main(argv=None):
                          "lambda_c_generator": a.lambda_c_gen},
         "posterior_paths_per_frame": a.paths,
         # How the heads are fed (the Rust navigator reads this and feeds them the same way).
-        "inputs": {"generator": a.generator_input, "velocity": not a.no_velocity, "goal": True},
+        "inputs": {"generator": a.generator_input, "velocity": not a.no_velocity, "goal": not a.no_goal},
         "ablation": None if ablation == {"generator_targets": "posterior", "generator_input": "posterior",
-                                         "velocity": True} else ablation,
+                                         "velocity": True, "goal": True} else ablation,
         "final_losses": {k: v[-1] for k, v in hists.items()},
         "loss_history": hists,
         "validation": val,
