@@ -44,8 +44,13 @@ fn score(cand: u32, out: ptr<function, f32>) -> bool {
             return false;
         }
         let c = cell_of(grid, q.x, q.y);
-        if (c.x >= 0 && state[u32(c.x) * grid.cols + u32(c.y)] == 2u) {
-            return false;
+        if (c.x >= 0) {
+            let i = u32(c.x) * grid.cols + u32(c.y);
+            // dist is +inf (not finite) without obstacles: never closer than min_clearance.
+            let db = dist_bits[i];
+            if (state[i] == 2u || (is_finite_bits(db) && bitcast<f32>(db) < cfg.min_clearance)) {
+                return false;
+            }
         }
         sum += sample_prox(q.x, q.y);
     }

@@ -391,12 +391,28 @@ fn critic_rejects_and_prefers_clearance() {
         n_curves: 3,
         n_samples: 16,
         inv_lambda: 1.0 / 0.3,
-        _pad: 0,
+        min_clearance: 0.0,
     };
     let out = critic::critic_cpu(&p, &g, &samples, &dist, &state).unwrap();
     assert!(out.scores[0].is_infinite(), "straight through the obstacle");
     assert!(out.scores[2] < out.scores[1], "more clearance scores lower");
     assert_eq!(out.best, Some(2));
+    // With a clearance, a candidate passing within it of an obstacle is rejected as well.
+    let near = critic::critic_cpu(
+        &CriticParams {
+            min_clearance: 1e9,
+            ..p
+        },
+        &g,
+        &samples,
+        &dist,
+        &state,
+    )
+    .unwrap();
+    assert_eq!(
+        near.best, None,
+        "every sample is within 1e9 m of the obstacle"
+    );
     let p1 = CriticParams { n_curves: 1, ..p };
     let all_bad = critic::critic_cpu(&p1, &g, &line(0.0), &dist, &state).unwrap();
     assert_eq!(all_bad.best, None, "all rejected → no plan");

@@ -292,10 +292,12 @@ fn critic_gpu_matches_cpu() {
     let _g = gpu_lock();
     let ctx = ctx();
     let mut rng = Rng::fresh("critic_gpu");
-    for (rows, cols, n_curves, n_samples) in [
-        (64u32, 64u32, 16u32, 32u32),
-        (23, 41, 7, 9),
-        (64, 64, 130, 5),
+    for (rows, cols, n_curves, n_samples, min_clearance) in [
+        (64u32, 64u32, 16u32, 32u32, 0.0f32),
+        (23, 41, 7, 9, 0.0),
+        (64, 64, 130, 5, 0.0),
+        (64, 64, 40, 32, 0.25),
+        (37, 29, 9, 17, 0.11),
     ] {
         let grid = GridSpec {
             rows,
@@ -313,7 +315,7 @@ fn critic_gpu_matches_cpu() {
             n_curves,
             n_samples,
             inv_lambda: 1.0 / 0.3,
-            _pad: 0,
+            min_clearance,
         };
         let k = CriticGpu::new(&ctx, &grid, p).unwrap();
         let mut samples = Vec::new();
@@ -331,6 +333,22 @@ fn critic_gpu_matches_cpu() {
         let gpu = k.run(&ctx, &samples, &dist, &state).unwrap();
         let cpu = critic::critic_cpu(&p, &grid.params(), &samples, &dist, &state).unwrap();
         assert!(cpu.scores[0].is_infinite());
+        if min_clearance > 0.0 {
+            // The clearance rejects more than the occupied cells alone (not vacuous).
+            let plain = critic::critic_cpu(
+                &CriticParams {
+                    min_clearance: 0.0,
+                    ..p
+                },
+                &grid.params(),
+                &samples,
+                &dist,
+                &state,
+            )
+            .unwrap();
+            let rejected = |s: &[f32]| s.iter().filter(|x| x.is_infinite()).count();
+            assert!(rejected(&cpu.scores) > rejected(&plain.scores));
+        }
         for (a, b) in gpu.scores.iter().zip(&cpu.scores) {
             assert!(a == b || (a - b).abs() <= 1e-5, "score {a} vs {b}");
         }

@@ -465,6 +465,8 @@ fn metric_formulas_on_hand_made_episodes() {
     assert!((m.collisions_per_10m - 10.0 * 3.0 / 20.0).abs() < 1e-5);
     assert!((m.hard_per_10m - 10.0 * 1.0 / 20.0).abs() < 1e-5);
     assert!((m.with_contact - 200.0 / 3.0).abs() < 1e-4);
+    // One of the two episodes with contact failed (the NavDP split).
+    assert!((m.with_contact_failed - 100.0 / 3.0).abs() < 1e-4);
     assert!((m.path_length - 20.0 / 3.0).abs() < 1e-5);
     assert!((m.planner_ms - 2.5).abs() < 1e-9);
 }

@@ -35,7 +35,8 @@ ablations)
   done ;;
 corruption)
   for p in tinynav astar; do
-    run "cor_${p}_clean" $std1 --planner $p
+    # Clean = the main table's first episode of each scene (episodes are deterministic and
+    # independent), so no run of its own: see tools/closed_loop_report.py.
     run "cor_${p}_dn002" $std1 --planner $p --depth-noise 0.02
     run "cor_${p}_dn002_median" $std1 --planner $p --depth-noise 0.02 --depth-median
     run "cor_${p}_dn005" $std1 --planner $p --depth-noise 0.05
@@ -55,8 +56,11 @@ explore)
   run explore_frontier $ex --planner frontier
   h=$abl/ablate_nogoal/out/heads.safetensors
   if [ -f "$h" ]; then run explore_tinynav $ex --planner tinynav --heads "$h" --ablation no-collision-memory
-  else echo "== explore_tinynav: no $h (train it first)"; fi
-  run explore_tinynav_goalheads $ex --planner tinynav --ablation no-collision-memory ;;
+  else echo "== explore_tinynav: no $h (train it first)"; fi ;;
+clearance)
+  # A critic that also rejects candidates within 0.15 m of an obstacle (not the paper's; off by
+  # default): does it lower the navigator's collisions? Against main_tinynav's first episodes.
+  run clear015_tinynav $std1 --planner tinynav --critic-clearance 0.15 ;;
 gpu)
   # The GPU backend (lavapipe here) on the smoke suite, beside the CPU backend.
   run smoke_cpu --suite smoke --planner tinynav --png 4

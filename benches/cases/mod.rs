@@ -135,7 +135,7 @@ pub fn cases(ctx: &Arc<GpuContext>) -> Vec<Case> {
             n_curves,
             n_samples: 32,
             inv_lambda: 1.0 / 0.3,
-            _pad: 0,
+            min_clearance: 0.0,
         };
         let samples: Vec<f32> = (0..n_curves * 32)
             .flat_map(|i| {

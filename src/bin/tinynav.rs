@@ -147,6 +147,10 @@ struct PlannerOpts {
     /// tinynav planner: a g_t closer than this (m) is replaced by the goal clamped into the window.
     #[arg(long)]
     min_local_goal: Option<f32>,
+    /// tinynav planner: the critic also rejects candidates passing closer than this (m) to an
+    /// obstacle.
+    #[arg(long)]
+    critic_clearance: Option<f32>,
 }
 
 /// Sensor corruption flags (all off by default).
@@ -533,6 +537,9 @@ fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFa
     }
     if let Some(m) = opts.min_local_goal {
         nav_cfg.min_local_goal = m;
+    }
+    if let Some(c) = opts.critic_clearance {
+        nav_cfg.critic_clearance = c;
     }
     if opts.depth_median {
         nav_cfg.geometry.depth_filter = tinynav::geometry::DepthFilter::Median3;

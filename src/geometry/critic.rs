@@ -16,12 +16,14 @@ use crate::gpu::{
 };
 
 crate::gpu_struct! {
-    /// Shape and λ for the critic kernel.
+    /// Shape and λ for the critic kernel; `min_clearance` (m): a sample whose cell is closer
+    /// than this to an obstacle (the EDT at the cell) rejects its candidate too (0 = only
+    /// samples in occupied cells do).
     pub struct CriticParams {
         pub n_curves: u32,
         pub n_samples: u32,
         pub inv_lambda: f32,
-        pub _pad: u32,
+        pub min_clearance: f32,
     }
 }
 
@@ -110,7 +112,7 @@ pub fn critic_cpu(
             let fc = ((g.y_max - y) / g.res).floor();
             if fr >= 0.0 && fc >= 0.0 && fr < g.rows as f32 && fc < g.cols as f32 {
                 let i = fr as usize * g.cols as usize + fc as usize;
-                if state[i] == OCCUPIED {
+                if state[i] == OCCUPIED || dist[i] < p.min_clearance {
                     rejected = true;
                     break;
                 }

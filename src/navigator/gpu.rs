@@ -289,7 +289,7 @@ impl GpuPipeline {
                 n_curves: nc,
                 n_samples: cfg.samples,
                 inv_lambda: 1.0 / geo_cfg.costmap.lambda_d,
-                _pad: 0,
+                min_clearance: cfg.critic_clearance,
             },
         );
         let gt: &GeometryTensors = geometry.tensors();

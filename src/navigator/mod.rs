@@ -72,6 +72,9 @@ pub struct NavigatorConfig {
     /// is closer), and lifted SR on 60 Home / Cluttered-Hard episodes from 63 % (off) to 70 %
     /// (BENCHMARKS.md).
     pub min_local_goal: f32,
+    /// The critic also rejects a candidate with a sample closer than this (m) to an obstacle
+    /// (the EDT at its cell); 0 = the paper's critic (only samples in occupied cells reject).
+    pub critic_clearance: f32,
 }
 
 /// See [`NavigatorConfig::goal_source`].
@@ -128,6 +131,7 @@ impl Default for NavigatorConfig {
             contact_offset: 0.3,
             goal_source: GoalSource::Egress,
             min_local_goal: 0.5,
+            critic_clearance: 0.0,
         }
     }
 }
@@ -414,6 +418,12 @@ impl Navigator {
             return Err(Error::config(
                 "navigator",
                 "need 8 control points, ≥1 candidate, ≥2 samples",
+            ));
+        }
+        if !(cfg.critic_clearance.is_finite() && cfg.critic_clearance >= 0.0) {
+            return Err(Error::config(
+                "navigator.critic_clearance",
+                format!("must be finite and ≥ 0, got {}", cfg.critic_clearance),
             ));
         }
         if !(cfg.min_local_goal.is_finite() && cfg.min_local_goal >= 0.0) {
@@ -796,7 +806,7 @@ impl Navigator {
             n_curves: nc,
             n_samples: self.cfg.samples,
             inv_lambda: 1.0 / self.cfg.geometry.costmap.lambda_d,
-            _pad: 0,
+            min_clearance: self.cfg.critic_clearance,
         };
         let cr = critic::critic_cpu(&cp, &grid.params(), &samples, &geo.dist, &geo.occupancy)?;
         timings.critic = ms(t);

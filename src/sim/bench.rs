@@ -645,6 +645,10 @@ pub struct Metrics {
     pub hard_per_10m: f32,
     /// Episodes with at least one contact (%).
     pub with_contact: f32,
+    /// The NavDP split of `with_contact`: episodes with contact that failed (%, of all episodes;
+    /// the rest of `with_contact` succeeded despite the contact).
+    #[serde(default)]
+    pub with_contact_failed: f32,
     /// Mean path length (m).
     pub path_length: f32,
     /// Mean planner time per call (ms).
@@ -686,6 +690,11 @@ impl Metrics {
             collisions_per_10m: per10(contacts),
             hard_per_10m: per10(hard),
             with_contact: 100.0 * r.iter().filter(|e| !e.contacts.is_empty()).count() as f32 / nf,
+            with_contact_failed: 100.0
+                * r.iter()
+                    .filter(|e| !e.contacts.is_empty() && !e.success)
+                    .count() as f32
+                / nf,
             path_length: len / nf,
             planner_ms: if calls > 0 { ms / calls as f64 } else { 0.0 },
         }
@@ -742,13 +751,13 @@ impl SuiteReport {
     pub fn markdown(&self) -> String {
         let mut s = format!(
             "Suite `{}`, planner `{}` ({} episodes, {:.0} s wall)\n\n\
-             | family | episodes | SR % | SPL % (straight) | SPL % (geodesic) | coll./10 m | hard/10 m | episodes w/ contact % | path m | planner ms/call |\n\
-             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+             | family | episodes | SR % | SPL % (straight) | SPL % (geodesic) | coll./10 m | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % |\n\
+             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
             self.suite, self.planner, self.overall.episodes, self.wall_s
         );
         let row = |name: &str, m: &Metrics| {
             format!(
-                "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} |\n",
+                "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {:.1} / {:.1} |\n",
                 m.episodes,
                 m.sr,
                 m.spl_straight,
@@ -757,7 +766,9 @@ impl SuiteReport {
                 m.hard_per_10m,
                 m.with_contact,
                 m.path_length,
-                m.planner_ms
+                m.planner_ms,
+                m.with_contact_failed,
+                m.with_contact - m.with_contact_failed
             )
         };
         for (f, m) in &self.families {
