@@ -163,6 +163,19 @@ fn collision_memory_follows_odometry_and_expires() {
             (r * grid.cols + c) as usize
         }] == 1.0
     );
+    // A failing frame (wrong depth size) in contact leaves the memory as it was.
+    let before = nav.remembered_contacts();
+    for _ in 0..5 {
+        assert!(
+            nav.plan_with_odometry(&rgb, &depth[1..], goal, [0.0, 0.0], Some(back), true)
+                .is_err()
+        );
+    }
+    assert_eq!(
+        nav.remembered_contacts(),
+        before,
+        "failed frames remember nothing"
+    );
     // Expired after collision_frames frames.
     let p = nav
         .plan_with_odometry(&rgb, &depth, goal, [0.0, 0.0], Some(back), false)
@@ -309,4 +322,72 @@ fn heads_inputs_from_the_json_are_honoured() {
         Err(Error::Weights { .. })
     ));
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Heads whose egress bias is NaN: every frame fails after its inputs were accepted (non-finite
+/// logits), i.e. after the contact was taken in.
+fn nan_egress_heads() -> HeadsWeights {
+    use safetensors::tensor::TensorView;
+    let bytes = std::fs::read(format!("{FIX}heads_random.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n.to_string(), t.shape().to_vec(), t.data().to_vec()))
+        .collect();
+    for (n, _, d) in owned.iter_mut() {
+        if n == "egress.head2.bias" {
+            for c in d.chunks_exact_mut(4) {
+                c.copy_from_slice(&f32::NAN.to_le_bytes());
+            }
+        }
+    }
+    let views: Vec<(String, TensorView<'_>)> = owned
+        .iter()
+        .map(|(n, s, d)| {
+            (
+                n.clone(),
+                TensorView::new(safetensors::Dtype::F32, s.clone(), d).unwrap(),
+            )
+        })
+        .collect();
+    let out = safetensors::serialize(views, None).unwrap();
+    let dir = std::env::temp_dir().join(format!("tinynav_nan_heads_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("heads.safetensors");
+    std::fs::write(&p, out).unwrap();
+    HeadsWeights::load(&p, format!("{FIX}heads_random.json")).unwrap()
+}
+
+#[test]
+fn a_failed_frame_leaves_the_collision_memory_as_it_was() {
+    use tinynav::Pose2;
+    let cfg = NavigatorConfig {
+        collision_frames: 3,
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let (rgb, depth) = (
+        render_rgb(&cam, &demo_scene()),
+        render_depth(&cam, &demo_scene()),
+    );
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let mut nav = Navigator::new_cpu(enc, nan_egress_heads(), cfg).unwrap();
+    let pose = Pose2::default();
+    for _ in 0..5 {
+        let r = nav.plan_with_odometry(
+            &rgb,
+            &depth,
+            Vec2::new(5.0, 0.0),
+            [0.2, 0.0],
+            Some(pose),
+            true,
+        );
+        assert!(r.is_err(), "NaN egress logits are an error");
+    }
+    assert!(
+        nav.remembered_contacts().is_empty(),
+        "failed frames remember no contact: {:?}",
+        nav.remembered_contacts()
+    );
 }

@@ -70,6 +70,22 @@ pub fn cases(ctx: &Arc<GpuContext>) -> Vec<Case> {
             }),
         });
     }
+    // The 3×3 depth median at the camera's size.
+    {
+        let k =
+            Arc::new(tinynav::geometry::depth_filter::MedianGpu::new(ctx, &cfg.camera).unwrap());
+        k.run(ctx, &depth).unwrap();
+        let (c, k2, d, cam) = (ctx.clone(), k.clone(), depth.clone(), cfg.camera.params());
+        out.push(Case {
+            name: "depth median 3x3 640x360".into(),
+            gpu: Box::new(move |n| {
+                time_dispatches(&c, std::slice::from_ref(k2.dispatch()), k2.pool(), n).unwrap()
+            }),
+            cpu: Box::new(move || {
+                tinynav::geometry::depth_filter::median3_cpu(&d, &cam).unwrap();
+            }),
+        });
+    }
     for side in [64u32, 256, 512] {
         let g = grid(side);
         let state = random_state(side, side as u64);

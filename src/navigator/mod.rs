@@ -459,6 +459,9 @@ impl Navigator {
     /// when reversing), in the odometry frame, and for `collision_frames` frames the cells within
     /// `collision_radius` of it (re-projected with the current pose) are occupied before the
     /// distance transform.
+    ///
+    /// A frame that fails (bad input, a GPU error) leaves the navigator as it was: its contact is
+    /// not remembered and the fallback side is kept, so failing frames cannot pile contacts up.
     pub fn plan_with_odometry(
         &mut self,
         rgb: &[u8],
@@ -468,7 +471,23 @@ impl Navigator {
         odom: Option<Pose2>,
         contact: impl Into<ContactReport>,
     ) -> Result<Plan> {
-        let contact = contact.into();
+        let saved = (self.contacts.clone(), self.last_turn);
+        let r = self.plan_frame(rgb, depth, goal, velocity, odom, contact.into());
+        if r.is_err() {
+            (self.contacts, self.last_turn) = saved;
+        }
+        r
+    }
+
+    fn plan_frame(
+        &mut self,
+        rgb: &[u8],
+        depth: &[f32],
+        goal: Vec2,
+        velocity: [f32; 2],
+        odom: Option<Pose2>,
+        contact: ContactReport,
+    ) -> Result<Plan> {
         let t_all = Instant::now();
         let cam = self.cfg.geometry.camera;
         let (iw, ih) = (
