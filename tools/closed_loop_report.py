@@ -101,6 +101,7 @@ def corruption():
     rows = [("clean", "clean", "1.00"), ("dn002", "depth noise σ = 0.02·z²", "1.00"),
             ("dn002_median", "depth noise 0.02·z² + 3×3 median", "–"), ("dn005", "depth noise σ = 0.05·z²", "0.19"),
             ("dn005_median", "depth noise 0.05·z² + 3×3 median", "1.00"), ("drop010", "depth dropout 10 %", "1.00"),
+            ("dn005_median_mp3", "depth noise 0.05·z² + median + 3 points per cell", "–"),
             ("drop030", "depth dropout 30 %", "0.91"), ("dark04", "RGB darkened ×0.4", "1.00"),
             ("rgb20", "RGB noise σ = 20", "1.00")]
     base = {p: load(f"cor_{p}_clean") for p in ("tinynav", "astar")}
@@ -159,8 +160,35 @@ def failures():
 main_table("main_", [("oracle", "oracle"), ("straight", "straight line"), ("astar", "A* on C_t"), ("dwa", "DWA on C_t"),
                      ("tinynav", "tinynav (stand-in encoder)")],
            "Main table (standard suite, first 2 episodes of each of the 60 scenes = 120; 2 Hz)")
-main_table("rate10_", [("astar", "A* on C_t"), ("dwa", "DWA on C_t"), ("tinynav", "tinynav (stand-in encoder)")],
-           "At the paper's planning rate (`--replan-hz 10`; first episode of each scene = 60)")
+def rate():
+    print("\n### Planning rate: 2 Hz vs 10 Hz (`--replan-hz 10`), first episode of the 10 Cluttered-Hard and 20 Home scenes\n")
+    print("| planner | rate | SR % | SPL % (straight) | coll./10 m | hard/10 m | episodes w/ contact % | planner ms/call |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    for p, label in [("astar", "A* on C_t"), ("dwa", "DWA on C_t"), ("tinynav", "tinynav")]:
+        main = load("main_" + p)
+        if main is not None:
+            eps = [e for e in main["episodes"] if e["episode"]["index"] == 0
+                   and e["episode"]["family"] in ("ClutteredHard", "Home")]
+            print("| " + label + " | 2 Hz (main table's episodes) | " + summary_cells(eps) + " |")
+        r = load("rate10_" + p)
+        if r is not None:
+            print("| " + label + " | 10 Hz | " + summary_cells(r["episodes"]) + " |")
+
+
+def summary_cells(eps):
+    n = len(eps)
+    if n == 0:
+        return "–"
+    length = sum(e["path_length"] for e in eps)
+    c = sum(len(e["contacts"]) for e in eps)
+    h = sum(sum(1 for k in e["contacts"] if k["hard"]) for e in eps)
+    calls = sum(e["planner_calls"] for e in eps)
+    ms = sum(e["planner_ms"] * e["planner_calls"] for e in eps) / max(calls, 1)
+    return (f"{100.0 * sum(e['success'] for e in eps) / n:.1f} | {100.0 * sum(e['spl_straight'] for e in eps) / n:.1f} | "
+            f"{10 * c / length:.3f} | {10 * h / length:.3f} | {100.0 * sum(1 for e in eps if e['contacts']) / n:.1f} | {ms:.2f}")
+
+
+rate()
 ablations()
 corruption()
 explore()

@@ -47,7 +47,9 @@ corruption)
   run cor_tinynav_dark04 $std1 --planner tinynav --darken 0.4
   run cor_tinynav_rgb20 $std1 --planner tinynav --rgb-noise 20 ;;
 rate)
-  for p in astar dwa tinynav; do run "rate10_$p" $std1 --planner $p --replan-hz 10; done ;;
+  # 10 Hz costs 5x the planner calls: the Cluttered-Hard and Home scenes' first episodes (30).
+  # (The same episodes at 2 Hz are in the main table: tools/closed_loop_report.py picks them.)
+  for p in astar dwa tinynav; do run "rate10_$p" $std1 --family cluttered-hard,home --planner $p --replan-hz 10; done ;;
 explore)
   # No-goal exploration: the egress head retrained without the goal and the generator without
   # velocity (tinynav train ... --train-args "--from-work W --no-goal --no-velocity"), collision
@@ -60,7 +62,10 @@ explore)
 clearance)
   # A critic that also rejects candidates within 0.15 m of an obstacle (not the paper's; off by
   # default): does it lower the navigator's collisions? Against main_tinynav's first episodes.
-  run clear015_tinynav $std1 --planner tinynav --critic-clearance 0.15 ;;
+  run clear015_tinynav $std1 --planner tinynav --critic-clearance 0.15
+  # σ = 0.05·z² with the median is not enough here (see BENCHMARKS.md): median + 3 points per cell.
+  run cor_tinynav_dn005_median_mp3 $std1 --planner tinynav --depth-noise 0.05 --depth-median --min-points 3
+  run cor_astar_dn005_median_mp3 $std1 --planner astar --depth-noise 0.05 --depth-median --min-points 3 ;;
 gpu)
   # The GPU backend (lavapipe here) on the smoke suite, beside the CPU backend.
   run smoke_cpu --suite smoke --planner tinynav --png 4
