@@ -100,9 +100,9 @@ def corruption():
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     rows = [("clean", "clean", "1.00"), ("dn002", "depth noise σ = 0.02·z²", "1.00"),
             ("dn002_median", "depth noise 0.02·z² + 3×3 median", "–"), ("dn005", "depth noise σ = 0.05·z²", "0.19"),
-            ("dn005_median", "depth noise 0.05·z² + 3×3 median", "1.00"), ("drop010", "depth dropout 10 %", "1.00"),
+            ("dn005_median", "depth noise 0.05·z² + 3×3 median", "1.00"),
             ("dn005_median_mp3", "depth noise 0.05·z² + median + 3 points per cell", "–"),
-            ("drop030", "depth dropout 30 %", "0.91"), ("dark04", "RGB darkened ×0.4", "1.00"),
+            ("drop010", "depth dropout 10 %", "1.00"), ("drop030", "depth dropout 30 %", "0.91"), ("dark04", "RGB darkened ×0.4", "1.00"),
             ("rgb20", "RGB noise σ = 20", "1.00")]
     base = {p: load(f"cor_{p}_clean") for p in ("tinynav", "astar")}
     for key, label, paper in rows:
