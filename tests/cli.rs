@@ -86,7 +86,19 @@ fn scene_eval_and_dataset_commands() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     assert_eq!(json["episodes"].as_array().unwrap().len(), 4);
-    assert_eq!(std::fs::read_dir(out.join("png")).unwrap().count(), 4);
+    // One PNG per family, each with its replanning steps as JSON beside it.
+    let files: Vec<std::path::PathBuf> = std::fs::read_dir(out.join("png"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    let ext = |p: &std::path::PathBuf, e: &str| p.to_string_lossy().ends_with(e);
+    assert_eq!(files.iter().filter(|p| ext(p, ".png")).count(), 4);
+    let traces: Vec<_> = files.iter().filter(|p| ext(p, ".plans.json")).collect();
+    assert_eq!(traces.len(), 4);
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(traces[0]).unwrap()).unwrap();
+    let steps = t["steps"].as_array().unwrap();
+    assert!(!steps.is_empty() && steps[0]["output"].is_string() && steps[0]["pose"].is_array());
     let ds = dir.join("ds");
     let o = run(&[
         "dataset",
