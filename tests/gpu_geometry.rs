@@ -333,22 +333,6 @@ fn critic_gpu_matches_cpu() {
         let gpu = k.run(&ctx, &samples, &dist, &state).unwrap();
         let cpu = critic::critic_cpu(&p, &grid.params(), &samples, &dist, &state).unwrap();
         assert!(cpu.scores[0].is_infinite());
-        if min_clearance > 0.0 {
-            // The clearance rejects more than the occupied cells alone (not vacuous).
-            let plain = critic::critic_cpu(
-                &CriticParams {
-                    min_clearance: 0.0,
-                    ..p
-                },
-                &grid.params(),
-                &samples,
-                &dist,
-                &state,
-            )
-            .unwrap();
-            let rejected = |s: &[f32]| s.iter().filter(|x| x.is_infinite()).count();
-            assert!(rejected(&cpu.scores) > rejected(&plain.scores));
-        }
         for (a, b) in gpu.scores.iter().zip(&cpu.scores) {
             assert!(a == b || (a - b).abs() <= 1e-5, "score {a} vs {b}");
         }
@@ -356,6 +340,36 @@ fn critic_gpu_matches_cpu() {
             (Some(a), Some(b)) => assert!(a == b || (cpu.scores[a] - cpu.scores[b]).abs() <= 1e-5),
             (a, b) => assert_eq!(a, b),
         }
+    }
+    // The clearance acts (not vacuous): one obstacle cell, a straight candidate passing one cell
+    // beside it (0.1 m) — kept without clearance, rejected with 0.15 m, on both backends.
+    let grid = GridSpec {
+        rows: 20,
+        cols: 21,
+        resolution: 0.1,
+        x_min: 0.0,
+        y_min: -1.05,
+    };
+    let mut state = vec![FREE; 20 * 21];
+    let (r, c) = grid.cell_of(1.05, 0.1).unwrap();
+    state[(r * grid.cols + c) as usize] = OCCUPIED;
+    let sq = edt::edt_sq_cpu(&state, 20, 21).unwrap();
+    let dist: Vec<f32> = sq.iter().map(|&s| edt::sq_to_metres(s, 0.1)).collect();
+    let samples: Vec<f32> = (0..9).flat_map(|k| [0.25 * k as f32, 0.0]).collect();
+    for (clearance, kept) in [(0.0f32, true), (0.15, false)] {
+        let p = CriticParams {
+            n_curves: 1,
+            n_samples: 9,
+            inv_lambda: 1.0 / 0.3,
+            min_clearance: clearance,
+        };
+        let cpu = critic::critic_cpu(&p, &grid.params(), &samples, &dist, &state).unwrap();
+        let gpu = CriticGpu::new(&ctx, &grid, p)
+            .unwrap()
+            .run(&ctx, &samples, &dist, &state)
+            .unwrap();
+        assert_eq!(cpu.best.is_some(), kept, "clearance {clearance}");
+        assert_eq!(gpu.best, cpu.best, "clearance {clearance}");
     }
 }
 
