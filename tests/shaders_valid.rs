@@ -7,6 +7,7 @@ fn all() -> Vec<Shader> {
     use tinynav::{diffusion, encoder, geometry, heads, navigator, nn};
     vec![
         geometry::camera::SHADER,
+        geometry::depth_filter::SHADER,
         geometry::occupancy::SHADER,
         geometry::edt::SHADER,
         geometry::costmap::SHADER,
