@@ -393,6 +393,173 @@ pub fn spl(success: bool, shortest: f32, path: f32) -> f32 {
     shortest / path.max(shortest)
 }
 
+/// The driving state both runners share (point goal here, [`crate::sim::explore`]): the pose
+/// and clock, the replanning schedule, the planner's answer in the world frame, its timing and
+/// records, and the driven path with the history the stuck rule reads.
+pub(crate) struct Drive {
+    /// Robot pose (world).
+    pub pose: Pose2,
+    /// Simulated time (s).
+    pub t: f32,
+    /// Path length driven (m).
+    pub length: f32,
+    /// Last command (v, ω).
+    pub vel: [f32; 2],
+    /// The planner's last answer.
+    pub mode: PlannerOutput,
+    /// Positions every control step (world).
+    pub robot_path: Vec<Vec2>,
+    /// Every replanning step, when [`RunConfig::record_plans`] is set.
+    pub plans: Vec<PlanRecord>,
+    /// Planner calls.
+    pub calls: u32,
+    world_path: Vec<Vec2>,
+    /// (time, position) per control step, for the stuck test.
+    history: Vec<(f32, Vec2)>,
+    plan_ms: f64,
+    next_plan: f32,
+    frame_no: u64,
+}
+
+impl Drive {
+    pub(crate) fn new(start: Pose2) -> Self {
+        let p = Vec2::new(start.x, start.y);
+        Self {
+            pose: start,
+            t: 0.0,
+            length: 0.0,
+            vel: [0.0; 2],
+            mode: PlannerOutput::Stop,
+            robot_path: vec![p],
+            plans: Vec::new(),
+            calls: 0,
+            world_path: Vec::new(),
+            history: vec![(0.0, p)],
+            plan_ms: 0.0,
+            next_plan: 0.0,
+            frame_no: 0,
+        }
+    }
+
+    /// The robot's position.
+    pub(crate) fn here(&self) -> Vec2 {
+        Vec2::new(self.pose.x, self.pose.y)
+    }
+
+    /// True when a replanning step is due (then the schedule moves on by one period).
+    pub(crate) fn plan_due(&mut self, cfg: &RunConfig) -> bool {
+        let due = self.t + 1e-4 >= self.next_plan;
+        if due {
+            self.next_plan += 1.0 / cfg.replan_hz;
+        }
+        due
+    }
+
+    /// Renders what `planner` reads (the depth also when `depth`), corrupted with this frame's
+    /// seed of episode `ep`.
+    pub(crate) fn observe(
+        &mut self,
+        planner: &dyn Planner,
+        renderer: &Renderer,
+        scene: &Scene,
+        ep: &Episode,
+        cfg: &RunConfig,
+        depth: bool,
+    ) -> render::Frame {
+        let mut frame = if planner.needs_rgb() {
+            renderer.render(scene, self.pose)
+        } else if depth || planner.needs_depth() {
+            render::Frame {
+                rgb: Vec::new(),
+                depth: renderer.render_depth(scene, self.pose),
+            }
+        } else {
+            render::Frame::default()
+        };
+        let seed = ep.scene_seed ^ ((ep.index as u64) << 32) ^ self.frame_no;
+        render::corrupt(&mut frame, &cfg.noise, seed);
+        self.frame_no += 1;
+        frame
+    }
+
+    /// Asks `planner` (timed, recorded when configured) and keeps a trajectory in the world
+    /// frame for the tracker.
+    pub(crate) fn plan(
+        &mut self,
+        planner: &mut dyn Planner,
+        obs: &Observation<'_>,
+        cfg: &RunConfig,
+    ) -> Result<()> {
+        let t0 = Instant::now();
+        self.mode = planner.plan(obs)?;
+        self.plan_ms += t0.elapsed().as_secs_f64() * 1e3;
+        self.calls += 1;
+        if cfg.record_plans {
+            self.plans.push(PlanRecord::new(
+                self.t,
+                self.pose,
+                &self.mode,
+                planner.detail(),
+            ));
+        }
+        if let PlannerOutput::Trajectory(tr) = &self.mode {
+            let (here, pose) = (self.here(), self.pose);
+            self.world_path = std::iter::once(here)
+                .chain(tr.iter().map(|p| pose.to_odom(*p)))
+                .collect();
+        }
+        Ok(())
+    }
+
+    /// One control step of the last answer (`PlannerOutput::Rotate` turns to `rotate_side`);
+    /// moves the pose and the clock on and returns the step's outcome.
+    pub(crate) fn step(
+        &mut self,
+        scene: &Scene,
+        cfg: &RunConfig,
+        rotate_side: f32,
+    ) -> robot::StepOutcome {
+        let spec = &cfg.robot;
+        let (v, w) = match &self.mode {
+            PlannerOutput::Trajectory(_) => cfg.tracker.command(spec, self.pose, &self.world_path),
+            PlannerOutput::Rotate => (0.0, spec.w_max * rotate_side),
+            PlannerOutput::Turn(side) => (0.0, spec.w_max * side.signum()),
+            PlannerOutput::Stop => (0.0, 0.0),
+        };
+        let (np, out) = robot::step(scene, spec, self.pose, v, w);
+        self.pose = np;
+        self.vel = [v, w];
+        self.t += spec.dt;
+        self.length += out.travelled;
+        let p = self.here();
+        self.robot_path.push(p);
+        self.history.push((self.t, p));
+        out
+    }
+
+    /// Stuck: less than `stuck_dist` from where the robot was `stuck_window` ago (after the
+    /// initial grace).
+    pub(crate) fn stuck(&self, cfg: &RunConfig) -> bool {
+        let t = self.t;
+        if t < cfg.stuck_window.max(cfg.stuck_grace) {
+            return false;
+        }
+        let h = &self.history;
+        let k = h.partition_point(|(ht, _)| *ht < t - cfg.stuck_window - 1e-4);
+        let old = h[k.saturating_sub(1).min(h.len() - 1)].1;
+        (self.here() - old).length() < cfg.stuck_dist
+    }
+
+    /// Mean planner wall time per call (ms).
+    pub(crate) fn planner_ms(&self) -> f64 {
+        if self.calls > 0 {
+            self.plan_ms / self.calls as f64
+        } else {
+            0.0
+        }
+    }
+}
+
 /// Runs one episode.
 pub fn run_episode(
     scene: &Scene,
@@ -406,92 +573,50 @@ pub fn run_episode(
     let privileged = Privileged {
         reference: ep.reference.clone(),
     };
-    let mut pose: Pose2 = ep.start.into();
-    let mut t = 0.0f32;
-    let mut next_plan = 0.0f32;
-    let mut mode = PlannerOutput::Stop;
-    let mut world_path: Vec<Vec2> = Vec::new();
-    let mut vel = [0.0f32; 2];
+    let mut d = Drive::new(ep.start.into());
     let mut in_contact = false;
     let mut contact_since_plan = false;
     let mut contact_normal: Option<Vec2> = None;
     let mut contacts = Vec::new();
-    let mut length = 0.0f32;
-    let mut robot_path = vec![Vec2::new(pose.x, pose.y)];
-    // (time, position) per control step, for the stuck test.
-    let mut history: Vec<(f32, Vec2)> = vec![(0.0, Vec2::new(pose.x, pose.y))];
-    let (mut calls, mut plan_ms, mut fallbacks) = (0u32, 0.0f64, 0u32);
-    let mut plans = Vec::new();
-    let period = 1.0 / cfg.replan_hz;
+    let mut fallbacks = 0u32;
     let steps_max = (cfg.time_limit / spec.dt).ceil() as usize;
-    let mut frame_no = 0u64;
     let termination = loop {
-        let here = Vec2::new(pose.x, pose.y);
-        if (ep.goal - here).length() < cfg.arrival {
+        if (ep.goal - d.here()).length() < cfg.arrival {
             break Termination::Arrived;
         }
-        if robot_path.len() > steps_max {
+        if d.robot_path.len() > steps_max {
             break Termination::Timeout;
         }
-        if t + 1e-4 >= next_plan {
-            next_plan += period;
-            let mut frame = if planner.needs_rgb() {
-                renderer.render(scene, pose)
-            } else if planner.needs_depth() {
-                render::Frame {
-                    rgb: Vec::new(),
-                    depth: renderer.render_depth(scene, pose),
-                }
-            } else {
-                render::Frame::default()
-            };
-            let seed = ep.scene_seed ^ ((ep.index as u64) << 32) ^ frame_no;
-            render::corrupt(&mut frame, &cfg.noise, seed);
-            frame_no += 1;
+        if d.plan_due(cfg) {
+            let frame = d.observe(planner, renderer, scene, ep, cfg, false);
+            let pose = d.pose;
             let obs = Observation {
                 rgb: &frame.rgb,
                 depth: &frame.depth,
                 goal: pose.to_robot(ep.goal),
-                velocity: vel,
+                velocity: d.vel,
                 pose,
                 collision: contact_since_plan,
                 contact_direction: contact_normal
                     .filter(|_| contact_since_plan)
                     .map(|n| pose.to_robot(Vec2::new(pose.x, pose.y) - n)),
-                time: t,
+                time: d.t,
                 privileged: &privileged,
             };
-            let t0 = Instant::now();
-            mode = planner.plan(&obs)?;
-            plan_ms += t0.elapsed().as_secs_f64() * 1e3;
-            calls += 1;
-            if !matches!(mode, PlannerOutput::Trajectory(_)) {
+            d.plan(planner, &obs, cfg)?;
+            if !matches!(d.mode, PlannerOutput::Trajectory(_)) {
                 fallbacks += 1;
-            }
-            if cfg.record_plans {
-                plans.push(PlanRecord::new(t, pose, &mode, planner.detail()));
             }
             contact_since_plan = false;
             contact_normal = None;
-            if let PlannerOutput::Trajectory(tr) = &mode {
-                world_path = std::iter::once(here)
-                    .chain(tr.iter().map(|p| pose.to_odom(*p)))
-                    .collect();
-            }
         }
-        let (v, w) = match &mode {
-            PlannerOutput::Trajectory(_) => cfg.tracker.command(spec, pose, &world_path),
-            PlannerOutput::Rotate => {
-                let g = pose.to_robot(ep.goal);
-                (0.0, spec.w_max * g.y.atan2(g.x).signum())
-            }
-            PlannerOutput::Turn(side) => (0.0, spec.w_max * side.signum()),
-            PlannerOutput::Stop => (0.0, 0.0),
-        };
-        let (np, out) = robot::step(scene, spec, pose, v, w);
+        let g = d.pose.to_robot(ep.goal);
+        let t = d.t;
+        let out = d.step(scene, cfg, g.y.atan2(g.x).signum());
+        let p = d.here();
         if out.contact && !in_contact {
             contacts.push(Contact {
-                at: Vec2::new(np.x, np.y),
+                at: p,
                 speed: out.approach_speed,
                 hard: out.approach_speed >= spec.hard_speed,
                 time: t,
@@ -503,47 +628,28 @@ pub fn run_episode(
         }
         // Hysteresis: a contact lasts until the robot is 1 cm clear again, so sliding along a wall
         // is one contact, not one per step.
-        in_contact = out.contact
-            || (in_contact && scene.clearance(Vec2::new(np.x, np.y)) < spec.radius + 0.01);
-        pose = np;
-        vel = [v, w];
-        t += spec.dt;
-        length += out.travelled;
-        let p = Vec2::new(pose.x, pose.y);
-        robot_path.push(p);
-        history.push((t, p));
-        // Stuck: less than stuck_dist from where the robot was stuck_window ago (after the
-        // initial grace).
-        if t >= cfg.stuck_window.max(cfg.stuck_grace) {
-            let k = history.partition_point(|(ht, _)| *ht < t - cfg.stuck_window - 1e-4);
-            let old = history[k.saturating_sub(1).min(history.len() - 1)].1;
-            if (p - old).length() < cfg.stuck_dist {
-                break Termination::Stuck;
-            }
+        in_contact = out.contact || (in_contact && scene.clearance(p) < spec.radius + 0.01);
+        if d.stuck(cfg) {
+            break Termination::Stuck;
         }
     };
-    let here = Vec2::new(pose.x, pose.y);
-    let final_distance = (ep.goal - here).length();
+    let final_distance = (ep.goal - d.here()).length();
     let success = final_distance < cfg.success;
     Ok(EpisodeResult {
         episode: ep.clone(),
         termination,
         success,
         final_distance,
-        path_length: length,
-        spl_straight: spl(success, ep.straight, length),
-        spl_geodesic: spl(success, ep.geodesic, length),
+        path_length: d.length,
+        spl_straight: spl(success, ep.straight, d.length),
+        spl_geodesic: spl(success, ep.geodesic, d.length),
         contacts,
-        time: t,
-        planner_calls: calls,
-        planner_ms: if calls > 0 {
-            plan_ms / calls as f64
-        } else {
-            0.0
-        },
+        time: d.t,
+        planner_calls: d.calls,
+        planner_ms: d.planner_ms(),
         fallbacks,
-        plans,
-        robot_path,
+        plans: d.plans,
+        robot_path: d.robot_path,
     })
 }
 
@@ -628,6 +734,12 @@ impl Suite {
     }
 }
 
+/// The mean time per call over runs given as (calls, mean ms per call) (0 without calls).
+pub(crate) fn mean_per_call(runs: impl Iterator<Item = (u32, f64)>) -> f64 {
+    let (calls, ms) = runs.fold((0u32, 0.0f64), |(c, m), (k, x)| (c + k, m + x * k as f64));
+    if calls > 0 { ms / calls as f64 } else { 0.0 }
+}
+
 /// Aggregate metrics of a set of episodes.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
@@ -670,11 +782,6 @@ impl Metrics {
             .iter()
             .map(|e| e.contacts.iter().filter(|c| c.hard).count())
             .sum();
-        let calls: u32 = r.iter().map(|e| e.planner_calls).sum();
-        let ms: f64 = r
-            .iter()
-            .map(|e| e.planner_ms * e.planner_calls as f64)
-            .sum();
         let per10 = |k: usize| {
             if len > 0.0 {
                 10.0 * k as f32 / len
@@ -696,7 +803,7 @@ impl Metrics {
                     .count() as f32
                 / nf,
             path_length: len / nf,
-            planner_ms: if calls > 0 { ms / calls as f64 } else { 0.0 },
+            planner_ms: mean_per_call(r.iter().map(|e| (e.planner_calls, e.planner_ms))),
         }
     }
 }
@@ -782,18 +889,23 @@ impl SuiteReport {
 /// Makes a fresh planner (one per worker thread).
 pub type PlannerFactory = dyn Fn() -> Result<Box<dyn Planner + Send>> + Sync;
 
-/// Runs every episode of `suite` with planners from `make` (one per worker; episodes run in
-/// parallel when `parallel`). `progress(done, total)` is called after each episode. Results
-/// are in suite order and do not depend on scheduling.
-pub fn run_suite(
+/// One episode's run inside [`run_jobs`]: scene, episode, the worker's planner, the renderer.
+pub(crate) type EpisodeJob<'a, R> =
+    dyn Fn(&Scene, &Episode, &mut dyn Planner, &Renderer) -> Result<R> + Sync + 'a;
+
+/// Runs `one` on every episode of `suite` with planners from `make` (one per worker; in parallel
+/// when `parallel`), calling `progress(done, total)` after each; results in suite order.
+/// Returns the planner's name and the results. Shared by [`run_suite`] and the exploration
+/// runner.
+pub(crate) fn run_jobs<R: Send>(
     suite: &Suite,
     cfg: &RunConfig,
     make: &PlannerFactory,
     parallel: bool,
     progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<SuiteReport> {
+    one: &EpisodeJob<'_, R>,
+) -> Result<(String, Vec<R>)> {
     cfg.validate()?;
-    let t0 = Instant::now();
     let scenes = suite.episodes(&cfg.robot)?;
     let renderer = Renderer::new(cfg.camera);
     let jobs: Vec<(usize, &Episode)> = scenes
@@ -807,12 +919,12 @@ pub fn run_suite(
     let mut first = make()?;
     let name = first.name();
     let run_one = |planner: &mut Box<dyn Planner + Send>, (k, ep): &(usize, &Episode)| {
-        let r = run_episode(&scenes[*k].0, ep, planner.as_mut(), &renderer, cfg);
+        let r = one(&scenes[*k].0, ep, planner.as_mut(), &renderer);
         let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         progress(d, total);
         r
     };
-    let results: Vec<EpisodeResult> = if parallel {
+    let results: Vec<R> = if parallel {
         jobs.par_iter()
             .map_init(make, |p, job| match p {
                 Ok(p) => run_one(p, job),
@@ -824,6 +936,23 @@ pub fn run_suite(
             .map(|j| run_one(&mut first, j))
             .collect::<Result<_>>()?
     };
+    Ok((name, results))
+}
+
+/// Runs every episode of `suite` with planners from `make` (one per worker; episodes run in
+/// parallel when `parallel`). `progress(done, total)` is called after each episode. Results
+/// are in suite order and do not depend on scheduling.
+pub fn run_suite(
+    suite: &Suite,
+    cfg: &RunConfig,
+    make: &PlannerFactory,
+    parallel: bool,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SuiteReport> {
+    let t0 = Instant::now();
+    let (name, results) = run_jobs(suite, cfg, make, parallel, progress, &|scene, ep, p, r| {
+        run_episode(scene, ep, p, r, cfg)
+    })?;
     Ok(SuiteReport::new(
         suite,
         name,

@@ -11,19 +11,17 @@
 use std::time::Instant;
 
 use glam::Vec2;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
 use crate::geometry::GeometryConfig;
 use crate::geometry::occupancy::FREE;
 use crate::geometry::stage::geometry_cpu;
-use crate::navigator::Pose2;
 use crate::sim::bench::{
-    Episode, Observation, PlanRecord, PlannerFactory, PlannerOutput, Privileged, RunConfig, Suite,
+    Drive, Episode, Observation, PlanRecord, PlannerFactory, Privileged, RunConfig, Suite,
+    mean_per_call, run_jobs,
 };
-use crate::sim::render::{self, Renderer};
-use crate::sim::robot;
+use crate::sim::render::Renderer;
 use crate::sim::scene::{Family, Scene};
 
 /// Exploration settings.
@@ -95,7 +93,6 @@ pub fn run_explore(
     ex: &ExploreConfig,
 ) -> Result<ExploreResult> {
     planner.reset();
-    let spec = &cfg.robot;
     let geometry = GeometryConfig {
         camera: cfg.camera,
         ..Default::default()
@@ -110,35 +107,13 @@ pub fn run_explore(
         (ext.y / ex.map_res).ceil() as usize,
     );
     let mut seen = vec![false; mw * mh];
-    let mut pose: Pose2 = ep.start.into();
-    let (mut t, mut next_plan, mut length) = (0.0f32, 0.0f32, 0.0f32);
-    let mut mode = PlannerOutput::Stop;
-    let mut world_path: Vec<Vec2> = Vec::new();
-    let mut vel = [0.0f32; 2];
-    let mut robot_path = vec![Vec2::new(pose.x, pose.y)];
-    let mut history: Vec<(f32, Vec2)> = vec![(0.0, Vec2::new(pose.x, pose.y))];
-    let (mut calls, mut plan_ms) = (0u32, 0.0f64);
-    let mut plans = Vec::new();
-    let period = 1.0 / cfg.replan_hz;
-    let mut frame_no = 0u64;
+    let mut d = Drive::new(ep.start.into());
     let (end, time_to_contact) = loop {
-        if t >= ex.time_limit {
+        if d.t >= ex.time_limit {
             break (ExploreEnd::TimeLimit, None);
         }
-        let here = Vec2::new(pose.x, pose.y);
-        if t + 1e-4 >= next_plan {
-            next_plan += period;
-            let mut frame = if planner.needs_rgb() {
-                renderer.render(scene, pose)
-            } else {
-                render::Frame {
-                    rgb: Vec::new(),
-                    depth: renderer.render_depth(scene, pose),
-                }
-            };
-            let seed = ep.scene_seed ^ ((ep.index as u64) << 32) ^ frame_no;
-            render::corrupt(&mut frame, &cfg.noise, seed);
-            frame_no += 1;
+        if d.plan_due(cfg) {
+            let frame = d.observe(planner, renderer, scene, ep, cfg, true);
             // The runner's own measurement of what is seen free (the same for every planner).
             let geo = geometry_cpu(&geometry, &frame.depth)?;
             let g = geometry.grid;
@@ -149,7 +124,7 @@ pub fn run_explore(
                 .filter(|(_, s)| **s == FREE)
             {
                 let c = g.cell_centre(i as u32 / g.cols, i as u32 % g.cols);
-                let w = pose.to_odom(c);
+                let w = d.pose.to_odom(c);
                 let q = ((w - origin) / ex.map_res).floor();
                 if q.x >= 0.0
                     && q.y >= 0.0
@@ -164,49 +139,21 @@ pub fn run_explore(
                 rgb: &frame.rgb,
                 depth: &frame.depth,
                 goal: Vec2::new(ex.hint, 0.0),
-                velocity: vel,
-                pose,
+                velocity: d.vel,
+                pose: d.pose,
                 collision: false,
                 contact_direction: None,
-                time: t,
+                time: d.t,
                 privileged: &privileged,
             };
-            let t0 = Instant::now();
-            mode = planner.plan(&obs)?;
-            plan_ms += t0.elapsed().as_secs_f64() * 1e3;
-            calls += 1;
-            if cfg.record_plans {
-                plans.push(PlanRecord::new(t, pose, &mode, planner.detail()));
-            }
-            if let PlannerOutput::Trajectory(tr) = &mode {
-                world_path = std::iter::once(here)
-                    .chain(tr.iter().map(|p| pose.to_odom(*p)))
-                    .collect();
-            }
+            d.plan(planner, &obs, cfg)?;
         }
-        let (v, w) = match &mode {
-            PlannerOutput::Trajectory(_) => cfg.tracker.command(spec, pose, &world_path),
-            PlannerOutput::Rotate => (0.0, spec.w_max),
-            PlannerOutput::Turn(side) => (0.0, spec.w_max * side.signum()),
-            PlannerOutput::Stop => (0.0, 0.0),
-        };
-        let (np, out) = robot::step(scene, spec, pose, v, w);
-        pose = np;
-        vel = [v, w];
-        t += spec.dt;
-        length += out.travelled;
-        let p = Vec2::new(pose.x, pose.y);
-        robot_path.push(p);
-        history.push((t, p));
-        if out.contact {
-            break (ExploreEnd::Contact, Some(t));
+        // No goal to turn towards: "rotate" turns left.
+        if d.step(scene, cfg, 1.0).contact {
+            break (ExploreEnd::Contact, Some(d.t));
         }
-        if t >= cfg.stuck_window.max(cfg.stuck_grace) {
-            let k = history.partition_point(|(ht, _)| *ht < t - cfg.stuck_window - 1e-4);
-            let old = history[k.saturating_sub(1).min(history.len() - 1)].1;
-            if (p - old).length() < cfg.stuck_dist {
-                break (ExploreEnd::Stuck, None);
-            }
+        if d.stuck(cfg) {
+            break (ExploreEnd::Stuck, None);
         }
     };
     let cells = seen.iter().filter(|s| **s).count();
@@ -215,16 +162,12 @@ pub fn run_explore(
         end,
         area_m2: cells as f32 * ex.map_res * ex.map_res,
         time_to_contact,
-        time: t,
-        path_length: length,
-        planner_calls: calls,
-        planner_ms: if calls > 0 {
-            plan_ms / calls as f64
-        } else {
-            0.0
-        },
-        robot_path,
-        plans,
+        time: d.t,
+        path_length: d.length,
+        planner_calls: d.calls,
+        planner_ms: d.planner_ms(),
+        robot_path: d.robot_path,
+        plans: d.plans,
     })
 }
 
@@ -279,11 +222,6 @@ impl ExploreMetrics {
             .iter()
             .map(|e| e.time_to_contact.unwrap_or(e.time))
             .collect();
-        let calls: u32 = r.iter().map(|e| e.planner_calls).sum();
-        let ms: f64 = r
-            .iter()
-            .map(|e| e.planner_ms * e.planner_calls as f64)
-            .sum();
         Self {
             respawns: n,
             area_mean: area.iter().sum::<f32>() / nf,
@@ -293,7 +231,7 @@ impl ExploreMetrics {
             contact: 100.0 * r.iter().filter(|e| e.end == ExploreEnd::Contact).count() as f32 / nf,
             stuck: 100.0 * r.iter().filter(|e| e.end == ExploreEnd::Stuck).count() as f32 / nf,
             path_length: r.iter().map(|e| e.path_length).sum::<f32>() / nf,
-            planner_ms: if calls > 0 { ms / calls as f64 } else { 0.0 },
+            planner_ms: mean_per_call(r.iter().map(|e| (e.planner_calls, e.planner_ms))),
         }
     }
 }
@@ -356,7 +294,6 @@ pub fn run_explore_suite(
     make: &PlannerFactory,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<ExploreReport> {
-    cfg.validate()?;
     if !(ex.time_limit.is_finite() && ex.time_limit > 0.0 && ex.map_res > 0.0 && ex.hint > 0.0) {
         return Err(crate::error::Error::config(
             "explore config",
@@ -364,30 +301,9 @@ pub fn run_explore_suite(
         ));
     }
     let t0 = Instant::now();
-    let scenes = suite.episodes(&cfg.robot)?;
-    let renderer = Renderer::new(cfg.camera);
-    let jobs: Vec<(usize, &Episode)> = scenes
-        .iter()
-        .enumerate()
-        .flat_map(|(k, (_, eps))| eps.iter().map(move |e| (k, e)))
-        .collect();
-    let total = jobs.len();
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let name = make()?.name();
-    let results: Vec<ExploreResult> = jobs
-        .par_iter()
-        .map_init(make, |p, (k, ep)| {
-            let p = p
-                .as_mut()
-                .map_err(|e| crate::error::Error::config("planner", e.to_string()))?;
-            let r = run_explore(&scenes[*k].0, ep, p.as_mut(), &renderer, cfg, ex);
-            progress(
-                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
-                total,
-            );
-            r
-        })
-        .collect::<Result<_>>()?;
+    let (name, results) = run_jobs(suite, cfg, make, true, progress, &|scene, ep, p, r| {
+        run_explore(scene, ep, p, r, cfg, ex)
+    })?;
     let families = Family::ALL
         .iter()
         .filter(|f| results.iter().any(|r| r.episode.family == **f))
