@@ -9,7 +9,7 @@ use glam::Vec2;
 use crate::error::Result;
 use crate::geometry::occupancy::OCCUPIED;
 use crate::geometry::stage::geometry_cpu;
-use crate::geometry::{GeometryConfig, GridSpec};
+use crate::geometry::{GeometryConfig, GeometryOutput, GridSpec};
 use crate::navigator::{ContactReport, Navigator, Plan};
 use crate::sim::bench::{Observation, PlanDetail, Planner, PlannerOutput};
 
@@ -79,6 +79,60 @@ impl AstarCostmap {
             geometry,
             inflate: robot_radius,
             cost_weight: 4.0,
+        }
+    }
+
+    /// A* towards the robot-frame `goal` on a geometry stage's output (its costmap, EDT and
+    /// occupancy), for callers that already ran the stage.
+    pub fn plan_on(&self, geo: &GeometryOutput, goal: Vec2) -> PlannerOutput {
+        let grid = self.geometry.grid;
+        let (rows, cols) = (grid.rows as usize, grid.cols as usize);
+        let blocked: Vec<bool> = geo
+            .dist
+            .iter()
+            .zip(&geo.occupancy)
+            .map(|(d, s)| *s == OCCUPIED || *d < self.inflate)
+            .collect();
+        let factor: Vec<f32> = geo
+            .cost
+            .iter()
+            .map(|c| 1.0 + self.cost_weight * c)
+            .collect();
+        // Start: the cell just ahead of the robot on the window's near edge.
+        let start = (rows - 1) * cols + cols / 2;
+        let (tr, tc) = target_cell(&grid, goal);
+        let mut goal = tr * cols + tc;
+        if blocked[goal] {
+            // Nearest free cell to the target.
+            let mut best = None;
+            for (i, _) in blocked.iter().enumerate().filter(|(_, b)| !**b) {
+                let (dr, dc) = ((i / cols) as f32 - tr as f32, (i % cols) as f32 - tc as f32);
+                let d = dr * dr + dc * dc;
+                if best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, i));
+                }
+            }
+            match best {
+                Some((_, i)) => goal = i,
+                None => return PlannerOutput::Rotate,
+            }
+        }
+        let mut blocked = blocked;
+        blocked[start] = false;
+        match astar(rows, cols, &blocked, &factor, start, goal) {
+            Some(cells) => {
+                let pts = cells
+                    .iter()
+                    .skip(1)
+                    .map(|&i| grid.cell_centre((i / cols) as u32, (i % cols) as u32))
+                    .collect::<Vec<_>>();
+                if pts.is_empty() {
+                    PlannerOutput::Rotate
+                } else {
+                    PlannerOutput::Trajectory(pts)
+                }
+            }
+            None => PlannerOutput::Rotate,
         }
     }
 }
@@ -202,55 +256,7 @@ impl Planner for AstarCostmap {
 
     fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
         let geo = geometry_cpu(&self.geometry, obs.depth)?;
-        let grid = self.geometry.grid;
-        let (rows, cols) = (grid.rows as usize, grid.cols as usize);
-        let blocked: Vec<bool> = geo
-            .dist
-            .iter()
-            .zip(&geo.occupancy)
-            .map(|(d, s)| *s == OCCUPIED || *d < self.inflate)
-            .collect();
-        let factor: Vec<f32> = geo
-            .cost
-            .iter()
-            .map(|c| 1.0 + self.cost_weight * c)
-            .collect();
-        // Start: the cell just ahead of the robot on the window's near edge.
-        let start = (rows - 1) * cols + cols / 2;
-        let (tr, tc) = target_cell(&grid, obs.goal);
-        let mut goal = tr * cols + tc;
-        if blocked[goal] {
-            // Nearest free cell to the target.
-            let mut best = None;
-            for (i, _) in blocked.iter().enumerate().filter(|(_, b)| !**b) {
-                let (dr, dc) = ((i / cols) as f32 - tr as f32, (i % cols) as f32 - tc as f32);
-                let d = dr * dr + dc * dc;
-                if best.is_none_or(|(bd, _)| d < bd) {
-                    best = Some((d, i));
-                }
-            }
-            match best {
-                Some((_, i)) => goal = i,
-                None => return Ok(PlannerOutput::Rotate),
-            }
-        }
-        let mut blocked = blocked;
-        blocked[start] = false;
-        match astar(rows, cols, &blocked, &factor, start, goal) {
-            Some(cells) => {
-                let pts = cells
-                    .iter()
-                    .skip(1)
-                    .map(|&i| grid.cell_centre((i / cols) as u32, (i % cols) as u32))
-                    .collect::<Vec<_>>();
-                if pts.is_empty() {
-                    Ok(PlannerOutput::Rotate)
-                } else {
-                    Ok(PlannerOutput::Trajectory(pts))
-                }
-            }
-            None => Ok(PlannerOutput::Rotate),
-        }
+        Ok(self.plan_on(&geo, obs.goal))
     }
 }
 
@@ -534,11 +540,7 @@ impl Planner for FrontierExplorer {
             return Ok(PlannerOutput::Turn(1.0));
         };
         let local = obs.pose.to_robot(target);
-        let sub = Observation {
-            goal: local,
-            ..*obs
-        };
-        let out = self.astar.plan(&sub)?;
+        let out = self.astar.plan_on(&geo, local);
         self.last = Some(PlanDetail {
             candidates: Vec::new(),
             rejected: Vec::new(),
