@@ -460,8 +460,9 @@ impl Navigator {
     /// `collision_radius` of it (re-projected with the current pose) are occupied before the
     /// distance transform.
     ///
-    /// A frame that fails (bad input, a GPU error) leaves the navigator as it was: its contact is
-    /// not remembered and the fallback side is kept, so failing frames cannot pile contacts up.
+    /// A frame that fails (bad input, a GPU error) leaves the navigator as it was: the collision
+    /// memory and the fallback side change only once a frame has succeeded, so failing frames
+    /// cannot pile contacts up.
     pub fn plan_with_odometry(
         &mut self,
         rgb: &[u8],
@@ -471,23 +472,7 @@ impl Navigator {
         odom: Option<Pose2>,
         contact: impl Into<ContactReport>,
     ) -> Result<Plan> {
-        let saved = (self.contacts.clone(), self.last_turn);
-        let r = self.plan_frame(rgb, depth, goal, velocity, odom, contact.into());
-        if r.is_err() {
-            (self.contacts, self.last_turn) = saved;
-        }
-        r
-    }
-
-    fn plan_frame(
-        &mut self,
-        rgb: &[u8],
-        depth: &[f32],
-        goal: Vec2,
-        velocity: [f32; 2],
-        odom: Option<Pose2>,
-        contact: ContactReport,
-    ) -> Result<Plan> {
+        let contact = contact.into();
         let t_all = Instant::now();
         let cam = self.cfg.geometry.camera;
         let (iw, ih) = (
@@ -524,7 +509,11 @@ impl Navigator {
                 reason: "must be finite and non-zero".into(),
             });
         }
-        let contacts = self.update_contacts(odom, contact, velocity[0]);
+        let memory = self.next_contacts(odom, contact, velocity[0]);
+        let contacts: Vec<Vec2> = match (odom, &memory) {
+            (Some(pose), Some(m)) => m.iter().map(|(q, _)| pose.to_robot(*q)).collect(),
+            _ => Vec::new(),
+        };
         // Egress features: the goal's, and per patch its ray's normalised position and bearing
         // relative to the goal.
         let half_fov = cam
@@ -622,6 +611,10 @@ impl Navigator {
             self.last_turn = None;
             0.0
         };
+        // The frame succeeded: commit its collision memory.
+        if let Some(m) = memory {
+            self.contacts = m;
+        }
         self.frame += 1;
         timings.total = ms(t_all);
         Ok(Plan {
@@ -641,19 +634,23 @@ impl Navigator {
         })
     }
 
-    /// Drops expired contacts, remembers a new one, and returns the live ones in the current
-    /// robot frame (none without odometry).
-    fn update_contacts(
-        &mut self,
+    /// The collision memory after this frame: expired contacts dropped and a new one added (in
+    /// the odometry frame); `None` without odometry (the memory stays as it is). The caller
+    /// commits it once the frame has succeeded.
+    fn next_contacts(
+        &self,
         odom: Option<Pose2>,
         contact: ContactReport,
         v: f32,
-    ) -> Vec<Vec2> {
-        let Some(pose) = odom else {
-            return Vec::new();
-        };
+    ) -> Option<Vec<(Vec2, u64)>> {
+        let pose = odom?;
         let frame = self.frame;
-        self.contacts.retain(|(_, until)| *until > frame);
+        let mut memory: Vec<(Vec2, u64)> = self
+            .contacts
+            .iter()
+            .copied()
+            .filter(|(_, until)| *until > frame)
+            .collect();
         let off = self.cfg.contact_offset;
         let at = match contact {
             ContactReport::None => None,
@@ -666,12 +663,9 @@ impl Navigator {
             let until = frame + self.cfg.collision_frames as u64;
             // At most one contact per frame, each alive `collision_frames` frames: never more
             // than the GPU pipeline's `nav.contacts` capacity.
-            self.contacts.push((pose.to_odom(p), until));
+            memory.push((pose.to_odom(p), until));
         }
-        self.contacts
-            .iter()
-            .map(|(q, _)| pose.to_robot(*q))
-            .collect()
+        Some(memory)
     }
 
     /// The CPU backend's frame: every stage's CPU reference in turn, timed per stage.
