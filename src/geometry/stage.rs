@@ -303,7 +303,8 @@ impl GeometryRunner {
 
 /// The CPU path of the whole stage (the references chained), the depth filter included.
 pub fn geometry_cpu(cfg: &GeometryConfig, depth: &[f32]) -> Result<GeometryOutput> {
-    cfg.validate()?;
+    // The filter only needs the image size (checked against `depth`); the config is validated
+    // once, below.
     let depth = depth_filter::apply_cpu(cfg.depth_filter, depth, &cfg.camera.params())?;
     geometry_cpu_filtered(cfg, &depth)
 }

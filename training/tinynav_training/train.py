@@ -579,9 +579,9 @@ def main(argv=None):
     torch.manual_seed(a.seed)
     os.makedirs(a.work, exist_ok=True)
     os.makedirs(a.out, exist_ok=True)
+    gen_ablated = (a.generator_targets, a.generator_input, a.no_velocity) != ("posterior", "posterior", False)
     if a.from_work:
         import shutil
-        gen_ablated = (a.generator_targets, a.generator_input, a.no_velocity) != ("posterior", "posterior", False)
         reuse = ["run.json", "navpred.pt", "targets.pt"]
         reuse += [] if a.no_goal else ["egress.pt"]
         reuse += [] if gen_ablated else ["generator.pt"]
@@ -673,8 +673,7 @@ def main(argv=None):
         "posterior_paths_per_frame": a.paths,
         # How the heads are fed (the Rust navigator reads this and feeds them the same way).
         "inputs": {"generator": a.generator_input, "velocity": not a.no_velocity, "goal": not a.no_goal},
-        "ablation": None if ablation == {"generator_targets": "posterior", "generator_input": "posterior",
-                                         "velocity": True, "goal": True} else ablation,
+        "ablation": ablation if gen_ablated or a.no_goal else None,
         "final_losses": {k: v[-1] for k, v in hists.items()},
         "loss_history": hists,
         "validation": val,
