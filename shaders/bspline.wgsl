@@ -11,7 +11,7 @@ fn knot(i: i32) -> f32 {
 
 @compute @workgroup_size(64, 1, 1)
 fn bspline(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let idx = gid.x;
+    let idx = gid.x + gid.y * 65535u * 64u;
     if (idx >= cfg.n_curves * cfg.n_samples) {
         return;
     }
@@ -24,6 +24,12 @@ fn bspline(@builtin(global_invocation_id) gid: vec3<u32>) {
     var d: array<vec2<f32>, 4>;
     for (var j = 0; j < 4; j++) {
         d[j] = ctrl[base + u32(j + k - 3)];
+        // A non-finite control point gives a NaN sample (by the bits: WGSL may drop NaN), which
+        // the critic rejects, as on the CPU.
+        if (!is_finite_bits(bitcast<u32>(d[j].x)) || !is_finite_bits(bitcast<u32>(d[j].y))) {
+            samples[idx] = vec2<f32>(bitcast<f32>(F32_NAN_BITS));
+            return;
+        }
     }
     for (var r = 1; r <= 3; r++) {
         for (var j = 3; j >= r; j--) {

@@ -9,7 +9,7 @@
 
 @compute @workgroup_size(64, 1, 1)
 fn ray_ground(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
+    let i = gid.x + gid.y * 65535u * 64u;
     if (i >= cfg.n_points) {
         return;
     }

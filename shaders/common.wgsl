@@ -1,11 +1,6 @@
 // Shared helpers (prepended after the struct declarations). Same arithmetic as GridSpec::cell_of.
 
-const F32_INF_BITS: u32 = 0x7f800000u;
-
-// WGSL lets compilers assume no NaN/Inf, so finiteness is tested on the bit pattern.
-fn is_finite_bits(b: u32) -> bool {
-    return (b & 0x7f800000u) != 0x7f800000u;
-}
+// (finite.wgsl comes first: is_finite_bits and the F32_*_BITS constants.)
 
 // Cell (row, col) holding robot-frame point (x, y), or (-1, -1) outside the window.
 fn cell_of(grid: GridParams, x: f32, y: f32) -> vec2<i32> {

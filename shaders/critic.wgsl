@@ -35,12 +35,21 @@ fn sample_prox(x: f32, y: f32) -> f32 {
     return top * (1.0 - wr) + bot * wr;
 }
 
+// More than one window extent beyond the window's edges (CPU twin: critic::far_outside).
+fn far_outside(x: f32, y: f32) -> bool {
+    let ex = f32(grid.rows) * grid.res;
+    let ey = f32(grid.cols) * grid.res;
+    return x > grid.x_max + ex || x < grid.x_max - 2.0 * ex || y > grid.y_max + ey
+        || y < grid.y_max - 2.0 * ey;
+}
+
 // Score of one candidate; returns false when it is rejected.
 fn score(cand: u32, out: ptr<function, f32>) -> bool {
     var sum = 0.0;
     for (var k = 0u; k < cfg.n_samples; k++) {
         let q = samples[cand * cfg.n_samples + k];
-        if (!is_finite_bits(bitcast<u32>(q.x)) || !is_finite_bits(bitcast<u32>(q.y))) {
+        if (!is_finite_bits(bitcast<u32>(q.x)) || !is_finite_bits(bitcast<u32>(q.y))
+            || far_outside(q.x, q.y)) {
             return false;
         }
         let c = cell_of(grid, q.x, q.y);

@@ -1,6 +1,9 @@
 // DDPM sampling with counter-based noise. CPU twins: diffusion::ddpm::{initial_noise, step_cpu}
 // and diffusion::rng (Philox4x32-10 + Box-Muller, the same integer stream).
-// ddpm_init: x = N(0,1). ddpm_step: x = c_x0 * clamp(x0, ±clip) + c_xt * x + sigma * N(0,1).
+// ddpm_init: x = N(0,1). ddpm_step: x = c_x0 * clamp(x0, ±clip) + c_xt * x + sigma * N(0,1);
+// a non-finite x0 or x (an overflowed generator) gives NaN, tested on the bits (WGSL may assume
+// no NaN, and clamp would turn it into a finite value): the critic then rejects the candidate,
+// as on the CPU.
 
 @group(0) @binding(0) var<uniform> p: DdpmStepParams;
 @group(0) @binding(1) var<storage, read_write> x: array<f32>;
@@ -43,7 +46,7 @@ fn normal(stream: u32, step: u32, element: u32) -> f32 {
 
 @compute @workgroup_size(64, 1, 1)
 fn ddpm_init(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
+    let i = gid.x + gid.y * 65535u * 64u;
     if (i >= p.n) {
         return;
     }
@@ -52,11 +55,17 @@ fn ddpm_init(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 @compute @workgroup_size(64, 1, 1)
 fn ddpm_step(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
+    let i = gid.x + gid.y * 65535u * 64u;
     if (i >= p.n) {
         return;
     }
-    var v = p.c_x0 * clamp(x0[i], -p.clip, p.clip) + p.c_xt * x[i];
+    let m = x0[i];
+    let xt = x[i];
+    if (!is_finite_bits(bitcast<u32>(m)) || !is_finite_bits(bitcast<u32>(xt))) {
+        x[i] = bitcast<f32>(F32_NAN_BITS);
+        return;
+    }
+    var v = p.c_x0 * clamp(m, -p.clip, p.clip) + p.c_xt * xt;
     if (p.sigma > 0.0) {
         v += p.sigma * normal(i / p.dim, p.step_id, i % p.dim);
     }

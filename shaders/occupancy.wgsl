@@ -74,7 +74,7 @@ fn occupancy_points(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 @compute @workgroup_size(64, 1, 1)
 fn occupancy_cells(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
+    let i = gid.x + gid.y * 65535u * 64u;
     if (i >= grid.rows * grid.cols) {
         return;
     }

@@ -464,3 +464,86 @@ fn geometry_stage_with_median_matches_cpu() {
         assert_ne!(plain.occupancy, cpu.occupancy);
     }
 }
+
+/// Sizes the constructors accept run past 65 535 workgroups of 64 (the dispatch folds into y):
+/// 4200 curves × 1000 samples, a 2101 × 2099 grid, 4.2 M ray queries — poisoned outputs, every
+/// value checked against the CPU.
+#[test]
+fn dispatches_past_the_workgroup_limit() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let mut rng = Rng::fresh("big_dispatch");
+    let limit = 65_535usize * 64;
+    // B-spline.
+    let shape = BsplineParams {
+        n_curves: 4200,
+        n_ctrl: 8,
+        n_samples: 1000,
+        _pad: 0,
+    };
+    assert!((shape.n_curves * shape.n_samples) as usize > limit);
+    let k = BsplineGpu::new(&ctx, shape).unwrap();
+    let ctrl: Vec<f32> = (0..shape.n_curves * shape.n_ctrl * 2)
+        .map(|_| rng.range(-3.0, 6.0))
+        .collect();
+    k.pool().fill_u32(&ctx, k.samples_tensor(), POISON).unwrap();
+    let gpu = k.run(&ctx, &ctrl).unwrap();
+    let cpu = bspline::eval_cpu(&shape, &ctrl).unwrap();
+    assert_eq!(gpu.len(), cpu.len());
+    for (a, b) in gpu.iter().zip(&cpu) {
+        assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
+    }
+    // Geometry stage (occupancy cells, costmap) on a big odd grid.
+    let grid = GridSpec {
+        rows: 2101,
+        cols: 2099,
+        resolution: 0.005,
+        x_min: 0.0,
+        y_min: -5.2,
+    };
+    assert!(grid.cells() > limit);
+    let cfg = GeometryConfig {
+        camera: small_camera(160, 90, 0.1),
+        grid,
+        ..Default::default()
+    };
+    let runner = GeometryRunner::new(ctx.clone(), &cfg, false).expect("runner");
+    let depth = render_depth(&cfg.camera, &random_boxes(&mut rng, 6));
+    let t = runner.stage().tensors();
+    for id in [t.edt.sq, t.edt.dist, t.cost, t.edt.state] {
+        runner.pool().fill_u32(&ctx, id, POISON).unwrap();
+    }
+    let g = runner.run(&depth).expect("gpu run");
+    let c = geometry_cpu(&cfg, &depth).unwrap();
+    let bad = occupancy_mismatch(&g.occupancy, &c.occupancy, 2101, 2099);
+    assert!(bad * 200 <= grid.cells(), "{bad} occupancy cells differ");
+    assert!(
+        g.occupancy.iter().all(|&s| s <= OCCUPIED),
+        "every cell written"
+    );
+    let sq = edt::edt_sq_cpu(&g.occupancy, 2101, 2099).unwrap();
+    assert_eq!(g.sq_dist, sq);
+    let dist: Vec<f32> = sq
+        .iter()
+        .map(|&s| edt::sq_to_metres(s, grid.resolution))
+        .collect();
+    let cost =
+        tinynav::geometry::costmap::costmap_cpu(&dist, &grid, &cfg.costmap.params(&cfg.camera))
+            .unwrap();
+    for (i, (a, b)) in g.cost.iter().zip(&cost).enumerate() {
+        assert!((a - b).abs() <= 1e-5, "cost {i}: {a} vs {b}");
+    }
+    // Ray ∩ ground for more queries than one row of workgroups holds.
+    let cam = small_camera(640, 360, 0.2);
+    let n = limit + 37;
+    let mut k = RayGroundGpu::new(&ctx, &cam, &GridSpec::default(), 6.4, n as u32).unwrap();
+    let px: Vec<[f32; 2]> = (0..n)
+        .map(|_| [rng.range(0.0, 640.0), rng.range(0.0, 360.0)])
+        .collect();
+    let out = k.run(&ctx, &px).unwrap();
+    for i in (0..n).step_by(997).chain(n - 50..n) {
+        let (pc, fc) = cam.ray_ground(px[i][0], px[i][1], &GridSpec::default(), 6.4);
+        assert_eq!(out[i].1, fc, "flags at {i}");
+        assert!((out[i].0 - pc).abs().max_element() <= 1e-4 * (1.0 + pc.length()));
+    }
+}

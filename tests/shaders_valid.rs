@@ -31,7 +31,7 @@ fn every_shader_validates() {
     let shaders = all();
     // Preludes (shared helpers) are not shaders of their own; matmul.wgsl is listed twice
     // (f32 and f16 variants).
-    let preludes = ["common.wgsl", "gelu.wgsl", "ground.wgsl"];
+    let preludes = ["common.wgsl", "finite.wgsl", "gelu.wgsl", "ground.wgsl"];
     let files = std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders"))
         .unwrap()
         .map(|e| e.unwrap().file_name().into_string().unwrap())

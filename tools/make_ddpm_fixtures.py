@@ -3,7 +3,7 @@
 
 Config: num_train_timesteps=10, beta_schedule="squaredcos_cap_v2", prediction_type="sample",
 clip_sample=True (range 1), variance_type="fixed_small", 10 inference steps ("leading").
-Stored: `betas`, `alphas_cumprod`, `timesteps`, and for one random trajectory batch (16 x 12):
+Stored: `betas`, `alphas_cumprod`, `timesteps`, the 1000-step `betas_1000` and `alphas_cumprod_1000`, and for one random trajectory batch (16 x 12):
 `x_init`, then per inference step i: `model.{i}` (the x0 prediction fed in), `noise.{i}` (the
 variance noise diffusers would draw, injected by patching randn_tensor) and `prev.{i}` (the
 scheduler's output, fed back as the next sample).
@@ -36,6 +36,10 @@ def main():
         t[f"model.{i}"] = model
         t[f"noise.{i}"] = noise
         t[f"prev.{i}"] = x.clone()
+    # The 1000-step schedule: torch's cumprod keeps a double running product (tinynav must too).
+    big = DDPMScheduler(num_train_timesteps=1000, beta_schedule="squaredcos_cap_v2")
+    t["betas_1000"] = big.betas.clone()
+    t["alphas_cumprod_1000"] = big.alphas_cumprod.clone()
     save_file({k: v.contiguous() for k, v in t.items()}, OUT)
     print(f"wrote {OUT}: {len(t)} tensors; timesteps {s.timesteps.tolist()}")
 

@@ -55,7 +55,7 @@ pub struct DdpmSchedule {
     pub config: DdpmConfig,
     /// β per training step (squaredcos_cap_v2, computed in f64, stored f32 as diffusers does).
     pub betas: Vec<f32>,
-    /// ᾱ (f32 cumulative product).
+    /// ᾱ (cumulative product in f64, stored f32, as torch's `cumprod` gives it).
     pub alphas_cumprod: Vec<f32>,
     /// Sampling steps, from the first (`t = T−1`) to the last (`t = 0`).
     pub steps: Vec<StepCoeffs>,
@@ -83,7 +83,7 @@ crate::gpu_struct! {
 pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     name: "ddpm",
     source: include_str!("../../shaders/ddpm.wgsl"),
-    prelude: &[DdpmStepParams::WGSL],
+    prelude: &[DdpmStepParams::WGSL, crate::gpu::FINITE_WGSL],
     specialise: &[],
     f16: false,
 };
@@ -112,11 +112,14 @@ impl DdpmSchedule {
                 (1.0 - alpha_bar(t2) / alpha_bar(t1)).min(0.999) as f32
             })
             .collect();
+        // torch.cumprod over f32 alphas (1 − β rounded to f32) runs its product in f64 and
+        // rounds each output once (diffusers' `alphas_cumprod`); an f32 running product drifts
+        // by up to 19 ulp at 1000 steps.
         let mut alphas_cumprod = Vec::with_capacity(n);
-        let mut acc = 1.0f32;
+        let mut acc = 1.0f64;
         for b in &betas {
-            acc *= 1.0 - b;
-            alphas_cumprod.push(acc);
+            acc *= (1.0f32 - b) as f64;
+            alphas_cumprod.push(acc as f32);
         }
         let ratio = n / k;
         let steps = (0..k)
@@ -204,6 +207,11 @@ pub fn step_with_noise(
     noise: impl Fn(usize) -> f32,
 ) {
     for (i, (xv, &m)) in x.iter_mut().zip(model_x0).enumerate() {
+        // An overflowed model (or state) poisons the value: the critic rejects its candidate.
+        if !(m.is_finite() && xv.is_finite()) {
+            *xv = f32::NAN;
+            continue;
+        }
         let x0 = m.clamp(-clip, clip);
         let mut v = s.c_x0 * x0 + s.c_xt * *xv;
         if s.sigma > 0.0 {
@@ -233,11 +241,16 @@ impl DdpmGpu {
         dim: u32,
         seed: u64,
     ) -> Result<Self> {
-        use crate::gpu::{Dispatch, PoolBuilder, groups, pool::FOREVER};
-        let n = streams * dim;
-        if n == 0 {
-            return Err(Error::config("ddpm", "streams and dim must be > 0"));
-        }
+        use crate::gpu::{Dispatch, PoolBuilder, pool::FOREVER};
+        let n = streams
+            .checked_mul(dim)
+            .filter(|&n| n > 0 && n <= 1 << 28)
+            .ok_or_else(|| {
+                Error::config(
+                    "ddpm",
+                    format!("streams × dim must be in 1..=2^28, got {streams} × {dim}"),
+                )
+            })?;
         let mut pb = PoolBuilder::new();
         let x = pb.activation("ddpm.x", n as u64 * 4, 0, FOREVER);
         let x0: Vec<_> = (0..schedule.steps.len())
@@ -260,7 +273,7 @@ impl DdpmGpu {
                 vec![(0, pool.uniform_binding(uinit)), (1, pool.binding(x))],
             )?,
             pipeline: init,
-            workgroups: [groups(n, 64), 1, 1],
+            workgroups: crate::gpu::flat_groups(n),
         }];
         for (i, u) in usteps.iter().enumerate() {
             pool.write_uniform(ctx, *u, &schedule.params(Some(i), n, dim, seed));
@@ -276,7 +289,7 @@ impl DdpmGpu {
                     ],
                 )?,
                 pipeline: step.clone(),
-                workgroups: [groups(n, 64), 1, 1],
+                workgroups: crate::gpu::flat_groups(n),
             });
         }
         Ok(Self {

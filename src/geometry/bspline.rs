@@ -5,7 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::gpu::{
-    Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId, groups,
+    Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId, flat_groups,
     pool::FOREVER, submit_and_read,
 };
 
@@ -140,7 +140,7 @@ pub fn basis_matrix(n_ctrl: u32, n_samples: u32) -> Vec<f32> {
 pub const SHADER: Shader = Shader {
     name: "bspline",
     source: include_str!("../../shaders/bspline.wgsl"),
-    prelude: &[BsplineParams::WGSL],
+    prelude: &[BsplineParams::WGSL, crate::gpu::FINITE_WGSL],
     specialise: &[],
     f16: false,
 };
@@ -169,7 +169,7 @@ pub fn dispatch(
         label: "bspline",
         pipeline,
         bind_group,
-        workgroups: [groups(shape.n_curves * shape.n_samples, 64), 1, 1],
+        workgroups: flat_groups(shape.n_curves * shape.n_samples),
     })
 }
 

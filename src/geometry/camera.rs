@@ -10,7 +10,7 @@ use glam::{Mat3, Vec2, Vec3};
 use crate::error::{Error, Result};
 use crate::geometry::grid::GridSpec;
 use crate::gpu::{
-    Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId, groups,
+    Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId, flat_groups,
     pool::FOREVER, submit_and_read,
 };
 
@@ -410,7 +410,7 @@ impl RayGroundGpu {
             label: "ray_ground",
             pipeline,
             bind_group,
-            workgroups: [groups(capacity, 64), 1, 1],
+            workgroups: flat_groups(capacity),
         };
         Ok(Self {
             pool,
@@ -448,7 +448,7 @@ impl RayGroundGpu {
             },
         );
         self.pool.write(ctx, self.pixels, pixels)?;
-        self.dispatch.workgroups = [groups(n, 64), 1, 1];
+        self.dispatch.workgroups = flat_groups(n);
         let out = submit_and_read(
             ctx,
             &self.pool,

@@ -4,12 +4,16 @@
 //! of view and rises linearly to 1 over `ramp_deg` beyond its edge, so route mass outside the view
 //! costs. The bearing is measured from the camera's position; the left and right edges are taken
 //! separately so an off-centre principal point is honoured.
+//!
+//! ρ depends only on the camera and the grid, so it is computed once on the host in f64
+//! ([`bearing_ramp_table`]) and both backends read the same table: WGSL's `atan2` may be 4096 ulp
+//! off, which on some GPUs alone would exceed the costmap's GPU = CPU tolerance.
 
 use crate::error::{Error, Result};
 use crate::geometry::camera::Camera;
 use crate::geometry::grid::{GridParams, GridSpec};
 use crate::gpu::{
-    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, Shader, TensorId, UniformId, groups,
+    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, Shader, TensorId, UniformId, flat_groups,
 };
 
 /// λ_d and the bearing ramp.
@@ -81,15 +85,28 @@ pub fn proximity(d: f32, inv_lambda: f32) -> f32 {
     }
 }
 
-/// The bearing ramp ρ for a robot-frame point.
+/// The bearing ramp ρ for a robot-frame point (in f64, rounded once).
 pub fn bearing_ramp(p: &CostmapParams, x: f32, y: f32) -> f32 {
-    let b = (y - p.cam_y).atan2(x - p.cam_x);
+    let b = (y as f64 - p.cam_y as f64).atan2(x as f64 - p.cam_x as f64);
     let edge = if b >= 0.0 {
         p.half_fov_left
     } else {
         p.half_fov_right
-    };
-    ((b.abs() - edge) * p.inv_ramp).clamp(0.0, 1.0)
+    } as f64;
+    ((b.abs() - edge) * p.inv_ramp as f64).clamp(0.0, 1.0) as f32
+}
+
+/// ρ at every cell centre, row-major: the table both backends read.
+pub fn bearing_ramp_table(grid: &GridSpec, p: &CostmapParams) -> Vec<f32> {
+    let g: GridParams = grid.params();
+    (0..grid.cells())
+        .map(|i| {
+            let (r, c) = ((i / g.cols as usize) as f32, (i % g.cols as usize) as f32);
+            let x = g.x_max - (r + 0.5) * g.res;
+            let y = g.y_max - (c + 0.5) * g.res;
+            bearing_ramp(p, x, y)
+        })
+        .collect()
 }
 
 /// CPU reference of `costmap.wgsl`.
@@ -101,16 +118,10 @@ pub fn costmap_cpu(dist: &[f32], grid: &GridSpec, p: &CostmapParams) -> Result<V
             got: format!("{}", dist.len()),
         });
     }
-    let g: GridParams = grid.params();
     Ok(dist
         .iter()
-        .enumerate()
-        .map(|(i, &d)| {
-            let (r, c) = ((i / g.cols as usize) as f32, (i % g.cols as usize) as f32);
-            let x = g.x_max - (r + 0.5) * g.res;
-            let y = g.y_max - (c + 0.5) * g.res;
-            proximity(d, p.inv_lambda).max(bearing_ramp(p, x, y))
-        })
+        .zip(bearing_ramp_table(grid, p))
+        .map(|(&d, rho)| proximity(d, p.inv_lambda).max(rho))
         .collect())
 }
 
@@ -123,14 +134,13 @@ pub const SHADER: Shader = Shader {
     f16: false,
 };
 
-/// The costmap dispatch: `dist` (m) into `cost`.
+/// The costmap dispatch: `dist` (m) and the [`bearing_ramp_table`] in `ramp` into `cost`.
 pub fn dispatch(
     ctx: &GpuContext,
     pool: &Pool,
     uniforms: [UniformId; 2],
     grid: &GridSpec,
-    dist: TensorId,
-    cost: TensorId,
+    [dist, ramp, cost]: [TensorId; 3],
 ) -> Result<Dispatch> {
     let pipeline = ctx.pipeline(&SHADER, "costmap")?;
     let bind_group = ctx.bind_group(
@@ -141,12 +151,13 @@ pub fn dispatch(
             (1, pool.uniform_binding(uniforms[1])),
             (2, pool.binding(dist)),
             (3, pool.binding(cost)),
+            (4, pool.binding(ramp)),
         ],
     )?;
     Ok(Dispatch {
         label: "costmap",
         pipeline,
         bind_group,
-        workgroups: [groups(grid.cells() as u32, 64), 1, 1],
+        workgroups: flat_groups(grid.cells() as u32),
     })
 }

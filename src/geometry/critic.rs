@@ -3,7 +3,9 @@
 //! "no obstacle" = `+∞` harmless). A candidate with any sample in an occupied cell, or any
 //! non-finite sample, is rejected (score `+∞`). The best is the lowest score, ties to the lowest
 //! index; `None` when every candidate is rejected (the caller then stops or rotates in place).
-//! Samples outside the window read the nearest edge values and are not occupancy-checked.
+//! Samples outside the window read the nearest edge values and are not occupancy-checked, up to
+//! one window extent beyond each edge ([`far_outside`]); a sample farther out rejects its
+//! candidate (an overflowed generator, not a path the robot can follow).
 
 use crate::error::{Error, Result};
 use crate::geometry::costmap::proximity;
@@ -73,6 +75,14 @@ pub fn argmax(v: &[f32]) -> Option<usize> {
     best
 }
 
+/// True for a point more than one window extent beyond the window's edges (same arithmetic as
+/// `far_outside` in `critic.wgsl`).
+pub fn far_outside(g: &GridParams, x: f32, y: f32) -> bool {
+    let ex = g.rows as f32 * g.res;
+    let ey = g.cols as f32 * g.res;
+    x > g.x_max + ex || x < g.x_max - 2.0 * ex || y > g.y_max + ey || y < g.y_max - 2.0 * ey
+}
+
 /// CPU reference of `critic.wgsl`. `samples` is `[n_curves][n_samples][2]` (robot frame, m);
 /// `dist` the EDT in metres; `state` the occupancy grid.
 pub fn critic_cpu(
@@ -104,7 +114,7 @@ pub fn critic_cpu(
         let mut rejected = false;
         for q in cand.chunks_exact(2) {
             let (x, y) = (q[0], q[1]);
-            if !(x.is_finite() && y.is_finite()) {
+            if !(x.is_finite() && y.is_finite()) || far_outside(g, x, y) {
                 rejected = true;
                 break;
             }

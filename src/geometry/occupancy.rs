@@ -335,7 +335,7 @@ pub fn dispatches(
             label: "occupancy_cells",
             pipeline: cells,
             bind_group: bg_cells,
-            workgroups: [groups(grid.rows * grid.cols, 64), 1, 1],
+            workgroups: crate::gpu::flat_groups(grid.rows * grid.cols),
         },
     ])
 }

@@ -60,6 +60,8 @@ pub struct GeometryTensors {
     pub edt: EdtTensors,
     /// Costmap (f32 per cell).
     pub cost: TensorId,
+    /// The costmap's bearing ramp per cell (written once at bind).
+    pub ramp: TensorId,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -123,6 +125,7 @@ impl GeometryStage {
         let state = pb.input("geometry.occupancy", cells * 4, FOREVER);
         let edt = EdtTensors::declare(pb, cells, state, s2);
         let cost = pb.activation("geometry.costmap", cells * 4, s4, FOREVER);
+        let ramp = pb.persistent("geometry.bearing_ramp", cells * 4);
         let uniforms = Uniforms {
             cam: pb.uniform::<CameraParams>("geometry.camera"),
             grid: pb.uniform::<GridParams>("geometry.grid"),
@@ -137,6 +140,7 @@ impl GeometryStage {
                 reach,
                 edt,
                 cost,
+                ramp,
             },
             uniforms,
         })
@@ -184,7 +188,13 @@ impl GeometryDecl {
         pool.write_uniform(ctx, u.cam, &cam);
         pool.write_uniform(ctx, u.grid, &cfg.grid.params());
         pool.write_uniform(ctx, u.occ, &cfg.occupancy.params(cam.width));
-        pool.write_uniform(ctx, u.cost, &cfg.costmap.params(&cfg.camera));
+        let cost_params = cfg.costmap.params(&cfg.camera);
+        pool.write_uniform(ctx, u.cost, &cost_params);
+        pool.write(
+            ctx,
+            t.ramp,
+            &costmap::bearing_ramp_table(&cfg.grid, &cost_params),
+        )?;
         let [points, cells] = occupancy::dispatches(
             ctx,
             pool,
@@ -194,7 +204,13 @@ impl GeometryDecl {
             [t.depth, t.edt.state, t.reach],
         )?;
         let [cols, rows] = edt::dispatches(ctx, pool, u.grid, &cfg.grid, &t.edt)?;
-        let cost = costmap::dispatch(ctx, pool, [u.grid, u.cost], &cfg.grid, t.edt.dist, t.cost)?;
+        let cost = costmap::dispatch(
+            ctx,
+            pool,
+            [u.grid, u.cost],
+            &cfg.grid,
+            [t.edt.dist, t.ramp, t.cost],
+        )?;
         let mut dispatches = match cfg.depth_filter {
             DepthFilter::None => Vec::new(),
             DepthFilter::Median3 => vec![depth_filter::dispatch(

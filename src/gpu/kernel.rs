@@ -325,9 +325,16 @@ pub fn flat_groups(n: u32) -> [u32; 3] {
     }
 }
 
-/// Helpers shared by several shaders (grid cell lookup, finiteness by bit pattern). Requires
+/// Finiteness by bit pattern (`is_finite_bits`, `F32_INF_BITS`, `F32_NAN_BITS`), for shaders
+/// without a grid.
+pub const FINITE_WGSL: &str = include_str!("../../shaders/finite.wgsl");
+
+/// Helpers shared by several shaders: [`FINITE_WGSL`] and the grid cell lookup. Requires
 /// `GridParams` in the prelude before it.
-pub const COMMON_WGSL: &str = include_str!("../../shaders/common.wgsl");
+pub const COMMON_WGSL: &str = concat!(
+    include_str!("../../shaders/finite.wgsl"),
+    include_str!("../../shaders/common.wgsl")
+);
 
 /// What [`submit_and_read`] brings back.
 pub struct Readout {
