@@ -39,7 +39,7 @@ fn main() {
         ctx.describe(),
         rayon::current_num_threads()
     );
-    let cpu = CpuEncoder::new(Arc::new(w.clone()));
+    let cpu = CpuEncoder::new(Arc::new(w.clone())).unwrap();
     println!(
         "| input | GFLOP | CPU backend ms | GPU encoder ms | GPU GFLOP/s | matmuls only ms | matmul GFLOP/s | PyTorch eager ms | CPU/PyTorch |"
     );

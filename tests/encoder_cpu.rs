@@ -57,7 +57,8 @@ fn cpu_encoder_matches_transformers() {
             let enc = CpuEncoder::new(Arc::new(EncoderWeights {
                 config: c,
                 ..(*w).clone()
-            }));
+            }))
+            .unwrap();
             let out = enc.encode_pixels(&px, size).unwrap();
             assert_eq!(out.grid, (h / 14, wd / 14));
             let e = rel_err(&out.tokens, &f32s(&st, &format!("tokens.{h}x{wd}.{tag}")));
@@ -73,7 +74,7 @@ fn cpu_encoder_matches_transformers() {
         }
         // The full path from u8 RGB gives the same tokens as from torch's pixels.
         let img = st.tensor("image").unwrap();
-        let enc = CpuEncoder::new(w.clone());
+        let enc = CpuEncoder::new(w.clone()).unwrap();
         let a = enc
             .encode_rgb(img.data(), img.shape()[1], img.shape()[0], size)
             .unwrap();
@@ -159,7 +160,7 @@ fn bad_weights_are_named_errors() {
 #[test]
 fn bad_encoder_inputs_are_typed_errors() {
     let cfg = small_encoder_config();
-    let enc = CpuEncoder::new(Arc::new(EncoderWeights::standin(&cfg, 5).unwrap()));
+    let enc = CpuEncoder::new(Arc::new(EncoderWeights::standin(&cfg, 5).unwrap())).unwrap();
     let size = InputSize {
         height: 28,
         width: 42,
@@ -222,4 +223,28 @@ fn serialize(t: &std::collections::BTreeMap<String, (Vec<usize>, Vec<f32>)>, dt:
         })
         .collect();
     safetensors::tensor::serialize(views, None).unwrap()
+}
+
+/// Non-finite values in a checkpoint are refused by the loader, naming the tensor.
+#[test]
+fn non_finite_checkpoint_values_are_refused() {
+    let cfg = small_encoder_config();
+    let mut w = EncoderWeights::standin(&cfg, 2).unwrap();
+    w.blocks[1].fc1_b[5] = f32::NAN;
+    // Written through the same serialiser the stand-in command uses; validate is bypassed.
+    let t = w.to_tensors(Layout::HfBackbone);
+    let bytes = serialize(&t, Dtype::F32);
+    match EncoderWeights::from_bytes(&bytes, &cfg) {
+        Err(Error::Weights { what, reason }) => {
+            assert_eq!(what, "blocks.1.fc1_b");
+            assert!(reason.contains("finite"), "{reason}");
+        }
+        other => panic!("expected a weights error, got {:?}", other.err()),
+    }
+    // A directory where a file is expected says so (mmap would say "No such device").
+    let dir = std::env::temp_dir();
+    match EncoderWeights::load(&dir, &cfg) {
+        Err(Error::Weights { reason, .. }) => assert!(reason.contains("not a regular file")),
+        other => panic!("expected a weights error, got {:?}", other.err()),
+    }
 }

@@ -87,7 +87,7 @@ fn full_vits_gpu_matches_cpu_in_both_layouts() {
     )
     .unwrap();
     assert!(hf == orig && hf == w);
-    let cpu = CpuEncoder::new(Arc::new(hf));
+    let cpu = CpuEncoder::new(Arc::new(hf)).unwrap();
     for (size, src) in [
         (
             InputSize {
@@ -168,4 +168,78 @@ fn f16_weights_match_the_fixture_within_1e_2() {
     eprintln!("f16 weights vs transformers f32: rel err {e:.2e}");
     assert!(e <= 1e-2, "f16: rel err {e}");
     assert!(e > 1e-7, "f16 path must actually round the weights");
+}
+
+/// Inconsistent or non-finite weights (the fields are public) and oversized inputs: the same
+/// typed refusal from both encoder backends, never a panic in a GEMM or NaN tokens.
+#[test]
+fn both_backends_refuse_bad_weights_and_oversized_inputs() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let cfg = small_encoder_config();
+    let good = EncoderWeights::standin(&cfg, 3).unwrap();
+    let size = InputSize {
+        height: 28,
+        width: 42,
+    };
+    type Mutate = fn(&mut EncoderWeights);
+    let cases: [(&str, Mutate); 6] = [
+        ("short qkv", |w| {
+            w.blocks[0].qkv_w.pop();
+        }),
+        ("long fc2", |w| w.blocks[1].fc2_w.push(0.0)),
+        ("a block missing", |w| {
+            w.blocks.pop();
+        }),
+        ("short position table", |w| w.pos.truncate(10)),
+        ("NaN LayerScale", |w| w.blocks[0].ls1[3] = f32::NAN),
+        ("∞ patch bias", |w| w.patch_b[0] = f32::INFINITY),
+    ];
+    for (what, mutate) in cases {
+        let mut w = good.clone();
+        mutate(&mut w);
+        let cpu = CpuEncoder::new(Arc::new(w.clone()));
+        let gpu = GpuEncoder::new(ctx.clone(), &w, size, GpuEncoderOptions::default());
+        let kind = |e: &Error| std::mem::discriminant(e);
+        match (cpu, gpu) {
+            (Err(c), Err(g)) => {
+                eprintln!("{what}: {c}");
+                assert_eq!(kind(&c), kind(&g), "{what}: CPU {c} vs GPU {g}");
+                assert!(
+                    matches!(c, Error::TensorShape { .. } | Error::Weights { .. }),
+                    "{what}: {c}"
+                );
+            }
+            (c, g) => panic!(
+                "{what}: accepted (CPU ok: {}, GPU ok: {})",
+                c.is_ok(),
+                g.is_ok()
+            ),
+        }
+    }
+    // Past the token cap (here 16 385+ tokens): refused by both before any allocation.
+    let big = InputSize {
+        height: 14 * 129,
+        width: 14 * 128,
+    };
+    let cpu = CpuEncoder::new(Arc::new(good.clone())).unwrap();
+    let c = cpu
+        .encode_pixels(&[0.0; 3], big)
+        .expect_err("CPU accepted an input past the token cap");
+    let g = GpuEncoder::new(ctx.clone(), &good, big, GpuEncoderOptions::default())
+        .err()
+        .expect("GPU accepted an input past the token cap");
+    for e in [&c, &g] {
+        assert!(
+            matches!(
+                e,
+                Error::InvalidInput {
+                    what: "encoder input size",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+    assert!(format!("{c}").contains("16384"), "{c}");
 }

@@ -47,8 +47,9 @@ pub fn patchify(pixels: &[f32], size: InputSize, patch: usize) -> Vec<f32> {
 }
 
 impl CpuEncoder {
-    /// An encoder over loaded weights.
-    pub fn new(w: Arc<EncoderWeights>) -> Self {
+    /// An encoder over loaded weights; refuses weights that fail [`EncoderWeights::validate`].
+    pub fn new(w: Arc<EncoderWeights>) -> Result<Self> {
+        w.validate()?;
         let c = &w.config;
         let (d, h) = (c.dim, c.mlp_hidden);
         let wt = w
@@ -64,12 +65,12 @@ impl CpuEncoder {
             })
             .collect();
         let patch_wt = transpose(&w.patch_w, d, 3 * c.patch * c.patch);
-        Self {
+        Ok(Self {
             w,
             wt,
             patch_wt,
             pos: Mutex::new(HashMap::new()),
-        }
+        })
     }
 
     /// The weights.
@@ -156,64 +157,7 @@ impl CpuEncoder {
         {
             layernorm_cpu(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xn);
             linear_cpu(&xn, qkv_wt, Some(&b.qkv_b), t, 3 * d, d, &mut qkv);
-            let heads: Vec<Vec<f32>> = (0..nh)
-                .into_par_iter()
-                .map(|h| {
-                    let mut s = vec![0.0f32; t * t];
-                    let mut o = vec![0.0f32; t * hd];
-                    let q = qkv[h * hd..].as_ptr();
-                    let k = qkv[d + h * hd..].as_ptr();
-                    let v = qkv[2 * d + h * hd..].as_ptr();
-                    let ld = (3 * d) as isize;
-                    // SAFETY: all strided accesses stay inside qkv (t rows of 3d) and s, o.
-                    unsafe {
-                        gemm_strided(
-                            t,
-                            t,
-                            hd,
-                            s.as_mut_ptr(),
-                            t as isize,
-                            1,
-                            false,
-                            q,
-                            ld,
-                            1,
-                            k,
-                            1,
-                            ld,
-                            scale,
-                            false,
-                        );
-                    }
-                    s.chunks_exact_mut(t).for_each(softmax_row);
-                    // SAFETY: as above.
-                    unsafe {
-                        gemm_strided(
-                            t,
-                            hd,
-                            t,
-                            o.as_mut_ptr(),
-                            hd as isize,
-                            1,
-                            false,
-                            s.as_ptr(),
-                            t as isize,
-                            1,
-                            v,
-                            ld,
-                            1,
-                            1.0,
-                            false,
-                        );
-                    }
-                    o
-                })
-                .collect();
-            attn.par_chunks_mut(d).enumerate().for_each(|(r, row)| {
-                for (h, o) in heads.iter().enumerate() {
-                    row[h * hd..(h + 1) * hd].copy_from_slice(&o[r * hd..(r + 1) * hd]);
-                }
-            });
+            attention(&qkv, &mut attn, t, d, nh, hd, scale);
             linear_cpu(&attn, proj_wt, Some(&b.proj_b), t, d, d, &mut proj);
             residual(&mut x, &proj, &b.ls1, d);
             layernorm_cpu(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xn);
@@ -244,4 +188,120 @@ fn residual(x: &mut [f32], y: &[f32], gamma: &[f32], d: usize) {
                 *a += g * b;
             }
         });
+}
+
+/// Query rows per attention task: the scores of one task are `ATTN_ROWS × t`, so memory grows
+/// linearly with the token count instead of quadratically (at the 16 384-token cap a task holds
+/// 16 MiB of scores, not the 1 GiB per head that a whole score matrix would take).
+const ATTN_ROWS: usize = 64;
+
+/// Multi-head attention over `qkv` (`t × 3d`: q, k, v per head side by side) into `attn`
+/// (`t × d`): per (row block, head), `softmax(scale · q kᵀ) v`, written straight into the
+/// block's rows and the head's columns.
+fn attention(qkv: &[f32], attn: &mut [f32], t: usize, d: usize, nh: usize, hd: usize, scale: f32) {
+    let ld = (3 * d) as isize;
+    attn.par_chunks_mut(ATTN_ROWS * d)
+        .enumerate()
+        .for_each(|(blk, out)| {
+            let r0 = blk * ATTN_ROWS;
+            let rows = out.len() / d;
+            let mut s = vec![0.0f32; rows * t];
+            for h in 0..nh {
+                let q = qkv[r0 * 3 * d + h * hd..].as_ptr();
+                let k = qkv[d + h * hd..].as_ptr();
+                let v = qkv[2 * d + h * hd..].as_ptr();
+                // SAFETY: q reads rows r0..r0+rows and k, v rows 0..t of qkv (t rows of 3d, head
+                // columns h·hd..(h+1)·hd of each third); s is rows × t; the output is the block's
+                // rows × the head's columns of `out` (rows × d).
+                unsafe {
+                    gemm_strided(
+                        rows,
+                        t,
+                        hd,
+                        s.as_mut_ptr(),
+                        t as isize,
+                        1,
+                        false,
+                        q,
+                        ld,
+                        1,
+                        k,
+                        1,
+                        ld,
+                        scale,
+                        false,
+                    );
+                }
+                s.chunks_exact_mut(t).for_each(softmax_row);
+                // SAFETY: as above.
+                unsafe {
+                    gemm_strided(
+                        rows,
+                        hd,
+                        t,
+                        out[h * hd..].as_mut_ptr(),
+                        d as isize,
+                        1,
+                        false,
+                        s.as_ptr(),
+                        t as isize,
+                        1,
+                        v,
+                        ld,
+                        1,
+                        1.0,
+                        false,
+                    );
+                }
+            }
+        });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Blocked attention = the textbook formula, on a token count that spans several row blocks
+    /// and ends in a partial one.
+    #[test]
+    fn blocked_attention_matches_naive() {
+        let (t, nh, hd) = (ATTN_ROWS * 2 + 19, 3, 8);
+        let d = nh * hd;
+        let mut seed = 0x1234_5678u32;
+        let qkv: Vec<f32> = (0..t * 3 * d)
+            .map(|_| {
+                seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (seed >> 8) as f32 / (1u32 << 24) as f32 * 4.0 - 2.0
+            })
+            .collect();
+        let scale = 1.0 / (hd as f32).sqrt();
+        let mut got = vec![f32::NAN; t * d];
+        attention(&qkv, &mut got, t, d, nh, hd, scale);
+        let mut worst = 0.0f64;
+        for h in 0..nh {
+            for i in 0..t {
+                let s: Vec<f64> = (0..t)
+                    .map(|j| {
+                        (0..hd)
+                            .map(|c| {
+                                qkv[i * 3 * d + h * hd + c] as f64
+                                    * qkv[j * 3 * d + d + h * hd + c] as f64
+                            })
+                            .sum::<f64>()
+                            * scale as f64
+                    })
+                    .collect();
+                let m = s.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let e: Vec<f64> = s.iter().map(|v| (v - m).exp()).collect();
+                let z: f64 = e.iter().sum();
+                for c in 0..hd {
+                    let want: f64 = (0..t)
+                        .map(|j| e[j] / z * qkv[j * 3 * d + 2 * d + h * hd + c] as f64)
+                        .sum();
+                    worst = worst.max((got[i * d + h * hd + c] as f64 - want).abs());
+                }
+            }
+        }
+        assert!(worst < 1e-4, "max abs error {worst}");
+    }
 }

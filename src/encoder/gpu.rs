@@ -222,8 +222,8 @@ impl GpuEncoder {
                 ),
             ));
         }
+        w.validate()?;
         let c = w.config.clone();
-        c.validate()?;
         size.validate(c.patch)?;
         if let Some((sw, sh)) = src
             && (sw == 0 || sh == 0 || sw > 16384 || sh > 16384)

@@ -117,6 +117,15 @@ impl EncoderConfig {
     }
 }
 
+/// The most patch tokens an encoder input may have: a 128×128 patch grid (1792×1792 pixels at
+/// patch 14, 12× the 518×518 the encoder was trained at). The limit comes from memory and time:
+/// at the cap the CPU backend holds ≈ 0.3 GB of ViT-S activations (attention runs by blocks of
+/// query rows) and takes about a minute per frame on two cores; the GPU backend's score buffer
+/// (`heads × tokens²` floats, 6 GiB) exceeds most adapters' buffer limit well before it, which it
+/// reports as [`Error::Limit`]. Attention is quadratic in the tokens, so beyond this an input is
+/// a mistake (an unscaled camera image), not a workload.
+pub const MAX_TOKENS: usize = 16_384;
+
 /// Encoder input size in pixels (multiples of the patch size).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct InputSize {
@@ -168,6 +177,19 @@ impl InputSize {
             return Err(Error::InvalidInput {
                 what: "encoder input size",
                 reason: "larger than 8192 pixels".into(),
+            });
+        }
+        let (gh, gw) = self.grid(patch);
+        if gh * gw > MAX_TOKENS {
+            return Err(Error::InvalidInput {
+                what: "encoder input size",
+                reason: format!(
+                    "{}×{} is a {gh}×{gw} patch grid, {} tokens: more than the {MAX_TOKENS} an \
+                     encoder input may have (1792×1792 pixels at patch 14)",
+                    self.width,
+                    self.height,
+                    gh * gw
+                ),
             });
         }
         Ok(())

@@ -85,7 +85,8 @@ pub struct EncoderWeights {
     pub norm_b: Vec<f32>,
 }
 
-fn to_f32(name: &str, t: &TensorView<'_>) -> Result<Vec<f32>> {
+/// A tensor's values as f32 (f32, f16 and bf16 are converted; other dtypes are refused).
+pub(crate) fn to_f32(name: &str, t: &TensorView<'_>) -> Result<Vec<f32>> {
     let d = t.data();
     Ok(match t.dtype() {
         Dtype::F32 => d
@@ -166,6 +167,63 @@ pub fn file_identity(path: impl AsRef<Path>) -> Result<String> {
 }
 
 impl EncoderWeights {
+    /// Checks the weights as a whole against their config: the config itself, the number of
+    /// blocks, every tensor's length and every value finite. Every loader and both encoder
+    /// backends call it, so inconsistent weights (e.g. built by hand, the fields are public) are
+    /// refused with the tensor's name instead of panicking in a GEMM or encoding to NaN.
+    pub fn validate(&self) -> Result<()> {
+        let c = &self.config;
+        c.validate()?;
+        if self.blocks.len() != c.depth {
+            return Err(Error::Weights {
+                what: "encoder".into(),
+                reason: format!("{} blocks, the config says {}", self.blocks.len(), c.depth),
+            });
+        }
+        let (d, h, p, g) = (c.dim, c.mlp_hidden, c.patch, c.pos_grid);
+        let check = |name: String, v: &[f32], shape: &[usize]| -> Result<()> {
+            let n: usize = shape.iter().product();
+            if v.len() != n {
+                return Err(Error::TensorShape {
+                    name,
+                    expected: shape.to_vec(),
+                    got: vec![v.len()],
+                });
+            }
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(Error::Weights {
+                    what: name,
+                    reason: format!("value {i} is {} (weights must be finite)", v[i]),
+                });
+            }
+            Ok(())
+        };
+        check("cls".into(), &self.cls, &[d])?;
+        check("pos".into(), &self.pos, &[1 + g * g, d])?;
+        check("patch_w".into(), &self.patch_w, &[d, 3, p, p])?;
+        check("patch_b".into(), &self.patch_b, &[d])?;
+        check("norm_w".into(), &self.norm_w, &[d])?;
+        check("norm_b".into(), &self.norm_b, &[d])?;
+        for (i, b) in self.blocks.iter().enumerate() {
+            let n = |s: &str| format!("blocks.{i}.{s}");
+            check(n("norm1_w"), &b.norm1_w, &[d])?;
+            check(n("norm1_b"), &b.norm1_b, &[d])?;
+            check(n("qkv_w"), &b.qkv_w, &[3 * d, d])?;
+            check(n("qkv_b"), &b.qkv_b, &[3 * d])?;
+            check(n("proj_w"), &b.proj_w, &[d, d])?;
+            check(n("proj_b"), &b.proj_b, &[d])?;
+            check(n("ls1"), &b.ls1, &[d])?;
+            check(n("norm2_w"), &b.norm2_w, &[d])?;
+            check(n("norm2_b"), &b.norm2_b, &[d])?;
+            check(n("fc1_w"), &b.fc1_w, &[h, d])?;
+            check(n("fc1_b"), &b.fc1_b, &[h])?;
+            check(n("fc2_w"), &b.fc2_w, &[d, h])?;
+            check(n("fc2_b"), &b.fc2_b, &[d])?;
+            check(n("ls2"), &b.ls2, &[d])?;
+        }
+        Ok(())
+    }
+
     /// The checkpoint at `path`, or the seed-0 stand-in without one, with its identity
     /// ([`file_identity`] / [`standin_identity`]) — what heads record and are checked against.
     pub fn load_or_standin(path: Option<&Path>, config: &EncoderConfig) -> Result<(Self, String)> {
@@ -182,6 +240,13 @@ impl EncoderWeights {
             path: path.display().to_string(),
             source: e,
         })?;
+        // Mapping a directory fails with ENODEV ("No such device"): say what is wrong instead.
+        if file.metadata().map(|m| !m.is_file()).unwrap_or(false) {
+            return Err(Error::Weights {
+                what: path.display().to_string(),
+                reason: "not a regular file (a directory?): expected a .safetensors file".into(),
+            });
+        }
         // SAFETY: the map is read-only and dropped before returning; a file truncated by another
         // process while mapped is outside what this loader defends against.
         let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::Io {
@@ -189,9 +254,13 @@ impl EncoderWeights {
             source: e,
         })?;
         Self::from_bytes(&map, config).map_err(|e| match e {
-            Error::Weights { reason, .. } => Error::Weights {
+            Error::Weights { what, reason } => Error::Weights {
                 what: path.display().to_string(),
-                reason,
+                reason: if what == "safetensors" {
+                    reason
+                } else {
+                    format!("{what}: {reason}")
+                },
             },
             e => e,
         })
@@ -337,6 +406,7 @@ impl EncoderWeights {
                 }
             }
         };
+        w.validate()?;
         Ok((w, layout))
     }
 

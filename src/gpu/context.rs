@@ -78,6 +78,17 @@ impl GpuContext {
             desc.backends = b;
         }
         let backends = desc.backends;
+        if backends.is_empty() {
+            // wgpu parses an unknown WGPU_BACKEND to the empty set ("Backends(0x0)").
+            return Err(Error::config(
+                "WGPU_BACKEND",
+                format!(
+                    "{:?} names no backend: use vulkan, metal, dx12 or gl (comma-separated), or \
+                     unset it",
+                    std::env::var("WGPU_BACKEND").unwrap_or_default()
+                ),
+            ));
+        }
         let instance = wgpu::Instance::new(desc);
         let adapters = pollster::block_on(instance.enumerate_adapters(backends));
         let filter = opts.adapter_name.as_ref().map(|s| s.to_lowercase());
