@@ -89,8 +89,17 @@ fn mismatched_heads_files_are_errors() {
     let bad = json.replace("\"np_width\": 64", "\"np_width\": 32");
     assert_ne!(bad, json);
     std::fs::write(dir.join("bad.json"), &bad).unwrap();
+    // The JSON's tensor list contradicts its config: caught before the weights are read.
     assert!(matches!(
         HeadsWeights::load(&w, dir.join("bad.json")),
+        Err(Error::Weights { reason, .. }) if reason.contains("navpred.conv2")
+    ));
+    // Without the list, the weights themselves contradict the config.
+    let mut j: serde_json::Value = serde_json::from_str(&bad).unwrap();
+    j.as_object_mut().unwrap().remove("tensors");
+    std::fs::write(dir.join("bad2.json"), j.to_string()).unwrap();
+    assert!(matches!(
+        HeadsWeights::load(&w, dir.join("bad2.json")),
         Err(Error::TensorShape { .. })
     ));
     // Wrong format tag.
@@ -125,5 +134,126 @@ fn mismatched_heads_files_are_errors() {
         ),
         Err(Error::Io { .. })
     ));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every size in the heads JSON is bounded before it sizes anything, and the JSON's camera, grid,
+/// diffusion and encoder width are checked (the grid and camera against the navigator's).
+#[test]
+fn heads_json_sizes_and_setup_are_checked() {
+    use tinynav::geometry::{Camera, GridSpec};
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{FIX}heads_random.json")).unwrap())
+            .unwrap();
+    let dir = std::env::temp_dir().join(format!("tinynav-heads-json-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let w = format!("{FIX}heads_random.safetensors");
+    let load_with = |path: &[&str], v: serde_json::Value| {
+        let mut j = json.clone();
+        let mut o = &mut j;
+        for k in &path[..path.len() - 1] {
+            o = o.get_mut(*k).unwrap();
+        }
+        o[path[path.len() - 1]] = v;
+        let p = dir.join(format!("{}.json", path.join("_")));
+        std::fs::write(&p, j.to_string()).unwrap();
+        HeadsWeights::load(&w, &p)
+    };
+    for (path, v, field) in [
+        (
+            &["heads", "np_steps"][..],
+            serde_json::json!(10_000_000u64),
+            "np_steps",
+        ),
+        (
+            &["heads", "np_steps"][..],
+            serde_json::json!(u64::MAX),
+            "np_steps",
+        ),
+        (
+            &["heads", "gen_hidden"][..],
+            serde_json::json!(1u64 << 40),
+            "gen_hidden",
+        ),
+        (&["heads", "gen_ctrl"][..], serde_json::json!(1), "gen_ctrl"),
+        (
+            &["heads", "bev_size"][..],
+            serde_json::json!(70),
+            "bev_size",
+        ),
+        (
+            &["heads", "step_embed"][..],
+            serde_json::json!(31),
+            "step_embed",
+        ),
+        (
+            &["heads", "residual_scale"][..],
+            serde_json::json!(1e30),
+            "residual_scale",
+        ),
+        (
+            &["heads", "residual_scale"][..],
+            serde_json::json!(-1.0),
+            "residual_scale",
+        ),
+        (
+            &["encoder", "dim"][..],
+            serde_json::json!(768),
+            "encoder.dim",
+        ),
+    ] {
+        match load_with(path, v.clone()) {
+            Err(Error::Weights { reason, .. }) => {
+                assert!(reason.contains(field), "{path:?} = {v}: {reason}")
+            }
+            other => panic!(
+                "{path:?} = {v}: expected a weights error, got {:?}",
+                other.err()
+            ),
+        }
+    }
+    // Setup: the fixture's own matches the defaults; another camera, grid or sampler does not.
+    let h = HeadsWeights::load(&w, format!("{FIX}heads_random.json")).unwrap();
+    let (cam, grid, ddpm) = (
+        Camera::default(),
+        GridSpec::default(),
+        tinynav::diffusion::ddpm::DdpmConfig::default(),
+    );
+    h.check_setup(&cam, &grid, &ddpm).unwrap();
+    let mut wide = cam;
+    wide.intrinsics = tinynav::geometry::camera::Intrinsics::from_hfov(640, 360, 90.0);
+    let mut tall = cam;
+    tall.extrinsics.height = 0.8;
+    let fine = GridSpec {
+        resolution: 0.05,
+        ..grid
+    };
+    let long = tinynav::diffusion::ddpm::DdpmConfig {
+        train_steps: 100,
+        inference_steps: 10,
+        ..ddpm
+    };
+    for (what, r) in [
+        ("hfov", h.check_setup(&wide, &grid, &ddpm)),
+        ("height", h.check_setup(&tall, &grid, &ddpm)),
+        ("grid", h.check_setup(&cam, &fine, &ddpm)),
+        ("diffusion", h.check_setup(&cam, &grid, &long)),
+    ] {
+        assert!(
+            matches!(r, Err(Error::InvalidConfig { field, .. }) if field.starts_with("heads.")),
+            "{what}: {r:?}"
+        );
+    }
+    // Cleared on purpose, the heads run anywhere.
+    let mut free = h.clone();
+    free.trained_for = Default::default();
+    free.check_setup(&wide, &fine, &long).unwrap();
+    // A JSON with another schedule is refused for any sampler.
+    let h2 = load_with(
+        &["diffusion", "prediction_type"],
+        serde_json::json!("epsilon"),
+    )
+    .unwrap();
+    assert!(h2.check_setup(&cam, &grid, &ddpm).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,6 +1,9 @@
 //! The CPU navigator end to end on the synthetic scene with stand-in encoder weights and
 //! random-init heads (the fixtures): plans are well-formed, deterministic, and bad input is typed.
 
+mod common;
+
+use common::heads_with;
 use glam::Vec2;
 use tinynav::encoder::EncoderConfig;
 use tinynav::encoder::weights::EncoderWeights;
@@ -97,13 +100,28 @@ fn plans_are_well_formed_and_deterministic() {
         nav.plan(&rgb, &depth, Vec2::new(f32::NAN, 0.0), [0.0, 0.0]),
         Err(Error::InvalidInput { .. })
     ));
-    // Goal behind the robot and all-invalid depth still give a plan (documented safe behaviour).
+    // A goal behind the robot with all-invalid depth: a plan, and it is a stop (blind frame).
     let nan = vec![f32::NAN; depth.len()];
     let p = nav
         .plan(&rgb, &nan, Vec2::new(-4.0, 0.5), [0.0, 0.0])
         .unwrap();
     assert!(p.occupancy.iter().all(|&s| s == 0));
     assert_eq!(p.candidates.len(), 16);
+    assert!(p.fallback && p.turn == 0.0 && p.trajectory.is_empty() && p.best.is_none());
+    assert_eq!(p.depth_valid_fraction, 0.0);
+    // Zero, negative and infinite depth are invalid too; the real frame is not blind.
+    let mut bad = depth.clone();
+    for (i, d) in bad.iter_mut().enumerate() {
+        *d = [0.0, -1.0, f32::INFINITY, f32::NEG_INFINITY][i % 4];
+    }
+    let p = nav
+        .plan(&rgb, &bad, Vec2::new(4.0, 0.5), [0.0, 0.0])
+        .unwrap();
+    assert!(p.fallback && p.turn == 0.0 && p.depth_valid_fraction == 0.0);
+    let p = nav
+        .plan(&rgb, &depth, Vec2::new(4.0, 0.5), [0.0, 0.0])
+        .unwrap();
+    assert!(p.depth_valid_fraction > 0.5, "{}", p.depth_valid_fraction);
 }
 
 #[test]
@@ -324,38 +342,24 @@ fn heads_inputs_from_the_json_are_honoured() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// Heads whose egress bias is NaN: every frame fails after its inputs were accepted (non-finite
-/// logits), i.e. after the contact was taken in.
-fn nan_egress_heads() -> HeadsWeights {
-    use safetensors::tensor::TensorView;
-    let bytes = std::fs::read(format!("{FIX}heads_random.safetensors")).unwrap();
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = st
-        .tensors()
-        .into_iter()
-        .map(|(n, t)| (n.to_string(), t.shape().to_vec(), t.data().to_vec()))
-        .collect();
-    for (n, _, d) in owned.iter_mut() {
-        if n == "egress.head2.bias" {
-            for c in d.chunks_exact_mut(4) {
-                c.copy_from_slice(&f32::NAN.to_le_bytes());
+#[test]
+fn non_finite_head_weights_are_refused_at_load() {
+    for v in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+        let p = heads_with("egress.head2.bias", v, "nonfinite");
+        match HeadsWeights::load(&p, format!("{FIX}heads_random.json")) {
+            Err(Error::Weights { what, reason }) => {
+                assert_eq!(what, "egress.head2.bias");
+                assert!(reason.contains("finite"), "{reason}");
             }
+            other => panic!("{v}: expected a weights error, got {:?}", other.err()),
         }
     }
-    let views: Vec<(String, TensorView<'_>)> = owned
-        .iter()
-        .map(|(n, s, d)| {
-            (
-                n.clone(),
-                TensorView::new(safetensors::Dtype::F32, s.clone(), d).unwrap(),
-            )
-        })
-        .collect();
-    let out = safetensors::serialize(views, None).unwrap();
-    let dir = std::env::temp_dir().join(format!("tinynav_nan_heads_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join("heads.safetensors");
-    std::fs::write(&p, out).unwrap();
+}
+
+/// Finite heads that overflow: `egress.head1` at f32::MAX drives every hidden unit to ±∞, so
+/// every egress logit is non-finite — a frame that fails after its inputs were accepted.
+fn overflowing_egress_heads() -> HeadsWeights {
+    let p = heads_with("egress.head1.weight", f32::MAX, "overflow");
     HeadsWeights::load(&p, format!("{FIX}heads_random.json")).unwrap()
 }
 
@@ -372,7 +376,7 @@ fn a_failed_frame_leaves_the_collision_memory_as_it_was() {
         render_depth(&cam, &demo_scene()),
     );
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let mut nav = Navigator::new_cpu(enc, nan_egress_heads(), cfg).unwrap();
+    let mut nav = Navigator::new_cpu(enc, overflowing_egress_heads(), cfg).unwrap();
     let pose = Pose2::default();
     for _ in 0..5 {
         let r = nav.plan_with_odometry(
@@ -383,11 +387,143 @@ fn a_failed_frame_leaves_the_collision_memory_as_it_was() {
             Some(pose),
             true,
         );
-        assert!(r.is_err(), "NaN egress logits are an error");
+        assert!(
+            matches!(
+                r,
+                Err(Error::InvalidInput {
+                    what: "egress head output",
+                    ..
+                })
+            ),
+            "non-finite egress logits are an error: {:?}",
+            r.err()
+        );
     }
     assert!(
         nav.remembered_contacts().is_empty(),
         "failed frames remember no contact: {:?}",
         nav.remembered_contacts()
     );
+}
+
+/// Every navigator setting is range-checked at construction with the field named: no abort in an
+/// allocation (candidates = u32::MAX), no NaN radius accepted.
+#[test]
+fn navigator_config_is_validated_field_by_field() {
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let heads = HeadsWeights::load(
+        format!("{FIX}heads_random.safetensors"),
+        format!("{FIX}heads_random.json"),
+    )
+    .unwrap();
+    let d = NavigatorConfig::default;
+    let cases: Vec<(&str, NavigatorConfig)> = vec![
+        (
+            "navigator.candidates",
+            NavigatorConfig {
+                candidates: u32::MAX,
+                ..d()
+            },
+        ),
+        (
+            "navigator.candidates",
+            NavigatorConfig {
+                candidates: 0,
+                ..d()
+            },
+        ),
+        (
+            "navigator.samples",
+            NavigatorConfig {
+                samples: u32::MAX,
+                ..d()
+            },
+        ),
+        ("navigator.samples", NavigatorConfig { samples: 1, ..d() }),
+        (
+            "navigator.goal_sigma",
+            NavigatorConfig {
+                goal_sigma: 0.0,
+                ..d()
+            },
+        ),
+        (
+            "navigator.goal_sigma",
+            NavigatorConfig {
+                goal_sigma: -1.0,
+                ..d()
+            },
+        ),
+        (
+            "navigator.collision_radius",
+            NavigatorConfig {
+                collision_radius: f32::NAN,
+                ..d()
+            },
+        ),
+        (
+            "navigator.contact_offset",
+            NavigatorConfig {
+                contact_offset: f32::NAN,
+                ..d()
+            },
+        ),
+        (
+            "navigator.contact_offset",
+            NavigatorConfig {
+                contact_offset: 1e9,
+                ..d()
+            },
+        ),
+        (
+            "navigator.collision_frames",
+            NavigatorConfig {
+                collision_frames: u32::MAX,
+                ..d()
+            },
+        ),
+        (
+            "navigator.min_valid_depth",
+            NavigatorConfig {
+                min_valid_depth: 1.5,
+                ..d()
+            },
+        ),
+        (
+            "navigator.encoder_long_side",
+            NavigatorConfig {
+                encoder_long_side: 1 << 20,
+                ..d()
+            },
+        ),
+        (
+            "navigator.critic_clearance",
+            NavigatorConfig {
+                critic_clearance: f32::INFINITY,
+                ..d()
+            },
+        ),
+    ];
+    for (field, cfg) in cases {
+        match Navigator::new_cpu(enc.clone(), heads.clone(), cfg) {
+            Err(Error::InvalidConfig { field: f, reason }) => {
+                assert_eq!(f, field, "{reason}")
+            }
+            other => panic!("{field}: expected a config error, got {:?}", other.err()),
+        }
+    }
+    // The encoder input of a huge camera is refused by the token cap, not an allocation.
+    let mut cfg = d();
+    cfg.geometry.camera.intrinsics =
+        tinynav::geometry::camera::Intrinsics::from_hfov(8000, 6000, 67.8);
+    cfg.encoder_long_side = 8000;
+    let mut h = heads.clone();
+    h.trained_for = Default::default();
+    assert!(matches!(
+        Navigator::new_cpu(enc, h, cfg),
+        Err(Error::InvalidInput {
+            what: "encoder input size",
+            ..
+        })
+    ));
 }

@@ -328,3 +328,165 @@ fn gpu_bad_input() {
     assert_same_plan(&g, &c, "all-invalid depth, goal behind");
     assert!(g.occupancy.iter().all(|&s| s == 0), "nothing observed");
 }
+
+/// A named frame: RGB, depth, goal, last command.
+type Frame = (&'static str, Vec<u8>, Vec<f32>, Vec2, [f32; 2]);
+
+/// What a frame came to: an error (its kind and the input it names) or a plan (fallback, the
+/// turn side, a trajectory chosen).
+#[derive(Debug, PartialEq)]
+enum Verdict {
+    Error(String),
+    Plan {
+        fallback: bool,
+        turn: f32,
+        chosen: bool,
+    },
+}
+
+fn verdict(r: tinynav::Result<Plan>) -> Verdict {
+    match r {
+        Ok(p) => Verdict::Plan {
+            fallback: p.fallback,
+            turn: p.turn,
+            chosen: p.best.is_some(),
+        },
+        Err(tinynav::Error::InvalidInput { what, .. }) => Verdict::Error(format!("input {what}")),
+        Err(tinynav::Error::Shape { what, .. }) => Verdict::Error(format!("shape {what}")),
+        Err(e) => Verdict::Error(format!("{e}")),
+    }
+}
+
+/// The same bad frames (and finite heads that overflow) through both backends give the same
+/// verdict: the same typed error, or the same kind of plan.
+#[test]
+fn bad_frames_get_the_same_verdict_on_both_backends() {
+    let _g = gpu_lock();
+    let cfg = NavigatorConfig::default();
+    let cam = cfg.geometry.camera;
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let n = depth.len();
+    let goal = Vec2::new(4.0, 0.5);
+    // Depth with 3 % valid pixels (below min_valid_depth = 5 %), the rest NaN / 0 / −1 / ±∞.
+    let sparse: Vec<f32> = depth
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| match i % 100 {
+            0..3 => d,
+            k => [f32::NAN, 0.0, -1.0, f32::INFINITY, f32::NEG_INFINITY][k % 5],
+        })
+        .collect();
+    let frames: Vec<Frame> = vec![
+        ("clean", rgb.clone(), depth.clone(), goal, [0.2, 0.0]),
+        (
+            "NaN goal",
+            rgb.clone(),
+            depth.clone(),
+            Vec2::new(f32::NAN, 1.0),
+            [0.0; 2],
+        ),
+        (
+            "huge goal",
+            rgb.clone(),
+            depth.clone(),
+            Vec2::new(1e30, 0.0),
+            [0.0; 2],
+        ),
+        (
+            "∞ velocity",
+            rgb.clone(),
+            depth.clone(),
+            goal,
+            [f32::INFINITY, 0.0],
+        ),
+        (
+            "huge velocity",
+            rgb.clone(),
+            depth.clone(),
+            goal,
+            [0.0, 1e6],
+        ),
+        (
+            "short rgb",
+            rgb[..rgb.len() - 3].to_vec(),
+            depth.clone(),
+            goal,
+            [0.0; 2],
+        ),
+        (
+            "long depth",
+            rgb.clone(),
+            [depth.clone(), vec![1.0]].concat(),
+            goal,
+            [0.0; 2],
+        ),
+        (
+            "all-NaN depth",
+            rgb.clone(),
+            vec![f32::NAN; n],
+            goal,
+            [0.0; 2],
+        ),
+        ("all-zero depth", rgb.clone(), vec![0.0; n], goal, [0.0; 2]),
+        ("3 % valid depth", rgb.clone(), sparse, goal, [0.0; 2]),
+        ("depth 1e30", rgb.clone(), vec![1e30; n], goal, [0.0; 2]),
+        (
+            "black image",
+            vec![0; rgb.len()],
+            depth.clone(),
+            goal,
+            [0.0; 2],
+        ),
+    ];
+    let (mut cpu, mut gpu) = navigators(&cfg);
+    for (what, rgb, depth, goal, vel) in &frames {
+        let c = verdict(cpu.plan(rgb, depth, *goal, *vel));
+        let g = verdict(gpu.plan(rgb, depth, *goal, *vel));
+        eprintln!("{what}: {c:?}");
+        assert_eq!(g, c, "{what}: the backends disagree");
+    }
+    for (what, expect) in [
+        ("all-NaN depth", true),
+        ("all-zero depth", true),
+        ("3 % valid depth", true),
+    ] {
+        let i = frames.iter().position(|f| f.0 == what).unwrap();
+        let (_, rgb, depth, goal, vel) = &frames[i];
+        let p = cpu.plan(rgb, depth, *goal, *vel).unwrap();
+        assert_eq!(
+            p.fallback && p.turn == 0.0,
+            expect,
+            "{what}: a blind frame stops"
+        );
+    }
+    // Finite heads that overflow: the egress head (every logit ±∞ / NaN) is an error on both;
+    // the generator (x0 ±∞ / NaN) poisons every candidate, so both fall back.
+    let fix = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
+    for (tensor, tag) in [
+        ("egress.head1.weight", "egress_overflow"),
+        ("generator.fc3.weight", "generator_overflow"),
+    ] {
+        let heads = HeadsWeights::load(
+            heads_with(tensor, f32::MAX, tag),
+            format!("{fix}heads_random.json"),
+        )
+        .unwrap();
+        let (mut cpu, mut gpu) = navigators_with(&cfg, heads);
+        let c = verdict(cpu.plan(&rgb, &depth, goal, [0.2, 0.0]));
+        let g = verdict(gpu.plan(&rgb, &depth, goal, [0.2, 0.0]));
+        eprintln!("{tensor} at f32::MAX: {c:?}");
+        assert_eq!(g, c, "{tensor} overflowing: the backends disagree");
+        match tensor {
+            "egress.head1.weight" => assert!(matches!(c, Verdict::Error(_))),
+            _ => assert!(matches!(
+                c,
+                Verdict::Plan {
+                    fallback: true,
+                    chosen: false,
+                    ..
+                }
+            )),
+        }
+    }
+}

@@ -68,7 +68,7 @@ enum Task {
     Explore,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Backend {
     Gpu,
     Cpu,
@@ -373,6 +373,43 @@ fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
     }
 }
 
+/// Creates `dir` and checks a file can be written in it, before a long run that ends by writing
+/// there.
+fn check_out_dir(dir: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let probe = dir.join(".tinynav-write-test");
+    std::fs::write(&probe, b"").map_err(io_err(dir))?;
+    std::fs::remove_file(&probe).map_err(io_err(&probe))
+}
+
+/// Refuses an output file that is one of the inputs (it would be overwritten), and checks its
+/// folder exists, before the work.
+fn check_out_file(out: &std::path::Path, inputs: &[&std::path::Path]) -> Result<()> {
+    let canon = |p: &std::path::Path| std::fs::canonicalize(p).ok();
+    if let Some(o) = canon(out)
+        && let Some(i) = inputs.iter().find(|i| canon(i).as_ref() == Some(&o))
+    {
+        return Err(Error::config(
+            "--out",
+            format!(
+                "{} is also an input ({}): it would be overwritten",
+                out.display(),
+                i.display()
+            ),
+        ));
+    }
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty());
+    if let Some(p) = parent
+        && !p.is_dir()
+    {
+        return Err(Error::config(
+            "--out",
+            format!("folder {} does not exist", p.display()),
+        ));
+    }
+    Ok(())
+}
+
 fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
     let pb = indicatif::ProgressBar::new(total);
     pb.set_style(
@@ -400,7 +437,7 @@ fn feature_encoder(
     let cam = cfg.geometry.camera.intrinsics;
     let size = InputSize::for_image(cam.width as usize, cam.height as usize, 224, ec.patch)?;
     Ok(tinynav::sim::dataset::FeatureEncoder {
-        encoder: tinynav::encoder::cpu::CpuEncoder::new(std::sync::Arc::new(w)),
+        encoder: tinynav::encoder::cpu::CpuEncoder::new(std::sync::Arc::new(w))?,
         size,
         identity,
     })
@@ -689,6 +726,7 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             let make = make_planner(planner, &opts)?;
+            check_out_dir(&out)?;
             if task == Task::Explore {
                 return explore(&suite, &cfg, make.as_ref(), time_limit, &out, png);
             }
@@ -935,6 +973,14 @@ fn run(cli: Cli) -> Result<()> {
             taps,
             f16,
         } => {
+            check_out_file(&out, &[&weights, &image])?;
+            if f16 && backend == Backend::Cpu {
+                return Err(Error::config(
+                    "--f16",
+                    "f16 weights are a GPU-backend option (add --backend gpu); the CPU backend \
+                     runs f32",
+                ));
+            }
             let cfg = EncoderConfig::vits();
             let w = EncoderWeights::load(&weights, &cfg)?;
             let img = image::open(&image)?.to_rgb8();
@@ -947,7 +993,7 @@ fn run(cli: Cli) -> Result<()> {
             let t0 = Instant::now();
             let (o, name) = match backend {
                 Backend::Cpu => (
-                    CpuEncoder::new(Arc::new(w)).encode_rgb(img.as_raw(), iw, ih, size)?,
+                    CpuEncoder::new(Arc::new(w))?.encode_rgb(img.as_raw(), iw, ih, size)?,
                     "cpu".to_string(),
                 ),
                 Backend::Gpu => {

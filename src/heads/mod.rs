@@ -56,7 +56,79 @@ pub struct HeadsConfig {
     pub residual_scale: f32,
 }
 
+/// The widest layer a heads config may declare (channels, hidden units, token width).
+pub const MAX_WIDTH: usize = 4096;
+/// The most recurrent refinement steps K of the navigation predictor (the design uses 4).
+pub const MAX_NP_STEPS: usize = 64;
+/// The largest BEV side the heads may be built for (cells; the design uses 64).
+pub const MAX_BEV: usize = 512;
+
 impl HeadsConfig {
+    /// Checks every size against its documented limit ([`MAX_WIDTH`], [`MAX_NP_STEPS`],
+    /// [`MAX_BEV`]) and the residual scale: a heads JSON is user data, and its numbers size every
+    /// allocation and loop of the heads on both backends.
+    pub fn validate(&self) -> Result<()> {
+        for (field, v) in [
+            ("heads.token_dim", self.token_dim),
+            ("heads.goal_features", self.goal_features),
+            ("heads.patch_features", self.patch_features),
+            ("heads.egress_width", self.egress_width),
+            ("heads.egress_hidden", self.egress_hidden),
+            ("heads.np_width", self.np_width),
+            ("heads.gen_hidden", self.gen_hidden),
+            ("heads.gen_post", self.gen_post),
+            ("heads.gen_cond", self.gen_cond),
+            ("heads.step_embed", self.step_embed),
+        ] {
+            if v == 0 || v > MAX_WIDTH {
+                return Err(Error::config(
+                    field,
+                    format!("must be in 1..={MAX_WIDTH}, got {v}"),
+                ));
+            }
+        }
+        if !self.step_embed.is_multiple_of(2) {
+            return Err(Error::config(
+                "heads.step_embed",
+                format!("must be even (sin and cos halves), got {}", self.step_embed),
+            ));
+        }
+        if self.np_steps > MAX_NP_STEPS {
+            return Err(Error::config(
+                "heads.np_steps",
+                format!("must be in 0..={MAX_NP_STEPS}, got {}", self.np_steps),
+            ));
+        }
+        if self.bev_size < 16 || self.bev_size > MAX_BEV || !self.bev_size.is_multiple_of(16) {
+            return Err(Error::config(
+                "heads.bev_size",
+                format!(
+                    "must be a multiple of 16 in 16..={MAX_BEV} (four stride-2 convolutions), got {}",
+                    self.bev_size
+                ),
+            ));
+        }
+        if self.gen_ctrl < 3 || self.gen_ctrl > 64 {
+            return Err(Error::config(
+                "heads.gen_ctrl",
+                format!("must be in 3..=64, got {}", self.gen_ctrl),
+            ));
+        }
+        if !(self.residual_scale.is_finite()
+            && self.residual_scale > 0.0
+            && self.residual_scale <= 100.0)
+        {
+            return Err(Error::config(
+                "heads.residual_scale",
+                format!(
+                    "must be in (0, 100] metres per unit, got {}",
+                    self.residual_scale
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Residual size `(gen_ctrl − 2) · 2`.
     pub fn delta_dim(&self) -> usize {
         (self.gen_ctrl - 2) * 2
@@ -116,12 +188,79 @@ struct ConfigFile {
     encoder: EncoderInfo,
     #[serde(default)]
     training: Option<TrainingInfo>,
+    #[serde(default)]
+    camera: Option<TrainedCamera>,
+    #[serde(default)]
+    grid: Option<TrainedGrid>,
+    #[serde(default)]
+    diffusion: Option<TrainedDiffusion>,
+    #[serde(default)]
+    tensors: Option<BTreeMap<String, Vec<usize>>>,
 }
 
 #[derive(Deserialize, Default)]
 struct EncoderInfo {
     #[serde(default)]
     identity: Option<String>,
+    #[serde(default)]
+    dim: Option<usize>,
+}
+
+/// The camera the heads were trained with (the JSON's `camera`).
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+pub struct TrainedCamera {
+    /// Image width (pixels).
+    pub width: u32,
+    /// Image height (pixels).
+    pub height: u32,
+    /// Horizontal field of view (degrees).
+    pub hfov_deg: f32,
+    /// Height of the optical centre above the ground (m).
+    pub height_m: f32,
+    /// Downward pitch (rad).
+    pub pitch: f32,
+}
+
+/// The BEV grid the heads were trained on (the JSON's `grid`).
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+pub struct TrainedGrid {
+    /// Rows.
+    pub rows: u32,
+    /// Columns.
+    pub cols: u32,
+    /// Cell size (m).
+    pub resolution: f32,
+    /// Rear edge (m).
+    pub x_min: f32,
+    /// Right edge (m).
+    pub y_min: f32,
+}
+
+/// The generator's diffusion settings at training (the JSON's `diffusion`; the sampler's step
+/// count and the candidate count are runtime choices and not checked).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+pub struct TrainedDiffusion {
+    /// Training timesteps.
+    pub train_steps: usize,
+    /// β schedule (the runtime implements `squaredcos_cap_v2`).
+    pub beta_schedule: String,
+    /// What the model predicts (the runtime implements `sample`).
+    pub prediction_type: String,
+    /// `clip_sample_range`.
+    pub clip_sample: f32,
+}
+
+/// What the heads were trained for, from their JSON: a navigator whose camera, grid or sampler
+/// differ feeds them inputs they never saw, so [`HeadsWeights::check_setup`] refuses it. `None`
+/// parts (hand-built heads, or cleared by the user to override the check) are not checked.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrainedFor {
+    /// See [`TrainedCamera`].
+    pub camera: Option<TrainedCamera>,
+    /// See [`TrainedGrid`].
+    pub grid: Option<TrainedGrid>,
+    /// See [`TrainedDiffusion`].
+    pub diffusion: Option<TrainedDiffusion>,
 }
 
 #[derive(Deserialize)]
@@ -207,6 +346,9 @@ pub struct HeadsWeights {
     pub trained: bool,
     /// How the heads are fed (ablations change it).
     pub inputs: HeadsInputs,
+    /// The camera, grid and sampler they were trained for (see [`HeadsWeights::check_setup`]);
+    /// set it to `TrainedFor::default()` to run them elsewhere on purpose.
+    pub trained_for: TrainedFor,
 }
 
 fn gelu_all(v: &mut [f32]) {
@@ -236,7 +378,46 @@ impl HeadsWeights {
             path: wp.display().to_string(),
             source: e,
         })?;
+        let bad = |reason: String| Error::Weights {
+            what: cp.display().to_string(),
+            reason,
+        };
+        cfg.heads.validate().map_err(|e| bad(e.to_string()))?;
+        if let Some(d) = cfg.encoder.dim
+            && d != cfg.heads.token_dim
+        {
+            return Err(bad(format!(
+                "encoder.dim {d} differs from heads.token_dim {}",
+                cfg.heads.token_dim
+            )));
+        }
+        // The JSON's tensor list is what the trainer wrote; it must be the one the config implies.
+        if let Some(listed) = &cfg.tensors {
+            let expected: BTreeMap<String, Vec<usize>> =
+                cfg.heads.expected_tensors().into_iter().collect();
+            for (name, shape) in &expected {
+                match listed.get(name) {
+                    None => return Err(bad(format!("tensors: {name} is not listed"))),
+                    Some(s) if s != shape => {
+                        return Err(bad(format!(
+                            "tensors: {name} is listed as {s:?}, the heads config implies {shape:?}"
+                        )));
+                    }
+                    _ => {}
+                }
+            }
+            if let Some(extra) = listed.keys().find(|k| !expected.contains_key(*k)) {
+                return Err(bad(format!(
+                    "tensors: {extra} is listed but no head of this config has it"
+                )));
+            }
+        }
         let mut h = Self::from_bytes(&bytes, cfg.heads)?;
+        h.trained_for = TrainedFor {
+            camera: cfg.camera,
+            grid: cfg.grid,
+            diffusion: cfg.diffusion,
+        };
         h.encoder_identity = cfg.encoder.identity;
         if let Some(t) = cfg.training {
             h.trained = t.trained;
@@ -263,8 +444,104 @@ impl HeadsWeights {
         }
     }
 
+    /// Checks the navigator's camera, grid and sampler against what the heads were trained for
+    /// ([`HeadsWeights::trained_for`]): image size, field of view (±0.05°), mounting height
+    /// (±1 cm) and pitch (±0.01 rad); the grid exactly (±1e-4 m); the training steps, schedule,
+    /// prediction type and clip range of the diffusion.
+    pub fn check_setup(
+        &self,
+        camera: &crate::geometry::Camera,
+        grid: &crate::geometry::GridSpec,
+        ddpm: &crate::diffusion::ddpm::DdpmConfig,
+    ) -> Result<()> {
+        let hint = "heads trained for another setup see inputs they never saw: retrain for this \
+                    one, or clear HeadsWeights::trained_for (--allow-heads-mismatch) if you know \
+                    better";
+        let mismatch = |field: &'static str, what: String| {
+            Err(Error::config(field, format!("{what}; {hint}")))
+        };
+        let near = |a: f32, b: f32, tol: f32| (a - b).abs() <= tol;
+        if let Some(c) = &self.trained_for.camera {
+            let i = &camera.intrinsics;
+            let hfov = (2.0 * (i.width as f32 / 2.0 / i.fx).atan()).to_degrees();
+            if c.width != i.width || c.height != i.height {
+                return mismatch(
+                    "heads.camera",
+                    format!(
+                        "trained on {}×{} images, the camera gives {}×{}",
+                        c.width, c.height, i.width, i.height
+                    ),
+                );
+            }
+            if !near(c.hfov_deg, hfov, 0.05) {
+                return mismatch(
+                    "heads.camera.hfov_deg",
+                    format!("trained at {}°, the camera has {hfov:.2}°", c.hfov_deg),
+                );
+            }
+            let e = &camera.extrinsics;
+            if !near(c.height_m, e.height, 0.01) || !near(c.pitch, e.pitch, 0.01) {
+                return mismatch(
+                    "heads.camera",
+                    format!(
+                        "trained with the camera {} m high at pitch {} rad, it is {} m at {} rad",
+                        c.height_m, c.pitch, e.height, e.pitch
+                    ),
+                );
+            }
+        }
+        if let Some(g) = &self.trained_for.grid
+            && (g.rows != grid.rows
+                || g.cols != grid.cols
+                || !near(g.resolution, grid.resolution, 1e-4)
+                || !near(g.x_min, grid.x_min, 1e-4)
+                || !near(g.y_min, grid.y_min, 1e-4))
+        {
+            return mismatch(
+                "heads.grid",
+                format!(
+                    "trained on a {}×{} grid of {} m from ({}, {}), the navigator's is {}×{} of {} m \
+                     from ({}, {})",
+                    g.rows,
+                    g.cols,
+                    g.resolution,
+                    g.x_min,
+                    g.y_min,
+                    grid.rows,
+                    grid.cols,
+                    grid.resolution,
+                    grid.x_min,
+                    grid.y_min
+                ),
+            );
+        }
+        if let Some(d) = &self.trained_for.diffusion {
+            if d.beta_schedule != "squaredcos_cap_v2" || d.prediction_type != "sample" {
+                return mismatch(
+                    "heads.diffusion",
+                    format!(
+                        "trained with beta_schedule {:?} and prediction_type {:?}; the runtime \
+                         samples squaredcos_cap_v2 / sample",
+                        d.beta_schedule, d.prediction_type
+                    ),
+                );
+            }
+            if d.train_steps != ddpm.train_steps || !near(d.clip_sample, ddpm.clip, 1e-6) {
+                return mismatch(
+                    "heads.diffusion",
+                    format!(
+                        "trained with {} steps and clip {}, the sampler has {} and {}",
+                        d.train_steps, d.clip_sample, ddpm.train_steps, ddpm.clip
+                    ),
+                );
+            }
+        }
+        Ok(())
+    }
+
     /// Parses safetensors bytes for `config`.
     pub fn from_bytes(bytes: &[u8], config: HeadsConfig) -> Result<Self> {
+        config.validate()?;
         let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| Error::Weights {
             what: "heads safetensors".into(),
             reason: e.to_string(),
@@ -281,13 +558,14 @@ impl HeadsWeights {
                     got: t.shape().to_vec(),
                 });
             }
-            if t.dtype() != safetensors::Dtype::F32 {
-                return Err(Error::TensorDtype {
-                    name,
-                    dtype: format!("{:?}", t.dtype()),
+            let v = crate::encoder::weights::to_f32(&name, &t)?;
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(Error::Weights {
+                    what: name,
+                    reason: format!("value {i} is {} (weights must be finite)", v[i]),
                 });
             }
-            tensors.insert(name, (shape, bytemuck::pod_collect_to_vec(t.data())));
+            tensors.insert(name, (shape, v));
         }
         // The generator reads the posterior at the scale `P · cells` (mean 1, not ~1/4096, which
         // its biases would drown): folded into its first convolution once, exactly (a convolution
@@ -304,6 +582,7 @@ impl HeadsWeights {
             encoder_identity: None,
             trained: false,
             inputs: HeadsInputs::default(),
+            trained_for: TrainedFor::default(),
         };
         // Conv layers rearranged once for the GEMM; the only grouped one is the egress head's
         // depthwise conv (groups = channels).

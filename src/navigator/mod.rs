@@ -75,6 +75,85 @@ pub struct NavigatorConfig {
     /// The critic also rejects a candidate with a sample closer than this (m) to an obstacle
     /// (the EDT at its cell); 0 = the paper's critic (only samples in occupied cells reject).
     pub critic_clearance: f32,
+    /// A frame whose share of valid depth pixels (finite, ≥ the occupancy's `min_depth`) is
+    /// below this is planned blind — every cell unknown — so its plan is a stop
+    /// ([`Plan::fallback`] with `turn` 0, [`Plan::depth_valid_fraction`] says why). 0 = never.
+    pub min_valid_depth: f32,
+}
+
+/// The most candidates a navigator may sample per frame (the design uses 16).
+pub const MAX_CANDIDATES: u32 = 1024;
+/// The most critic samples per candidate (the design uses 32).
+pub const MAX_SAMPLES: u32 = 1024;
+/// The farthest goal a frame accepts (m): farther is a unit or frame mix-up, not a goal.
+pub const MAX_GOAL_DISTANCE: f32 = 10_000.0;
+/// The largest |v| (m/s) and |ω| (rad/s) a frame accepts as the last command.
+pub const MAX_SPEED: f32 = 100.0;
+/// The longest collision memory in frames (the GPU pipeline keeps one contact slot per frame).
+pub const MAX_COLLISION_FRAMES: u32 = 10_000;
+
+impl NavigatorConfig {
+    /// Checks every field against its range and documented limit ([`MAX_CANDIDATES`],
+    /// [`MAX_SAMPLES`], [`MAX_COLLISION_FRAMES`], the geometry's and the sampler's own): both
+    /// backends call it at construction, so a bad value is one typed error naming the field, not
+    /// an abort in an allocation or a plan built on NaN.
+    pub fn validate(&self) -> Result<()> {
+        self.geometry.validate()?;
+        DdpmSchedule::new(self.ddpm)?;
+        if !(14..=8192).contains(&self.encoder_long_side) {
+            return Err(Error::config(
+                "navigator.encoder_long_side",
+                format!(
+                    "must be in 14..=8192 pixels, got {}",
+                    self.encoder_long_side
+                ),
+            ));
+        }
+        if !(1..=MAX_CANDIDATES).contains(&self.candidates) {
+            return Err(Error::config(
+                "navigator.candidates",
+                format!("must be in 1..={MAX_CANDIDATES}, got {}", self.candidates),
+            ));
+        }
+        if !(2..=MAX_SAMPLES).contains(&self.samples) {
+            return Err(Error::config(
+                "navigator.samples",
+                format!("must be in 2..={MAX_SAMPLES}, got {}", self.samples),
+            ));
+        }
+        if self.collision_frames > MAX_COLLISION_FRAMES {
+            return Err(Error::config(
+                "navigator.collision_frames",
+                format!(
+                    "must be in 0..={MAX_COLLISION_FRAMES}, got {}",
+                    self.collision_frames
+                ),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.min_valid_depth) {
+            return Err(Error::config(
+                "navigator.min_valid_depth",
+                format!("must be a fraction in [0, 1], got {}", self.min_valid_depth),
+            ));
+        }
+        for (field, v, lo_open) in [
+            ("navigator.goal_sigma", self.goal_sigma, true),
+            ("navigator.collision_radius", self.collision_radius, false),
+            ("navigator.contact_offset", self.contact_offset, false),
+            ("navigator.min_local_goal", self.min_local_goal, false),
+            ("navigator.critic_clearance", self.critic_clearance, false),
+        ] {
+            let ok = v.is_finite() && v <= 100.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
+            if !ok {
+                let range = if lo_open { "(0, 100]" } else { "[0, 100]" };
+                return Err(Error::config(
+                    field,
+                    format!("must be finite, in {range} metres, got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// See [`NavigatorConfig::goal_source`].
@@ -132,6 +211,7 @@ impl Default for NavigatorConfig {
             goal_source: GoalSource::Egress,
             min_local_goal: 0.5,
             critic_clearance: 0.0,
+            min_valid_depth: 0.05,
         }
     }
 }
@@ -196,10 +276,15 @@ pub struct Plan {
     pub egress_cell: (usize, usize),
     /// The local goal `g_t`.
     pub local_goal: Vec2,
-    /// True when every candidate was rejected: stop, or rotate in place (see `turn`).
+    /// True when every candidate was rejected, or the depth was too sparse to plan on
+    /// ([`NavigatorConfig::min_valid_depth`]): stop, or rotate in place (see `turn`).
     pub fallback: bool,
+    /// Share of the frame's depth pixels that were valid (finite, ≥ the occupancy's
+    /// `min_depth`). Below [`NavigatorConfig::min_valid_depth`] the plan is a stop.
+    pub depth_valid_fraction: f32,
     /// With `fallback`: the side to rotate in place to, +1 = left (counter-clockwise), −1 =
-    /// right; else 0. The first fallback frame picks the side with fewer occupied cells within
+    /// right; else 0 (also for a stop on a frame without enough valid depth). The first fallback
+    /// frame picks the side with fewer occupied cells within
     /// 2 m (the goal's side on a tie), and later ones keep it until a candidate is accepted —
     /// turning towards the goal instead faces the same obstacle again (a deadlock where the goal
     /// lies straight behind a wall).
@@ -273,6 +358,19 @@ enum Engine {
     Gpu(Box<GpuPipeline>),
 }
 
+/// Share of `depth` pixels that are valid: finite and at least `min_depth` (what the occupancy
+/// stage unprojects).
+pub fn valid_depth_fraction(depth: &[f32], min_depth: f32) -> f32 {
+    if depth.is_empty() {
+        return 0.0;
+    }
+    let n = depth
+        .iter()
+        .filter(|d| d.is_finite() && **d >= min_depth)
+        .count();
+    n as f32 / depth.len() as f32
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -292,6 +390,7 @@ impl Navigator {
             cam.intrinsics.height as usize,
         );
         let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
+        size.validate(encoder.config.patch)?;
         let patches = patch_rays(&cam, size, encoder.config.patch);
         Ok(Self {
             size,
@@ -301,7 +400,7 @@ impl Navigator {
             },
             patches,
             patch: encoder.config.patch,
-            engine: Engine::Cpu(CpuEncoder::new(Arc::new(encoder))),
+            engine: Engine::Cpu(CpuEncoder::new(Arc::new(encoder))?),
             heads,
             schedule,
             cfg,
@@ -338,6 +437,7 @@ impl Navigator {
         let cam = cfg.geometry.camera.intrinsics;
         let (iw, ih) = (cam.width as usize, cam.height as usize);
         let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
+        size.validate(encoder.config.patch)?;
         let patches = patch_rays(&cfg.geometry.camera, size, encoder.config.patch);
         let pipeline = GpuPipeline::new(
             ctx,
@@ -393,7 +493,9 @@ impl Navigator {
     }
 
     fn check(encoder: &EncoderWeights, heads: &HeadsWeights, cfg: &NavigatorConfig) -> Result<()> {
-        cfg.geometry.validate()?;
+        cfg.validate()?;
+        heads.config.validate()?;
+        heads.check_setup(&cfg.geometry.camera, &cfg.geometry.grid, &cfg.ddpm)?;
         let hc = &heads.config;
         if hc.token_dim != encoder.config.dim {
             return Err(Error::config(
@@ -414,22 +516,14 @@ impl Navigator {
                 ),
             ));
         }
-        if hc.delta_dim() != 12 || cfg.candidates == 0 || cfg.samples < 2 {
+        if hc.delta_dim() != 12 || hc.goal_features != 8 || hc.patch_features != 4 {
             return Err(Error::config(
-                "navigator",
-                "need 8 control points, ≥1 candidate, ≥2 samples",
-            ));
-        }
-        if !(cfg.critic_clearance.is_finite() && cfg.critic_clearance >= 0.0) {
-            return Err(Error::config(
-                "navigator.critic_clearance",
-                format!("must be finite and ≥ 0, got {}", cfg.critic_clearance),
-            ));
-        }
-        if !(cfg.min_local_goal.is_finite() && cfg.min_local_goal >= 0.0) {
-            return Err(Error::config(
-                "navigator.min_local_goal",
-                format!("must be finite and ≥ 0, got {}", cfg.min_local_goal),
+                "heads",
+                format!(
+                    "the navigator feeds 8 control points, 8 goal features and 4 per-patch \
+                     features; the heads have {}, {} and {}",
+                    hc.gen_ctrl, hc.goal_features, hc.patch_features
+                ),
             ));
         }
         Ok(())
@@ -491,6 +585,24 @@ impl Navigator {
             return Err(Error::InvalidInput {
                 what: "goal",
                 reason: "at the robot (closer than 1 mm)".into(),
+            });
+        }
+        if goal.length() > MAX_GOAL_DISTANCE {
+            return Err(Error::InvalidInput {
+                what: "goal",
+                reason: format!(
+                    "{} m away, farther than {MAX_GOAL_DISTANCE} m (a unit or frame mix-up?)",
+                    goal.length()
+                ),
+            });
+        }
+        if velocity.iter().any(|v| v.abs() > MAX_SPEED) {
+            return Err(Error::InvalidInput {
+                what: "velocity",
+                reason: format!(
+                    "({}, {}) exceeds {MAX_SPEED} m/s or rad/s (a unit mix-up?)",
+                    velocity[0], velocity[1]
+                ),
             });
         }
         if let Some(pose) = odom
@@ -582,8 +694,10 @@ impl Navigator {
             )?,
         };
         let best_patch = out.best_patch.ok_or_else(|| Error::InvalidInput {
-            what: "egress logits",
-            reason: "not finite".into(),
+            what: "egress head output",
+            reason: "no finite logit: the heads overflowed on this frame (weights or inputs far \
+                     outside what they were trained on)"
+                .into(),
         })?;
         let gw = self.size.grid(self.patch).1;
         let pts = |s: &[f32]| {
@@ -596,12 +710,19 @@ impl Navigator {
             .chunks_exact(self.cfg.samples as usize * 2)
             .map(pts)
             .collect();
-        let (trajectory, control_points) = match out.best {
+        // Too little valid depth: every cell is unknown, so no candidate means anything — stop.
+        let depth_valid_fraction =
+            valid_depth_fraction(depth, self.cfg.geometry.occupancy.min_depth);
+        let blind = depth_valid_fraction < self.cfg.min_valid_depth;
+        let best = if blind { None } else { out.best };
+        let (trajectory, control_points) = match best {
             Some(b) => (candidates[b].clone(), pts(&out.ctrl[b * 16..(b + 1) * 16])),
             None => (Vec::new(), Vec::new()),
         };
-        let fallback = out.best.is_none();
-        let turn = if fallback {
+        let fallback = best.is_none();
+        let turn = if blind {
+            0.0
+        } else if fallback {
             let t = self
                 .last_turn
                 .unwrap_or_else(|| turn_side(&self.cfg.geometry.grid, &out.occupancy, goal));
@@ -623,10 +744,11 @@ impl Navigator {
             control_points,
             candidates,
             scores: out.scores,
-            best: out.best,
+            best,
             egress_cell: (best_patch / gw, best_patch % gw),
             local_goal: out.local_goal,
-            fallback: out.best.is_none(),
+            fallback,
+            depth_valid_fraction,
             posterior: out.posterior,
             occupancy: out.occupancy,
             cost: out.cost,

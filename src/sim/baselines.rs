@@ -431,7 +431,10 @@ impl Planner for NavigatorPlanner {
                 (c, _) => c.into(),
             },
         )?;
-        let out = if p.fallback {
+        let out = if p.fallback && p.turn == 0.0 {
+            // Too little valid depth to plan on: the navigator says stop.
+            PlannerOutput::Stop
+        } else if p.fallback {
             PlannerOutput::Turn(p.turn)
         } else {
             PlannerOutput::Trajectory(p.trajectory.clone())

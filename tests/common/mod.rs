@@ -176,3 +176,41 @@ pub fn fixture_heads() -> (tinynav::heads::HeadsWeights, Vec<u8>) {
         std::fs::read(format!("{fix}heads_io.safetensors")).unwrap(),
     )
 }
+
+/// The random-init heads with one tensor's values replaced by `value`, written to a temp file.
+pub fn heads_with(tensor: &str, value: f32, tag: &str) -> std::path::PathBuf {
+    use safetensors::tensor::TensorView;
+    let bytes = std::fs::read(format!(
+        "{}heads_random.safetensors",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/")
+    ))
+    .unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n.to_string(), t.shape().to_vec(), t.data().to_vec()))
+        .collect();
+    for (n, _, d) in owned.iter_mut() {
+        if n == tensor {
+            for c in d.chunks_exact_mut(4) {
+                c.copy_from_slice(&value.to_le_bytes());
+            }
+        }
+    }
+    let views: Vec<(String, TensorView<'_>)> = owned
+        .iter()
+        .map(|(n, s, d)| {
+            (
+                n.clone(),
+                TensorView::new(safetensors::Dtype::F32, s.clone(), d).unwrap(),
+            )
+        })
+        .collect();
+    let out = safetensors::serialize(views, None).unwrap();
+    let dir = std::env::temp_dir().join(format!("tinynav_heads_{tag}_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("heads.safetensors");
+    std::fs::write(&p, out).unwrap();
+    p
+}

@@ -656,6 +656,16 @@ def main(argv=None):
         walls["frames_and_cache_s"] = a.data_wall_s
     hists = {"egress": st["hist"], "navpred": st_np["hist"], "generator": st_gen["hist"]}
     meta = default_metadata()
+    # The camera and grid the frames were made with (the runtime refuses a navigator set up
+    # otherwise); datasets without them keep the defaults.
+    cam, grid = ds.manifest.get("camera"), ds.manifest.get("grid")
+    if cam and "fx" in cam:
+        meta["camera"] = {"width": int(cam["width"]), "height": int(cam["height"]),
+                          "hfov_deg": round(math.degrees(2 * math.atan(cam["width"] / 2 / cam["fx"])), 4),
+                          "height_m": cam["height_m"], "pitch": cam["pitch_rad"]}
+    if grid:
+        meta["grid"] = {"rows": int(grid["rows"]), "cols": int(grid["cols"]),
+                        "resolution": grid["resolution"], "x_min": grid["x_min"], "y_min": grid["y_min"]}
     standin = ds.encoder.startswith("standin")
     meta["encoder"].update({"identity": ds.encoder, "standin": standin})
     meta["training"] = {
