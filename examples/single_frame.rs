@@ -100,24 +100,22 @@ fn run() -> Result<()> {
     let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
     let (rgb, depth, source) = match (arg(&args, "--rgb"), arg(&args, "--depth")) {
         (Some(r), Some(d)) => {
-            let img = image::open(&r)?.to_rgb8();
-            let dimg = image::open(&d)?.to_luma16();
-            if img.dimensions() != (w, h) || dimg.dimensions() != (w, h) {
+            let scale: f32 = match arg(&args, "--depth-scale") {
+                Some(s) => s
+                    .parse()
+                    .map_err(|_| Error::config("--depth-scale", format!("a number, got {s:?}")))?,
+                None => 0.001,
+            };
+            let (rgb, rw, rh) = tinynav::frames::load_rgb(&r)?;
+            let (depth, dw, dh) = tinynav::frames::load_depth(&d, scale)?;
+            if (rw, rh) != (w, h) || (dw, dh) != (w, h) {
                 return Err(Error::Shape {
                     what: "input images",
                     expected: format!("{w}×{h}"),
-                    got: format!("rgb {:?}, depth {:?}", img.dimensions(), dimg.dimensions()),
+                    got: format!("rgb {rw}×{rh}, depth {dw}×{dh}"),
                 });
             }
-            let scale: f32 = arg(&args, "--depth-scale")
-                .and_then(|s| s.parse().ok())
-                .unwrap_or(0.001);
-            let depth = dimg
-                .as_raw()
-                .iter()
-                .map(|&mm| if mm == 0 { 0.0 } else { mm as f32 * scale })
-                .collect();
-            (img.into_raw(), depth, (format!("{r} + {d}"), None))
+            (rgb, depth, (format!("{r} + {d}"), None))
         }
         (None, None) => default_frame(&cam),
         _ => {

@@ -13,6 +13,7 @@
 pub mod diffusion;
 pub mod encoder;
 pub mod error;
+pub mod frames;
 pub mod geometry;
 pub mod gpu;
 pub mod heads;

@@ -172,3 +172,130 @@ fn full_or_closed_stdout_is_an_error_not_a_panic() {
     assert_eq!(out.status.code(), Some(1), "a closed stdout exits 1: {err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Output checks happen before the work: an unwritable `eval --out`, `encode --out` equal to an
+/// input, `--f16` on the CPU backend, an oversized `--size` (the token cap) and an unknown
+/// `WGPU_BACKEND` all exit non-zero at once with a message naming the cause.
+#[test]
+fn bad_outputs_and_options_are_refused_up_front() {
+    let dir = std::env::temp_dir().join(format!("tinynav-cli-out-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bin = env!("CARGO_BIN_EXE_tinynav");
+    let w = dir.join("w.safetensors");
+    let img = dir.join("i.png");
+    image::RgbImage::from_fn(30, 20, |x, y| image::Rgb([x as u8, y as u8, 9]))
+        .save(&img)
+        .unwrap();
+    assert!(
+        Command::new(bin)
+            .args(["standin", "--out"])
+            .arg(&w)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let before = std::fs::read(&w).unwrap();
+    let fails_with = |args: Vec<std::ffi::OsString>, env: Option<(&str, &str)>, text: &str| {
+        let mut c = Command::new(bin);
+        c.args(&args);
+        if let Some((k, v)) = env {
+            c.env(k, v);
+        }
+        let t = std::time::Instant::now();
+        let o = c.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(err.contains(text), "{args:?}: {err}");
+        assert!(t.elapsed().as_secs() < 20, "{args:?} ran before failing");
+    };
+    let os = |v: &[&str]| v.iter().map(std::ffi::OsString::from).collect::<Vec<_>>();
+    let mut a = os(&["encode", "--backend", "cpu", "--weights"]);
+    a.extend([
+        w.clone().into(),
+        "--image".into(),
+        img.clone().into(),
+        "--out".into(),
+        w.clone().into(),
+    ]);
+    fails_with(a, None, "would be overwritten");
+    assert_eq!(
+        std::fs::read(&w).unwrap(),
+        before,
+        "the weights were not touched"
+    );
+    let mut a = os(&["encode", "--backend", "cpu", "--f16", "--weights"]);
+    a.extend([
+        w.clone().into(),
+        "--image".into(),
+        img.clone().into(),
+        "--out".into(),
+        dir.join("t.safetensors").into(),
+    ]);
+    fails_with(a, None, "--f16");
+    let mut a = os(&[
+        "encode",
+        "--backend",
+        "cpu",
+        "--size",
+        "4200x4200",
+        "--weights",
+    ]);
+    a.extend([
+        w.clone().into(),
+        "--image".into(),
+        img.clone().into(),
+        "--out".into(),
+        dir.join("t.safetensors").into(),
+    ]);
+    fails_with(a, None, "16384");
+    let mut a = os(&["encode", "--backend", "cpu", "--weights"]);
+    a.extend([
+        dir.clone().into(),
+        "--image".into(),
+        img.clone().into(),
+        "--out".into(),
+        dir.join("t.safetensors").into(),
+    ]);
+    fails_with(a, None, "not a regular file");
+    let mut a = os(&["encode", "--backend", "gpu", "--weights"]);
+    a.extend([
+        w.clone().into(),
+        "--image".into(),
+        img.clone().into(),
+        "--out".into(),
+        dir.join("t.safetensors").into(),
+    ]);
+    fails_with(a, Some(("WGPU_BACKEND", "bogus")), "names no backend");
+    // A file where the eval folder should be: refused before any episode runs.
+    let blocker = dir.join("blocker");
+    std::fs::write(&blocker, b"x").unwrap();
+    let mut a = os(&[
+        "eval",
+        "--suite",
+        "standard",
+        "--planner",
+        "straight",
+        "--out",
+    ]);
+    a.push(blocker.join("sub").into());
+    fails_with(a, None, "blocker");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `tinynav soak` reports memory and buffers and finishes clean on a short run.
+#[test]
+fn soak_command_reports_flat_memory() {
+    let o = Command::new(env!("CARGO_BIN_EXE_tinynav"))
+        .args(["soak", "--frames", "60", "--every", "20"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(text.contains("| 60 |"), "{text}");
+    assert!(text.contains("soak done: RSS"), "{text}");
+    assert!(text.contains("1 refused frames (expected 1)"), "{text}");
+}

@@ -330,6 +330,23 @@ enum Cmd {
         #[arg(long)]
         f16: bool,
     },
+    /// Soak: plan N frames in a loop (rendered views of a Home scene, odometry, contacts, and a
+    /// bad frame now and then) and print the resident memory and the GPU buffers created over
+    /// time — both must stay flat after warm-up.
+    Soak {
+        /// Frames to plan.
+        #[arg(long, default_value_t = 1000)]
+        frames: u64,
+        /// Where the stages run.
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: Backend,
+        /// Print a line every this many frames (default: frames / 20).
+        #[arg(long)]
+        every: Option<u64>,
+        /// Heads weights (default: the shipped weights/heads.safetensors, JSON beside it).
+        #[arg(long)]
+        heads: Option<PathBuf>,
+    },
     /// Write seeded stand-in encoder weights in a real checkpoint layout.
     Standin {
         /// Output safetensors file.
@@ -371,6 +388,134 @@ fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
         path: path.display().to_string(),
         source: e,
     }
+}
+
+/// Resident set size of this process (MiB), from /proc/self/statm; `None` elsewhere.
+fn rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: f64 = s.split_whitespace().nth(1)?.parse().ok()?;
+    Some(pages * 4096.0 / (1024.0 * 1024.0))
+}
+
+/// `tinynav soak`: see [`Cmd::Soak`].
+fn soak(frames: u64, backend: Backend, every: Option<u64>, heads: Option<PathBuf>) -> Result<()> {
+    use glam::Vec2;
+    use tinynav::navigator::{ContactReport, Navigator, NavigatorConfig, Pose2};
+    if frames == 0 {
+        return Err(Error::config("--frames", "must be > 0"));
+    }
+    let every = every.unwrap_or((frames / 20).max(1)).max(1);
+    let cfg = NavigatorConfig::default();
+    let (enc, _) = EncoderWeights::load_or_standin(None, &EncoderConfig::vits())?;
+    let hp = heads.unwrap_or_else(|| {
+        PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/weights/heads.safetensors"
+        ))
+    });
+    let hw = tinynav::heads::HeadsWeights::load(&hp, hp.with_extension("json"))?;
+    let ctx = match backend {
+        Backend::Gpu => Some(Arc::new(GpuContext::new()?)),
+        Backend::Cpu => None,
+    };
+    let mut nav = match &ctx {
+        Some(c) => Navigator::new_gpu(c.clone(), enc, hw, cfg.clone(), Precision::F32)?,
+        None => Navigator::new_cpu(enc, hw, cfg.clone())?,
+    };
+    // Eight views of one Home scene from free poses, rendered once.
+    let scene = Scene::generate(Family::Home, 1);
+    let renderer = Renderer::new(cfg.geometry.camera);
+    let c = (scene.min + scene.max) * 0.5;
+    let mut views = Vec::new();
+    for k in 0..64 {
+        if views.len() == 8 {
+            break;
+        }
+        let a = k as f32 * 2.399;
+        let p = c + Vec2::new(a.cos(), a.sin()) * (0.5 + 0.15 * k as f32);
+        if scene.clearance(p) > 0.5 {
+            let pose = Pose2 {
+                x: p.x,
+                y: p.y,
+                yaw: a,
+            };
+            views.push(renderer.render(&scene, pose));
+        }
+    }
+    if views.is_empty() {
+        return Err(Error::config("soak", "no free pose in the soak scene"));
+    }
+    let blind = vec![f32::NAN; views[0].depth.len()];
+    let device = match &ctx {
+        Some(c) => format!("gpu: {}", c.describe()),
+        None => format!("cpu ({} threads)", rayon::current_num_threads()),
+    };
+    out!("soak: {frames} frames on {device}, a line every {every}");
+    out!(
+        "| frame | RSS MiB | GPU buffers created | ms/frame (last {every}) | fallbacks | errors |"
+    );
+    out!("|---|---|---|---|---|---|");
+    let buffers = || ctx.as_ref().map_or(0, |c| c.buffers_created());
+    let (mut fallbacks, mut errors) = (0u64, 0u64);
+    let mut t = Instant::now();
+    // (RSS MiB, GPU buffers created) at the first report and after warm-up (two reports in).
+    let mut first: Option<(f64, u64)> = None;
+    let mut warm: Option<(f64, u64)> = None;
+    let mut peak = 0.0f64;
+    for i in 0..frames {
+        let v = &views[(i % views.len() as u64) as usize];
+        let a = i as f32 * 0.37;
+        let goal = Vec2::new(4.0 + 2.0 * a.cos(), 2.0 * a.sin());
+        let odom = Pose2 {
+            x: 0.05 * i as f32,
+            y: 0.0,
+            yaw: 0.01 * i as f32,
+        };
+        let contact = if i % 97 == 3 {
+            ContactReport::Ahead
+        } else {
+            ContactReport::None
+        };
+        // Every 50th frame a bad goal (refused), every 53rd a blind one (a stop).
+        let (goal, depth) = match i {
+            i if i % 50 == 49 => (Vec2::new(f32::NAN, 0.0), &v.depth),
+            i if i % 53 == 52 => (goal, &blind),
+            _ => (goal, &v.depth),
+        };
+        match nav.plan_with_odometry(&v.rgb, depth, goal, [0.3, 0.1], Some(odom), contact) {
+            Ok(p) => fallbacks += u64::from(p.fallback),
+            Err(_) => errors += 1,
+        }
+        if (i + 1) % every == 0 || i + 1 == frames {
+            let rss = rss_mib().unwrap_or(f64::NAN);
+            peak = peak.max(rss);
+            let ms = t.elapsed().as_secs_f64() * 1e3 / every as f64;
+            t = Instant::now();
+            first.get_or_insert((rss, buffers()));
+            if i + 1 >= every * 2 {
+                warm.get_or_insert((rss, buffers()));
+            }
+            out!(
+                "| {} | {rss:.1} | {} | {ms:.1} | {fallbacks} | {errors} |",
+                i + 1,
+                buffers()
+            );
+        }
+    }
+    let (r0, b0) = warm.or(first).unwrap_or((f64::NAN, 0));
+    let (r1, b1) = (rss_mib().unwrap_or(f64::NAN), buffers());
+    out!(
+        "soak done: RSS {r0:.1} → {r1:.1} MiB after warm-up (peak {peak:.1}), GPU buffers created \
+         {b0} → {b1}, {fallbacks} fallbacks, {errors} refused frames (expected {})",
+        frames / 50
+    );
+    if b1 > b0 {
+        return Err(Error::config(
+            "soak",
+            format!("{} GPU buffers were created after warm-up", b1 - b0),
+        ));
+    }
+    Ok(())
 }
 
 /// Creates `dir` and checks a file can be written in it, before a long run that ends by writing
@@ -939,6 +1084,12 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
+        Cmd::Soak {
+            frames,
+            backend,
+            every,
+            heads,
+        } => soak(frames, backend, every, heads)?,
         Cmd::Standin {
             out,
             seed,
@@ -983,8 +1134,8 @@ fn run(cli: Cli) -> Result<()> {
             }
             let cfg = EncoderConfig::vits();
             let w = EncoderWeights::load(&weights, &cfg)?;
-            let img = image::open(&image)?.to_rgb8();
-            let (iw, ih) = (img.width() as usize, img.height() as usize);
+            let (img, iw, ih) = tinynav::frames::load_rgb(&image)?;
+            let (iw, ih) = (iw as usize, ih as usize);
             let size = match size {
                 Some(s) => parse_size(&s)?,
                 None => InputSize::for_image(iw, ih, 224, cfg.patch)?,
@@ -993,7 +1144,7 @@ fn run(cli: Cli) -> Result<()> {
             let t0 = Instant::now();
             let (o, name) = match backend {
                 Backend::Cpu => (
-                    CpuEncoder::new(Arc::new(w))?.encode_rgb(img.as_raw(), iw, ih, size)?,
+                    CpuEncoder::new(Arc::new(w))?.encode_rgb(&img, iw, ih, size)?,
                     "cpu".to_string(),
                 ),
                 Backend::Gpu => {
@@ -1012,10 +1163,7 @@ fn run(cli: Cli) -> Result<()> {
                             profile: false,
                         },
                     )?;
-                    (
-                        e.encode_rgb(img.as_raw())?.0,
-                        format!("gpu: {}", ctx.describe()),
-                    )
+                    (e.encode_rgb(&img)?.0, format!("gpu: {}", ctx.describe()))
                 }
             };
             let ms = t0.elapsed().as_secs_f64() * 1e3;

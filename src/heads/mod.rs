@@ -363,25 +363,25 @@ impl HeadsWeights {
             path: cp.display().to_string(),
             source: e,
         })?;
-        let cfg: ConfigFile = serde_json::from_str(&text).map_err(|e| Error::Weights {
-            what: cp.display().to_string(),
-            reason: e.to_string(),
-        })?;
-        if cfg.format != FORMAT {
-            return Err(Error::Weights {
-                what: cp.display().to_string(),
-                reason: format!("format {:?}, expected {FORMAT:?}", cfg.format),
-            });
-        }
         let wp = weights.as_ref();
         let bytes = std::fs::read(wp).map_err(|e| Error::Io {
             path: wp.display().to_string(),
             source: e,
         })?;
+        Self::from_json_and_bytes(&text, &bytes, &cp.display().to_string())
+    }
+
+    /// [`HeadsWeights::load`] from the JSON text and the safetensors bytes; `name` (the JSON's
+    /// path) labels errors about the JSON.
+    pub fn from_json_and_bytes(json: &str, bytes: &[u8], name: &str) -> Result<Self> {
         let bad = |reason: String| Error::Weights {
-            what: cp.display().to_string(),
+            what: name.to_string(),
             reason,
         };
+        let cfg: ConfigFile = serde_json::from_str(json).map_err(|e| bad(e.to_string()))?;
+        if cfg.format != FORMAT {
+            return Err(bad(format!("format {:?}, expected {FORMAT:?}", cfg.format)));
+        }
         cfg.heads.validate().map_err(|e| bad(e.to_string()))?;
         if let Some(d) = cfg.encoder.dim
             && d != cfg.heads.token_dim
@@ -412,7 +412,7 @@ impl HeadsWeights {
                 )));
             }
         }
-        let mut h = Self::from_bytes(&bytes, cfg.heads)?;
+        let mut h = Self::from_bytes(bytes, cfg.heads)?;
         h.trained_for = TrainedFor {
             camera: cfg.camera,
             grid: cfg.grid,
