@@ -1,6 +1,7 @@
-//! Encoder timings in one run: CPU backend, GPU (whole encoder, and its matmul kernel alone) and
-//! PyTorch eager (transformers Dinov2Model, if python3 + torch + transformers are installed), at
-//! 224×126 (default) and 224×224. Prints Markdown. `cargo bench --bench encoder`.
+//! Encoder timings in one run: CPU backend in f32 and in bf16 (the tier it found named), GPU
+//! (whole encoder, and its matmul kernel alone) and PyTorch eager in fp32 and bf16 (transformers
+//! Dinov2Model, if python3 + torch + transformers are installed), at 224×126 (default) and
+//! 224×224. Prints Markdown, then one `encoder-ratio` line per size. `cargo bench --bench encoder`.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -40,10 +41,13 @@ fn main() {
         rayon::current_num_threads()
     );
     let cpu = CpuEncoder::new(Arc::new(w.clone())).unwrap();
+    let bf = CpuEncoder::with_precision(Arc::new(w.clone()), Precision::Bf16Weights).unwrap();
+    let tier = bf.tier().name();
     println!(
-        "| input | GFLOP | CPU backend ms | GPU encoder ms | GPU GFLOP/s | matmuls only ms | matmul GFLOP/s | PyTorch eager ms | CPU/PyTorch |"
+        "| input | GFLOP | CPU f32 ms | CPU bf16 ms ({tier}) | GPU encoder ms | GPU GFLOP/s | matmuls only ms | matmul GFLOP/s | PyTorch fp32 ms | PyTorch bf16 ms | CPU f32/PyTorch fp32 | CPU bf16/PyTorch bf16 |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let mut ratio_lines = Vec::new();
     for (hh, ww) in [(126usize, 224usize), (224, 224)] {
         let size = InputSize {
             height: hh,
@@ -53,16 +57,20 @@ fn main() {
         let px: Vec<f32> = (0..3 * hh * ww)
             .map(|i| ((i * 7919) % 255) as f32 / 128.0 - 1.0)
             .collect();
-        cpu.encode_pixels(&px, size).unwrap();
-        let c = median(
-            (0..reps)
-                .map(|_| {
-                    let t = Instant::now();
-                    cpu.encode_pixels(&px, size).unwrap();
-                    t.elapsed().as_secs_f64() * 1e3
-                })
-                .collect(),
-        );
+        let time_cpu = |e: &CpuEncoder| {
+            e.encode_pixels(&px, size).unwrap();
+            median(
+                (0..reps)
+                    .map(|_| {
+                        let t = Instant::now();
+                        e.encode_pixels(&px, size).unwrap();
+                        t.elapsed().as_secs_f64() * 1e3
+                    })
+                    .collect(),
+            )
+        };
+        let c = time_cpu(&cpu);
+        let cb = time_cpu(&bf);
         let g = GpuEncoder::new(ctx.clone(), &w, size, GpuEncoderOptions::default()).unwrap();
         g.encode_pixels(&px).unwrap();
         let gt = median(
@@ -95,33 +103,45 @@ fn main() {
                     .collect(),
             )
         };
-        let torch = std::process::Command::new("python3")
-            .arg(concat!(
-                env!("CARGO_MANIFEST_DIR"),
-                "/tools/bench_torch_encoder.py"
-            ))
-            .arg(hh.to_string())
-            .arg(ww.to_string())
-            .arg(reps.to_string())
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .and_then(|o| {
-                String::from_utf8_lossy(&o.stdout)
-                    .trim()
-                    .parse::<f64>()
-                    .ok()
-            });
-        let (ts, ratio) = match torch {
-            Some(t) => (format!("{t:.1}"), format!("{:.2}", c / t)),
-            None => ("n/a".into(), "n/a".into()),
+        let torch = |dtype: &str| {
+            std::process::Command::new("python3")
+                .arg(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/tools/bench_torch_encoder.py"
+                ))
+                .arg(hh.to_string())
+                .arg(ww.to_string())
+                .arg(reps.to_string())
+                .arg(dtype)
+                .output()
+                .ok()
+                .filter(|o| o.status.success())
+                .and_then(|o| {
+                    String::from_utf8_lossy(&o.stdout)
+                        .trim()
+                        .parse::<f64>()
+                        .ok()
+                })
         };
+        let (t32, t16) = (torch("fp32"), torch("bf16"));
+        let show = |t: Option<f64>| t.map_or("n/a".to_string(), |t| format!("{t:.1}"));
+        let ratio =
+            |a: f64, t: Option<f64>| t.map_or("n/a".to_string(), |t| format!("{:.2}", a / t));
         println!(
-            "| {ww}x{hh} | {:.2} | {c:.1} | {gt:.1} | {:.2} | {mm_ms:.1} | {:.2} | {ts} | {ratio} |",
+            "| {ww}x{hh} | {:.2} | {c:.1} | {cb:.1} | {gt:.1} | {:.2} | {mm_ms:.1} | {:.2} | {} | {} | {} | {} |",
             fl / 1e9,
             fl / gt / 1e6,
-            fl / mm_ms / 1e6
+            fl / mm_ms / 1e6,
+            show(t32),
+            show(t16),
+            ratio(c, t32),
+            ratio(cb, t16),
         );
+        ratio_lines.push(format!(
+            "encoder-ratio {ww}x{hh}: tinynav-f32 {c:.1} ms, tinynav-bf16 {cb:.1} ms ({tier}), pytorch-f32 {} ms, pytorch-bf16 {} ms",
+            show(t32),
+            show(t16)
+        ));
     }
     let size = InputSize {
         height: 126,
@@ -190,5 +210,9 @@ fn main() {
             }
             Err(e) => println!("\n{precision:?}: {e}"),
         }
+    }
+    println!();
+    for l in ratio_lines {
+        println!("{l}");
     }
 }

@@ -13,7 +13,8 @@
 //! With arguments: `--rgb a.png --depth d.png --goal x,y [--weights encoder.safetensors]
 //! [--heads h.safetensors --heads-config h.json] [--depth-scale 0.001] [--out p.png]`; depth is a
 //! 16-bit PNG in millimetres (scaled by `--depth-scale` to metres); the images must be 640×360
-//! (the default camera). `--backend gpu` runs every stage as WGSL kernels (default: cpu).
+//! (the default camera). `--backend gpu` runs every stage as WGSL kernels (default: cpu);
+//! `--bf16` runs the CPU encoder's linear layers in bf16 on AMX where the CPU has it.
 //!
 //! `--record N [--out run.gif]`: drives the first N episodes of the simulator's smoke suite (one
 //! per family, then the next of each) with the navigator in closed loop and writes the panel of
@@ -167,8 +168,15 @@ fn run() -> Result<()> {
         );
         Navigator::new_gpu(ctx, encoder, heads, cfg, tinynav::encoder::Precision::F32)?
     } else {
-        println!("backend: CPU");
-        Navigator::new_cpu(encoder, heads, cfg)?
+        // `--bf16`: the encoder's linear layers in bf16 on the CPU's matrix units (AMX).
+        let precision = if args.iter().any(|a| a == "--bf16") {
+            tinynav::encoder::Precision::Bf16Weights
+        } else {
+            tinynav::encoder::Precision::F32
+        };
+        let nav = Navigator::new_cpu_with_precision(encoder, heads, cfg, precision)?;
+        println!("backend: CPU, encoder: {}", nav.encoder_backend());
+        nav
     };
     if let Some(n) = arg(&args, "--record") {
         let n: usize = n

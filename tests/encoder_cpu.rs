@@ -248,3 +248,50 @@ fn non_finite_checkpoint_values_are_refused() {
         other => panic!("expected a weights error, got {:?}", other.err()),
     }
 }
+
+/// The bf16 CPU encoder (AMX tiles where the CPU has them) vs transformers' f32 tokens on the
+/// fixture and vs the f32 CPU encoder on full-size ViT-S stand-in weights: ≤ 1e-2 relative. Says
+/// which tier ran; without AMX it checks the f32 fallback is exact.
+#[test]
+fn bf16_encoder_matches_f32_within_1e_2() {
+    use tinynav::encoder::Precision;
+    use tinynav::nn::bf16::CpuTier;
+    let cfg = small_encoder_config();
+    let w = Arc::new(
+        EncoderWeights::load(format!("{FIX}encoder_small_weights.safetensors"), &cfg).unwrap(),
+    );
+    let bytes = std::fs::read(format!("{FIX}encoder_small.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let enc = CpuEncoder::with_precision(w.clone(), Precision::Bf16Weights).unwrap();
+    eprintln!("bf16 encoder runs on: {}", enc.backend());
+    let size = InputSize {
+        height: 56,
+        width: 84,
+    };
+    let out = enc.encode_pixels(&f32s(&st, "pixels.56x84"), size).unwrap();
+    let e = rel_err(&out.tokens, &f32s(&st, "tokens.56x84.original"));
+    eprintln!("fixture 56x84: bf16 vs transformers f32 rel err {e:.2e}");
+    assert!(e <= 1e-2, "rel err {e}");
+    let vits = EncoderConfig::vits();
+    let full = Arc::new(EncoderWeights::standin(&vits, 0).unwrap());
+    let f32e = CpuEncoder::new(full.clone()).unwrap();
+    let bf = CpuEncoder::with_precision(full, Precision::Bf16Weights).unwrap();
+    let mut rng = Rng::fresh("bf16_encoder");
+    let rgb: Vec<u8> = (0..640 * 360 * 3).map(|_| rng.below(256) as u8).collect();
+    let size = InputSize::for_image(640, 360, 224, 14).unwrap();
+    let a = f32e.encode_rgb(&rgb, 640, 360, size).unwrap();
+    let b = bf.encode_rgb(&rgb, 640, 360, size).unwrap();
+    let e = rel_err(&b.tokens, &a.tokens);
+    eprintln!("ViT-S 224x126: {} vs cpu f32 rel err {e:.2e}", bf.backend());
+    match bf.tier() {
+        CpuTier::AmxBf16 => {
+            assert!(e <= 1e-2, "rel err {e}");
+            assert!(e > 1e-6, "the bf16 path must round");
+        }
+        CpuTier::F32 => assert_eq!(e, 0.0, "no bf16 unit: the f32 GEMM runs"),
+    }
+    assert!(matches!(
+        CpuEncoder::with_precision(w, Precision::F16Weights),
+        Err(Error::InvalidConfig { .. })
+    ));
+}

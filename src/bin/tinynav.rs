@@ -138,6 +138,10 @@ struct PlannerOpts {
     /// tinynav planner: one of the paper's ablations.
     #[arg(long, value_enum, default_value = "none")]
     ablation: Ablation,
+    /// tinynav planner, CPU backend: the encoder's linear layers in bf16 on the CPU's matrix
+    /// units (AMX) where it has them, else f32 (the run's name says which).
+    #[arg(long)]
+    bf16: bool,
     /// Costmap planners and tinynav: obstacle points a BEV cell needs to be occupied.
     #[arg(long, default_value_t = 1)]
     min_points: u32,
@@ -346,6 +350,9 @@ enum Cmd {
         /// Heads weights (default: the shipped weights/heads.safetensors, JSON beside it).
         #[arg(long)]
         heads: Option<PathBuf>,
+        /// CPU backend: the encoder in bf16 on the CPU's matrix units where it has them.
+        #[arg(long)]
+        bf16: bool,
     },
     /// Write seeded stand-in encoder weights in a real checkpoint layout.
     Standin {
@@ -398,7 +405,13 @@ fn rss_mib() -> Option<f64> {
 }
 
 /// `tinynav soak`: see [`Cmd::Soak`].
-fn soak(frames: u64, backend: Backend, every: Option<u64>, heads: Option<PathBuf>) -> Result<()> {
+fn soak(
+    frames: u64,
+    backend: Backend,
+    every: Option<u64>,
+    heads: Option<PathBuf>,
+    bf16: bool,
+) -> Result<()> {
     use glam::Vec2;
     use tinynav::navigator::{ContactReport, Navigator, NavigatorConfig, Pose2};
     if frames == 0 {
@@ -420,7 +433,14 @@ fn soak(frames: u64, backend: Backend, every: Option<u64>, heads: Option<PathBuf
     };
     let mut nav = match &ctx {
         Some(c) => Navigator::new_gpu(c.clone(), enc, hw, cfg.clone(), Precision::F32)?,
-        None => Navigator::new_cpu(enc, hw, cfg.clone())?,
+        None => {
+            let p = if bf16 {
+                Precision::Bf16Weights
+            } else {
+                Precision::F32
+            };
+            Navigator::new_cpu_with_precision(enc, hw, cfg.clone(), p)?
+        }
     };
     // Eight views of one Home scene from free poses, rendered once.
     let scene = Scene::generate(Family::Home, 1);
@@ -447,8 +467,12 @@ fn soak(frames: u64, backend: Backend, every: Option<u64>, heads: Option<PathBuf
     }
     let blind = vec![f32::NAN; views[0].depth.len()];
     let device = match &ctx {
-        Some(c) => format!("gpu: {}", c.describe()),
-        None => format!("cpu ({} threads)", rayon::current_num_threads()),
+        Some(_) => nav.encoder_backend(),
+        None => format!(
+            "{} ({} threads)",
+            nav.encoder_backend(),
+            rayon::current_num_threads()
+        ),
     };
     out!("soak: {frames} frames on {device}, a line every {every}");
     out!(
@@ -793,6 +817,16 @@ fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFa
             if !ablated.is_empty() {
                 name = format!("{name}, ablation: {}", ablated.join(", "));
             }
+            let precision = if opts.bf16 {
+                if opts.backend == Backend::Gpu {
+                    return Err(Error::config("--bf16", "a CPU-backend option"));
+                }
+                let tier = tinynav::encoder::cpu_tier(Precision::Bf16Weights)?;
+                name = format!("{name}, encoder cpu {}", tier.name());
+                Precision::Bf16Weights
+            } else {
+                Precision::F32
+            };
             let ctx = match opts.backend {
                 Backend::Gpu => Some(Arc::new(GpuContext::new()?)),
                 Backend::Cpu => None,
@@ -806,7 +840,12 @@ fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFa
                         nav_cfg.clone(),
                         Precision::F32,
                     )?,
-                    None => tinynav::Navigator::new_cpu(enc.clone(), hw.clone(), nav_cfg.clone())?,
+                    None => tinynav::Navigator::new_cpu_with_precision(
+                        enc.clone(),
+                        hw.clone(),
+                        nav_cfg.clone(),
+                        precision,
+                    )?,
                 };
                 Ok(Box::new(NavigatorPlanner::new(nav, name.clone())) as Box<dyn Planner + Send>)
             })
@@ -1089,7 +1128,8 @@ fn run(cli: Cli) -> Result<()> {
             backend,
             every,
             heads,
-        } => soak(frames, backend, every, heads)?,
+            bf16,
+        } => soak(frames, backend, every, heads, bf16)?,
         Cmd::Standin {
             out,
             seed,

@@ -10,7 +10,9 @@ use rayon::prelude::*;
 use crate::encoder::preprocess::preprocess_cpu;
 use crate::encoder::weights::EncoderWeights;
 use crate::encoder::{EncoderOutput, InputSize, posembed};
+use crate::encoder::{Precision, cpu_tier};
 use crate::error::{Error, Result};
+use crate::nn::bf16::{CpuTier, Epilogue, PackedBf16, linear_bf16, linear_bf16_with};
 use crate::nn::layernorm::layernorm_cpu;
 use crate::nn::matmul::{gemm_strided, linear_cpu, transpose};
 use crate::nn::{gelu_slice, softmax::softmax_row};
@@ -18,13 +20,79 @@ use crate::nn::{gelu_slice, softmax::softmax_row};
 /// Interpolated position tables by patch grid.
 type PosCache = HashMap<(usize, usize), Arc<Vec<f32>>>;
 
-/// The CPU encoder. Linear weights are kept transposed (`in × out`, what gemm runs fastest on);
-/// interpolated position embeddings are cached per patch grid.
+/// The CPU encoder. Linear weights are kept transposed (`in × out`, what gemm runs fastest on),
+/// or packed in bf16 for the matrix units ([`Precision::Bf16Weights`]); interpolated position
+/// embeddings are cached per patch grid.
 pub struct CpuEncoder {
     w: Arc<EncoderWeights>,
-    wt: Vec<[Vec<f32>; 4]>,
-    patch_wt: Vec<f32>,
+    lin: Linears,
     pos: Mutex<PosCache>,
+}
+
+/// A linear layer's weight in the form its product runs on.
+enum Lin {
+    /// `in × out` f32 for the f32 GEMM.
+    F32(Vec<f32>),
+    /// bf16, packed for the AMX tiles.
+    Bf16(PackedBf16),
+}
+
+impl Lin {
+    fn new(w: &[f32], out: usize, inp: usize, tier: CpuTier) -> Self {
+        let wt = transpose(w, out, inp);
+        match tier {
+            CpuTier::AmxBf16 => Lin::Bf16(PackedBf16::new(&wt, inp, out)),
+            CpuTier::F32 => Lin::F32(wt),
+        }
+    }
+
+    /// `y[m × out] = x[m × in] · W + b`.
+    fn run(&self, x: &[f32], b: &[f32], m: usize, n: usize, k: usize, y: &mut [f32]) {
+        match self {
+            Lin::F32(wt) => linear_cpu(x, wt, Some(b), m, n, k, y),
+            Lin::Bf16(p) => linear_bf16(x, p, Some(b), m, y),
+        }
+    }
+
+    /// `y = gelu(x · W + b)`; bf16 fuses the GELU into the product.
+    fn run_gelu(&self, x: &[f32], b: &[f32], m: usize, n: usize, k: usize, y: &mut [f32]) {
+        match self {
+            Lin::F32(wt) => {
+                linear_cpu(x, wt, Some(b), m, n, k, y);
+                y[..m * n].par_chunks_mut(8192).for_each(gelu_slice);
+            }
+            Lin::Bf16(p) => linear_bf16_with(x, p, Some(b), m, y, Epilogue::Gelu),
+        }
+    }
+
+    /// `res += γ ⊙ (x · W + b)`; bf16 fuses the residual into the product, f32 uses `scratch`.
+    #[allow(clippy::too_many_arguments)] // a product's shape, its residual and a scratch buffer
+    fn run_residual(
+        &self,
+        x: &[f32],
+        b: &[f32],
+        gamma: &[f32],
+        m: usize,
+        n: usize,
+        k: usize,
+        res: &mut [f32],
+        scratch: &mut [f32],
+    ) {
+        match self {
+            Lin::F32(wt) => {
+                linear_cpu(x, wt, Some(b), m, n, k, scratch);
+                residual(res, scratch, gamma, n);
+            }
+            Lin::Bf16(p) => linear_bf16_with(x, p, Some(b), m, res, Epilogue::Residual(gamma)),
+        }
+    }
+}
+
+/// Every linear layer: per block (qkv, proj, fc1, fc2), and the patch embedding.
+struct Linears {
+    blocks: Vec<[Lin; 4]>,
+    patch: Lin,
+    tier: CpuTier,
 }
 
 /// `3·P·P` values of patch `(py, px)` in PyTorch conv-weight order `(c, ky, kx)`.
@@ -47,30 +115,51 @@ pub fn patchify(pixels: &[f32], size: InputSize, patch: usize) -> Vec<f32> {
 }
 
 impl CpuEncoder {
-    /// An encoder over loaded weights; refuses weights that fail [`EncoderWeights::validate`].
+    /// An f32 encoder over loaded weights; refuses weights that fail [`EncoderWeights::validate`].
     pub fn new(w: Arc<EncoderWeights>) -> Result<Self> {
+        Self::with_precision(w, Precision::F32)
+    }
+
+    /// An encoder whose linear layers run at `precision` ([`Precision::Bf16Weights`]: on the
+    /// CPU's bf16 matrix units where it has them, see [`crate::encoder::cpu_tier`]); weights are
+    /// converted once here.
+    pub fn with_precision(w: Arc<EncoderWeights>, precision: Precision) -> Result<Self> {
         w.validate()?;
+        let tier = cpu_tier(precision)?;
         let c = &w.config;
         let (d, h) = (c.dim, c.mlp_hidden);
-        let wt = w
+        let blocks = w
             .blocks
             .iter()
             .map(|b| {
                 [
-                    transpose(&b.qkv_w, 3 * d, d),
-                    transpose(&b.proj_w, d, d),
-                    transpose(&b.fc1_w, h, d),
-                    transpose(&b.fc2_w, d, h),
+                    Lin::new(&b.qkv_w, 3 * d, d, tier),
+                    Lin::new(&b.proj_w, d, d, tier),
+                    Lin::new(&b.fc1_w, h, d, tier),
+                    Lin::new(&b.fc2_w, d, h, tier),
                 ]
             })
             .collect();
-        let patch_wt = transpose(&w.patch_w, d, 3 * c.patch * c.patch);
+        let patch = Lin::new(&w.patch_w, d, 3 * c.patch * c.patch, tier);
         Ok(Self {
             w,
-            wt,
-            patch_wt,
+            lin: Linears {
+                blocks,
+                patch,
+                tier,
+            },
             pos: Mutex::new(HashMap::new()),
         })
+    }
+
+    /// What the linear layers run on ("cpu f32", "cpu amx-bf16").
+    pub fn backend(&self) -> String {
+        format!("cpu {}", self.lin.tier.name())
+    }
+
+    /// The tier of the linear layers.
+    pub fn tier(&self) -> CpuTier {
+        self.lin.tier
     }
 
     /// The weights.
@@ -129,10 +218,9 @@ impl CpuEncoder {
         // Embedding: x[0] = cls + pos[0]; x[1+p] = patch_p · Wpᵀ + b + pos[1+p].
         let patches = patchify(pixels, size, c.patch);
         let mut x = vec![0.0f32; t * d];
-        linear_cpu(
+        self.lin.patch.run(
             &patches,
-            &self.patch_wt,
-            Some(&w.patch_b),
+            &w.patch_b,
             np,
             d,
             3 * c.patch * c.patch,
@@ -152,19 +240,20 @@ impl CpuEncoder {
         let mut hbuf = vec![0.0f32; t * hid];
         let mut taps = Vec::new();
         let scale = 1.0 / (hd as f32).sqrt();
-        for (bi, (b, [qkv_wt, proj_wt, fc1_wt, fc2_wt])) in
-            w.blocks.iter().zip(&self.wt).enumerate()
+        for (bi, (b, [qkv_w, proj_w, fc1_w, fc2_w])) in
+            w.blocks.iter().zip(&self.lin.blocks).enumerate()
         {
             layernorm_cpu(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xn);
-            linear_cpu(&xn, qkv_wt, Some(&b.qkv_b), t, 3 * d, d, &mut qkv);
-            attention(&qkv, &mut attn, t, d, nh, hd, scale);
-            linear_cpu(&attn, proj_wt, Some(&b.proj_b), t, d, d, &mut proj);
-            residual(&mut x, &proj, &b.ls1, d);
+            qkv_w.run(&xn, &b.qkv_b, t, 3 * d, d, &mut qkv);
+            if self.lin.tier == CpuTier::AmxBf16 {
+                crate::nn::bf16::attention_bf16(&qkv, &mut attn, t, d, nh, hd, scale);
+            } else {
+                attention(&qkv, &mut attn, t, d, nh, hd, scale);
+            }
+            proj_w.run_residual(&attn, &b.proj_b, &b.ls1, t, d, d, &mut x, &mut proj);
             layernorm_cpu(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xn);
-            linear_cpu(&xn, fc1_wt, Some(&b.fc1_b), t, hid, d, &mut hbuf);
-            hbuf.par_chunks_mut(8192).for_each(gelu_slice);
-            linear_cpu(&hbuf, fc2_wt, Some(&b.fc2_b), t, d, hid, &mut proj);
-            residual(&mut x, &proj, &b.ls2, d);
+            fc1_w.run_gelu(&xn, &b.fc1_b, t, hid, d, &mut hbuf);
+            fc2_w.run_residual(&hbuf, &b.fc2_b, &b.ls2, t, d, hid, &mut x, &mut proj);
             if c.taps.contains(&bi) {
                 layernorm_cpu(&x, &w.norm_w, &w.norm_b, d, c.eps, &mut xn);
                 taps.push(xn[d..].to_vec());
@@ -200,61 +289,65 @@ const ATTN_ROWS: usize = 64;
 /// block's rows and the head's columns.
 fn attention(qkv: &[f32], attn: &mut [f32], t: usize, d: usize, nh: usize, hd: usize, scale: f32) {
     let ld = (3 * d) as isize;
-    attn.par_chunks_mut(ATTN_ROWS * d)
-        .enumerate()
-        .for_each(|(blk, out)| {
-            let r0 = blk * ATTN_ROWS;
-            let rows = out.len() / d;
-            let mut s = vec![0.0f32; rows * t];
-            for h in 0..nh {
-                let q = qkv[r0 * 3 * d + h * hd..].as_ptr();
-                let k = qkv[d + h * hd..].as_ptr();
-                let v = qkv[2 * d + h * hd..].as_ptr();
-                // SAFETY: q reads rows r0..r0+rows and k, v rows 0..t of qkv (t rows of 3d, head
-                // columns h·hd..(h+1)·hd of each third); s is rows × t; the output is the block's
-                // rows × the head's columns of `out` (rows × d).
-                unsafe {
-                    gemm_strided(
-                        rows,
-                        t,
-                        hd,
-                        s.as_mut_ptr(),
-                        t as isize,
-                        1,
-                        false,
-                        q,
-                        ld,
-                        1,
-                        k,
-                        1,
-                        ld,
-                        scale,
-                        false,
-                    );
-                }
-                s.chunks_exact_mut(t).for_each(softmax_row);
-                // SAFETY: as above.
-                unsafe {
-                    gemm_strided(
-                        rows,
-                        hd,
-                        t,
-                        out[h * hd..].as_mut_ptr(),
-                        d as isize,
-                        1,
-                        false,
-                        s.as_ptr(),
-                        t as isize,
-                        1,
-                        v,
-                        ld,
-                        1,
-                        1.0,
-                        false,
-                    );
-                }
-            }
-        });
+    let blocks = t.div_ceil(ATTN_ROWS);
+    struct Out(*mut f32);
+    // SAFETY: each task writes its own (row block, head columns) part of `attn`.
+    unsafe impl Sync for Out {}
+    let o = Out(attn.as_mut_ptr());
+    assert!(qkv.len() >= t * 3 * d && attn.len() >= t * d);
+    (0..blocks * nh).into_par_iter().for_each(|task| {
+        let o = &o;
+        let (blk, h) = (task / nh, task % nh);
+        let r0 = blk * ATTN_ROWS;
+        let rows = ATTN_ROWS.min(t - r0);
+        let mut s = vec![0.0f32; rows * t];
+        let q = qkv[r0 * 3 * d + h * hd..].as_ptr();
+        let k = qkv[d + h * hd..].as_ptr();
+        let v = qkv[2 * d + h * hd..].as_ptr();
+        // SAFETY: q reads rows r0..r0+rows and k, v rows 0..t of qkv (t rows of 3d, head
+        // columns h·hd..(h+1)·hd of each third); s is rows × t; the output is rows r0.. of
+        // `attn` (t × d, asserted above) in the head's columns, which no other task writes.
+        unsafe {
+            gemm_strided(
+                rows,
+                t,
+                hd,
+                s.as_mut_ptr(),
+                t as isize,
+                1,
+                false,
+                q,
+                ld,
+                1,
+                k,
+                1,
+                ld,
+                scale,
+                false,
+            );
+        }
+        s.chunks_exact_mut(t).for_each(softmax_row);
+        // SAFETY: as above.
+        unsafe {
+            gemm_strided(
+                rows,
+                hd,
+                t,
+                o.0.add(r0 * d + h * hd),
+                d as isize,
+                1,
+                false,
+                s.as_ptr(),
+                t as isize,
+                1,
+                v,
+                ld,
+                1,
+                1.0,
+                false,
+            );
+        }
+    });
 }
 
 #[cfg(test)]

@@ -212,6 +212,12 @@ impl GpuEncoder {
         src: Option<(usize, usize)>,
         precision: Precision,
     ) -> Result<EncoderDecl> {
+        if precision == Precision::Bf16Weights {
+            return Err(Error::config(
+                "encoder precision",
+                "Bf16Weights is a CPU-backend option; the GPU backend offers F16Weights",
+            ));
+        }
         let half = precision == Precision::F16Weights;
         if half && !ctx.has_f16() {
             return Err(Error::config(

@@ -26,15 +26,33 @@ pub enum PosEmbedRecipe {
     ExactSize,
 }
 
-/// Storage precision of the GPU encoder's matmul weights.
+/// Storage precision of the encoder's matmul weights.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Precision {
     /// Everything f32.
     #[default]
     F32,
-    /// Matmul weights in f16 (half the memory and weight bandwidth), activations and accumulation
-    /// in f32. Needs `SHADER_F16` (lavapipe has it).
+    /// GPU backend: matmul weights in f16 (half the memory and weight bandwidth), activations and
+    /// accumulation in f32. Needs `SHADER_F16` (lavapipe has it).
     F16Weights,
+    /// CPU backend: the linear layers' weights in bf16 on the CPU's matrix units (AMX tiles,
+    /// [`crate::nn::bf16`]), activations rounded to bf16 per product, f32 accumulation and f32
+    /// between ops. Where the CPU has no such unit the f32 GEMM runs ([`cpu_tier`] says which).
+    Bf16Weights,
+}
+
+/// The one place that decides what a CPU encoder of `precision` runs on: the bf16 tier for
+/// [`Precision::Bf16Weights`] where the CPU has one, else f32. `F16Weights` is a GPU option.
+pub fn cpu_tier(precision: Precision) -> Result<crate::nn::bf16::CpuTier> {
+    use crate::nn::bf16::{CpuTier, tier};
+    match precision {
+        Precision::F32 => Ok(CpuTier::F32),
+        Precision::Bf16Weights => Ok(tier()),
+        Precision::F16Weights => Err(Error::config(
+            "encoder precision",
+            "F16Weights is a GPU-backend option; the CPU backend offers Bf16Weights",
+        )),
+    }
 }
 
 /// Architecture of the encoder.

@@ -437,6 +437,11 @@ impl GpuPipeline {
         self.dispatches.len()
     }
 
+    /// The adapter, in words.
+    pub(crate) fn describe(&self) -> String {
+        self.ctx.describe()
+    }
+
     /// Uploads the frame's inputs, submits every stage once, reads the results back once.
     pub(crate) fn run(&self, inp: &FrameInputs<'_>) -> Result<FrameOut> {
         let ctx = &*self.ctx;

@@ -376,11 +376,23 @@ fn ms(t: Instant) -> f64 {
 }
 
 impl Navigator {
-    /// Builds a CPU navigator; checks that the heads fit the encoder and the grid.
+    /// Builds a CPU navigator (f32 encoder); checks that the heads fit the encoder and the grid.
     pub fn new_cpu(
         encoder: EncoderWeights,
         heads: HeadsWeights,
         cfg: NavigatorConfig,
+    ) -> Result<Self> {
+        Self::new_cpu_with_precision(encoder, heads, cfg, Precision::F32)
+    }
+
+    /// [`Navigator::new_cpu`] with the encoder's linear layers at `precision`
+    /// ([`Precision::Bf16Weights`]: bf16 on the CPU's matrix units where it has them;
+    /// [`Navigator::encoder_backend`] says what runs).
+    pub fn new_cpu_with_precision(
+        encoder: EncoderWeights,
+        heads: HeadsWeights,
+        cfg: NavigatorConfig,
+        precision: Precision,
     ) -> Result<Self> {
         Self::check(&encoder, &heads, &cfg)?;
         let schedule = DdpmSchedule::new(cfg.ddpm)?;
@@ -400,7 +412,7 @@ impl Navigator {
             },
             patches,
             patch: encoder.config.patch,
-            engine: Engine::Cpu(CpuEncoder::new(Arc::new(encoder))?),
+            engine: Engine::Cpu(CpuEncoder::with_precision(Arc::new(encoder), precision)?),
             heads,
             schedule,
             cfg,
@@ -484,6 +496,14 @@ impl Navigator {
         match &self.engine {
             Engine::Gpu(g) => Some((g.pool(), g.dispatch_count())),
             Engine::Cpu(_) => None,
+        }
+    }
+
+    /// What the encoder runs on: "cpu f32", "cpu amx-bf16", or "gpu" and the adapter.
+    pub fn encoder_backend(&self) -> String {
+        match &self.engine {
+            Engine::Cpu(e) => e.backend(),
+            Engine::Gpu(g) => format!("gpu: {}", g.describe()),
         }
     }
 

@@ -95,6 +95,10 @@ pub const SHADER_F16: crate::gpu::Shader = crate::gpu::Shader {
 /// encoder's shapes. Large products are split into column (or, when N is narrow, row) blocks over
 /// rayon's threads, each block a single-threaded gemm: at M = 145 that beat gemm's own rayon mode by 1.1–1.6× (measured on the
 /// 2-core CI machine, e.g. 145×1536×384: 233 vs 144 GFLOP/s).
+///
+/// # Panics
+/// When a slice is shorter than its shape (the assert guards the unsafe GEMM): a precondition of
+/// this low-level kernel, not user data — the encoder and the heads validate their weights at load.
 pub fn linear_cpu(
     x: &[f32],
     wt: &[f32],
@@ -104,7 +108,13 @@ pub fn linear_cpu(
     k: usize,
     out: &mut [f32],
 ) {
-    assert!(x.len() >= m * k && wt.len() >= n * k && out.len() >= m * n);
+    assert!(
+        x.len() >= m * k
+            && wt.len() >= n * k
+            && out.len() >= m * n
+            && b.is_none_or(|b| b.len() >= n),
+        "linear_cpu: operands shorter than {m}×{k} · {k}×{n}"
+    );
     if let Some(b) = b {
         for row in out[..m * n].chunks_exact_mut(n) {
             row.copy_from_slice(&b[..n]);
@@ -169,6 +179,9 @@ pub fn linear_cpu(
 
 /// Transposes a row-major `rows × cols` matrix (a PyTorch `Linear` weight `out × in` becomes
 /// `in × out`).
+///
+/// # Panics
+/// When `w` is shorter than `rows × cols` (a precondition, as for [`linear_cpu`]).
 pub fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     let mut t = vec![0.0f32; rows * cols];
     for i in 0..rows {
