@@ -209,63 +209,48 @@ fn bad_outputs_and_options_are_refused_up_front() {
         assert!(t.elapsed().as_secs() < 20, "{args:?} ran before failing");
     };
     let os = |v: &[&str]| v.iter().map(std::ffi::OsString::from).collect::<Vec<_>>();
-    let mut a = os(&["encode", "--backend", "cpu", "--weights"]);
-    a.extend([
-        w.clone().into(),
-        "--image".into(),
-        img.clone().into(),
-        "--out".into(),
-        w.clone().into(),
-    ]);
-    fails_with(a, None, "would be overwritten");
+    // `encode` with `flags`, weights `wt` and output `out`.
+    let encode = |flags: &[&str], wt: &std::path::Path, out: &std::path::Path| {
+        let mut a = os(&["encode"]);
+        a.extend(os(flags));
+        a.extend([
+            "--weights".into(),
+            wt.into(),
+            "--image".into(),
+            img.clone().into(),
+        ]);
+        a.extend(["--out".into(), out.into()]);
+        a
+    };
+    let tmp = dir.join("t.safetensors");
+    fails_with(
+        encode(&["--backend", "cpu"], &w, &w),
+        None,
+        "would be overwritten",
+    );
     assert_eq!(
         std::fs::read(&w).unwrap(),
         before,
         "the weights were not touched"
     );
-    let mut a = os(&["encode", "--backend", "cpu", "--f16", "--weights"]);
-    a.extend([
-        w.clone().into(),
-        "--image".into(),
-        img.clone().into(),
-        "--out".into(),
-        dir.join("t.safetensors").into(),
-    ]);
-    fails_with(a, None, "--f16");
-    let mut a = os(&[
-        "encode",
-        "--backend",
-        "cpu",
-        "--size",
-        "4200x4200",
-        "--weights",
-    ]);
-    a.extend([
-        w.clone().into(),
-        "--image".into(),
-        img.clone().into(),
-        "--out".into(),
-        dir.join("t.safetensors").into(),
-    ]);
-    fails_with(a, None, "16384");
-    let mut a = os(&["encode", "--backend", "cpu", "--weights"]);
-    a.extend([
-        dir.clone().into(),
-        "--image".into(),
-        img.clone().into(),
-        "--out".into(),
-        dir.join("t.safetensors").into(),
-    ]);
-    fails_with(a, None, "not a regular file");
-    let mut a = os(&["encode", "--backend", "gpu", "--weights"]);
-    a.extend([
-        w.clone().into(),
-        "--image".into(),
-        img.clone().into(),
-        "--out".into(),
-        dir.join("t.safetensors").into(),
-    ]);
-    fails_with(a, Some(("WGPU_BACKEND", "bogus")), "names no backend");
+    fails_with(
+        encode(&["--backend", "cpu", "--f16"], &w, &tmp),
+        None,
+        "--f16",
+    );
+    let big = ["--backend", "cpu", "--size", "4200x4200"];
+    fails_with(encode(&big, &w, &tmp), None, "16384");
+    fails_with(
+        encode(&["--backend", "cpu"], &dir, &tmp),
+        None,
+        "not a regular file",
+    );
+    let bogus = Some(("WGPU_BACKEND", "bogus"));
+    fails_with(
+        encode(&["--backend", "gpu"], &w, &tmp),
+        bogus,
+        "names no backend",
+    );
     // A file where the eval folder should be: refused before any episode runs.
     let blocker = dir.join("blocker");
     std::fs::write(&blocker, b"x").unwrap();

@@ -602,6 +602,15 @@ mod amx {
 mod tests {
     use super::*;
 
+    /// A seeded LCG drawing uniformly from [−half, half).
+    fn uniform(seed: u32, half: f32) -> impl FnMut() -> f32 {
+        let mut s = seed;
+        move || {
+            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            ((s >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0) * half
+        }
+    }
+
     #[test]
     fn bf16_rounding_matches_half() {
         for x in [
@@ -638,11 +647,7 @@ mod tests {
             return;
         }
         eprintln!("tier amx-bf16");
-        let mut s = 0x9e37_79b9u32;
-        let mut r = || {
-            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (s >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
-        };
+        let mut r = uniform(0x9e37_79b9, 1.0);
         for (m, k, n) in [
             (1usize, 1usize, 1usize),
             (145, 384, 1152),
@@ -688,11 +693,7 @@ mod tests {
             );
             return;
         }
-        let mut s = 0x1357_9bdfu32;
-        let mut r = || {
-            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (s >> 8) as f32 / (1u32 << 24) as f32 * 4.0 - 2.0
-        };
+        let mut r = uniform(0x1357_9bdf, 2.0);
         for (t, nh, hd) in [
             (145usize, 6usize, 64usize),
             (77, 3, 24),
