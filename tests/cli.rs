@@ -284,3 +284,46 @@ fn soak_command_reports_flat_memory() {
     assert!(text.contains("soak done: RSS"), "{text}");
     assert!(text.contains("1 refused frames (expected 1)"), "{text}");
 }
+
+/// Heads whose JSON records another grid are refused by `eval` with the field named, and run
+/// with `--allow-heads-mismatch`.
+#[test]
+fn heads_for_another_setup_need_the_override() {
+    let dir = std::env::temp_dir().join(format!("tinynav-cli-heads-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/");
+    std::fs::copy(
+        format!("{root}heads.safetensors"),
+        dir.join("h.safetensors"),
+    )
+    .unwrap();
+    let json = std::fs::read_to_string(format!("{root}heads.json")).unwrap();
+    let other = json.replacen("\"resolution\": 0.1", "\"resolution\": 0.05", 1);
+    assert_ne!(other, json);
+    std::fs::write(dir.join("h.json"), other).unwrap();
+    let run = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_tinynav"))
+            .args([
+                "eval",
+                "--suite",
+                "smoke",
+                "--family",
+                "home",
+                "--planner",
+                "tinynav",
+            ])
+            .arg("--heads")
+            .arg(dir.join("h.safetensors"))
+            .arg("--out")
+            .arg(dir.join("out"))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = run(&[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("heads.grid"), "{err}");
+    let o = run(&["--allow-heads-mismatch"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let _ = std::fs::remove_dir_all(&dir);
+}

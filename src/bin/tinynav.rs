@@ -131,6 +131,10 @@ struct PlannerOpts {
     /// tinynav planner: run heads next to an encoder other than the one they were trained on.
     #[arg(long)]
     allow_encoder_mismatch: bool,
+    /// tinynav planner: run heads with a camera, grid or sampler other than the ones their JSON
+    /// says they were trained for.
+    #[arg(long)]
+    allow_heads_mismatch: bool,
     /// tinynav planner: where its stages run (gpu: every stage as WGSL kernels, one
     /// submission per frame; one GPU context shared by the episodes).
     #[arg(long, value_enum, default_value = "cpu")]
@@ -780,7 +784,10 @@ fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFa
                     "/weights/heads.safetensors"
                 ))
             });
-            let hw = tinynav::heads::HeadsWeights::load(&hp, hp.with_extension("json"))?;
+            let mut hw = tinynav::heads::HeadsWeights::load(&hp, hp.with_extension("json"))?;
+            if opts.allow_heads_mismatch {
+                hw.trained_for = Default::default();
+            }
             if !opts.allow_encoder_mismatch {
                 hw.check_encoder(&identity)?;
             }
