@@ -273,17 +273,23 @@ fn bspline_gpu_matches_cpu() {
             n_samples,
             _pad: 0,
         };
-        let k = BsplineGpu::new(&ctx, shape).unwrap();
-        let ctrl: Vec<f32> = (0..n_curves * n_ctrl * 2)
-            .map(|_| rng.range(-3.0, 6.0))
-            .collect();
-        k.pool().fill_u32(&ctx, k.samples_tensor(), POISON).unwrap();
-        let gpu = k.run(&ctx, &ctrl).unwrap();
-        let cpu = bspline::eval_cpu(&shape, &ctrl).unwrap();
-        assert_eq!(gpu.len(), cpu.len());
-        for (a, b) in gpu.iter().zip(&cpu) {
-            assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
-        }
+        bspline_gpu_equals_cpu(&ctx, &mut rng, shape);
+    }
+}
+
+/// Random control points in `shape` through the GPU kernel (poisoned output) and the CPU
+/// reference: ≤ 1e-5 relative per sample.
+fn bspline_gpu_equals_cpu(ctx: &tinynav::gpu::GpuContext, rng: &mut Rng, shape: BsplineParams) {
+    let k = BsplineGpu::new(ctx, shape).unwrap();
+    let ctrl: Vec<f32> = (0..shape.n_curves * shape.n_ctrl * 2)
+        .map(|_| rng.range(-3.0, 6.0))
+        .collect();
+    k.pool().fill_u32(ctx, k.samples_tensor(), POISON).unwrap();
+    let gpu = k.run(ctx, &ctrl).unwrap();
+    let cpu = bspline::eval_cpu(&shape, &ctrl).unwrap();
+    assert_eq!(gpu.len(), cpu.len());
+    for (a, b) in gpu.iter().zip(&cpu) {
+        assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
     }
 }
 
@@ -482,17 +488,7 @@ fn dispatches_past_the_workgroup_limit() {
         _pad: 0,
     };
     assert!((shape.n_curves * shape.n_samples) as usize > limit);
-    let k = BsplineGpu::new(&ctx, shape).unwrap();
-    let ctrl: Vec<f32> = (0..shape.n_curves * shape.n_ctrl * 2)
-        .map(|_| rng.range(-3.0, 6.0))
-        .collect();
-    k.pool().fill_u32(&ctx, k.samples_tensor(), POISON).unwrap();
-    let gpu = k.run(&ctx, &ctrl).unwrap();
-    let cpu = bspline::eval_cpu(&shape, &ctrl).unwrap();
-    assert_eq!(gpu.len(), cpu.len());
-    for (a, b) in gpu.iter().zip(&cpu) {
-        assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
-    }
+    bspline_gpu_equals_cpu(&ctx, &mut rng, shape);
     // Geometry stage (occupancy cells, costmap) on a big odd grid.
     let grid = GridSpec {
         rows: 2101,
