@@ -26,7 +26,7 @@ fn bspline(@builtin(global_invocation_id) gid: vec3<u32>) {
         d[j] = ctrl[base + u32(j + k - 3)];
         // A non-finite control point gives a NaN sample (by the bits: WGSL may drop NaN), which
         // the critic rejects, as on the CPU.
-        if (!is_finite_bits(bitcast<u32>(d[j].x)) || !is_finite_bits(bitcast<u32>(d[j].y))) {
+        if (!is_finite2(d[j])) {
             samples[idx] = vec2<f32>(bitcast<f32>(F32_NAN_BITS));
             return;
         }

@@ -48,8 +48,7 @@ fn score(cand: u32, out: ptr<function, f32>) -> bool {
     var sum = 0.0;
     for (var k = 0u; k < cfg.n_samples; k++) {
         let q = samples[cand * cfg.n_samples + k];
-        if (!is_finite_bits(bitcast<u32>(q.x)) || !is_finite_bits(bitcast<u32>(q.y))
-            || far_outside(q.x, q.y)) {
+        if (!is_finite2(q) || far_outside(q.x, q.y)) {
             return false;
         }
         let c = cell_of(grid, q.x, q.y);

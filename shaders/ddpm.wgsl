@@ -61,7 +61,7 @@ fn ddpm_step(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let m = x0[i];
     let xt = x[i];
-    if (!is_finite_bits(bitcast<u32>(m)) || !is_finite_bits(bitcast<u32>(xt))) {
+    if (!is_finite2(vec2<f32>(m, xt))) {
         x[i] = bitcast<f32>(F32_NAN_BITS);
         return;
     }

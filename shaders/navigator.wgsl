@@ -188,7 +188,7 @@ fn control_points(@builtin(global_invocation_id) gid: vec3<u32>) {
         let r = cand * 12u + 2u * (i - 1u);
         q = q + p.residual_scale * vec2<f32>(x[r], x[r + 1u]);
         // A poisoned residual (see ddpm.wgsl) stays NaN, by the bits.
-        if (!is_finite_bits(bitcast<u32>(x[r])) || !is_finite_bits(bitcast<u32>(x[r + 1u]))) {
+        if (!is_finite2(vec2<f32>(x[r], x[r + 1u]))) {
             q = vec2<f32>(bitcast<f32>(F32_NAN_BITS));
         }
     }

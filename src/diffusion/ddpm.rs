@@ -88,19 +88,28 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
     f16: false,
 };
 
-impl DdpmSchedule {
-    /// Builds the schedule.
-    pub fn new(config: DdpmConfig) -> Result<Self> {
-        let (n, k) = (config.train_steps, config.inference_steps);
+impl DdpmConfig {
+    /// Checks the step counts (0 < inference ≤ train ≤ 10 000) and the clip range.
+    pub fn validate(&self) -> Result<()> {
+        let (n, k) = (self.train_steps, self.inference_steps);
         if n == 0 || k == 0 || k > n || n > 10_000 {
             return Err(Error::config(
                 "ddpm",
                 format!("need 0 < inference_steps ≤ train_steps ≤ 10000, got {k} / {n}"),
             ));
         }
-        if !(config.clip.is_finite() && config.clip > 0.0) {
+        if !(self.clip.is_finite() && self.clip > 0.0) {
             return Err(Error::config("ddpm.clip", "must be finite and > 0"));
         }
+        Ok(())
+    }
+}
+
+impl DdpmSchedule {
+    /// Builds the schedule (after [`DdpmConfig::validate`]).
+    pub fn new(config: DdpmConfig) -> Result<Self> {
+        config.validate()?;
+        let (n, k) = (config.train_steps, config.inference_steps);
         let alpha_bar = |t: f64| {
             ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2)
                 .cos()

@@ -85,6 +85,17 @@ pub struct EncoderWeights {
     pub norm_b: Vec<f32>,
 }
 
+/// Refuses a tensor with a NaN or infinite value, naming it and the first such value.
+pub(crate) fn check_finite(name: String, v: &[f32]) -> Result<()> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(i) => Err(Error::Weights {
+            what: name,
+            reason: format!("value {i} is {} (weights must be finite)", v[i]),
+        }),
+        None => Ok(()),
+    }
+}
+
 /// A tensor's values as f32 (f32, f16 and bf16 are converted; other dtypes are refused).
 pub(crate) fn to_f32(name: &str, t: &TensorView<'_>) -> Result<Vec<f32>> {
     let d = t.data();
@@ -190,13 +201,7 @@ impl EncoderWeights {
                     got: vec![v.len()],
                 });
             }
-            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                return Err(Error::Weights {
-                    what: name,
-                    reason: format!("value {i} is {} (weights must be finite)", v[i]),
-                });
-            }
-            Ok(())
+            check_finite(name, v)
         };
         check("cls".into(), &self.cls, &[d])?;
         check("pos".into(), &self.pos, &[1 + g * g, d])?;

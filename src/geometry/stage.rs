@@ -328,14 +328,25 @@ pub fn geometry_cpu(cfg: &GeometryConfig, depth: &[f32]) -> Result<GeometryOutpu
 /// [`geometry_cpu`] on a depth image already through [`GeometryConfig::depth_filter`] (the
 /// navigator filters once and reads the result twice).
 pub fn geometry_cpu_filtered(cfg: &GeometryConfig, depth: &[f32]) -> Result<GeometryOutput> {
+    geometry_cpu_marked(cfg, depth, |_| {})
+}
+
+/// [`geometry_cpu_filtered`] with `mark` editing the occupancy grid before the distance transform
+/// (the navigator's collision memory), so the EDT and costmap run once, on the marked grid.
+pub fn geometry_cpu_marked(
+    cfg: &GeometryConfig,
+    depth: &[f32],
+    mark: impl FnOnce(&mut [u32]),
+) -> Result<GeometryOutput> {
     cfg.validate()?;
     let g = cfg.grid;
-    let occupancy = occupancy::occupancy_cpu(
+    let mut occupancy = occupancy::occupancy_cpu(
         depth,
         &cfg.camera.params(),
         &g.params(),
         &cfg.occupancy.params(cfg.camera.intrinsics.width),
     )?;
+    mark(&mut occupancy);
     let sq_dist = edt::edt_sq_cpu(&occupancy, g.rows as usize, g.cols as usize)?;
     let dist: Vec<f32> = sq_dist
         .iter()

@@ -559,12 +559,7 @@ impl HeadsWeights {
                 });
             }
             let v = crate::encoder::weights::to_f32(&name, &t)?;
-            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                return Err(Error::Weights {
-                    what: name,
-                    reason: format!("value {i} is {} (weights must be finite)", v[i]),
-                });
-            }
+            crate::encoder::weights::check_finite(name.clone(), &v)?;
             tensors.insert(name, (shape, v));
         }
         // The generator reads the posterior at the scale `P · cells` (mean 1, not ~1/4096, which

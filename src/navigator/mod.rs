@@ -28,7 +28,7 @@ use crate::error::{Error, Result};
 use crate::geometry::bspline::{self, BsplineParams};
 use crate::geometry::critic::{self, CriticParams};
 use crate::geometry::occupancy::{FREE, OCCUPIED};
-use crate::geometry::stage::geometry_cpu_filtered;
+use crate::geometry::stage::geometry_cpu_marked;
 use crate::geometry::{GeometryConfig, GridSpec};
 use crate::gpu::GpuContext;
 use crate::heads::{GeneratorInput, HeadsWeights};
@@ -99,7 +99,7 @@ impl NavigatorConfig {
     /// an abort in an allocation or a plan built on NaN.
     pub fn validate(&self) -> Result<()> {
         self.geometry.validate()?;
-        DdpmSchedule::new(self.ddpm)?;
+        self.ddpm.validate()?;
         if !(14..=8192).contains(&self.encoder_long_side) {
             return Err(Error::config(
                 "navigator.encoder_long_side",
@@ -872,19 +872,9 @@ impl Navigator {
         timings.egress = ms(t);
         // 3. Geometry, with the remembered contacts marked before the distance transform.
         let t = Instant::now();
-        let mut geo = geometry_cpu_filtered(&self.cfg.geometry, &depth)?;
-        if self.mark_contacts(contacts, &mut geo.occupancy) {
-            let g = self.cfg.geometry.grid;
-            geo.sq_dist =
-                crate::geometry::edt::edt_sq_cpu(&geo.occupancy, g.rows as usize, g.cols as usize)?;
-            geo.dist = geo
-                .sq_dist
-                .iter()
-                .map(|&s| crate::geometry::edt::sq_to_metres(s, g.resolution))
-                .collect();
-            let cp = self.cfg.geometry.costmap.params(&self.cfg.geometry.camera);
-            geo.cost = crate::geometry::costmap::costmap_cpu(&geo.dist, &g, &cp)?;
-        }
+        let geo = geometry_cpu_marked(&self.cfg.geometry, &depth, |occ| {
+            self.mark_contacts(contacts, occ);
+        })?;
         timings.geometry = ms(t);
         // 4. Navigation predictor (or, for heads trained on the occupancy instead, its map).
         let t = Instant::now();
@@ -981,23 +971,20 @@ impl Navigator {
 }
 
 impl Navigator {
-    /// Marks the cells within `collision_radius` of the robot-frame `contacts` occupied; true if
-    /// any cell changed (CPU twin of `mark_contacts` in `navigator.wgsl`).
-    fn mark_contacts(&self, contacts: &[Vec2], occupancy: &mut [u32]) -> bool {
+    /// Marks the cells within `collision_radius` of the robot-frame `contacts` occupied (CPU twin
+    /// of `mark_contacts` in `navigator.wgsl`).
+    fn mark_contacts(&self, contacts: &[Vec2], occupancy: &mut [u32]) {
         let g = self.cfg.geometry.grid;
         let r2 = self.cfg.collision_radius * self.cfg.collision_radius;
-        let mut changed = false;
         for c in contacts {
             for (i, s) in occupancy.iter_mut().enumerate() {
                 let p = g.cell_centre(i as u32 / g.cols, i as u32 % g.cols);
                 let d = p - *c;
-                if d.x * d.x + d.y * d.y <= r2 && *s != OCCUPIED {
+                if d.x * d.x + d.y * d.y <= r2 {
                     *s = OCCUPIED;
-                    changed = true;
                 }
             }
         }
-        changed
     }
 
     /// Forgets the collision memory and restarts the frame counter (a new episode): the next

@@ -338,15 +338,16 @@ pub fn linear_bf16_with(
     unsafe impl Sync for Out {}
     let o = Out(out.as_mut_ptr());
     let blocks_per_task = (mb * nb).div_ceil(rayon::current_num_threads() * 4).max(1);
-    (0..mb * nb)
-        .collect::<Vec<_>>()
-        .par_chunks(blocks_per_task)
+    let tasks = (mb * nb).div_ceil(blocks_per_task);
+    (0..tasks)
+        .into_par_iter()
+        .map(|t| t * blocks_per_task..((t + 1) * blocks_per_task).min(mb * nb))
         .for_each(|task| {
             let o = &o;
             let mut c = [0f32; 32 * 32];
             // SAFETY: AMX is granted (tier asserted above); the tile config is per thread.
             unsafe { amx::configure() };
-            for &blk in task {
+            for blk in task {
                 let (bi, bj) = (blk % mb, blk / mb);
                 let a = &xa[bi * 32 * kp..];
                 let p0 = &w.data[(2 * bj) * kp * 16..];
