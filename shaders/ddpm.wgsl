@@ -3,11 +3,13 @@
 // ddpm_init: x = N(0,1). ddpm_step: x = c_x0 * clamp(x0, ±clip) + c_xt * x + sigma * N(0,1);
 // a non-finite x0 or x (an overflowed generator) gives NaN, tested on the bits (WGSL may assume
 // no NaN, and clamp would turn it into a finite value): the critic then rejects the candidate,
-// as on the CPU.
+// as on the CPU. ddpm_step_injected: the same step with the caller's noise `eps` instead of
+// Philox (CPU twin: step_with_noise).
 
 @group(0) @binding(0) var<uniform> p: DdpmStepParams;
 @group(0) @binding(1) var<storage, read_write> x: array<f32>;
 @group(0) @binding(2) var<storage, read_write> x0: array<f32>;
+@group(0) @binding(3) var<storage, read_write> eps: array<f32>;
 
 fn mulhilo(a: u32, b: u32) -> vec2<u32> {
     // 32x32 -> 64-bit product from 16-bit halves (no u64 in WGSL).
@@ -53,21 +55,43 @@ fn ddpm_init(@builtin(global_invocation_id) gid: vec3<u32>) {
     x[i] = normal(i / p.dim, p.step_id, i % p.dim);
 }
 
+// One step with the noise value `e` (read only where σ > 0); NaN, written by its bits, for a
+// non-finite input.
+fn step_value(i: u32, e: f32) -> f32 {
+    let m = x0[i];
+    let xt = x[i];
+    if (!is_finite2(vec2<f32>(m, xt))) {
+        return bitcast<f32>(F32_NAN_BITS);
+    }
+    var v = p.c_x0 * clamp(m, -p.clip, p.clip) + p.c_xt * xt;
+    if (p.sigma > 0.0) {
+        v += p.sigma * e;
+    }
+    return v;
+}
+
 @compute @workgroup_size(64, 1, 1)
 fn ddpm_step(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x + gid.y * 65535u * 64u;
     if (i >= p.n) {
         return;
     }
-    let m = x0[i];
-    let xt = x[i];
-    if (!is_finite2(vec2<f32>(m, xt))) {
-        x[i] = bitcast<f32>(F32_NAN_BITS);
+    var e = 0.0;
+    if (p.sigma > 0.0) {
+        e = normal(i / p.dim, p.step_id, i % p.dim);
+    }
+    x[i] = step_value(i, e);
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn ddpm_step_injected(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * 65535u * 64u;
+    if (i >= p.n) {
         return;
     }
-    var v = p.c_x0 * clamp(m, -p.clip, p.clip) + p.c_xt * xt;
+    var e = 0.0;
     if (p.sigma > 0.0) {
-        v += p.sigma * normal(i / p.dim, p.step_id, i % p.dim);
+        e = eps[i];
     }
-    x[i] = v;
+    x[i] = step_value(i, e);
 }

@@ -109,12 +109,7 @@ fn bspline_matches_scipy_fixture() {
                 .unwrap()
                 .data(),
         );
-        let p = BsplineParams {
-            n_curves: 1,
-            n_ctrl: (ctrl.len() / 2) as u32,
-            n_samples: (want.len() / 2) as u32,
-            _pad: 0,
-        };
+        let p = BsplineParams::new(1, (ctrl.len() / 2) as u32, (want.len() / 2) as u32);
         let got = bspline::eval_cpu(&p, &ctrl).unwrap();
         for (a, b) in got.iter().zip(&want) {
             assert!(
@@ -132,12 +127,7 @@ fn bspline_de_boor_equals_basis_matrix_and_interpolates_endpoints() {
     let mut rng = Rng::fresh("bspline_basis");
     for (n, s) in [(8u32, 32u32), (4, 2), (5, 9), (11, 50)] {
         let ctrl: Vec<f32> = (0..n * 2).map(|_| rng.range(-5.0, 5.0)).collect();
-        let p = BsplineParams {
-            n_curves: 1,
-            n_ctrl: n,
-            n_samples: s,
-            _pad: 0,
-        };
+        let p = BsplineParams::new(1, n, s);
         let samples = bspline::eval_cpu(&p, &ctrl).unwrap();
         let b = bspline::basis_matrix(n, s);
         for k in 0..s as usize {
@@ -167,12 +157,7 @@ fn bspline_de_boor_equals_basis_matrix_and_interpolates_endpoints() {
 fn bspline_is_c2_and_tangent_at_start() {
     // Straight control polygon → straight curve; first derivative at u=0 is 3·(P1−P0).
     let ctrl: Vec<f32> = (0..8).flat_map(|i| [i as f32, 2.0 * i as f32]).collect();
-    let p = BsplineParams {
-        n_curves: 1,
-        n_ctrl: 8,
-        n_samples: 101,
-        _pad: 0,
-    };
+    let p = BsplineParams::new(1, 8, 101);
     let s = bspline::eval_cpu(&p, &ctrl).unwrap();
     for q in s.chunks(2) {
         assert!((q[1] - 2.0 * q[0]).abs() < 1e-4, "collinear");
@@ -198,15 +183,7 @@ fn bspline_is_c2_and_tangent_at_start() {
         );
     }
     assert!(matches!(
-        bspline::eval_cpu(
-            &BsplineParams {
-                n_curves: 1,
-                n_ctrl: 3,
-                n_samples: 4,
-                _pad: 0
-            },
-            &[0.0; 6]
-        ),
+        bspline::eval_cpu(&BsplineParams::new(1, 3, 4), &[0.0; 6]),
         Err(Error::InvalidConfig { .. })
     ));
 }
@@ -387,22 +364,14 @@ fn critic_rejects_and_prefers_clearance() {
             .collect::<Vec<f32>>()
     };
     let samples: Vec<f32> = [line(0.0), line(0.5), line(1.5)].concat();
-    let p = CriticParams {
-        n_curves: 3,
-        n_samples: 16,
-        inv_lambda: 1.0 / 0.3,
-        min_clearance: 0.0,
-    };
+    let p = CriticParams::new(3, 16, 1.0 / 0.3, 0.0);
     let out = critic::critic_cpu(&p, &g, &samples, &dist, &state).unwrap();
     assert!(out.scores[0].is_infinite(), "straight through the obstacle");
     assert!(out.scores[2] < out.scores[1], "more clearance scores lower");
     assert_eq!(out.best, Some(2));
     // With a clearance, a candidate passing within it of an obstacle is rejected as well.
     let near = critic::critic_cpu(
-        &CriticParams {
-            min_clearance: 1e9,
-            ..p
-        },
+        &CriticParams::new(3, 16, 1.0 / 0.3, 1e9),
         &g,
         &samples,
         &dist,
@@ -413,7 +382,7 @@ fn critic_rejects_and_prefers_clearance() {
         near.best, None,
         "every sample is within 1e9 m of the obstacle"
     );
-    let p1 = CriticParams { n_curves: 1, ..p };
+    let p1 = CriticParams::new(1, 16, 1.0 / 0.3, 0.0);
     let all_bad = critic::critic_cpu(&p1, &g, &line(0.0), &dist, &state).unwrap();
     assert_eq!(all_bad.best, None, "all rejected → no plan");
     assert_eq!(

@@ -1,12 +1,13 @@
 //! DDPM schedule and step vs diffusers' DDPMScheduler (fixture from tools/make_ddpm_fixtures.py),
-//! and the GPU sampler (Philox noise) vs the CPU one.
+//! the GPU sampler (Philox noise) vs the CPU one, and the GPU sampler with diffusers' own noise
+//! injected vs diffusers.
 
 mod common;
 
 use common::*;
 use safetensors::SafeTensors;
 use tinynav::Error;
-use tinynav::diffusion::ddpm::{self, DdpmConfig, DdpmGpu, DdpmSchedule};
+use tinynav::diffusion::ddpm::{self, DdpmConfig, DdpmGpu, DdpmSchedule, NoiseSource};
 
 #[test]
 fn schedule_and_steps_match_diffusers() {
@@ -89,12 +90,24 @@ fn gpu_sampler_matches_cpu() {
             .collect();
         let k = DdpmGpu::new(&ctx, &s, streams, dim, seed).unwrap();
         // Initial noise alone: the same Philox stream.
-        let g0 = k.run(&ctx, &x0, Some(0)).unwrap();
+        let g0 = k.run(&ctx, &[]).unwrap();
         let c0 = ddpm::initial_noise(seed, streams, dim);
         for (a, b) in g0.iter().zip(&c0) {
             assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "init {a} vs {b}");
         }
-        let g = k.run(&ctx, &x0, None).unwrap();
+        // Fewer steps need only their own x0 predictions.
+        let g2 = k.run(&ctx, &x0[..2]).unwrap();
+        let mut c2 = c0.clone();
+        for (i, st) in s.steps.iter().take(2).enumerate() {
+            ddpm::step_cpu(st, cfg.clip, &x0[i], &mut c2, dim, seed);
+        }
+        for (a, b) in g2.iter().zip(&c2) {
+            assert!(
+                (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                "2 steps {a} vs {b}"
+            );
+        }
+        let g = k.run(&ctx, &x0).unwrap();
         let mut c = c0;
         for (i, st) in s.steps.iter().enumerate() {
             ddpm::step_cpu(st, cfg.clip, &x0[i], &mut c, dim, seed);
@@ -139,7 +152,7 @@ fn gpu_sampler_past_the_workgroup_limit_and_with_non_finite_x0() {
         x0[1][n - 1 - k] = v;
     }
     let k = DdpmGpu::new(&ctx, &s, streams, dim, seed).unwrap();
-    let g = k.run(&ctx, &x0, None).unwrap();
+    let g = k.run(&ctx, &x0).unwrap();
     let mut c = ddpm::initial_noise(seed, streams, dim);
     for (i, st) in s.steps.iter().enumerate() {
         ddpm::step_cpu(st, cfg.clip, &x0[i], &mut c, dim, seed);
@@ -157,6 +170,86 @@ fn gpu_sampler_past_the_workgroup_limit_and_with_non_finite_x0() {
     }
     assert!(matches!(
         DdpmGpu::new(&ctx, &s, u32::MAX, 12, 0),
+        Err(Error::InvalidConfig { .. })
+    ));
+}
+
+/// The GPU sampler with diffusers' noise injected gives diffusers' samples, step by step and
+/// chained; too many steps, a missing ε, a non-finite ε and the wrong `run` are typed errors.
+#[test]
+fn gpu_sampler_with_injected_noise_matches_diffusers() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/ddpm_diffusers.safetensors"
+    ))
+    .unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let s = DdpmSchedule::new(DdpmConfig::default()).unwrap();
+    let x_init = f32s(&st, "x_init");
+    let n = x_init.len() as u32;
+    let k = DdpmGpu::with_noise(&ctx, &s, 1, n, NoiseSource::Injected).unwrap();
+    let model: Vec<Vec<f32>> = (0..s.steps.len())
+        .map(|i| f32s(&st, &format!("model.{i}")))
+        .collect();
+    let noise: Vec<Vec<f32>> = (0..s.steps.len())
+        .map(|i| f32s(&st, &format!("noise.{i}")))
+        .collect();
+    // One step from diffusers' previous sample at a time (no drift), then the whole chain.
+    let mut x = x_init.clone();
+    for i in 0..s.steps.len() {
+        let one = DdpmGpu::with_noise(
+            &ctx,
+            &DdpmSchedule {
+                steps: s.steps[i..].to_vec(),
+                ..s.clone()
+            },
+            1,
+            n,
+            NoiseSource::Injected,
+        )
+        .unwrap();
+        let got = one
+            .run_with_noise(&ctx, &x, &model[i..=i], &noise[i..=i])
+            .unwrap();
+        let want = f32s(&st, &format!("prev.{i}"));
+        for (a, b) in got.iter().zip(&want) {
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                "step {i}: {a} vs {b}"
+            );
+        }
+        x = want;
+    }
+    let chained = k.run_with_noise(&ctx, &x_init, &model, &noise).unwrap();
+    let want = f32s(&st, &format!("prev.{}", s.steps.len() - 1));
+    for (a, b) in chained.iter().zip(&want) {
+        assert!((a - b).abs() <= 1e-4 * (1.0 + b.abs()), "chain: {a} vs {b}");
+    }
+    let mut too_many = model.clone();
+    too_many.push(model[0].clone());
+    assert!(matches!(
+        k.run_with_noise(&ctx, &x_init, &too_many, &noise),
+        Err(Error::Shape { .. })
+    ));
+    assert!(matches!(
+        k.run_with_noise(&ctx, &x_init, &model, &noise[..3]),
+        Err(Error::Shape { .. })
+    ));
+    let mut bad = noise.clone();
+    bad[2][1] = f32::NAN;
+    assert!(matches!(
+        k.run_with_noise(&ctx, &x_init, &model, &bad),
+        Err(Error::InvalidConfig { .. })
+    ));
+    assert!(matches!(
+        k.run(&ctx, &model),
+        Err(Error::InvalidConfig { .. })
+    ));
+    let philox = DdpmGpu::new(&ctx, &s, 1, n, 7).unwrap();
+    assert!(matches!(
+        philox.run_with_noise(&ctx, &x_init, &model, &noise),
         Err(Error::InvalidConfig { .. })
     ));
 }

@@ -7,11 +7,12 @@ use common::*;
 use tinynav::Error;
 use tinynav::geometry::bspline::{self, BsplineGpu, BsplineParams};
 use tinynav::geometry::camera::RayGroundGpu;
+use tinynav::geometry::costmap::{self, CostmapConfig, CostmapGpu};
 use tinynav::geometry::critic::{self, CriticGpu, CriticParams};
 use tinynav::geometry::depth_filter::{self, DepthFilter, MedianGpu};
 use tinynav::geometry::edt::{self, NO_OBSTACLE};
 use tinynav::geometry::occupancy::{FREE, OCCUPIED, UNKNOWN};
-use tinynav::geometry::stage::geometry_cpu;
+use tinynav::geometry::stage::{geometry_cpu, geometry_cpu_from_occupancy};
 use tinynav::geometry::{GeometryConfig, GeometryRunner, GridSpec};
 
 const POISON: u32 = 0xDEAD_BEEF;
@@ -212,12 +213,7 @@ fn bad_inputs_are_typed_errors() {
         GeometryRunner::new(ctx.clone(), &bad, false),
         Err(Error::InvalidConfig { .. })
     ));
-    let shape = BsplineParams {
-        n_curves: 2,
-        n_ctrl: 8,
-        n_samples: 5,
-        _pad: 0,
-    };
+    let shape = BsplineParams::new(2, 8, 5);
     let k = BsplineGpu::new(&ctx, shape).unwrap();
     assert!(matches!(k.run(&ctx, &[0.0; 3]), Err(Error::Shape { .. })));
 }
@@ -249,12 +245,15 @@ fn edt_gpu_is_identical_on_odd_sizes() {
             let k = edt::EdtGpu::new(&ctx, &grid).unwrap();
             k.pool().fill_u32(&ctx, k.tensors().sq, POISON).unwrap();
             k.pool().fill_u32(&ctx, k.tensors().dist, POISON).unwrap();
-            let (sq, dist) = k.run(&ctx, &state).unwrap();
-            let cpu = edt::edt_sq_cpu(&state, rows as usize, cols as usize).unwrap();
-            assert_eq!(sq, cpu, "{rows}x{cols} density {density}");
-            for (a, &s) in dist.iter().zip(&cpu) {
-                let b = edt::sq_to_metres(s, 0.07);
-                assert!(a == &b || (a - b).abs() <= 1e-6 * b, "dist {a} vs {b}");
+            let gpu = k.run(&ctx, &state).unwrap();
+            let cpu = edt::edt_cpu(&grid, &state).unwrap();
+            assert_eq!(
+                cpu.sq_dist,
+                edt::edt_sq_cpu(&state, rows as usize, cols as usize).unwrap()
+            );
+            assert_eq!(gpu.sq_dist, cpu.sq_dist, "{rows}x{cols} density {density}");
+            for (a, b) in gpu.dist.iter().zip(&cpu.dist) {
+                assert!(a == b || (a - b).abs() <= 1e-6 * b, "dist {a} vs {b}");
             }
         }
     }
@@ -267,12 +266,7 @@ fn bspline_gpu_matches_cpu() {
     let mut rng = Rng::fresh("bspline_gpu");
     for (n_curves, n_ctrl, n_samples) in [(16u32, 8u32, 32u32), (7, 5, 9), (1, 4, 2), (33, 13, 17)]
     {
-        let shape = BsplineParams {
-            n_curves,
-            n_ctrl,
-            n_samples,
-            _pad: 0,
-        };
+        let shape = BsplineParams::new(n_curves, n_ctrl, n_samples);
         bspline_gpu_equals_cpu(&ctx, &mut rng, shape);
     }
 }
@@ -317,12 +311,7 @@ fn critic_gpu_matches_cpu() {
             .collect();
         let sq = edt::edt_sq_cpu(&state, rows as usize, cols as usize).unwrap();
         let dist: Vec<f32> = sq.iter().map(|&s| edt::sq_to_metres(s, 0.1)).collect();
-        let p = CriticParams {
-            n_curves,
-            n_samples,
-            inv_lambda: 1.0 / 0.3,
-            min_clearance,
-        };
+        let p = CriticParams::new(n_curves, n_samples, 1.0 / 0.3, min_clearance);
         let k = CriticGpu::new(&ctx, &grid, p).unwrap();
         let mut samples = Vec::new();
         for _ in 0..n_curves {
@@ -363,12 +352,7 @@ fn critic_gpu_matches_cpu() {
     let dist: Vec<f32> = sq.iter().map(|&s| edt::sq_to_metres(s, 0.1)).collect();
     let samples: Vec<f32> = (0..9).flat_map(|k| [0.25 * k as f32, 0.0]).collect();
     for (clearance, kept) in [(0.0f32, true), (0.15, false)] {
-        let p = CriticParams {
-            n_curves: 1,
-            n_samples: 9,
-            inv_lambda: 1.0 / 0.3,
-            min_clearance: clearance,
-        };
+        let p = CriticParams::new(1, 9, 1.0 / 0.3, clearance);
         let cpu = critic::critic_cpu(&p, &grid.params(), &samples, &dist, &state).unwrap();
         let gpu = CriticGpu::new(&ctx, &grid, p)
             .unwrap()
@@ -481,12 +465,7 @@ fn dispatches_past_the_workgroup_limit() {
     let mut rng = Rng::fresh("big_dispatch");
     let limit = 65_535usize * 64;
     // B-spline.
-    let shape = BsplineParams {
-        n_curves: 4200,
-        n_ctrl: 8,
-        n_samples: 1000,
-        _pad: 0,
-    };
+    let shape = BsplineParams::new(4200, 8, 1000);
     assert!((shape.n_curves * shape.n_samples) as usize > limit);
     bspline_gpu_equals_cpu(&ctx, &mut rng, shape);
     // Geometry stage (occupancy cells, costmap) on a big odd grid.
@@ -541,5 +520,118 @@ fn dispatches_past_the_workgroup_limit() {
         let (pc, fc) = cam.ray_ground(px[i][0], px[i][1], &GridSpec::default(), 6.4);
         assert_eq!(out[i].1, fc, "flags at {i}");
         assert!((out[i].0 - pc).abs().max_element() <= 1e-4 * (1.0 + pc.length()));
+    }
+}
+
+/// The standalone GPU costmap (its own pool, no step numbers) equals the CPU reference on a random
+/// odd-sized distance map with `+∞` cells; NaN, negative and mis-sized inputs are typed errors.
+#[test]
+fn costmap_gpu_standalone_matches_cpu() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let mut rng = Rng::fresh("costmap_gpu");
+    let grid = GridSpec {
+        rows: 37,
+        cols: 53,
+        resolution: 0.09,
+        x_min: 0.1,
+        y_min: -53.0 * 0.045,
+    };
+    let camera = small_camera(41, 23, 0.2);
+    let cfg = CostmapConfig {
+        lambda_d: 0.25 + rng.f32(),
+        ramp_deg: 5.0 + 30.0 * rng.f32(),
+    };
+    let k = CostmapGpu::new(&ctx, &grid, &camera, &cfg).unwrap();
+    let dist: Vec<f32> = (0..grid.cells())
+        .map(|_| {
+            if rng.f32() < 0.1 {
+                f32::INFINITY
+            } else {
+                3.0 * rng.f32()
+            }
+        })
+        .collect();
+    k.pool().fill_u32(&ctx, k.output(), POISON).unwrap();
+    let gpu = k.run(&ctx, &dist).unwrap();
+    let cpu = costmap::costmap_cpu(&dist, &grid, &cfg.params(&camera)).unwrap();
+    assert_eq!(gpu.len(), grid.cells());
+    for (a, b) in gpu.iter().zip(&cpu) {
+        assert!((a - b).abs() <= 1e-5, "cost {a} vs {b}");
+    }
+    for bad in [f32::NAN, -0.5] {
+        let mut d = dist.clone();
+        d[17] = bad;
+        assert!(matches!(k.run(&ctx, &d), Err(Error::InvalidConfig { .. })));
+        assert!(matches!(
+            costmap::costmap_cpu(&d, &grid, &cfg.params(&camera)),
+            Err(Error::InvalidConfig { .. })
+        ));
+    }
+    assert!(matches!(k.run(&ctx, &dist[1..]), Err(Error::Shape { .. })));
+}
+
+/// `GeometryRunner::run_occupancy` (a robot's own occupancy map instead of depth) equals the CPU
+/// path from the same map; after it, a depth frame still runs as before. Bad maps are typed errors.
+#[test]
+fn geometry_runner_from_occupancy_matches_cpu() {
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let mut rng = Rng::fresh("geometry_from_occupancy");
+    let cfg = GeometryConfig {
+        camera: small_camera(67, 41, 0.25),
+        grid: GridSpec {
+            rows: 45,
+            cols: 39,
+            resolution: 0.08,
+            x_min: 0.0,
+            y_min: -39.0 * 0.04,
+        },
+        ..Default::default()
+    };
+    let runner = GeometryRunner::new(ctx.clone(), &cfg, false).unwrap();
+    let occ: Vec<u32> = (0..cfg.grid.cells())
+        .map(|_| match rng.below(10) {
+            0 => OCCUPIED,
+            1..=3 => UNKNOWN,
+            _ => FREE,
+        })
+        .collect();
+    let t = runner.stage().tensors();
+    for id in [t.edt.sq, t.edt.dist, t.cost] {
+        runner.pool().fill_u32(&ctx, id, POISON).unwrap();
+    }
+    let gpu = runner.run_occupancy(&occ).unwrap();
+    let cpu = geometry_cpu_from_occupancy(&cfg, &occ).unwrap();
+    assert_eq!(gpu.occupancy, occ);
+    assert_eq!(gpu.sq_dist, cpu.sq_dist);
+    for (a, b) in gpu.dist.iter().zip(&cpu.dist) {
+        assert!(a == b || (a - b).abs() <= 1e-6 * b.abs(), "dist {a} vs {b}");
+    }
+    for (a, b) in gpu.cost.iter().zip(&cpu.cost) {
+        assert!((a - b).abs() <= 1e-5, "cost {a} vs {b}");
+    }
+    // The depth path afterwards is unaffected (its occupancy is cleared per frame).
+    let depth = render_depth(&cfg.camera, &random_boxes(&mut rng, 4));
+    let from_depth = runner.run(&depth).unwrap();
+    let cpu_depth = geometry_cpu(&cfg, &depth).unwrap();
+    let (rows, cols) = (cfg.grid.rows as usize, cfg.grid.cols as usize);
+    assert!(
+        occupancy_mismatch(&from_depth.occupancy, &cpu_depth.occupancy, rows, cols) * 200
+            <= rows * cols
+    );
+    let mut bad = occ.clone();
+    bad[5] = 7;
+    for r in [
+        runner.run_occupancy(&bad),
+        geometry_cpu_from_occupancy(&cfg, &bad),
+    ] {
+        assert!(matches!(r, Err(Error::InvalidConfig { .. })), "{r:?}");
+    }
+    for r in [
+        runner.run_occupancy(&occ[1..]),
+        geometry_cpu_from_occupancy(&cfg, &occ[1..]),
+    ] {
+        assert!(matches!(r, Err(Error::Shape { .. })), "{r:?}");
     }
 }

@@ -114,12 +114,7 @@ fn greville_prior_is_a_uniform_speed_straight_line() {
         .iter()
         .flat_map(|&t| [goal.x * t, goal.y * t])
         .collect();
-    let p = BsplineParams {
-        n_curves: 1,
-        n_ctrl: 8,
-        n_samples: 33,
-        _pad: 0,
-    };
+    let p = BsplineParams::new(1, 8, 33);
     let s = bspline::eval_cpu(&p, &ctrl).unwrap();
     let step = goal.length() / 32.0;
     for k in 0..33 {

@@ -49,14 +49,7 @@ fn cpu_references_match_torch() {
     }
     for i in 0..3 {
         let m = meta(&st, &format!("up.{i}.meta"));
-        let p = UpsampleParams {
-            c: m[0],
-            h: m[1],
-            w: m[2],
-            ho: m[3],
-            wo: m[4],
-            ..Default::default()
-        };
+        let p = UpsampleParams::from_fields(m[0], m[1], m[2], m[3], m[4]);
         let e = rel_err(
             &upsample_cpu(&p, &f32s(&st, &format!("up.{i}.x"))),
             &f32s(&st, &format!("up.{i}.y")),
@@ -101,14 +94,7 @@ fn gpu_kernels_match_cpu() {
         );
     }
     for (c, h, w, ho, wo) in [(3u32, 16u32, 16u32, 64u32, 64u32), (2, 5, 7, 23, 11)] {
-        let p = UpsampleParams {
-            c,
-            h,
-            w,
-            ho,
-            wo,
-            ..Default::default()
-        };
+        let p = UpsampleParams::from_fields(c, h, w, ho, wo);
         let x: Vec<f32> = (0..c * h * w).map(|_| rng.range(-1.0, 1.0)).collect();
         let gpu = UpsampleGpu::new(&ctx, p).unwrap().run(&ctx, &x).unwrap();
         assert!(rel_err(&gpu, &upsample_cpu(&p, &x)) <= 1e-6);

@@ -25,18 +25,16 @@ fn matmul_matches_reference() {
                 continue;
             }
             let pad = if k % 4 == 0 { 4 } else { 3 }; // strided rows (vec4 stays legal when aligned)
-            let p = MatmulParams {
-                lda: k + pad,
-                ldb: n + pad,
-                ldc: n + 1,
-                batch_a: m * (k + pad),
-                batch_b: k * (n + pad),
-                batch_c: m * (n + 1),
-                alpha: 0.75,
-                epilogue: epi,
-                has_bias: (epi != 0) as u32,
-                ..MatmulParams::dense(m, n, k)
-            };
+            let mut p = MatmulParams::dense(m, n, k);
+            p.lda = k + pad;
+            p.ldb = n + pad;
+            p.ldc = n + 1;
+            p.batch_a = m * (k + pad);
+            p.batch_b = k * (n + pad);
+            p.batch_c = m * (n + 1);
+            p.alpha = 0.75;
+            p.epilogue = epi;
+            p.has_bias = (epi != 0) as u32;
             let kern = MatmulGpu::new(&ctx, p, batches, f16).unwrap();
             let [la, lb, lc] = kern.lens();
             let a: Vec<f32> = (0..la).map(|_| rng.range(-1.0, 1.0)).collect();

@@ -121,12 +121,7 @@ pub fn cases(ctx: &Arc<GpuContext>) -> Vec<Case> {
         });
     }
     for n_curves in [16u32, 1024] {
-        let shape = BsplineParams {
-            n_curves,
-            n_ctrl: 8,
-            n_samples: 32,
-            _pad: 0,
-        };
+        let shape = BsplineParams::new(n_curves, 8, 32);
         let k = Arc::new(BsplineGpu::new(ctx, shape).unwrap());
         let ctrl: Vec<f32> = (0..n_curves * 16).map(|i| (i % 17) as f32 * 0.3).collect();
         k.run(ctx, &ctrl).unwrap();
@@ -147,12 +142,7 @@ pub fn cases(ctx: &Arc<GpuContext>) -> Vec<Case> {
         let state = random_state(64, 7);
         let sq = edt::edt_sq_cpu(&state, 64, 64).unwrap();
         let dist: Vec<f32> = sq.iter().map(|&s| edt::sq_to_metres(s, 0.1)).collect();
-        let p = CriticParams {
-            n_curves,
-            n_samples: 32,
-            inv_lambda: 1.0 / 0.3,
-            min_clearance: 0.0,
-        };
+        let p = CriticParams::new(n_curves, 32, 1.0 / 0.3, 0.0);
         let samples: Vec<f32> = (0..n_curves * 32)
             .flat_map(|i| {
                 let (cand, k) = (i / 32, (i % 32) as f32 / 31.0);

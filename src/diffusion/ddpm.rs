@@ -73,9 +73,6 @@ crate::gpu_struct! {
         pub c_xt: f32,
         pub sigma: f32,
         pub clip: f32,
-        pub _pad0: u32,
-        pub _pad1: u32,
-        pub _pad2: u32,
     }
 }
 
@@ -230,25 +227,53 @@ pub fn step_with_noise(
     }
 }
 
-/// Standalone GPU sampler over a pool of its own (tests, benches): initial noise, then every step
-/// with a given x0 prediction per step, all in one submission. (In the navigator the generator
-/// network writes the x0 prediction between the steps.)
+/// Where a GPU sampler's noise comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NoiseSource {
+    /// The counter-based Philox stream of [`crate::diffusion::rng`] with this seed (the same
+    /// numbers as [`initial_noise`] and [`step_cpu`]).
+    Philox {
+        /// Key of the stream.
+        seed: u64,
+    },
+    /// The caller uploads `x_T` and each step's ε ([`DdpmGpu::run_with_noise`]): to replay another
+    /// sampler's noise (diffusers' in the tests) or a robot's own generator.
+    Injected,
+}
+
+/// Standalone GPU sampler over a pool of its own (tests, benches, apps that bring their own
+/// model): initial noise, then each step with a given x0 prediction, in one submission. (In the
+/// navigator the generator network writes the x0 prediction between the steps.)
 pub struct DdpmGpu {
     pool: crate::gpu::Pool,
     x: crate::gpu::TensorId,
     x0: Vec<crate::gpu::TensorId>,
+    /// Per-step ε tensors ([`NoiseSource::Injected`] only).
+    eps: Vec<crate::gpu::TensorId>,
+    noise: NoiseSource,
     dispatches: Vec<crate::gpu::Dispatch>,
     n: u32,
 }
 
 impl DdpmGpu {
-    /// A sampler for `streams × dim` values.
+    /// A sampler for `streams × dim` values with Philox noise from `seed`.
     pub fn new(
         ctx: &crate::gpu::GpuContext,
         schedule: &DdpmSchedule,
         streams: u32,
         dim: u32,
         seed: u64,
+    ) -> Result<Self> {
+        Self::with_noise(ctx, schedule, streams, dim, NoiseSource::Philox { seed })
+    }
+
+    /// A sampler for `streams × dim` values whose noise comes from `noise`.
+    pub fn with_noise(
+        ctx: &crate::gpu::GpuContext,
+        schedule: &DdpmSchedule,
+        streams: u32,
+        dim: u32,
+        noise: NoiseSource,
     ) -> Result<Self> {
         use crate::gpu::{Dispatch, PoolBuilder, pool::FOREVER};
         let n = streams
@@ -260,43 +285,61 @@ impl DdpmGpu {
                     format!("streams × dim must be in 1..=2^28, got {streams} × {dim}"),
                 )
             })?;
+        let k = schedule.steps.len();
+        let bytes = n as u64 * 4;
         let mut pb = PoolBuilder::new();
-        let x = pb.activation("ddpm.x", n as u64 * 4, 0, FOREVER);
-        let x0: Vec<_> = (0..schedule.steps.len())
-            .map(|i| pb.activation(format!("ddpm.x0.{i}"), n as u64 * 4, 0, FOREVER))
+        let x = pb.activation("ddpm.x", bytes, 0, FOREVER);
+        let x0: Vec<_> = (0..k)
+            .map(|i| pb.activation(format!("ddpm.x0.{i}"), bytes, 0, FOREVER))
+            .collect();
+        let injected = noise == NoiseSource::Injected;
+        let eps: Vec<_> = (0..if injected { k } else { 0 })
+            .map(|i| pb.activation(format!("ddpm.eps.{i}"), bytes, 0, FOREVER))
             .collect();
         let uinit = pb.uniform::<DdpmStepParams>("ddpm.init");
-        let usteps: Vec<_> = (0..schedule.steps.len())
+        let usteps: Vec<_> = (0..k)
             .map(|_| pb.uniform::<DdpmStepParams>("ddpm.step"))
             .collect();
-        pb.readback(n as u64 * 4 + 256);
+        pb.readback(bytes + 256);
         let pool = pb.build(ctx)?;
-        let init = ctx.pipeline(&SHADER, "ddpm_init")?;
-        let step = ctx.pipeline(&SHADER, "ddpm_step")?;
-        pool.write_uniform(ctx, uinit, &schedule.params(None, n, dim, seed));
-        let mut dispatches = vec![Dispatch {
-            label: "ddpm_init",
-            bind_group: ctx.bind_group(
-                "ddpm_init",
-                &init,
-                vec![(0, pool.uniform_binding(uinit)), (1, pool.binding(x))],
-            )?,
-            pipeline: init,
-            workgroups: crate::gpu::flat_groups(n),
-        }];
+        let seed = match noise {
+            NoiseSource::Philox { seed } => seed,
+            NoiseSource::Injected => 0,
+        };
+        let mut dispatches = Vec::with_capacity(k + 1);
+        if !injected {
+            let init = ctx.pipeline(&SHADER, "ddpm_init")?;
+            pool.write_uniform(ctx, uinit, &schedule.params(None, n, dim, seed));
+            dispatches.push(Dispatch {
+                label: "ddpm_init",
+                bind_group: ctx.bind_group(
+                    "ddpm_init",
+                    &init,
+                    vec![(0, pool.uniform_binding(uinit)), (1, pool.binding(x))],
+                )?,
+                pipeline: init,
+                workgroups: crate::gpu::flat_groups(n),
+            });
+        }
+        let entry = if injected {
+            "ddpm_step_injected"
+        } else {
+            "ddpm_step"
+        };
+        let step = ctx.pipeline(&SHADER, entry)?;
         for (i, u) in usteps.iter().enumerate() {
             pool.write_uniform(ctx, *u, &schedule.params(Some(i), n, dim, seed));
+            let mut res = vec![
+                (0, pool.uniform_binding(*u)),
+                (1, pool.binding(x)),
+                (2, pool.binding(x0[i])),
+            ];
+            if injected {
+                res.push((3, pool.binding(eps[i])));
+            }
             dispatches.push(Dispatch {
-                label: "ddpm_step",
-                bind_group: ctx.bind_group(
-                    "ddpm_step",
-                    &step,
-                    vec![
-                        (0, pool.uniform_binding(*u)),
-                        (1, pool.binding(x)),
-                        (2, pool.binding(x0[i])),
-                    ],
-                )?,
+                label: entry,
+                bind_group: ctx.bind_group(entry, &step, res)?,
                 pipeline: step.clone(),
                 workgroups: crate::gpu::flat_groups(n),
             });
@@ -305,38 +348,117 @@ impl DdpmGpu {
             pool,
             x,
             x0,
+            eps,
+            noise,
             dispatches,
             n,
         })
     }
 
-    /// Runs the whole chain with `x0_per_step[i]` as the model output of step `i`; returns the
-    /// final sample. With `steps = Some(k)` only the initial noise and the first `k` steps run.
-    pub fn run(
+    /// Sampling steps the schedule has.
+    pub fn steps(&self) -> usize {
+        self.x0.len()
+    }
+
+    /// Values per sample (`streams × dim`).
+    pub fn len(&self) -> usize {
+        self.n as usize
+    }
+
+    /// Always false (a sampler has at least one value); here for [`Self::len`]'s sake.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    fn check_steps(&self, what: &'static str, v: &[Vec<f32>], max: usize) -> Result<()> {
+        if v.len() > max || v.iter().any(|s| s.len() != self.n as usize) {
+            return Err(Error::Shape {
+                what,
+                expected: format!("at most {max} steps × {} values", self.n),
+                got: format!(
+                    "{} steps of {:?} values",
+                    v.len(),
+                    v.iter().map(Vec::len).collect::<Vec<_>>()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// Philox noise: the initial sample, then the first `x0_per_step.len()` steps (0 ..=
+    /// [`Self::steps`]) with `x0_per_step[i]` as step `i`'s model output; returns the sample.
+    pub fn run(&self, ctx: &crate::gpu::GpuContext, x0_per_step: &[Vec<f32>]) -> Result<Vec<f32>> {
+        if self.noise == NoiseSource::Injected {
+            return Err(Error::config(
+                "ddpm",
+                "this sampler takes injected noise: call run_with_noise",
+            ));
+        }
+        self.check_steps("ddpm x0 predictions", x0_per_step, self.steps())?;
+        self.submit(ctx, x0_per_step, 1 + x0_per_step.len())
+    }
+
+    /// Injected noise: `x_init` is `x_T`, `eps[i]` the noise of step `i` (ignored where the
+    /// schedule's σ is 0, the last step); runs `x0_per_step.len()` steps and returns the sample.
+    pub fn run_with_noise(
+        &self,
+        ctx: &crate::gpu::GpuContext,
+        x_init: &[f32],
+        x0_per_step: &[Vec<f32>],
+        eps: &[Vec<f32>],
+    ) -> Result<Vec<f32>> {
+        if self.noise != NoiseSource::Injected {
+            return Err(Error::config(
+                "ddpm",
+                "this sampler draws Philox noise: build it with NoiseSource::Injected",
+            ));
+        }
+        self.check_steps("ddpm x0 predictions", x0_per_step, self.steps())?;
+        if x_init.len() != self.n as usize || eps.len() != x0_per_step.len() {
+            return Err(Error::Shape {
+                what: "ddpm injected noise",
+                expected: format!("x_T of {} and one ε per step run", self.n),
+                got: format!("x_T of {}, {} ε", x_init.len(), eps.len()),
+            });
+        }
+        self.check_steps("ddpm injected noise", eps, x0_per_step.len())?;
+        if let Some(bad) = std::iter::once(x_init)
+            .chain(eps.iter().map(Vec::as_slice))
+            .position(|v| v.iter().any(|x| !x.is_finite()))
+        {
+            return Err(Error::config(
+                "ddpm",
+                if bad == 0 {
+                    "x_T has a non-finite value".to_string()
+                } else {
+                    format!("ε of step {} has a non-finite value", bad - 1)
+                },
+            ));
+        }
+        for (t, v) in self.eps.iter().zip(eps) {
+            self.pool.write(ctx, *t, v)?;
+        }
+        self.pool.write(ctx, self.x, x_init)?;
+        self.submit(ctx, x0_per_step, x0_per_step.len())
+    }
+
+    fn submit(
         &self,
         ctx: &crate::gpu::GpuContext,
         x0_per_step: &[Vec<f32>],
-        steps: Option<usize>,
+        dispatches: usize,
     ) -> Result<Vec<f32>> {
-        if x0_per_step.len() != self.x0.len()
-            || x0_per_step.iter().any(|v| v.len() != self.n as usize)
-        {
-            return Err(Error::Shape {
-                what: "ddpm x0 predictions",
-                expected: format!("{} steps × {}", self.x0.len(), self.n),
-                got: format!("{} steps", x0_per_step.len()),
-            });
-        }
         for (t, v) in self.x0.iter().zip(x0_per_step) {
             self.pool.write(ctx, *t, v)?;
         }
-        self.pool.fill_u32(ctx, self.x, 0xDEAD_BEEF)?;
-        let k = steps.unwrap_or(self.x0.len()).min(self.x0.len());
+        if self.noise != NoiseSource::Injected {
+            self.pool.fill_u32(ctx, self.x, 0xDEAD_BEEF)?;
+        }
         let out = crate::gpu::submit_and_read(
             ctx,
             &self.pool,
             |_| {},
-            &self.dispatches[..1 + k],
+            &self.dispatches[..dispatches],
             None,
             &[self.x],
         )?;

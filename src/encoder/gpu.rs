@@ -31,7 +31,6 @@ crate::gpu_struct! {
         pub n_patches: u32,
         pub tokens: u32,
         pub dim: u32,
-        pub _pad: u32,
     }
 }
 
@@ -347,7 +346,7 @@ impl GpuEncoder {
             n_patches: np as u32,
             tokens: t as u32,
             dim: d as u32,
-            _pad: 0,
+            ..Default::default()
         };
         let mut ops = Vec::new();
         if let (Some(rgb), Some(srcsz)) = (rgb, src) {
@@ -426,7 +425,7 @@ impl GpuEncoder {
                 in_stride: d as u32,
                 out_off: 0,
                 out_stride: d as u32,
-                _pad: 0,
+                ..Default::default()
             },
             x,
             y,
@@ -460,7 +459,7 @@ impl GpuEncoder {
                     rows: (nh * t) as u32,
                     len: t as u32,
                     stride: t as u32,
-                    _pad: 0,
+                    ..Default::default()
                 },
                 x: s,
             });

@@ -42,6 +42,7 @@ impl PreprocessParams {
             scale_y: sy,
             support_x: sx.max(1.0),
             support_y: sy.max(1.0),
+            ..Default::default()
         }
     }
 }

@@ -19,7 +19,14 @@ crate::gpu_struct! {
         pub n_curves: u32,
         pub n_ctrl: u32,
         pub n_samples: u32,
-        pub _pad: u32,
+    }
+}
+
+impl BsplineParams {
+    /// `n_curves` curves of `n_ctrl` control points, each sampled at `n_samples` parameters
+    /// (checked by [`check`] when used).
+    pub const fn new(n_curves: u32, n_ctrl: u32, n_samples: u32) -> Self {
+        Self::from_fields(n_curves, n_ctrl, n_samples)
     }
 }
 

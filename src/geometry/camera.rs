@@ -112,8 +112,6 @@ crate::gpu_struct! {
         pub tx: f32,
         pub ty: f32,
         pub tz: f32,
-        pub _pad0: u32,
-        pub _pad1: u32,
     }
 }
 
@@ -224,8 +222,7 @@ impl Camera {
             tx: t.x,
             ty: t.y,
             tz: t.z,
-            _pad0: 0,
-            _pad1: 0,
+            ..Default::default()
         }
     }
 
@@ -335,8 +332,6 @@ crate::gpu_struct! {
     pub struct GroundParams {
         pub n_points: u32,
         pub max_range: f32,
-        pub _pad0: u32,
-        pub _pad1: u32,
     }
 }
 
@@ -443,8 +438,7 @@ impl RayGroundGpu {
             &GroundParams {
                 n_points: n,
                 max_range: self.max_range,
-                _pad0: 0,
-                _pad1: 0,
+                ..Default::default()
             },
         );
         self.pool.write(ctx, self.pixels, pixels)?;

@@ -43,8 +43,6 @@ crate::gpu_struct! {
         pub half_fov_right: f32,
         pub cam_x: f32,
         pub cam_y: f32,
-        pub _pad0: u32,
-        pub _pad1: u32,
     }
 }
 
@@ -70,8 +68,7 @@ impl CostmapConfig {
             half_fov_right: cam.intrinsics.half_fov_right(),
             cam_x: p.x,
             cam_y: p.y,
-            _pad0: 0,
-            _pad1: 0,
+            ..Default::default()
         }
     }
 }
@@ -109,8 +106,8 @@ pub fn bearing_ramp_table(grid: &GridSpec, p: &CostmapParams) -> Vec<f32> {
         .collect()
 }
 
-/// CPU reference of `costmap.wgsl`.
-pub fn costmap_cpu(dist: &[f32], grid: &GridSpec, p: &CostmapParams) -> Result<Vec<f32>> {
+/// A distance grid has one value per cell, each ≥ 0 or `+∞` (no obstacle); NaN is refused.
+fn check_dist(dist: &[f32], grid: &GridSpec) -> Result<()> {
     if dist.len() != grid.cells() {
         return Err(Error::Shape {
             what: "costmap distance input",
@@ -118,6 +115,18 @@ pub fn costmap_cpu(dist: &[f32], grid: &GridSpec, p: &CostmapParams) -> Result<V
             got: format!("{}", dist.len()),
         });
     }
+    if let Some(i) = dist.iter().position(|d| d.is_nan() || *d < 0.0) {
+        return Err(Error::config(
+            "costmap distance input",
+            format!("cell {i} is {}: distances are ≥ 0 or +∞", dist[i]),
+        ));
+    }
+    Ok(())
+}
+
+/// CPU reference of `costmap.wgsl`: `dist` in metres (the EDT's, `+∞` where no obstacle).
+pub fn costmap_cpu(dist: &[f32], grid: &GridSpec, p: &CostmapParams) -> Result<Vec<f32>> {
+    check_dist(dist, grid)?;
     Ok(dist
         .iter()
         .zip(bearing_ramp_table(grid, p))
@@ -160,4 +169,76 @@ pub fn dispatch(
         bind_group,
         workgroups: flat_groups(grid.cells() as u32),
     })
+}
+
+/// Standalone GPU costmap over a pool of its own: an app with its own distance map (or the
+/// output of [`crate::geometry::edt::EdtGpu`]) gets `C` without building a pool. The twin of
+/// [`costmap_cpu`] with [`CostmapConfig::params`].
+pub struct CostmapGpu {
+    pool: Pool,
+    grid: GridSpec,
+    dist: TensorId,
+    cost: TensorId,
+    dispatch: Dispatch,
+}
+
+impl CostmapGpu {
+    /// A costmap for `grid` seen by `camera` with `cfg` (all validated).
+    pub fn new(
+        ctx: &GpuContext,
+        grid: &GridSpec,
+        camera: &Camera,
+        cfg: &CostmapConfig,
+    ) -> Result<Self> {
+        grid.validate()?;
+        camera.validate()?;
+        cfg.validate()?;
+        let bytes = grid.cells() as u64 * 4;
+        let mut pb = crate::gpu::PoolBuilder::new();
+        let dist = pb.input("costmap.dist", bytes, crate::gpu::pool::FOREVER);
+        let ramp = pb.persistent("costmap.bearing_ramp", bytes);
+        let cost = pb.activation("costmap.cost", bytes, 0, crate::gpu::pool::FOREVER);
+        let ug = pb.uniform::<GridParams>("costmap.grid");
+        let uc = pb.uniform::<CostmapParams>("costmap.params");
+        pb.step();
+        pb.readback(bytes + 256);
+        let pool = pb.build(ctx)?;
+        let params = cfg.params(camera);
+        pool.write_uniform(ctx, ug, &grid.params());
+        pool.write_uniform(ctx, uc, &params);
+        pool.write(ctx, ramp, &bearing_ramp_table(grid, &params))?;
+        let dispatch = dispatch(ctx, &pool, [ug, uc], grid, [dist, ramp, cost])?;
+        Ok(Self {
+            pool,
+            grid: *grid,
+            dist,
+            cost,
+            dispatch,
+        })
+    }
+
+    /// The costmap of `dist` (metres per cell, `+∞` where no obstacle), row-major.
+    pub fn run(&self, ctx: &GpuContext, dist: &[f32]) -> Result<Vec<f32>> {
+        check_dist(dist, &self.grid)?;
+        self.pool.write(ctx, self.dist, dist)?;
+        let out = crate::gpu::submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            std::slice::from_ref(&self.dispatch),
+            None,
+            &[self.cost],
+        )?;
+        Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+    }
+
+    /// The pool (tests poison the output).
+    pub fn pool(&self) -> &Pool {
+        &self.pool
+    }
+
+    /// The costmap tensor.
+    pub fn output(&self) -> TensorId {
+        self.cost
+    }
 }

@@ -29,6 +29,14 @@ crate::gpu_struct! {
     }
 }
 
+impl CriticParams {
+    /// `n_curves` candidates of `n_samples` points each, the costmap's `1/λ_d` and the clearance
+    /// (m) below which a sample rejects its candidate.
+    pub const fn new(n_curves: u32, n_samples: u32, inv_lambda: f32, min_clearance: f32) -> Self {
+        Self::from_fields(n_curves, n_samples, inv_lambda, min_clearance)
+    }
+}
+
 /// Scores and the chosen candidate.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CriticResult {

@@ -119,6 +119,28 @@ pub fn edt_sq_brute(state: &[u32], rows: usize, cols: usize) -> Result<Vec<u32>>
         .collect())
 }
 
+/// The distance transform of an occupancy grid, the same shape from both backends
+/// ([`edt_cpu`], [`EdtGpu::run`]), row-major over the grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EdtOutput {
+    /// Squared distances in cells² ([`NO_OBSTACLE`] when the grid has no occupied cell).
+    pub sq_dist: Vec<u32>,
+    /// Distances in metres (`+∞` when none).
+    pub dist: Vec<f32>,
+}
+
+/// The EDT of `state` (one [`OCCUPIED`]/free/unknown value per cell of `grid`) in cells² and
+/// metres: the CPU twin of [`EdtGpu::run`].
+pub fn edt_cpu(grid: &GridSpec, state: &[u32]) -> Result<EdtOutput> {
+    grid.validate()?;
+    let sq_dist = edt_sq_cpu(state, grid.rows as usize, grid.cols as usize)?;
+    let dist = sq_dist
+        .iter()
+        .map(|&s| sq_to_metres(s, grid.resolution))
+        .collect();
+    Ok(EdtOutput { sq_dist, dist })
+}
+
 /// Metric distance of a squared cell distance (`+∞` for [`NO_OBSTACLE`]).
 pub fn sq_to_metres(sq: u32, resolution: f32) -> f32 {
     if sq == NO_OBSTACLE {
@@ -234,8 +256,8 @@ impl EdtGpu {
         })
     }
 
-    /// Squared distances and metres for an occupancy state grid.
-    pub fn run(&self, ctx: &GpuContext, state: &[u32]) -> Result<(Vec<u32>, Vec<f32>)> {
+    /// Squared distances and metres for an occupancy state grid (the same as [`edt_cpu`]).
+    pub fn run(&self, ctx: &GpuContext, state: &[u32]) -> Result<EdtOutput> {
         check(state, self.grid.rows as usize, self.grid.cols as usize)?;
         self.pool.write(ctx, self.tensors.state, state)?;
         let t = &self.tensors;
@@ -247,10 +269,10 @@ impl EdtGpu {
             None,
             &[t.sq, t.dist],
         )?;
-        Ok((
-            bytemuck::cast_slice(&out.outputs[0]).to_vec(),
-            bytemuck::cast_slice(&out.outputs[1]).to_vec(),
-        ))
+        Ok(EdtOutput {
+            sq_dist: bytemuck::cast_slice(&out.outputs[0]).to_vec(),
+            dist: bytemuck::cast_slice(&out.outputs[1]).to_vec(),
+        })
     }
 
     /// Tensors (tests poison the outputs).

@@ -50,7 +50,6 @@ crate::gpu_struct! {
         pub y_min: f32,
         pub x_max: f32,
         pub y_max: f32,
-        pub _pad: u32,
     }
 }
 
@@ -127,7 +126,7 @@ impl GridSpec {
             y_min: self.y_min,
             x_max: self.x_max(),
             y_max: self.y_max(),
-            _pad: 0,
+            ..Default::default()
         }
     }
 }

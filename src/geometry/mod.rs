@@ -13,8 +13,9 @@ pub mod stage;
 pub mod synthetic;
 
 pub use camera::{Camera, Extrinsics, Intrinsics};
-pub use costmap::CostmapConfig;
+pub use costmap::{CostmapConfig, CostmapGpu};
 pub use depth_filter::DepthFilter;
+pub use edt::{EdtGpu, EdtOutput};
 pub use grid::GridSpec;
 pub use occupancy::OccupancyConfig;
 pub use stage::{GeometryConfig, GeometryOutput, GeometryRunner, GeometryStage};

@@ -117,7 +117,7 @@ impl OccupancyConfig {
             bin_px: self.bin_px as f32,
             n_bins: self.bins(width),
             min_points: self.min_points,
-            _pad1: 0,
+            ..Default::default()
         }
     }
 }
@@ -132,7 +132,6 @@ crate::gpu_struct! {
         pub bin_px: f32,
         pub n_bins: u32,
         pub min_points: u32,
-        pub _pad1: u32,
     }
 }
 

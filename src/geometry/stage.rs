@@ -317,6 +317,36 @@ impl GeometryRunner {
     }
 }
 
+impl GeometryRunner {
+    /// Runs the EDT and costmap on a given occupancy grid (a robot's own map) instead of depth:
+    /// one upload, the last three dispatches, one read-back. The twin of
+    /// [`geometry_cpu_from_occupancy`].
+    pub fn run_occupancy(&self, occupancy: &[u32]) -> Result<GeometryOutput> {
+        let (ctx, pool, st) = (&*self.ctx, &self.pool, &self.stage);
+        check_occupancy(&st.cfg.grid, occupancy)?;
+        let t = &st.tensors;
+        pool.write(ctx, t.edt.state, occupancy)?;
+        // edt_columns, edt_rows, costmap: the stage's last three dispatches.
+        let tail = &st.dispatches[st.dispatches.len() - 3..];
+        let out = submit_and_read(
+            ctx,
+            pool,
+            |_| {},
+            tail,
+            None,
+            &[t.edt.state, t.edt.sq, t.edt.dist, t.cost],
+        )?;
+        let o = &out.outputs;
+        Ok(GeometryOutput {
+            occupancy: bytemuck::cast_slice(&o[0]).to_vec(),
+            sq_dist: bytemuck::cast_slice(&o[1]).to_vec(),
+            dist: bytemuck::cast_slice(&o[2]).to_vec(),
+            cost: bytemuck::cast_slice(&o[3]).to_vec(),
+            pass_ms: Vec::new(),
+        })
+    }
+}
+
 /// The CPU path of the whole stage (the references chained), the depth filter included.
 pub fn geometry_cpu(cfg: &GeometryConfig, depth: &[f32]) -> Result<GeometryOutput> {
     // The filter only needs the image size (checked against `depth`); the config is validated
@@ -347,12 +377,23 @@ pub fn geometry_cpu_marked(
         &cfg.occupancy.params(cfg.camera.intrinsics.width),
     )?;
     mark(&mut occupancy);
-    let sq_dist = edt::edt_sq_cpu(&occupancy, g.rows as usize, g.cols as usize)?;
-    let dist: Vec<f32> = sq_dist
-        .iter()
-        .map(|&s| edt::sq_to_metres(s, g.resolution))
-        .collect();
-    let cost = costmap::costmap_cpu(&dist, &g, &cfg.costmap.params(&cfg.camera))?;
+    from_occupancy(cfg, occupancy)
+}
+
+/// The CPU path from an occupancy grid (a robot's own map, or a fused one) instead of depth:
+/// EDT and costmap, the twin of [`GeometryRunner::run_occupancy`].
+pub fn geometry_cpu_from_occupancy(
+    cfg: &GeometryConfig,
+    occupancy: &[u32],
+) -> Result<GeometryOutput> {
+    cfg.validate()?;
+    check_occupancy(&cfg.grid, occupancy)?;
+    from_occupancy(cfg, occupancy.to_vec())
+}
+
+fn from_occupancy(cfg: &GeometryConfig, occupancy: Vec<u32>) -> Result<GeometryOutput> {
+    let edt::EdtOutput { sq_dist, dist } = edt::edt_cpu(&cfg.grid, &occupancy)?;
+    let cost = costmap::costmap_cpu(&dist, &cfg.grid, &cfg.costmap.params(&cfg.camera))?;
     Ok(GeometryOutput {
         occupancy,
         sq_dist,
@@ -360,4 +401,26 @@ pub fn geometry_cpu_marked(
         cost,
         pass_ms: Vec::new(),
     })
+}
+
+/// An occupancy grid must have one state per cell, each [`occupancy::UNKNOWN`], [`occupancy::FREE`]
+/// or [`occupancy::OCCUPIED`].
+pub fn check_occupancy(grid: &GridSpec, occupancy: &[u32]) -> Result<()> {
+    if occupancy.len() != grid.cells() {
+        return Err(crate::error::Error::Shape {
+            what: "occupancy grid",
+            expected: format!("{}×{} cells", grid.rows, grid.cols),
+            got: format!("{} cells", occupancy.len()),
+        });
+    }
+    if let Some(i) = occupancy.iter().position(|&v| v > occupancy::OCCUPIED) {
+        return Err(crate::error::Error::config(
+            "occupancy grid",
+            format!(
+                "cell {i} holds {}: states are 0 unknown, 1 free, 2 occupied",
+                occupancy[i]
+            ),
+        ));
+    }
+    Ok(())
 }

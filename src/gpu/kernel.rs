@@ -28,9 +28,29 @@ macro_rules! wgsl_scalar {
     };
 }
 
+/// Padding words a struct of `n` 32-bit fields needs to reach a multiple of 16 bytes, as
+/// `(rust_count, wgsl_text)` pieces for [`crate::gpu_struct!`] (counted by token munching so the
+/// WGSL declaration can stay a `concat!` literal).
+#[doc(hidden)]
+#[macro_export]
+macro_rules! gpu_struct_pad {
+    (words) => { 0 };
+    (words $a:ident) => { 3 };
+    (words $a:ident $b:ident) => { 2 };
+    (words $a:ident $b:ident $c:ident) => { 1 };
+    (words $a:ident $b:ident $c:ident $d:ident $($r:ident)*) => { $crate::gpu_struct_pad!(words $($r)*) };
+    (wgsl) => { "" };
+    (wgsl $a:ident) => { "  _pad0: u32,\n  _pad1: u32,\n  _pad2: u32,\n" };
+    (wgsl $a:ident $b:ident) => { "  _pad0: u32,\n  _pad1: u32,\n" };
+    (wgsl $a:ident $b:ident $c:ident) => { "  _pad0: u32,\n" };
+    (wgsl $a:ident $b:ident $c:ident $d:ident $($r:ident)*) => { $crate::gpu_struct_pad!(wgsl $($r)*) };
+}
+
 /// Defines a `#[repr(C)]` Pod struct of 32-bit scalars and implements [`GpuStruct`] with its
-/// WGSL declaration, so the layout is written once. Sizes must be multiples of 16 bytes (uniform
-/// layout rules); a compile-time assertion checks it.
+/// WGSL declaration, so the layout is written once. The macro pads the struct to a multiple of 16
+/// bytes (uniform layout rules) with a crate-private field, so public structs show only their
+/// meaning: build them with the generated `from_fields` (fields in declaration order), a constructor of their own, or, inside the
+/// crate, a literal ending in `..Default::default()`.
 #[macro_export]
 macro_rules! gpu_struct {
     ($(#[$m:meta])* pub struct $name:ident { $( $(#[$fm:meta])* pub $field:ident : $ty:ident ),* $(,)? }) => {
@@ -38,11 +58,22 @@ macro_rules! gpu_struct {
         #[allow(missing_docs)] // fields mirror the WGSL struct; the struct documents their meaning
         #[repr(C)]
         #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-        pub struct $name { $( $(#[$fm])* pub $field: $ty ),* }
+        pub struct $name {
+            $( $(#[$fm])* pub $field: $ty, )*
+            pub(crate) _pad: [u32; $crate::gpu_struct_pad!(words $($field)*)],
+        }
+        impl $name {
+            /// All fields in declaration order (the padding is zero).
+            #[allow(clippy::too_many_arguments, dead_code)]
+            pub const fn from_fields($($field: $ty),*) -> Self {
+                Self { $($field,)* _pad: [0; $crate::gpu_struct_pad!(words $($field)*)] }
+            }
+        }
         impl $crate::gpu::GpuStruct for $name {
             const WGSL: &'static str = concat!(
                 "struct ", stringify!($name), " {\n",
                 $( "  ", stringify!($field), ": ", $crate::wgsl_scalar!($ty), ",\n", )*
+                $crate::gpu_struct_pad!(wgsl $($field)*),
                 "}\n"
             );
         }

@@ -683,8 +683,6 @@ crate::gpu_struct! {
     pub struct HeadsGlueParams {
         pub n: u32,
         pub w: u32,
-        pub _pad0: u32,
-        pub _pad1: u32,
     }
 }
 
@@ -857,8 +855,7 @@ impl EgressGpu {
                 &HeadsGlueParams {
                     n,
                     w,
-                    _pad0: 0,
-                    _pad1: 0,
+                    ..Default::default()
                 },
             );
             pool.write_uniform(ctx, conv_u, &dwp);

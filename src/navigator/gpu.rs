@@ -56,8 +56,6 @@ crate::gpu_struct! {
         pub min_local_goal: f32,
         pub fallback_goal_x: f32,
         pub fallback_goal_y: f32,
-        pub _pad0: u32,
-        pub _pad1: u32,
     }
 }
 
@@ -260,6 +258,7 @@ impl GpuPipeline {
                 inv2s2: 1.0 / (2.0 * cfg.goal_sigma * cfg.goal_sigma),
                 residual_scale: heads.config.residual_scale,
                 contact_r2: cfg.collision_radius * cfg.collision_radius,
+                ..Default::default()
             },
         );
         pool.write_uniform(&ctx, cam_u, &cam.params());
@@ -272,25 +271,20 @@ impl GpuPipeline {
                 rows: 1,
                 len: cells as u32,
                 stride: cells as u32,
-                _pad: 0,
+                ..Default::default()
             },
         );
-        let bs = BsplineParams {
-            n_curves: nc,
-            n_ctrl: 8,
-            n_samples: cfg.samples,
-            _pad: 0,
-        };
+        let bs = BsplineParams::new(nc, 8, cfg.samples);
         pool.write_uniform(&ctx, bs_u, &bs);
         pool.write_uniform(
             &ctx,
             crit_u,
-            &CriticParams {
-                n_curves: nc,
-                n_samples: cfg.samples,
-                inv_lambda: 1.0 / geo_cfg.costmap.lambda_d,
-                min_clearance: cfg.critic_clearance,
-            },
+            &CriticParams::new(
+                nc,
+                cfg.samples,
+                1.0 / geo_cfg.costmap.lambda_d,
+                cfg.critic_clearance,
+            ),
         );
         let gt: &GeometryTensors = geometry.tensors();
         let glue = |entry: &'static str,
@@ -481,8 +475,7 @@ impl GpuPipeline {
                 min_local_goal: inp.min_local_goal,
                 fallback_goal_x: inp.fallback_goal.x,
                 fallback_goal_y: inp.fallback_goal.y,
-                _pad0: 0,
-                _pad1: 0,
+                ..Default::default()
             },
         );
         self.sampler.set_seed(ctx, pool, inp.seed);

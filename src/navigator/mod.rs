@@ -940,19 +940,14 @@ impl Navigator {
                 ctrl.extend_from_slice(&[line.x + scale * dx, line.y + scale * dy]);
             }
         }
-        let bp = BsplineParams {
-            n_curves: nc,
-            n_ctrl: 8,
-            n_samples: self.cfg.samples,
-            _pad: 0,
-        };
+        let bp = BsplineParams::new(nc, 8, self.cfg.samples);
         let samples = bspline::eval_cpu(&bp, &ctrl)?;
-        let cp = CriticParams {
-            n_curves: nc,
-            n_samples: self.cfg.samples,
-            inv_lambda: 1.0 / self.cfg.geometry.costmap.lambda_d,
-            min_clearance: self.cfg.critic_clearance,
-        };
+        let cp = CriticParams::new(
+            nc,
+            self.cfg.samples,
+            1.0 / self.cfg.geometry.costmap.lambda_d,
+            self.cfg.critic_clearance,
+        );
         let cr = critic::critic_cpu(&cp, &grid.params(), &samples, &geo.dist, &geo.occupancy)?;
         timings.critic = ms(t);
         Ok(FrameOut {

@@ -19,8 +19,6 @@ crate::gpu_struct! {
         pub stride: u32,
         pub groups: u32,
         pub act: u32,
-        pub _pad0: u32,
-        pub _pad1: u32,
     }
 }
 
@@ -32,9 +30,6 @@ crate::gpu_struct! {
         pub w: u32,
         pub ho: u32,
         pub wo: u32,
-        pub _pad0: u32,
-        pub _pad1: u32,
-        pub _pad2: u32,
     }
 }
 
@@ -91,8 +86,7 @@ impl Conv2dParams {
             stride,
             groups,
             act: gelu as u32,
-            _pad0: 0,
-            _pad1: 0,
+            ..Default::default()
         })
     }
 

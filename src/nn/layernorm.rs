@@ -13,7 +13,6 @@ crate::gpu_struct! {
         pub in_stride: u32,
         pub out_off: u32,
         pub out_stride: u32,
-        pub _pad: u32,
     }
 }
 

@@ -38,7 +38,6 @@ crate::gpu_struct! {
         pub epilogue: u32,
         /// 0 none, 1 per column (`bias[j]`), 2 per row (`bias[i]`).
         pub has_bias: u32,
-        pub _pad: u32,
     }
 }
 

@@ -8,7 +8,6 @@ crate::gpu_struct! {
         pub rows: u32,
         pub len: u32,
         pub stride: u32,
-        pub _pad: u32,
     }
 }
 
