@@ -16,13 +16,15 @@
 //! (the default camera). `--backend gpu` runs every stage as WGSL kernels (default: cpu);
 //! `--bf16` runs the CPU encoder's linear layers in bf16 on AMX where the CPU has it.
 //!
+//! `--mcap run.mcap` (feature `mcap`) also records the frame and its plan for Foxglove.
+//!
 //! `--record N [--out run.gif]`: drives the first N episodes of the simulator's smoke suite (one
 //! per family, then the next of each) with the navigator in closed loop and writes the panel of
 //! every replanning step, at a third of its size, as an animated GIF (one frame per plan, 0.25 s
 //! each).
 
 use glam::Vec2;
-use image::{Rgb, RgbImage};
+use image::RgbImage;
 use tinynav::encoder::EncoderConfig;
 use tinynav::encoder::weights::EncoderWeights;
 use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
@@ -139,13 +141,20 @@ fn run() -> Result<()> {
     };
     let enc_cfg = EncoderConfig::vits();
     let weights = arg(&args, "--weights");
-    let (encoder, identity) =
-        EncoderWeights::load_or_standin(weights.as_deref().map(std::path::Path::new), &enc_cfg)?;
+    // A path, or `hf:owner/name` from the Hugging Face cache (feature `hf`).
+    let file = weights
+        .as_deref()
+        .map(|w| tinynav::robot::hub::resolve(w, "model.safetensors"))
+        .transpose()?;
+    let (encoder, identity) = EncoderWeights::load_or_standin(file.as_deref(), &enc_cfg)?;
     let enc_label = weights
         .unwrap_or_else(|| "STAND-IN encoder (seeded random, not the real checkpoint)".into());
     let hw = arg(&args, "--heads").unwrap_or(format!("{root}/weights/heads.safetensors"));
-    let hc = arg(&args, "--heads-config").unwrap_or(format!("{root}/weights/heads.json"));
-    let heads = HeadsWeights::load(&hw, &hc)?;
+    let (hw_file, hc_file) = tinynav::robot::hub::resolve_heads(&hw)?;
+    let hc = arg(&args, "--heads-config")
+        .map(std::path::PathBuf::from)
+        .unwrap_or(hc_file);
+    let heads = HeadsWeights::load(&hw_file, &hc)?;
     if !args.iter().any(|a| a == "--allow-encoder-mismatch") {
         heads.check_encoder(&identity)?;
     }
@@ -191,9 +200,39 @@ fn run() -> Result<()> {
     let plan = nav.plan(&rgb, &depth, goal, [0.0, 0.0])?;
     report(&plan);
     let out = arg(&args, "--out").unwrap_or("single_frame.png".into());
-    panel(&nav, &rgb, &plan).save(&out)?;
+    tinynav::navigator::panel::plan_panel(nav.config(), &rgb, &plan).save(&out)?;
     println!("wrote {out}");
+    if let Some(m) = arg(&args, "--mcap") {
+        record_mcap(&nav, &rgb, &depth, &plan, &m)?;
+    }
     Ok(())
+}
+
+/// `--mcap run.mcap`: the frame and its plan as a Foxglove recording (feature `mcap`).
+#[cfg(feature = "mcap")]
+fn record_mcap(nav: &Navigator, rgb: &[u8], depth: &[f32], plan: &Plan, path: &str) -> Result<()> {
+    let cfg = nav.config();
+    let mut rec = tinynav::robot::record::McapRecorder::create(path)?;
+    rec.record(&tinynav::robot::record::RecordStep {
+        time_ns: 0,
+        camera: &cfg.geometry.camera,
+        grid: &cfg.geometry.grid,
+        rgb,
+        depth,
+        plan,
+        pose: None,
+    })?;
+    rec.finish()?;
+    println!("recorded the plan to {path} (open it in Foxglove)");
+    Ok(())
+}
+
+#[cfg(not(feature = "mcap"))]
+fn record_mcap(_: &Navigator, _: &[u8], _: &[f32], _: &Plan, _: &str) -> Result<()> {
+    Err(Error::config(
+        "--mcap",
+        "needs the `mcap` feature (cargo run --features mcap --example single_frame)",
+    ))
 }
 
 /// `--record N`: closed-loop episodes of the smoke suite, the panel of every plan into a GIF.
@@ -229,7 +268,11 @@ fn record(nav: Navigator, n: usize, out: &str) -> Result<()> {
         fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
             let out = self.inner.plan(obs)?;
             if let Some(p) = self.inner.last_plan() {
-                let img = panel(self.inner.navigator(), obs.rgb, p);
+                let img = tinynav::navigator::panel::plan_panel(
+                    self.inner.navigator().config(),
+                    obs.rgb,
+                    p,
+                );
                 let (w, h) = (img.width() / 3, img.height() / 3);
                 self.frames
                     .push(imageops::resize(&img, w, h, imageops::FilterType::Triangle));
@@ -321,100 +364,4 @@ fn report(p: &Plan) {
         "timings: encoder {:.1} ms, egress {:.1}, geometry {:.1}, navpred {:.1}, generator {:.1}, critic {:.1}; total {:.1} ms",
         t.encoder, t.egress, t.geometry, t.navpred, t.generator, t.critic, t.total
     );
-}
-
-fn ramp(t: f32) -> Rgb<u8> {
-    let t = t.clamp(0.0, 1.0);
-    let f = |c: f32| (255.0 * (1.5 - (4.0 * t - c).abs()).clamp(0.0, 1.0)) as u8;
-    Rgb([f(3.0), f(2.0), f(1.0)])
-}
-
-fn panel(nav: &Navigator, rgb: &[u8], p: &Plan) -> RgbImage {
-    let cfg = nav.config();
-    let cam = cfg.geometry.camera;
-    let g = cfg.geometry.grid;
-    let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
-    let side = h; // BEV panels as tall as the image
-    let mut img = RgbImage::from_pixel(w + 4 * (side + 6), h, Rgb([25, 25, 25]));
-    for y in 0..h {
-        for x in 0..w {
-            let i = ((y * w + x) * 3) as usize;
-            img.put_pixel(x, y, Rgb([rgb[i], rgb[i + 1], rgb[i + 2]]));
-        }
-    }
-    // Egress patch outline (encoder grid over the raw image).
-    let (gr, gc) = p.egress_cell;
-    let size =
-        tinynav::encoder::InputSize::for_image(w as usize, h as usize, cfg.encoder_long_side, 14)
-            .unwrap_or(tinynav::encoder::InputSize {
-                height: 126,
-                width: 224,
-            });
-    let (pw, ph) = (
-        w as f32 * 14.0 / size.width as f32,
-        h as f32 * 14.0 / size.height as f32,
-    );
-    let (x0, y0) = ((gc as f32 * pw) as u32, (gr as f32 * ph) as u32);
-    for k in 0..(pw as u32) {
-        for (xx, yy) in [(x0 + k, y0), (x0 + k, y0 + ph as u32 - 1)] {
-            if xx < w && yy < h {
-                img.put_pixel(xx, yy, Rgb([255, 255, 0]));
-            }
-        }
-    }
-    for k in 0..(ph as u32) {
-        for (xx, yy) in [(x0, y0 + k), (x0 + pw as u32 - 1, y0 + k)] {
-            if xx < w && yy < h {
-                img.put_pixel(xx, yy, Rgb([255, 255, 0]));
-            }
-        }
-    }
-    let pmax = p
-        .posterior
-        .iter()
-        .copied()
-        .fold(0.0f32, f32::max)
-        .max(1e-12);
-    for k in 0..4u32 {
-        let ox = w + 6 + k * (side + 6);
-        for y in 0..side {
-            for x in 0..side {
-                let i = ((y * g.rows / side) * g.cols + x * g.cols / side) as usize;
-                let c = match k {
-                    0 => match p.occupancy[i] {
-                        2 => Rgb([220, 40, 40]),
-                        1 => Rgb([235, 235, 235]),
-                        _ => Rgb([90, 90, 90]),
-                    },
-                    1 | 3 => ramp(p.cost[i]),
-                    _ => ramp((p.posterior[i] / pmax).sqrt()),
-                };
-                img.put_pixel(ox + x, y, c);
-            }
-        }
-    }
-    // Candidates and the chosen trajectory on the last panel.
-    let ox = w + 6 + 3 * (side + 6);
-    let mut dot = |pt: Vec2, c: Rgb<u8>| {
-        let fx = (g.y_max() - pt.y) / g.resolution / g.cols as f32 * side as f32;
-        let fy = (g.x_max() - pt.x) / g.resolution / g.rows as f32 * side as f32;
-        for dy in 0..2 {
-            for dx in 0..2 {
-                let (xx, yy) = (fx as i64 + dx, fy as i64 + dy);
-                if xx >= 0 && yy >= 0 && (xx as u32) < side && (yy as u32) < side {
-                    img.put_pixel(ox + xx as u32, yy as u32, c);
-                }
-            }
-        }
-    };
-    for c in &p.candidates {
-        for q in c {
-            dot(*q, Rgb([170, 170, 170]));
-        }
-    }
-    for q in &p.trajectory {
-        dot(*q, Rgb([40, 230, 60]));
-    }
-    dot(p.local_goal, Rgb([255, 255, 0]));
-    img
 }

@@ -117,6 +117,14 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A bag, a ROS message or a recording that cannot be read or written.
+    #[error("{what}: {reason}")]
+    Bag {
+        /// File, topic or message concerned.
+        what: String,
+        /// Why.
+        reason: String,
+    },
     /// Image decoding/encoding.
     #[error("image error: {0}")]
     Image(#[from] image::ImageError),

@@ -19,6 +19,7 @@ pub mod gpu;
 pub mod heads;
 pub mod navigator;
 pub mod nn;
+pub mod robot;
 #[cfg(feature = "sim")]
 pub mod sim;
 

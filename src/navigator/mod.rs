@@ -35,6 +35,7 @@ use crate::heads::{GeneratorInput, HeadsWeights};
 
 mod gpu;
 pub mod local_goal;
+pub mod panel;
 use gpu::{FrameInputs, FrameOut, GpuPipeline, PipelineSpec};
 pub use gpu::{NavFrame, NavParams, SHADER};
 use local_goal::LocalGoal;

@@ -366,7 +366,14 @@ pub struct NavigatorPlanner {
     nav: Navigator,
     name: String,
     last: Option<Plan>,
+    on_plan: Option<PlanHook>,
 }
+
+/// Called with every plan a [`NavigatorPlanner`] makes (to record a run, say): the observation,
+/// the plan and the navigator's configuration. An error ends the episode with it.
+pub type PlanHook = Box<
+    dyn FnMut(&Observation<'_>, &Plan, &crate::navigator::NavigatorConfig) -> Result<()> + Send,
+>;
 
 impl NavigatorPlanner {
     /// Wraps a navigator.
@@ -375,7 +382,14 @@ impl NavigatorPlanner {
             nav,
             name: name.into(),
             last: None,
+            on_plan: None,
         }
+    }
+
+    /// Calls `hook` with every plan (see [`PlanHook`]).
+    pub fn with_plan_hook(mut self, hook: PlanHook) -> Self {
+        self.on_plan = Some(hook);
+        self
     }
 
     /// The navigator.
@@ -439,6 +453,9 @@ impl Planner for NavigatorPlanner {
         } else {
             PlannerOutput::Trajectory(p.trajectory.clone())
         };
+        if let Some(hook) = &mut self.on_plan {
+            hook(obs, &p, self.nav.config())?;
+        }
         self.last = Some(p);
         Ok(out)
     }

@@ -49,6 +49,9 @@ macro_rules! note {
     }};
 }
 
+#[cfg(feature = "mcap")]
+mod replay;
+
 #[derive(Parser)]
 #[command(
     name = "tinynav",
@@ -69,7 +72,7 @@ enum Task {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum Backend {
+pub(crate) enum Backend {
     Gpu,
     Cpu,
 }
@@ -121,11 +124,11 @@ enum Ablation {
 /// Planner settings shared by `eval` and `explore`.
 #[derive(clap::Args, Clone)]
 struct PlannerOpts {
-    /// tinynav planner: encoder weights (default: seeded stand-in).
+    /// tinynav planner: encoder weights, a path or `hf:owner/name` (default: seeded stand-in).
     #[arg(long)]
     encoder: Option<PathBuf>,
-    /// tinynav planner: heads weights (default: the shipped trained weights/heads.safetensors;
-    /// the JSON config beside it with the same stem).
+    /// tinynav planner: heads weights, a path or `hf:owner/name` (default: the shipped trained
+    /// weights/heads.safetensors; the JSON config beside it with the same stem).
     #[arg(long)]
     heads: Option<PathBuf>,
     /// tinynav planner: run heads next to an encoder other than the one they were trained on.
@@ -236,6 +239,11 @@ enum Cmd {
         serial: bool,
         #[command(flatten)]
         noise: NoiseArgs,
+        /// Record every replanning step of the tinynav planner for Foxglove (MCAP; the
+        /// episodes then run one after the other on one timeline).
+        #[cfg(feature = "mcap")]
+        #[arg(long)]
+        mcap: Option<PathBuf>,
     },
     /// A grouped bar chart (SVG) of SR per family from `eval` output folders.
     Chart {
@@ -316,7 +324,8 @@ enum Cmd {
     },
     /// Encode one image into patch tokens (grid_h × grid_w × 384) and write them as safetensors.
     Encode {
-        /// Encoder weights (Depth-Anything-V2-Small HF or original layout, or a stand-in file).
+        /// Encoder weights (Depth-Anything-V2-Small HF or original layout, or a stand-in file):
+        /// a path, or `hf:owner/name[@revision][/file]` from the Hugging Face cache (feature `hf`).
         #[arg(long)]
         weights: PathBuf,
         /// Input image (PNG or JPEG, RGB).
@@ -338,6 +347,10 @@ enum Cmd {
         #[arg(long)]
         f16: bool,
     },
+    /// The navigator over a ROS 2 bag (MCAP): RGB and depth paired by stamp, odometry, the
+    /// camera from CameraInfo; plans to CSV/JSON, panels, a Foxglove recording (`--mcap`).
+    #[cfg(feature = "mcap")]
+    Replay(replay::ReplayArgs),
     /// Soak: plan N frames in a loop (rendered views of a Home scene, odometry, contacts, and a
     /// bad frame now and then) and print the resident memory and the GPU buffers created over
     /// time — both must stay flat after warm-up.
@@ -424,13 +437,8 @@ fn soak(
     let every = every.unwrap_or((frames / 20).max(1)).max(1);
     let cfg = NavigatorConfig::default();
     let (enc, _) = EncoderWeights::load_or_standin(None, &EncoderConfig::vits())?;
-    let hp = heads.unwrap_or_else(|| {
-        PathBuf::from(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/weights/heads.safetensors"
-        ))
-    });
-    let hw = tinynav::heads::HeadsWeights::load(&hp, hp.with_extension("json"))?;
+    let (hp, hj) = heads_files(heads.as_deref())?;
+    let hw = tinynav::heads::HeadsWeights::load(&hp, &hj)?;
     let ctx = match backend {
         Backend::Gpu => Some(Arc::new(GpuContext::new()?)),
         Backend::Cpu => None,
@@ -548,7 +556,29 @@ fn soak(
 
 /// Creates `dir` and checks a file can be written in it, before a long run that ends by writing
 /// there.
-fn check_out_dir(dir: &std::path::Path) -> Result<()> {
+/// A weights argument as a local file: an existing path as is, `hf:owner/name[@rev][/file]`
+/// resolved in the Hugging Face cache (`default_file` when the spec names none).
+pub(crate) fn weights_file(p: &std::path::Path, default_file: &str) -> Result<PathBuf> {
+    tinynav::robot::hub::resolve(&p.to_string_lossy(), default_file)
+}
+
+/// A heads argument as its safetensors and JSON files (`None`: the shipped heads; `hf:` specs
+/// take both files from the repo).
+pub(crate) fn heads_files(p: Option<&std::path::Path>) -> Result<(PathBuf, PathBuf)> {
+    match p {
+        Some(p) => tinynav::robot::hub::resolve_heads(&p.to_string_lossy()),
+        None => {
+            let p = PathBuf::from(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/weights/heads.safetensors"
+            ));
+            let j = p.with_extension("json");
+            Ok((p, j))
+        }
+    }
+}
+
+pub(crate) fn check_out_dir(dir: &std::path::Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let probe = dir.join(".tinynav-write-test");
     std::fs::write(&probe, b"").map_err(io_err(dir))?;
@@ -606,7 +636,11 @@ fn feature_encoder(
     cfg: &tinynav::sim::dataset::DatasetConfig,
 ) -> Result<tinynav::sim::dataset::FeatureEncoder> {
     let ec = EncoderConfig::vits();
-    let (w, identity) = EncoderWeights::load_or_standin(encoder.as_deref(), &ec)?;
+    let file = encoder
+        .as_deref()
+        .map(|e| weights_file(e, "model.safetensors"))
+        .transpose()?;
+    let (w, identity) = EncoderWeights::load_or_standin(file.as_deref(), &ec)?;
     let cam = cfg.geometry.camera.intrinsics;
     let size = InputSize::for_image(cam.width as usize, cam.height as usize, 224, ec.patch)?;
     Ok(tinynav::sim::dataset::FeatureEncoder {
@@ -735,7 +769,60 @@ fn plans_json(r: &tinynav::sim::bench::EpisodeResult) -> serde_json::Value {
     })
 }
 
-fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFactory>> {
+/// `eval --mcap`: a recorder shared by the episodes' planners, and the hook factory that feeds
+/// it. Steps are stamped `k / replan_hz` seconds (one timeline over all episodes).
+#[cfg(feature = "mcap")]
+#[allow(clippy::type_complexity)]
+fn recording_hook(
+    path: &std::path::Path,
+    replan_hz: f32,
+) -> Result<(
+    Arc<
+        std::sync::Mutex<
+            Option<tinynav::robot::record::McapRecorder<std::io::BufWriter<std::fs::File>>>,
+        >,
+    >,
+    HookFactory,
+)> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use tinynav::robot::record::{McapRecorder, RecordStep};
+    let rec = Arc::new(std::sync::Mutex::new(Some(McapRecorder::create(path)?)));
+    let step = Arc::new(AtomicU64::new(0));
+    let dt_ns = (1e9 / replan_hz.max(1e-3) as f64) as u64;
+    let r2 = rec.clone();
+    let hook: HookFactory = Arc::new(move || {
+        let (rec, step) = (r2.clone(), step.clone());
+        Box::new(move |obs, plan, cfg| {
+            let k = step.fetch_add(1, Ordering::Relaxed);
+            let mut g = rec
+                .lock()
+                .map_err(|_| Error::config("--mcap", "the recorder failed"))?;
+            match g.as_mut() {
+                Some(r) => r.record(&RecordStep {
+                    time_ns: k * dt_ns,
+                    camera: &cfg.geometry.camera,
+                    grid: &cfg.geometry.grid,
+                    rgb: obs.rgb,
+                    depth: obs.depth,
+                    plan,
+                    pose: Some(obs.pose),
+                }),
+                None => Ok(()),
+            }
+        })
+    });
+    Ok((rec, hook))
+}
+
+/// Makes a [`tinynav::sim::baselines::PlanHook`] for each tinynav planner an evaluation creates
+/// (`eval --mcap` records through it).
+type HookFactory = Arc<dyn Fn() -> tinynav::sim::baselines::PlanHook + Send + Sync>;
+
+fn make_planner(
+    planner: PlannerArg,
+    opts: &PlannerOpts,
+    hook: Option<HookFactory>,
+) -> Result<Box<PlannerFactory>> {
     let mut nav_cfg = tinynav::NavigatorConfig::default();
     match opts.ablation {
         Ablation::None => {}
@@ -777,14 +864,14 @@ fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFa
         }),
         PlannerArg::Tinynav => {
             let cfg = EncoderConfig::vits();
-            let (enc, identity) = EncoderWeights::load_or_standin(opts.encoder.as_deref(), &cfg)?;
-            let hp = opts.heads.clone().unwrap_or_else(|| {
-                PathBuf::from(concat!(
-                    env!("CARGO_MANIFEST_DIR"),
-                    "/weights/heads.safetensors"
-                ))
-            });
-            let mut hw = tinynav::heads::HeadsWeights::load(&hp, hp.with_extension("json"))?;
+            let file = opts
+                .encoder
+                .as_deref()
+                .map(|e| weights_file(e, "model.safetensors"))
+                .transpose()?;
+            let (enc, identity) = EncoderWeights::load_or_standin(file.as_deref(), &cfg)?;
+            let (hp, hj) = heads_files(opts.heads.as_deref())?;
+            let mut hw = tinynav::heads::HeadsWeights::load(&hp, &hj)?;
             if opts.allow_heads_mismatch {
                 hw.trained_for = Default::default();
             }
@@ -854,7 +941,11 @@ fn make_planner(planner: PlannerArg, opts: &PlannerOpts) -> Result<Box<PlannerFa
                         precision,
                     )?,
                 };
-                Ok(Box::new(NavigatorPlanner::new(nav, name.clone())) as Box<dyn Planner + Send>)
+                let mut p = NavigatorPlanner::new(nav, name.clone());
+                if let Some(h) = &hook {
+                    p = p.with_plan_hook(h());
+                }
+                Ok(Box::new(p) as Box<dyn Planner + Send>)
             })
         }
     })
@@ -877,6 +968,8 @@ fn run(cli: Cli) -> Result<()> {
             opts,
             serial,
             noise,
+            #[cfg(feature = "mcap")]
+            mcap,
         } => {
             let mut suite = Suite::named(&suite)?;
             if let Some(n) = episodes {
@@ -916,7 +1009,22 @@ fn run(cli: Cli) -> Result<()> {
                 record_plans: png > 0 || png_failures > 0,
                 ..Default::default()
             };
-            let make = make_planner(planner, &opts)?;
+            #[cfg(feature = "mcap")]
+            let (recorder, hook) = match &mcap {
+                None => (None, None),
+                Some(path) => {
+                    if planner != PlannerArg::Tinynav {
+                        return Err(Error::config("--mcap", "records the tinynav planner"));
+                    }
+                    let (rec, hook) = recording_hook(path, replan_hz)?;
+                    (Some(rec), Some(hook))
+                }
+            };
+            #[cfg(not(feature = "mcap"))]
+            let hook = None;
+            // One recording, one timeline: episodes run one after the other.
+            let serial = serial || hook.is_some();
+            let make = make_planner(planner, &opts, hook)?;
             check_out_dir(&out)?;
             if task == Task::Explore {
                 return explore(&suite, &cfg, make.as_ref(), time_limit, &out, png);
@@ -927,6 +1035,18 @@ fn run(cli: Cli) -> Result<()> {
                 bar.set_position(d as u64)
             })?;
             bar.finish();
+            #[cfg(feature = "mcap")]
+            if let (Some(rec), Some(path)) = (recorder, &mcap) {
+                let rec = rec
+                    .lock()
+                    .map_err(|_| Error::config("--mcap", "the recorder failed"))?
+                    .take();
+                if let Some(rec) = rec {
+                    let steps = rec.steps();
+                    rec.finish()?;
+                    out!("recorded {steps} replanning steps to {}", path.display());
+                }
+            }
             std::fs::create_dir_all(out.join("png")).map_err(io_err(&out))?;
             let md = report.markdown();
             std::fs::write(out.join("summary.md"), &md).map_err(io_err(&out))?;
@@ -1130,6 +1250,8 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
+        #[cfg(feature = "mcap")]
+        Cmd::Replay(args) => replay::replay(args)?,
         Cmd::Soak {
             frames,
             backend,
@@ -1171,6 +1293,7 @@ fn run(cli: Cli) -> Result<()> {
             taps,
             f16,
         } => {
+            let weights = weights_file(&weights, "model.safetensors")?;
             check_out_file(&out, &[&weights, &image])?;
             if f16 && backend == Backend::Cpu {
                 return Err(Error::config(

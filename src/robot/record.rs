@@ -1,0 +1,399 @@
+//! Recording runs for Foxglove: every replanning step as MCAP messages in Foxglove's well-known
+//! schemas (JSON encoding, `jsonschema` schemas), so a run opens in Foxglove as is.
+//!
+//! | topic | schema | frame |
+//! |---|---|---|
+//! | `/camera/rgb` | `foxglove.CompressedImage` (JPEG) | `camera` |
+//! | `/camera/depth` | `foxglove.RawImage` (`16UC1`, mm) | `camera` |
+//! | `/tinynav/occupancy` | `foxglove.Grid` (`state` u8 + RGBA colour) | `base_link` |
+//! | `/tinynav/costmap` | `foxglove.Grid` (`cost` f32) | `base_link` |
+//! | `/tinynav/plan` | `foxglove.SceneUpdate` (candidates, trajectory, g_t) | `base_link` |
+//! | `/tf` | `foxglove.FrameTransform` (`odom → base_link`, `base_link → camera`) | |
+//! | `/tinynav/plan_info` | `tinynav.PlanInfo` (fallback, scores, timings) | |
+//!
+//! BEV grids are written with the grid's x axis along the robot's x (forward) and its y axis
+//! along the robot's y (left), origin at the window's rear-right corner — tinynav's own row-major
+//! order runs the other way (row 0 is the far edge, column 0 the left edge).
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+
+use base64::Engine as _;
+use glam::{Quat, Vec2};
+use serde_json::{Value, json};
+
+use crate::error::{Error, Result};
+use crate::geometry::{Camera, GridSpec};
+use crate::navigator::{Plan, Pose2};
+
+fn rec_err(reason: impl Into<String>) -> Error {
+    Error::Bag {
+        what: "MCAP recording".into(),
+        reason: reason.into(),
+    }
+}
+
+fn mcap_err(e: mcap::McapError) -> Error {
+    rec_err(e.to_string())
+}
+
+/// One replanning step to record.
+#[derive(Clone, Copy, Debug)]
+pub struct RecordStep<'a> {
+    /// Log time (ns; simulated or the sensor stamp).
+    pub time_ns: u64,
+    /// The navigator's camera (image size, mounting).
+    pub camera: &'a Camera,
+    /// The BEV grid of `plan`'s occupancy and costmap.
+    pub grid: &'a GridSpec,
+    /// `H × W × 3` RGB.
+    pub rgb: &'a [u8],
+    /// `H × W` depth (m).
+    pub depth: &'a [f32],
+    /// The plan of this step.
+    pub plan: &'a Plan,
+    /// The robot's odometry pose (`None`: `odom → base_link` is the identity).
+    pub pose: Option<Pose2>,
+}
+
+/// The channels a recording has, by topic (what [`McapRecorder`] writes; tests read it back).
+pub const TOPICS: [(&str, &str); 7] = [
+    ("/camera/rgb", "foxglove.CompressedImage"),
+    ("/camera/depth", "foxglove.RawImage"),
+    ("/tinynav/occupancy", "foxglove.Grid"),
+    ("/tinynav/costmap", "foxglove.Grid"),
+    ("/tinynav/plan", "foxglove.SceneUpdate"),
+    ("/tf", "foxglove.FrameTransform"),
+    ("/tinynav/plan_info", "tinynav.PlanInfo"),
+];
+
+/// Writes [`RecordStep`]s to an MCAP file.
+pub struct McapRecorder<W: Write + Seek> {
+    writer: mcap::Writer<W>,
+    channels: Vec<u16>,
+    sequence: u32,
+    steps: usize,
+}
+
+impl McapRecorder<std::io::BufWriter<std::fs::File>> {
+    /// Creates (truncates) `path`.
+    pub fn create(path: impl AsRef<std::path::Path>) -> Result<Self> {
+        let p = path.as_ref();
+        let f = std::fs::File::create(p).map_err(|e| Error::Io {
+            path: p.display().to_string(),
+            source: e,
+        })?;
+        Self::new(std::io::BufWriter::new(f))
+    }
+}
+
+fn time(ns: u64) -> Value {
+    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+}
+
+fn pose_json(x: f64, y: f64, z: f64, q: Quat) -> Value {
+    json!({
+        "position": {"x": x, "y": y, "z": z},
+        "orientation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w},
+    })
+}
+
+/// JSON schemas: only the fields written, with the types Foxglove's definitions give them.
+fn schema(name: &str) -> Value {
+    let num = json!({"type": "number"});
+    let int = json!({"type": "integer"});
+    let string = json!({"type": "string"});
+    let bytes = json!({"type": "string", "contentEncoding": "base64"});
+    let t = json!({"type": "object", "properties": {"sec": int, "nsec": int}});
+    let v3 = json!({"type": "object", "properties": {"x": num, "y": num, "z": num}});
+    let quat = json!({"type": "object", "properties": {"x": num, "y": num, "z": num, "w": num}});
+    let pose = json!({"type": "object", "properties": {"position": v3, "orientation": quat}});
+    let color = json!({"type": "object", "properties": {"r": num, "g": num, "b": num, "a": num}});
+    let obj = |props: Value| json!({"title": name, "type": "object", "properties": props});
+    match name {
+        "foxglove.CompressedImage" => obj(json!({
+            "timestamp": t, "frame_id": string, "data": bytes, "format": string,
+        })),
+        "foxglove.RawImage" => obj(json!({
+            "timestamp": t, "frame_id": string, "width": int, "height": int,
+            "encoding": string, "step": int, "data": bytes,
+        })),
+        "foxglove.Grid" => obj(json!({
+            "timestamp": t, "frame_id": string, "pose": pose, "column_count": int,
+            "cell_size": {"type": "object", "properties": {"x": num, "y": num}},
+            "row_stride": int, "cell_stride": int,
+            "fields": {"type": "array", "items": {"type": "object", "properties": {
+                "name": string, "offset": int, "type": int}}},
+            "data": bytes,
+        })),
+        "foxglove.SceneUpdate" => {
+            let line = json!({"type": "object", "properties": {
+                "type": int, "pose": pose, "thickness": num, "scale_invariant": {"type": "boolean"},
+                "points": {"type": "array", "items": v3}, "color": color}});
+            let sphere = json!({"type": "object", "properties": {
+                "pose": pose, "size": v3, "color": color}});
+            obj(json!({
+                "deletions": {"type": "array", "items": {"type": "object"}},
+                "entities": {"type": "array", "items": {"type": "object", "properties": {
+                    "timestamp": t, "frame_id": string, "id": string,
+                    "lifetime": t, "frame_locked": {"type": "boolean"},
+                    "lines": {"type": "array", "items": line},
+                    "spheres": {"type": "array", "items": sphere},
+                }}},
+            }))
+        }
+        "foxglove.FrameTransform" => obj(json!({
+            "timestamp": t, "parent_frame_id": string, "child_frame_id": string,
+            "translation": v3, "rotation": quat,
+        })),
+        _ => obj(json!({
+            "timestamp": t, "fallback": {"type": "boolean"}, "best": int,
+            "local_goal": {"type": "array", "items": num},
+            "scores": {"type": "array", "items": num},
+            "depth_valid_fraction": num, "turn": num,
+            "timings_ms": {"type": "object"},
+        })),
+    }
+}
+
+/// An occupancy state's display colour (unknown grey, free light, occupied red).
+fn state_rgba(s: u32) -> [u8; 4] {
+    match s {
+        2 => [220, 40, 40, 230],
+        1 => [235, 235, 235, 90],
+        _ => [90, 90, 90, 60],
+    }
+}
+
+/// Cells of a tinynav grid in Foxglove order (x forward fastest, then y left): the tinynav index
+/// of each.
+fn foxglove_order(g: &GridSpec) -> impl Iterator<Item = usize> + '_ {
+    let (rows, cols) = (g.rows as usize, g.cols as usize);
+    (0..cols).flat_map(move |j| (0..rows).map(move |i| (rows - 1 - i) * cols + (cols - 1 - j)))
+}
+
+impl<W: Write + Seek> McapRecorder<W> {
+    /// A recorder over `w` (zstd-compressed chunks), with every channel declared up front.
+    pub fn new(w: W) -> Result<Self> {
+        let mut writer = mcap::WriteOptions::new()
+            .profile("")
+            .library(concat!("tinynav ", env!("CARGO_PKG_VERSION")))
+            .create(w)
+            .map_err(mcap_err)?;
+        let mut channels = Vec::new();
+        for (topic, name) in TOPICS {
+            let s = serde_json::to_vec(&schema(name)).map_err(|e| rec_err(e.to_string()))?;
+            let sid = writer
+                .add_schema(name, "jsonschema", &s)
+                .map_err(mcap_err)?;
+            channels.push(
+                writer
+                    .add_channel(sid, topic, "json", &BTreeMap::new())
+                    .map_err(mcap_err)?,
+            );
+        }
+        Ok(Self {
+            writer,
+            channels,
+            sequence: 0,
+            steps: 0,
+        })
+    }
+
+    fn put(&mut self, k: usize, t: u64, v: &Value) -> Result<()> {
+        let data = serde_json::to_vec(v).map_err(|e| rec_err(e.to_string()))?;
+        self.sequence += 1;
+        self.writer
+            .write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: self.channels[k],
+                    sequence: self.sequence,
+                    log_time: t,
+                    publish_time: t,
+                },
+                &data,
+            )
+            .map_err(mcap_err)
+    }
+
+    /// Records one step (checks the image and grid sizes against the camera and grid).
+    pub fn record(&mut self, s: &RecordStep<'_>) -> Result<()> {
+        let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
+        let px = w as usize * h as usize;
+        let cells = s.grid.cells();
+        if s.rgb.len() != px * 3 || s.depth.len() != px {
+            return Err(Error::Shape {
+                what: "recorded images",
+                expected: format!("{w}×{h}"),
+                got: format!("{} RGB bytes, {} depth values", s.rgb.len(), s.depth.len()),
+            });
+        }
+        if s.plan.occupancy.len() != cells || s.plan.cost.len() != cells {
+            return Err(Error::Shape {
+                what: "recorded grids",
+                expected: format!("{cells} cells"),
+                got: format!(
+                    "occupancy {}, costmap {}",
+                    s.plan.occupancy.len(),
+                    s.plan.cost.len()
+                ),
+            });
+        }
+        let t = s.time_ns;
+        let b64 = |b: &[u8]| base64::engine::general_purpose::STANDARD.encode(b);
+        // RGB as JPEG.
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85).encode(
+            s.rgb,
+            w,
+            h,
+            image::ExtendedColorType::Rgb8,
+        )?;
+        self.put(
+            0,
+            t,
+            &json!({"timestamp": time(t), "frame_id": "camera", "format": "jpeg", "data": b64(&jpeg)}),
+        )?;
+        // Depth as 16UC1 millimetres (0 = no reading).
+        let mm: Vec<u8> = s
+            .depth
+            .iter()
+            .flat_map(|&d| {
+                let v = if d.is_finite() && d > 0.0 {
+                    (d * 1000.0).round().min(65535.0) as u16
+                } else {
+                    0
+                };
+                v.to_le_bytes()
+            })
+            .collect();
+        self.put(
+            1,
+            t,
+            &json!({"timestamp": time(t), "frame_id": "camera", "width": w, "height": h,
+                    "encoding": "16UC1", "step": w * 2, "data": b64(&mm)}),
+        )?;
+        // Grids.
+        let g = s.grid;
+        let origin = pose_json(g.x_min as f64, g.y_min as f64, 0.0, Quat::IDENTITY);
+        let grid_msg = |fields: Value, stride: u32, data: &[u8]| {
+            json!({"timestamp": time(t), "frame_id": "base_link", "pose": origin,
+                   "column_count": g.rows, "cell_size": {"x": g.resolution, "y": g.resolution},
+                   "row_stride": g.rows * stride, "cell_stride": stride,
+                   "fields": fields, "data": b64(data)})
+        };
+        let occ: Vec<u8> = foxglove_order(g)
+            .flat_map(|i| {
+                let st = s.plan.occupancy[i];
+                let [r, gg, b, a] = state_rgba(st);
+                [st as u8, r, gg, b, a]
+            })
+            .collect();
+        let occ_fields = json!([
+            {"name": "state", "offset": 0, "type": 1},
+            {"name": "red", "offset": 1, "type": 1},
+            {"name": "green", "offset": 2, "type": 1},
+            {"name": "blue", "offset": 3, "type": 1},
+            {"name": "alpha", "offset": 4, "type": 1},
+        ]);
+        self.put(2, t, &grid_msg(occ_fields, 5, &occ))?;
+        let cost: Vec<u8> = foxglove_order(g)
+            .flat_map(|i| s.plan.cost[i].to_le_bytes())
+            .collect();
+        self.put(
+            3,
+            t,
+            &grid_msg(json!([{"name": "cost", "offset": 0, "type": 7}]), 4, &cost),
+        )?;
+        // The plan as lines in the robot frame.
+        let pts = |v: &[Vec2]| -> Value {
+            v.iter()
+                .map(|p| json!({"x": p.x, "y": p.y, "z": 0.02}))
+                .collect()
+        };
+        let line = |v: &[Vec2], rgba: [f32; 4], thick: f32| {
+            json!({"type": 0, "pose": pose_json(0.0, 0.0, 0.0, Quat::IDENTITY),
+                   "thickness": thick, "scale_invariant": false, "points": pts(v),
+                   "color": {"r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3]}})
+        };
+        let mut lines: Vec<Value> = s
+            .plan
+            .candidates
+            .iter()
+            .zip(&s.plan.scores)
+            .map(|(c, sc)| {
+                let rgba = if sc.is_finite() {
+                    [0.7, 0.7, 0.7, 0.6]
+                } else {
+                    [0.9, 0.3, 0.3, 0.5]
+                };
+                line(c, rgba, 0.01)
+            })
+            .collect();
+        if !s.plan.trajectory.is_empty() {
+            lines.push(line(&s.plan.trajectory, [0.15, 0.9, 0.25, 1.0], 0.04));
+        }
+        let lg = s.plan.local_goal;
+        let goal = json!({"pose": pose_json(lg.x as f64, lg.y as f64, 0.05, Quat::IDENTITY),
+                          "size": {"x": 0.15, "y": 0.15, "z": 0.15},
+                          "color": {"r": 1.0, "g": 0.9, "b": 0.1, "a": 1.0}});
+        self.put(
+            4,
+            t,
+            &json!({"deletions": [], "entities": [{
+                "timestamp": time(t), "frame_id": "base_link", "id": "plan",
+                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": true,
+                "lines": lines, "spheres": [goal]}]}),
+        )?;
+        // Transforms: odometry pose, camera mounting.
+        let p = s.pose.unwrap_or_default();
+        self.put(
+            5,
+            t,
+            &json!({"timestamp": time(t), "parent_frame_id": "odom", "child_frame_id": "base_link",
+                    "translation": {"x": p.x, "y": p.y, "z": 0.0},
+                    "rotation": {"x": 0.0, "y": 0.0, "z": (p.yaw / 2.0).sin(), "w": (p.yaw / 2.0).cos()}}),
+        )?;
+        let q = Quat::from_mat3(&s.camera.rotation());
+        let c = s.camera.position();
+        self.put(
+            5,
+            t,
+            &json!({"timestamp": time(t), "parent_frame_id": "base_link", "child_frame_id": "camera",
+                    "translation": {"x": c.x, "y": c.y, "z": c.z},
+                    "rotation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w}}),
+        )?;
+        let tm = &s.plan.timings;
+        let finite = |v: f32| if v.is_finite() { json!(v) } else { Value::Null };
+        self.put(
+            6,
+            t,
+            &json!({"timestamp": time(t), "fallback": s.plan.fallback,
+                    "best": s.plan.best.map(|b| b as i64).unwrap_or(-1),
+                    "local_goal": [lg.x, lg.y],
+                    "scores": s.plan.scores.iter().map(|&v| finite(v)).collect::<Vec<_>>(),
+                    "depth_valid_fraction": s.plan.depth_valid_fraction, "turn": s.plan.turn,
+                    "timings_ms": {"encoder": tm.encoder, "egress": tm.egress, "geometry": tm.geometry,
+                                   "navpred": tm.navpred, "generator": tm.generator,
+                                   "critic": tm.critic, "total": tm.total}}),
+        )?;
+        self.steps += 1;
+        Ok(())
+    }
+
+    /// Steps recorded so far.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// Writes the summary and index and flushes; returns the inner writer. The file is complete
+    /// only after this (a recorder dropped without it still writes the summary, but cannot report
+    /// a failure).
+    pub fn finish(mut self) -> Result<W> {
+        self.writer.finish().map_err(mcap_err)?;
+        let mut w = self.writer.into_inner();
+        w.flush()
+            .map_err(|e| rec_err(format!("flushing the recording: {e}")))?;
+        Ok(w)
+    }
+}

@@ -1,0 +1,810 @@
+//! Reading ROS 2 bags (MCAP, as rosbag2 writes them): RGB and depth paired by stamp, the
+//! odometry nearest each pair, the camera from `CameraInfo`. Every problem with a message — a
+//! corrupt chunk, an unknown encoding, a frame with no partner within the tolerance — is reported
+//! as a [`Skipped`] event and the replay goes on; nothing in a bag can make it panic or hang.
+//!
+//! Messages are read chunk by chunk through the summary's chunk index when the file has one (so a
+//! corrupt chunk costs only its own messages), else linearly up to the first unreadable record.
+
+use std::collections::VecDeque;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::Path;
+
+use super::msgs::{CameraInfo, CompressedImage, Image, MsgType, Odometry, Time};
+use crate::error::{Error, Result};
+
+fn bag_err(what: impl Into<String>, reason: impl Into<String>) -> Error {
+    Error::Bag {
+        what: what.into(),
+        reason: reason.into(),
+    }
+}
+
+/// What to read from a bag.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayConfig {
+    /// Colour topic (`sensor_msgs/msg/Image` or `CompressedImage`).
+    pub rgb_topic: String,
+    /// Depth topic (`sensor_msgs/msg/Image`, 16UC1 mm or 32FC1 m), registered to the colour
+    /// camera (same size and intrinsics).
+    pub depth_topic: String,
+    /// Odometry topic (`nav_msgs/msg/Odometry`); `None` = no pose (goal in the robot frame).
+    pub odom_topic: Option<String>,
+    /// RGB and depth whose header stamps differ by more than this (ns) are not a pair.
+    pub tolerance_ns: i64,
+    /// A frame whose nearest odometry is farther than this (ns) is skipped.
+    pub odom_tolerance_ns: i64,
+    /// Unpaired messages kept waiting per topic before the oldest is dropped (bounds memory).
+    pub max_pending: usize,
+}
+
+impl ReplayConfig {
+    /// Topics with the default tolerances (20 ms pairing, 200 ms odometry, 64 pending).
+    pub fn new(rgb_topic: impl Into<String>, depth_topic: impl Into<String>) -> Self {
+        Self {
+            rgb_topic: rgb_topic.into(),
+            depth_topic: depth_topic.into(),
+            odom_topic: None,
+            tolerance_ns: 20_000_000,
+            odom_tolerance_ns: 200_000_000,
+            max_pending: 64,
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        if self.tolerance_ns < 0 || self.odom_tolerance_ns < 0 {
+            return Err(Error::config("replay tolerance", "must be ≥ 0"));
+        }
+        if self.max_pending == 0 {
+            return Err(Error::config("replay max_pending", "must be ≥ 1"));
+        }
+        if self.rgb_topic == self.depth_topic {
+            return Err(Error::config(
+                "replay topics",
+                "the RGB and depth topics must differ",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One paired frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BagFrame {
+    /// Index among the paired frames (0-based).
+    pub index: usize,
+    /// The RGB header stamp.
+    pub stamp: Time,
+    /// The depth header stamp.
+    pub depth_stamp: Time,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// `H × W × 3` RGB.
+    pub rgb: Vec<u8>,
+    /// `H × W` depth (m; 0 or non-finite = no reading).
+    pub depth: Vec<f32>,
+    /// The odometry nearest the RGB stamp (when an odometry topic is read).
+    pub odom: Option<Odometry>,
+}
+
+/// A message or frame the replay could not use, and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Skipped {
+    /// The topic (or `"bag"` for a chunk or record).
+    pub topic: String,
+    /// The header stamp, when it could be read.
+    pub stamp: Option<Time>,
+    /// Why.
+    pub reason: String,
+}
+
+/// What [`Bag::replay`] hands its callback.
+#[derive(Debug)]
+pub enum ReplayEvent {
+    /// A paired, decoded frame.
+    Frame(Box<BagFrame>),
+    /// Something skipped.
+    Skipped(Skipped),
+}
+
+/// Counts at the end of a replay.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ReplayStats {
+    /// Messages read on the RGB, depth and odometry topics.
+    pub messages: usize,
+    /// Frames handed on.
+    pub frames: usize,
+    /// Skip events.
+    pub skipped: usize,
+    /// Depth images that never found an RGB partner.
+    pub unpaired_depth: usize,
+}
+
+/// A topic of the bag.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TopicInfo {
+    /// Topic name.
+    pub topic: String,
+    /// Schema name (`sensor_msgs/msg/Image`), empty without one.
+    pub schema: String,
+    /// Message encoding (`cdr`).
+    pub message_encoding: String,
+    /// Messages (from the summary's statistics; `None` without them).
+    pub messages: Option<u64>,
+}
+
+/// A memory-mapped MCAP file.
+pub struct Bag {
+    map: memmap2::Mmap,
+    summary: Option<mcap::Summary>,
+    path: String,
+}
+
+/// A raw message in flight.
+struct Raw {
+    topic: String,
+    schema: String,
+    encoding: String,
+    data: Vec<u8>,
+}
+
+impl Bag {
+    /// Opens (maps) a bag — an `.mcap` file, or a rosbag2 folder holding one — and reads its
+    /// summary if it has a readable one.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self> {
+        let p = path.as_ref();
+        if p.is_dir() {
+            let mut files: Vec<_> = std::fs::read_dir(p)
+                .map_err(|e| Error::Io {
+                    path: p.display().to_string(),
+                    source: e,
+                })?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.extension().is_some_and(|x| x == "mcap"))
+                .collect();
+            files.sort();
+            return match files.as_slice() {
+                [one] => Self::open(one),
+                [] => Err(bag_err(
+                    p.display().to_string(),
+                    "a folder without an .mcap file (tinynav reads the MCAP storage of rosbag2,                      not sqlite3: convert with `ros2 bag convert`)",
+                )),
+                many => Err(bag_err(
+                    p.display().to_string(),
+                    format!("{} .mcap files (a split bag): pass one of them", many.len()),
+                )),
+            };
+        }
+        let file = std::fs::File::open(p).map_err(|e| Error::Io {
+            path: p.display().to_string(),
+            source: e,
+        })?;
+        // SAFETY: the map is read-only and private; a bag truncated underneath us is the same
+        // hazard as for any mapped file, accepted as the weights loader does.
+        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::Io {
+            path: p.display().to_string(),
+            source: e,
+        })?;
+        let path = p.display().to_string();
+        if map.len() < 8 || &map[..8] != mcap::MAGIC {
+            return Err(bag_err(path, "not an MCAP file (no magic at the start)"));
+        }
+        let summary = catch_unwind(AssertUnwindSafe(|| mcap::Summary::read(&map)))
+            .ok()
+            .and_then(|r| r.ok())
+            .flatten();
+        Ok(Self { map, summary, path })
+    }
+
+    /// True when the file has a readable summary (chunk index): a corrupt chunk then costs only
+    /// its own messages.
+    pub fn is_indexed(&self) -> bool {
+        self.summary
+            .as_ref()
+            .is_some_and(|s| !s.chunk_indexes.is_empty())
+    }
+
+    /// The topics, from the summary (or a scan of the file without one).
+    pub fn topics(&self) -> Vec<TopicInfo> {
+        let mut out: Vec<TopicInfo> = Vec::new();
+        if let Some(s) = &self.summary
+            && !s.channels.is_empty()
+        {
+            for c in s.channels.values() {
+                let messages = s
+                    .stats
+                    .as_ref()
+                    .map(|st| st.channel_message_counts.get(&c.id).copied().unwrap_or(0));
+                out.push(TopicInfo {
+                    topic: c.topic.clone(),
+                    schema: c
+                        .schema
+                        .as_ref()
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
+                    message_encoding: c.message_encoding.clone(),
+                    messages,
+                });
+            }
+        } else {
+            let _ = self.for_each_message(&mut |m| {
+                if let Some(t) = out.iter_mut().find(|t| t.topic == m.topic) {
+                    *t.messages.get_or_insert(0) += 1;
+                } else {
+                    out.push(TopicInfo {
+                        topic: m.topic.clone(),
+                        schema: m.schema.clone(),
+                        message_encoding: m.encoding.clone(),
+                        messages: Some(1),
+                    });
+                }
+                Ok(true)
+            });
+        }
+        out.sort_by(|a, b| a.topic.cmp(&b.topic));
+        out
+    }
+
+    /// The first `CameraInfo` on `topic`, if any.
+    pub fn camera_info(&self, topic: &str) -> Result<Option<CameraInfo>> {
+        let mut found = None;
+        let mut err = None;
+        self.for_each_message(&mut |m| {
+            if m.topic != topic {
+                return Ok(true);
+            }
+            if MsgType::from_schema(&m.schema) != Some(MsgType::CameraInfo) {
+                err = Some(bag_err(
+                    topic,
+                    format!("schema {:?} is not sensor_msgs/msg/CameraInfo", m.schema),
+                ));
+                return Ok(false);
+            }
+            match CameraInfo::decode(&m.data) {
+                Ok(ci) => {
+                    found = Some(ci);
+                    Ok(false)
+                }
+                Err(e) => {
+                    err = Some(e);
+                    Ok(false)
+                }
+            }
+        })?;
+        match err {
+            Some(e) => Err(e),
+            None => Ok(found),
+        }
+    }
+
+    /// Calls `f` with every message in log-time order of chunks; `f` returns `false` to stop.
+    /// Unreadable chunks and records are reported through `skip` and passed over.
+    fn for_each_message_reporting(
+        &self,
+        f: &mut dyn FnMut(Raw) -> Result<bool>,
+        skip: &mut dyn FnMut(Skipped) -> Result<()>,
+    ) -> Result<()> {
+        let bag_skip = |reason: String| Skipped {
+            topic: "bag".into(),
+            stamp: None,
+            reason,
+        };
+        if let Some(s) = &self.summary
+            && !s.chunk_indexes.is_empty()
+        {
+            let mut channels = Channels::default();
+            for c in s.channels.values() {
+                channels.by_id.insert(
+                    c.id,
+                    (
+                        c.topic.clone(),
+                        c.schema
+                            .as_ref()
+                            .map(|s| s.name.clone())
+                            .unwrap_or_default(),
+                        c.message_encoding.clone(),
+                    ),
+                );
+            }
+            let mut chunks: Vec<_> = s.chunk_indexes.iter().collect();
+            chunks.sort_by_key(|c| (c.message_start_time, c.chunk_start_offset));
+            for c in chunks {
+                let range = c
+                    .chunk_start_offset
+                    .checked_add(c.chunk_length)
+                    .filter(|&end| end <= self.map.len() as u64)
+                    .map(|end| c.chunk_start_offset as usize..end as usize);
+                let Some(range) = range else {
+                    skip(bag_skip(format!(
+                        "chunk index at offset {} (length {}) points outside the file",
+                        c.chunk_start_offset, c.chunk_length
+                    )))?;
+                    continue;
+                };
+                // A chunk is one compressed unit with one CRC, checked before any of its messages
+                // is used: a damaged chunk is skipped whole.
+                let mut msgs = Vec::new();
+                let res = read_records(&self.map[range], false, &mut channels, &mut |m| {
+                    msgs.push(m);
+                    Ok(true)
+                });
+                if let Err(e) = res {
+                    skip(bag_skip(format!(
+                        "chunk at offset {} (messages from {} ns): {e}; its messages are skipped",
+                        c.chunk_start_offset, c.message_start_time
+                    )))?;
+                    continue;
+                }
+                for m in msgs {
+                    if !f(m)? {
+                        return Ok(());
+                    }
+                }
+            }
+            return Ok(());
+        }
+        // No index (a bag cut short, or written without one): read linearly until the first
+        // record that cannot be read.
+        let mut channels = Channels::default();
+        let mut stopped = false;
+        let res = read_records(&self.map, true, &mut channels, &mut |m| {
+            let go = f(m)?;
+            stopped = !go;
+            Ok(go)
+        });
+        match res {
+            Ok(()) => Ok(()),
+            Err(ReadError::Callback(e)) => Err(e),
+            Err(ReadError::Bag(e)) if !stopped => skip(bag_skip(format!(
+                "{e}; the file has no usable index, so the rest of it is not read"
+            ))),
+            Err(ReadError::Bag(_)) => Ok(()),
+        }
+    }
+
+    fn for_each_message(&self, f: &mut dyn FnMut(Raw) -> Result<bool>) -> Result<()> {
+        self.for_each_message_reporting(f, &mut |_| Ok(()))
+    }
+
+    /// Replays the bag: pairs RGB and depth by header stamp (nearest within
+    /// [`ReplayConfig::tolerance_ns`], each depth used once), attaches the nearest odometry and
+    /// hands `on_event` every frame and every skipped message, in order.
+    pub fn replay(
+        &self,
+        cfg: &ReplayConfig,
+        mut on_event: impl FnMut(ReplayEvent) -> Result<()>,
+    ) -> Result<ReplayStats> {
+        cfg.validate()?;
+        let topics = self.topics();
+        for (t, what) in [(&cfg.rgb_topic, "RGB"), (&cfg.depth_topic, "depth")]
+            .into_iter()
+            .chain(cfg.odom_topic.as_ref().map(|t| (t, "odometry")))
+        {
+            if !topics.iter().any(|x| &x.topic == t) {
+                let have: Vec<&str> = topics.iter().map(|x| x.topic.as_str()).collect();
+                return Err(bag_err(
+                    &self.path,
+                    format!("no {what} topic {t:?}; the bag has {have:?}"),
+                ));
+            }
+        }
+        let mut st = ReplayStats::default();
+        let mut pairing = Pairing {
+            cfg,
+            rgb: VecDeque::new(),
+            depth: VecDeque::new(),
+            odom: VecDeque::new(),
+            next_index: 0,
+            unpaired: 0,
+        };
+        let (mut frames, mut skipped, mut messages) = (0, 0, 0);
+        let mut emit = |e: ReplayEvent| -> Result<()> {
+            match &e {
+                ReplayEvent::Frame(_) => frames += 1,
+                ReplayEvent::Skipped(_) => skipped += 1,
+            }
+            on_event(e)
+        };
+        // Chunk-level skips are reported in order with the messages around them.
+        let pending = std::cell::RefCell::new(Vec::new());
+        self.for_each_message_reporting(
+            &mut |m| {
+                let is_rgb = m.topic == cfg.rgb_topic;
+                let is_depth = m.topic == cfg.depth_topic;
+                let is_odom = cfg.odom_topic.as_deref() == Some(m.topic.as_str());
+                if !(is_rgb || is_depth || is_odom) {
+                    return Ok(true);
+                }
+                messages += 1;
+                for s in pending.borrow_mut().drain(..) {
+                    emit(ReplayEvent::Skipped(s))?;
+                }
+                pairing.push(m, is_rgb, is_depth, &mut emit)?;
+                Ok(true)
+            },
+            &mut |s| {
+                pending.borrow_mut().push(s);
+                Ok(())
+            },
+        )?;
+        for s in pending.into_inner() {
+            emit(ReplayEvent::Skipped(s))?;
+        }
+        pairing.drain(true, &mut emit)?;
+        st.frames = frames;
+        st.skipped = skipped;
+        st.messages = messages;
+        st.unpaired_depth = pairing.unpaired + pairing.depth.len();
+        Ok(st)
+    }
+}
+
+/// Channels seen (from the summary, or from the records as they come): id → (topic, schema
+/// name, message encoding).
+#[derive(Default)]
+struct Channels {
+    by_id: std::collections::HashMap<u16, (String, String, String)>,
+    schemas: std::collections::HashMap<u16, String>,
+}
+
+/// Largest record (or decompressed chunk) read: far above any camera frame, far below what a
+/// corrupt length field could make an allocation ask for.
+const RECORD_LIMIT: usize = 1 << 30;
+
+enum ReadError {
+    /// The bag is damaged here.
+    Bag(String),
+    /// The callback failed (passed on as is).
+    Callback(Error),
+}
+
+impl std::fmt::Display for ReadError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ReadError::Bag(s) => f.write_str(s),
+            ReadError::Callback(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+/// Reads the records of `buf` — a whole file (`whole`: start magic expected, the end may be
+/// missing) or one chunk record — with the MCAP crate's sans-I/O reader: chunk CRCs checked
+/// before their messages are yielded, record lengths capped at [`RECORD_LIMIT`]. Messages go to
+/// `f`; schema and channel records update `channels`.
+fn read_records(
+    buf: &[u8],
+    whole: bool,
+    channels: &mut Channels,
+    f: &mut dyn FnMut(Raw) -> Result<bool>,
+) -> std::result::Result<(), ReadError> {
+    use mcap::records::Record;
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let opts = LinearReaderOptions::default()
+        .with_skip_start_magic(!whole)
+        .with_skip_end_magic(true)
+        .with_prevalidate_chunk_crcs(true)
+        .with_record_length_limit(RECORD_LIMIT);
+    let mut reader = LinearReader::new_with_options(opts);
+    let mut rest = buf;
+    // The decoder is a dependency: a panic on hostile bytes there becomes a damaged bag.
+    let step = |reader: &mut LinearReader, rest: &mut &[u8]| {
+        catch_unwind(AssertUnwindSafe(
+            || -> std::result::Result<Option<(u8, Vec<u8>)>, String> {
+                loop {
+                    match reader.next_event() {
+                        None => return Ok(None),
+                        Some(Err(e)) => return Err(e.to_string()),
+                        Some(Ok(LinearReadEvent::ReadRequest(n))) => {
+                            let n = n.min(rest.len());
+                            if n == 0 {
+                                // End of the buffer: the end of a chunk slice, or — in a whole file
+                                // before its data end record — a file cut short.
+                                return if whole {
+                                    Err("the file ends inside its data section (cut short?)".into())
+                                } else {
+                                    Ok(None)
+                                };
+                            }
+                            reader.insert(n).copy_from_slice(&rest[..n]);
+                            reader.notify_read(n);
+                            *rest = &rest[n..];
+                        }
+                        Some(Ok(LinearReadEvent::Record { data, opcode })) => {
+                            return Ok(Some((opcode, data.to_vec())));
+                        }
+                    }
+                }
+            },
+        ))
+        .unwrap_or_else(|_| Err("the MCAP decoder failed on it".into()))
+    };
+    loop {
+        let (opcode, data) = match step(&mut reader, &mut rest) {
+            Ok(Some(r)) => r,
+            Ok(None) => return Ok(()),
+            Err(e) => return Err(ReadError::Bag(e)),
+        };
+        let record = catch_unwind(AssertUnwindSafe(|| mcap::read::parse_record(opcode, &data)))
+            .map_err(|_| ReadError::Bag("the MCAP decoder failed on a record".into()))?
+            .map_err(|e| ReadError::Bag(e.to_string()))?;
+        match record {
+            Record::Schema { header, .. } => {
+                channels.schemas.insert(header.id, header.name.clone());
+            }
+            Record::Channel(c) => {
+                let schema = channels
+                    .schemas
+                    .get(&c.schema_id)
+                    .cloned()
+                    .unwrap_or_default();
+                channels.by_id.entry(c.id).or_insert((
+                    c.topic.clone(),
+                    schema,
+                    c.message_encoding.clone(),
+                ));
+            }
+            Record::Message { header, data } => {
+                let Some((topic, schema, encoding)) = channels.by_id.get(&header.channel_id) else {
+                    return Err(ReadError::Bag(format!(
+                        "a message on channel {} that was never declared",
+                        header.channel_id
+                    )));
+                };
+                let raw = Raw {
+                    topic: topic.clone(),
+                    schema: schema.clone(),
+                    encoding: encoding.clone(),
+                    data: data.into_owned(),
+                };
+                if !f(raw).map_err(ReadError::Callback)? {
+                    return Ok(());
+                }
+            }
+            Record::DataEnd(_) | Record::Footer(_) if whole => return Ok(()),
+            _ => {}
+        }
+    }
+}
+
+/// An RGB or depth message waiting for its partner.
+struct Waiting {
+    stamp: i64,
+    raw: Raw,
+}
+
+struct Pairing<'c> {
+    cfg: &'c ReplayConfig,
+    rgb: VecDeque<Waiting>,
+    depth: VecDeque<Waiting>,
+    odom: VecDeque<(i64, Odometry)>,
+    next_index: usize,
+    /// Depth images dropped without a partner.
+    unpaired: usize,
+}
+
+impl Pairing<'_> {
+    fn push(
+        &mut self,
+        m: Raw,
+        is_rgb: bool,
+        is_depth: bool,
+        emit: &mut dyn FnMut(ReplayEvent) -> Result<()>,
+    ) -> Result<()> {
+        let skip = |topic: &str, stamp: Option<Time>, reason: String| {
+            ReplayEvent::Skipped(Skipped {
+                topic: topic.to_string(),
+                stamp,
+                reason,
+            })
+        };
+        if m.encoding != "cdr" {
+            return emit(skip(
+                &m.topic,
+                None,
+                format!(
+                    "message encoding {:?}: only cdr (ROS 2) is read",
+                    m.encoding
+                ),
+            ));
+        }
+        let kind = MsgType::from_schema(&m.schema);
+        if !is_rgb && !is_depth {
+            if kind != Some(MsgType::Odometry) {
+                return emit(skip(
+                    &m.topic,
+                    None,
+                    format!("schema {:?} is not nav_msgs/msg/Odometry", m.schema),
+                ));
+            }
+            match Odometry::decode(&m.data) {
+                Ok(o) => {
+                    self.odom.push_back((o.header.stamp.as_nanos(), o));
+                    if self.odom.len() > 4096 {
+                        self.odom.pop_front();
+                    }
+                }
+                Err(e) => emit(skip(&m.topic, None, e.to_string()))?,
+            }
+            return self.drain(false, emit);
+        }
+        let ok_kind = if is_rgb {
+            matches!(kind, Some(MsgType::Image | MsgType::CompressedImage))
+        } else {
+            kind == Some(MsgType::Image)
+        };
+        if !ok_kind {
+            let want = if is_rgb {
+                "sensor_msgs/msg/Image or CompressedImage"
+            } else {
+                "sensor_msgs/msg/Image"
+            };
+            return emit(skip(
+                &m.topic,
+                None,
+                format!("schema {:?} is not {want}", m.schema),
+            ));
+        }
+        // Image and CompressedImage both start with the header.
+        let stamp = match super::cdr::Reader::new(&m.data).and_then(|mut r| {
+            let sec = r.i32()?;
+            let nanosec = r.u32()?;
+            Ok(Time { sec, nanosec })
+        }) {
+            Ok(t) => t,
+            Err(e) => return emit(skip(&m.topic, None, e.to_string())),
+        };
+        let w = Waiting {
+            stamp: stamp.as_nanos(),
+            raw: m,
+        };
+        let q = if is_rgb {
+            &mut self.rgb
+        } else {
+            &mut self.depth
+        };
+        q.push_back(w);
+        // Out-of-order stamps within a topic are rare; keep each queue sorted anyway.
+        q.make_contiguous().sort_by_key(|w| w.stamp);
+        if self.depth.len() > self.cfg.max_pending {
+            self.depth.pop_front();
+            self.unpaired += 1;
+        }
+        self.drain(false, emit)
+    }
+
+    /// Pairs every RGB whose window has closed (a depth later than its stamp + tolerance has
+    /// arrived, or the bag ended).
+    fn drain(&mut self, end: bool, emit: &mut dyn FnMut(ReplayEvent) -> Result<()>) -> Result<()> {
+        let tol = self.cfg.tolerance_ns;
+        while let Some(r) = self.rgb.front() {
+            let t = r.stamp;
+            while self.depth.front().is_some_and(|d| d.stamp < t - tol) {
+                self.depth.pop_front();
+                self.unpaired += 1;
+            }
+            let closed = end || self.depth.back().is_some_and(|d| d.stamp > t + tol);
+            if !closed {
+                if self.rgb.len() > self.cfg.max_pending {
+                    let r = self
+                        .rgb
+                        .pop_front()
+                        .map(|w| w.raw.topic)
+                        .unwrap_or_default();
+                    emit(ReplayEvent::Skipped(Skipped {
+                        topic: r,
+                        stamp: Some(Time::from_nanos(t)),
+                        reason: format!(
+                            "no depth within ±{} ms while {} newer frames arrived",
+                            tol as f64 / 1e6,
+                            self.cfg.max_pending
+                        ),
+                    }))?;
+                    continue;
+                }
+                return Ok(());
+            }
+            let Some(r) = self.rgb.pop_front() else {
+                break;
+            };
+            let best = self
+                .depth
+                .iter()
+                .enumerate()
+                .filter(|(_, d)| (d.stamp - t).abs() <= tol)
+                .min_by_key(|(_, d)| (d.stamp - t).abs())
+                .map(|(i, _)| i);
+            let Some(i) = best else {
+                emit(ReplayEvent::Skipped(Skipped {
+                    topic: r.raw.topic,
+                    stamp: Some(Time::from_nanos(t)),
+                    reason: format!("no depth image within ±{} ms", tol as f64 / 1e6),
+                }))?;
+                continue;
+            };
+            for _ in 0..i {
+                self.depth.pop_front();
+                self.unpaired += 1;
+            }
+            let Some(d) = self.depth.pop_front() else {
+                break;
+            };
+            match self.frame(r, d) {
+                Ok(f) => emit(ReplayEvent::Frame(Box::new(f)))?,
+                Err(s) => emit(ReplayEvent::Skipped(s))?,
+            }
+        }
+        Ok(())
+    }
+
+    fn frame(&mut self, r: Waiting, d: Waiting) -> std::result::Result<BagFrame, Skipped> {
+        let stamp = Time::from_nanos(r.stamp);
+        let fail = |topic: &str, reason: String| Skipped {
+            topic: topic.to_string(),
+            stamp: Some(stamp),
+            reason,
+        };
+        let (rgb, width, height) = match MsgType::from_schema(&r.raw.schema) {
+            Some(MsgType::CompressedImage) => CompressedImage::decode(&r.raw.data)
+                .and_then(|c| c.to_rgb())
+                .map_err(|e| fail(&r.raw.topic, e.to_string()))?,
+            _ => {
+                let img =
+                    Image::decode(&r.raw.data).map_err(|e| fail(&r.raw.topic, e.to_string()))?;
+                let rgb = img
+                    .to_rgb()
+                    .map_err(|e| fail(&r.raw.topic, e.to_string()))?;
+                (rgb, img.width, img.height)
+            }
+        };
+        let dimg = Image::decode(&d.raw.data).map_err(|e| fail(&d.raw.topic, e.to_string()))?;
+        let depth = dimg
+            .to_depth_m()
+            .map_err(|e| fail(&d.raw.topic, e.to_string()))?;
+        if (dimg.width, dimg.height) != (width, height) {
+            return Err(fail(
+                &d.raw.topic,
+                format!(
+                    "depth is {}×{} but RGB {width}×{height}: register the depth to the colour \
+                     camera (aligned_depth_to_color)",
+                    dimg.width, dimg.height
+                ),
+            ));
+        }
+        let odom = match &self.cfg.odom_topic {
+            None => None,
+            Some(topic) => {
+                let near = self
+                    .odom
+                    .iter()
+                    .min_by_key(|(s, _)| (s - r.stamp).abs())
+                    .filter(|(s, _)| (s - r.stamp).abs() <= self.cfg.odom_tolerance_ns);
+                match near {
+                    Some((_, o)) => Some(o.clone()),
+                    None => {
+                        return Err(fail(
+                            topic,
+                            format!(
+                                "no odometry within ±{} ms of the frame",
+                                self.cfg.odom_tolerance_ns as f64 / 1e6
+                            ),
+                        ));
+                    }
+                }
+            }
+        };
+        let index = self.next_index;
+        self.next_index += 1;
+        Ok(BagFrame {
+            index,
+            stamp,
+            depth_stamp: Time::from_nanos(d.stamp),
+            width,
+            height,
+            rgb,
+            depth,
+            odom,
+        })
+    }
+}
