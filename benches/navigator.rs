@@ -1,10 +1,10 @@
 //! CPU navigator end to end at the defaults (640×360, 224×126 encoder input, 16 candidates, 10
-//! DDPM steps): median per-stage times over frames and the end-to-end / encoder ratio.
-//! `cargo bench --bench navigator`.
+//! DDPM steps), with the encoder in f32 and in bf16 (the tier it found): median per-stage times
+//! over frames and the end-to-end / encoder ratio. `cargo bench --bench navigator`.
 
 use glam::Vec2;
-use tinynav::encoder::EncoderConfig;
 use tinynav::encoder::weights::EncoderWeights;
+use tinynav::encoder::{EncoderConfig, Precision};
 use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
 use tinynav::heads::HeadsWeights;
 use tinynav::{Navigator, NavigatorConfig};
@@ -25,47 +25,51 @@ fn main() {
         format!("{root}/weights/heads.json"),
     )
     .unwrap();
-    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let mut nav = Navigator::new_cpu(enc, heads, cfg).unwrap();
-    nav.plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.0, 0.0])
-        .unwrap();
     let frames: usize = std::env::var("TINYNAV_BENCH_REPS")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(15);
-    let plans: Vec<_> = (0..frames)
-        .map(|_| {
-            nav.plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.2, 0.0])
-                .unwrap()
-                .timings
-        })
-        .collect();
-    let m = |f: fn(&tinynav::navigator::StageTimings) -> f64| median(plans.iter().map(f).collect());
-    let (enc, total) = (m(|t| t.encoder), m(|t| t.total));
-    let glue = median(
-        plans
-            .iter()
-            .map(|t| {
-                t.total - (t.encoder + t.egress + t.geometry + t.navpred + t.generator + t.critic)
+    println!(
+        "| encoder | ms: encoder | egress | geometry | navpred | generator (10 steps × 16) | critic | outside stages | total | total/encoder |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for precision in [Precision::F32, Precision::Bf16Weights] {
+        let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+        let mut nav =
+            Navigator::new_cpu_with_precision(enc, heads.clone(), cfg.clone(), precision).unwrap();
+        nav.plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.0, 0.0])
+            .unwrap();
+        let plans: Vec<_> = (0..frames)
+            .map(|_| {
+                nav.plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.2, 0.0])
+                    .unwrap()
+                    .timings
             })
-            .collect(),
-    );
-    let ratio = median(plans.iter().map(|t| t.total / t.encoder).collect());
+            .collect();
+        let m =
+            |f: fn(&tinynav::navigator::StageTimings) -> f64| median(plans.iter().map(f).collect());
+        let (enc, total) = (m(|t| t.encoder), m(|t| t.total));
+        let glue = median(
+            plans
+                .iter()
+                .map(|t| {
+                    t.total
+                        - (t.encoder + t.egress + t.geometry + t.navpred + t.generator + t.critic)
+                })
+                .collect(),
+        );
+        let ratio = median(plans.iter().map(|t| t.total / t.encoder).collect());
+        println!(
+            "| {} | {enc:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {glue:.2} | {total:.1} | {ratio:.2} |",
+            nav.encoder_backend(),
+            m(|t| t.egress),
+            m(|t| t.geometry),
+            m(|t| t.navpred),
+            m(|t| t.generator),
+            m(|t| t.critic),
+        );
+    }
     println!(
-        "CPU navigator, median of {frames} frames (ms); outside the stages: {glue:.2} ms; \
-         median per-frame total/encoder: {ratio:.3}"
-    );
-    println!(
-        "| encoder | egress | geometry | navpred | generator (10 steps × 16) | critic | total | total/encoder |"
-    );
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
-    println!(
-        "| {enc:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {total:.1} | {:.2} |",
-        m(|t| t.egress),
-        m(|t| t.geometry),
-        m(|t| t.navpred),
-        m(|t| t.generator),
-        m(|t| t.critic),
-        total / enc
+        "(median of {frames} frames each; total/encoder is the median of the per-frame ratios)"
     );
 }

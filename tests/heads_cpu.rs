@@ -257,3 +257,41 @@ fn heads_json_sizes_and_setup_are_checked() {
     assert!(h2.check_setup(&cam, &grid, &ddpm).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The navigation predictor with its convolutions on the bf16 matrix units (the CPU navigator's
+/// `Precision::Bf16Weights`) against PyTorch's f32 outputs on the shipped heads: within bf16's
+/// rounding (2e-2 relative written), and the posterior's arg-max cell the same. Says which tier
+/// ran; without AMX `use_bf16` declines and the f32 path is checked at its own tolerance.
+#[test]
+fn bf16_navpred_matches_pytorch_within_bf16_rounding() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let mut h = HeadsWeights::load(
+        format!("{root}/weights/heads.safetensors"),
+        format!("{root}/weights/heads.json"),
+    )
+    .unwrap();
+    let on = h.use_bf16();
+    let tier = tinynav::nn::bf16::tier().name();
+    eprintln!(
+        "tier {tier}: navpred convolutions in {}",
+        if on { "bf16" } else { "f32" }
+    );
+    let tol = if on { 2e-2 } else { 1e-5 };
+    let bytes = std::fs::read(format!("{FIX}heads_trained_io.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let outs = h.navpred(&f32s(&st, "bev")).unwrap();
+    for (k, (lg, hd)) in outs.iter().enumerate() {
+        let e1 = rel_err(lg, &f32s(&st, &format!("navpred.{k}.logits")));
+        let e2 = rel_err(hd, &f32s(&st, &format!("navpred.{k}.heading")));
+        eprintln!("navpred step {k} ({tier}): logits {e1:.2e} heading {e2:.2e}");
+        assert!(e1 <= tol && e2 <= tol, "navpred step {k}: {e1} {e2}");
+    }
+    let argmax = |v: &[f32]| {
+        v.iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(i, _)| i)
+    };
+    let post = HeadsWeights::posterior(&outs[3].0);
+    assert_eq!(argmax(&post), argmax(&f32s(&st, "posterior")));
+}

@@ -12,7 +12,10 @@ use crate::encoder::weights::EncoderWeights;
 use crate::encoder::{EncoderOutput, InputSize, posembed};
 use crate::encoder::{Precision, cpu_tier};
 use crate::error::{Error, Result};
-use crate::nn::bf16::{CpuTier, Epilogue, PackedBf16, linear_bf16, linear_bf16_with};
+use crate::nn::bf16::{
+    Bf16Rows, CpuTier, Epilogue, PackedBf16, Sink, attention_bf16_rows, layernorm_bf16,
+    linear_bf16, linear_bf16_rows, linear_bf16_with,
+};
 use crate::nn::layernorm::layernorm_cpu;
 use crate::nn::matmul::{gemm_strided, linear_cpu, transpose};
 use crate::nn::{gelu_slice, softmax::softmax_row};
@@ -240,9 +243,47 @@ impl CpuEncoder {
         let mut hbuf = vec![0.0f32; t * hid];
         let mut taps = Vec::new();
         let scale = 1.0 / (hd as f32).sqrt();
+        // bf16 tier: the products' A operands are written in bf16 by their producers (LayerNorm,
+        // attention, the GELU of the first MLP layer), so no product converts or allocates.
+        let (mut xa, mut ha) = (Bf16Rows::new(), Bf16Rows::new());
         for (bi, (b, [qkv_w, proj_w, fc1_w, fc2_w])) in
             w.blocks.iter().zip(&self.lin.blocks).enumerate()
         {
+            if let [
+                Lin::Bf16(qkv_p),
+                Lin::Bf16(proj_p),
+                Lin::Bf16(fc1_p),
+                Lin::Bf16(fc2_p),
+            ] = [qkv_w, proj_w, fc1_w, fc2_w]
+            {
+                layernorm_bf16(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xa);
+                linear_bf16_rows(
+                    &xa,
+                    qkv_p,
+                    Some(&b.qkv_b),
+                    Sink::F32(&mut qkv, Epilogue::Store),
+                );
+                attention_bf16_rows(&qkv, &mut ha, t, d, nh, hd, scale);
+                linear_bf16_rows(
+                    &ha,
+                    proj_p,
+                    Some(&b.proj_b),
+                    Sink::F32(&mut x, Epilogue::Residual(&b.ls1)),
+                );
+                layernorm_bf16(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xa);
+                linear_bf16_rows(&xa, fc1_p, Some(&b.fc1_b), Sink::GeluBf16(&mut ha));
+                linear_bf16_rows(
+                    &ha,
+                    fc2_p,
+                    Some(&b.fc2_b),
+                    Sink::F32(&mut x, Epilogue::Residual(&b.ls2)),
+                );
+                if c.taps.contains(&bi) {
+                    layernorm_cpu(&x, &w.norm_w, &w.norm_b, d, c.eps, &mut xn);
+                    taps.push(xn[d..].to_vec());
+                }
+                continue;
+            }
             layernorm_cpu(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xn);
             qkv_w.run(&xn, &b.qkv_b, t, 3 * d, d, &mut qkv);
             if self.lin.tier == CpuTier::AmxBf16 {

@@ -340,6 +340,9 @@ pub struct HeadsWeights {
     linears: BTreeMap<String, Linear>,
     /// Conv weights rearranged for the GEMM (`prepare_weights`), by layer name.
     convs: BTreeMap<String, Vec<f32>>,
+    /// The same, packed in bf16 for the CPU's matrix units ([`HeadsWeights::use_bf16`]; empty:
+    /// f32 everywhere).
+    convs_bf16: BTreeMap<String, crate::nn::bf16::PackedBf16>,
     /// The encoder the heads were trained against (`None`: not recorded, e.g. random init).
     pub encoder_identity: Option<String>,
     /// True when the JSON says the heads were trained (false for random-init heads).
@@ -574,6 +577,7 @@ impl HeadsWeights {
             tensors,
             linears: BTreeMap::new(),
             convs: BTreeMap::new(),
+            convs_bf16: BTreeMap::new(),
             encoder_identity: None,
             trained: false,
             inputs: HeadsInputs::default(),
@@ -665,8 +669,31 @@ impl HeadsWeights {
             groups,
             act,
         )?;
-        let y = conv2d_gemm_prepared(&p, x, &self.convs[name], self.t(&format!("{name}.bias")))?;
+        let bias = self.t(&format!("{name}.bias"));
+        let y = match self.convs_bf16.get(name) {
+            Some(packed) => crate::nn::conv2d::conv2d_bf16(&p, x, packed, bias)?,
+            None => conv2d_gemm_prepared(&p, x, &self.convs[name], bias)?,
+        };
         Ok((y, p.ho as usize, p.wo as usize))
+    }
+
+    /// Runs the navigation predictor's convolutions in bf16 on the CPU's matrix units (weights
+    /// packed once here) when [`crate::nn::bf16::tier`] has them; returns whether it does. The
+    /// CPU navigator calls it for [`crate::encoder::Precision::Bf16Weights`].
+    pub fn use_bf16(&mut self) -> bool {
+        use crate::nn::bf16::{CpuTier, PackedBf16, tier};
+        if tier() != CpuTier::AmxBf16 {
+            return false;
+        }
+        for (name, w) in &self.convs {
+            let s = &self.tensors[&format!("{name}.weight")].0;
+            if name.starts_with("navpred.") && s.len() == 4 {
+                let kk = s[1] * s[2] * s[3];
+                self.convs_bf16
+                    .insert(name.clone(), PackedBf16::new(w, kk, s[0]));
+            }
+        }
+        !self.convs_bf16.is_empty()
     }
 
     /// Egress logits over the patch grid. `tokens`: `gh·gw × token_dim`; `goal_feat`: 8;

@@ -414,7 +414,14 @@ impl Navigator {
             patches,
             patch: encoder.config.patch,
             engine: Engine::Cpu(CpuEncoder::with_precision(Arc::new(encoder), precision)?),
-            heads,
+            heads: {
+                // The navigation predictor's convolutions follow the encoder onto the bf16 units.
+                let mut heads = heads;
+                if precision == Precision::Bf16Weights {
+                    heads.use_bf16();
+                }
+                heads
+            },
             schedule,
             cfg,
             frame: 0,

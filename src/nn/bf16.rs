@@ -249,13 +249,140 @@ pub enum Epilogue<'a> {
     Residual(&'a [f32]),
 }
 
-/// One output row segment through the epilogue, compiled for AVX-512 (what AMX CPUs have).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn epilogue_avx512(dst: &mut [f32], c: &[f32], b: Option<&[f32]>, e: Epilogue<'_>) {
-    epilogue_row(dst, c, b, e)
+/// Where a 32×32 block of products goes after the tiles.
+#[derive(Clone, Copy)]
+enum BlockOut<'e> {
+    /// f32 rows (`stride` apart) through an epilogue; the residual's γ is this block's slice.
+    F32(*mut f32, usize, Epilogue<'e>),
+    /// `gelu(y)` as bf16 rows (`stride` apart).
+    GeluBf16(*mut u16, usize),
 }
 
+/// The epilogue of one block in AVX-512 registers: per row two vectors of 16, masked to `cols`;
+/// `y = c + b` and [`crate::nn::gelu_fast`] with the same operations in the same order (no FMA
+/// contraction), so the values equal the scalar path's bit for bit.
+///
+/// # Safety
+/// AVX-512 F/BW/BF16 present; `out` points at `rows` rows of at least `cols` writable values;
+/// `bias` and a residual's γ hold `cols` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn block_epilogue_avx512(
+    c: &[f32; 1024],
+    rows: usize,
+    cols: usize,
+    bias: Option<&[f32]>,
+    out: BlockOut<'_>,
+) {
+    use std::arch::x86_64::*;
+    #[inline(always)]
+    fn gelu(x: __m512) -> __m512 {
+        // SAFETY (whole body): plain register arithmetic, AVX-512F enabled by the caller.
+        unsafe {
+            let s = _mm512_set1_ps;
+            let z = _mm512_mul_ps(x, s(std::f32::consts::FRAC_1_SQRT_2));
+            let a = _mm512_abs_ps(z);
+            let t = _mm512_div_ps(
+                s(1.0),
+                _mm512_add_ps(s(1.0), _mm512_mul_ps(s(0.327_591_1), a)),
+            );
+            let mut p = _mm512_sub_ps(_mm512_mul_ps(s(1.061_405_4), t), s(1.453_152));
+            p = _mm512_add_ps(_mm512_mul_ps(p, t), s(1.421_413_8));
+            p = _mm512_sub_ps(_mm512_mul_ps(p, t), s(0.284_496_74));
+            p = _mm512_add_ps(_mm512_mul_ps(p, t), s(0.254_829_6));
+            p = _mm512_mul_ps(p, t);
+            // fast_exp(−a²)
+            let xe = _mm512_max_ps(
+                _mm512_min_ps(_mm512_sub_ps(s(0.0), _mm512_mul_ps(a, a)), s(88.0)),
+                s(-87.0),
+            );
+            let magic = s(12_582_912.0);
+            let big = _mm512_add_ps(_mm512_mul_ps(xe, s(std::f32::consts::LOG2_E)), magic);
+            let n = _mm512_sub_ps(big, magic);
+            let k = _mm512_sub_epi32(_mm512_castps_si512(big), _mm512_castps_si512(magic));
+            let r = _mm512_sub_ps(
+                _mm512_sub_ps(xe, _mm512_mul_ps(n, s(0.693_145_75))),
+                _mm512_mul_ps(n, s(1.428_606_8e-6)),
+            );
+            let mut q = _mm512_add_ps(s(1.0 / 120.0), _mm512_mul_ps(r, s(1.0 / 720.0)));
+            q = _mm512_add_ps(s(1.0 / 24.0), _mm512_mul_ps(r, q));
+            q = _mm512_add_ps(s(1.0 / 6.0), _mm512_mul_ps(r, q));
+            q = _mm512_add_ps(s(0.5), _mm512_mul_ps(r, q));
+            q = _mm512_add_ps(s(1.0), _mm512_mul_ps(r, q));
+            q = _mm512_add_ps(s(1.0), _mm512_mul_ps(r, q));
+            let scale = _mm512_castsi512_ps(_mm512_slli_epi32(
+                _mm512_add_epi32(k, _mm512_set1_epi32(127)),
+                23,
+            ));
+            let e = _mm512_sub_ps(s(1.0), _mm512_mul_ps(p, _mm512_mul_ps(q, scale)));
+            // erf = z < 0 ? −e : e
+            let neg = _mm512_cmp_ps_mask(z, s(0.0), _CMP_LT_OQ);
+            let erf = _mm512_mask_sub_ps(e, neg, s(0.0), e);
+            _mm512_mul_ps(_mm512_mul_ps(s(0.5), x), _mm512_add_ps(s(1.0), erf))
+        }
+    }
+    let masks = [
+        (if cols >= 16 {
+            0xffff
+        } else {
+            (1u32 << cols) - 1
+        }) as u16,
+        (if cols >= 32 {
+            0xffff
+        } else if cols > 16 {
+            (1u32 << (cols - 16)) - 1
+        } else {
+            0
+        }) as u16,
+    ];
+    // SAFETY (whole body): loads from c (1024 values) and, masked to `cols`, from bias / γ and
+    // the output rows, per the function's contract.
+    unsafe {
+        let zero = _mm512_setzero_ps();
+        let bv = [0usize, 16].map(|h| match bias {
+            Some(b) => _mm512_maskz_loadu_ps(masks[h / 16], b.as_ptr().add(h.min(b.len()))),
+            None => zero,
+        });
+        for r in 0..rows {
+            let mut y = [zero; 2];
+            for (h, v) in y.iter_mut().enumerate() {
+                *v = _mm512_add_ps(_mm512_loadu_ps(c.as_ptr().add(r * 32 + 16 * h)), bv[h]);
+            }
+            match out {
+                BlockOut::F32(p, stride, e) => {
+                    for (h, v) in y.iter().enumerate() {
+                        let m = masks[h];
+                        if m == 0 {
+                            continue;
+                        }
+                        let d = p.add(r * stride + 16 * h);
+                        let val = match e {
+                            Epilogue::Store => *v,
+                            Epilogue::Gelu => gelu(*v),
+                            Epilogue::Residual(g) => {
+                                let gv = _mm512_maskz_loadu_ps(m, g.as_ptr().add(16 * h));
+                                _mm512_add_ps(_mm512_maskz_loadu_ps(m, d), _mm512_mul_ps(gv, *v))
+                            }
+                        };
+                        _mm512_mask_storeu_ps(d, m, val);
+                    }
+                }
+                BlockOut::GeluBf16(p, stride) => {
+                    let h = _mm512_cvtne2ps_pbh(gelu(y[1]), gelu(y[0]));
+                    let m = (masks[0] as u32) | ((masks[1] as u32) << 16);
+                    _mm512_mask_storeu_epi16(
+                        p.add(r * stride).cast(),
+                        m,
+                        std::mem::transmute::<__m512bh, __m512i>(h),
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// One output row segment through the epilogue (the portable path; AMX CPUs take
+/// [`block_epilogue_avx512`]).
 #[inline(always)]
 fn epilogue_row(dst: &mut [f32], c: &[f32], b: Option<&[f32]>, e: Epilogue<'_>) {
     // y = c + b first (a plain zip, so it vectorises), then the epilogue.
@@ -282,6 +409,141 @@ fn epilogue_row(dst: &mut [f32], c: &[f32], b: Option<&[f32]>, e: Epilogue<'_>) 
     }
 }
 
+/// Activations rounded to bf16 for the tiles: `M × K` real values in a buffer of `Mp × Kp`
+/// (rows padded to 32, columns to a multiple of 32, padding zero) — the A operand of
+/// [`linear_bf16_rows`]. Producers write it directly ([`layernorm_bf16`], a GELU product's
+/// [`Sink::GeluBf16`], [`attention_bf16_rows`]), so the next product neither converts nor
+/// allocates; [`Bf16Rows::reset`] keeps the allocation between uses.
+#[derive(Clone, Debug, Default)]
+pub struct Bf16Rows {
+    data: Vec<u16>,
+    m: usize,
+    k: usize,
+    kp: usize,
+}
+
+impl Bf16Rows {
+    /// An empty buffer.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Shapes the buffer for `m × k`, zeroing the padding (the real part is the producer's to
+    /// write in full).
+    pub fn reset(&mut self, m: usize, k: usize) {
+        let (mp, kp) = (m.div_ceil(32) * 32, k.div_ceil(32) * 32);
+        if self.data.len() < mp * kp {
+            self.data.resize(mp * kp, 0);
+        }
+        (self.m, self.k, self.kp) = (m, k, kp);
+        if kp > k {
+            for r in 0..m {
+                self.data[r * kp + k..(r + 1) * kp].fill(0);
+            }
+        }
+        self.data[m * kp..mp * kp].fill(0);
+    }
+
+    /// Rounds `x` (`m × k` row-major) into the buffer.
+    pub fn fill(&mut self, x: &[f32], m: usize, k: usize) {
+        assert!(
+            x.len() >= m * k,
+            "Bf16Rows::fill: input shorter than {m}×{k}"
+        );
+        self.reset(m, k);
+        let kp = self.kp;
+        let convert = |(dst, src): (&mut [u16], &[f32])| {
+            for (d, s) in dst.chunks_exact_mut(kp).zip(src.chunks_exact(k)) {
+                to_bf16_slice(s, &mut d[..k]);
+            }
+        };
+        if m * k < SERIAL_BELOW {
+            self.data[..m * kp]
+                .chunks_mut(kp * 16)
+                .zip(x.chunks(k * 16))
+                .for_each(convert);
+        } else {
+            self.data[..m * kp]
+                .par_chunks_mut(kp * 16)
+                .zip(x.par_chunks(k * 16))
+                .for_each(convert);
+        }
+    }
+
+    /// Rows `M`.
+    pub fn rows(&self) -> usize {
+        self.m
+    }
+
+    /// Columns `K`.
+    pub fn cols(&self) -> usize {
+        self.k
+    }
+}
+
+/// Work below which a step runs on the calling thread: waking the pool costs more (values
+/// converted; for products, 32×32×32 tile steps).
+const SERIAL_BELOW: usize = 1 << 16;
+const SERIAL_STEPS_BELOW: usize = 1024;
+
+/// LayerNorm of each row of `x` (`rows × dim`, f32) straight into bf16 for the next product.
+pub fn layernorm_bf16(x: &[f32], w: &[f32], b: &[f32], dim: usize, eps: f32, out: &mut Bf16Rows) {
+    let m = x.len() / dim;
+    out.reset(m, dim);
+    let kp = out.kp;
+    let rows = |(o, r): (&mut [u16], &[f32])| {
+        let mut row = vec![0f32; dim];
+        for (o, r) in o.chunks_exact_mut(kp).zip(r.chunks_exact(dim)) {
+            layernorm_row_wide(r, w, b, eps, &mut row);
+            to_bf16_slice(&row, &mut o[..dim]);
+        }
+    };
+    if m * dim < SERIAL_BELOW {
+        out.data[..m * kp]
+            .chunks_mut(kp * 16)
+            .zip(x.chunks(dim * 16))
+            .for_each(rows);
+    } else {
+        out.data[..m * kp]
+            .par_chunks_mut(kp * 16)
+            .zip(x.par_chunks(dim * 16))
+            .for_each(rows);
+    }
+}
+
+/// [`crate::nn::layernorm::layernorm_row`] with the sums in 16 lanes (the serial sums of the f32
+/// reference are latency-bound; the result differs only in rounding, far below bf16's).
+#[inline]
+fn layernorm_row_wide(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]) {
+    #[inline(always)]
+    fn lanes(v: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+        let mut acc = [0f32; 16];
+        let chunks = v.chunks_exact(16);
+        let tail: f32 = chunks.remainder().iter().map(|&x| f(x)).sum();
+        for c in chunks {
+            for (a, &x) in acc.iter_mut().zip(c) {
+                *a += f(x);
+            }
+        }
+        acc.iter().sum::<f32>() + tail
+    }
+    let n = r.len() as f32;
+    let mean = lanes(r, |x| x) / n;
+    let var = lanes(r, |x| (x - mean) * (x - mean)) / n;
+    let inv = 1.0 / (var + eps).sqrt();
+    for (((o, &v), &w), &b) in o.iter_mut().zip(r).zip(w).zip(b) {
+        *o = (v - mean) * inv * w + b;
+    }
+}
+
+/// Where [`linear_bf16_rows`] puts `y = x·W + b`.
+pub enum Sink<'a> {
+    /// f32 `M × N` through an [`Epilogue`].
+    F32(&'a mut [f32], Epilogue<'a>),
+    /// `gelu(y)` rounded to bf16, ready as the next product's A operand (the MLP's hidden layer).
+    GeluBf16(&'a mut Bf16Rows),
+}
+
 /// `out[M×N] = x[M×K] · W + b` with W in bf16 on the AMX tiles (x rounded to bf16, f32
 /// accumulation). Only call when [`tier`] is [`CpuTier::AmxBf16`].
 ///
@@ -302,87 +564,142 @@ pub fn linear_bf16_with(
     out: &mut [f32],
     epilogue: Epilogue<'_>,
 ) {
+    assert!(
+        x.len() >= m * w.k,
+        "linear_bf16: input shorter than {m}×{}",
+        w.k
+    );
+    let mut xa = Bf16Rows::new();
+    xa.fill(x, m, w.k);
+    linear_bf16_rows(&xa, w, b, Sink::F32(out, epilogue));
+}
+
+/// The product on activations already in bf16 ([`Bf16Rows`], `M × K`), into a [`Sink`].
+pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: Sink<'_>) {
     assert_eq!(tier(), CpuTier::AmxBf16, "linear_bf16 needs AMX-BF16");
     let (k, n, kp, np) = (w.k, w.n, w.kp, w.np);
+    let m = xa.m;
     assert!(
-        x.len() >= m * k
-            && out.len() >= m * n
-            && b.is_none_or(|b| b.len() >= n)
-            && match epilogue {
-                Epilogue::Residual(g) => g.len() >= n,
-                _ => true,
-            },
-        "linear_bf16: operands shorter than {m}×{k} · {k}×{n}"
+        xa.k == k && xa.kp == kp,
+        "linear_bf16: activations are {}×{}, the weight takes {k} inputs",
+        xa.m,
+        xa.k
     );
+    assert!(
+        b.is_none_or(|b| b.len() >= n),
+        "linear_bf16: bias shorter than {n}"
+    );
+    // Output pointers (tasks write disjoint blocks).
+    enum Dst<'e> {
+        F32(*mut f32, Epilogue<'e>),
+        Bf16(*mut u16, usize),
+    }
+    let dst = match sink {
+        Sink::F32(out, e) => {
+            assert!(
+                out.len() >= m * n
+                    && match e {
+                        Epilogue::Residual(g) => g.len() >= n,
+                        _ => true,
+                    },
+                "linear_bf16: output shorter than {m}×{n}"
+            );
+            Dst::F32(out.as_mut_ptr(), e)
+        }
+        Sink::GeluBf16(rows) => {
+            rows.reset(m, n);
+            Dst::Bf16(rows.data.as_mut_ptr(), rows.kp)
+        }
+    };
     #[cfg(target_arch = "x86_64")]
-    let wide = std::arch::is_x86_feature_detected!("avx512f");
+    let wide = std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512bf16");
     #[cfg(not(target_arch = "x86_64"))]
     let wide = false;
     if m == 0 || n == 0 {
         return;
     }
     let mp = m.div_ceil(32) * 32;
-    // Activations in bf16, rows padded to 32 and K to Kp with zeros.
-    let mut xa = vec![0u16; mp * kp];
-    xa.par_chunks_mut(kp * 16)
-        .zip(x.par_chunks(k * 16))
-        .for_each(|(dst, src)| {
-            for (d, s) in dst.chunks_exact_mut(kp).zip(src.chunks_exact(k)) {
-                to_bf16_slice(s, &mut d[..k]);
-            }
-        });
     // Tasks: 32-row × 32-column output blocks; columns outer so a task's B panels stay hot.
     let (mb, nb) = (mp / 32, np / 32);
-    struct Out(*mut f32);
-    // SAFETY: tasks write disjoint (row block, column block) parts of `out`.
-    unsafe impl Sync for Out {}
-    let o = Out(out.as_mut_ptr());
+    struct Shared<'e>(Dst<'e>);
+    // SAFETY: tasks write disjoint (row block, column block) parts of the output.
+    unsafe impl Sync for Shared<'_> {}
+    let o = Shared(dst);
     let blocks_per_task = (mb * nb).div_ceil(rayon::current_num_threads() * 4).max(1);
     let tasks = (mb * nb).div_ceil(blocks_per_task);
-    (0..tasks)
-        .into_par_iter()
-        .map(|t| t * blocks_per_task..((t + 1) * blocks_per_task).min(mb * nb))
-        .for_each(|task| {
-            let o = &o;
-            let mut c = [0f32; 32 * 32];
-            // SAFETY: AMX is granted (tier asserted above); the tile config is per thread.
-            unsafe { amx::configure() };
-            for blk in task {
-                let (bi, bj) = (blk % mb, blk / mb);
-                let a = &xa[bi * 32 * kp..];
-                let p0 = &w.data[(2 * bj) * kp * 16..];
-                let p1 = &w.data[(2 * bj + 1) * kp * 16..];
-                // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16; C is
-                // 32×32.
-                unsafe {
-                    amx::block_32x32(a.as_ptr(), kp, p0.as_ptr(), p1.as_ptr(), c.as_mut_ptr())
-                };
-                let rows = 32.min(m - bi * 32);
-                let cols = 32.min(n - bj * 32);
-                for r in 0..rows {
-                    let i = bi * 32 + r;
-                    // SAFETY: row i < m and columns bj·32 .. bj·32 + cols ≤ n of `out` (m × n);
-                    // no other task writes this block.
-                    let dst =
-                        unsafe { std::slice::from_raw_parts_mut(o.0.add(i * n + bj * 32), cols) };
-                    let src = &c[r * 32..r * 32 + cols];
-                    let bias = b.map(|b| &b[bj * 32..bj * 32 + cols]);
-                    let e = match epilogue {
-                        Epilogue::Residual(g) => Epilogue::Residual(&g[bj * 32..bj * 32 + cols]),
+    let run = |task: std::ops::Range<usize>| {
+        let o = &o;
+        let mut c = [0f32; 32 * 32];
+        let mut y = [0f32; 32];
+        // SAFETY: AMX is granted (tier asserted above); the tile config is per thread.
+        unsafe { amx::configure() };
+        for blk in task {
+            let (bi, bj) = (blk % mb, blk / mb);
+            let a = &xa.data[bi * 32 * kp..];
+            let p0 = &w.data[(2 * bj) * kp * 16..];
+            let p1 = &w.data[(2 * bj + 1) * kp * 16..];
+            // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16; C is
+            // 32×32.
+            unsafe { amx::block_32x32(a.as_ptr(), kp, p0.as_ptr(), p1.as_ptr(), c.as_mut_ptr()) };
+            let rows = 32.min(m - bi * 32);
+            let cols = 32.min(n - bj * 32);
+            let bias = b.map(|b| &b[bj * 32..bj * 32 + cols]);
+            let (i0, j0) = (bi * 32, bj * 32);
+            // SAFETY (pointer offsets): rows i0 .. i0 + rows < m and columns j0 .. j0 + cols
+            // ≤ n of the output (f32 M × N, or bf16 rows of okp ≥ n); no other task writes
+            // this block.
+            let out = match &o.0 {
+                Dst::F32(p, e) => BlockOut::F32(
+                    unsafe { p.add(i0 * n + j0) },
+                    n,
+                    match *e {
+                        Epilogue::Residual(g) => Epilogue::Residual(&g[j0..j0 + cols]),
                         e => e,
-                    };
-                    if wide {
-                        // SAFETY: AVX-512F detected above.
-                        #[cfg(target_arch = "x86_64")]
-                        unsafe {
-                            epilogue_avx512(dst, src, bias, e)
-                        };
-                    } else {
+                    },
+                ),
+                Dst::Bf16(p, okp) => BlockOut::GeluBf16(unsafe { p.add(i0 * okp + j0) }, *okp),
+            };
+            if wide {
+                // SAFETY: AVX-512 F/BW/BF16 detected; the block's rows and columns are in the
+                // output (above); bias and γ hold `cols` values.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    block_epilogue_avx512(&c, rows, cols, bias, out)
+                };
+                continue;
+            }
+            for r in 0..rows {
+                let src = &c[r * 32..r * 32 + cols];
+                match out {
+                    BlockOut::F32(p, stride, e) => {
+                        // SAFETY: as above.
+                        let dst =
+                            unsafe { std::slice::from_raw_parts_mut(p.add(r * stride), cols) };
                         epilogue_row(dst, src, bias, e);
+                    }
+                    BlockOut::GeluBf16(p, stride) => {
+                        epilogue_row(&mut y[..cols], src, bias, Epilogue::Gelu);
+                        // SAFETY: as above.
+                        let dst =
+                            unsafe { std::slice::from_raw_parts_mut(p.add(r * stride), cols) };
+                        to_bf16_slice(&y[..cols], dst);
                     }
                 }
             }
-        });
+        }
+    };
+    // Small products (the heads' convolutions) on the calling thread: a parallel region costs
+    // more than they take.
+    if mb * nb * (kp / 32) < SERIAL_STEPS_BELOW {
+        run(0..mb * nb);
+    } else {
+        (0..tasks)
+            .into_par_iter()
+            .map(|t| t * blocks_per_task..((t + 1) * blocks_per_task).min(mb * nb))
+            .for_each(run);
+    }
 }
 
 /// Multi-head attention on the AMX tiles: `qkv` is `t × 3d` (q, k, v of each head side by side,
@@ -400,92 +717,139 @@ pub fn attention_bf16(
     hd: usize,
     scale: f32,
 ) {
+    assert!(
+        out.len() >= t * d,
+        "attention_bf16: output shorter than {t}×{d}"
+    );
+    attention_impl(qkv, AttnDst::F32(out.as_mut_ptr()), t, d, nh, hd, scale);
+}
+
+/// [`attention_bf16`] with the output rounded to bf16 as the next product's A operand.
+pub fn attention_bf16_rows(
+    qkv: &[f32],
+    out: &mut Bf16Rows,
+    t: usize,
+    d: usize,
+    nh: usize,
+    hd: usize,
+    scale: f32,
+) {
+    out.reset(t, d);
+    attention_impl(
+        qkv,
+        AttnDst::Bf16(out.data.as_mut_ptr(), out.kp),
+        t,
+        d,
+        nh,
+        hd,
+        scale,
+    );
+}
+
+/// Where attention writes row `i`, columns `c0 .. c0 + n`.
+#[derive(Clone, Copy)]
+enum AttnDst {
+    /// `t × d` f32.
+    F32(*mut f32),
+    /// `Tp × kp` bf16.
+    Bf16(*mut u16, usize),
+}
+
+fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: usize, scale: f32) {
     assert_eq!(tier(), CpuTier::AmxBf16, "attention_bf16 needs AMX-BF16");
-    assert!(qkv.len() >= t * 3 * d && out.len() >= t * d && nh * hd <= d);
+    assert!(qkv.len() >= t * 3 * d && nh * hd <= d);
     let (tp, hp) = (t.div_ceil(32) * 32, hd.div_ceil(32) * 32);
     // Per head: Q rows (bf16, tp × hp), Kᵀ as VNNI panels (K-dim hp, N tp), V as VNNI panels
     // (K-dim tp, N hp); padding zero.
-    let packed: Vec<(Vec<u16>, Vec<u16>, Vec<u16>)> = (0..nh)
-        .into_par_iter()
-        .map(|h| {
-            let mut q = vec![0u16; tp * hp];
-            let mut kt = vec![0u16; hp * tp];
-            let mut v = vec![0u16; tp * hp];
-            for j in 0..t {
-                let row = &qkv[j * 3 * d..];
-                to_bf16_slice(&row[h * hd..(h + 1) * hd], &mut q[j * hp..j * hp + hd]);
-                let (panel, jj) = (j / 16, j % 16);
-                for c in 0..hd {
-                    // Kᵀ[c][j]: panel of j, pair row c/2.
-                    kt[panel * hp * 16 + ((c / 2) * 16 + jj) * 2 + c % 2] =
-                        to_bf16(row[d + h * hd + c]);
-                    // V[j][c]: panel of c, pair row j/2.
-                    v[(c / 16) * tp * 16 + ((j / 2) * 16 + c % 16) * 2 + j % 2] =
-                        to_bf16(row[2 * d + h * hd + c]);
-                }
+    let pack = |h: usize| {
+        let mut q = vec![0u16; tp * hp];
+        let mut kt = vec![0u16; hp * tp];
+        let mut v = vec![0u16; tp * hp];
+        // k and v rows rounded with the vector conversion, then scattered into the panels.
+        let (mut kr, mut vr) = (vec![0u16; hd], vec![0u16; hd]);
+        for j in 0..t {
+            let row = &qkv[j * 3 * d..];
+            to_bf16_slice(&row[h * hd..(h + 1) * hd], &mut q[j * hp..j * hp + hd]);
+            to_bf16_slice(&row[d + h * hd..d + (h + 1) * hd], &mut kr);
+            to_bf16_slice(&row[2 * d + h * hd..2 * d + (h + 1) * hd], &mut vr);
+            let (panel, jj) = (j / 16, j % 16);
+            for c in 0..hd {
+                // Kᵀ[c][j]: panel of j, pair row c/2.
+                kt[panel * hp * 16 + ((c / 2) * 16 + jj) * 2 + c % 2] = kr[c];
+                // V[j][c]: panel of c, pair row j/2.
+                v[(c / 16) * tp * 16 + ((j / 2) * 16 + c % 16) * 2 + j % 2] = vr[c];
             }
-            (q, kt, v)
-        })
-        .collect();
-    struct Out(*mut f32);
+        }
+        (q, kt, v)
+    };
+    struct Out(AttnDst);
     // SAFETY: each task writes its own rows of one head's columns.
     unsafe impl Sync for Out {}
-    let o = Out(out.as_mut_ptr());
+    let o = Out(dst);
     let blocks = tp / 32;
-    (0..nh * blocks).into_par_iter().for_each(|task| {
+    // One task per head: pack its q, kᵀ, v, then all its query blocks (one parallel region).
+    (0..nh).into_par_iter().for_each(|h| {
         let o = &o;
-        let (h, bi) = (task / blocks, task % blocks);
-        let (q, kt, v) = &packed[h];
+        let (q, kt, v) = &pack(h);
         let mut sc = vec![0f32; 32 * tp];
         let mut p = vec![0u16; 32 * tp];
-        let mut c = [0f32; 32 * 32];
-        // SAFETY: AMX granted (asserted above); the configuration is per thread.
-        unsafe { amx::configure() };
-        // Scores for 32 query rows, 32 keys at a time.
-        for bj in 0..tp / 32 {
-            // SAFETY: q has 32 rows of hp from bi·32; the Kᵀ panels 2bj, 2bj+1 have hp/2 rows of
-            // 32 u16; c is 32×32.
-            unsafe {
-                amx::block_32x32(
-                    q[bi * 32 * hp..].as_ptr(),
-                    hp,
-                    kt[2 * bj * hp * 16..].as_ptr(),
-                    kt[(2 * bj + 1) * hp * 16..].as_ptr(),
-                    c.as_mut_ptr(),
-                )
-            };
-            for r in 0..32 {
-                sc[r * tp + bj * 32..r * tp + bj * 32 + 32]
-                    .copy_from_slice(&c[r * 32..r * 32 + 32]);
-            }
-        }
-        // Softmax over the t real keys (padding keys get probability 0), in f32.
-        for r in 0..32 {
-            let row = &mut sc[r * tp..r * tp + t];
-            scaled_softmax(row, scale);
-            to_bf16_slice(row, &mut p[r * tp..r * tp + t]);
-        }
-        let rows = 32.min(t.saturating_sub(bi * 32));
-        for bc in 0..hp / 32 {
-            // SAFETY: p is 32 rows of tp; the V panels 2bc, 2bc+1 have tp/2 rows of 32 u16.
-            unsafe {
-                amx::block_32x32(
-                    p.as_ptr(),
-                    tp,
-                    v[2 * bc * tp * 16..].as_ptr(),
-                    v[(2 * bc + 1) * tp * 16..].as_ptr(),
-                    c.as_mut_ptr(),
-                )
-            };
-            let cols = 32.min(hd.saturating_sub(bc * 32));
-            for r in 0..rows {
-                let i = bi * 32 + r;
-                // SAFETY: row i < t, columns h·hd + bc·32 .. + cols < (h+1)·hd ≤ d of `out`;
-                // only this task writes them.
-                let dst = unsafe {
-                    std::slice::from_raw_parts_mut(o.0.add(i * d + h * hd + bc * 32), cols)
+        for bi in 0..blocks {
+            let mut c = [0f32; 32 * 32];
+            // SAFETY: AMX granted (asserted above); the configuration is per thread.
+            unsafe { amx::configure() };
+            // Scores for 32 query rows, 32 keys at a time.
+            for bj in 0..tp / 32 {
+                // SAFETY: q has 32 rows of hp from bi·32; the Kᵀ panels 2bj, 2bj+1 have hp/2 rows of
+                // 32 u16; c is 32×32.
+                unsafe {
+                    amx::block_32x32(
+                        q[bi * 32 * hp..].as_ptr(),
+                        hp,
+                        kt[2 * bj * hp * 16..].as_ptr(),
+                        kt[(2 * bj + 1) * hp * 16..].as_ptr(),
+                        c.as_mut_ptr(),
+                    )
                 };
-                dst.copy_from_slice(&c[r * 32..r * 32 + cols]);
+                for r in 0..32 {
+                    sc[r * tp + bj * 32..r * tp + bj * 32 + 32]
+                        .copy_from_slice(&c[r * 32..r * 32 + 32]);
+                }
+            }
+            // Softmax over the t real keys (padding keys get probability 0), in f32.
+            for r in 0..32 {
+                let row = &mut sc[r * tp..r * tp + t];
+                scaled_softmax(row, scale);
+                to_bf16_slice(row, &mut p[r * tp..r * tp + t]);
+            }
+            let rows = 32.min(t.saturating_sub(bi * 32));
+            for bc in 0..hp / 32 {
+                // SAFETY: p is 32 rows of tp; the V panels 2bc, 2bc+1 have tp/2 rows of 32 u16.
+                unsafe {
+                    amx::block_32x32(
+                        p.as_ptr(),
+                        tp,
+                        v[2 * bc * tp * 16..].as_ptr(),
+                        v[(2 * bc + 1) * tp * 16..].as_ptr(),
+                        c.as_mut_ptr(),
+                    )
+                };
+                let cols = 32.min(hd.saturating_sub(bc * 32));
+                for r in 0..rows {
+                    let i = bi * 32 + r;
+                    let col = h * hd + bc * 32;
+                    let src = &c[r * 32..r * 32 + cols];
+                    // SAFETY: row i < t, columns col .. col + cols < (h+1)·hd ≤ d of the output
+                    // (f32 t × d, or bf16 rows of kp ≥ d); only this task writes them.
+                    match o.0 {
+                        AttnDst::F32(p) => {
+                            unsafe { std::slice::from_raw_parts_mut(p.add(i * d + col), cols) }
+                                .copy_from_slice(src)
+                        }
+                        AttnDst::Bf16(p, kp) => to_bf16_slice(src, unsafe {
+                            std::slice::from_raw_parts_mut(p.add(i * kp + col), cols)
+                        }),
+                    }
+                }
             }
         }
     });
@@ -681,6 +1045,97 @@ mod tests {
             }
             assert!(worst < 1e-5, "{m}×{k}×{n}: {worst}");
         }
+    }
+
+    /// The producers that write bf16 directly (LayerNorm, attention, a GELU product) give exactly
+    /// their f32 results rounded, padding zero; a product from [`Bf16Rows`] equals the one that
+    /// converts its f32 input — on odd sizes, with a reused (dirty) buffer.
+    #[test]
+    fn bf16_producers_equal_the_f32_path_rounded() {
+        if tier() != CpuTier::AmxBf16 {
+            eprintln!("tier {}: no AMX-BF16, nothing to check", tier().name());
+            return;
+        }
+        let mut r = uniform(0x2468_ace1, 1.5);
+        let mut rows = Bf16Rows::new();
+        let check = |rows: &Bf16Rows, want: &[f32], m: usize, k: usize| {
+            let kp = k.div_ceil(32) * 32;
+            for i in 0..m.div_ceil(32) * 32 {
+                for j in 0..kp {
+                    let got = rows.data[i * kp + j];
+                    let w = if i < m && j < k {
+                        to_bf16(want[i * k + j])
+                    } else {
+                        0
+                    };
+                    assert_eq!(got, w, "({i}, {j}) of {m}×{k}");
+                }
+            }
+        };
+        for (m, k, n) in [(145usize, 384usize, 1536usize), (37, 45, 70), (1, 33, 5)] {
+            rows.data.iter_mut().for_each(|v| *v = 0xBEEF); // a reused, dirty buffer
+            let x: Vec<f32> = (0..m * k).map(|_| r()).collect();
+            let (g, bb): (Vec<f32>, Vec<f32>) = (0..k).map(|_| (r(), r())).unzip();
+            // LayerNorm: its own f32 values rounded exactly, and within one bf16 step of the f32
+            // reference (whose sums run serially).
+            let mut reference = vec![0f32; m * k];
+            crate::nn::layernorm::layernorm_cpu(&x, &g, &bb, k, 1e-6, &mut reference);
+            let mut ln = vec![0f32; m * k];
+            for (o, xr) in ln.chunks_exact_mut(k).zip(x.chunks_exact(k)) {
+                layernorm_row_wide(xr, &g, &bb, 1e-6, o);
+            }
+            layernorm_bf16(&x, &g, &bb, k, 1e-6, &mut rows);
+            check(&rows, &ln, m, k);
+            for (a, b) in ln.iter().zip(&reference) {
+                assert!(
+                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "layernorm {a} vs {b}"
+                );
+            }
+            let wt: Vec<f32> = (0..k * n).map(|_| r()).collect();
+            let bias: Vec<f32> = (0..n).map(|_| r()).collect();
+            let p = PackedBf16::new(&wt, k, n);
+            let mut via_f32 = vec![0f32; m * n];
+            linear_bf16_with(&ln, &p, Some(&bias), m, &mut via_f32, Epilogue::Gelu);
+            let mut out = Bf16Rows::new();
+            out.data = vec![0xBEEF; 8];
+            linear_bf16_rows(&rows, &p, Some(&bias), Sink::GeluBf16(&mut out));
+            check(&out, &via_f32, m, n);
+            let mut direct = vec![0f32; m * n];
+            linear_bf16_rows(
+                &rows,
+                &p,
+                Some(&bias),
+                Sink::F32(&mut direct, Epilogue::Store),
+            );
+            let mut converted = vec![0f32; m * n];
+            linear_bf16(&ln, &p, Some(&bias), m, &mut converted);
+            assert_eq!(direct, converted);
+            // The fused epilogues (vector code on AVX-512) equal the scalar formulas bit for bit.
+            let gelu: Vec<f32> = direct.iter().map(|&v| crate::nn::gelu_fast(v)).collect();
+            assert_eq!(via_f32, gelu, "{m}×{k}×{n}: fused GELU");
+            let gamma: Vec<f32> = (0..n).map(|_| r()).collect();
+            let base: Vec<f32> = (0..m * n).map(|_| r()).collect();
+            let mut res = base.clone();
+            linear_bf16_with(
+                &ln,
+                &p,
+                Some(&bias),
+                m,
+                &mut res,
+                Epilogue::Residual(&gamma),
+            );
+            for (i, (&got, (&b0, &y))) in res.iter().zip(base.iter().zip(&direct)).enumerate() {
+                assert_eq!(got, b0 + gamma[i % n] * y, "{m}×{k}×{n}: residual at {i}");
+            }
+        }
+        let (t, nh, hd) = (77usize, 3usize, 24usize);
+        let d = nh * hd;
+        let qkv: Vec<f32> = (0..t * 3 * d).map(|_| r()).collect();
+        let mut f = vec![0f32; t * d];
+        attention_bf16(&qkv, &mut f, t, d, nh, hd, 0.2);
+        attention_bf16_rows(&qkv, &mut rows, t, d, nh, hd, 0.2);
+        check(&rows, &f, t, d);
     }
 
     /// AMX attention vs the textbook formula on bf16-rounded q, k, v (probabilities rounded to

@@ -195,9 +195,8 @@ pub fn conv2d_gemm_prepared(
         });
     }
     let (cg, og) = ((p.cin / p.groups) as usize, (p.cout / p.groups) as usize);
-    let (k, pad) = (p.k as usize, (p.k / 2) as i64);
-    let (h, w, ho, wo) = (p.h as usize, p.w as usize, p.ho as usize, p.wo as usize);
-    let kk = cg * k * k;
+    let kk = cg * p.k as usize * p.k as usize;
+    let (ho, wo) = (p.ho as usize, p.wo as usize);
     if cg == 1 && og == 1 {
         // Depthwise: one tiny GEMM per channel would cost more in calls than the arithmetic.
         return conv2d_cpu(p, x, weight, bias);
@@ -207,27 +206,7 @@ pub fn conv2d_gemm_prepared(
     let mut cols = vec![0.0f32; npix * kk];
     let mut res = vec![0.0f32; npix * og];
     for g in 0..p.groups as usize {
-        // im2col: row = output pixel, column = (c, ky, kx) as in the weight layout.
-        for oy in 0..ho {
-            for ox in 0..wo {
-                let row = &mut cols[(oy * wo + ox) * kk..(oy * wo + ox + 1) * kk];
-                for cl in 0..cg {
-                    let ci = g * cg + cl;
-                    for ky in 0..k {
-                        let iy = (oy * p.stride as usize + ky) as i64 - pad;
-                        for kx in 0..k {
-                            let ix = (ox * p.stride as usize + kx) as i64 - pad;
-                            let inside = iy >= 0 && iy < h as i64 && ix >= 0 && ix < w as i64;
-                            row[(cl * k + ky) * k + kx] = if inside {
-                                x[ci * h * w + iy as usize * w + ix as usize]
-                            } else {
-                                0.0
-                            };
-                        }
-                    }
-                }
-            }
-        }
+        im2col(p, x, g, &mut cols);
         let wt = &weight[g * og * kk..(g + 1) * og * kk];
         crate::nn::matmul::linear_cpu(
             &cols,
@@ -238,15 +217,133 @@ pub fn conv2d_gemm_prepared(
             kk,
             &mut res,
         );
-        for o in 0..og {
-            let dst = &mut out[(g * og + o) * npix..(g * og + o + 1) * npix];
-            for (i, d) in dst.iter_mut().enumerate() {
-                let v = res[i * og + o];
-                *d = if p.act == 1 { super::gelu_fast(v) } else { v };
-            }
-        }
+        scatter_channels(&res, og, npix, p.act == 1, &mut out[g * og * npix..]);
     }
     Ok(out)
+}
+
+/// `out[o][i] = act(res[i][o])`: pixel-major GEMM rows back to channel-major planes (serial: at
+/// the heads' sizes a parallel region costs more than the copy).
+fn scatter_channels(res: &[f32], og: usize, npix: usize, act: bool, out: &mut [f32]) {
+    for (o, dst) in out[..og * npix].chunks_exact_mut(npix).enumerate() {
+        for (i, d) in dst.iter_mut().enumerate() {
+            let v = res[i * og + o];
+            *d = if act { super::gelu_fast(v) } else { v };
+        }
+    }
+}
+
+/// im2col of group `g`: row = output pixel, column = (c, ky, kx) as in the weight layout. Kernel
+/// rows inside the image are copied whole, the border tested per tap; output rows run in
+/// parallel when the matrix is large enough to pay for it.
+fn im2col(p: &Conv2dParams, x: &[f32], g: usize, cols: &mut [f32]) {
+    use rayon::prelude::*;
+    let cg = (p.cin / p.groups) as usize;
+    let (k, pad, s) = (p.k as usize, (p.k / 2) as i64, p.stride as usize);
+    let (h, w, wo) = (p.h as usize, p.w as usize, p.wo as usize);
+    let kk = cg * k * k;
+    let fill_row = |oy: usize, rows: &mut [f32]| {
+        for (ox, row) in rows.chunks_exact_mut(kk).enumerate() {
+            let ix0 = (ox * s) as i64 - pad;
+            let inside_x = ix0 >= 0 && ix0 as usize + k <= w;
+            for cl in 0..cg {
+                let plane = &x[(g * cg + cl) * h * w..];
+                for ky in 0..k {
+                    let iy = (oy * s + ky) as i64 - pad;
+                    let dst = &mut row[(cl * k + ky) * k..(cl * k + ky + 1) * k];
+                    if iy < 0 || iy >= h as i64 {
+                        dst.fill(0.0);
+                        continue;
+                    }
+                    let line = &plane[iy as usize * w..(iy as usize + 1) * w];
+                    if inside_x {
+                        let src = &line[ix0 as usize..ix0 as usize + k];
+                        if k == 3 {
+                            // The heads' kernels: three stores, not a call to memcpy.
+                            (dst[0], dst[1], dst[2]) = (src[0], src[1], src[2]);
+                        } else {
+                            dst.copy_from_slice(src);
+                        }
+                        continue;
+                    }
+                    for (kx, d) in dst.iter_mut().enumerate() {
+                        let ix = ix0 + kx as i64;
+                        *d = if ix >= 0 && ix < w as i64 {
+                            line[ix as usize]
+                        } else {
+                            0.0
+                        };
+                    }
+                }
+            }
+        }
+    };
+    let all = &mut cols[..p.ho as usize * wo * kk];
+    if all.len() >= 1 << 17 {
+        all.par_chunks_mut(wo * kk)
+            .enumerate()
+            .for_each(|(oy, rows)| fill_row(oy, rows));
+    } else {
+        for (oy, rows) in all.chunks_mut(wo * kk).enumerate() {
+            fill_row(oy, rows);
+        }
+    }
+}
+
+/// [`conv2d_gemm_prepared`] on the CPU's bf16 matrix units: the im2col matrix rounded to bf16,
+/// weights packed once ([`crate::nn::bf16::PackedBf16`] of the prepared `kk × cout` weight; one
+/// group), GELU fused into the product. Only call when [`crate::nn::bf16::tier`] is AMX.
+pub fn conv2d_bf16(
+    p: &Conv2dParams,
+    x: &[f32],
+    weight: &crate::nn::bf16::PackedBf16,
+    bias: &[f32],
+) -> Result<Vec<f32>> {
+    use crate::nn::bf16::{Bf16Rows, Epilogue, Sink, linear_bf16_rows};
+    let kk = ((p.cin / p.groups) * p.k * p.k) as usize;
+    if p.groups != 1
+        || x.len() != (p.cin * p.h * p.w) as usize
+        || weight.k() != kk
+        || weight.n() != p.cout as usize
+        || bias.len() != p.cout as usize
+    {
+        return Err(Error::Shape {
+            what: "conv2d operands (bf16)",
+            expected: format!(
+                "one group, x {}×{}×{}, w {kk}×{}, b {}",
+                p.cin, p.h, p.w, p.cout, p.cout
+            ),
+            got: format!(
+                "groups {}, x {}, w {}×{}, b {}",
+                p.groups,
+                x.len(),
+                weight.k(),
+                weight.n(),
+                bias.len()
+            ),
+        });
+    }
+    let (npix, og) = ((p.ho * p.wo) as usize, p.cout as usize);
+    thread_local! {
+        // The im2col matrix and its bf16 copy, reused across calls (every value is rewritten).
+        static SCRATCH: std::cell::RefCell<(Vec<f32>, Bf16Rows)> =
+            std::cell::RefCell::new((Vec::new(), Bf16Rows::new()));
+    }
+    SCRATCH.with_borrow_mut(|(cols, xa)| {
+        cols.resize(npix * kk, 0.0);
+        im2col(p, x, 0, cols);
+        xa.fill(cols, npix, kk);
+        let mut res = vec![0.0f32; npix * og];
+        let e = if p.act == 1 {
+            Epilogue::Gelu
+        } else {
+            Epilogue::Store
+        };
+        linear_bf16_rows(xa, weight, Some(bias), Sink::F32(&mut res, e));
+        let mut out = vec![0.0f32; og * npix];
+        scatter_channels(&res, og, npix, false, &mut out);
+        Ok(out)
+    })
 }
 
 /// Source index and weight of the upper neighbour along one axis (PyTorch bilinear,
