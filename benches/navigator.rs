@@ -1,6 +1,7 @@
 //! CPU navigator end to end at the defaults (640×360, 224×126 encoder input, 16 candidates, 10
 //! DDPM steps), with the encoder in f32 and in bf16 (the tier it found): median per-stage times
-//! over frames and the end-to-end / encoder ratio. `cargo bench --bench navigator`.
+//! over frames and the end-to-end / encoder ratio. `cargo bench --bench navigator`
+//! (`TINYNAV_BENCH_ONLY=f32` or `bf16`: one row).
 
 use glam::Vec2;
 use tinynav::encoder::weights::EncoderWeights;
@@ -33,7 +34,14 @@ fn main() {
         "| encoder | ms: encoder | egress | geometry | navpred | generator (10 steps × 16) | critic | outside stages | total | total/encoder |"
     );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    // TINYNAV_BENCH_ONLY=f32|bf16 runs one row (e.g. to profile it).
+    let only = std::env::var("TINYNAV_BENCH_ONLY").unwrap_or_default();
     for precision in [Precision::F32, Precision::Bf16Weights] {
+        if (only == "f32" && precision != Precision::F32)
+            || (only == "bf16" && precision == Precision::F32)
+        {
+            continue;
+        }
         let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
         let mut nav =
             Navigator::new_cpu_with_precision(enc, heads.clone(), cfg.clone(), precision).unwrap();
@@ -53,8 +61,12 @@ fn main() {
             plans
                 .iter()
                 .map(|t| {
+                    // The geometry runs beside encoder + egress: the longer branch counts.
                     t.total
-                        - (t.encoder + t.egress + t.geometry + t.navpred + t.generator + t.critic)
+                        - ((t.encoder + t.egress).max(t.geometry)
+                            + t.navpred
+                            + t.generator
+                            + t.critic)
                 })
                 .collect(),
         );
@@ -70,6 +82,6 @@ fn main() {
         );
     }
     println!(
-        "(median of {frames} frames each; total/encoder is the median of the per-frame ratios)"
+        "(median of {frames} frames each; the geometry runs beside encoder + egress on the same two cores, so those overlap; outside stages = total − (max(encoder + egress, geometry) + the rest); total/encoder is the median of the per-frame ratios)"
     );
 }

@@ -263,7 +263,7 @@ fn heads_json_sizes_and_setup_are_checked() {
 /// rounding (2e-2 relative written), and the posterior's arg-max cell the same. Says which tier
 /// ran; without AMX `use_bf16` declines and the f32 path is checked at its own tolerance.
 #[test]
-fn bf16_navpred_matches_pytorch_within_bf16_rounding() {
+fn bf16_navpred_and_posterior_code_match_pytorch_within_bf16_rounding() {
     let root = env!("CARGO_MANIFEST_DIR");
     let mut h = HeadsWeights::load(
         format!("{root}/weights/heads.safetensors"),
@@ -294,4 +294,9 @@ fn bf16_navpred_matches_pytorch_within_bf16_rounding() {
     };
     let post = HeadsWeights::posterior(&outs[3].0);
     assert_eq!(argmax(&post), argmax(&f32s(&st, "posterior")));
+    // The posterior encoder's convolutions run on the same tiles.
+    let code = h.encode_posterior(&f32s(&st, "posterior")).unwrap();
+    let e = rel_err(&code, &f32s(&st, "generator.code"));
+    eprintln!("posterior code ({tier}): rel err {e:.2e}");
+    assert!(e <= tol, "posterior code: {e}");
 }

@@ -100,3 +100,97 @@ fn gpu_kernels_match_cpu() {
         assert!(rel_err(&gpu, &upsample_cpu(&p, &x)) <= 1e-6);
     }
 }
+
+/// The CPU backend's pixel-major convolutions (`ConvHwc`, f32 and — where the CPU has AMX — bf16,
+/// and a channel part of a layer) and `depthwise_hwc` against the channel-major reference
+/// `conv2d_cpu`, on fresh random inputs of odd sizes.
+#[test]
+fn pixel_major_convolutions_match_the_reference() {
+    use tinynav::nn::conv2d::{ConvHwc, depthwise_hwc, to_chw, to_hwc};
+    let mut rng = Rng::fresh("pixel_major_convolutions");
+    let tier = tinynav::nn::bf16::tier();
+    let mut bf16_cases = 0;
+    // (cin, cout, h, w, k, stride, gelu, channel part)
+    let cases = [
+        (5, 32, 17, 13, 3, 2, true, 0..5),
+        (7, 9, 11, 19, 3, 1, false, 0..7),
+        (65, 33, 9, 7, 3, 1, true, 0..65),
+        (129, 64, 5, 6, 3, 1, false, 64..129),
+        (129, 64, 5, 6, 3, 1, false, 0..64),
+        (64, 3, 16, 15, 1, 1, false, 0..64),
+        (1, 16, 31, 33, 3, 2, true, 0..1),
+    ];
+    let n_cases = cases.len();
+    for (cin_all, cout, h, w, k, stride, gelu, part) in cases {
+        let wgt: Vec<f32> = (0..cout * cin_all * k * k)
+            .map(|_| rng.range(-0.5, 0.5))
+            .collect();
+        let bias: Vec<f32> = (0..cout).map(|_| rng.range(-0.3, 0.3)).collect();
+        let cin = part.len();
+        let x: Vec<f32> = (0..cin * h * w).map(|_| rng.range(-1.0, 1.0)).collect();
+        // Reference: the part's channels of the weight, channel-major.
+        let mut wpart = Vec::with_capacity(cout * cin * k * k);
+        for o in 0..cout {
+            for c in part.clone() {
+                let at = (o * cin_all + c) * k * k;
+                wpart.extend_from_slice(&wgt[at..at + k * k]);
+            }
+        }
+        let p = Conv2dParams::new(
+            cin as u32,
+            cout as u32,
+            h as u32,
+            w as u32,
+            k as u32,
+            stride as u32,
+            1,
+            gelu,
+        )
+        .unwrap();
+        let want = conv2d_cpu(&p, &x, &wpart, &bias).unwrap();
+        let mut conv =
+            ConvHwc::new(&wgt, [cout, cin_all, k, k], part.clone(), Some(&bias)).unwrap();
+        let xh = to_hwc(&x, cin, h * w);
+        let (y, ho, wo) = conv.run(&xh, h, w, stride, gelu).unwrap();
+        assert_eq!((ho, wo), (p.ho as usize, p.wo as usize));
+        let got = to_chw(&y, cout, ho * wo);
+        assert!(got.iter().all(|v| v.is_finite()));
+        let e = rel_err(&got, &want);
+        assert!(
+            e <= 1e-5,
+            "ConvHwc f32 {cin_all}->{cout} {h}x{w} k{k} s{stride} part {part:?}: {e}"
+        );
+        if conv.use_bf16() {
+            bf16_cases += 1;
+            let (y, _, _) = conv.run(&xh, h, w, stride, gelu).unwrap();
+            let e = rel_err(&to_chw(&y, cout, ho * wo), &want);
+            assert!(
+                e <= 1e-2,
+                "ConvHwc bf16 {cin_all}->{cout} part {part:?}: {e}"
+            );
+        }
+        // Wrong input size: a typed error.
+        assert!(conv.run(&xh[1..], h, w, stride, gelu).is_err());
+    }
+    eprintln!(
+        "tier {}: {bf16_cases} of {} cases also ran in bf16",
+        tier.name(),
+        n_cases
+    );
+    assert!(ConvHwc::new(&[0.0; 10], [2, 5, 3, 3], 0..5, None).is_err());
+    assert!(ConvHwc::new(&vec![0.0; 90], [2, 5, 3, 3], 3..6, None).is_err());
+    // Depthwise, pixel-major, equals the grouped reference bit for bit.
+    for (h, w, c) in [(9, 16, 160), (7, 5, 3), (1, 1, 17)] {
+        let x: Vec<f32> = (0..c * h * w).map(|_| rng.range(-1.0, 1.0)).collect();
+        let wgt: Vec<f32> = (0..c * 9).map(|_| rng.range(-0.5, 0.5)).collect();
+        let bias: Vec<f32> = (0..c).map(|_| rng.range(-0.3, 0.3)).collect();
+        let p = Conv2dParams::new(
+            c as u32, c as u32, h as u32, w as u32, 3, 1, c as u32, false,
+        )
+        .unwrap();
+        let want = conv2d_cpu(&p, &x, &wgt, &bias).unwrap();
+        let got = depthwise_hwc(&to_hwc(&x, c, h * w), (h, w, c), 3, &wgt, &bias).unwrap();
+        assert_eq!(to_chw(&got, c, h * w), want, "depthwise {h}x{w}x{c}");
+    }
+    assert!(depthwise_hwc(&[0.0; 5], (1, 2, 3), 3, &[0.0; 27], &[0.0; 3]).is_err());
+}

@@ -109,25 +109,42 @@ pub fn preprocess_cpu(
     let yt: Vec<_> = (0..dh)
         .map(|o| taps(o, height, p.scale_y, p.support_y))
         .collect();
-    let mut out = vec![0.0f32; 3 * dw * dh];
-    for (oy, (y0, wy)) in yt.iter().enumerate() {
-        for (ox, (x0, wx)) in xt.iter().enumerate() {
-            let mut acc = [0.0f32; 3];
-            for (ky, &vy) in wy.iter().enumerate() {
+    // Separable: each source row filtered horizontally once (`tmp`, pixel-major), then the
+    // columns vertically — the same sums in the same order as the 2-D window (row sums over kx,
+    // then over ky), so the same bits, with each source row's horizontal pass done once instead
+    // of once per output row that reads it.
+    use rayon::prelude::*;
+    let mut tmp = vec![0.0f32; height * dw * 3];
+    tmp.par_chunks_mut(dw * 3)
+        .enumerate()
+        .for_each(|(y, trow)| {
+            let src = &rgb[y * width * 3..(y + 1) * width * 3];
+            for (t, (x0, wx)) in trow.chunks_exact_mut(3).zip(&xt) {
                 let mut row = [0.0f32; 3];
                 for (kx, &vx) in wx.iter().enumerate() {
-                    let i = ((y0 + ky) * width + x0 + kx) * 3;
+                    let i = (x0 + kx) * 3;
                     for c in 0..3 {
-                        row[c] += rgb[i + c] as f32 * vx;
+                        row[c] += src[i + c] as f32 * vx;
                     }
                 }
-                for c in 0..3 {
-                    acc[c] += row[c] * vy;
+                t.copy_from_slice(&row);
+            }
+        });
+    let mut rows = vec![0.0f32; dh * dw * 3];
+    rows.par_chunks_mut(dw * 3)
+        .zip(&yt)
+        .for_each(|(orow, (y0, wy))| {
+            for (ky, &vy) in wy.iter().enumerate() {
+                let trow = &tmp[(y0 + ky) * dw * 3..(y0 + ky + 1) * dw * 3];
+                for (a, &t) in orow.iter_mut().zip(trow) {
+                    *a += t * vy;
                 }
             }
-            for c in 0..3 {
-                out[c * dw * dh + oy * dw + ox] = (acc[c] / 255.0 - MEAN[c]) / STD[c];
-            }
+        });
+    let mut out = vec![0.0f32; 3 * dw * dh];
+    for (i, px) in rows.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            out[c * dw * dh + i] = (px[c] / 255.0 - MEAN[c]) / STD[c];
         }
     }
     Ok(out)

@@ -172,11 +172,13 @@ pub fn bearing_bin(
         return None;
     }
     let col = cam.cx - cam.fx * (dy / dx) + 0.5 * cam.width as f32;
-    let b = (col / o.bin_px).floor();
-    if b < 0.0 || b >= o.n_bins as f32 {
+    // floor(q) for q in [0, n_bins) is its truncation; outside, no bin (the shader's floor and
+    // range test give the same bins; the cast avoids a libm call per pixel here).
+    let q = col / o.bin_px;
+    if !(q >= 0.0 && q < o.n_bins as f32) {
         return None;
     }
-    Some((b as usize, (dx * dx + dy * dy).sqrt()))
+    Some((q as usize, (dx * dx + dy * dy).sqrt()))
 }
 
 /// Checks that `depth` has the camera's image size.
@@ -213,9 +215,13 @@ pub fn occupancy_cpu(
         .map(|(k, chunk)| {
             let mut count = vec![0u32; cells];
             let mut reach = vec![0.0f32; cfg.n_bins as usize];
-            for (j, &d) in chunk.iter().enumerate() {
-                let idx = k * band + j;
-                let (u, v) = ((idx % w) as f32 + 0.5, (idx / w) as f32 + 0.5);
+            let pixels = chunk.chunks_exact(w).enumerate().flat_map(|(r, row)| {
+                let v = (k * band / w + r) as f32 + 0.5;
+                row.iter()
+                    .enumerate()
+                    .map(move |(c, &d)| (c as f32 + 0.5, v, d))
+            });
+            for (u, v, d) in pixels {
                 let (p, sees_floor) = match classify(d, cfg) {
                     DepthReading::Invalid => continue,
                     DepthReading::Far => (unproject_params(cam, u, v, cfg.max_depth), false),
@@ -225,8 +231,9 @@ pub fn occupancy_cpu(
                     continue;
                 }
                 if sees_floor && p.z >= cfg.min_height {
-                    let fr = ((grid.x_max - p.x) / grid.res).floor();
-                    let fc = ((grid.y_max - p.y) / grid.res).floor();
+                    // In [0, rows) and [0, cols) the truncation is the floor.
+                    let fr = (grid.x_max - p.x) / grid.res;
+                    let fc = (grid.y_max - p.y) / grid.res;
                     if fr >= 0.0 && fc >= 0.0 && fr < grid.rows as f32 && fc < grid.cols as f32 {
                         count[fr as usize * grid.cols as usize + fc as usize] += 1;
                     }

@@ -16,9 +16,9 @@ use std::path::Path;
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
-use crate::nn::conv2d::{Conv2dParams, UpsampleParams, conv2d_gemm_prepared, upsample_cpu};
+use crate::nn::conv2d::{ConvHwc, UpsampleParams, to_chw, to_hwc, upsample_cpu};
 use crate::nn::matmul::{linear_cpu, transpose};
-use crate::nn::{gelu, softmax::softmax_row};
+use crate::nn::{gelu_slice, softmax::softmax_row};
 
 /// The format tag of the JSON config.
 pub const FORMAT: &str = "tinynav-heads/1";
@@ -314,6 +314,10 @@ impl Default for HeadsInputs {
     }
 }
 
+/// Keys of the navigation predictor's `ref_a` weight split by input (see `HeadsWeights::navpred`).
+const REF_A_F: &str = "navpred.ref_a/f";
+const REF_A_HP: &str = "navpred.ref_a/hp";
+
 /// A Linear layer with its weight transposed once for [`linear_cpu`].
 #[derive(Clone, Debug)]
 struct Linear {
@@ -338,11 +342,10 @@ pub struct HeadsWeights {
     pub config: HeadsConfig,
     tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
     linears: BTreeMap<String, Linear>,
-    /// Conv weights rearranged for the GEMM (`prepare_weights`), by layer name.
-    convs: BTreeMap<String, Vec<f32>>,
-    /// The same, packed in bf16 for the CPU's matrix units ([`HeadsWeights::use_bf16`]; empty:
-    /// f32 everywhere).
-    convs_bf16: BTreeMap<String, crate::nn::bf16::PackedBf16>,
+    /// The navigation predictor's and the posterior encoder's convolutions on pixel-major
+    /// activations (the CPU backend's path; `navpred.ref_a` in its two input parts, see
+    /// `HeadsWeights::navpred`), bf16 on the matrix units after [`HeadsWeights::use_bf16`].
+    hwc: BTreeMap<String, ConvHwc>,
     /// The encoder the heads were trained against (`None`: not recorded, e.g. random init).
     pub encoder_identity: Option<String>,
     /// True when the JSON says the heads were trained (false for random-init heads).
@@ -354,8 +357,10 @@ pub struct HeadsWeights {
     pub trained_for: TrainedFor,
 }
 
+/// GELU in place: [`crate::nn::gelu_fast`] (the WGSL kernels' erf, within 2e-7·(1+|x|) of the exact one;
+/// libm's scalar `erff` was a tenth of the CPU heads' time).
 fn gelu_all(v: &mut [f32]) {
-    v.iter_mut().for_each(|x| *x = gelu(*x));
+    gelu_slice(v);
 }
 
 impl HeadsWeights {
@@ -576,28 +581,31 @@ impl HeadsWeights {
             config,
             tensors,
             linears: BTreeMap::new(),
-            convs: BTreeMap::new(),
-            convs_bf16: BTreeMap::new(),
+            hwc: BTreeMap::new(),
             encoder_identity: None,
             trained: false,
             inputs: HeadsInputs::default(),
             trained_for: TrainedFor::default(),
         };
-        // Conv layers rearranged once for the GEMM; the only grouped one is the egress head's
-        // depthwise conv (groups = channels).
-        for (k, (s, w)) in h
-            .tensors
-            .iter()
-            .filter(|(k, (s, _))| s.len() == 4 && k.ends_with(".weight"))
-        {
-            let name = k.trim_end_matches(".weight").to_string();
-            let groups = if name == "egress.dw" { s[0] } else { 1 };
-            let (og, kk) = (s[0] / groups, s[1] * s[2] * s[3]);
-            let prepared = w
-                .chunks(og * kk)
-                .flat_map(|wg| transpose(wg, og, kk))
-                .collect();
-            h.convs.insert(name, prepared);
+        // Pixel-major twins of the navigation predictor's and posterior encoder's convolutions.
+        for (k, (s, w)) in h.tensors.iter().filter(|(k, (s, _))| {
+            s.len() == 4
+                && k.ends_with(".weight")
+                && (k.starts_with("navpred.") || k.starts_with("generator.post."))
+        }) {
+            let name = k.trim_end_matches(".weight");
+            let shape = [s[0], s[1], s[2], s[3]];
+            let bias = &h.tensors[&format!("{name}.bias")].1;
+            if name == "navpred.ref_a" {
+                let wch = h.config.np_width;
+                h.hwc
+                    .insert(REF_A_F.into(), ConvHwc::new(w, shape, 0..wch, Some(bias))?);
+                h.hwc
+                    .insert(REF_A_HP.into(), ConvHwc::new(w, shape, wch..s[1], None)?);
+            } else {
+                h.hwc
+                    .insert(name.into(), ConvHwc::new(w, shape, 0..s[1], Some(bias))?);
+            }
         }
         // Linear layers, transposed once for the GEMM.
         let names: Vec<String> = h
@@ -646,54 +654,21 @@ impl HeadsWeights {
         &self.linears[name]
     }
 
-    #[allow(clippy::too_many_arguments)] // a convolution's input shape and options
-    fn conv(
-        &self,
-        name: &str,
-        x: &[f32],
-        cin: usize,
-        h: usize,
-        w: usize,
-        stride: u32,
-        groups: u32,
-        act: bool,
-    ) -> Result<(Vec<f32>, usize, usize)> {
-        let shape = &self.tensors[&format!("{name}.weight")].0;
-        let p = Conv2dParams::new(
-            cin as u32,
-            shape[0] as u32,
-            h as u32,
-            w as u32,
-            shape[2] as u32,
-            stride,
-            groups,
-            act,
-        )?;
-        let bias = self.t(&format!("{name}.bias"));
-        let y = match self.convs_bf16.get(name) {
-            Some(packed) => crate::nn::conv2d::conv2d_bf16(&p, x, packed, bias)?,
-            None => conv2d_gemm_prepared(&p, x, &self.convs[name], bias)?,
-        };
-        Ok((y, p.ho as usize, p.wo as usize))
+    fn hwc(&self, name: &str) -> &ConvHwc {
+        // Built at load for every navpred / generator.post convolution.
+        &self.hwc[name]
     }
 
-    /// Runs the navigation predictor's convolutions in bf16 on the CPU's matrix units (weights
-    /// packed once here) when [`crate::nn::bf16::tier`] has them; returns whether it does. The
-    /// CPU navigator calls it for [`crate::encoder::Precision::Bf16Weights`].
+    /// Runs the navigation predictor's and the posterior encoder's convolutions in bf16 on the
+    /// CPU's matrix units (weights packed once here) when [`crate::nn::bf16::tier`] has them;
+    /// returns whether it does. The CPU navigator calls it for
+    /// [`crate::encoder::Precision::Bf16Weights`].
     pub fn use_bf16(&mut self) -> bool {
-        use crate::nn::bf16::{CpuTier, PackedBf16, tier};
-        if tier() != CpuTier::AmxBf16 {
-            return false;
+        let mut on = !self.hwc.is_empty();
+        for c in self.hwc.values_mut() {
+            on &= c.use_bf16();
         }
-        for (name, w) in &self.convs {
-            let s = &self.tensors[&format!("{name}.weight")].0;
-            if name.starts_with("navpred.") && s.len() == 4 {
-                let kk = s[1] * s[2] * s[3];
-                self.convs_bf16
-                    .insert(name.clone(), PackedBf16::new(w, kk, s[0]));
-            }
-        }
-        !self.convs_bf16.is_empty()
+        on
     }
 
     /// Egress logits over the patch grid. `tokens`: `gh·gw × token_dim`; `goal_feat`: 8;
@@ -725,14 +700,21 @@ impl HeadsWeights {
         gelu_all(&mut f);
         let film = self.linear("egress.film2").forward(&f, 1);
         let (gamma, beta) = film.split_at(w);
-        for (i, v) in x.iter_mut().enumerate() {
-            let j = i % w;
-            *v = gelu((*v + geo[i]) * (1.0 + gamma[j]) + beta[j]);
+        for (row, g) in x.chunks_exact_mut(w).zip(geo.chunks_exact(w)) {
+            for (((v, &g), &ga), &be) in row.iter_mut().zip(g).zip(gamma).zip(beta) {
+                *v = (*v + g) * (1.0 + ga) + be;
+            }
         }
-        // Depthwise 3×3 over the grid (channel-major), residual.
-        let cm = transpose(&x, n, w);
-        let (d, _, _) = self.conv("egress.dw", &cm, w, gh, gw, 1, w as u32, false)?;
-        let d = transpose(&d, w, n);
+        gelu_all(&mut x);
+        // Depthwise 3×3 over the grid (on the pixel-major rows as they are), residual.
+        let dw = &self.tensors["egress.dw.weight"];
+        let d = crate::nn::conv2d::depthwise_hwc(
+            &x,
+            (gh, gw, w),
+            dw.0[2],
+            &dw.1,
+            self.t("egress.dw.bias"),
+        )?;
         x.iter_mut().zip(&d).for_each(|(a, b)| *a += b);
         let mut x = self.linear("egress.pw").forward(&x, n);
         gelu_all(&mut x);
@@ -746,14 +728,12 @@ impl HeadsWeights {
     pub fn navpred(&self, bev: &[f32]) -> Result<Vec<(Vec<f32>, Vec<f32>)>> {
         let c = &self.config;
         let n = c.bev_size;
-        let x = navpred_input(bev, n)?;
-        let (f1, h1, w1) = self.conv("navpred.conv1", &x, 5, n, n, 2, 1, true)?;
-        let (f, h2, w2) = self.conv("navpred.conv2", &f1, 32, h1, w1, 2, 1, true)?;
+        // Pixel-major from here on (see `ConvHwc`); back to channel-major for the outputs.
+        let x = to_hwc(&navpred_input(bev, n)?, 5, n * n);
+        let (f1, h1, w1) = self.hwc("navpred.conv1").run(&x, n, n, 2, true)?;
+        let (f, h2, w2) = self.hwc("navpred.conv2").run(&f1, h1, w1, 2, true)?;
         let wch = c.np_width;
         let cells = h2 * w2;
-        let mut h = vec![0.0f32; wch * cells];
-        let mut prev = vec![0.0f32; cells];
-        let mut outs = Vec::with_capacity(c.np_steps);
         let up = UpsampleParams {
             c: 3,
             h: h2 as u32,
@@ -762,12 +742,35 @@ impl HeadsWeights {
             wo: n as u32,
             ..Default::default()
         };
-        for _ in 0..c.np_steps {
-            let z: Vec<f32> = f.iter().chain(&h).chain(&prev).copied().collect();
-            let (a, _, _) = self.conv("navpred.ref_a", &z, 2 * wch + 1, h2, w2, 1, 1, true)?;
-            let (b, _, _) = self.conv("navpred.ref_b", &a, wch, h2, w2, 1, 1, false)?;
+        // ref_a reads [f, h, prev]; f is the same every step, so its part of the product (and
+        // the bias) is computed once and the steps add only the [h, prev] part — zero on the
+        // first step, where h and prev are.
+        let (base, _, _) = self.hwc(REF_A_F).run(&f, h2, w2, 1, false)?;
+        let mut h = vec![0.0f32; cells * wch];
+        let mut prev = vec![0.0f32; cells];
+        let mut hp = vec![0.0f32; cells * (wch + 1)];
+        let mut outs = Vec::with_capacity(c.np_steps);
+        for step in 0..c.np_steps {
+            let mut a = if step == 0 {
+                base.clone()
+            } else {
+                for ((d, s), &p) in hp
+                    .chunks_exact_mut(wch + 1)
+                    .zip(h.chunks_exact(wch))
+                    .zip(&prev)
+                {
+                    d[..wch].copy_from_slice(s);
+                    d[wch] = p;
+                }
+                let (mut a, _, _) = self.hwc(REF_A_HP).run(&hp, h2, w2, 1, false)?;
+                a.iter_mut().zip(&base).for_each(|(x, b)| *x += b);
+                a
+            };
+            gelu_slice(&mut a);
+            let (b, _, _) = self.hwc("navpred.ref_b").run(&a, h2, w2, 1, false)?;
             h.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-            let (o, _, _) = self.conv("navpred.out", &h, wch, h2, w2, 1, 1, false)?;
+            let (o, _, _) = self.hwc("navpred.out").run(&h, h2, w2, 1, false)?;
+            let o = to_chw(&o, 3, cells);
             prev.copy_from_slice(&o[..cells]);
             let u = upsample_cpu(&up, &o);
             outs.push((u[..n * n].to_vec(), u[n * n..].to_vec()));
@@ -793,13 +796,17 @@ impl HeadsWeights {
                 got: format!("{}", post.len()),
             });
         }
+        // Pixel-major through the convolutions (one channel in: the same layout), channel-major
+        // for post_fc, which reads the flattened `C × H × W` map.
         let (mut x, mut h, mut w, mut c) = (post.to_vec(), n, n, 1usize);
         for i in 0..4 {
-            let (y, ho, wo) = self.conv(&format!("generator.post.{i}"), &x, c, h, w, 2, 1, true)?;
-            c = self.tensors[&format!("generator.post.{i}.weight")].0[0];
-            (x, h, w) = (y, ho, wo);
+            let conv = self.hwc(&format!("generator.post.{i}"));
+            (x, h, w) = conv.run(&x, h, w, 2, true)?;
+            c = conv.cout();
         }
-        Ok(self.linear("generator.post_fc").forward(&x, 1))
+        Ok(self
+            .linear("generator.post_fc")
+            .forward(&to_chw(&x, c, h * w), 1))
     }
 
     /// x0 prediction for `delta` (`N × delta_dim`) at step `t`.
@@ -825,14 +832,29 @@ impl HeadsWeights {
             .forward(&[goal[0] / 10.0, goal[1] / 10.0, vel[0], vel[1]], 1);
         let s = self.step_vector(t);
         let rows = delta.len() / dd;
-        let mut x = Vec::with_capacity(rows * (dd + code.len() + 2 * c.gen_cond));
-        for r in 0..rows {
-            x.extend_from_slice(&delta[r * dd..(r + 1) * dd]);
-            x.extend_from_slice(code);
-            x.extend_from_slice(&cond);
-            x.extend_from_slice(&s);
+        // fc1 reads [delta, code, cond, step] per row; all but delta are the same in every row,
+        // so their product (with the bias) is one row, and the rows add only delta's part.
+        let fc1 = self.linear("generator.fc1");
+        let shared: Vec<f32> = code.iter().chain(&cond).chain(&s).copied().collect();
+        if shared.len() + dd != fc1.inp {
+            return Err(Error::Shape {
+                what: "generator.fc1 input",
+                expected: format!("{}", fc1.inp),
+                got: format!("{}", shared.len() + dd),
+            });
         }
-        let mut h = self.linear("generator.fc1").forward(&x, rows);
+        let mut row_bias = vec![0.0f32; fc1.out];
+        linear_cpu(
+            &shared,
+            &fc1.wt[dd * fc1.out..],
+            Some(&fc1.b),
+            1,
+            fc1.out,
+            fc1.inp - dd,
+            &mut row_bias,
+        );
+        let mut h = vec![0.0f32; rows * fc1.out];
+        linear_cpu(delta, &fc1.wt, Some(&row_bias), rows, fc1.out, dd, &mut h);
         gelu_all(&mut h);
         let mut h = self.linear("generator.fc2").forward(&h, rows);
         gelu_all(&mut h);

@@ -28,7 +28,7 @@ use crate::error::{Error, Result};
 use crate::geometry::bspline::{self, BsplineParams};
 use crate::geometry::critic::{self, CriticParams};
 use crate::geometry::occupancy::{FREE, OCCUPIED};
-use crate::geometry::stage::geometry_cpu_marked;
+use crate::geometry::stage::{GeometryOutput, geometry_cpu_marked};
 use crate::geometry::{GeometryConfig, GridSpec};
 use crate::gpu::GpuContext;
 use crate::heads::{GeneratorInput, HeadsWeights};
@@ -241,7 +241,8 @@ impl From<bool> for ContactReport {
     }
 }
 
-/// Wall time of each stage of one call (ms).
+/// Wall time of each stage of one call (ms). On the CPU the geometry runs beside the encoder and
+/// egress (one pool), so those three overlap and the stages can sum to more than `total`.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StageTimings {
     /// Encoder (with preprocessing).
@@ -838,22 +839,42 @@ impl Navigator {
             cam.intrinsics.width as usize,
             cam.intrinsics.height as usize,
         );
-        // 1. Encoder.
-        let t = Instant::now();
-        let enc = encoder.encode_rgb(rgb, iw, ih, self.size)?;
-        timings.encoder = ms(t);
-        // 2. Egress → g_t.
-        let t = Instant::now();
-        let (gh, gw) = enc.grid;
-        let logits = self.heads.egress(&enc.tokens, gf, pf, gh, gw)?;
+        // 1–2. Encoder → egress logits, and beside them 3. geometry (it reads only the depth and
+        // the contacts): the two branches share the pool, so the geometry fills the cores the
+        // encoder leaves idle in its serial stretches. Each branch times itself, so on the CPU
+        // the encoder, egress and geometry times overlap (their sum can exceed `total`).
         let grid = self.cfg.geometry.grid;
-        // The configured depth filter runs once: the depth clamp of g_t and the geometry stage
-        // read the same (filtered) depth, as on the GPU.
-        let depth = crate::geometry::depth_filter::apply_cpu(
-            self.cfg.geometry.depth_filter,
-            depth,
-            &cam.params(),
-        )?;
+        let (logits, geo) = rayon::join(
+            || -> Result<(Vec<f32>, f64, f64)> {
+                let t = Instant::now();
+                let enc = encoder.encode_rgb(rgb, iw, ih, self.size)?;
+                let t_enc = ms(t);
+                let t = Instant::now();
+                let (gh, gw) = enc.grid;
+                let logits = self.heads.egress(&enc.tokens, gf, pf, gh, gw)?;
+                Ok((logits, t_enc, ms(t)))
+            },
+            || -> Result<(std::borrow::Cow<'_, [f32]>, GeometryOutput, f64)> {
+                let t = Instant::now();
+                // The configured depth filter runs once: the depth clamp of g_t and the geometry
+                // stage read the same (filtered) depth, as on the GPU.
+                let depth = crate::geometry::depth_filter::apply_cpu(
+                    self.cfg.geometry.depth_filter,
+                    depth,
+                    &cam.params(),
+                )?;
+                let geo = geometry_cpu_marked(&self.cfg.geometry, &depth, |occ| {
+                    self.mark_contacts(contacts, occ);
+                })?;
+                Ok((depth, geo, ms(t)))
+            },
+        );
+        let (logits, t_enc, t_egress) = logits?;
+        let (depth, geo, t_geo) = geo?;
+        timings.encoder = t_enc;
+        timings.geometry = t_geo;
+        // The local goal g_t from the logits and the filtered depth.
+        let t = Instant::now();
         let soft = match self.cfg.goal_source {
             GoalSource::EgressSample => {
                 // A uniform from its own philox stream of the frame's seed (the DDPM noise uses
@@ -877,13 +898,7 @@ impl Navigator {
         } else {
             gt
         };
-        timings.egress = ms(t);
-        // 3. Geometry, with the remembered contacts marked before the distance transform.
-        let t = Instant::now();
-        let geo = geometry_cpu_marked(&self.cfg.geometry, &depth, |occ| {
-            self.mark_contacts(contacts, occ);
-        })?;
-        timings.geometry = ms(t);
+        timings.egress = t_egress + ms(t);
         // 4. Navigation predictor (or, for heads trained on the occupancy instead, its map).
         let t = Instant::now();
         let n = grid.cells();

@@ -98,7 +98,7 @@ pub fn to_bf16(x: f32) -> u16 {
 /// [`to_bf16`] over a slice (`min(src, dst)` values); AVX-512 BF16 (`vcvtne2ps2bf16`, the same
 /// rounding) where the CPU has it — every AMX CPU does.
 #[inline]
-fn to_bf16_slice(src: &[f32], dst: &mut [u16]) {
+pub(crate) fn to_bf16_slice(src: &[f32], dst: &mut [u16]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512bf16") {
         // SAFETY: the feature was detected at run time.
@@ -258,6 +258,76 @@ enum BlockOut<'e> {
     GeluBf16(*mut u16, usize),
 }
 
+/// [`crate::nn::gelu_fast`] on 16 lanes with the same operations in the same order (no FMA
+/// contraction): bit-exact with the scalar formula.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn gelu512(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+    use std::arch::x86_64::*;
+    // SAFETY (whole body): plain register arithmetic, AVX-512F enabled by the caller.
+    unsafe {
+        let s = _mm512_set1_ps;
+        let z = _mm512_mul_ps(x, s(std::f32::consts::FRAC_1_SQRT_2));
+        let a = _mm512_abs_ps(z);
+        let t = _mm512_div_ps(
+            s(1.0),
+            _mm512_add_ps(s(1.0), _mm512_mul_ps(s(0.327_591_1), a)),
+        );
+        let mut p = _mm512_sub_ps(_mm512_mul_ps(s(1.061_405_4), t), s(1.453_152));
+        p = _mm512_add_ps(_mm512_mul_ps(p, t), s(1.421_413_8));
+        p = _mm512_sub_ps(_mm512_mul_ps(p, t), s(0.284_496_74));
+        p = _mm512_add_ps(_mm512_mul_ps(p, t), s(0.254_829_6));
+        p = _mm512_mul_ps(p, t);
+        // fast_exp(−a²)
+        let xe = _mm512_max_ps(
+            _mm512_min_ps(_mm512_sub_ps(s(0.0), _mm512_mul_ps(a, a)), s(88.0)),
+            s(-87.0),
+        );
+        let magic = s(12_582_912.0);
+        let big = _mm512_add_ps(_mm512_mul_ps(xe, s(std::f32::consts::LOG2_E)), magic);
+        let n = _mm512_sub_ps(big, magic);
+        let k = _mm512_sub_epi32(_mm512_castps_si512(big), _mm512_castps_si512(magic));
+        let r = _mm512_sub_ps(
+            _mm512_sub_ps(xe, _mm512_mul_ps(n, s(0.693_145_75))),
+            _mm512_mul_ps(n, s(1.428_606_8e-6)),
+        );
+        let mut q = _mm512_add_ps(s(1.0 / 120.0), _mm512_mul_ps(r, s(1.0 / 720.0)));
+        q = _mm512_add_ps(s(1.0 / 24.0), _mm512_mul_ps(r, q));
+        q = _mm512_add_ps(s(1.0 / 6.0), _mm512_mul_ps(r, q));
+        q = _mm512_add_ps(s(0.5), _mm512_mul_ps(r, q));
+        q = _mm512_add_ps(s(1.0), _mm512_mul_ps(r, q));
+        q = _mm512_add_ps(s(1.0), _mm512_mul_ps(r, q));
+        let scale = _mm512_castsi512_ps(_mm512_slli_epi32(
+            _mm512_add_epi32(k, _mm512_set1_epi32(127)),
+            23,
+        ));
+        let e = _mm512_sub_ps(s(1.0), _mm512_mul_ps(p, _mm512_mul_ps(q, scale)));
+        // erf = z < 0 ? −e : e
+        let neg = _mm512_cmp_ps_mask(z, s(0.0), _CMP_LT_OQ);
+        let erf = _mm512_mask_sub_ps(e, neg, s(0.0), e);
+        _mm512_mul_ps(_mm512_mul_ps(s(0.5), x), _mm512_add_ps(s(1.0), erf))
+    }
+}
+
+/// [`crate::nn::gelu_fast`] over a slice in AVX-512 registers (16 lanes, a masked tail):
+/// bit-exact with the scalar formula.
+///
+/// # Safety
+/// AVX-512F present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn gelu_slice_avx512(v: &mut [f32]) {
+    use std::arch::x86_64::*;
+    for chunk in v.chunks_mut(16) {
+        let mask = ((1u32 << chunk.len()) - 1) as u16;
+        // SAFETY: the masked load and store touch only the chunk's `len` values.
+        unsafe {
+            let x = _mm512_maskz_loadu_ps(mask, chunk.as_ptr());
+            _mm512_mask_storeu_ps(chunk.as_mut_ptr(), mask, gelu512(x));
+        }
+    }
+}
+
 /// The epilogue of one block in AVX-512 registers: per row two vectors of 16, masked to `cols`;
 /// `y = c + b` and [`crate::nn::gelu_fast`] with the same operations in the same order (no FMA
 /// contraction), so the values equal the scalar path's bit for bit.
@@ -275,52 +345,6 @@ unsafe fn block_epilogue_avx512(
     out: BlockOut<'_>,
 ) {
     use std::arch::x86_64::*;
-    #[inline(always)]
-    fn gelu(x: __m512) -> __m512 {
-        // SAFETY (whole body): plain register arithmetic, AVX-512F enabled by the caller.
-        unsafe {
-            let s = _mm512_set1_ps;
-            let z = _mm512_mul_ps(x, s(std::f32::consts::FRAC_1_SQRT_2));
-            let a = _mm512_abs_ps(z);
-            let t = _mm512_div_ps(
-                s(1.0),
-                _mm512_add_ps(s(1.0), _mm512_mul_ps(s(0.327_591_1), a)),
-            );
-            let mut p = _mm512_sub_ps(_mm512_mul_ps(s(1.061_405_4), t), s(1.453_152));
-            p = _mm512_add_ps(_mm512_mul_ps(p, t), s(1.421_413_8));
-            p = _mm512_sub_ps(_mm512_mul_ps(p, t), s(0.284_496_74));
-            p = _mm512_add_ps(_mm512_mul_ps(p, t), s(0.254_829_6));
-            p = _mm512_mul_ps(p, t);
-            // fast_exp(−a²)
-            let xe = _mm512_max_ps(
-                _mm512_min_ps(_mm512_sub_ps(s(0.0), _mm512_mul_ps(a, a)), s(88.0)),
-                s(-87.0),
-            );
-            let magic = s(12_582_912.0);
-            let big = _mm512_add_ps(_mm512_mul_ps(xe, s(std::f32::consts::LOG2_E)), magic);
-            let n = _mm512_sub_ps(big, magic);
-            let k = _mm512_sub_epi32(_mm512_castps_si512(big), _mm512_castps_si512(magic));
-            let r = _mm512_sub_ps(
-                _mm512_sub_ps(xe, _mm512_mul_ps(n, s(0.693_145_75))),
-                _mm512_mul_ps(n, s(1.428_606_8e-6)),
-            );
-            let mut q = _mm512_add_ps(s(1.0 / 120.0), _mm512_mul_ps(r, s(1.0 / 720.0)));
-            q = _mm512_add_ps(s(1.0 / 24.0), _mm512_mul_ps(r, q));
-            q = _mm512_add_ps(s(1.0 / 6.0), _mm512_mul_ps(r, q));
-            q = _mm512_add_ps(s(0.5), _mm512_mul_ps(r, q));
-            q = _mm512_add_ps(s(1.0), _mm512_mul_ps(r, q));
-            q = _mm512_add_ps(s(1.0), _mm512_mul_ps(r, q));
-            let scale = _mm512_castsi512_ps(_mm512_slli_epi32(
-                _mm512_add_epi32(k, _mm512_set1_epi32(127)),
-                23,
-            ));
-            let e = _mm512_sub_ps(s(1.0), _mm512_mul_ps(p, _mm512_mul_ps(q, scale)));
-            // erf = z < 0 ? −e : e
-            let neg = _mm512_cmp_ps_mask(z, s(0.0), _CMP_LT_OQ);
-            let erf = _mm512_mask_sub_ps(e, neg, s(0.0), e);
-            _mm512_mul_ps(_mm512_mul_ps(s(0.5), x), _mm512_add_ps(s(1.0), erf))
-        }
-    }
     let masks = [
         (if cols >= 16 {
             0xffff
@@ -358,7 +382,7 @@ unsafe fn block_epilogue_avx512(
                         let d = p.add(r * stride + 16 * h);
                         let val = match e {
                             Epilogue::Store => *v,
-                            Epilogue::Gelu => gelu(*v),
+                            Epilogue::Gelu => gelu512(*v),
                             Epilogue::Residual(g) => {
                                 let gv = _mm512_maskz_loadu_ps(m, g.as_ptr().add(16 * h));
                                 _mm512_add_ps(_mm512_maskz_loadu_ps(m, d), _mm512_mul_ps(gv, *v))
@@ -368,7 +392,7 @@ unsafe fn block_epilogue_avx512(
                     }
                 }
                 BlockOut::GeluBf16(p, stride) => {
-                    let h = _mm512_cvtne2ps_pbh(gelu(y[1]), gelu(y[0]));
+                    let h = _mm512_cvtne2ps_pbh(gelu512(y[1]), gelu512(y[0]));
                     let m = (masks[0] as u32) | ((masks[1] as u32) << 16);
                     _mm512_mask_storeu_epi16(
                         p.add(r * stride).cast(),
@@ -467,6 +491,28 @@ impl Bf16Rows {
                 .par_chunks_mut(kp * 16)
                 .zip(x.par_chunks(k * 16))
                 .for_each(convert);
+        }
+    }
+
+    /// Shapes the buffer for `m × k` and has `row(r, dst)` write row `r` (`k` values) — a
+    /// producer that rounds as it gathers (the convolutions' im2col), in parallel when large.
+    pub fn write_rows(&mut self, m: usize, k: usize, row: impl Fn(usize, &mut [u16]) + Sync) {
+        self.reset(m, k);
+        let kp = self.kp;
+        let rows = &mut self.data[..m * kp];
+        // A gather is mostly copies: below ~1 MB of it, waking the pool costs more.
+        if m * k < SERIAL_BELOW * 4 {
+            for (r, d) in rows.chunks_exact_mut(kp).enumerate() {
+                row(r, &mut d[..k]);
+            }
+        } else {
+            rows.par_chunks_mut(kp * 8)
+                .enumerate()
+                .for_each(|(b, block)| {
+                    for (i, d) in block.chunks_exact_mut(kp).enumerate() {
+                        row(b * 8 + i, &mut d[..k]);
+                    }
+                });
         }
     }
 

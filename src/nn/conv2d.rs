@@ -290,60 +290,266 @@ fn im2col(p: &Conv2dParams, x: &[f32], g: usize, cols: &mut [f32]) {
     }
 }
 
-/// [`conv2d_gemm_prepared`] on the CPU's bf16 matrix units: the im2col matrix rounded to bf16,
-/// weights packed once ([`crate::nn::bf16::PackedBf16`] of the prepared `kk × cout` weight; one
-/// group), GELU fused into the product. Only call when [`crate::nn::bf16::tier`] is AMX.
-pub fn conv2d_bf16(
+/// A one-group convolution on **pixel-major** (`H × W × C`) activations, the CPU backend's layout
+/// for the navigation predictor and the posterior encoder: the GEMM's rows are pixels, so its
+/// output is already the next layer's input (no scatter), and an im2col row is `k·k` contiguous
+/// runs of `C` values (copies, not a gather per tap). Weights are packed once in
+/// `(ky, kx, c) × cout` order; on an AMX CPU ([`ConvHwc::use_bf16`]) the im2col rounds to bf16
+/// as it gathers and the product runs on the tiles. The channel-major [`conv2d_cpu`] is the
+/// reference it is tested against.
+#[derive(Clone, Debug)]
+pub struct ConvHwc {
+    cin: usize,
+    cout: usize,
+    k: usize,
+    /// `(ky, kx, c) × cout`.
+    wt: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    bf16: Option<crate::nn::bf16::PackedBf16>,
+}
+
+impl ConvHwc {
+    /// From a PyTorch weight `[cout, cin_all, k, k]`, keeping the input channels `channels`
+    /// (a part of a layer whose input is a concatenation; all of them for a whole layer).
+    pub fn new(
+        weight: &[f32],
+        shape: [usize; 4],
+        channels: std::ops::Range<usize>,
+        bias: Option<&[f32]>,
+    ) -> Result<Self> {
+        let [cout, cin_all, k, k2] = shape;
+        if k != k2
+            || weight.len() != cout * cin_all * k * k
+            || channels.end > cin_all
+            || channels.is_empty()
+            || bias.is_some_and(|b| b.len() != cout)
+        {
+            return Err(Error::Shape {
+                what: "ConvHwc weight",
+                expected: format!("[cout, cin, k, k] = {shape:?}, channels {channels:?} inside"),
+                got: format!("{} values", weight.len()),
+            });
+        }
+        let cin = channels.len();
+        let mut wt = vec![0.0f32; k * k * cin * cout];
+        for o in 0..cout {
+            for (cl, c) in channels.clone().enumerate() {
+                for t in 0..k * k {
+                    wt[(t * cin + cl) * cout + o] = weight[(o * cin_all + c) * k * k + t];
+                }
+            }
+        }
+        Ok(Self {
+            cin,
+            cout,
+            k,
+            wt,
+            bias: bias.map(<[f32]>::to_vec),
+            bf16: None,
+        })
+    }
+
+    /// Packs the weight for the bf16 matrix units when [`crate::nn::bf16::tier`] has them;
+    /// returns whether it did.
+    pub fn use_bf16(&mut self) -> bool {
+        use crate::nn::bf16::{CpuTier, PackedBf16, tier};
+        if tier() == CpuTier::AmxBf16 {
+            let kk = self.k * self.k * self.cin;
+            self.bf16 = Some(PackedBf16::new(&self.wt, kk, self.cout));
+        }
+        self.bf16.is_some()
+    }
+
+    /// Input channels.
+    pub fn cin(&self) -> usize {
+        self.cin
+    }
+
+    /// Output channels.
+    pub fn cout(&self) -> usize {
+        self.cout
+    }
+
+    /// `x` (`h × w × cin`) → `(ho·wo × cout, ho, wo)`, padding `k/2`, with the bias and, when
+    /// `gelu`, [`crate::nn::gelu_fast`].
+    pub fn run(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        stride: usize,
+        gelu: bool,
+    ) -> Result<(Vec<f32>, usize, usize)> {
+        let p = Conv2dParams::new(
+            self.cin as u32,
+            self.cout as u32,
+            h as u32,
+            w as u32,
+            self.k as u32,
+            stride as u32,
+            1,
+            gelu,
+        )?;
+        if x.len() != h * w * self.cin {
+            return Err(Error::Shape {
+                what: "ConvHwc input",
+                expected: format!("{h}×{w}×{}", self.cin),
+                got: format!("{} values", x.len()),
+            });
+        }
+        let (ho, wo) = (p.ho as usize, p.wo as usize);
+        let (npix, kk) = (ho * wo, self.k * self.k * self.cin);
+        let mut out = vec![0.0f32; npix * self.cout];
+        let gather = |i: usize, dst: &mut [f32]| im2col_hwc_row(&p, x, i, dst);
+        match &self.bf16 {
+            Some(packed) => {
+                use crate::nn::bf16::{Bf16Rows, Epilogue, Sink, linear_bf16_rows, to_bf16_slice};
+                thread_local! {
+                    static ROWS: std::cell::RefCell<Bf16Rows> = std::cell::RefCell::new(Bf16Rows::new());
+                }
+                ROWS.with_borrow_mut(|xa| {
+                    xa.write_rows(npix, kk, |i, dst| {
+                        let mut row = [0.0f32; 1024];
+                        for (d, r) in dst.chunks_mut(1024).zip(row_chunks(kk)) {
+                            let part = &mut row[..d.len()];
+                            im2col_hwc_part(&p, x, i, r, part);
+                            to_bf16_slice(part, d);
+                        }
+                    });
+                    let e = if gelu {
+                        Epilogue::Gelu
+                    } else {
+                        Epilogue::Store
+                    };
+                    linear_bf16_rows(xa, packed, self.bias.as_deref(), Sink::F32(&mut out, e));
+                });
+            }
+            None => {
+                thread_local! {
+                    static COLS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+                }
+                COLS.with_borrow_mut(|cols| {
+                    cols.resize(npix * kk, 0.0);
+                    for (i, dst) in cols.chunks_exact_mut(kk).enumerate() {
+                        gather(i, dst);
+                    }
+                    crate::nn::matmul::linear_cpu(
+                        cols,
+                        &self.wt,
+                        self.bias.as_deref(),
+                        npix,
+                        self.cout,
+                        kk,
+                        &mut out,
+                    );
+                });
+                if gelu {
+                    crate::nn::gelu_slice(&mut out);
+                }
+            }
+        }
+        Ok((out, ho, wo))
+    }
+}
+
+/// Column ranges of an im2col row in pieces of at most 1024 (the bf16 gather's stack buffer).
+fn row_chunks(kk: usize) -> impl Iterator<Item = std::ops::Range<usize>> {
+    (0..kk.div_ceil(1024)).map(move |b| b * 1024..((b + 1) * 1024).min(kk))
+}
+
+/// Row `i` (output pixel) of the pixel-major im2col: for each tap `(ky, kx)` the `cin` input
+/// values under it, zero outside the image.
+fn im2col_hwc_row(p: &Conv2dParams, x: &[f32], i: usize, dst: &mut [f32]) {
+    im2col_hwc_part(p, x, i, 0..dst.len(), dst);
+}
+
+/// Columns `cols` of [`im2col_hwc_row`] into `dst` (`cols.len()` values).
+fn im2col_hwc_part(
     p: &Conv2dParams,
     x: &[f32],
-    weight: &crate::nn::bf16::PackedBf16,
+    i: usize,
+    cols: std::ops::Range<usize>,
+    dst: &mut [f32],
+) {
+    let (c, k, s) = (p.cin as usize, p.k as usize, p.stride as usize);
+    let (h, w, wo) = (p.h as usize, p.w as usize, p.wo as usize);
+    let pad = k / 2;
+    let (oy, ox) = (i / wo, i % wo);
+    let (t0, t1) = (cols.start / c, cols.end.div_ceil(c));
+    for t in t0..t1 {
+        let (ky, kx) = (t / k, t % k);
+        // The part of this tap's run inside `cols`.
+        let (a, b) = (cols.start.max(t * c), cols.end.min((t + 1) * c));
+        let d = &mut dst[a - cols.start..b - cols.start];
+        let (iy, ix) = (
+            (oy * s + ky).wrapping_sub(pad),
+            (ox * s + kx).wrapping_sub(pad),
+        );
+        if iy < h && ix < w {
+            let src = (iy * w + ix) * c;
+            d.copy_from_slice(&x[src + a - t * c..src + b - t * c]);
+        } else {
+            d.fill(0.0);
+        }
+    }
+}
+
+/// Depthwise `k × k` convolution (stride 1, padding `k/2`) on pixel-major `h × w × c` activations
+/// — the egress head's spatial mixing, where the channels are the GEMM's columns already. The same
+/// sums in the same order as [`conv2d_cpu`] with `groups = c` (bias, then the taps row by row),
+/// so the same bits, with the channel loop innermost (it vectorises). `weight`: `c × k × k`.
+pub fn depthwise_hwc(
+    x: &[f32],
+    (h, w, c): (usize, usize, usize),
+    k: usize,
+    weight: &[f32],
     bias: &[f32],
 ) -> Result<Vec<f32>> {
-    use crate::nn::bf16::{Bf16Rows, Epilogue, Sink, linear_bf16_rows};
-    let kk = ((p.cin / p.groups) * p.k * p.k) as usize;
-    if p.groups != 1
-        || x.len() != (p.cin * p.h * p.w) as usize
-        || weight.k() != kk
-        || weight.n() != p.cout as usize
-        || bias.len() != p.cout as usize
-    {
+    if x.len() != h * w * c || weight.len() != c * k * k || bias.len() != c || k.is_multiple_of(2) {
         return Err(Error::Shape {
-            what: "conv2d operands (bf16)",
-            expected: format!(
-                "one group, x {}×{}×{}, w {kk}×{}, b {}",
-                p.cin, p.h, p.w, p.cout, p.cout
-            ),
-            got: format!(
-                "groups {}, x {}, w {}×{}, b {}",
-                p.groups,
-                x.len(),
-                weight.k(),
-                weight.n(),
-                bias.len()
-            ),
+            what: "depthwise operands",
+            expected: format!("x {h}×{w}×{c}, w {c}×{k}×{k} (k odd), b {c}"),
+            got: format!("x {}, w {}, b {}", x.len(), weight.len(), bias.len()),
         });
     }
-    let (npix, og) = ((p.ho * p.wo) as usize, p.cout as usize);
-    thread_local! {
-        // The im2col matrix and its bf16 copy, reused across calls (every value is rewritten).
-        static SCRATCH: std::cell::RefCell<(Vec<f32>, Bf16Rows)> =
-            std::cell::RefCell::new((Vec::new(), Bf16Rows::new()));
+    // Taps major, channels minor, so a tap's weights are contiguous.
+    let wt = crate::nn::matmul::transpose(weight, c, k * k);
+    let pad = k / 2;
+    let mut out = vec![0.0f32; h * w * c];
+    for oy in 0..h {
+        for ox in 0..w {
+            let acc = &mut out[(oy * w + ox) * c..(oy * w + ox + 1) * c];
+            acc.copy_from_slice(bias);
+            for ky in 0..k {
+                let iy = (oy + ky).wrapping_sub(pad);
+                if iy >= h {
+                    continue;
+                }
+                for kx in 0..k {
+                    let ix = (ox + kx).wrapping_sub(pad);
+                    if ix >= w {
+                        continue;
+                    }
+                    let src = &x[(iy * w + ix) * c..(iy * w + ix + 1) * c];
+                    let wv = &wt[(ky * k + kx) * c..(ky * k + kx + 1) * c];
+                    for ((a, &wv), &xv) in acc.iter_mut().zip(wv).zip(src) {
+                        *a += wv * xv;
+                    }
+                }
+            }
+        }
     }
-    SCRATCH.with_borrow_mut(|(cols, xa)| {
-        cols.resize(npix * kk, 0.0);
-        im2col(p, x, 0, cols);
-        xa.fill(cols, npix, kk);
-        let mut res = vec![0.0f32; npix * og];
-        let e = if p.act == 1 {
-            Epilogue::Gelu
-        } else {
-            Epilogue::Store
-        };
-        linear_bf16_rows(xa, weight, Some(bias), Sink::F32(&mut res, e));
-        let mut out = vec![0.0f32; og * npix];
-        scatter_channels(&res, og, npix, false, &mut out);
-        Ok(out)
-    })
+    Ok(out)
+}
+
+/// `C × H × W` → `H × W × C`.
+pub fn to_hwc(x: &[f32], c: usize, npix: usize) -> Vec<f32> {
+    crate::nn::matmul::transpose(&x[..c * npix], c, npix)
+}
+
+/// `H × W × C` → `C × H × W`.
+pub fn to_chw(x: &[f32], c: usize, npix: usize) -> Vec<f32> {
+    crate::nn::matmul::transpose(&x[..c * npix], npix, c)
 }
 
 /// Source index and weight of the upper neighbour along one axis (PyTorch bilinear,
@@ -359,11 +565,13 @@ pub fn bilinear_axis(o: u32, n_in: u32, n_out: u32) -> (u32, u32, f32) {
 /// CPU reference of `upsample` in `conv2d.wgsl`.
 pub fn upsample_cpu(p: &UpsampleParams, x: &[f32]) -> Vec<f32> {
     let mut out = vec![0.0f32; (p.c * p.ho * p.wo) as usize];
+    // The column taps once per call (the same values per row and channel).
+    let xs: Vec<_> = (0..p.wo).map(|ox| bilinear_axis(ox, p.w, p.wo)).collect();
     for c in 0..p.c {
         for oy in 0..p.ho {
             let (y0, y1, ly) = bilinear_axis(oy, p.h, p.ho);
-            for ox in 0..p.wo {
-                let (x0, x1, lx) = bilinear_axis(ox, p.w, p.wo);
+            for (ox, &(x0, x1, lx)) in xs.iter().enumerate() {
+                let ox = ox as u32;
                 let at = |y: u32, xx: u32| x[((c * p.h + y) * p.w + xx) as usize];
                 let top = (1.0 - lx) * at(y0, x0) + lx * at(y0, x1);
                 let bot = (1.0 - lx) * at(y1, x0) + lx * at(y1, x1);

@@ -120,7 +120,8 @@ pub fn linear_cpu(
         }
     }
     let threads = rayon::current_num_threads();
-    let small = m * n * k < 1 << 20 || threads < 2;
+    // Below ~2M multiply-adds (the heads' products) a parallel region costs more than it saves.
+    let small = m * n * k < 1 << 21 || threads < 2;
     // Split the wider side: column blocks when N is wide, row blocks when it is narrow (a
     // 32-column GEMM block wastes the micro-kernel).
     let by_rows = n < 128 * threads && m >= 2 * threads;

@@ -50,10 +50,16 @@ pub fn gelu_fast(x: f32) -> f32 {
     0.5 * x * (1.0 + erf)
 }
 
-/// [`gelu_fast`] over a slice, compiled for AVX2+FMA when the CPU has them (runtime detection;
-/// the portable baseline target has no 8-wide vectors, and this loop is what the MLP spends its
-/// non-GEMM time on).
+/// [`gelu_fast`] over a slice: in AVX-512 registers (bit-exact, `bf16::gelu_slice_avx512`) or
+/// compiled for AVX2+FMA when the CPU has them (runtime detection; the portable baseline target
+/// has no 8-wide vectors, and this loop is what the MLP spends its non-GEMM time on).
 pub fn gelu_slice(v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the feature was detected at run time.
+        unsafe { bf16::gelu_slice_avx512(v) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the features were detected at run time.
@@ -96,6 +102,17 @@ mod tests {
         gelu_slice(&mut v);
         for (a, b) in v.iter().zip(&want) {
             assert!((a - b).abs() <= 1e-6 * (1.0 + b.abs()));
+        }
+        // The AVX-512 path (odd length: a masked tail) is the scalar formula bit for bit.
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            let mut v: Vec<f32> = (0..1003).map(|i| i as f32 * 0.0173 - 8.7).collect();
+            let want: Vec<f32> = v.iter().map(|&x| gelu_fast(x)).collect();
+            // SAFETY: detected above.
+            unsafe { bf16::gelu_slice_avx512(&mut v) };
+            assert_eq!(v, want);
+        } else {
+            eprintln!("no AVX-512F: the AVX-512 GELU is not tested on this CPU");
         }
     }
 }
