@@ -249,9 +249,10 @@ fn non_finite_checkpoint_values_are_refused() {
     }
 }
 
-/// The bf16 CPU encoder (AMX tiles where the CPU has them) vs transformers' f32 tokens on the
-/// fixture and vs the f32 CPU encoder on full-size ViT-S stand-in weights: ≤ 1e-2 relative. Says
-/// which tier ran; without AMX it checks the f32 fallback is exact.
+/// The bf16 CPU encoder (AMX tiles or AVX-512 BF16 where the CPU has them; `TINYNAV_CPU_TIER`
+/// picks the lower tier) vs transformers' f32 tokens on the fixture and vs the f32 CPU encoder on
+/// full-size ViT-S stand-in weights: ≤ 1e-2 relative. Says which tier ran; without a bf16 unit it
+/// checks the f32 fallback is exact.
 #[test]
 fn bf16_encoder_matches_f32_within_1e_2() {
     use tinynav::encoder::Precision;
@@ -284,7 +285,7 @@ fn bf16_encoder_matches_f32_within_1e_2() {
     let e = rel_err(&b.tokens, &a.tokens);
     eprintln!("ViT-S 224x126: {} vs cpu f32 rel err {e:.2e}", bf.backend());
     match bf.tier() {
-        CpuTier::AmxBf16 => {
+        CpuTier::AmxBf16 | CpuTier::Avx512Bf16 => {
             assert!(e <= 1e-2, "rel err {e}");
             assert!(e > 1e-6, "the bf16 path must round");
         }

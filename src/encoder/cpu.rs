@@ -36,7 +36,7 @@ pub struct CpuEncoder {
 enum Lin {
     /// `in × out` f32 for the f32 GEMM.
     F32(Vec<f32>),
-    /// bf16, packed for the AMX tiles.
+    /// bf16, packed for the bf16 units (AMX tiles or AVX-512 BF16).
     Bf16(PackedBf16),
 }
 
@@ -44,7 +44,7 @@ impl Lin {
     fn new(w: &[f32], out: usize, inp: usize, tier: CpuTier) -> Self {
         let wt = transpose(w, out, inp);
         match tier {
-            CpuTier::AmxBf16 => Lin::Bf16(PackedBf16::new(&wt, inp, out)),
+            CpuTier::AmxBf16 | CpuTier::Avx512Bf16 => Lin::Bf16(PackedBf16::new(&wt, inp, out)),
             CpuTier::F32 => Lin::F32(wt),
         }
     }
@@ -155,7 +155,7 @@ impl CpuEncoder {
         })
     }
 
-    /// What the linear layers run on ("cpu f32", "cpu amx-bf16").
+    /// What the linear layers run on ("cpu f32", "cpu amx-bf16", "cpu avx512-bf16").
     pub fn backend(&self) -> String {
         format!("cpu {}", self.lin.tier.name())
     }
@@ -286,7 +286,7 @@ impl CpuEncoder {
             }
             layernorm_cpu(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xn);
             qkv_w.run(&xn, &b.qkv_b, t, 3 * d, d, &mut qkv);
-            if self.lin.tier == CpuTier::AmxBf16 {
+            if self.lin.tier.has_bf16() {
                 crate::nn::bf16::attention_bf16(&qkv, &mut attn, t, d, nh, hd, scale);
             } else {
                 attention(&qkv, &mut attn, t, d, nh, hd, scale);

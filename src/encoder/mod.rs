@@ -35,9 +35,9 @@ pub enum Precision {
     /// GPU backend: matmul weights in f16 (half the memory and weight bandwidth), activations and
     /// accumulation in f32. Needs `SHADER_F16` (lavapipe has it).
     F16Weights,
-    /// CPU backend: the linear layers' weights in bf16 on the CPU's matrix units (AMX tiles,
-    /// [`crate::nn::bf16`]), activations rounded to bf16 per product, f32 accumulation and f32
-    /// between ops. Where the CPU has no such unit the f32 GEMM runs ([`cpu_tier`] says which).
+    /// CPU backend: the linear layers' weights in bf16 on the CPU's matrix units (AMX tiles or
+    /// AVX-512 BF16, [`crate::nn::bf16`]), activations rounded to bf16 per product, f32
+    /// accumulation and f32 between ops. Where the CPU has no such unit the f32 GEMM runs ([`cpu_tier`] says which).
     Bf16Weights,
 }
 

@@ -6,7 +6,16 @@
 //!   has AMX-TILE + AMX-BF16 and Linux grants the tile state (`arch_prctl(ARCH_REQ_XCOMP_PERM,
 //!   XFEATURE_XTILEDATA)`, requested once). Reached through `asm!` (the AMX intrinsics are not
 //!   stable Rust).
+//! - [`CpuTier::Avx512Bf16`]: AVX-512 BF16 (`vdpbf16ps`, 16 lanes × a pair of k per instruction):
+//!   the same packed operands and epilogues, each 32×32 block computed in zmm registers instead
+//!   of tiles. **Opt-in** (`TINYNAV_CPU_TIER=avx512-bf16`): on the AMX Xeon it was measured on,
+//!   `vdpbf16ps` gave no more multiply-adds per second than f32 FMA and the f32 GEMM (better
+//!   cache blocking) was faster (BENCHMARKS.md); it is there for CPUs where the bf16 dot product
+//!   outruns f32 FMA, and to test this path on any AVX-512 BF16 CPU.
 //! - [`CpuTier::F32`]: everywhere else (aarch64 / Jetson included) — callers keep the f32 GEMM.
+//!
+//! `TINYNAV_CPU_TIER=f32|avx512-bf16|amx-bf16` overrides the choice (a tier the CPU lacks is never
+//! chosen: the request falls back to the detected one).
 //!
 //! Layout ("VNNI" pairs): B (`K × N`) is packed per 16-column panel, each panel `K/2` rows of
 //! 16 columns × 2 consecutive k values (64 bytes, one tile row); K is padded to 32 and N to 32
@@ -19,24 +28,52 @@ use rayon::prelude::*;
 pub enum CpuTier {
     /// Intel AMX tiles (AMX-BF16).
     AmxBf16,
+    /// AVX-512 BF16 dot products in zmm registers.
+    Avx512Bf16,
     /// No bf16 matrix unit usable: f32 GEMM.
     F32,
 }
 
 impl CpuTier {
-    /// Name for reports ("amx-bf16", "f32").
+    /// Name for reports ("amx-bf16", "avx512-bf16", "f32").
     pub fn name(self) -> &'static str {
         match self {
             CpuTier::AmxBf16 => "amx-bf16",
+            CpuTier::Avx512Bf16 => "avx512-bf16",
             CpuTier::F32 => "f32",
         }
     }
+
+    /// Whether the bf16 products ([`linear_bf16_rows`], [`attention_bf16`]) run on this tier.
+    pub fn has_bf16(self) -> bool {
+        self != CpuTier::F32
+    }
 }
 
-/// The best tier this process can use (detected once: CPUID, XCR0 and the Linux permission).
+/// The tier this process uses, decided once: AMX-BF16 where CPUID, XCR0 and the Linux permission
+/// grant it, else f32 — or what `TINYNAV_CPU_TIER` asks for, where the CPU has it.
 pub fn tier() -> CpuTier {
     static T: std::sync::OnceLock<CpuTier> = std::sync::OnceLock::new();
-    *T.get_or_init(detect)
+    *T.get_or_init(|| {
+        let detected = detect();
+        match std::env::var("TINYNAV_CPU_TIER").as_deref() {
+            Ok("f32") => CpuTier::F32,
+            Ok("avx512-bf16") if avx512_bf16() => CpuTier::Avx512Bf16,
+            _ => detected,
+        }
+    })
+}
+
+/// AVX-512 F, BW and BF16, with the OS saving the zmm state (what the standard detection checks).
+fn avx512_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
@@ -591,7 +628,7 @@ pub enum Sink<'a> {
 }
 
 /// `out[M×N] = x[M×K] · W + b` with W in bf16 on the AMX tiles (x rounded to bf16, f32
-/// accumulation). Only call when [`tier`] is [`CpuTier::AmxBf16`].
+/// accumulation). Only call when [`tier`] has bf16 ([`CpuTier::has_bf16`]).
 ///
 /// # Panics
 /// When the tier is not AMX or a slice is shorter than its shape (preconditions, as for
@@ -622,7 +659,8 @@ pub fn linear_bf16_with(
 
 /// The product on activations already in bf16 ([`Bf16Rows`], `M × K`), into a [`Sink`].
 pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: Sink<'_>) {
-    assert_eq!(tier(), CpuTier::AmxBf16, "linear_bf16 needs AMX-BF16");
+    let tier = tier();
+    assert!(tier.has_bf16(), "linear_bf16 needs a bf16 tier");
     let (k, n, kp, np) = (w.k, w.n, w.kp, w.np);
     let m = xa.m;
     assert!(
@@ -679,8 +717,10 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
         let o = &o;
         let mut c = [0f32; 32 * 32];
         let mut y = [0f32; 32];
-        // SAFETY: AMX is granted (tier asserted above); the tile config is per thread.
-        unsafe { amx::configure() };
+        if tier == CpuTier::AmxBf16 {
+            // SAFETY: AMX is granted (the tier says so); the tile config is per thread.
+            unsafe { amx::configure() };
+        }
         for blk in task {
             let (bi, bj) = (blk % mb, blk / mb);
             let a = &xa.data[bi * 32 * kp..];
@@ -688,7 +728,16 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
             let p1 = &w.data[(2 * bj + 1) * kp * 16..];
             // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16; C is
             // 32×32.
-            unsafe { amx::block_32x32(a.as_ptr(), kp, p0.as_ptr(), p1.as_ptr(), c.as_mut_ptr()) };
+            unsafe {
+                block_product(
+                    tier,
+                    a.as_ptr(),
+                    kp,
+                    p0.as_ptr(),
+                    p1.as_ptr(),
+                    c.as_mut_ptr(),
+                )
+            };
             let rows = 32.min(m - bi * 32);
             let cols = 32.min(n - bj * 32);
             let bias = b.map(|b| &b[bj * 32..bj * 32 + cols]);
@@ -802,7 +851,8 @@ enum AttnDst {
 }
 
 fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: usize, scale: f32) {
-    assert_eq!(tier(), CpuTier::AmxBf16, "attention_bf16 needs AMX-BF16");
+    let tier = tier();
+    assert!(tier.has_bf16(), "attention_bf16 needs a bf16 tier");
     assert!(qkv.len() >= t * 3 * d && nh * hd <= d);
     let (tp, hp) = (t.div_ceil(32) * 32, hd.div_ceil(32) * 32);
     // Per head: Q rows (bf16, tp × hp), Kᵀ as VNNI panels (K-dim hp, N tp), V as VNNI panels
@@ -841,14 +891,17 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
         let mut p = vec![0u16; 32 * tp];
         for bi in 0..blocks {
             let mut c = [0f32; 32 * 32];
-            // SAFETY: AMX granted (asserted above); the configuration is per thread.
-            unsafe { amx::configure() };
+            if tier == CpuTier::AmxBf16 {
+                // SAFETY: AMX granted (the tier says so); the configuration is per thread.
+                unsafe { amx::configure() };
+            }
             // Scores for 32 query rows, 32 keys at a time.
             for bj in 0..tp / 32 {
                 // SAFETY: q has 32 rows of hp from bi·32; the Kᵀ panels 2bj, 2bj+1 have hp/2 rows of
                 // 32 u16; c is 32×32.
                 unsafe {
-                    amx::block_32x32(
+                    block_product(
+                        tier,
                         q[bi * 32 * hp..].as_ptr(),
                         hp,
                         kt[2 * bj * hp * 16..].as_ptr(),
@@ -871,7 +924,8 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
             for bc in 0..hp / 32 {
                 // SAFETY: p is 32 rows of tp; the V panels 2bc, 2bc+1 have tp/2 rows of 32 u16.
                 unsafe {
-                    amx::block_32x32(
+                    block_product(
+                        tier,
                         p.as_ptr(),
                         tp,
                         v[2 * bc * tp * 16..].as_ptr(),
@@ -1001,6 +1055,77 @@ mod amx {
     }
 }
 
+/// The AVX-512 BF16 tier's block product: the same operands and result as
+/// [`amx::block_32x32`], computed 8 rows at a time in 16 zmm accumulators (`vdpbf16ps`: 16
+/// columns × one pair of k per instruction, A's pair broadcast).
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// `c[32×32] = A[32 × kp] · (panels p0, p1)`.
+    ///
+    /// # Safety
+    /// AVX-512 F/BW/BF16 present; `a` has 32 rows of `kp` bf16 (stride `kp`), `p0`/`p1` `kp/2`
+    /// rows of 32 bf16, `c` room for 32×32 f32; `kp` even.
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    pub unsafe fn block_32x32(
+        a: *const u16,
+        kp: usize,
+        p0: *const u16,
+        p1: *const u16,
+        c: *mut f32,
+    ) {
+        // SAFETY (whole body): every load reads inside A's 32 rows or a panel's kp/2 rows, every
+        // store inside C (the contract).
+        unsafe {
+            for r0 in (0..32).step_by(8) {
+                let mut acc = [[_mm512_setzero_ps(); 2]; 8];
+                for k2 in 0..kp / 2 {
+                    let b0: __m512bh =
+                        std::mem::transmute(_mm512_loadu_si512(p0.add(k2 * 32) as *const __m512i));
+                    let b1: __m512bh =
+                        std::mem::transmute(_mm512_loadu_si512(p1.add(k2 * 32) as *const __m512i));
+                    for (r, acc) in acc.iter_mut().enumerate() {
+                        let pair = (a.add((r0 + r) * kp + 2 * k2) as *const u32).read_unaligned();
+                        let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair as i32));
+                        acc[0] = _mm512_dpbf16_ps(acc[0], av, b0);
+                        acc[1] = _mm512_dpbf16_ps(acc[1], av, b1);
+                    }
+                }
+                for (r, acc) in acc.iter().enumerate() {
+                    _mm512_storeu_ps(c.add((r0 + r) * 32), acc[0]);
+                    _mm512_storeu_ps(c.add((r0 + r) * 32 + 16), acc[1]);
+                }
+            }
+        }
+    }
+}
+
+/// One 32×32 block product on `tier`'s unit (see [`amx::block_32x32`] for the operands).
+///
+/// # Safety
+/// `tier` is [`tier`]'s bf16 tier (AMX tiles configured on this thread for AMX); the operands as
+/// in [`amx::block_32x32`].
+#[inline(always)]
+unsafe fn block_product(
+    tier: CpuTier,
+    a: *const u16,
+    kp: usize,
+    p0: *const u16,
+    p1: *const u16,
+    c: *mut f32,
+) {
+    // SAFETY: the caller's contract.
+    unsafe {
+        match tier {
+            CpuTier::AmxBf16 => amx::block_32x32(a, kp, p0, p1, c),
+            #[cfg(target_arch = "x86_64")]
+            CpuTier::Avx512Bf16 => avx512::block_32x32(a, kp, p0, p1, c),
+            _ => unreachable!("block products run only on a bf16 tier"),
+        }
+    }
+}
+
 #[cfg(not(target_arch = "x86_64"))]
 mod amx {
     pub unsafe fn configure() {}
@@ -1050,14 +1175,14 @@ mod tests {
     /// error only), on odd sizes with every padding path; says which tier ran.
     #[test]
     fn amx_linear_matches_a_bf16_reference_on_odd_sizes() {
-        if tier() != CpuTier::AmxBf16 {
+        if !tier().has_bf16() {
             eprintln!(
-                "tier {}: no AMX-BF16 on this CPU, the f32 GEMM serves (nothing to check)",
+                "tier {}: no bf16 unit on this CPU, the f32 GEMM serves (nothing to check)",
                 tier().name()
             );
             return;
         }
-        eprintln!("tier amx-bf16");
+        eprintln!("tier {}", tier().name());
         let mut r = uniform(0x9e37_79b9, 1.0);
         for (m, k, n) in [
             (1usize, 1usize, 1usize),
@@ -1093,13 +1218,83 @@ mod tests {
         }
     }
 
+    /// The AVX-512 BF16 block product equals an f64 product of the same bf16 operands (and the
+    /// AMX block's result, where the CPU has both), whatever tier this process runs.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx512_block_matches_the_reference_and_the_tiles() {
+        if !avx512_bf16() {
+            eprintln!("no AVX-512 BF16 on this CPU: the avx512-bf16 block is not run");
+            return;
+        }
+        let mut r = uniform(0x1357_9bdf, 1.0);
+        for k in [7usize, 32, 75, 384] {
+            let kp = k.div_ceil(32) * 32;
+            let (a32, w32): (Vec<f32>, Vec<f32>) = (
+                (0..32 * k).map(|_| r()).collect(),
+                (0..k * 32).map(|_| r()).collect(),
+            );
+            let mut xa = Bf16Rows::new();
+            xa.fill(&a32, 32, k);
+            let w = PackedBf16::new(&w32, k, 32);
+            let mut c = [f32::NAN; 1024];
+            // SAFETY: detected above; A is 32 rows of kp, the panels kp/2 rows of 32.
+            unsafe {
+                avx512::block_32x32(
+                    xa.data.as_ptr(),
+                    kp,
+                    w.data.as_ptr(),
+                    w.data[kp * 16..].as_ptr(),
+                    c.as_mut_ptr(),
+                )
+            };
+            let rb = |v: f32| from_bf16(to_bf16(v)) as f64;
+            for i in 0..32 {
+                for j in 0..32 {
+                    let want: f64 = (0..k)
+                        .map(|q| rb(a32[i * k + q]) * rb(w32[q * 32 + j]))
+                        .sum();
+                    let got = c[i * 32 + j] as f64;
+                    assert!(
+                        (got - want).abs() <= 1e-5 * (1.0 + want.abs()) * (k as f64).sqrt(),
+                        "k {k} ({i}, {j}): {got} vs {want}"
+                    );
+                }
+            }
+            if detect() == CpuTier::AmxBf16 {
+                let mut t = [f32::NAN; 1024];
+                // SAFETY: AMX granted (detected); same operands.
+                unsafe {
+                    amx::configure();
+                    amx::block_32x32(
+                        xa.data.as_ptr(),
+                        kp,
+                        w.data.as_ptr(),
+                        w.data[kp * 16..].as_ptr(),
+                        t.as_mut_ptr(),
+                    )
+                };
+                let e = t
+                    .iter()
+                    .zip(&c)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f32::max);
+                assert!(e <= 1e-4, "k {k}: AMX vs AVX-512 blocks differ by {e}");
+            }
+        }
+        eprintln!(
+            "avx512-bf16 block checked (this process's tier: {})",
+            tier().name()
+        );
+    }
+
     /// The producers that write bf16 directly (LayerNorm, attention, a GELU product) give exactly
     /// their f32 results rounded, padding zero; a product from [`Bf16Rows`] equals the one that
     /// converts its f32 input — on odd sizes, with a reused (dirty) buffer.
     #[test]
     fn bf16_producers_equal_the_f32_path_rounded() {
-        if tier() != CpuTier::AmxBf16 {
-            eprintln!("tier {}: no AMX-BF16, nothing to check", tier().name());
+        if !tier().has_bf16() {
+            eprintln!("tier {}: no bf16 unit, nothing to check", tier().name());
             return;
         }
         let mut r = uniform(0x2468_ace1, 1.5);
@@ -1188,9 +1383,9 @@ mod tests {
     /// bf16 too, hence 1e-2), odd token counts and a head width that is not a multiple of 32.
     #[test]
     fn amx_attention_matches_naive_on_odd_sizes() {
-        if tier() != CpuTier::AmxBf16 {
+        if !tier().has_bf16() {
             eprintln!(
-                "tier {}: no AMX-BF16 on this CPU, the f32 attention serves",
+                "tier {}: no bf16 unit on this CPU, the f32 attention serves",
                 tier().name()
             );
             return;

@@ -352,8 +352,8 @@ impl ConvHwc {
     /// Packs the weight for the bf16 matrix units when [`crate::nn::bf16::tier`] has them;
     /// returns whether it did.
     pub fn use_bf16(&mut self) -> bool {
-        use crate::nn::bf16::{CpuTier, PackedBf16, tier};
-        if tier() == CpuTier::AmxBf16 {
+        use crate::nn::bf16::{PackedBf16, tier};
+        if tier().has_bf16() {
             let kk = self.k * self.k * self.cin;
             self.bf16 = Some(PackedBf16::new(&self.wt, kk, self.cout));
         }
@@ -405,7 +405,8 @@ impl ConvHwc {
             Some(packed) => {
                 use crate::nn::bf16::{Bf16Rows, Epilogue, Sink, linear_bf16_rows, to_bf16_slice};
                 thread_local! {
-                    static ROWS: std::cell::RefCell<Bf16Rows> = std::cell::RefCell::new(Bf16Rows::new());
+                    static ROWS: std::cell::RefCell<Bf16Rows> =
+                        std::cell::RefCell::new(Bf16Rows::new());
                 }
                 ROWS.with_borrow_mut(|xa| {
                     xa.write_rows(npix, kk, |i, dst| {
@@ -426,7 +427,8 @@ impl ConvHwc {
             }
             None => {
                 thread_local! {
-                    static COLS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+                    static COLS: std::cell::RefCell<Vec<f32>> =
+                        const { std::cell::RefCell::new(Vec::new()) };
                 }
                 COLS.with_borrow_mut(|cols| {
                     cols.resize(npix * kk, 0.0);
@@ -494,10 +496,11 @@ fn im2col_hwc_part(
     }
 }
 
-/// Depthwise `k × k` convolution (stride 1, padding `k/2`) on pixel-major `h × w × c` activations
-/// — the egress head's spatial mixing, where the channels are the GEMM's columns already. The same
-/// sums in the same order as [`conv2d_cpu`] with `groups = c` (bias, then the taps row by row),
-/// so the same bits, with the channel loop innermost (it vectorises). `weight`: `c × k × k`.
+/// Depthwise `k × k` convolution (stride 1, padding `k/2`) on pixel-major `h × w × c`
+/// activations — the egress head's spatial mixing, where the channels are the GEMM's columns
+/// already. The same sums in the same order as [`conv2d_cpu`] with `groups = c` (bias, then the
+/// taps row by row), so the same bits, with the channel loop innermost (it vectorises).
+/// `weight`: `c × k × k`.
 pub fn depthwise_hwc(
     x: &[f32],
     (h, w, c): (usize, usize, usize),
