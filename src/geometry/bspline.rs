@@ -6,7 +6,7 @@
 use crate::error::{Error, Result};
 use crate::gpu::{
     Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId, flat_groups,
-    pool::FOREVER, submit_and_read,
+    pool::FOREVER,
 };
 
 /// Most control points a curve may have (the shader keeps de Boor's 4 points in registers, but the
@@ -219,15 +219,7 @@ impl BsplineGpu {
     pub fn run(&self, ctx: &GpuContext, ctrl: &[f32]) -> Result<Vec<f32>> {
         check(&self.shape, ctrl.len())?;
         self.pool.write(ctx, self.ctrl, ctrl)?;
-        let out = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[self.samples],
-        )?;
-        Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.samples)
     }
 
     /// Pool tensor of the samples (tests poison it).

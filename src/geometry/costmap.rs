@@ -221,15 +221,7 @@ impl CostmapGpu {
     pub fn run(&self, ctx: &GpuContext, dist: &[f32]) -> Result<Vec<f32>> {
         check_dist(dist, &self.grid)?;
         self.pool.write(ctx, self.dist, dist)?;
-        let out = crate::gpu::submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[self.cost],
-        )?;
-        Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.cost)
     }
 
     /// The pool (tests poison the output).

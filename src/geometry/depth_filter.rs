@@ -19,7 +19,7 @@ use crate::geometry::grid::GridParams;
 use crate::geometry::occupancy::check_depth_shape;
 use crate::gpu::{
     COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
-    groups, pool::FOREVER, submit_and_read,
+    groups, pool::FOREVER,
 };
 
 /// Which filter runs on the depth before the geometry stage (part of [`GeometryConfig`]).
@@ -160,15 +160,7 @@ impl MedianGpu {
     pub fn run(&self, ctx: &GpuContext, depth: &[f32]) -> Result<Vec<f32>> {
         check_depth_shape(depth, &self.cam)?;
         self.pool.write(ctx, self.src, depth)?;
-        let out = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[self.dst],
-        )?;
-        Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.dst)
     }
 
     /// The output tensor (tests poison it).

@@ -241,6 +241,19 @@ pub struct GeometryOutput {
     pub pass_ms: Vec<(&'static str, f64)>,
 }
 
+impl GeometryOutput {
+    /// From the read-back of (state, sq, dist, cost), in that order.
+    fn from_read_back(o: &[Vec<u8>], pass_ms: Vec<(&'static str, f64)>) -> Self {
+        Self {
+            occupancy: bytemuck::cast_slice(&o[0]).to_vec(),
+            sq_dist: bytemuck::cast_slice(&o[1]).to_vec(),
+            dist: bytemuck::cast_slice(&o[2]).to_vec(),
+            cost: bytemuck::cast_slice(&o[3]).to_vec(),
+            pass_ms,
+        }
+    }
+}
+
 /// The geometry stage with its own pool, for standalone use.
 pub struct GeometryRunner {
     ctx: Arc<GpuContext>,
@@ -301,19 +314,13 @@ impl GeometryRunner {
             self.timer.as_ref(),
             &[t.edt.state, t.edt.sq, t.edt.dist, t.cost],
         )?;
-        let o = &out.outputs;
-        Ok(GeometryOutput {
-            occupancy: bytemuck::cast_slice(&o[0]).to_vec(),
-            sq_dist: bytemuck::cast_slice(&o[1]).to_vec(),
-            dist: bytemuck::cast_slice(&o[2]).to_vec(),
-            cost: bytemuck::cast_slice(&o[3]).to_vec(),
-            pass_ms: st
-                .dispatches
-                .iter()
-                .map(|d| d.label)
-                .zip(out.pass_ms.iter().copied())
-                .collect(),
-        })
+        let pass_ms = st
+            .dispatches
+            .iter()
+            .map(|d| d.label)
+            .zip(out.pass_ms.iter().copied())
+            .collect();
+        Ok(GeometryOutput::from_read_back(&out.outputs, pass_ms))
     }
 }
 
@@ -336,14 +343,7 @@ impl GeometryRunner {
             None,
             &[t.edt.state, t.edt.sq, t.edt.dist, t.cost],
         )?;
-        let o = &out.outputs;
-        Ok(GeometryOutput {
-            occupancy: bytemuck::cast_slice(&o[0]).to_vec(),
-            sq_dist: bytemuck::cast_slice(&o[1]).to_vec(),
-            dist: bytemuck::cast_slice(&o[2]).to_vec(),
-            cost: bytemuck::cast_slice(&o[3]).to_vec(),
-            pass_ms: Vec::new(),
-        })
+        Ok(GeometryOutput::from_read_back(&out.outputs, Vec::new()))
     }
 }
 

@@ -375,6 +375,25 @@ pub struct Readout {
     pub pass_ms: Vec<f64>,
 }
 
+/// A standalone kernel's run: `dispatch` alone (the inputs already written), one submission, the
+/// `output` tensor read back as `T`s.
+pub fn dispatch_and_read<T: bytemuck::Pod>(
+    ctx: &GpuContext,
+    pool: &Pool,
+    dispatch: &Dispatch,
+    output: TensorId,
+) -> Result<Vec<T>> {
+    let out = submit_and_read(
+        ctx,
+        pool,
+        |_| {},
+        std::slice::from_ref(dispatch),
+        None,
+        &[output],
+    )?;
+    Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+}
+
 /// Records `pre` (clears, copies), then `dispatches`, then copies `outputs` (and the timer's
 /// ticks) to the read-back buffer; submits **once** and maps **once**.
 pub fn submit_and_read(

@@ -7,6 +7,7 @@ pub mod pool;
 pub use context::{ContextOptions, GpuContext};
 pub use kernel::{
     BindFn, Bound, COMMON_WGSL, Declared, Dispatch, FINITE_WGSL, GELU_WGSL, GpuStruct, GpuTimer,
-    GpuTimerDecl, Readout, Shader, flat_groups, groups, record, submit_and_read, time_dispatches,
+    GpuTimerDecl, Readout, Shader, dispatch_and_read, flat_groups, groups, record, submit_and_read,
+    time_dispatches,
 };
 pub use pool::{FOREVER, MemoryReport, Pool, PoolBuilder, Region, TensorId, UniformId};

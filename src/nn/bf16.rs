@@ -492,7 +492,7 @@ impl Bf16Rows {
     /// Shapes the buffer for `m × k`, zeroing the padding (the real part is the producer's to
     /// write in full).
     pub fn reset(&mut self, m: usize, k: usize) {
-        let (mp, kp) = (m.div_ceil(32) * 32, k.div_ceil(32) * 32);
+        let (mp, kp) = (padded(m), padded(k));
         if self.data.len() < mp * kp {
             self.data.resize(mp * kp, 0);
         }
@@ -511,45 +511,49 @@ impl Bf16Rows {
             x.len() >= m * k,
             "Bf16Rows::fill: input shorter than {m}×{k}"
         );
-        self.reset(m, k);
-        let kp = self.kp;
-        let convert = |(dst, src): (&mut [u16], &[f32])| {
-            for (d, s) in dst.chunks_exact_mut(kp).zip(src.chunks_exact(k)) {
-                to_bf16_slice(s, &mut d[..k]);
+        let kp = padded(k);
+        self.write_blocks(m, k, SERIAL_BELOW, |r0, rows| {
+            for (i, d) in rows.chunks_exact_mut(kp).enumerate() {
+                to_bf16_slice(&x[(r0 + i) * k..(r0 + i + 1) * k], &mut d[..k]);
             }
-        };
-        if m * k < SERIAL_BELOW {
-            self.data[..m * kp]
-                .chunks_mut(kp * 16)
-                .zip(x.chunks(k * 16))
-                .for_each(convert);
-        } else {
-            self.data[..m * kp]
-                .par_chunks_mut(kp * 16)
-                .zip(x.par_chunks(k * 16))
-                .for_each(convert);
-        }
+        });
     }
 
     /// Shapes the buffer for `m × k` and has `row(r, dst)` write row `r` (`k` values) — a
     /// producer that rounds as it gathers (the convolutions' im2col), in parallel when large.
     pub fn write_rows(&mut self, m: usize, k: usize, row: impl Fn(usize, &mut [u16]) + Sync) {
+        let kp = padded(k);
+        // A gather is mostly copies: below ~1 MB of it, waking the pool costs more.
+        self.write_blocks(m, k, SERIAL_BELOW * 4, |r0, rows| {
+            for (i, d) in rows.chunks_exact_mut(kp).enumerate() {
+                row(r0 + i, &mut d[..k]);
+            }
+        });
+    }
+
+    /// Shapes the buffer for `m × k` and hands `block(first_row, rows)` the rows 16 at a time
+    /// (`padded(k)` apart, the first `k` of each to write): on the calling thread when `m·k` is
+    /// below `serial_below`, else in parallel.
+    fn write_blocks(
+        &mut self,
+        m: usize,
+        k: usize,
+        serial_below: usize,
+        block: impl Fn(usize, &mut [u16]) + Sync,
+    ) {
         self.reset(m, k);
         let kp = self.kp;
-        let rows = &mut self.data[..m * kp];
-        // A gather is mostly copies: below ~1 MB of it, waking the pool costs more.
-        if m * k < SERIAL_BELOW * 4 {
-            for (r, d) in rows.chunks_exact_mut(kp).enumerate() {
-                row(r, &mut d[..k]);
-            }
-        } else {
-            rows.par_chunks_mut(kp * 8)
+        let f = |(b, rows): (usize, &mut [u16])| block(b * 16, rows);
+        if m * k < serial_below {
+            self.data[..m * kp]
+                .chunks_mut(kp * 16)
                 .enumerate()
-                .for_each(|(b, block)| {
-                    for (i, d) in block.chunks_exact_mut(kp).enumerate() {
-                        row(b * 8 + i, &mut d[..k]);
-                    }
-                });
+                .for_each(f);
+        } else {
+            self.data[..m * kp]
+                .par_chunks_mut(kp * 16)
+                .enumerate()
+                .for_each(f);
         }
     }
 
@@ -564,6 +568,11 @@ impl Bf16Rows {
     }
 }
 
+/// `k` rounded up to the tiles' 32 (a [`Bf16Rows`] row's stride).
+fn padded(k: usize) -> usize {
+    k.div_ceil(32) * 32
+}
+
 /// Work below which a step runs on the calling thread: waking the pool costs more (values
 /// converted; for products, 32×32×32 tile steps).
 const SERIAL_BELOW: usize = 1 << 16;
@@ -572,26 +581,14 @@ const SERIAL_STEPS_BELOW: usize = 1024;
 /// LayerNorm of each row of `x` (`rows × dim`, f32) straight into bf16 for the next product.
 pub fn layernorm_bf16(x: &[f32], w: &[f32], b: &[f32], dim: usize, eps: f32, out: &mut Bf16Rows) {
     let m = x.len() / dim;
-    out.reset(m, dim);
-    let kp = out.kp;
-    let rows = |(o, r): (&mut [u16], &[f32])| {
+    let kp = padded(dim);
+    out.write_blocks(m, dim, SERIAL_BELOW, |r0, rows| {
         let mut row = vec![0f32; dim];
-        for (o, r) in o.chunks_exact_mut(kp).zip(r.chunks_exact(dim)) {
-            layernorm_row_wide(r, w, b, eps, &mut row);
+        for (i, o) in rows.chunks_exact_mut(kp).enumerate() {
+            layernorm_row_wide(&x[(r0 + i) * dim..(r0 + i + 1) * dim], w, b, eps, &mut row);
             to_bf16_slice(&row, &mut o[..dim]);
         }
-    };
-    if m * dim < SERIAL_BELOW {
-        out.data[..m * kp]
-            .chunks_mut(kp * 16)
-            .zip(x.chunks(dim * 16))
-            .for_each(rows);
-    } else {
-        out.data[..m * kp]
-            .par_chunks_mut(kp * 16)
-            .zip(x.par_chunks(dim * 16))
-            .for_each(rows);
-    }
+    });
 }
 
 /// [`crate::nn::layernorm::layernorm_row`] with the sums in 16 lanes (the serial sums of the f32

@@ -658,15 +658,7 @@ impl Conv2dGpu {
         self.pool.write(ctx, self.w, w)?;
         self.pool.write(ctx, self.b, b)?;
         self.pool.fill_u32(ctx, self.y, 0xDEAD_BEEF)?;
-        let o = crate::gpu::submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[self.y],
-        )?;
-        Ok(bytemuck::cast_slice(&o.outputs[0]).to_vec())
+        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.y)
     }
 }
 
@@ -721,14 +713,6 @@ impl UpsampleGpu {
     pub fn run(&self, ctx: &crate::gpu::GpuContext, x: &[f32]) -> Result<Vec<f32>> {
         self.pool.write(ctx, self.x, x)?;
         self.pool.fill_u32(ctx, self.y, 0xDEAD_BEEF)?;
-        let o = crate::gpu::submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[self.y],
-        )?;
-        Ok(bytemuck::cast_slice(&o.outputs[0]).to_vec())
+        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.y)
     }
 }

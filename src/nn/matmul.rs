@@ -443,15 +443,7 @@ impl MatmulGpu {
         self.pool.write(ctx, self.bias, bias)?;
         self.pool.write(ctx, self.gamma, gamma)?;
         self.pool.write(ctx, self.c, c_in)?;
-        let out = crate::gpu::submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[self.c],
-        )?;
-        Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.c)
     }
 
     /// The pool.
