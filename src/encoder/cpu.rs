@@ -14,7 +14,7 @@ use crate::encoder::{Precision, cpu_tier};
 use crate::error::{Error, Result};
 use crate::nn::bf16::{
     Bf16Rows, CpuTier, Epilogue, PackedBf16, Sink, attention_bf16_rows, layernorm_bf16,
-    linear_bf16, linear_bf16_rows, linear_bf16_with,
+    linear_bf16, linear_bf16_rows,
 };
 use crate::nn::layernorm::layernorm_cpu;
 use crate::nn::matmul::{gemm_strided, linear_cpu, transpose};
@@ -54,39 +54,6 @@ impl Lin {
         match self {
             Lin::F32(wt) => linear_cpu(x, wt, Some(b), m, n, k, y),
             Lin::Bf16(p) => linear_bf16(x, p, Some(b), m, y),
-        }
-    }
-
-    /// `y = gelu(x · W + b)`; bf16 fuses the GELU into the product.
-    fn run_gelu(&self, x: &[f32], b: &[f32], m: usize, n: usize, k: usize, y: &mut [f32]) {
-        match self {
-            Lin::F32(wt) => {
-                linear_cpu(x, wt, Some(b), m, n, k, y);
-                y[..m * n].par_chunks_mut(8192).for_each(gelu_slice);
-            }
-            Lin::Bf16(p) => linear_bf16_with(x, p, Some(b), m, y, Epilogue::Gelu),
-        }
-    }
-
-    /// `res += γ ⊙ (x · W + b)`; bf16 fuses the residual into the product, f32 uses `scratch`.
-    #[allow(clippy::too_many_arguments)] // a product's shape, its residual and a scratch buffer
-    fn run_residual(
-        &self,
-        x: &[f32],
-        b: &[f32],
-        gamma: &[f32],
-        m: usize,
-        n: usize,
-        k: usize,
-        res: &mut [f32],
-        scratch: &mut [f32],
-    ) {
-        match self {
-            Lin::F32(wt) => {
-                linear_cpu(x, wt, Some(b), m, n, k, scratch);
-                residual(res, scratch, gamma, n);
-            }
-            Lin::Bf16(p) => linear_bf16_with(x, p, Some(b), m, res, Epilogue::Residual(gamma)),
         }
     }
 }
@@ -249,52 +216,55 @@ impl CpuEncoder {
         for (bi, (b, [qkv_w, proj_w, fc1_w, fc2_w])) in
             w.blocks.iter().zip(&self.lin.blocks).enumerate()
         {
-            if let [
-                Lin::Bf16(qkv_p),
-                Lin::Bf16(proj_p),
-                Lin::Bf16(fc1_p),
-                Lin::Bf16(fc2_p),
-            ] = [qkv_w, proj_w, fc1_w, fc2_w]
-            {
-                layernorm_bf16(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xa);
-                linear_bf16_rows(
-                    &xa,
-                    qkv_p,
-                    Some(&b.qkv_b),
-                    Sink::F32(&mut qkv, Epilogue::Store),
-                );
-                attention_bf16_rows(&qkv, &mut ha, t, d, nh, hd, scale);
-                linear_bf16_rows(
-                    &ha,
-                    proj_p,
-                    Some(&b.proj_b),
-                    Sink::F32(&mut x, Epilogue::Residual(&b.ls1)),
-                );
-                layernorm_bf16(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xa);
-                linear_bf16_rows(&xa, fc1_p, Some(&b.fc1_b), Sink::GeluBf16(&mut ha));
-                linear_bf16_rows(
-                    &ha,
-                    fc2_p,
-                    Some(&b.fc2_b),
-                    Sink::F32(&mut x, Epilogue::Residual(&b.ls2)),
-                );
-                if c.taps.contains(&bi) {
-                    layernorm_cpu(&x, &w.norm_w, &w.norm_b, d, c.eps, &mut xn);
-                    taps.push(xn[d..].to_vec());
+            match [qkv_w, proj_w, fc1_w, fc2_w] {
+                [
+                    Lin::Bf16(qkv_p),
+                    Lin::Bf16(proj_p),
+                    Lin::Bf16(fc1_p),
+                    Lin::Bf16(fc2_p),
+                ] => {
+                    layernorm_bf16(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xa);
+                    linear_bf16_rows(
+                        &xa,
+                        qkv_p,
+                        Some(&b.qkv_b),
+                        Sink::F32(&mut qkv, Epilogue::Store),
+                    );
+                    attention_bf16_rows(&qkv, &mut ha, t, d, nh, hd, scale);
+                    linear_bf16_rows(
+                        &ha,
+                        proj_p,
+                        Some(&b.proj_b),
+                        Sink::F32(&mut x, Epilogue::Residual(&b.ls1)),
+                    );
+                    layernorm_bf16(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xa);
+                    linear_bf16_rows(&xa, fc1_p, Some(&b.fc1_b), Sink::GeluBf16(&mut ha));
+                    linear_bf16_rows(
+                        &ha,
+                        fc2_p,
+                        Some(&b.fc2_b),
+                        Sink::F32(&mut x, Epilogue::Residual(&b.ls2)),
+                    );
                 }
-                continue;
+                [
+                    Lin::F32(qkv_w),
+                    Lin::F32(proj_w),
+                    Lin::F32(fc1_w),
+                    Lin::F32(fc2_w),
+                ] => {
+                    layernorm_cpu(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xn);
+                    linear_cpu(&xn, qkv_w, Some(&b.qkv_b), t, 3 * d, d, &mut qkv);
+                    attention(&qkv, &mut attn, t, d, nh, hd, scale);
+                    linear_cpu(&attn, proj_w, Some(&b.proj_b), t, d, d, &mut proj);
+                    residual(&mut x, &proj, &b.ls1, d);
+                    layernorm_cpu(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xn);
+                    linear_cpu(&xn, fc1_w, Some(&b.fc1_b), t, hid, d, &mut hbuf);
+                    hbuf.par_chunks_mut(8192).for_each(gelu_slice);
+                    linear_cpu(&hbuf, fc2_w, Some(&b.fc2_b), t, d, hid, &mut proj);
+                    residual(&mut x, &proj, &b.ls2, d);
+                }
+                _ => unreachable!("Linears::new packs every layer for the same tier"),
             }
-            layernorm_cpu(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xn);
-            qkv_w.run(&xn, &b.qkv_b, t, 3 * d, d, &mut qkv);
-            if self.lin.tier.has_bf16() {
-                crate::nn::bf16::attention_bf16(&qkv, &mut attn, t, d, nh, hd, scale);
-            } else {
-                attention(&qkv, &mut attn, t, d, nh, hd, scale);
-            }
-            proj_w.run_residual(&attn, &b.proj_b, &b.ls1, t, d, d, &mut x, &mut proj);
-            layernorm_cpu(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xn);
-            fc1_w.run_gelu(&xn, &b.fc1_b, t, hid, d, &mut hbuf);
-            fc2_w.run_residual(&hbuf, &b.fc2_b, &b.ls2, t, d, hid, &mut x, &mut proj);
             if c.taps.contains(&bi) {
                 layernorm_cpu(&x, &w.norm_w, &w.norm_b, d, c.eps, &mut xn);
                 taps.push(xn[d..].to_vec());

@@ -18,6 +18,8 @@ use serde::Deserialize;
 use crate::error::{Error, Result};
 use crate::nn::conv2d::{ConvHwc, UpsampleParams, to_chw, to_hwc, upsample_cpu};
 use crate::nn::matmul::{linear_cpu, transpose};
+// GELU: `gelu_slice` (the WGSL kernels' erf formula, within 2e-7·(1+|x|) of the exact one; libm's
+// scalar `erff` was a tenth of the CPU heads' time).
 use crate::nn::{gelu_slice, softmax::softmax_row};
 
 /// The format tag of the JSON config.
@@ -357,12 +359,6 @@ pub struct HeadsWeights {
     pub trained_for: TrainedFor,
 }
 
-/// GELU in place: [`crate::nn::gelu_fast`] (the WGSL kernels' erf, within 2e-7·(1+|x|) of the exact one;
-/// libm's scalar `erff` was a tenth of the CPU heads' time).
-fn gelu_all(v: &mut [f32]) {
-    gelu_slice(v);
-}
-
 impl HeadsWeights {
     /// Loads `weights` (safetensors) against `config` (JSON); every tensor is checked.
     pub fn load(weights: impl AsRef<Path>, config: impl AsRef<Path>) -> Result<Self> {
@@ -627,6 +623,14 @@ impl HeadsWeights {
         Ok(h)
     }
 
+    /// Whether the JSON says the heads were trained against the seeded stand-in encoder (the
+    /// public checkpoint could not be fetched where they were trained): callers must say so.
+    pub fn trained_on_standin(&self) -> bool {
+        self.encoder_identity
+            .as_deref()
+            .is_some_and(|i| i.starts_with("standin"))
+    }
+
     /// A tensor by name (PyTorch layout); panics on a name outside [`HeadsConfig::expected_tensors`].
     pub fn tensor(&self, name: &str) -> &[f32] {
         &self.tensors[name].1
@@ -697,7 +701,7 @@ impl HeadsWeights {
         let mut x = self.linear("egress.token_proj").forward(tokens, n);
         let geo = self.linear("egress.geo_proj").forward(patch_feat, n);
         let mut f = self.linear("egress.film1").forward(goal_feat, 1);
-        gelu_all(&mut f);
+        gelu_slice(&mut f);
         let film = self.linear("egress.film2").forward(&f, 1);
         let (gamma, beta) = film.split_at(w);
         for (row, g) in x.chunks_exact_mut(w).zip(geo.chunks_exact(w)) {
@@ -705,7 +709,7 @@ impl HeadsWeights {
                 *v = (*v + g) * (1.0 + ga) + be;
             }
         }
-        gelu_all(&mut x);
+        gelu_slice(&mut x);
         // Depthwise 3×3 over the grid (on the pixel-major rows as they are), residual.
         let dw = &self.tensors["egress.dw.weight"];
         let d = crate::nn::conv2d::depthwise_hwc(
@@ -717,9 +721,9 @@ impl HeadsWeights {
         )?;
         x.iter_mut().zip(&d).for_each(|(a, b)| *a += b);
         let mut x = self.linear("egress.pw").forward(&x, n);
-        gelu_all(&mut x);
+        gelu_slice(&mut x);
         let mut h = self.linear("egress.head1").forward(&x, n);
-        gelu_all(&mut h);
+        gelu_slice(&mut h);
         Ok(self.linear("egress.head2").forward(&h, n))
     }
 
@@ -855,9 +859,9 @@ impl HeadsWeights {
         );
         let mut h = vec![0.0f32; rows * fc1.out];
         linear_cpu(delta, &fc1.wt, Some(&row_bias), rows, fc1.out, dd, &mut h);
-        gelu_all(&mut h);
+        gelu_slice(&mut h);
         let mut h = self.linear("generator.fc2").forward(&h, rows);
-        gelu_all(&mut h);
+        gelu_slice(&mut h);
         Ok(self.linear("generator.fc3").forward(&h, rows))
     }
 }

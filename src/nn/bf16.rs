@@ -692,12 +692,7 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
             Dst::Bf16(rows.data.as_mut_ptr(), rows.kp)
         }
     };
-    #[cfg(target_arch = "x86_64")]
-    let wide = std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx512bw")
-        && std::arch::is_x86_feature_detected!("avx512bf16");
-    #[cfg(not(target_arch = "x86_64"))]
-    let wide = false;
+    let wide = avx512_bf16();
     if m == 0 || n == 0 {
         return;
     }
@@ -886,12 +881,12 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
         let (q, kt, v) = &pack(h);
         let mut sc = vec![0f32; 32 * tp];
         let mut p = vec![0u16; 32 * tp];
+        if tier == CpuTier::AmxBf16 {
+            // SAFETY: AMX granted (the tier says so); the configuration is per thread.
+            unsafe { amx::configure() };
+        }
         for bi in 0..blocks {
             let mut c = [0f32; 32 * 32];
-            if tier == CpuTier::AmxBf16 {
-                // SAFETY: AMX granted (the tier says so); the configuration is per thread.
-                unsafe { amx::configure() };
-            }
             // Scores for 32 query rows, 32 keys at a time.
             for bj in 0..tp / 32 {
                 // SAFETY: q has 32 rows of hp from bi·32; the Kᵀ panels 2bj, 2bj+1 have hp/2 rows of

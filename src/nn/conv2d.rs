@@ -1,7 +1,8 @@
 //! 2-D convolution with a 3×3 (or 1×1) kernel, padding `k/2`, stride 1 or 2, groups (depthwise
 //! when `groups == cin`), optional fused GELU; and bilinear upsampling (PyTorch
-//! `align_corners=False`). Channel-major `C × H × W`, batch 1. What the navigation predictor and
-//! the generator's posterior encoder are built from.
+//! `align_corners=False`). Channel-major `C × H × W`, batch 1 (the reference and the WGSL
+//! kernels); [`ConvHwc`] and [`depthwise_hwc`] are the CPU backend's pixel-major versions. What the
+//! navigation predictor and the generator's posterior encoder are built from.
 
 use crate::error::{Error, Result};
 use crate::gpu::GpuStruct;
@@ -150,9 +151,9 @@ pub fn conv2d_cpu(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> 
     Ok(out)
 }
 
-/// The same convolution through im2col + GEMM ([`crate::nn::matmul::linear_cpu`]): what the CPU
-/// backend runs (the direct [`conv2d_cpu`] is the reference it is tested against). Grouped
-/// convolutions run group by group.
+/// The same convolution through im2col + GEMM ([`crate::nn::matmul::linear_cpu`]) on
+/// channel-major activations, grouped convolutions group by group (tested against the direct
+/// [`conv2d_cpu`]). The CPU heads run [`ConvHwc`] instead, on pixel-major activations.
 pub fn conv2d_gemm(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> Result<Vec<f32>> {
     conv2d_gemm_prepared(p, x, &prepare_weights(p, weight), bias)
 }
@@ -233,59 +234,29 @@ fn scatter_channels(res: &[f32], og: usize, npix: usize, act: bool, out: &mut [f
     }
 }
 
-/// im2col of group `g`: row = output pixel, column = (c, ky, kx) as in the weight layout. Kernel
-/// rows inside the image are copied whole, the border tested per tap; output rows run in
-/// parallel when the matrix is large enough to pay for it.
+/// im2col of group `g`: row = output pixel, column = (c, ky, kx) as in the weight layout, zero
+/// outside the image.
 fn im2col(p: &Conv2dParams, x: &[f32], g: usize, cols: &mut [f32]) {
-    use rayon::prelude::*;
     let cg = (p.cin / p.groups) as usize;
-    let (k, pad, s) = (p.k as usize, (p.k / 2) as i64, p.stride as usize);
+    let (k, pad, s) = (p.k as usize, p.k as usize / 2, p.stride as usize);
     let (h, w, wo) = (p.h as usize, p.w as usize, p.wo as usize);
     let kk = cg * k * k;
-    let fill_row = |oy: usize, rows: &mut [f32]| {
-        for (ox, row) in rows.chunks_exact_mut(kk).enumerate() {
-            let ix0 = (ox * s) as i64 - pad;
-            let inside_x = ix0 >= 0 && ix0 as usize + k <= w;
-            for cl in 0..cg {
-                let plane = &x[(g * cg + cl) * h * w..];
-                for ky in 0..k {
-                    let iy = (oy * s + ky) as i64 - pad;
-                    let dst = &mut row[(cl * k + ky) * k..(cl * k + ky + 1) * k];
-                    if iy < 0 || iy >= h as i64 {
-                        dst.fill(0.0);
-                        continue;
-                    }
-                    let line = &plane[iy as usize * w..(iy as usize + 1) * w];
-                    if inside_x {
-                        let src = &line[ix0 as usize..ix0 as usize + k];
-                        if k == 3 {
-                            // The heads' kernels: three stores, not a call to memcpy.
-                            (dst[0], dst[1], dst[2]) = (src[0], src[1], src[2]);
-                        } else {
-                            dst.copy_from_slice(src);
-                        }
-                        continue;
-                    }
-                    for (kx, d) in dst.iter_mut().enumerate() {
-                        let ix = ix0 + kx as i64;
-                        *d = if ix >= 0 && ix < w as i64 {
-                            line[ix as usize]
-                        } else {
-                            0.0
-                        };
-                    }
-                }
-            }
-        }
-    };
-    let all = &mut cols[..p.ho as usize * wo * kk];
-    if all.len() >= 1 << 17 {
-        all.par_chunks_mut(wo * kk)
-            .enumerate()
-            .for_each(|(oy, rows)| fill_row(oy, rows));
-    } else {
-        for (oy, rows) in all.chunks_mut(wo * kk).enumerate() {
-            fill_row(oy, rows);
+    for (i, row) in cols[..p.ho as usize * wo * kk]
+        .chunks_exact_mut(kk)
+        .enumerate()
+    {
+        let (oy, ox) = (i / wo, i % wo);
+        for (j, v) in row.iter_mut().enumerate() {
+            let (cl, ky, kx) = (j / (k * k), j / k % k, j % k);
+            let (iy, ix) = (
+                (oy * s + ky).wrapping_sub(pad),
+                (ox * s + kx).wrapping_sub(pad),
+            );
+            *v = if iy < h && ix < w {
+                x[((g * cg + cl) * h + iy) * w + ix]
+            } else {
+                0.0
+            };
         }
     }
 }
@@ -400,7 +371,6 @@ impl ConvHwc {
         let (ho, wo) = (p.ho as usize, p.wo as usize);
         let (npix, kk) = (ho * wo, self.k * self.k * self.cin);
         let mut out = vec![0.0f32; npix * self.cout];
-        let gather = |i: usize, dst: &mut [f32]| im2col_hwc_row(&p, x, i, dst);
         match &self.bf16 {
             Some(packed) => {
                 use crate::nn::bf16::{Bf16Rows, Epilogue, Sink, linear_bf16_rows, to_bf16_slice};
@@ -409,12 +379,13 @@ impl ConvHwc {
                         std::cell::RefCell::new(Bf16Rows::new());
                 }
                 ROWS.with_borrow_mut(|xa| {
+                    // Each tap's run rounded straight from the input into the A operand.
                     xa.write_rows(npix, kk, |i, dst| {
-                        let mut row = [0.0f32; 1024];
-                        for (d, r) in dst.chunks_mut(1024).zip(row_chunks(kk)) {
-                            let part = &mut row[..d.len()];
-                            im2col_hwc_part(&p, x, i, r, part);
-                            to_bf16_slice(part, d);
+                        for (d, run) in dst.chunks_exact_mut(self.cin).zip(hwc_taps(&p, x, i)) {
+                            match run {
+                                Some(src) => to_bf16_slice(src, d),
+                                None => d.fill(0),
+                            }
                         }
                     });
                     let e = if gelu {
@@ -432,8 +403,13 @@ impl ConvHwc {
                 }
                 COLS.with_borrow_mut(|cols| {
                     cols.resize(npix * kk, 0.0);
-                    for (i, dst) in cols.chunks_exact_mut(kk).enumerate() {
-                        gather(i, dst);
+                    for (i, row) in cols.chunks_exact_mut(kk).enumerate() {
+                        for (d, run) in row.chunks_exact_mut(self.cin).zip(hwc_taps(&p, x, i)) {
+                            match run {
+                                Some(src) => d.copy_from_slice(src),
+                                None => d.fill(0.0),
+                            }
+                        }
                     }
                     crate::nn::matmul::linear_cpu(
                         cols,
@@ -454,46 +430,24 @@ impl ConvHwc {
     }
 }
 
-/// Column ranges of an im2col row in pieces of at most 1024 (the bf16 gather's stack buffer).
-fn row_chunks(kk: usize) -> impl Iterator<Item = std::ops::Range<usize>> {
-    (0..kk.div_ceil(1024)).map(move |b| b * 1024..((b + 1) * 1024).min(kk))
-}
-
-/// Row `i` (output pixel) of the pixel-major im2col: for each tap `(ky, kx)` the `cin` input
-/// values under it, zero outside the image.
-fn im2col_hwc_row(p: &Conv2dParams, x: &[f32], i: usize, dst: &mut [f32]) {
-    im2col_hwc_part(p, x, i, 0..dst.len(), dst);
-}
-
-/// Columns `cols` of [`im2col_hwc_row`] into `dst` (`cols.len()` values).
-fn im2col_hwc_part(
+/// Row `i` (output pixel) of the pixel-major im2col, tap by tap `(ky, kx)`: the `cin` input
+/// values under the tap, or `None` outside the image (zero padding).
+fn hwc_taps<'a>(
     p: &Conv2dParams,
-    x: &[f32],
+    x: &'a [f32],
     i: usize,
-    cols: std::ops::Range<usize>,
-    dst: &mut [f32],
-) {
+) -> impl Iterator<Item = Option<&'a [f32]>> + 'a {
     let (c, k, s) = (p.cin as usize, p.k as usize, p.stride as usize);
     let (h, w, wo) = (p.h as usize, p.w as usize, p.wo as usize);
     let pad = k / 2;
     let (oy, ox) = (i / wo, i % wo);
-    let (t0, t1) = (cols.start / c, cols.end.div_ceil(c));
-    for t in t0..t1 {
-        let (ky, kx) = (t / k, t % k);
-        // The part of this tap's run inside `cols`.
-        let (a, b) = (cols.start.max(t * c), cols.end.min((t + 1) * c));
-        let d = &mut dst[a - cols.start..b - cols.start];
+    (0..k * k).map(move |t| {
         let (iy, ix) = (
-            (oy * s + ky).wrapping_sub(pad),
-            (ox * s + kx).wrapping_sub(pad),
+            (oy * s + t / k).wrapping_sub(pad),
+            (ox * s + t % k).wrapping_sub(pad),
         );
-        if iy < h && ix < w {
-            let src = (iy * w + ix) * c;
-            d.copy_from_slice(&x[src + a - t * c..src + b - t * c]);
-        } else {
-            d.fill(0.0);
-        }
-    }
+        (iy < h && ix < w).then(|| &x[(iy * w + ix) * c..(iy * w + ix + 1) * c])
+    })
 }
 
 /// Depthwise `k × k` convolution (stride 1, padding `k/2`) on pixel-major `h × w × c`

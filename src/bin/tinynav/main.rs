@@ -407,7 +407,7 @@ fn write(path: &PathBuf, bytes: &[u8]) -> Result<()> {
     })
 }
 
-fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+pub(crate) fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
     move |e| Error::Io {
         path: path.display().to_string(),
         source: e,
@@ -576,6 +576,26 @@ pub(crate) fn heads_files(p: Option<&std::path::Path>) -> Result<(PathBuf, PathB
             Ok((p, j))
         }
     }
+}
+
+/// The ViT-S encoder (`encoder`, else the seeded stand-in) and the heads (`heads`, else the
+/// shipped ones), the heads checked against the encoder and their recorded setup unless allowed.
+pub(crate) fn load_models(
+    encoder: Option<&std::path::Path>,
+    heads: Option<&std::path::Path>,
+    allow_encoder_mismatch: bool,
+    allow_heads_mismatch: bool,
+) -> Result<(EncoderWeights, tinynav::heads::HeadsWeights)> {
+    let (enc, identity) = EncoderWeights::load_or_standin(encoder, &EncoderConfig::vits())?;
+    let (hp, hj) = heads_files(heads)?;
+    let mut hw = tinynav::heads::HeadsWeights::load(&hp, &hj)?;
+    if !allow_encoder_mismatch {
+        hw.check_encoder(&identity)?;
+    }
+    if allow_heads_mismatch {
+        hw.trained_for = Default::default();
+    }
+    Ok((enc, hw))
 }
 
 pub(crate) fn check_out_dir(dir: &std::path::Path) -> Result<()> {
@@ -863,28 +883,20 @@ fn make_planner(
             Ok(Box::new(FrontierExplorer::new(geometry, r.radius)) as Box<dyn Planner + Send>)
         }),
         PlannerArg::Tinynav => {
-            let cfg = EncoderConfig::vits();
             let file = opts
                 .encoder
                 .as_deref()
                 .map(|e| weights_file(e, "model.safetensors"))
                 .transpose()?;
-            let (enc, identity) = EncoderWeights::load_or_standin(file.as_deref(), &cfg)?;
-            let (hp, hj) = heads_files(opts.heads.as_deref())?;
-            let mut hw = tinynav::heads::HeadsWeights::load(&hp, &hj)?;
-            if opts.allow_heads_mismatch {
-                hw.trained_for = Default::default();
-            }
-            if !opts.allow_encoder_mismatch {
-                hw.check_encoder(&identity)?;
-            }
+            let (enc, hw) = load_models(
+                file.as_deref(),
+                opts.heads.as_deref(),
+                opts.allow_encoder_mismatch,
+                opts.allow_heads_mismatch,
+            )?;
             let mut name = if !hw.trained {
                 "tinynav (random-init heads)".to_string()
-            } else if hw
-                .encoder_identity
-                .as_deref()
-                .is_some_and(|i| i.starts_with("standin"))
-            {
+            } else if hw.trained_on_standin() {
                 "tinynav (trained on the stand-in encoder)".to_string()
             } else {
                 "tinynav".to_string()

@@ -5,8 +5,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use glam::Vec2;
-use tinynav::encoder::weights::EncoderWeights;
-use tinynav::encoder::{EncoderConfig, Precision};
+use tinynav::encoder::Precision;
 use tinynav::geometry::Camera;
 use tinynav::gpu::GpuContext;
 use tinynav::navigator::panel::plan_panel;
@@ -82,13 +81,6 @@ pub struct ReplayArgs {
     /// CPU backend: the encoder's linear layers in bf16 on the CPU's matrix units.
     #[arg(long)]
     pub bf16: bool,
-}
-
-fn io(p: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
-    move |e| Error::Io {
-        path: p.display().to_string(),
-        source: e,
-    }
 }
 
 /// Runs `tinynav replay`.
@@ -171,7 +163,7 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
             let open = |name: &str| -> Result<std::io::BufWriter<std::fs::File>> {
                 let p = out.join(name);
                 Ok(std::io::BufWriter::new(
-                    std::fs::File::create(&p).map_err(io(&p))?,
+                    std::fs::File::create(&p).map_err(crate::io_err(&p))?,
                 ))
             };
             let mut csv = open("plans.csv")?;
@@ -180,7 +172,7 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
                 "frame,stamp_ns,goal_x,goal_y,odom_x,odom_y,odom_yaw,fallback,best,local_goal_x,\
                  local_goal_y,turn,depth_valid,end_x,end_y,total_ms"
             )
-            .map_err(io(out))?;
+            .map_err(crate::io_err(out))?;
             Some((csv, open("plans.jsonl")?, open("skipped.txt")?))
         }
         None => None,
@@ -343,26 +335,18 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
 }
 
 fn build_navigator(a: &ReplayArgs, cfg: NavigatorConfig) -> Result<Navigator> {
-    let ec = EncoderConfig::vits();
     let enc_path = a
         .encoder
         .as_deref()
         .map(|e| crate::weights_file(Path::new(e), "model.safetensors"))
         .transpose()?;
-    let (enc, identity) = EncoderWeights::load_or_standin(enc_path.as_deref(), &ec)?;
-    let (hp, hj) = crate::heads_files(a.heads.as_deref().map(Path::new))?;
-    let mut hw = tinynav::heads::HeadsWeights::load(&hp, &hj)?;
-    if !a.allow_encoder_mismatch {
-        hw.check_encoder(&identity)?;
-    }
-    if a.allow_heads_mismatch {
-        hw.trained_for = Default::default();
-    }
-    if hw
-        .encoder_identity
-        .as_deref()
-        .is_some_and(|i| i.starts_with("standin"))
-    {
+    let (enc, hw) = crate::load_models(
+        enc_path.as_deref(),
+        a.heads.as_deref().map(Path::new),
+        a.allow_encoder_mismatch,
+        a.allow_heads_mismatch,
+    )?;
+    if hw.trained_on_standin() {
         note!("heads: trained against the STAND-IN encoder (seeded random weights)");
     }
     let nav = match a.backend {
