@@ -170,6 +170,10 @@ impl CpuEncoder {
 
     /// Encodes preprocessed pixels (`3 × H × W`, normalised).
     pub fn encode_pixels(&self, pixels: &[f32], size: InputSize) -> Result<EncoderOutput> {
+        crate::nn::in_pool(|| self.encode_in_pool(pixels, size))
+    }
+
+    fn encode_in_pool(&self, pixels: &[f32], size: InputSize) -> Result<EncoderOutput> {
         let c = &self.w.config;
         size.validate(c.patch)?;
         if pixels.len() != 3 * size.height * size.width {

@@ -709,18 +709,20 @@ impl Navigator {
                 }
                 f
             }
-            Engine::Cpu(e) => self.plan_cpu(
-                e,
-                rgb,
-                depth,
-                goal,
-                &gf,
-                &pf,
-                velocity,
-                &contacts,
-                seed,
-                &mut timings,
-            )?,
+            Engine::Cpu(e) => crate::nn::in_pool(|| {
+                self.plan_cpu(
+                    e,
+                    rgb,
+                    depth,
+                    goal,
+                    &gf,
+                    &pf,
+                    velocity,
+                    &contacts,
+                    seed,
+                    &mut timings,
+                )
+            })?,
         };
         let best_patch = out.best_patch.ok_or_else(|| Error::InvalidInput {
             what: "egress head output",

@@ -19,7 +19,11 @@
 //!
 //! Layout ("VNNI" pairs): B (`K × N`) is packed per 16-column panel, each panel `K/2` rows of
 //! 16 columns × 2 consecutive k values (64 bytes, one tile row); K is padded to 32 and N to 32
-//! with zeros, so every tile load is whole.
+//! with zeros, so every tile load is whole. A (`M × K`, [`Bf16Rows`]) is *tiled*: groups of 16
+//! rows, each group `K/32` chunks of 16 rows × 32 values stored contiguously (1 KB, one tile).
+//! Both operands' tile loads then read 1 KB in one run with a 64-byte stride; with A's rows `K`
+//! apart the tile loads — not the multiply-adds — bounded the products (measured: twice the
+//! multiply-adds per second with the tiled A at the encoder's shapes).
 
 use rayon::prelude::*;
 
@@ -171,58 +175,143 @@ fn to_bf16_avx512(src: &[f32], dst: &mut [u16]) {
     }
 }
 
-/// `x · scale`, then [`crate::nn::softmax::softmax_row`], compiled for AVX-512 (the AMX tier's
-/// CPUs have it; the portable build has no wide vectors).
+/// `e^x` on 16 lanes with FMAs: [`crate::nn::fast_exp`]'s reduction and polynomial, fused (a
+/// few ulps from it). For the bf16 paths only, whose results are rounded to bf16 (2⁻⁹) anyway.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn scaled_softmax_avx512(row: &mut [f32], scale: f32) {
+#[inline(always)]
+fn exp512_fma(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
     use std::arch::x86_64::*;
-    // The max and the sum are reductions, which the compiler keeps in order (one scalar chain,
-    // ~4 cycles a value): 16-wide accumulators instead.
-    let n = row.len();
-    let p = row.as_mut_ptr();
-    let full = n / 16 * 16;
-    let vs = _mm512_set1_ps(scale);
-    let mut vm = _mm512_set1_ps(f32::NEG_INFINITY);
-    let mut i = 0;
-    while i < full {
-        // SAFETY: i + 16 ≤ n.
-        unsafe {
-            let x = _mm512_mul_ps(_mm512_loadu_ps(p.add(i)), vs);
-            _mm512_storeu_ps(p.add(i), x);
-            vm = _mm512_max_ps(vm, x);
-        }
-        i += 16;
+    // SAFETY (whole body): register arithmetic; AVX-512F (hence FMA) enabled by the caller.
+    unsafe {
+        let s = _mm512_set1_ps;
+        let x = _mm512_max_ps(_mm512_min_ps(x, s(88.0)), s(-87.0));
+        let magic = s(12_582_912.0);
+        let big = _mm512_fmadd_ps(x, s(std::f32::consts::LOG2_E), magic);
+        let n = _mm512_sub_ps(big, magic);
+        let k = _mm512_sub_epi32(_mm512_castps_si512(big), _mm512_castps_si512(magic));
+        let r = _mm512_fnmadd_ps(n, s(0.693_145_75), x);
+        let r = _mm512_fnmadd_ps(n, s(1.428_606_8e-6), r);
+        let mut q = _mm512_fmadd_ps(r, s(1.0 / 720.0), s(1.0 / 120.0));
+        q = _mm512_fmadd_ps(r, q, s(1.0 / 24.0));
+        q = _mm512_fmadd_ps(r, q, s(1.0 / 6.0));
+        q = _mm512_fmadd_ps(r, q, s(0.5));
+        q = _mm512_fmadd_ps(r, q, s(1.0));
+        q = _mm512_fmadd_ps(r, q, s(1.0));
+        let scale = _mm512_castsi512_ps(_mm512_slli_epi32(
+            _mm512_add_epi32(k, _mm512_set1_epi32(127)),
+            23,
+        ));
+        _mm512_mul_ps(q, scale)
     }
-    let mut m = _mm512_reduce_max_ps(vm);
-    for x in &mut row[full..] {
-        *x *= scale;
-        m = m.max(*x);
-    }
-    row.iter_mut()
-        .for_each(|v| *v = crate::nn::fast_exp(*v - m));
-    let p = row.as_ptr();
-    let mut acc = _mm512_setzero_ps();
-    let mut i = 0;
-    while i < full {
-        // SAFETY: i + 16 ≤ n.
-        acc = _mm512_add_ps(acc, unsafe { _mm512_loadu_ps(p.add(i)) });
-        i += 16;
-    }
-    let s = _mm512_reduce_add_ps(acc) + row[full..].iter().sum::<f32>();
-    let inv = 1.0 / s;
-    row.iter_mut().for_each(|v| *v *= inv);
 }
 
-fn scaled_softmax(row: &mut [f32], scale: f32) {
+/// GELU on 16 lanes for the bf16 sink: [`crate::nn::gelu_fast`]'s formula (Abramowitz–Stegun
+/// erf) with FMAs and a refined reciprocal instead of the division — within ~1e-6 of it, far
+/// below the bf16 rounding that follows (the f32 paths keep the bit-exact [`gelu512`]).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn gelu512_fma(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+    use std::arch::x86_64::*;
+    // SAFETY (whole body): register arithmetic; AVX-512F enabled by the caller.
+    unsafe {
+        let s = _mm512_set1_ps;
+        let z = _mm512_mul_ps(x, s(std::f32::consts::FRAC_1_SQRT_2));
+        let a = _mm512_abs_ps(z);
+        let den = _mm512_fmadd_ps(s(0.327_591_1), a, s(1.0));
+        // rcp14 + one Newton step: ~2⁻²⁸ relative.
+        let t0 = _mm512_rcp14_ps(den);
+        let t = _mm512_mul_ps(t0, _mm512_fnmadd_ps(den, t0, s(2.0)));
+        let mut p = _mm512_fmadd_ps(s(1.061_405_4), t, s(-1.453_152));
+        p = _mm512_fmadd_ps(p, t, s(1.421_413_8));
+        p = _mm512_fmadd_ps(p, t, s(-0.284_496_74));
+        p = _mm512_fmadd_ps(p, t, s(0.254_829_6));
+        p = _mm512_mul_ps(p, t);
+        let e = _mm512_fnmadd_ps(
+            p,
+            exp512_fma(_mm512_mul_ps(_mm512_sub_ps(s(0.0), a), a)),
+            s(1.0),
+        );
+        // erf carries z's sign.
+        let sign = _mm512_and_si512(_mm512_castps_si512(z), _mm512_set1_epi32(i32::MIN));
+        let erf = _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(e), sign));
+        let h = _mm512_mul_ps(s(0.5), x);
+        _mm512_fmadd_ps(h, erf, h)
+    }
+}
+
+/// `softmax(scale · row)` in f32, rounded to bf16 into row `r` of a tiled operand of `kp`
+/// columns (`out`), in AVX-512 registers: 16-wide max and sum (the compiler keeps scalar
+/// reductions in order, ~4 cycles a value), [`exp512_fma`], the normalisation fused with the
+/// conversion. `row` is left holding the unnormalised exponentials.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+fn softmax_bf16_avx512(row: &mut [f32], scale: f32, out: &mut [u16], kp: usize, r: usize) {
+    use std::arch::x86_64::*;
+    let n = row.len();
+    let p = row.as_mut_ptr();
+    let mask = |i: usize| -> u16 {
+        let left = n - i;
+        if left >= 16 {
+            0xffff
+        } else {
+            ((1u32 << left) - 1) as u16
+        }
+    };
+    // SAFETY (whole body): every load and store is masked to the row's `n` values; the bf16
+    // stores go to row r's runs of `out` (asserted in range below).
+    unsafe {
+        let vs = _mm512_set1_ps(scale);
+        let ninf = _mm512_set1_ps(f32::NEG_INFINITY);
+        let mut vm = ninf;
+        for i in (0..n).step_by(16) {
+            let x = _mm512_mask_loadu_ps(ninf, mask(i), p.add(i));
+            vm = _mm512_max_ps(vm, _mm512_mul_ps(x, vs));
+        }
+        let m = _mm512_set1_ps(_mm512_reduce_max_ps(vm));
+        let mut acc = _mm512_setzero_ps();
+        for i in (0..n).step_by(16) {
+            let k = mask(i);
+            let x = _mm512_mul_ps(_mm512_maskz_loadu_ps(k, p.add(i)), vs);
+            let e = _mm512_maskz_mov_ps(k, exp512_fma(_mm512_sub_ps(x, m)));
+            _mm512_mask_storeu_ps(p.add(i), k, e);
+            acc = _mm512_add_ps(acc, e);
+        }
+        let inv = _mm512_set1_ps(1.0 / _mm512_reduce_add_ps(acc));
+        for c in (0..n).step_by(32) {
+            let o = tiled(kp, r, c);
+            assert!(o + 32.min(n - c) <= out.len());
+            let lo = _mm512_mul_ps(_mm512_maskz_loadu_ps(mask(c), p.add(c)), inv);
+            let hi = if c + 16 < n {
+                _mm512_mul_ps(_mm512_maskz_loadu_ps(mask(c + 16), p.add(c + 16)), inv)
+            } else {
+                _mm512_setzero_ps()
+            };
+            let h = _mm512_cvtne2ps_pbh(hi, lo);
+            let k32 = if n - c >= 32 {
+                u32::MAX
+            } else {
+                (1u32 << (n - c)) - 1
+            };
+            _mm512_mask_storeu_epi16(
+                out.as_mut_ptr().add(o).cast(),
+                k32,
+                std::mem::transmute::<__m512bh, __m512i>(h),
+            );
+        }
+    }
+}
+
+/// `softmax(scale · row)` rounded to bf16 into row `r` of the tiled `out` (`kp` columns).
+fn softmax_to_bf16(row: &mut [f32], scale: f32, out: &mut [u16], kp: usize, r: usize) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the feature was detected at run time.
-        unsafe { scaled_softmax_avx512(row, scale) };
+    if avx512_bf16() {
+        // SAFETY: the features were detected at run time.
+        unsafe { softmax_bf16_avx512(row, scale, out, kp, r) };
         return;
     }
     row.iter_mut().for_each(|x| *x *= scale);
     crate::nn::softmax::softmax_row(row);
+    put_row(out, kp, r, row);
 }
 
 /// bf16 bits → f32.
@@ -291,7 +380,8 @@ pub enum Epilogue<'a> {
 enum BlockOut<'e> {
     /// f32 rows (`stride` apart) through an epilogue; the residual's γ is this block's slice.
     F32(*mut f32, usize, Epilogue<'e>),
-    /// `gelu(y)` as bf16 rows (`stride` apart).
+    /// `gelu(y)` as bf16 into a tiled operand of `kp` columns (the pointer at the block's first
+    /// row and column; row `r` at [`tiled_row`]`(kp, r)` from it).
     GeluBf16(*mut u16, usize),
 }
 
@@ -428,11 +518,11 @@ unsafe fn block_epilogue_avx512(
                         _mm512_mask_storeu_ps(d, m, val);
                     }
                 }
-                BlockOut::GeluBf16(p, stride) => {
-                    let h = _mm512_cvtne2ps_pbh(gelu512(y[1]), gelu512(y[0]));
+                BlockOut::GeluBf16(p, kp) => {
+                    let h = _mm512_cvtne2ps_pbh(gelu512_fma(y[1]), gelu512_fma(y[0]));
                     let m = (masks[0] as u32) | ((masks[1] as u32) << 16);
                     _mm512_mask_storeu_epi16(
-                        p.add(r * stride).cast(),
+                        p.add(tiled_row(kp, r)).cast(),
                         m,
                         std::mem::transmute::<__m512bh, __m512i>(h),
                     );
@@ -471,8 +561,8 @@ fn epilogue_row(dst: &mut [f32], c: &[f32], b: Option<&[f32]>, e: Epilogue<'_>) 
 }
 
 /// Activations rounded to bf16 for the tiles: `M × K` real values in a buffer of `Mp × Kp`
-/// (rows padded to 32, columns to a multiple of 32, padding zero) — the A operand of
-/// [`linear_bf16_rows`]. Producers write it directly ([`layernorm_bf16`], a GELU product's
+/// (rows padded to 32, columns to a multiple of 32, padding zero), tiled (module docs: value
+/// `(r, c)` at [`tiled`]`(Kp, r, c)`) — the A operand of [`linear_bf16_rows`]. Producers write it directly ([`layernorm_bf16`], a GELU product's
 /// [`Sink::GeluBf16`], [`attention_bf16_rows`]), so the next product neither converts nor
 /// allocates; [`Bf16Rows::reset`] keeps the allocation between uses.
 #[derive(Clone, Debug, Default)]
@@ -499,10 +589,16 @@ impl Bf16Rows {
         (self.m, self.k, self.kp) = (m, k, kp);
         if kp > k {
             for r in 0..m {
-                self.data[r * kp + k..(r + 1) * kp].fill(0);
+                let o = tiled(kp, r, k);
+                self.data[o..o + (kp - k)].fill(0);
             }
         }
-        self.data[m * kp..mp * kp].fill(0);
+        for r in m..mp {
+            for c in (0..kp).step_by(32) {
+                let o = tiled(kp, r, c);
+                self.data[o..o + 32].fill(0);
+            }
+        }
     }
 
     /// Rounds `x` (`m × k` row-major) into the buffer.
@@ -512,9 +608,9 @@ impl Bf16Rows {
             "Bf16Rows::fill: input shorter than {m}×{k}"
         );
         let kp = padded(k);
-        self.write_blocks(m, k, SERIAL_BELOW, |r0, rows| {
-            for (i, d) in rows.chunks_exact_mut(kp).enumerate() {
-                to_bf16_slice(&x[(r0 + i) * k..(r0 + i + 1) * k], &mut d[..k]);
+        self.write_blocks(m, k, SERIAL_BELOW, |r0, group| {
+            for i in 0..16.min(m - r0) {
+                put_row(group, kp, i, &x[(r0 + i) * k..(r0 + i + 1) * k]);
             }
         });
     }
@@ -524,16 +620,22 @@ impl Bf16Rows {
     pub fn write_rows(&mut self, m: usize, k: usize, row: impl Fn(usize, &mut [u16]) + Sync) {
         let kp = padded(k);
         // A gather is mostly copies: below ~1 MB of it, waking the pool costs more.
-        self.write_blocks(m, k, SERIAL_BELOW * 4, |r0, rows| {
-            for (i, d) in rows.chunks_exact_mut(kp).enumerate() {
-                row(r0 + i, &mut d[..k]);
+        self.write_blocks(m, k, SERIAL_BELOW * 4, |r0, group| {
+            // The row is gathered contiguously, then copied into its chunks.
+            let mut scratch = vec![0u16; k];
+            for i in 0..16.min(m - r0) {
+                row(r0 + i, &mut scratch);
+                for (o, cols) in row_runs(kp, i, 0, k) {
+                    group[o..o + cols.len()].copy_from_slice(&scratch[cols]);
+                }
             }
         });
     }
 
-    /// Shapes the buffer for `m × k` and hands `block(first_row, rows)` the rows 16 at a time
-    /// (`padded(k)` apart, the first `k` of each to write): on the calling thread when `m·k` is
-    /// below `serial_below`, else in parallel.
+    /// Shapes the buffer for `m × k` and hands `block(first_row, group)` each group of 16 rows
+    /// (`16 · padded(k)` values, tiled: local row `i`, column `c` at `tiled(padded(k), i, c)`;
+    /// the producer writes the group's real rows, columns `0 .. k`): on the calling thread when
+    /// `m·k` is below `serial_below`, else in parallel.
     fn write_blocks(
         &mut self,
         m: usize,
@@ -544,13 +646,12 @@ impl Bf16Rows {
         self.reset(m, k);
         let kp = self.kp;
         let f = |(b, rows): (usize, &mut [u16])| block(b * 16, rows);
+        // Whole groups: a partial group's chunks still span 16 rows.
+        let len = m.div_ceil(16) * 16 * kp;
         if m * k < serial_below {
-            self.data[..m * kp]
-                .chunks_mut(kp * 16)
-                .enumerate()
-                .for_each(f);
+            self.data[..len].chunks_mut(kp * 16).enumerate().for_each(f);
         } else {
-            self.data[..m * kp]
+            self.data[..len]
                 .par_chunks_mut(kp * 16)
                 .enumerate()
                 .for_each(f);
@@ -565,6 +666,79 @@ impl Bf16Rows {
     /// Columns `K`.
     pub fn cols(&self) -> usize {
         self.k
+    }
+
+    /// The value at row `r`, column `c` (bf16 bits; padding reads 0).
+    ///
+    /// # Panics
+    /// Outside the padded `Mp × Kp`.
+    pub fn get(&self, r: usize, c: usize) -> u16 {
+        assert!(
+            r < padded(self.m) && c < self.kp,
+            "Bf16Rows::get: ({r}, {c}) outside {}×{}",
+            self.m,
+            self.k
+        );
+        self.data[tiled(self.kp, r, c)]
+    }
+}
+
+/// Where value `(r, c)` of a tiled A operand with `kp` columns lives (module docs): group
+/// `r / 16` (`16 · kp` values), chunk `c / 32` (16 rows × 32), row `r % 16`, column `c % 32`.
+#[inline(always)]
+pub fn tiled(kp: usize, r: usize, c: usize) -> usize {
+    tiled_row(kp, r) + (c / 32) * 512 + c % 32
+}
+
+/// Offset of row `r`'s first chunk in a tiled operand (add `(c / 32) · 512` for later chunks).
+#[inline(always)]
+fn tiled_row(kp: usize, r: usize) -> usize {
+    (r / 16) * 16 * kp + (r % 16) * 32
+}
+
+/// The contiguous runs of row `r`, columns `c0 .. c0 + n` of a tiled operand: `(offset, the
+/// columns − c0 it holds)`, one per 32-column chunk touched.
+#[inline]
+fn row_runs(
+    kp: usize,
+    r: usize,
+    c0: usize,
+    n: usize,
+) -> impl Iterator<Item = (usize, std::ops::Range<usize>)> {
+    let mut c = c0;
+    std::iter::from_fn(move || {
+        (c < c0 + n).then(|| {
+            let len = (32 - c % 32).min(c0 + n - c);
+            let run = (tiled(kp, r, c), c - c0..c - c0 + len);
+            c += len;
+            run
+        })
+    })
+}
+
+/// Rounds `src` into row `r` (columns `0 .. src.len()`) of a tiled operand (or of a group, `r`
+/// < 16).
+#[inline]
+fn put_row(data: &mut [u16], kp: usize, r: usize, src: &[f32]) {
+    for (o, cols) in row_runs(kp, r, 0, src.len()) {
+        let n = cols.len();
+        to_bf16_slice(&src[cols], &mut data[o..o + n]);
+    }
+}
+
+/// [`put_row`] at columns `c0 ..` behind a raw pointer (tasks writing disjoint parts).
+///
+/// # Safety
+/// `data` is valid for writes at every [`tiled`]`(kp, r, c)`, `c0 ≤ c < c0 + src.len()`, and no
+/// one else accesses those values meanwhile.
+#[inline]
+unsafe fn put_row_raw(data: *mut u16, kp: usize, r: usize, c0: usize, src: &[f32]) {
+    for (o, cols) in row_runs(kp, r, c0, src.len()) {
+        let n = cols.len();
+        // SAFETY: per the function's contract.
+        to_bf16_slice(&src[cols], unsafe {
+            std::slice::from_raw_parts_mut(data.add(o), n)
+        });
     }
 }
 
@@ -582,11 +756,11 @@ const SERIAL_STEPS_BELOW: usize = 1024;
 pub fn layernorm_bf16(x: &[f32], w: &[f32], b: &[f32], dim: usize, eps: f32, out: &mut Bf16Rows) {
     let m = x.len() / dim;
     let kp = padded(dim);
-    out.write_blocks(m, dim, SERIAL_BELOW, |r0, rows| {
+    out.write_blocks(m, dim, SERIAL_BELOW, |r0, group| {
         let mut row = vec![0f32; dim];
-        for (i, o) in rows.chunks_exact_mut(kp).enumerate() {
+        for i in 0..16.min(m - r0) {
             layernorm_row_wide(&x[(r0 + i) * dim..(r0 + i + 1) * dim], w, b, eps, &mut row);
-            to_bf16_slice(&row, &mut o[..dim]);
+            put_row(group, kp, i, &row);
         }
     });
 }
@@ -718,6 +892,13 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
             let a = &xa.data[bi * 32 * kp..];
             let p0 = &w.data[(2 * bj) * kp * 16..];
             let p1 = &w.data[(2 * bj + 1) * kp * 16..];
+            // The weights stream from memory once per frame (~3.5 MB a ViT-S block, more than
+            // L2): while this column block's row blocks run, fetch the next column block's
+            // panels into L2, a 1/mb share per row block.
+            if bj + 1 < nb {
+                let next = &w.data[(2 * bj + 2) * kp * 16..(2 * bj + 4) * kp * 16];
+                prefetch_share(next, bi, mb);
+            }
             // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16; C is
             // 32×32.
             unsafe {
@@ -728,6 +909,7 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                     p0.as_ptr(),
                     p1.as_ptr(),
                     c.as_mut_ptr(),
+                    32,
                 )
             };
             let rows = 32.min(m - bi * 32);
@@ -746,7 +928,9 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                         e => e,
                     },
                 ),
-                Dst::Bf16(p, okp) => BlockOut::GeluBf16(unsafe { p.add(i0 * okp + j0) }, *okp),
+                Dst::Bf16(p, okp) => {
+                    BlockOut::GeluBf16(unsafe { p.add(tiled(*okp, i0, j0)) }, *okp)
+                }
             };
             if wide {
                 // SAFETY: AVX-512 F/BW/BF16 detected; the block's rows and columns are in the
@@ -766,11 +950,12 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                             unsafe { std::slice::from_raw_parts_mut(p.add(r * stride), cols) };
                         epilogue_row(dst, src, bias, e);
                     }
-                    BlockOut::GeluBf16(p, stride) => {
+                    BlockOut::GeluBf16(p, kp) => {
                         epilogue_row(&mut y[..cols], src, bias, Epilogue::Gelu);
-                        // SAFETY: as above.
-                        let dst =
-                            unsafe { std::slice::from_raw_parts_mut(p.add(r * stride), cols) };
+                        // SAFETY: as above (the block's columns lie in one chunk).
+                        let dst = unsafe {
+                            std::slice::from_raw_parts_mut(p.add(tiled_row(kp, r)), cols)
+                        };
                         to_bf16_slice(&y[..cols], dst);
                     }
                 }
@@ -838,8 +1023,52 @@ pub fn attention_bf16_rows(
 enum AttnDst {
     /// `t × d` f32.
     F32(*mut f32),
-    /// `Tp × kp` bf16.
+    /// `Tp × kp` bf16, tiled.
     Bf16(*mut u16, usize),
+}
+
+/// Head `h`'s operands from `qkv` (`t × 3d` f32) in bf16, `tp × hp` padded (padding left as
+/// the caller zeroed it): Q tiled (the A operand of the scores), Kᵀ as VNNI panels (K-dim `hp`,
+/// N `tp`: per 16 keys, each pair of features one 64-byte row), V as VNNI panels (K-dim `tp`,
+/// N `hp`: per 16 features, each pair of keys one row).
+fn pack_head(
+    qkv: &[f32],
+    h: usize,
+    t: usize,
+    d: usize,
+    hd: usize,
+    (tp, hp): (usize, usize),
+    (q, kt, v): (&mut [u16], &mut [u16], &mut [u16]),
+) {
+    let pairs = hd.div_ceil(2);
+    // Rows rounded with the vector conversion; the odd tails stay zero.
+    let (mut kr, mut v0, mut v1) = (vec![0u16; hp], vec![0u16; hp], vec![0u16; hp]);
+    let col = |j: usize, part: usize| &qkv[j * 3 * d + part * d + h * hd..][..hd];
+    for j in 0..t {
+        put_row(q, hp, j, col(j, 0));
+        to_bf16_slice(col(j, 1), &mut kr);
+        // Kᵀ[c][j] = K[j][c]: key j's feature pairs go down its panel's column (u32 units).
+        let base = (j / 16) * hp * 16 + (j % 16) * 2;
+        for (p, pair) in kr[..2 * pairs].chunks_exact(2).enumerate() {
+            kt[base + p * 32..base + p * 32 + 2].copy_from_slice(pair);
+        }
+    }
+    for jp in 0..t.div_ceil(2) {
+        to_bf16_slice(col(2 * jp, 2), &mut v0);
+        if 2 * jp + 1 < t {
+            to_bf16_slice(col(2 * jp + 1, 2), &mut v1);
+        } else {
+            v1.fill(0);
+        }
+        // V[j][c]: keys 2jp, 2jp + 1 interleaved, 16 features per panel row.
+        for (cp, (a, b)) in v0.chunks_exact(16).zip(v1.chunks_exact(16)).enumerate() {
+            let row = &mut v[cp * tp * 16 + jp * 32..][..32];
+            for ((o, &x), &y) in row.chunks_exact_mut(2).zip(a).zip(b) {
+                o[0] = x;
+                o[1] = y;
+            }
+        }
+    }
 }
 
 fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: usize, scale: f32) {
@@ -847,27 +1076,13 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
     assert!(tier.has_bf16(), "attention_bf16 needs a bf16 tier");
     assert!(qkv.len() >= t * 3 * d && nh * hd <= d);
     let (tp, hp) = (t.div_ceil(32) * 32, hd.div_ceil(32) * 32);
-    // Per head: Q rows (bf16, tp × hp), Kᵀ as VNNI panels (K-dim hp, N tp), V as VNNI panels
+    // Per head: Q (bf16, tp × hp, tiled), Kᵀ as VNNI panels (K-dim hp, N tp), V as VNNI panels
     // (K-dim tp, N hp); padding zero.
     let pack = |h: usize| {
         let mut q = vec![0u16; tp * hp];
         let mut kt = vec![0u16; hp * tp];
         let mut v = vec![0u16; tp * hp];
-        // k and v rows rounded with the vector conversion, then scattered into the panels.
-        let (mut kr, mut vr) = (vec![0u16; hd], vec![0u16; hd]);
-        for j in 0..t {
-            let row = &qkv[j * 3 * d..];
-            to_bf16_slice(&row[h * hd..(h + 1) * hd], &mut q[j * hp..j * hp + hd]);
-            to_bf16_slice(&row[d + h * hd..d + (h + 1) * hd], &mut kr);
-            to_bf16_slice(&row[2 * d + h * hd..2 * d + (h + 1) * hd], &mut vr);
-            let (panel, jj) = (j / 16, j % 16);
-            for c in 0..hd {
-                // Kᵀ[c][j]: panel of j, pair row c/2.
-                kt[panel * hp * 16 + ((c / 2) * 16 + jj) * 2 + c % 2] = kr[c];
-                // V[j][c]: panel of c, pair row j/2.
-                v[(c / 16) * tp * 16 + ((j / 2) * 16 + c % 16) * 2 + j % 2] = vr[c];
-            }
-        }
+        pack_head(qkv, h, t, d, hd, (tp, hp), (&mut q, &mut kt, &mut v));
         (q, kt, v)
     };
     struct Out(AttnDst);
@@ -890,7 +1105,7 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
             // Scores for 32 query rows, 32 keys at a time.
             for bj in 0..tp / 32 {
                 // SAFETY: q has 32 rows of hp from bi·32; the Kᵀ panels 2bj, 2bj+1 have hp/2 rows of
-                // 32 u16; c is 32×32.
+                // 32 u16; sc is 32 rows of tp, this block its columns bj·32 ..
                 unsafe {
                     block_product(
                         tier,
@@ -898,19 +1113,14 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
                         hp,
                         kt[2 * bj * hp * 16..].as_ptr(),
                         kt[(2 * bj + 1) * hp * 16..].as_ptr(),
-                        c.as_mut_ptr(),
+                        sc[bj * 32..].as_mut_ptr(),
+                        tp,
                     )
                 };
-                for r in 0..32 {
-                    sc[r * tp + bj * 32..r * tp + bj * 32 + 32]
-                        .copy_from_slice(&c[r * 32..r * 32 + 32]);
-                }
             }
             // Softmax over the t real keys (padding keys get probability 0), in f32.
             for r in 0..32 {
-                let row = &mut sc[r * tp..r * tp + t];
-                scaled_softmax(row, scale);
-                to_bf16_slice(row, &mut p[r * tp..r * tp + t]);
+                softmax_to_bf16(&mut sc[r * tp..r * tp + t], scale, &mut p, tp, r);
             }
             let rows = 32.min(t.saturating_sub(bi * 32));
             for bc in 0..hp / 32 {
@@ -923,6 +1133,7 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
                         v[2 * bc * tp * 16..].as_ptr(),
                         v[(2 * bc + 1) * tp * 16..].as_ptr(),
                         c.as_mut_ptr(),
+                        32,
                     )
                 };
                 let cols = 32.min(hd.saturating_sub(bc * 32));
@@ -931,15 +1142,13 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
                     let col = h * hd + bc * 32;
                     let src = &c[r * 32..r * 32 + cols];
                     // SAFETY: row i < t, columns col .. col + cols < (h+1)·hd ≤ d of the output
-                    // (f32 t × d, or bf16 rows of kp ≥ d); only this task writes them.
+                    // (f32 t × d, or a tiled bf16 operand of kp ≥ d); only this task writes them.
                     match o.0 {
                         AttnDst::F32(p) => {
                             unsafe { std::slice::from_raw_parts_mut(p.add(i * d + col), cols) }
                                 .copy_from_slice(src)
                         }
-                        AttnDst::Bf16(p, kp) => to_bf16_slice(src, unsafe {
-                            std::slice::from_raw_parts_mut(p.add(i * kp + col), cols)
-                        }),
+                        AttnDst::Bf16(p, kp) => unsafe { put_row_raw(p, kp, i, col, src) },
                     }
                 }
             }
@@ -987,17 +1196,20 @@ mod amx {
     }
 
     /// `c[32×32] = A[32 × kp] · (panels p0, p1)`: tiles 0–3 accumulate the four 16×16 quarters,
-    /// 4–5 hold A's two row halves, 6–7 the two B panels, 32 values of k per step.
+    /// 4–5 hold A's two row halves, 6–7 the two B panels, 32 values of k per step; every load
+    /// is 1 KB in one run (64-byte stride).
     ///
     /// # Safety
-    /// Tiles configured ([`configure`]); `a` has 32 rows of `kp` bf16 (stride `kp`), `p0`/`p1`
-    /// `kp/2` rows of 32 bf16, `c` room for 32×32 f32; `kp` a multiple of 32.
+    /// Tiles configured ([`configure`]); `a` has two tiled groups of 16 rows of `kp` bf16
+    /// ([`super::Bf16Rows`]), `p0`/`p1` `kp/2` rows of 32 bf16, `c` room for 32 rows of 32 f32
+    /// `ldc` apart; `kp` a multiple of 32.
     pub unsafe fn block_32x32(
         a: *const u16,
         kp: usize,
         p0: *const u16,
         p1: *const u16,
         c: *mut f32,
+        ldc: usize,
     ) {
         // SAFETY: per the function's contract: every tile load and store stays in its operand.
         unsafe {
@@ -1008,7 +1220,7 @@ mod amx {
                 "tilezero tmm3",
                 options(nostack, nomem)
             );
-            let (sa, sb, sc) = (kp * 2, 64usize, 32 * 4usize);
+            let (sa, sb, sc) = (64usize, 64usize, ldc * 4);
             let a1 = a.add(16 * kp);
             let mut kk = 0;
             while kk < kp {
@@ -1021,8 +1233,8 @@ mod amx {
                     "tdpbf16ps tmm1, tmm4, tmm7",
                     "tdpbf16ps tmm2, tmm5, tmm6",
                     "tdpbf16ps tmm3, tmm5, tmm7",
-                    a0 = in(reg) a.add(kk),
-                    a1 = in(reg) a1.add(kk),
+                    a0 = in(reg) a.add(kk * 16),
+                    a1 = in(reg) a1.add(kk * 16),
                     sa = in(reg) sa,
                     b0 = in(reg) p0.add(kk * 16),
                     b1 = in(reg) p1.add(kk * 16),
@@ -1038,8 +1250,8 @@ mod amx {
                 "tilestored [{c3} + {sc}*1], tmm3",
                 c0 = in(reg) c,
                 c1 = in(reg) c.add(16),
-                c2 = in(reg) c.add(16 * 32),
-                c3 = in(reg) c.add(16 * 32 + 16),
+                c2 = in(reg) c.add(16 * ldc),
+                c3 = in(reg) c.add(16 * ldc + 16),
                 sc = in(reg) sc,
                 options(nostack)
             );
@@ -1057,8 +1269,9 @@ mod avx512 {
     /// `c[32×32] = A[32 × kp] · (panels p0, p1)`.
     ///
     /// # Safety
-    /// AVX-512 F/BW/BF16 present; `a` has 32 rows of `kp` bf16 (stride `kp`), `p0`/`p1` `kp/2`
-    /// rows of 32 bf16, `c` room for 32×32 f32; `kp` even.
+    /// AVX-512 F/BW/BF16 present; `a` has two tiled groups of 16 rows of `kp` bf16
+    /// ([`super::Bf16Rows`]), `p0`/`p1` `kp/2` rows of 32 bf16, `c` room for 32 rows of 32 f32
+    /// `ldc` apart; `kp` a multiple of 32.
     #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
     pub unsafe fn block_32x32(
         a: *const u16,
@@ -1066,6 +1279,7 @@ mod avx512 {
         p0: *const u16,
         p1: *const u16,
         c: *mut f32,
+        ldc: usize,
     ) {
         // SAFETY (whole body): every load reads inside A's 32 rows or a panel's kp/2 rows, every
         // store inside C (the contract).
@@ -1078,19 +1292,38 @@ mod avx512 {
                     let b1: __m512bh =
                         std::mem::transmute(_mm512_loadu_si512(p1.add(k2 * 32) as *const __m512i));
                     for (r, acc) in acc.iter_mut().enumerate() {
-                        let pair = (a.add((r0 + r) * kp + 2 * k2) as *const u32).read_unaligned();
+                        let at = super::tiled(kp, r0 + r, 2 * k2);
+                        let pair = (a.add(at) as *const u32).read_unaligned();
                         let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair as i32));
                         acc[0] = _mm512_dpbf16_ps(acc[0], av, b0);
                         acc[1] = _mm512_dpbf16_ps(acc[1], av, b1);
                     }
                 }
                 for (r, acc) in acc.iter().enumerate() {
-                    _mm512_storeu_ps(c.add((r0 + r) * 32), acc[0]);
-                    _mm512_storeu_ps(c.add((r0 + r) * 32 + 16), acc[1]);
+                    _mm512_storeu_ps(c.add((r0 + r) * ldc), acc[0]);
+                    _mm512_storeu_ps(c.add((r0 + r) * ldc + 16), acc[1]);
                 }
             }
         }
     }
+}
+
+/// Asks for share `i` of `n` of `data` in L2 (`prefetcht1`, a hint: no fault, no effect on
+/// results).
+#[inline(always)]
+fn prefetch_share(data: &[u16], i: usize, n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T1, _mm_prefetch};
+        let share = data.len().div_ceil(n);
+        let part = &data[(i * share).min(data.len())..((i + 1) * share).min(data.len())];
+        for line in part.chunks(32) {
+            // SAFETY: a prefetch of an address inside `data`; it never faults or writes.
+            unsafe { _mm_prefetch::<_MM_HINT_T1>(line.as_ptr().cast()) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (data, i, n);
 }
 
 /// One 32×32 block product on `tier`'s unit (see [`amx::block_32x32`] for the operands).
@@ -1106,13 +1339,14 @@ unsafe fn block_product(
     p0: *const u16,
     p1: *const u16,
     c: *mut f32,
+    ldc: usize,
 ) {
     // SAFETY: the caller's contract.
     unsafe {
         match tier {
-            CpuTier::AmxBf16 => amx::block_32x32(a, kp, p0, p1, c),
+            CpuTier::AmxBf16 => amx::block_32x32(a, kp, p0, p1, c, ldc),
             #[cfg(target_arch = "x86_64")]
-            CpuTier::Avx512Bf16 => avx512::block_32x32(a, kp, p0, p1, c),
+            CpuTier::Avx512Bf16 => avx512::block_32x32(a, kp, p0, p1, c, ldc),
             _ => unreachable!("block products run only on a bf16 tier"),
         }
     }
@@ -1121,7 +1355,14 @@ unsafe fn block_product(
 #[cfg(not(target_arch = "x86_64"))]
 mod amx {
     pub unsafe fn configure() {}
-    pub unsafe fn block_32x32(_: *const u16, _: usize, _: *const u16, _: *const u16, _: *mut f32) {
+    pub unsafe fn block_32x32(
+        _: *const u16,
+        _: usize,
+        _: *const u16,
+        _: *const u16,
+        _: *mut f32,
+        _: usize,
+    ) {
         unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
     }
 }
@@ -1210,6 +1451,41 @@ mod tests {
         }
     }
 
+    /// The bf16 paths' FMA exponential and GELU against f64 / libm references (dense grid).
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn fma_exp_and_gelu_are_accurate() {
+        if !avx512_bf16() {
+            eprintln!("no AVX-512 on this CPU: the FMA forms are not used, nothing to check");
+            return;
+        }
+        use std::arch::x86_64::*;
+        let xs: Vec<f32> = (0..=40_000).map(|i| -10.0 + i as f32 * 5e-4).collect();
+        let (mut we, mut wg) = (0f64, 0f64);
+        for c in xs.chunks(16) {
+            let mut v = [0f32; 16];
+            v[..c.len()].copy_from_slice(c);
+            let (mut e, mut g) = ([0f32; 16], [0f32; 16]);
+            // SAFETY: AVX-512 detected above; 16-value arrays.
+            unsafe {
+                let x = _mm512_loadu_ps(v.as_ptr());
+                _mm512_storeu_ps(
+                    e.as_mut_ptr(),
+                    exp512_fma(_mm512_mul_ps(x, _mm512_set1_ps(8.0))),
+                );
+                _mm512_storeu_ps(g.as_mut_ptr(), gelu512_fma(x));
+            }
+            for i in 0..c.len() {
+                let want = (8.0 * v[i] as f64).exp();
+                we = we.max((e[i] as f64 - want).abs() / want);
+                let wg_ref = crate::nn::gelu(v[i]) as f64;
+                wg = wg.max((g[i] as f64 - wg_ref).abs() / (1.0 + v[i].abs() as f64));
+            }
+        }
+        assert!(we < 1e-6, "exp relative error {we}");
+        assert!(wg < 1e-6, "gelu error {wg}");
+    }
+
     /// The AVX-512 BF16 block product equals an f64 product of the same bf16 operands (and the
     /// AMX block's result, where the CPU has both), whatever tier this process runs.
     #[test]
@@ -1229,8 +1505,11 @@ mod tests {
             let mut xa = Bf16Rows::new();
             xa.fill(&a32, 32, k);
             let w = PackedBf16::new(&w32, k, 32);
-            let mut c = [f32::NAN; 1024];
-            // SAFETY: detected above; A is 32 rows of kp, the panels kp/2 rows of 32.
+            // C rows LDC apart (as the attention scores are); the gaps must stay poisoned.
+            const LDC: usize = 41;
+            let mut c = [f32::NAN; 32 * LDC];
+            // SAFETY: detected above; A is 32 rows of kp, the panels kp/2 rows of 32, C 32 rows
+            // of LDC ≥ 32.
             unsafe {
                 avx512::block_32x32(
                     xa.data.as_ptr(),
@@ -1238,15 +1517,20 @@ mod tests {
                     w.data.as_ptr(),
                     w.data[kp * 16..].as_ptr(),
                     c.as_mut_ptr(),
+                    LDC,
                 )
             };
+            assert!(
+                (0..32).all(|i| c[i * LDC + 32..i * LDC + LDC].iter().all(|v| v.is_nan())),
+                "k {k}: the AVX-512 block wrote between C's rows"
+            );
             let rb = |v: f32| from_bf16(to_bf16(v)) as f64;
             for i in 0..32 {
                 for j in 0..32 {
                     let want: f64 = (0..k)
                         .map(|q| rb(a32[i * k + q]) * rb(w32[q * 32 + j]))
                         .sum();
-                    let got = c[i * 32 + j] as f64;
+                    let got = c[i * LDC + j] as f64;
                     assert!(
                         (got - want).abs() <= 1e-5 * (1.0 + want.abs()) * (k as f64).sqrt(),
                         "k {k} ({i}, {j}): {got} vs {want}"
@@ -1254,7 +1538,7 @@ mod tests {
                 }
             }
             if detect() == CpuTier::AmxBf16 {
-                let mut t = [f32::NAN; 1024];
+                let mut t = [f32::NAN; 32 * LDC];
                 // SAFETY: AMX granted (detected); same operands.
                 unsafe {
                     amx::configure();
@@ -1264,8 +1548,13 @@ mod tests {
                         w.data.as_ptr(),
                         w.data[kp * 16..].as_ptr(),
                         t.as_mut_ptr(),
+                        LDC,
                     )
                 };
+                assert!(
+                    (0..32).all(|i| t[i * LDC + 32..i * LDC + LDC].iter().all(|v| v.is_nan())),
+                    "k {k}: the AMX block wrote between C's rows"
+                );
                 let e = t
                     .iter()
                     .zip(&c)
@@ -1295,7 +1584,7 @@ mod tests {
             let kp = k.div_ceil(32) * 32;
             for i in 0..m.div_ceil(32) * 32 {
                 for j in 0..kp {
-                    let got = rows.data[i * kp + j];
+                    let got = rows.get(i, j);
                     let w = if i < m && j < k {
                         to_bf16(want[i * k + j])
                     } else {
@@ -1333,7 +1622,33 @@ mod tests {
             let mut out = Bf16Rows::new();
             out.data = vec![0xBEEF; 8];
             linear_bf16_rows(&rows, &p, Some(&bias), Sink::GeluBf16(&mut out));
-            check(&out, &via_f32, m, n);
+            // The bf16 sink's GELU (FMA form on AVX-512) may round the other way where the f32
+            // value sits on a bf16 rounding boundary: at most one bf16 step, and rarely (and
+            // its zeros may carry the other sign).
+            let mut off = 0usize;
+            for i in 0..m.div_ceil(32) * 32 {
+                for j in 0..n.div_ceil(32) * 32 {
+                    let (got, want) = (
+                        out.get(i, j),
+                        if i < m && j < n {
+                            to_bf16(via_f32[i * n + j])
+                        } else {
+                            0
+                        },
+                    );
+                    if from_bf16(got) != from_bf16(want) {
+                        off += 1;
+                        assert!(
+                            i < m && j < n && got.abs_diff(want) == 1,
+                            "GELU sink ({i}, {j}) of {m}×{n}: {got:#x} vs {want:#x}"
+                        );
+                    }
+                }
+            }
+            assert!(
+                off * 100 <= m * n,
+                "{m}×{n}: {off} GELU values a bf16 step off"
+            );
             let mut direct = vec![0f32; m * n];
             linear_bf16_rows(
                 &rows,

@@ -7,6 +7,18 @@ pub mod layernorm;
 pub mod matmul;
 pub mod softmax;
 
+/// Runs `f` on a thread of rayon's pool (right here if this thread is one). The CPU stages are
+/// chains of short parallel regions: entered from outside the pool, each region hands its work
+/// to the workers and puts the caller to sleep until they finish (wake-ups both ways, ~10 % of a
+/// bf16 encoder frame measured); on a worker, the caller takes part in each region itself.
+pub fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() {
+        f()
+    } else {
+        rayon::join(f, || ()).0
+    }
+}
+
 /// Exact GELU, `x·Φ(x) = x/2·(1 + erf(x/√2))` (what DINOv2 uses), with libm's `erff`.
 pub fn gelu(x: f32) -> f32 {
     0.5 * x * (1.0 + libm::erff(x * std::f32::consts::FRAC_1_SQRT_2))
