@@ -94,54 +94,56 @@ fn main() {
             let mut x = x0.clone();
             let scale = 1.0 / (hd as f32).sqrt();
             let mut per_op: Vec<Vec<f64>> = vec![Vec::new(); OPS.len()];
-            for rep in 0..reps + 2 {
-                x.copy_from_slice(&x0);
-                let mut acc = [0f64; OPS.len()];
-                for b in &blocks {
-                    let mut lap = |i: usize, f: &mut dyn FnMut()| {
-                        let t0 = Instant::now();
-                        f();
-                        acc[i] += t0.elapsed().as_secs_f64() * 1e3;
-                    };
-                    lap(0, &mut || layernorm_bf16(&x, &lw, &lb, d, 1e-6, &mut xa));
-                    lap(1, &mut || {
-                        linear_bf16_rows(
-                            &xa,
-                            &b.qkv,
-                            Some(&bq),
-                            Sink::F32(&mut qkv, Epilogue::Store),
-                        )
-                    });
-                    lap(2, &mut || {
-                        attention_bf16_rows(&qkv, &mut ha, t, d, nh, hd, scale)
-                    });
-                    lap(3, &mut || {
-                        linear_bf16_rows(
-                            &ha,
-                            &b.proj,
-                            Some(&bp),
-                            Sink::F32(&mut x, Epilogue::Residual(&ls)),
-                        )
-                    });
-                    lap(4, &mut || layernorm_bf16(&x, &lw, &lb, d, 1e-6, &mut xa));
-                    lap(5, &mut || {
-                        linear_bf16_rows(&xa, &b.fc1, Some(&b1), Sink::GeluBf16(&mut ha))
-                    });
-                    lap(6, &mut || {
-                        linear_bf16_rows(
-                            &ha,
-                            &b.fc2,
-                            Some(&b2),
-                            Sink::F32(&mut x, Epilogue::Residual(&ls)),
-                        )
-                    });
-                }
-                if rep >= 2 {
-                    for (v, a) in per_op.iter_mut().zip(acc) {
-                        v.push(a);
+            tinynav::nn::team::with_team(|| {
+                for rep in 0..reps + 2 {
+                    x.copy_from_slice(&x0);
+                    let mut acc = [0f64; OPS.len()];
+                    for b in &blocks {
+                        let mut lap = |i: usize, f: &mut dyn FnMut()| {
+                            let t0 = Instant::now();
+                            f();
+                            acc[i] += t0.elapsed().as_secs_f64() * 1e3;
+                        };
+                        lap(0, &mut || layernorm_bf16(&x, &lw, &lb, d, 1e-6, &mut xa));
+                        lap(1, &mut || {
+                            linear_bf16_rows(
+                                &xa,
+                                &b.qkv,
+                                Some(&bq),
+                                Sink::F32(&mut qkv, Epilogue::Store),
+                            )
+                        });
+                        lap(2, &mut || {
+                            attention_bf16_rows(&qkv, &mut ha, t, d, nh, hd, scale)
+                        });
+                        lap(3, &mut || {
+                            linear_bf16_rows(
+                                &ha,
+                                &b.proj,
+                                Some(&bp),
+                                Sink::F32(&mut x, Epilogue::Residual(&ls)),
+                            )
+                        });
+                        lap(4, &mut || layernorm_bf16(&x, &lw, &lb, d, 1e-6, &mut xa));
+                        lap(5, &mut || {
+                            linear_bf16_rows(&xa, &b.fc1, Some(&b1), Sink::GeluBf16(&mut ha))
+                        });
+                        lap(6, &mut || {
+                            linear_bf16_rows(
+                                &ha,
+                                &b.fc2,
+                                Some(&b2),
+                                Sink::F32(&mut x, Epilogue::Residual(&ls)),
+                            )
+                        });
+                    }
+                    if rep >= 2 {
+                        for (v, a) in per_op.iter_mut().zip(acc) {
+                            v.push(a);
+                        }
                     }
                 }
-            }
+            });
             let ms: Vec<f64> = per_op.into_iter().map(median).collect();
             let total: f64 = ms.iter().sum();
             for ((op, ms), fl) in OPS.iter().zip(&ms).zip(flops) {

@@ -1,11 +1,10 @@
 //! CPU encoder: the reference for the WGSL kernels and a usable backend (dataset generation,
-//! evaluation on machines without a GPU). Matmuls run on the `gemm` crate, element-wise work and
-//! attention heads on rayon.
+//! evaluation on machines without a GPU). Matmuls run on the `gemm` crate (f32) or the bf16
+//! matrix units (`nn::bf16`); every parallel region of a frame goes to one spinning team of
+//! threads (`nn::team`).
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
-
-use rayon::prelude::*;
 
 use crate::encoder::preprocess::preprocess_cpu;
 use crate::encoder::weights::EncoderWeights;
@@ -71,7 +70,7 @@ pub fn patchify(pixels: &[f32], size: InputSize, patch: usize) -> Vec<f32> {
     let (h, w) = (size.height, size.width);
     let k = 3 * patch * patch;
     let mut out = vec![0.0f32; gh * gw * k];
-    out.par_chunks_mut(k).enumerate().for_each(|(i, o)| {
+    crate::nn::team::par_chunks(&mut out, k, |i, o| {
         let (py, px) = (i / gw, i % gw);
         for c in 0..3 {
             for ky in 0..patch {
@@ -170,10 +169,11 @@ impl CpuEncoder {
 
     /// Encodes preprocessed pixels (`3 × H × W`, normalised).
     pub fn encode_pixels(&self, pixels: &[f32], size: InputSize) -> Result<EncoderOutput> {
-        crate::nn::in_pool(|| self.encode_in_pool(pixels, size))
+        // Every op hands out its parallel regions through one spinning team (nn::team).
+        crate::nn::team::with_team(|| self.encode_body(pixels, size))
     }
 
-    fn encode_in_pool(&self, pixels: &[f32], size: InputSize) -> Result<EncoderOutput> {
+    fn encode_body(&self, pixels: &[f32], size: InputSize) -> Result<EncoderOutput> {
         let c = &self.w.config;
         size.validate(c.patch)?;
         if pixels.len() != 3 * size.height * size.width {
@@ -203,9 +203,9 @@ impl CpuEncoder {
         for (i, v) in x[..d].iter_mut().enumerate() {
             *v = w.cls[i];
         }
-        x.par_iter_mut()
-            .zip(pos.par_iter())
-            .for_each(|(v, p)| *v += p);
+        for (v, p) in x.iter_mut().zip(pos.iter()) {
+            *v += p;
+        }
 
         let mut xn = vec![0.0f32; t * d];
         let mut qkv = vec![0.0f32; t * 3 * d];
@@ -263,7 +263,7 @@ impl CpuEncoder {
                     residual(&mut x, &proj, &b.ls1, d);
                     layernorm_cpu(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xn);
                     linear_cpu(&xn, fc1_w, Some(&b.fc1_b), t, hid, d, &mut hbuf);
-                    hbuf.par_chunks_mut(8192).for_each(gelu_slice);
+                    crate::nn::team::par_chunks(&mut hbuf, 8192, |_, c| gelu_slice(c));
                     linear_cpu(&hbuf, fc2_w, Some(&b.fc2_b), t, d, hid, &mut proj);
                     residual(&mut x, &proj, &b.ls2, d);
                 }
@@ -285,13 +285,14 @@ impl CpuEncoder {
 
 /// `x += γ ⊙ y` row-wise.
 fn residual(x: &mut [f32], y: &[f32], gamma: &[f32], d: usize) {
-    x.par_chunks_mut(d)
-        .zip(y.par_chunks(d))
-        .for_each(|(xr, yr)| {
+    // 16 rows a task: a 384-wide row is too little work to hand out alone.
+    crate::nn::team::par_chunks(x, 16 * d, |i, xs| {
+        for (xr, yr) in xs.chunks_mut(d).zip(y[i * 16 * d..].chunks(d)) {
             for ((a, &b), &g) in xr.iter_mut().zip(yr).zip(gamma) {
                 *a += g * b;
             }
-        });
+        }
+    });
 }
 
 /// Query rows per attention task: the scores of one task are `ATTN_ROWS × t`, so memory grows
@@ -310,7 +311,7 @@ fn attention(qkv: &[f32], attn: &mut [f32], t: usize, d: usize, nh: usize, hd: u
     unsafe impl Sync for Out {}
     let o = Out(attn.as_mut_ptr());
     assert!(qkv.len() >= t * 3 * d && attn.len() >= t * d);
-    (0..blocks * nh).into_par_iter().for_each(|task| {
+    crate::nn::team::par_tasks(blocks * nh, |task| {
         let o = &o;
         let (blk, h) = (task / nh, task % nh);
         let r0 = blk * ATTN_ROWS;

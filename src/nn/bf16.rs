@@ -651,10 +651,7 @@ impl Bf16Rows {
         if m * k < serial_below {
             self.data[..len].chunks_mut(kp * 16).enumerate().for_each(f);
         } else {
-            self.data[..len]
-                .par_chunks_mut(kp * 16)
-                .enumerate()
-                .for_each(f);
+            crate::nn::team::par_chunks(&mut self.data[..len], kp * 16, |b, rows| f((b, rows)));
         }
     }
 
@@ -967,10 +964,9 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
     if mb * nb * (kp / 32) < SERIAL_STEPS_BELOW {
         run(0..mb * nb);
     } else {
-        (0..tasks)
-            .into_par_iter()
-            .map(|t| t * blocks_per_task..((t + 1) * blocks_per_task).min(mb * nb))
-            .for_each(run);
+        crate::nn::team::par_tasks(tasks, |t| {
+            run(t * blocks_per_task..((t + 1) * blocks_per_task).min(mb * nb))
+        });
     }
 }
 
@@ -1091,7 +1087,7 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
     let o = Out(dst);
     let blocks = tp / 32;
     // One task per head: pack its q, kᵀ, v, then all its query blocks (one parallel region).
-    (0..nh).into_par_iter().for_each(|h| {
+    crate::nn::team::par_tasks(nh, |h| {
         let o = &o;
         let (q, kt, v) = &pack(h);
         let mut sc = vec![0f32; 32 * tp];

@@ -27,15 +27,15 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
 
 /// CPU LayerNorm of `rows` rows of `dim` values.
 pub fn layernorm_cpu(x: &[f32], w: &[f32], b: &[f32], dim: usize, eps: f32, out: &mut [f32]) {
-    use rayon::prelude::*;
     // Rows in blocks of 16: per-row tasks cost more in scheduling than a 384-wide row takes.
-    out.par_chunks_mut(dim * 16)
-        .zip(x.par_chunks(dim * 16))
-        .for_each(|(o, r)| {
-            for (o, r) in o.chunks_mut(dim).zip(r.chunks(dim)) {
-                layernorm_row(r, w, b, eps, o)
-            }
-        });
+    // (On the bf16 encoder's team when called inside it, else on rayon.)
+    let rows = (x.len() / dim).min(out.len() / dim);
+    crate::nn::team::par_chunks(&mut out[..rows * dim], dim * 16, |i, o| {
+        let r = &x[i * dim * 16..];
+        for (o, r) in o.chunks_mut(dim).zip(r.chunks(dim)) {
+            layernorm_row(r, w, b, eps, o)
+        }
+    });
 }
 
 /// One row.

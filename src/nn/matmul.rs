@@ -92,7 +92,7 @@ pub const SHADER_F16: crate::gpu::Shader = crate::gpu::Shader {
 /// `out[M×N] = x[M×K] · wt[K×N] + b` on the CPU (gemm). `wt` is a PyTorch `Linear` weight
 /// transposed once with [`transpose`]: gemm runs 10–60% faster on `K×N` than on `N×K` at the
 /// encoder's shapes. Large products are split into column (or, when N is narrow, row) blocks over
-/// rayon's threads, each block a single-threaded gemm: at M = 145 that beat gemm's own rayon mode by 1.1–1.6× (measured on the
+/// the threads ([`crate::nn::team::par_tasks`]), each block a single-threaded gemm: at M = 145 that beat gemm's own rayon mode by 1.1–1.6× (measured on the
 /// 2-core CI machine, e.g. 145×1536×384: 233 vs 144 GFLOP/s).
 ///
 /// # Panics
@@ -169,12 +169,8 @@ pub fn linear_cpu(
         .step_by(rows_blk)
         .flat_map(|i| (0..n).step_by(cols_blk).map(move |j| (i, j)))
         .collect();
-    if blocks.len() == 1 {
-        run(blocks[0]);
-    } else {
-        use rayon::prelude::*;
-        blocks.into_par_iter().for_each(run);
-    }
+    // On the encoder's spinning team inside a frame, else on rayon (nn::team).
+    crate::nn::team::par_tasks(blocks.len(), |i| run(blocks[i]));
 }
 
 /// Transposes a row-major `rows × cols` matrix (a PyTorch `Linear` weight `out × in` becomes

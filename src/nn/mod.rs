@@ -6,6 +6,7 @@ pub mod conv2d;
 pub mod layernorm;
 pub mod matmul;
 pub mod softmax;
+pub mod team;
 
 /// Runs `f` on a thread of rayon's pool (right here if this thread is one). The CPU stages are
 /// chains of short parallel regions: entered from outside the pool, each region hands its work
