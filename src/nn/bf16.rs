@@ -152,26 +152,38 @@ pub(crate) fn to_bf16_slice(src: &[f32], dst: &mut [u16]) {
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bf16")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 fn to_bf16_avx512(src: &[f32], dst: &mut [u16]) {
-    use std::arch::x86_64::*;
     let n = src.len().min(dst.len());
-    let mut i = 0;
-    while i + 32 <= n {
-        // SAFETY: i + 32 ≤ n elements of both slices (unaligned loads and stores).
+    for i in (0..n).step_by(32) {
+        // SAFETY: i + min(32, n − i) ≤ n values of both slices.
         unsafe {
-            let lo = _mm512_loadu_ps(src.as_ptr().add(i));
-            let hi = _mm512_loadu_ps(src.as_ptr().add(i + 16));
-            let h = _mm512_cvtne2ps_pbh(hi, lo);
-            _mm512_storeu_si512(
-                dst.as_mut_ptr().add(i).cast(),
-                std::mem::transmute::<__m512bh, __m512i>(h),
-            );
-        }
-        i += 32;
+            cvt_run(
+                src.as_ptr().add(i),
+                dst.as_mut_ptr().add(i),
+                (n - i).min(32),
+            )
+        };
     }
-    for k in i..n {
-        dst[k] = to_bf16(src[k]);
+}
+
+/// Rounds `n ≤ 32` values at `src` to bf16 at `dst` (masked loads and stores; `vcvtne2ps2bf16`
+/// rounds as [`to_bf16`]). Inlined into its AVX-512 callers, so a 32-value run costs a handful
+/// of instructions rather than a call.
+///
+/// # Safety
+/// AVX-512 F/BW/BF16 present; `src` readable and `dst` writable for `n` values.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn cvt_run(src: *const f32, dst: *mut u16, n: usize) {
+    use std::arch::x86_64::*;
+    let m32 = if n >= 32 { u32::MAX } else { (1u32 << n) - 1 };
+    // SAFETY: the masks cover exactly the n values (the caller's contract).
+    unsafe {
+        let lo = _mm512_maskz_loadu_ps(m32 as u16, src);
+        let hi = _mm512_maskz_loadu_ps((m32 >> 16) as u16, src.add(16));
+        let h = _mm512_cvtne2ps_pbh(hi, lo);
+        _mm512_mask_storeu_epi16(dst.cast(), m32, std::mem::transmute::<__m512bh, __m512i>(h));
     }
 }
 
@@ -635,7 +647,7 @@ impl Bf16Rows {
     /// Shapes the buffer for `m × k` and hands `block(first_row, group)` each group of 16 rows
     /// (`16 · padded(k)` values, tiled: local row `i`, column `c` at `tiled(padded(k), i, c)`;
     /// the producer writes the group's real rows, columns `0 .. k`): on the calling thread when
-    /// `m·k` is below `serial_below`, else in parallel.
+    /// `m·k` is below `serial_below` (and no [`crate::nn::team`] is active), else in parallel.
     fn write_blocks(
         &mut self,
         m: usize,
@@ -648,7 +660,7 @@ impl Bf16Rows {
         let f = |(b, rows): (usize, &mut [u16])| block(b * 16, rows);
         // Whole groups: a partial group's chunks still span 16 rows.
         let len = m.div_ceil(16) * 16 * kp;
-        if m * k < serial_below {
+        if m <= 16 || (m * k < serial_below && !crate::nn::team::active()) {
             self.data[..len].chunks_mut(kp * 16).enumerate().for_each(f);
         } else {
             crate::nn::team::par_chunks(&mut self.data[..len], kp * 16, |b, rows| f((b, rows)));
@@ -717,9 +729,32 @@ fn row_runs(
 /// < 16).
 #[inline]
 fn put_row(data: &mut [u16], kp: usize, r: usize, src: &[f32]) {
+    assert!(
+        src.is_empty() || tiled(kp, r, src.len() - 1) < data.len(),
+        "put_row: row {r} outside the operand"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if avx512_bf16() {
+        // SAFETY: detected; every run lies in `data` (its last value does, asserted above).
+        unsafe { put_row_avx512(data.as_mut_ptr(), kp, r, 0, src) };
+        return;
+    }
     for (o, cols) in row_runs(kp, r, 0, src.len()) {
         let n = cols.len();
         to_bf16_slice(&src[cols], &mut data[o..o + n]);
+    }
+}
+
+/// [`put_row_raw`] on AVX-512, the runs converted inline ([`cvt_run`]).
+///
+/// # Safety
+/// AVX-512 F/BW/BF16 present; as [`put_row_raw`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn put_row_avx512(data: *mut u16, kp: usize, r: usize, c0: usize, src: &[f32]) {
+    for (o, cols) in row_runs(kp, r, c0, src.len()) {
+        // SAFETY: the caller's contract; the run's values are in `src`.
+        unsafe { cvt_run(src.as_ptr().add(cols.start), data.add(o), cols.len()) };
     }
 }
 
@@ -730,6 +765,12 @@ fn put_row(data: &mut [u16], kp: usize, r: usize, src: &[f32]) {
 /// one else accesses those values meanwhile.
 #[inline]
 unsafe fn put_row_raw(data: *mut u16, kp: usize, r: usize, c0: usize, src: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512_bf16() {
+        // SAFETY: detected; the caller's contract.
+        unsafe { put_row_avx512(data, kp, r, c0, src) };
+        return;
+    }
     for (o, cols) in row_runs(kp, r, c0, src.len()) {
         let n = cols.len();
         // SAFETY: per the function's contract.
@@ -1036,13 +1077,55 @@ fn pack_head(
     (tp, hp): (usize, usize),
     (q, kt, v): (&mut [u16], &mut [u16], &mut [u16]),
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512_bf16() {
+        // SAFETY: detected at run time.
+        unsafe { pack_head_avx512(qkv, h, t, d, hd, (tp, hp), (q, kt, v)) };
+        return;
+    }
+    pack_head_with(qkv, h, t, d, hd, (tp, hp), (q, kt, v), to_bf16_slice);
+}
+
+/// [`pack_head`] compiled for AVX-512, its conversions inlined.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+#[allow(clippy::too_many_arguments)]
+fn pack_head_avx512(
+    qkv: &[f32],
+    h: usize,
+    t: usize,
+    d: usize,
+    hd: usize,
+    tphp: (usize, usize),
+    out: (&mut [u16], &mut [u16], &mut [u16]),
+) {
+    pack_head_with(qkv, h, t, d, hd, tphp, out, |s, o| to_bf16_avx512(s, o));
+}
+
+/// [`pack_head`]'s body over a conversion `cvt` (`min(len)` values rounded to bf16).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn pack_head_with(
+    qkv: &[f32],
+    h: usize,
+    t: usize,
+    d: usize,
+    hd: usize,
+    (tp, hp): (usize, usize),
+    (q, kt, v): (&mut [u16], &mut [u16], &mut [u16]),
+    cvt: impl Fn(&[f32], &mut [u16]),
+) {
     let pairs = hd.div_ceil(2);
     // Rows rounded with the vector conversion; the odd tails stay zero.
     let (mut kr, mut v0, mut v1) = (vec![0u16; hp], vec![0u16; hp], vec![0u16; hp]);
     let col = |j: usize, part: usize| &qkv[j * 3 * d + part * d + h * hd..][..hd];
+    assert!(q.len() >= tp * hp && kt.len() >= hp * tp && v.len() >= tp * hp);
     for j in 0..t {
-        put_row(q, hp, j, col(j, 0));
-        to_bf16_slice(col(j, 1), &mut kr);
+        for (o, cols) in row_runs(hp, j, 0, hd) {
+            let n = cols.len();
+            cvt(&col(j, 0)[cols], &mut q[o..o + n]);
+        }
+        cvt(col(j, 1), &mut kr);
         // Kᵀ[c][j] = K[j][c]: key j's feature pairs go down its panel's column (u32 units).
         let base = (j / 16) * hp * 16 + (j % 16) * 2;
         for (p, pair) in kr[..2 * pairs].chunks_exact(2).enumerate() {
@@ -1050,9 +1133,9 @@ fn pack_head(
         }
     }
     for jp in 0..t.div_ceil(2) {
-        to_bf16_slice(col(2 * jp, 2), &mut v0);
+        cvt(col(2 * jp, 2), &mut v0);
         if 2 * jp + 1 < t {
-            to_bf16_slice(col(2 * jp + 1, 2), &mut v1);
+            cvt(col(2 * jp + 1, 2), &mut v1);
         } else {
             v1.fill(0);
         }

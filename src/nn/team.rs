@@ -174,6 +174,12 @@ pub fn with_team<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     f()
 }
 
+/// Whether this thread owns a team now: its regions start in about a microsecond, so work too
+/// small for a rayon region (a row-wise pass over a 145×384 activation) is still worth sharing.
+pub fn active() -> bool {
+    OWNER.get()
+}
+
 /// `f(0) … f(n − 1)` in parallel: on this thread's team ([`with_team`]) if it has one, else on
 /// rayon. Returns when every task has run; a task's panic is re-raised here.
 pub fn par_tasks(n: usize, f: impl Fn(usize) + Sync) {
