@@ -2,6 +2,11 @@
 //! (whole encoder, and its matmul kernel alone) and PyTorch eager in fp32 and bf16 (transformers
 //! Dinov2Model, if python3 + torch + transformers are installed), at 224×126 (default) and
 //! 224×224. Prints Markdown, then one `encoder-ratio` line per size. `cargo bench --bench encoder`.
+//!
+//! The CPU and PyTorch timings are taken in `TINYNAV_BENCH_ROUNDS` rounds (default 3), each
+//! round tinynav then PyTorch back to back: on a shared VM the speed drifts by ±30 % over a
+//! minute, so each ratio compares timings seconds apart. Printed: medians over the rounds, and
+//! the ratio columns are the median of the per-round ratios.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -48,6 +53,12 @@ fn main() {
     );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     let mut ratio_lines = Vec::new();
+    let mut per_round = Vec::new();
+    let rounds: usize = std::env::var("TINYNAV_BENCH_ROUNDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3)
+        .max(1);
     for (hh, ww) in [(126usize, 224usize), (224, 224)] {
         let size = InputSize {
             height: hh,
@@ -69,8 +80,6 @@ fn main() {
                     .collect(),
             )
         };
-        let c = time_cpu(&cpu);
-        let cb = time_cpu(&bf);
         let g = GpuEncoder::new(ctx.clone(), &w, size, GpuEncoderOptions::default()).unwrap();
         g.encode_pixels(&px).unwrap();
         let gt = median(
@@ -103,8 +112,9 @@ fn main() {
                     .collect(),
             )
         };
-        let torch = |dtype: &str| {
-            std::process::Command::new("python3")
+        // PyTorch fp32 and bf16 in one process: "fp32_ms bf16_ms".
+        let torch = || -> Option<(f64, f64)> {
+            let o = std::process::Command::new("python3")
                 .arg(concat!(
                     env!("CARGO_MANIFEST_DIR"),
                     "/tools/bench_torch_encoder.py"
@@ -112,21 +122,43 @@ fn main() {
                 .arg(hh.to_string())
                 .arg(ww.to_string())
                 .arg(reps.to_string())
-                .arg(dtype)
+                .arg("both")
                 .output()
                 .ok()
-                .filter(|o| o.status.success())
-                .and_then(|o| {
-                    String::from_utf8_lossy(&o.stdout)
-                        .trim()
-                        .parse::<f64>()
-                        .ok()
-                })
+                .filter(|o| o.status.success())?;
+            let out = String::from_utf8_lossy(&o.stdout);
+            let mut v = out.split_whitespace().map(|x| x.parse::<f64>().ok());
+            Some((v.next()??, v.next()??))
         };
-        let (t32, t16) = (torch("fp32"), torch("bf16"));
+        let (mut cs, mut cbs, mut t32s, mut t16s, mut r32, mut r16) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        for _ in 0..rounds {
+            let (c, cb) = (time_cpu(&cpu), time_cpu(&bf));
+            cs.push(c);
+            cbs.push(cb);
+            if let Some((a, b)) = torch() {
+                t32s.push(a);
+                t16s.push(b);
+                r32.push(c / a);
+                r16.push(cb / b);
+            }
+        }
+        let med = |v: &[f64]| (!v.is_empty()).then(|| median(v.to_vec()));
+        let (c, cb) = (median(cs), median(cbs));
+        let (t32, t16) = (med(&t32s), med(&t16s));
         let show = |t: Option<f64>| t.map_or("n/a".to_string(), |t| format!("{t:.1}"));
-        let ratio =
-            |a: f64, t: Option<f64>| t.map_or("n/a".to_string(), |t| format!("{:.2}", a / t));
+        let ratio = |r: &[f64]| med(r).map_or("n/a".to_string(), |r| format!("{r:.2}"));
+        let each = |r: &[f64]| {
+            r.iter()
+                .map(|x| format!("{x:.2}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        per_round.push(format!(
+            "{ww}x{hh}: bf16/PyTorch-bf16 per round [{}], f32/PyTorch-fp32 [{}]",
+            each(&r16),
+            each(&r32)
+        ));
         println!(
             "| {ww}x{hh} | {:.2} | {c:.1} | {cb:.1} | {gt:.1} | {:.2} | {mm_ms:.1} | {:.2} | {} | {} | {} | {} |",
             fl / 1e9,
@@ -134,8 +166,8 @@ fn main() {
             fl / mm_ms / 1e6,
             show(t32),
             show(t16),
-            ratio(c, t32),
-            ratio(cb, t16),
+            ratio(&r32),
+            ratio(&r16),
         );
         ratio_lines.push(format!(
             "encoder-ratio {ww}x{hh}: tinynav-f32 {c:.1} ms, tinynav-bf16 {cb:.1} ms ({tier}), pytorch-f32 {} ms, pytorch-bf16 {} ms",
@@ -212,6 +244,9 @@ fn main() {
         }
     }
     println!();
+    for l in per_round {
+        println!("{l}");
+    }
     for l in ratio_lines {
         println!("{l}");
     }

@@ -62,6 +62,9 @@ struct Team {
     spinning: AtomicUsize,
 }
 
+/// Open [`without_team`] scopes (process-wide).
+static DISABLED: AtomicUsize = AtomicUsize::new(0);
+
 thread_local! {
     /// The team, while this thread owns it ([`with_team`]).
     static OWNER: Cell<bool> = const { Cell::new(false) };
@@ -141,7 +144,7 @@ pub fn with_team<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     if OWNER.get() {
         return f();
     }
-    if rayon::current_num_threads() < 2 {
+    if rayon::current_num_threads() < 2 || DISABLED.load(SeqCst) > 0 {
         return crate::nn::in_pool(f);
     }
     let team = team();
@@ -171,6 +174,21 @@ pub fn with_team<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     }
     let _release = Release(team);
     OWNER.set(true);
+    f()
+}
+
+/// Runs `f` with [`with_team`] turned off process-wide (each call runs on rayon instead): for
+/// work that already keeps every pool thread busy — episodes evaluated in parallel — where
+/// helpers spinning beside one of them would only take cores from the others.
+pub fn without_team<R>(f: impl FnOnce() -> R) -> R {
+    struct Enable;
+    impl Drop for Enable {
+        fn drop(&mut self) {
+            DISABLED.fetch_sub(1, SeqCst);
+        }
+    }
+    DISABLED.fetch_add(1, SeqCst);
+    let _enable = Enable;
     f()
 }
 
@@ -205,8 +223,15 @@ pub fn par_tasks(n: usize, f: impl Fn(usize) + Sync) {
     let ptr = &job as *const Job<'_> as *mut Job<'static>;
     team.current.store(ptr, SeqCst);
     job.work();
+    let mut spins = 0u32;
     while job.done.load(SeqCst) < n {
-        std::hint::spin_loop();
+        // A helper still on a task; if it stays long, it may be waiting for a core.
+        spins += 1;
+        if spins > 20_000 {
+            std::thread::yield_now();
+        } else {
+            std::hint::spin_loop();
+        }
     }
     team.current.store(std::ptr::null_mut(), SeqCst);
     while team.busy.load(SeqCst) != 0 {
@@ -272,5 +297,12 @@ mod tests {
             check();
         });
         assert!(!OWNER.get());
+        without_team(|| {
+            with_team(|| assert!(!active(), "without_team turns the team off"));
+            check();
+        });
+        with_team(|| {
+            assert!(active() || rayon::current_num_threads() < 2 || DISABLED.load(SeqCst) > 0)
+        });
     }
 }

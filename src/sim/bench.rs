@@ -925,12 +925,15 @@ pub(crate) fn run_jobs<R: Send>(
         r
     };
     let results: Vec<R> = if parallel {
-        jobs.par_iter()
-            .map_init(make, |p, job| match p {
-                Ok(p) => run_one(p, job),
-                Err(e) => Err(Error::config("planner", e.to_string())),
-            })
-            .collect::<Result<_>>()?
+        // Every pool thread runs an episode: no spinning encoder team beside one of them.
+        crate::nn::team::without_team(|| {
+            jobs.par_iter()
+                .map_init(make, |p, job| match p {
+                    Ok(p) => run_one(p, job),
+                    Err(e) => Err(Error::config("planner", e.to_string())),
+                })
+                .collect::<Result<_>>()
+        })?
     } else {
         jobs.iter()
             .map(|j| run_one(&mut first, j))
