@@ -1086,7 +1086,8 @@ fn pack_head(
     pack_head_with(qkv, h, t, d, hd, (tp, hp), (q, kt, v), to_bf16_slice);
 }
 
-/// [`pack_head`] compiled for AVX-512, its conversions inlined.
+/// [`pack_head`] in AVX-512 registers: conversions inline, each key's Kᵀ pairs written by two
+/// scatters, each pair of V rows interleaved by one permute per 16 features.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 #[allow(clippy::too_many_arguments)]
@@ -1096,10 +1097,80 @@ fn pack_head_avx512(
     t: usize,
     d: usize,
     hd: usize,
-    tphp: (usize, usize),
-    out: (&mut [u16], &mut [u16], &mut [u16]),
+    (tp, hp): (usize, usize),
+    (q, kt, v): (&mut [u16], &mut [u16], &mut [u16]),
 ) {
-    pack_head_with(qkv, h, t, d, hd, tphp, out, |s, o| to_bf16_avx512(s, o));
+    use std::arch::x86_64::*;
+    if !hd.is_multiple_of(32) {
+        // The vector paths assume whole 32-feature runs.
+        return pack_head_with(qkv, h, t, d, hd, (tp, hp), (q, kt, v), |s, o| {
+            to_bf16_avx512(s, o)
+        });
+    }
+    assert!(q.len() >= tp * hp && kt.len() >= hp * tp && v.len() >= tp * hp);
+    assert!(qkv.len() >= t * 3 * d && (h + 1) * hd <= d);
+    let col = |j: usize, part: usize| j * 3 * d + part * d + h * hd;
+    let mut kr = [0u16; 32];
+    // Pair p of a key's features → u32 p·16 of its panel column (a 64-byte panel row per pair).
+    let stride = _mm512_mullo_epi32(
+        _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+        _mm512_set1_epi32(16),
+    );
+    // Interleave: output lane 2f ← key 2jp's feature f (lane f), 2f + 1 ← key 2jp + 1's (16 + f).
+    let mut il = [0u16; 32];
+    for (f, pair) in il.chunks_exact_mut(2).enumerate() {
+        pair[0] = f as u16;
+        pair[1] = 16 + f as u16;
+    }
+    // SAFETY (whole body): reads stay in qkv (rows < t, columns of head h, asserted); writes:
+    // Q rows < t of tp × hp; Kᵀ panel j/16 < tp/16, pair rows < hd/2 ≤ hp/2; V panels < hd/16,
+    // pair rows < tp/2 — all inside the buffers (asserted sizes).
+    unsafe {
+        let ilv = _mm512_loadu_si512(il.as_ptr().cast());
+        for j in 0..t {
+            for c in (0..hd).step_by(32) {
+                cvt_run(
+                    qkv.as_ptr().add(col(j, 0) + c),
+                    q.as_mut_ptr().add(tiled(hp, j, c)),
+                    32,
+                );
+                cvt_run(qkv.as_ptr().add(col(j, 1) + c), kr.as_mut_ptr(), 32);
+                // 16 pairs (c/2 ..) of key j, one u32 each.
+                let pairs = _mm512_loadu_si512(kr.as_ptr().cast());
+                let base = (j / 16) * hp * 16 + (j % 16) * 2 + (c / 2) * 32;
+                _mm512_i32scatter_epi32::<4>(kt.as_mut_ptr().add(base).cast(), stride, pairs);
+            }
+        }
+        let mut rows = [[0u16; 32]; 2];
+        for jp in 0..t.div_ceil(2) {
+            for c in (0..hd).step_by(32) {
+                cvt_run(
+                    qkv.as_ptr().add(col(2 * jp, 2) + c),
+                    rows[0].as_mut_ptr(),
+                    32,
+                );
+                if 2 * jp + 1 < t {
+                    cvt_run(
+                        qkv.as_ptr().add(col(2 * jp + 1, 2) + c),
+                        rows[1].as_mut_ptr(),
+                        32,
+                    );
+                } else {
+                    rows[1] = [0; 32];
+                }
+                for half in 0..2 {
+                    let a = _mm256_loadu_si256(rows[0].as_ptr().add(16 * half).cast());
+                    let b = _mm256_loadu_si256(rows[1].as_ptr().add(16 * half).cast());
+                    let ab = _mm512_inserti64x4::<1>(_mm512_castsi256_si512(a), b);
+                    let cp = c / 16 + half;
+                    _mm512_storeu_si512(
+                        v.as_mut_ptr().add(cp * tp * 16 + jp * 32).cast(),
+                        _mm512_permutexvar_epi16(ilv, ab),
+                    );
+                }
+            }
+        }
+    }
 }
 
 /// [`pack_head`]'s body over a conversion `cvt` (`min(len)` values rounded to bf16).
