@@ -915,9 +915,17 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
     // SAFETY: tasks write disjoint (row block, column block) parts of the output.
     unsafe impl Sync for Shared<'_> {}
     let o = Shared(dst);
-    let blocks_per_task = (mb * nb).div_ceil(rayon::current_num_threads() * 4).max(1);
+    // ~4 tasks a thread; whole column blocks where there are enough of them, so no two tasks
+    // stream the same weight panels from memory.
+    let want = rayon::current_num_threads() * 4;
+    let blocks_per_task = if nb >= want / 2 {
+        nb.div_ceil(want) * mb
+    } else {
+        (mb * nb).div_ceil(want).max(1)
+    };
     let tasks = (mb * nb).div_ceil(blocks_per_task);
     let run = |task: std::ops::Range<usize>| {
+        let end = task.end;
         let o = &o;
         let mut c = [0f32; 32 * 32];
         let mut y = [0f32; 32];
@@ -931,9 +939,9 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
             let p0 = &w.data[(2 * bj) * kp * 16..];
             let p1 = &w.data[(2 * bj + 1) * kp * 16..];
             // The weights stream from memory once per frame (~3.5 MB a ViT-S block, more than
-            // L2): while this column block's row blocks run, fetch the next column block's
-            // panels into L2, a 1/mb share per row block.
-            if bj + 1 < nb {
+            // L2): while this column block's row blocks run, fetch the task's next column
+            // block's panels into L2, a 1/mb share per row block.
+            if bj + 1 < nb && (bj + 1) * mb < end {
                 let next = &w.data[(2 * bj + 2) * kp * 16..(2 * bj + 4) * kp * 16];
                 prefetch_share(next, bi, mb);
             }
