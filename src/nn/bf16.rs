@@ -945,20 +945,28 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                 let next = &w.data[(2 * bj + 2) * kp * 16..(2 * bj + 4) * kp * 16];
                 prefetch_share(next, bi, mb);
             }
-            // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16; C is
-            // 32×32.
-            unsafe {
-                block_product(
-                    tier,
-                    a.as_ptr(),
-                    kp,
-                    p0.as_ptr(),
-                    p1.as_ptr(),
-                    c.as_mut_ptr(),
-                    32,
-                )
-            };
             let rows = 32.min(m - bi * 32);
+            // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16; C is
+            // 32×32; the AMX and AVX-512 paths run only on their tier / detected features.
+            unsafe {
+                let (ap, p0, p1, cp) = (a.as_ptr(), p0.as_ptr(), p1.as_ptr(), c.as_mut_ptr());
+                match rows {
+                    // A last row block that ends in (or just past) its first half: the tiles
+                    // for 16 rows, AVX-512 for the 1–3 past them, instead of a mostly empty
+                    // second tile row.
+                    #[cfg(target_arch = "x86_64")]
+                    1..=19 if tier == CpuTier::AmxBf16 && wide => {
+                        let tile_rows = if rows >= 4 { 16 } else { 0 };
+                        if tile_rows > 0 {
+                            amx::block_16x32(ap, kp, p0, p1, cp, 32);
+                        }
+                        if rows > tile_rows {
+                            avx512::rows_32(ap, kp, p0, p1, cp, 32, tile_rows, rows - tile_rows);
+                        }
+                    }
+                    _ => block_product(tier, ap, kp, p0, p1, cp, 32),
+                }
+            };
             let cols = 32.min(n - bj * 32);
             let bias = b.map(|b| &b[bj * 32..bj * 32 + cols]);
             let (i0, j0) = (bi * 32, bj * 32);
@@ -1415,6 +1423,49 @@ mod amx {
             );
         }
     }
+
+    /// The top half of [`block_32x32`]: `c[16×32] = A[16 × kp] · (p0, p1)` — the last row block
+    /// of a product whose rows end in its first half (two accumulators, three loads a step).
+    ///
+    /// # Safety
+    /// As [`block_32x32`], with one tiled group of 16 rows in `a` and 16 rows in `c`.
+    pub unsafe fn block_16x32(
+        a: *const u16,
+        kp: usize,
+        p0: *const u16,
+        p1: *const u16,
+        c: *mut f32,
+        ldc: usize,
+    ) {
+        // SAFETY: per the function's contract: every tile load and store stays in its operand.
+        unsafe {
+            asm!("tilezero tmm0", "tilezero tmm1", options(nostack, nomem));
+            let mut kk = 0;
+            while kk < kp {
+                asm!(
+                    "tileloadd tmm4, [{a0} + {s}*1]",
+                    "tileloadd tmm6, [{b0} + {s}*1]",
+                    "tileloadd tmm7, [{b1} + {s}*1]",
+                    "tdpbf16ps tmm0, tmm4, tmm6",
+                    "tdpbf16ps tmm1, tmm4, tmm7",
+                    a0 = in(reg) a.add(kk * 16),
+                    b0 = in(reg) p0.add(kk * 16),
+                    b1 = in(reg) p1.add(kk * 16),
+                    s = in(reg) 64usize,
+                    options(nostack, readonly)
+                );
+                kk += 32;
+            }
+            asm!(
+                "tilestored [{c0} + {sc}*1], tmm0",
+                "tilestored [{c1} + {sc}*1], tmm1",
+                c0 = in(reg) c,
+                c1 = in(reg) c.add(16),
+                sc = in(reg) ldc * 4,
+                options(nostack)
+            );
+        }
+    }
 }
 
 /// The AVX-512 BF16 tier's block product: the same operands and result as
@@ -1461,6 +1512,46 @@ mod avx512 {
                     _mm512_storeu_ps(c.add((r0 + r) * ldc), acc[0]);
                     _mm512_storeu_ps(c.add((r0 + r) * ldc + 16), acc[1]);
                 }
+            }
+        }
+    }
+
+    /// Rows `r0 .. r0 + rows` of [`block_32x32`]'s product, one row at a time (two accumulators
+    /// per row): the few rows a product's last row block has past a multiple of 16, cheaper
+    /// here than a mostly empty tile.
+    ///
+    /// # Safety
+    /// As [`block_32x32`]; `r0 + rows ≤ 32`.
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn rows_32(
+        a: *const u16,
+        kp: usize,
+        p0: *const u16,
+        p1: *const u16,
+        c: *mut f32,
+        ldc: usize,
+        r0: usize,
+        rows: usize,
+    ) {
+        // SAFETY (whole body): loads inside A's rows r0 .. r0 + rows and the panels, stores
+        // inside C's rows (the contract).
+        unsafe {
+            for r in r0..r0 + rows {
+                let mut acc = [_mm512_setzero_ps(); 2];
+                for k2 in 0..kp / 2 {
+                    let b0: __m512bh =
+                        std::mem::transmute(_mm512_loadu_si512(p0.add(k2 * 32) as *const __m512i));
+                    let b1: __m512bh =
+                        std::mem::transmute(_mm512_loadu_si512(p1.add(k2 * 32) as *const __m512i));
+                    let at = super::tiled(kp, r, 2 * k2);
+                    let pair = (a.add(at) as *const u32).read_unaligned();
+                    let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair as i32));
+                    acc[0] = _mm512_dpbf16_ps(acc[0], av, b0);
+                    acc[1] = _mm512_dpbf16_ps(acc[1], av, b1);
+                }
+                _mm512_storeu_ps(c.add(r * ldc), acc[0]);
+                _mm512_storeu_ps(c.add(r * ldc + 16), acc[1]);
             }
         }
     }
@@ -1513,6 +1604,16 @@ unsafe fn block_product(
 #[cfg(not(target_arch = "x86_64"))]
 mod amx {
     pub unsafe fn configure() {}
+    pub unsafe fn block_16x32(
+        _: *const u16,
+        _: usize,
+        _: *const u16,
+        _: *const u16,
+        _: *mut f32,
+        _: usize,
+    ) {
+        unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
+    }
     pub unsafe fn block_32x32(
         _: *const u16,
         _: usize,
@@ -1581,6 +1682,12 @@ mod tests {
             (33, 588, 40),
             (7, 45, 97),
             (64, 1536, 384),
+            // Last row blocks of 3 (AVX-512 rows only), 4 (half tile), 18 and 19 rows (half
+            // tile + AVX-512 rows).
+            (3, 40, 64),
+            (36, 33, 31),
+            (50, 70, 40),
+            (19, 97, 33),
         ] {
             let x: Vec<f32> = (0..m * k).map(|_| r()).collect();
             let wt: Vec<f32> = (0..k * n).map(|_| r()).collect();
