@@ -1268,8 +1268,24 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
         }
         for bi in 0..blocks {
             let mut c = [0f32; 32 * 32];
-            // Scores for 32 query rows, 32 keys at a time.
-            for bj in 0..tp / 32 {
+            // Scores for 32 query rows: with 64-wide heads on AMX, the query block stays in four
+            // tiles for every key (two loads per 16 keys instead of four).
+            #[cfg(target_arch = "x86_64")]
+            if tier == CpuTier::AmxBf16 && hp == 64 {
+                // SAFETY: AMX configured above; q has 32 rows of 64 from bi·32, kt tp/16 panels
+                // of 32 pair rows, sc 32 rows of tp.
+                unsafe {
+                    amx::scores_q64(
+                        q[bi * 32 * hp..].as_ptr(),
+                        kt.as_ptr(),
+                        tp / 16,
+                        sc.as_mut_ptr(),
+                        tp,
+                    )
+                };
+            }
+            let scored = cfg!(target_arch = "x86_64") && tier == CpuTier::AmxBf16 && hp == 64;
+            for bj in (0..tp / 32).filter(|_| !scored) {
                 // SAFETY: q has 32 rows of hp from bi·32; the Kᵀ panels 2bj, 2bj+1 have hp/2 rows of
                 // 32 u16; sc is 32 rows of tp, this block its columns bj·32 ..
                 unsafe {
@@ -1464,6 +1480,60 @@ mod amx {
                 sc = in(reg) ldc * 4,
                 options(nostack)
             );
+        }
+    }
+
+    /// Attention scores of one 32-row query block against every key, for 64-wide heads:
+    /// `c[32 × 16·panels] = Q[32 × 64] · Kᵀ`. Q's four tiles (two row halves × two k chunks)
+    /// stay in tmm4–7; per 16-key panel, two loads (its two k chunks), four products, two
+    /// stores.
+    ///
+    /// # Safety
+    /// Tiles configured ([`configure`]); `q` two tiled groups of 16 rows of 64 bf16, `kt`
+    /// `panels` VNNI panels of 32 pair rows × 16 keys, `c` 32 rows of `ldc ≥ 16·panels` f32.
+    pub unsafe fn scores_q64(
+        q: *const u16,
+        kt: *const u16,
+        panels: usize,
+        c: *mut f32,
+        ldc: usize,
+    ) {
+        // SAFETY: per the function's contract: every tile load and store stays in its operand.
+        unsafe {
+            asm!(
+                "tileloadd tmm4, [{q0} + {s}*1]",
+                "tileloadd tmm5, [{q1} + {s}*1]",
+                "tileloadd tmm6, [{q2} + {s}*1]",
+                "tileloadd tmm7, [{q3} + {s}*1]",
+                q0 = in(reg) q,
+                q1 = in(reg) q.add(512),
+                q2 = in(reg) q.add(16 * 64),
+                q3 = in(reg) q.add(16 * 64 + 512),
+                s = in(reg) 64usize,
+                options(nostack, readonly)
+            );
+            for jp in 0..panels {
+                let b = kt.add(jp * 64 * 16);
+                asm!(
+                    "tilezero tmm0",
+                    "tilezero tmm1",
+                    "tileloadd tmm2, [{b0} + {s}*1]",
+                    "tileloadd tmm3, [{b1} + {s}*1]",
+                    "tdpbf16ps tmm0, tmm4, tmm2",
+                    "tdpbf16ps tmm1, tmm6, tmm2",
+                    "tdpbf16ps tmm0, tmm5, tmm3",
+                    "tdpbf16ps tmm1, tmm7, tmm3",
+                    "tilestored [{c0} + {sc}*1], tmm0",
+                    "tilestored [{c1} + {sc}*1], tmm1",
+                    b0 = in(reg) b,
+                    b1 = in(reg) b.add(512),
+                    s = in(reg) 64usize,
+                    c0 = in(reg) c.add(jp * 16),
+                    c1 = in(reg) c.add(16 * ldc + jp * 16),
+                    sc = in(reg) ldc * 4,
+                    options(nostack)
+                );
+            }
         }
     }
 }
