@@ -166,9 +166,16 @@ pub fn with_team<R: Send>(f: impl FnOnce() -> R + Send) -> R {
         fn drop(&mut self) {
             OWNER.set(false);
             self.0.owned.store(false, SeqCst);
-            // The next owner starts from helpers that left this frame's loop.
+            // The next owner starts from helpers that left this frame's loop (one that is off
+            // its core gets the core back rather than a spinning owner).
+            let mut spins = 0u32;
             while self.0.spinning.load(SeqCst) != 0 {
-                std::hint::spin_loop();
+                spins += 1;
+                if spins > 20_000 {
+                    std::thread::yield_now();
+                } else {
+                    std::hint::spin_loop();
+                }
             }
         }
     }
