@@ -374,11 +374,15 @@ impl ConvHwc {
         match &self.bf16 {
             Some(packed) => {
                 use crate::nn::bf16::{Bf16Rows, Epilogue, Sink, linear_bf16_rows, to_bf16_slice};
+                // The scratch is taken out of the thread-local, not borrowed across the
+                // product: a pool thread waiting inside the product's parallel region may run
+                // another convolution (work stealing), which then starts from an empty buffer.
                 thread_local! {
-                    static ROWS: std::cell::RefCell<Bf16Rows> =
-                        std::cell::RefCell::new(Bf16Rows::new());
+                    static ROWS: std::cell::Cell<Bf16Rows> = std::cell::Cell::new(Bf16Rows::new());
                 }
-                ROWS.with_borrow_mut(|xa| {
+                let mut rows = ROWS.take();
+                {
+                    let xa = &mut rows;
                     // Each tap's run rounded straight from the input into the A operand.
                     xa.write_rows(npix, kk, |i, dst| {
                         for (d, run) in dst.chunks_exact_mut(self.cin).zip(hwc_taps(&p, x, i)) {
@@ -394,14 +398,17 @@ impl ConvHwc {
                         Epilogue::Store
                     };
                     linear_bf16_rows(xa, packed, self.bias.as_deref(), Sink::F32(&mut out, e));
-                });
+                }
+                ROWS.set(rows);
             }
             None => {
+                // Taken, not borrowed, as in the bf16 arm.
                 thread_local! {
-                    static COLS: std::cell::RefCell<Vec<f32>> =
-                        const { std::cell::RefCell::new(Vec::new()) };
+                    static COLS: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
                 }
-                COLS.with_borrow_mut(|cols| {
+                let mut cols = COLS.take();
+                {
+                    let cols = &mut cols;
                     cols.resize(npix * kk, 0.0);
                     for (i, row) in cols.chunks_exact_mut(kk).enumerate() {
                         for (d, run) in row.chunks_exact_mut(self.cin).zip(hwc_taps(&p, x, i)) {
@@ -420,7 +427,8 @@ impl ConvHwc {
                         kk,
                         &mut out,
                     );
-                });
+                }
+                COLS.set(cols);
                 if gelu {
                     crate::nn::gelu_slice(&mut out);
                 }
