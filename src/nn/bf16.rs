@@ -253,8 +253,8 @@ fn gelu512_fma(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
 
 /// `softmax(scale · row)` in f32, rounded to bf16 into row `r` of a tiled operand of `kp`
 /// columns (`out`), in AVX-512 registers: 16-wide max and sum (the compiler keeps scalar
-/// reductions in order, ~4 cycles a value), [`exp512_fma`], the normalisation fused with the
-/// conversion. `row` is left holding the unnormalised exponentials.
+/// reductions in order, ~4 cycles a value), [`exp512_fma`], then the bf16 rounding of each run
+/// ([`put_row_avx512`]; `row` is left holding the probabilities in f32).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 fn softmax_bf16_avx512(row: &mut [f32], scale: f32, out: &mut [u16], kp: usize, r: usize) {
@@ -289,27 +289,16 @@ fn softmax_bf16_avx512(row: &mut [f32], scale: f32, out: &mut [u16], kp: usize, 
             acc = _mm512_add_ps(acc, e);
         }
         let inv = _mm512_set1_ps(1.0 / _mm512_reduce_add_ps(acc));
-        for c in (0..n).step_by(32) {
-            let o = tiled(kp, r, c);
-            assert!(o + 32.min(n - c) <= out.len());
-            let lo = _mm512_mul_ps(_mm512_maskz_loadu_ps(mask(c), p.add(c)), inv);
-            let hi = if c + 16 < n {
-                _mm512_mul_ps(_mm512_maskz_loadu_ps(mask(c + 16), p.add(c + 16)), inv)
-            } else {
-                _mm512_setzero_ps()
-            };
-            let h = _mm512_cvtne2ps_pbh(hi, lo);
-            let k32 = if n - c >= 32 {
-                u32::MAX
-            } else {
-                (1u32 << (n - c)) - 1
-            };
-            _mm512_mask_storeu_epi16(
-                out.as_mut_ptr().add(o).cast(),
-                k32,
-                std::mem::transmute::<__m512bh, __m512i>(h),
+        for i in (0..n).step_by(16) {
+            let k = mask(i);
+            _mm512_mask_storeu_ps(
+                p.add(i),
+                k,
+                _mm512_mul_ps(_mm512_maskz_loadu_ps(k, p.add(i)), inv),
             );
         }
+        assert!(n == 0 || tiled(kp, r, n - 1) < out.len());
+        put_row_avx512(out.as_mut_ptr(), kp, r, 0, row);
     }
 }
 
@@ -733,16 +722,9 @@ fn put_row(data: &mut [u16], kp: usize, r: usize, src: &[f32]) {
         src.is_empty() || tiled(kp, r, src.len() - 1) < data.len(),
         "put_row: row {r} outside the operand"
     );
-    #[cfg(target_arch = "x86_64")]
-    if avx512_bf16() {
-        // SAFETY: detected; every run lies in `data` (its last value does, asserted above).
-        unsafe { put_row_avx512(data.as_mut_ptr(), kp, r, 0, src) };
-        return;
-    }
-    for (o, cols) in row_runs(kp, r, 0, src.len()) {
-        let n = cols.len();
-        to_bf16_slice(&src[cols], &mut data[o..o + n]);
-    }
+    // SAFETY: every run lies in `data` (its last value does, asserted above); `data` is
+    // borrowed exclusively.
+    unsafe { put_row_raw(data.as_mut_ptr(), kp, r, 0, src) };
 }
 
 /// [`put_row_raw`] on AVX-512, the runs converted inline ([`cvt_run`]).
@@ -1094,12 +1076,12 @@ fn pack_head(
     (q, kt, v): (&mut [u16], &mut [u16], &mut [u16]),
 ) {
     #[cfg(target_arch = "x86_64")]
-    if avx512_bf16() {
+    if avx512_bf16() && hd.is_multiple_of(32) {
         // SAFETY: detected at run time.
         unsafe { pack_head_avx512(qkv, h, t, d, hd, (tp, hp), (q, kt, v)) };
         return;
     }
-    pack_head_with(qkv, h, t, d, hd, (tp, hp), (q, kt, v), to_bf16_slice);
+    pack_head_portable(qkv, h, t, d, hd, (tp, hp), (q, kt, v));
 }
 
 /// [`pack_head`] in AVX-512 registers: conversions inline, each key's Kᵀ pairs written by two
@@ -1117,12 +1099,8 @@ fn pack_head_avx512(
     (q, kt, v): (&mut [u16], &mut [u16], &mut [u16]),
 ) {
     use std::arch::x86_64::*;
-    if !hd.is_multiple_of(32) {
-        // The vector paths assume whole 32-feature runs.
-        return pack_head_with(qkv, h, t, d, hd, (tp, hp), (q, kt, v), |s, o| {
-            to_bf16_avx512(s, o)
-        });
-    }
+    // The vector paths take whole 32-feature runs ([`pack_head`] sends other widths elsewhere).
+    assert!(hd.is_multiple_of(32));
     assert!(q.len() >= tp * hp && kt.len() >= hp * tp && v.len() >= tp * hp);
     assert!(qkv.len() >= t * 3 * d && (h + 1) * hd <= d);
     let col = |j: usize, part: usize| j * 3 * d + part * d + h * hd;
@@ -1189,10 +1167,8 @@ fn pack_head_avx512(
     }
 }
 
-/// [`pack_head`]'s body over a conversion `cvt` (`min(len)` values rounded to bf16).
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn pack_head_with(
+/// [`pack_head`] in portable code (any head width).
+fn pack_head_portable(
     qkv: &[f32],
     h: usize,
     t: usize,
@@ -1200,18 +1176,15 @@ fn pack_head_with(
     hd: usize,
     (tp, hp): (usize, usize),
     (q, kt, v): (&mut [u16], &mut [u16], &mut [u16]),
-    cvt: impl Fn(&[f32], &mut [u16]),
 ) {
+    let cvt = to_bf16_slice;
     let pairs = hd.div_ceil(2);
     // Rows rounded with the vector conversion; the odd tails stay zero.
     let (mut kr, mut v0, mut v1) = (vec![0u16; hp], vec![0u16; hp], vec![0u16; hp]);
     let col = |j: usize, part: usize| &qkv[j * 3 * d + part * d + h * hd..][..hd];
     assert!(q.len() >= tp * hp && kt.len() >= hp * tp && v.len() >= tp * hp);
     for j in 0..t {
-        for (o, cols) in row_runs(hp, j, 0, hd) {
-            let n = cols.len();
-            cvt(&col(j, 0)[cols], &mut q[o..o + n]);
-        }
+        put_row(q, hp, j, col(j, 0));
         cvt(col(j, 1), &mut kr);
         // Kᵀ[c][j] = K[j][c]: key j's feature pairs go down its panel's column (u32 units).
         let base = (j / 16) * hp * 16 + (j % 16) * 2;
@@ -1270,7 +1243,6 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
             let mut c = [0f32; 32 * 32];
             // Scores for 32 query rows: with 64-wide heads on AMX, the query block stays in four
             // tiles for every key (two loads per 16 keys instead of four).
-            #[cfg(target_arch = "x86_64")]
             if tier == CpuTier::AmxBf16 && hp == 64 {
                 // SAFETY: AMX configured above; q has 32 rows of 64 from bi·32, kt tp/16 panels
                 // of 32 pair rows, sc 32 rows of tp.
@@ -1284,8 +1256,7 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
                     )
                 };
             }
-            let scored = cfg!(target_arch = "x86_64") && tier == CpuTier::AmxBf16 && hp == 64;
-            for bj in (0..tp / 32).filter(|_| !scored) {
+            for bj in (0..tp / 32).filter(|_| !(tier == CpuTier::AmxBf16 && hp == 64)) {
                 // SAFETY: q has 32 rows of hp from bi·32; the Kᵀ panels 2bj, 2bj+1 have hp/2 rows of
                 // 32 u16; sc is 32 rows of tp, this block its columns bj·32 ..
                 unsafe {
@@ -1674,6 +1645,9 @@ unsafe fn block_product(
 #[cfg(not(target_arch = "x86_64"))]
 mod amx {
     pub unsafe fn configure() {}
+    pub unsafe fn scores_q64(_: *const u16, _: *const u16, _: usize, _: *mut f32, _: usize) {
+        unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
+    }
     pub unsafe fn block_16x32(
         _: *const u16,
         _: usize,
