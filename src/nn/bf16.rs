@@ -25,6 +25,7 @@
 //! apart the tile loads — not the multiply-adds — bounded the products (measured: twice the
 //! multiply-adds per second with the tiled A at the encoder's shapes).
 
+use crate::nn::aligned::{AlignedVec, Block32};
 use rayon::prelude::*;
 
 /// Which bf16 hardware the CPU backend uses.
@@ -325,8 +326,8 @@ pub fn from_bf16(h: u16) -> f32 {
 /// and packed for the tiles.
 #[derive(Clone, Debug)]
 pub struct PackedBf16 {
-    /// `[N/16 panels][Kp/2][16][2]` bf16 bits.
-    data: Vec<u16>,
+    /// `[N/16 panels][Kp/2][16][2]` bf16 bits, on cache lines (the tiles load them).
+    data: AlignedVec<u16>,
     k: usize,
     n: usize,
     kp: usize,
@@ -338,7 +339,7 @@ impl PackedBf16 {
     pub fn new(wt: &[f32], k: usize, n: usize) -> Self {
         assert!(wt.len() >= k * n, "PackedBf16: weight shorter than {k}×{n}");
         let (kp, np) = (k.div_ceil(32) * 32, n.div_ceil(32) * 32);
-        let mut data = vec![0u16; kp * np];
+        let mut data = AlignedVec::zeroed(kp * np);
         data.par_chunks_mut(kp * 16)
             .enumerate()
             .for_each(|(panel, out)| {
@@ -568,7 +569,8 @@ fn epilogue_row(dst: &mut [f32], c: &[f32], b: Option<&[f32]>, e: Epilogue<'_>) 
 /// allocates; [`Bf16Rows::reset`] keeps the allocation between uses.
 #[derive(Clone, Debug, Default)]
 pub struct Bf16Rows {
-    data: Vec<u16>,
+    /// On cache lines: the tiles load 64-byte rows.
+    data: AlignedVec<u16>,
     m: usize,
     k: usize,
     kp: usize,
@@ -585,7 +587,7 @@ impl Bf16Rows {
     pub fn reset(&mut self, m: usize, k: usize) {
         let (mp, kp) = (padded(m), padded(k));
         if self.data.len() < mp * kp {
-            self.data.resize(mp * kp, 0);
+            self.data.resize_zeroed(mp * kp);
         }
         (self.m, self.k, self.kp) = (m, k, kp);
         if kp > k {
@@ -909,7 +911,8 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
     let run = |task: std::ops::Range<usize>| {
         let end = task.end;
         let o = &o;
-        let mut c = [0f32; 32 * 32];
+        let mut cb = Block32::new();
+        let c = &mut cb.0;
         let mut y = [0f32; 32];
         if tier == CpuTier::AmxBf16 {
             // SAFETY: AMX is granted (the tier says so); the tile config is per thread.
@@ -973,7 +976,7 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                 // output (above); bias and γ hold `cols` values.
                 #[cfg(target_arch = "x86_64")]
                 unsafe {
-                    block_epilogue_avx512(&c, rows, cols, bias, out)
+                    block_epilogue_avx512(c, rows, cols, bias, out)
                 };
                 continue;
             }
@@ -1218,9 +1221,9 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
     // Per head: Q (bf16, tp × hp, tiled), Kᵀ as VNNI panels (K-dim hp, N tp), V as VNNI panels
     // (K-dim tp, N hp); padding zero.
     let pack = |h: usize| {
-        let mut q = vec![0u16; tp * hp];
-        let mut kt = vec![0u16; hp * tp];
-        let mut v = vec![0u16; tp * hp];
+        let mut q = AlignedVec::zeroed(tp * hp);
+        let mut kt = AlignedVec::zeroed(hp * tp);
+        let mut v = AlignedVec::zeroed(tp * hp);
         pack_head(qkv, h, t, d, hd, (tp, hp), (&mut q, &mut kt, &mut v));
         (q, kt, v)
     };
@@ -1233,14 +1236,15 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
     crate::nn::team::par_tasks(nh, |h| {
         let o = &o;
         let (q, kt, v) = &pack(h);
-        let mut sc = vec![0f32; 32 * tp];
-        let mut p = vec![0u16; 32 * tp];
+        let mut sc = AlignedVec::<f32>::zeroed(32 * tp);
+        let mut p = AlignedVec::<u16>::zeroed(32 * tp);
         if tier == CpuTier::AmxBf16 {
             // SAFETY: AMX granted (the tier says so); the configuration is per thread.
             unsafe { amx::configure() };
         }
         for bi in 0..blocks {
-            let mut c = [0f32; 32 * 32];
+            let mut cb = Block32::new();
+            let c = &mut cb.0;
             // Scores for 32 query rows: with 64-wide heads on AMX, the query block stays in four
             // tiles for every key (two loads per 16 keys instead of four).
             if tier == CpuTier::AmxBf16 && hp == 64 {
@@ -1929,7 +1933,8 @@ mod tests {
             let mut via_f32 = vec![0f32; m * n];
             linear_bf16_with(&ln, &p, Some(&bias), m, &mut via_f32, Epilogue::Gelu);
             let mut out = Bf16Rows::new();
-            out.data = vec![0xBEEF; 8];
+            out.data = AlignedVec::zeroed(8);
+            out.data.fill(0xBEEF);
             linear_bf16_rows(&rows, &p, Some(&bias), Sink::GeluBf16(&mut out));
             // The bf16 sink's GELU (FMA form on AVX-512) may round the other way where the f32
             // value sits on a bf16 rounding boundary: at most one bf16 step, and rarely (and

@@ -1,6 +1,7 @@
 //! Tensor ops shared by the learned stages (encoder now, heads later): each op a module with its
 //! CPU reference and its WGSL kernel (`shaders/<op>.wgsl`).
 
+pub mod aligned;
 pub mod bf16;
 pub mod conv2d;
 pub mod layernorm;
