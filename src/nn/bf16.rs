@@ -252,68 +252,74 @@ fn gelu512_fma(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
     }
 }
 
-/// `softmax(scale · row)` in f32, rounded to bf16 into row `r` of a tiled operand of `kp`
-/// columns (`out`), in AVX-512 registers: 16-wide max and sum (the compiler keeps scalar
-/// reductions in order, ~4 cycles a value), [`exp512_fma`], then the bf16 rounding of each run
-/// ([`put_row_avx512`]; `row` is left holding the probabilities in f32).
+/// The unnormalised softmax of one score row, in AVX-512 registers: `e_j = exp(scale·(x_j −
+/// max x))` rounded to bf16 straight into row `r` of a tiled operand of `kp` columns (`out`,
+/// whole 32-column chunks: columns `n ..` up to the chunk's end get 0), and `1 / Σ e_j` returned
+/// — the attention scales its output rows by it, so the probabilities take one pass to write
+/// instead of three (exp, normalise, round).
+///
+/// # Safety
+/// AVX-512 F/BW/BF16 present.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-fn softmax_bf16_avx512(row: &mut [f32], scale: f32, out: &mut [u16], kp: usize, r: usize) {
+fn softmax_bf16_avx512(row: &[f32], scale: f32, out: &mut [u16], kp: usize, r: usize) -> f32 {
     use std::arch::x86_64::*;
     let n = row.len();
-    let p = row.as_mut_ptr();
+    let p = row.as_ptr();
     let mask = |i: usize| -> u16 {
-        let left = n - i;
+        let left = n.saturating_sub(i);
         if left >= 16 {
             0xffff
         } else {
             ((1u32 << left) - 1) as u16
         }
     };
-    // SAFETY (whole body): every load and store is masked to the row's `n` values; the bf16
-    // stores go to row r's runs of `out` (asserted in range below).
+    assert!(n == 0 || tiled(kp, r, n.div_ceil(32) * 32 - 1) < out.len());
+    // SAFETY (whole body): every load is masked to the row's `n` values; the stores are row r's
+    // chunks of `out` up to the last one the row touches (asserted in range above).
     unsafe {
-        let vs = _mm512_set1_ps(scale);
         let ninf = _mm512_set1_ps(f32::NEG_INFINITY);
         let mut vm = ninf;
         for i in (0..n).step_by(16) {
-            let x = _mm512_mask_loadu_ps(ninf, mask(i), p.add(i));
-            vm = _mm512_max_ps(vm, _mm512_mul_ps(x, vs));
+            vm = _mm512_max_ps(vm, _mm512_mask_loadu_ps(ninf, mask(i), p.add(i)));
         }
-        let m = _mm512_set1_ps(_mm512_reduce_max_ps(vm));
+        // scale > 0: max(scale·x) = scale·max(x).
+        let vs = _mm512_set1_ps(scale);
+        let ms = _mm512_set1_ps(-scale * _mm512_reduce_max_ps(vm));
         let mut acc = _mm512_setzero_ps();
-        for i in (0..n).step_by(16) {
-            let k = mask(i);
-            let x = _mm512_mul_ps(_mm512_maskz_loadu_ps(k, p.add(i)), vs);
-            let e = _mm512_maskz_mov_ps(k, exp512_fma(_mm512_sub_ps(x, m)));
-            _mm512_mask_storeu_ps(p.add(i), k, e);
-            acc = _mm512_add_ps(acc, e);
-        }
-        let inv = _mm512_set1_ps(1.0 / _mm512_reduce_add_ps(acc));
-        for i in (0..n).step_by(16) {
-            let k = mask(i);
-            _mm512_mask_storeu_ps(
-                p.add(i),
-                k,
-                _mm512_mul_ps(_mm512_maskz_loadu_ps(k, p.add(i)), inv),
+        for c in (0..n).step_by(32) {
+            let e = [c, c + 16].map(|i| {
+                let k = mask(i);
+                let x = _mm512_maskz_loadu_ps(k, p.add(i.min(n)));
+                _mm512_maskz_mov_ps(k, exp512_fma(_mm512_fmadd_ps(x, vs, ms)))
+            });
+            acc = _mm512_add_ps(acc, _mm512_add_ps(e[0], e[1]));
+            let h = _mm512_cvtne2ps_pbh(e[1], e[0]);
+            _mm512_storeu_si512(
+                out.as_mut_ptr().add(tiled(kp, r, c)).cast(),
+                std::mem::transmute::<__m512bh, __m512i>(h),
             );
         }
-        assert!(n == 0 || tiled(kp, r, n - 1) < out.len());
-        put_row_avx512(out.as_mut_ptr(), kp, r, 0, row);
+        1.0 / _mm512_reduce_add_ps(acc)
     }
 }
 
-/// `softmax(scale · row)` rounded to bf16 into row `r` of the tiled `out` (`kp` columns).
-fn softmax_to_bf16(row: &mut [f32], scale: f32, out: &mut [u16], kp: usize, r: usize) {
+/// The unnormalised softmax of `row` rounded to bf16 into row `r` of the tiled `out` (`kp`
+/// columns), returning `1 / Σ e` ([`softmax_bf16_avx512`]; `row` is left as scratch).
+fn softmax_to_bf16(row: &mut [f32], scale: f32, out: &mut [u16], kp: usize, r: usize) -> f32 {
     #[cfg(target_arch = "x86_64")]
     if avx512_bf16() {
         // SAFETY: the features were detected at run time.
-        unsafe { softmax_bf16_avx512(row, scale, out, kp, r) };
-        return;
+        return unsafe { softmax_bf16_avx512(row, scale, out, kp, r) };
     }
-    row.iter_mut().for_each(|x| *x *= scale);
-    crate::nn::softmax::softmax_row(row);
+    let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0.0f32;
+    for x in row.iter_mut() {
+        *x = crate::nn::fast_exp(scale * (*x - m));
+        sum += *x;
+    }
     put_row(out, kp, r, row);
+    1.0 / sum
 }
 
 /// bf16 bits → f32.
@@ -1275,9 +1281,11 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
                     )
                 };
             }
-            // Softmax over the t real keys (padding keys get probability 0), in f32.
-            for r in 0..32 {
-                softmax_to_bf16(&mut sc[r * tp..r * tp + t], scale, &mut p, tp, r);
+            // Softmax over the t real keys (padding keys get probability 0), in f32, left
+            // unnormalised: the rows of P·V are scaled by `inv` instead.
+            let mut inv = [0f32; 32];
+            for (r, inv) in inv.iter_mut().enumerate() {
+                *inv = softmax_to_bf16(&mut sc[r * tp..r * tp + t], scale, &mut p, tp, r);
             }
             let rows = 32.min(t.saturating_sub(bi * 32));
             for bc in 0..hp / 32 {
@@ -1297,7 +1305,11 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
                 for r in 0..rows {
                     let i = bi * 32 + r;
                     let col = h * hd + bc * 32;
-                    let src = &c[r * 32..r * 32 + cols];
+                    let mut y = [0f32; 32];
+                    for (y, &v) in y.iter_mut().zip(&c[r * 32..r * 32 + cols]) {
+                        *y = v * inv[r];
+                    }
+                    let src = &y[..cols];
                     // SAFETY: row i < t, columns col .. col + cols < (h+1)·hd ≤ d of the output
                     // (f32 t × d, or a tiled bf16 operand of kp ≥ d); only this task writes them.
                     match o.0 {
