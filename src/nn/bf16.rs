@@ -907,28 +907,40 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
     let o = Shared(dst);
     // ~4 tasks a thread; whole column blocks where there are enough of them, so no two tasks
     // stream the same weight panels from memory.
+    // Tasks share the blocks evenly (sizes differ by at most one column block or one block):
+    // rounding every task up to the same size left the last one short and a thread idle.
     let want = rayon::current_num_threads() * 4;
-    let blocks_per_task = if nb >= want / 2 {
-        nb.div_ceil(want) * mb
-    } else {
-        (mb * nb).div_ceil(want).max(1)
+    let by_columns = nb >= want / 2;
+    let tasks = want.min(if by_columns { nb } else { mb * nb });
+    let task_blocks = |t: usize| {
+        if by_columns {
+            (t * nb / tasks) * mb..((t + 1) * nb / tasks) * mb
+        } else {
+            t * mb * nb / tasks..(t + 1) * mb * nb / tasks
+        }
     };
-    let tasks = (mb * nb).div_ceil(blocks_per_task);
     let run = |task: std::ops::Range<usize>| {
         let end = task.end;
         let o = &o;
-        let mut cb = Block32::new();
-        let c = &mut cb.0;
         let mut y = [0f32; 32];
         if tier == CpuTier::AmxBf16 {
             // SAFETY: AMX is granted (the tier says so); the tile config is per thread.
             unsafe { amx::configure() };
         }
-        for blk in task {
+        // Rows of a block the tiles compute: the last row block of a product that ends in (or
+        // just past) its first half takes the tiles for 16 rows and AVX-512 for the 1–3 past
+        // them, instead of a mostly empty second tile row. 0 off the AMX tier.
+        let tile_rows = |rows: usize| match rows {
+            _ if tier != CpuTier::AmxBf16 => 0,
+            20.. => 32,
+            _ if !wide => 32,
+            4.. => 16,
+            _ => 0,
+        };
+        // Block `blk`'s product, first half: the tiles' loads and products (results left in
+        // the tiles).
+        let start = |blk: usize| {
             let (bi, bj) = (blk % mb, blk / mb);
-            let a = &xa.data[bi * 32 * kp..];
-            let p0 = &w.data[(2 * bj) * kp * 16..];
-            let p1 = &w.data[(2 * bj + 1) * kp * 16..];
             // The weights stream from memory once per frame (~3.5 MB a ViT-S block, more than
             // L2): while this column block's row blocks run, fetch the task's next column
             // block's panels into L2, a 1/mb share per row block.
@@ -936,28 +948,51 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                 let next = &w.data[(2 * bj + 2) * kp * 16..(2 * bj + 4) * kp * 16];
                 prefetch_share(next, bi, mb);
             }
+            let (a, p0, p1) = (
+                xa.data[bi * 32 * kp..].as_ptr(),
+                w.data[(2 * bj) * kp * 16..].as_ptr(),
+                w.data[(2 * bj + 1) * kp * 16..].as_ptr(),
+            );
+            // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16;
+            // AMX configured above when these run.
+            match tile_rows(32.min(m - bi * 32)) {
+                32 => unsafe { amx::product_32x32(a, kp, p0, p1) },
+                16 => unsafe { amx::product_16x32(a, kp, p0, p1) },
+                _ => {}
+            }
+        };
+        // Second half: the tiles' results into `c`, the rows past them (or the whole block off
+        // the AMX tier) on AVX-512.
+        let finish_product = |blk: usize, c: &mut [f32; 1024]| {
+            let (bi, bj) = (blk % mb, blk / mb);
+            let (a, p0, p1, cp) = (
+                xa.data[bi * 32 * kp..].as_ptr(),
+                w.data[(2 * bj) * kp * 16..].as_ptr(),
+                w.data[(2 * bj + 1) * kp * 16..].as_ptr(),
+                c.as_mut_ptr(),
+            );
             let rows = 32.min(m - bi * 32);
-            // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16; C is
-            // 32×32; the AMX and AVX-512 paths run only on their tier / detected features.
+            // SAFETY: as in `start`; C is 32×32; the AVX-512 paths run only where detected.
             unsafe {
-                let (ap, p0, p1, cp) = (a.as_ptr(), p0.as_ptr(), p1.as_ptr(), c.as_mut_ptr());
-                match rows {
-                    // A last row block that ends in (or just past) its first half: the tiles
-                    // for 16 rows, AVX-512 for the 1–3 past them, instead of a mostly empty
-                    // second tile row.
+                match (tier, tile_rows(rows)) {
+                    (CpuTier::AmxBf16, 32) => amx::store_32x32(cp, 32),
                     #[cfg(target_arch = "x86_64")]
-                    1..=19 if tier == CpuTier::AmxBf16 && wide => {
-                        let tile_rows = if rows >= 4 { 16 } else { 0 };
-                        if tile_rows > 0 {
-                            amx::block_16x32(ap, kp, p0, p1, cp, 32);
+                    (CpuTier::AmxBf16, t) => {
+                        if t == 16 {
+                            amx::store_16x32(cp, 32);
                         }
-                        if rows > tile_rows {
-                            avx512::rows_32(ap, kp, p0, p1, cp, 32, tile_rows, rows - tile_rows);
+                        if rows > t {
+                            avx512::rows_32(a, kp, p0, p1, cp, 32, t, rows - t);
                         }
                     }
-                    _ => block_product(tier, ap, kp, p0, p1, cp, 32),
+                    _ => block_product(tier, a, kp, p0, p1, cp, 32),
                 }
-            };
+            }
+        };
+        // Block `blk`'s epilogue from its product `c`.
+        let mut finish = |blk: usize, c: &[f32; 1024]| {
+            let (bi, bj) = (blk % mb, blk / mb);
+            let rows = 32.min(m - bi * 32);
             let cols = 32.min(n - bj * 32);
             let bias = b.map(|b| &b[bj * 32..bj * 32 + cols]);
             let (i0, j0) = (bi * 32, bj * 32);
@@ -984,7 +1019,7 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                 unsafe {
                     block_epilogue_avx512(c, rows, cols, bias, out)
                 };
-                continue;
+                return;
             }
             for r in 0..rows {
                 let src = &c[r * 32..r * 32 + cols];
@@ -1005,6 +1040,24 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                     }
                 }
             }
+        };
+        // Software-pipelined: block i's epilogue runs between block i+1's tile products and
+        // their stores, so the vector unit works through it while the tiles compute (after a
+        // tile store, loads wait for it to complete).
+        let mut bufs = [Block32::new(), Block32::new()];
+        let mut prev = None;
+        for (i, blk) in task.enumerate() {
+            let [even, odd] = &mut bufs;
+            let (cur, old) = if i % 2 == 0 { (even, odd) } else { (odd, even) };
+            start(blk);
+            if let Some((p, _)) = prev {
+                finish(p, &old.0);
+            }
+            finish_product(blk, &mut cur.0);
+            prev = Some((blk, i % 2));
+        }
+        if let Some((p, at)) = prev {
+            finish(p, &bufs[at].0);
         }
     };
     // Small products (the heads' convolutions) on the calling thread: a parallel region costs
@@ -1012,9 +1065,7 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
     if mb * nb * (kp / 32) < SERIAL_STEPS_BELOW {
         run(0..mb * nb);
     } else {
-        crate::nn::team::par_tasks(tasks, |t| {
-            run(t * blocks_per_task..((t + 1) * blocks_per_task).min(mb * nb))
-        });
+        crate::nn::team::par_tasks(tasks, |t| run(task_blocks(t)));
     }
 }
 
@@ -1380,7 +1431,20 @@ mod amx {
         c: *mut f32,
         ldc: usize,
     ) {
-        // SAFETY: per the function's contract: every tile load and store stays in its operand.
+        // SAFETY: per the function's contract.
+        unsafe {
+            product_32x32(a, kp, p0, p1);
+            store_32x32(c, ldc);
+        }
+    }
+
+    /// [`block_32x32`]'s products, left in tiles 0–3 for [`store_32x32`]: work placed between
+    /// the two overlaps the tiles' compute (loads issued after a tile store wait for it).
+    ///
+    /// # Safety
+    /// As [`block_32x32`].
+    pub unsafe fn product_32x32(a: *const u16, kp: usize, p0: *const u16, p1: *const u16) {
+        // SAFETY: per the function's contract: every tile load stays in its operand.
         unsafe {
             asm!(
                 "tilezero tmm0",
@@ -1389,7 +1453,7 @@ mod amx {
                 "tilezero tmm3",
                 options(nostack, nomem)
             );
-            let (sa, sb, sc) = (64usize, 64usize, ldc * 4);
+            let (sa, sb) = (64usize, 64usize);
             let a1 = a.add(16 * kp);
             let mut kk = 0;
             while kk < kp {
@@ -1412,6 +1476,17 @@ mod amx {
                 );
                 kk += 32;
             }
+        }
+    }
+
+    /// Stores tiles 0–3 ([`product_32x32`]'s 32×32 result) to `c` (32 rows `ldc` apart).
+    ///
+    /// # Safety
+    /// Tiles configured and holding a product; `c` room for 32 rows of 32 f32 `ldc` apart.
+    pub unsafe fn store_32x32(c: *mut f32, ldc: usize) {
+        let sc = ldc * 4;
+        // SAFETY: per the function's contract.
+        unsafe {
             asm!(
                 "tilestored [{c0} + {sc}*1], tmm0",
                 "tilestored [{c1} + {sc}*1], tmm1",
@@ -1427,20 +1502,14 @@ mod amx {
         }
     }
 
-    /// The top half of [`block_32x32`]: `c[16×32] = A[16 × kp] · (p0, p1)` — the last row block
-    /// of a product whose rows end in its first half (two accumulators, three loads a step).
+    /// The top half of [`product_32x32`]: `A[16 × kp] · (p0, p1)` into tiles 0–1 — the last
+    /// row block of a product whose rows end in its first half (two accumulators, three loads
+    /// a step); [`store_16x32`] stores it.
     ///
     /// # Safety
-    /// As [`block_32x32`], with one tiled group of 16 rows in `a` and 16 rows in `c`.
-    pub unsafe fn block_16x32(
-        a: *const u16,
-        kp: usize,
-        p0: *const u16,
-        p1: *const u16,
-        c: *mut f32,
-        ldc: usize,
-    ) {
-        // SAFETY: per the function's contract: every tile load and store stays in its operand.
+    /// As [`block_32x32`], with one tiled group of 16 rows in `a`.
+    pub unsafe fn product_16x32(a: *const u16, kp: usize, p0: *const u16, p1: *const u16) {
+        // SAFETY: per the function's contract: every tile load stays in its operand.
         unsafe {
             asm!("tilezero tmm0", "tilezero tmm1", options(nostack, nomem));
             let mut kk = 0;
@@ -1459,6 +1528,16 @@ mod amx {
                 );
                 kk += 32;
             }
+        }
+    }
+
+    /// Stores tiles 0–1 ([`product_16x32`]'s 16×32 result) to `c` (16 rows `ldc` apart).
+    ///
+    /// # Safety
+    /// Tiles configured and holding a product; `c` room for 16 rows of 32 f32 `ldc` apart.
+    pub unsafe fn store_16x32(c: *mut f32, ldc: usize) {
+        // SAFETY: per the function's contract.
+        unsafe {
             asm!(
                 "tilestored [{c0} + {sc}*1], tmm0",
                 "tilestored [{c1} + {sc}*1], tmm1",
@@ -1664,14 +1743,13 @@ mod amx {
     pub unsafe fn scores_q64(_: *const u16, _: *const u16, _: usize, _: *mut f32, _: usize) {
         unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
     }
-    pub unsafe fn block_16x32(
-        _: *const u16,
-        _: usize,
-        _: *const u16,
-        _: *const u16,
-        _: *mut f32,
-        _: usize,
-    ) {
+    pub unsafe fn product_16x32(_: *const u16, _: usize, _: *const u16, _: *const u16) {
+        unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
+    }
+    pub unsafe fn product_32x32(_: *const u16, _: usize, _: *const u16, _: *const u16) {
+        unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
+    }
+    pub unsafe fn store_32x32(_: *mut f32, _: usize) {
         unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
     }
     pub unsafe fn block_32x32(
