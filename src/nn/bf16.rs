@@ -468,13 +468,13 @@ pub(crate) unsafe fn gelu_slice_avx512(v: &mut [f32]) {
 /// contraction), so the values equal the scalar path's bit for bit.
 ///
 /// # Safety
-/// AVX-512 F/BW/BF16 present; `out` points at `rows` rows of at least `cols` writable values;
-/// `bias` and a residual's γ hold `cols` values.
+/// AVX-512 F/BW/BF16 present; `out` points at a block whose rows `rows` (< 32) have at least
+/// `cols` writable values; `bias` and a residual's γ hold `cols` values.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 unsafe fn block_epilogue_avx512(
     c: &[f32; 1024],
-    rows: usize,
+    rows: std::ops::Range<usize>,
     cols: usize,
     bias: Option<&[f32]>,
     out: BlockOut<'_>,
@@ -502,7 +502,7 @@ unsafe fn block_epilogue_avx512(
             Some(b) => _mm512_maskz_loadu_ps(masks[h / 16], b.as_ptr().add(h.min(b.len()))),
             None => zero,
         });
-        for r in 0..rows {
+        for r in rows {
             let mut y = [zero; 2];
             for (h, v) in y.iter_mut().enumerate() {
                 *v = _mm512_add_ps(_mm512_loadu_ps(c.as_ptr().add(r * 32 + 16 * h)), bv[h]);
@@ -922,7 +922,6 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
     let run = |task: std::ops::Range<usize>| {
         let end = task.end;
         let o = &o;
-        let mut y = [0f32; 32];
         if tier == CpuTier::AmxBf16 {
             // SAFETY: AMX is granted (the tier says so); the tile config is per thread.
             unsafe { amx::configure() };
@@ -939,7 +938,7 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
         };
         // Block `blk`'s product, first half: the tiles' loads and products (results left in
         // the tiles).
-        let start = |blk: usize| {
+        let start = |blk: usize, between: &mut dyn FnMut(usize)| {
             let (bi, bj) = (blk % mb, blk / mb);
             // The weights stream from memory once per frame (~3.5 MB a ViT-S block, more than
             // L2): while this column block's row blocks run, fetch the task's next column
@@ -956,8 +955,8 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
             // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16;
             // AMX configured above when these run.
             match tile_rows(32.min(m - bi * 32)) {
-                32 => unsafe { amx::product_32x32(a, kp, p0, p1) },
-                16 => unsafe { amx::product_16x32(a, kp, p0, p1) },
+                32 => unsafe { amx::product_32x32_with(a, kp, p0, p1, between) },
+                16 => unsafe { amx::product_16x32_with(a, kp, p0, p1, between) },
                 _ => {}
             }
         };
@@ -990,9 +989,11 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
             }
         };
         // Block `blk`'s epilogue from its product `c`.
-        let mut finish = |blk: usize, c: &[f32; 1024]| {
+        let finish = |blk: usize, c: &[f32; 1024], part: std::ops::Range<usize>| {
             let (bi, bj) = (blk % mb, blk / mb);
             let rows = 32.min(m - bi * 32);
+            let part = part.start.min(rows)..part.end.min(rows);
+            let mut y = [0f32; 32];
             let cols = 32.min(n - bj * 32);
             let bias = b.map(|b| &b[bj * 32..bj * 32 + cols]);
             let (i0, j0) = (bi * 32, bj * 32);
@@ -1017,11 +1018,11 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                 // output (above); bias and γ hold `cols` values.
                 #[cfg(target_arch = "x86_64")]
                 unsafe {
-                    block_epilogue_avx512(c, rows, cols, bias, out)
+                    block_epilogue_avx512(c, part, cols, bias, out)
                 };
                 return;
             }
-            for r in 0..rows {
+            for r in part {
                 let src = &c[r * 32..r * 32 + cols];
                 match out {
                     BlockOut::F32(p, stride, e) => {
@@ -1041,23 +1042,34 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                 }
             }
         };
-        // Software-pipelined: block i's epilogue runs between block i+1's tile products and
-        // their stores, so the vector unit works through it while the tiles compute (after a
-        // tile store, loads wait for it to complete).
+        // Software-pipelined: block i's epilogue runs a few rows after each of block i+1's k
+        // steps, between its tile instructions, so the vector unit works through it while the
+        // tiles compute (placed after them, it waited behind them in the reorder buffer; after
+        // a tile store, loads wait for the store).
+        let steps = kp / 32;
+        let per_step = 32usize.div_ceil(steps);
         let mut bufs = [Block32::new(), Block32::new()];
         let mut prev = None;
         for (i, blk) in task.enumerate() {
             let [even, odd] = &mut bufs;
             let (cur, old) = if i % 2 == 0 { (even, odd) } else { (odd, even) };
-            start(blk);
+            let mut done = 0;
             if let Some((p, _)) = prev {
-                finish(p, &old.0);
+                let old = &old.0;
+                start(blk, &mut |step| {
+                    let r = step * per_step;
+                    finish(p, old, r..r + per_step);
+                    done = r + per_step;
+                });
+                finish(p, old, done..32);
+            } else {
+                start(blk, &mut |_| {});
             }
             finish_product(blk, &mut cur.0);
             prev = Some((blk, i % 2));
         }
         if let Some((p, at)) = prev {
-            finish(p, &bufs[at].0);
+            finish(p, &bufs[at].0, 0..32);
         }
     };
     // Small products (the heads' convolutions) on the calling thread: a parallel region costs
@@ -1444,6 +1456,24 @@ mod amx {
     /// # Safety
     /// As [`block_32x32`].
     pub unsafe fn product_32x32(a: *const u16, kp: usize, p0: *const u16, p1: *const u16) {
+        // SAFETY: per the function's contract.
+        unsafe { product_32x32_with(a, kp, p0, p1, |_| {}) }
+    }
+
+    /// [`product_32x32`] with `between(step)` run after each 32-wide k step: vector work
+    /// interleaved with the tile instructions executes while the tiles compute (placed after
+    /// them all, it waited behind them in the reorder buffer).
+    ///
+    /// # Safety
+    /// As [`block_32x32`]; `between` touches no tile.
+    #[inline(always)]
+    pub unsafe fn product_32x32_with(
+        a: *const u16,
+        kp: usize,
+        p0: *const u16,
+        p1: *const u16,
+        mut between: impl FnMut(usize),
+    ) {
         // SAFETY: per the function's contract: every tile load stays in its operand.
         unsafe {
             asm!(
@@ -1474,6 +1504,7 @@ mod amx {
                     sb = in(reg) sb,
                     options(nostack, readonly)
                 );
+                between(kk / 32);
                 kk += 32;
             }
         }
@@ -1502,13 +1533,20 @@ mod amx {
         }
     }
 
-    /// The top half of [`product_32x32`]: `A[16 × kp] · (p0, p1)` into tiles 0–1 — the last
-    /// row block of a product whose rows end in its first half (two accumulators, three loads
-    /// a step); [`store_16x32`] stores it.
+    /// The top half of [`product_32x32_with`]: `A[16 × kp] · (p0, p1)` into tiles 0–1 — the
+    /// last row block of a product whose rows end in its first half (two accumulators, three
+    /// loads a step); [`store_16x32`] stores it.
     ///
     /// # Safety
-    /// As [`block_32x32`], with one tiled group of 16 rows in `a`.
-    pub unsafe fn product_16x32(a: *const u16, kp: usize, p0: *const u16, p1: *const u16) {
+    /// As [`block_32x32`], with one tiled group of 16 rows in `a`; `between` touches no tile.
+    #[inline(always)]
+    pub unsafe fn product_16x32_with(
+        a: *const u16,
+        kp: usize,
+        p0: *const u16,
+        p1: *const u16,
+        mut between: impl FnMut(usize),
+    ) {
         // SAFETY: per the function's contract: every tile load stays in its operand.
         unsafe {
             asm!("tilezero tmm0", "tilezero tmm1", options(nostack, nomem));
@@ -1526,12 +1564,13 @@ mod amx {
                     s = in(reg) 64usize,
                     options(nostack, readonly)
                 );
+                between(kk / 32);
                 kk += 32;
             }
         }
     }
 
-    /// Stores tiles 0–1 ([`product_16x32`]'s 16×32 result) to `c` (16 rows `ldc` apart).
+    /// Stores tiles 0–1 ([`product_16x32_with`]'s 16×32 result) to `c` (16 rows `ldc` apart).
     ///
     /// # Safety
     /// Tiles configured and holding a product; `c` room for 16 rows of 32 f32 `ldc` apart.
@@ -1743,10 +1782,22 @@ mod amx {
     pub unsafe fn scores_q64(_: *const u16, _: *const u16, _: usize, _: *mut f32, _: usize) {
         unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
     }
-    pub unsafe fn product_16x32(_: *const u16, _: usize, _: *const u16, _: *const u16) {
+    pub unsafe fn product_16x32_with(
+        _: *const u16,
+        _: usize,
+        _: *const u16,
+        _: *const u16,
+        _: impl FnMut(usize),
+    ) {
         unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
     }
-    pub unsafe fn product_32x32(_: *const u16, _: usize, _: *const u16, _: *const u16) {
+    pub unsafe fn product_32x32_with(
+        _: *const u16,
+        _: usize,
+        _: *const u16,
+        _: *const u16,
+        _: impl FnMut(usize),
+    ) {
         unreachable!("AMX is x86_64 only; tier() never selects it elsewhere")
     }
     pub unsafe fn store_32x32(_: *mut f32, _: usize) {
