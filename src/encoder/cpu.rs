@@ -29,6 +29,21 @@ pub struct CpuEncoder {
     w: Arc<EncoderWeights>,
     lin: Linears,
     pos: Mutex<PosCache>,
+    scratch: Mutex<Box<Scratch>>,
+}
+
+/// A frame's activations, kept between frames: allocated afresh (several MB), they were page
+/// faults and zeroing every frame. Every buffer is written in full before it is read.
+#[derive(Default)]
+struct Scratch {
+    x: Vec<f32>,
+    xn: Vec<f32>,
+    qkv: Vec<f32>,
+    attn: Vec<f32>,
+    proj: Vec<f32>,
+    hbuf: Vec<f32>,
+    xa: Bf16Rows,
+    ha: Bf16Rows,
 }
 
 /// A linear layer's weight in the form its product runs on.
@@ -118,6 +133,7 @@ impl CpuEncoder {
                 tier,
             },
             pos: Mutex::new(HashMap::new()),
+            scratch: Mutex::new(Box::default()),
         })
     }
 
@@ -191,7 +207,39 @@ impl CpuEncoder {
         let w = &self.w;
         // Embedding: x[0] = cls + pos[0]; x[1+p] = patch_p · Wpᵀ + b + pos[1+p].
         let patches = patchify(pixels, size, c.patch);
-        let mut x = vec![0.0f32; t * d];
+        // This encoder's scratch, or a fresh one while another frame holds it.
+        let (mut guard, mut own);
+        let sc: &mut Scratch = match self.scratch.try_lock() {
+            Ok(g) => {
+                guard = g;
+                &mut guard
+            }
+            Err(_) => {
+                own = Scratch::default();
+                &mut own
+            }
+        };
+        let bf16 = matches!(self.lin.patch, Lin::Bf16(_));
+        let sized = |v: &mut Vec<f32>, n: usize| v.resize(n, 0.0);
+        sized(&mut sc.x, t * d);
+        sized(&mut sc.xn, t * d);
+        sized(&mut sc.qkv, t * 3 * d);
+        if !bf16 {
+            sized(&mut sc.attn, t * d);
+            sized(&mut sc.proj, t * d);
+            sized(&mut sc.hbuf, t * hid);
+        }
+        let Scratch {
+            x,
+            xn,
+            qkv,
+            attn,
+            proj,
+            hbuf,
+            xa,
+            ha,
+        } = sc;
+        let (x, xn, qkv) = (&mut x[..t * d], &mut xn[..t * d], &mut qkv[..t * 3 * d]);
         self.lin.patch.run(
             &patches,
             &w.patch_b,
@@ -207,16 +255,10 @@ impl CpuEncoder {
             *v += p;
         }
 
-        let mut xn = vec![0.0f32; t * d];
-        let mut qkv = vec![0.0f32; t * 3 * d];
-        let mut attn = vec![0.0f32; t * d];
-        let mut proj = vec![0.0f32; t * d];
-        let mut hbuf = vec![0.0f32; t * hid];
         let mut taps = Vec::new();
         let scale = 1.0 / (hd as f32).sqrt();
         // bf16 tier: the products' A operands are written in bf16 by their producers (LayerNorm,
         // attention, the GELU of the first MLP layer), so no product converts or allocates.
-        let (mut xa, mut ha) = (Bf16Rows::new(), Bf16Rows::new());
         for (bi, (b, [qkv_w, proj_w, fc1_w, fc2_w])) in
             w.blocks.iter().zip(&self.lin.blocks).enumerate()
         {
@@ -227,27 +269,22 @@ impl CpuEncoder {
                     Lin::Bf16(fc1_p),
                     Lin::Bf16(fc2_p),
                 ] => {
-                    layernorm_bf16(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xa);
+                    layernorm_bf16(x, &b.norm1_w, &b.norm1_b, d, c.eps, xa);
+                    linear_bf16_rows(xa, qkv_p, Some(&b.qkv_b), Sink::F32(qkv, Epilogue::Store));
+                    attention_bf16_rows(qkv, ha, t, d, nh, hd, scale);
                     linear_bf16_rows(
-                        &xa,
-                        qkv_p,
-                        Some(&b.qkv_b),
-                        Sink::F32(&mut qkv, Epilogue::Store),
-                    );
-                    attention_bf16_rows(&qkv, &mut ha, t, d, nh, hd, scale);
-                    linear_bf16_rows(
-                        &ha,
+                        ha,
                         proj_p,
                         Some(&b.proj_b),
-                        Sink::F32(&mut x, Epilogue::Residual(&b.ls1)),
+                        Sink::F32(x, Epilogue::Residual(&b.ls1)),
                     );
-                    layernorm_bf16(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xa);
-                    linear_bf16_rows(&xa, fc1_p, Some(&b.fc1_b), Sink::GeluBf16(&mut ha));
+                    layernorm_bf16(x, &b.norm2_w, &b.norm2_b, d, c.eps, xa);
+                    linear_bf16_rows(xa, fc1_p, Some(&b.fc1_b), Sink::GeluBf16(ha));
                     linear_bf16_rows(
-                        &ha,
+                        ha,
                         fc2_p,
                         Some(&b.fc2_b),
-                        Sink::F32(&mut x, Epilogue::Residual(&b.ls2)),
+                        Sink::F32(x, Epilogue::Residual(&b.ls2)),
                     );
                 }
                 [
@@ -256,25 +293,25 @@ impl CpuEncoder {
                     Lin::F32(fc1_w),
                     Lin::F32(fc2_w),
                 ] => {
-                    layernorm_cpu(&x, &b.norm1_w, &b.norm1_b, d, c.eps, &mut xn);
-                    linear_cpu(&xn, qkv_w, Some(&b.qkv_b), t, 3 * d, d, &mut qkv);
-                    attention(&qkv, &mut attn, t, d, nh, hd, scale);
-                    linear_cpu(&attn, proj_w, Some(&b.proj_b), t, d, d, &mut proj);
-                    residual(&mut x, &proj, &b.ls1, d);
-                    layernorm_cpu(&x, &b.norm2_w, &b.norm2_b, d, c.eps, &mut xn);
-                    linear_cpu(&xn, fc1_w, Some(&b.fc1_b), t, hid, d, &mut hbuf);
-                    crate::nn::team::par_chunks(&mut hbuf, 8192, |_, c| gelu_slice(c));
-                    linear_cpu(&hbuf, fc2_w, Some(&b.fc2_b), t, d, hid, &mut proj);
-                    residual(&mut x, &proj, &b.ls2, d);
+                    layernorm_cpu(x, &b.norm1_w, &b.norm1_b, d, c.eps, xn);
+                    linear_cpu(xn, qkv_w, Some(&b.qkv_b), t, 3 * d, d, qkv);
+                    attention(qkv, attn, t, d, nh, hd, scale);
+                    linear_cpu(attn, proj_w, Some(&b.proj_b), t, d, d, proj);
+                    residual(x, proj, &b.ls1, d);
+                    layernorm_cpu(x, &b.norm2_w, &b.norm2_b, d, c.eps, xn);
+                    linear_cpu(xn, fc1_w, Some(&b.fc1_b), t, hid, d, hbuf);
+                    crate::nn::team::par_chunks(hbuf, 8192, |_, c| gelu_slice(c));
+                    linear_cpu(hbuf, fc2_w, Some(&b.fc2_b), t, d, hid, proj);
+                    residual(x, proj, &b.ls2, d);
                 }
                 _ => unreachable!("Linears::new packs every layer for the same tier"),
             }
             if c.taps.contains(&bi) {
-                layernorm_cpu(&x, &w.norm_w, &w.norm_b, d, c.eps, &mut xn);
+                layernorm_cpu(x, &w.norm_w, &w.norm_b, d, c.eps, xn);
                 taps.push(xn[d..].to_vec());
             }
         }
-        layernorm_cpu(&x, &w.norm_w, &w.norm_b, d, c.eps, &mut xn);
+        layernorm_cpu(x, &w.norm_w, &w.norm_b, d, c.eps, xn);
         Ok(EncoderOutput {
             grid: (gh, gw),
             tokens: xn[d..].to_vec(),
