@@ -856,6 +856,10 @@ pub fn linear_bf16_with(
     linear_bf16_rows(&xa, w, b, Sink::F32(out, epilogue));
 }
 
+/// Tasks per thread in a product: the last task to finish leaves the other threads idle for
+/// about half a task, so more, smaller tasks idle less.
+const TASKS_PER_THREAD: usize = 8;
+
 /// The product on activations already in bf16 ([`Bf16Rows`], `M × K`), into a [`Sink`].
 pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: Sink<'_>) {
     let tier = tier();
@@ -905,11 +909,10 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
     // SAFETY: tasks write disjoint (row block, column block) parts of the output.
     unsafe impl Sync for Shared<'_> {}
     let o = Shared(dst);
-    // ~4 tasks a thread; whole column blocks where there are enough of them, so no two tasks
-    // stream the same weight panels from memory.
-    // Tasks share the blocks evenly (sizes differ by at most one column block or one block):
+    // TASKS_PER_THREAD tasks a thread; whole column blocks where there are enough of them, so
+    // no two tasks stream the same weight panels from memory. Tasks share the blocks evenly (sizes differ by at most one column block or one block):
     // rounding every task up to the same size left the last one short and a thread idle.
-    let want = rayon::current_num_threads() * 4;
+    let want = rayon::current_num_threads() * TASKS_PER_THREAD;
     let by_columns = nb >= want / 2;
     let tasks = want.min(if by_columns { nb } else { mb * nb });
     let task_blocks = |t: usize| {
