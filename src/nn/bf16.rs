@@ -787,35 +787,16 @@ pub fn layernorm_bf16(x: &[f32], w: &[f32], b: &[f32], dim: usize, eps: f32, out
     out.write_blocks(m, dim, SERIAL_BELOW, |r0, group| {
         let mut row = vec![0f32; dim];
         for i in 0..16.min(m - r0) {
-            layernorm_row_wide(&x[(r0 + i) * dim..(r0 + i + 1) * dim], w, b, eps, &mut row);
+            crate::nn::layernorm::layernorm_row(
+                &x[(r0 + i) * dim..(r0 + i + 1) * dim],
+                w,
+                b,
+                eps,
+                &mut row,
+            );
             put_row(group, kp, i, &row);
         }
     });
-}
-
-/// [`crate::nn::layernorm::layernorm_row`] with the sums in 16 lanes (the serial sums of the f32
-/// reference are latency-bound; the result differs only in rounding, far below bf16's).
-#[inline]
-fn layernorm_row_wide(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]) {
-    #[inline(always)]
-    fn lanes(v: &[f32], f: impl Fn(f32) -> f32) -> f32 {
-        let mut acc = [0f32; 16];
-        let chunks = v.chunks_exact(16);
-        let tail: f32 = chunks.remainder().iter().map(|&x| f(x)).sum();
-        for c in chunks {
-            for (a, &x) in acc.iter_mut().zip(c) {
-                *a += f(x);
-            }
-        }
-        acc.iter().sum::<f32>() + tail
-    }
-    let n = r.len() as f32;
-    let mean = lanes(r, |x| x) / n;
-    let var = lanes(r, |x| (x - mean) * (x - mean)) / n;
-    let inv = 1.0 / (var + eps).sqrt();
-    for (((o, &v), &w), &b) in o.iter_mut().zip(r).zip(w).zip(b) {
-        *o = (v - mean) * inv * w + b;
-    }
 }
 
 /// Where [`linear_bf16_rows`] puts `y = x·W + b`.
@@ -2055,13 +2036,13 @@ mod tests {
             rows.data.iter_mut().for_each(|v| *v = 0xBEEF); // a reused, dirty buffer
             let x: Vec<f32> = (0..m * k).map(|_| r()).collect();
             let (g, bb): (Vec<f32>, Vec<f32>) = (0..k).map(|_| (r(), r())).unzip();
-            // LayerNorm: its own f32 values rounded exactly, and within one bf16 step of the f32
-            // reference (whose sums run serially).
+            // LayerNorm: the f32 rows rounded exactly (the f32 reference's rows; `layernorm_cpu`
+            // is checked against PyTorch and f64 elsewhere).
             let mut reference = vec![0f32; m * k];
             crate::nn::layernorm::layernorm_cpu(&x, &g, &bb, k, 1e-6, &mut reference);
             let mut ln = vec![0f32; m * k];
             for (o, xr) in ln.chunks_exact_mut(k).zip(x.chunks_exact(k)) {
-                layernorm_row_wide(xr, &g, &bb, 1e-6, o);
+                crate::nn::layernorm::layernorm_row(xr, &g, &bb, 1e-6, o);
             }
             layernorm_bf16(&x, &g, &bb, k, 1e-6, &mut rows);
             check(&rows, &ln, m, k);

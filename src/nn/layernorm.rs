@@ -38,13 +38,87 @@ pub fn layernorm_cpu(x: &[f32], w: &[f32], b: &[f32], dim: usize, eps: f32, out:
     });
 }
 
-/// One row.
+/// One row. The mean and variance sums run in 16 lanes (a scalar sum keeps its order, so it
+/// stayed serial and latency-bound), compiled for AVX-512 or AVX2+FMA where the CPU has them
+/// (runtime detection); the same result on every path.
 pub fn layernorm_row(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the feature was detected at run time.
+            return unsafe { layernorm_row_avx512(r, w, b, eps, o) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the features were detected at run time.
+            return unsafe { layernorm_row_avx2(r, w, b, eps, o) };
+        }
+    }
+    layernorm_lanes(r, w, b, eps, o)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn layernorm_row_avx512(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]) {
+    layernorm_lanes(r, w, b, eps, o)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn layernorm_row_avx2(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]) {
+    layernorm_lanes(r, w, b, eps, o)
+}
+
+/// [`layernorm_row`]'s arithmetic (Rust does not contract `a·b + c` into an FMA, so every
+/// compilation gives the same values).
+#[inline(always)]
+fn layernorm_lanes(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]) {
+    #[inline(always)]
+    fn lanes(v: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+        let mut acc = [0f32; 16];
+        let chunks = v.chunks_exact(16);
+        let tail: f32 = chunks.remainder().iter().map(|&x| f(x)).sum();
+        for c in chunks {
+            for (a, &x) in acc.iter_mut().zip(c) {
+                *a += f(x);
+            }
+        }
+        acc.iter().sum::<f32>() + tail
+    }
     let n = r.len() as f32;
-    let mean = r.iter().sum::<f32>() / n;
-    let var = r.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    let mean = lanes(r, |x| x) / n;
+    let var = lanes(r, |x| (x - mean) * (x - mean)) / n;
     let inv = 1.0 / (var + eps).sqrt();
     for (((o, &v), &w), &b) in o.iter_mut().zip(r).zip(w).zip(b) {
         *o = (v - mean) * inv * w + b;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The lane sums against an f64 LayerNorm on odd widths (1e-5 relative).
+    #[test]
+    fn layernorm_row_matches_f64() {
+        let mut seed = 0x9e37_79b9u32;
+        let mut r = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 * 4.0 - 1.5
+        };
+        for n in [1usize, 7, 16, 33, 384, 1001] {
+            let x: Vec<f32> = (0..n).map(|_| r()).collect();
+            let (w, b): (Vec<f32>, Vec<f32>) = (0..n).map(|_| (r(), r())).unzip();
+            let mut got = vec![f32::NAN; n];
+            super::layernorm_row(&x, &w, &b, 1e-6, &mut got);
+            let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+            let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n as f64;
+            for i in 0..n {
+                let want = (x[i] as f64 - mean) / (var + 1e-6).sqrt() * w[i] as f64 + b[i] as f64;
+                assert!(
+                    (got[i] as f64 - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                    "n {n}, {i}: {} vs {want}",
+                    got[i]
+                );
+            }
+        }
     }
 }
