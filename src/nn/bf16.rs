@@ -188,8 +188,10 @@ unsafe fn cvt_run(src: *const f32, dst: *mut u16, n: usize) {
     }
 }
 
-/// `e^x` on 16 lanes with FMAs: [`crate::nn::fast_exp`]'s reduction and polynomial, fused (a
-/// few ulps from it). For the bf16 paths only, whose results are rounded to bf16 (2⁻⁹) anyway.
+/// `e^x` on 16 lanes with FMAs: [`crate::nn::fast_exp`]'s Cody–Waite reduction and polynomial,
+/// fused, with the integer `n` from `vrndscaleps` and the `2^n` scaling by `vscalefps` (no clamp:
+/// it saturates to 0 and ∞ itself; five instructions fewer than building `2^n` in the exponent
+/// bits). For the bf16 paths only, whose results are rounded to bf16 (2⁻⁹) anyway.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn exp512_fma(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
@@ -197,11 +199,9 @@ fn exp512_fma(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
     // SAFETY (whole body): register arithmetic; AVX-512F (hence FMA) enabled by the caller.
     unsafe {
         let s = _mm512_set1_ps;
-        let x = _mm512_max_ps(_mm512_min_ps(x, s(88.0)), s(-87.0));
-        let magic = s(12_582_912.0);
-        let big = _mm512_fmadd_ps(x, s(std::f32::consts::LOG2_E), magic);
-        let n = _mm512_sub_ps(big, magic);
-        let k = _mm512_sub_epi32(_mm512_castps_si512(big), _mm512_castps_si512(magic));
+        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+            _mm512_mul_ps(x, s(std::f32::consts::LOG2_E)),
+        );
         let r = _mm512_fnmadd_ps(n, s(0.693_145_75), x);
         let r = _mm512_fnmadd_ps(n, s(1.428_606_8e-6), r);
         let mut q = _mm512_fmadd_ps(r, s(1.0 / 720.0), s(1.0 / 120.0));
@@ -210,11 +210,7 @@ fn exp512_fma(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
         q = _mm512_fmadd_ps(r, q, s(0.5));
         q = _mm512_fmadd_ps(r, q, s(1.0));
         q = _mm512_fmadd_ps(r, q, s(1.0));
-        let scale = _mm512_castsi512_ps(_mm512_slli_epi32(
-            _mm512_add_epi32(k, _mm512_set1_epi32(127)),
-            23,
-        ));
-        _mm512_mul_ps(q, scale)
+        _mm512_scalef_ps(q, n)
     }
 }
 
