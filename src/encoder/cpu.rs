@@ -12,8 +12,8 @@ use crate::encoder::{EncoderOutput, InputSize, posembed};
 use crate::encoder::{Precision, cpu_tier};
 use crate::error::{Error, Result};
 use crate::nn::bf16::{
-    Bf16Rows, CpuTier, Epilogue, PackedBf16, Sink, attention_bf16_rows, layernorm_bf16,
-    linear_bf16, linear_bf16_rows,
+    Bf16Rows, CpuTier, Epilogue, HeadPacks, PackedBf16, Sink, attention_bf16_packed,
+    attention_bf16_rows, layernorm_bf16, linear_bf16, linear_bf16_rows,
 };
 use crate::nn::layernorm::layernorm_cpu;
 use crate::nn::matmul::{gemm_strided, linear_cpu, transpose};
@@ -44,6 +44,7 @@ struct Scratch {
     hbuf: Vec<f32>,
     xa: Bf16Rows,
     ha: Bf16Rows,
+    heads: HeadPacks,
 }
 
 /// A linear layer's weight in the form its product runs on.
@@ -238,7 +239,14 @@ impl CpuEncoder {
             hbuf,
             xa,
             ha,
+            heads,
         } = sc;
+        // The bf16 qkv product writes each head's attention operands itself where the widths
+        // allow (ViT-S: 6 heads of 64), else the attention packs them from an f32 qkv.
+        let packed = bf16 && d == nh * hd && HeadPacks::fits(nh, hd);
+        if packed {
+            heads.reset(t, nh, hd);
+        }
         let (x, xn, qkv) = (&mut x[..t * d], &mut xn[..t * d], &mut qkv[..t * 3 * d]);
         self.lin.patch.run(
             &patches,
@@ -270,8 +278,14 @@ impl CpuEncoder {
                     Lin::Bf16(fc2_p),
                 ] => {
                     layernorm_bf16(x, &b.norm1_w, &b.norm1_b, d, c.eps, xa);
-                    linear_bf16_rows(xa, qkv_p, Some(&b.qkv_b), Sink::F32(qkv, Epilogue::Store));
-                    attention_bf16_rows(qkv, ha, t, d, nh, hd, scale);
+                    if packed {
+                        linear_bf16_rows(xa, qkv_p, Some(&b.qkv_b), Sink::Heads(heads));
+                        attention_bf16_packed(heads, ha, scale);
+                    } else {
+                        let qkv_out = Sink::F32(qkv, Epilogue::Store);
+                        linear_bf16_rows(xa, qkv_p, Some(&b.qkv_b), qkv_out);
+                        attention_bf16_rows(qkv, ha, t, d, nh, hd, scale);
+                    }
                     linear_bf16_rows(
                         ha,
                         proj_p,

@@ -387,6 +387,32 @@ enum BlockOut<'e> {
     /// `gelu(y)` as bf16 into a tiled operand of `kp` columns (the pointer at the block's first
     /// row and column; row `r` at [`tiled_row`]`(kp, r)` from it).
     GeluBf16(*mut u16, usize),
+    /// `y` as bf16 into one head's pack ([`HeadPacks`]): `part` 0 Q, 1 Kᵀ, 2 V; `base` that
+    /// head's buffer; the block's first token `i0`, first feature `c` (a multiple of 32), the
+    /// padded token count `tp` and head width `hd`. Rows are the block's; V writes token pairs,
+    /// so a range's odd rows are written with the even row before them.
+    Heads {
+        part: usize,
+        base: *mut u16,
+        i0: usize,
+        c: usize,
+        tp: usize,
+        hd: usize,
+        /// Real rows in the block.
+        rows: usize,
+    },
+}
+
+/// Where value `(token i, feature c)` of one head's pack goes, in u16 units from its base: Q
+/// tiled, Kᵀ panel `i/16` row `c/2` column `i%16` pair `c%2`, V panel `c/16` row `i/2` column
+/// `c%16` pair `i%2` ([`HeadPacks`]).
+#[inline(always)]
+fn head_offset(part: usize, i: usize, c: usize, tp: usize, hd: usize) -> usize {
+    match part {
+        0 => tiled(hd, i, c),
+        1 => (i / 16) * hd * 16 + (c / 2) * 32 + (i % 16) * 2 + c % 2,
+        _ => (c / 16) * tp * 16 + (i / 2) * 32 + (c % 16) * 2 + i % 2,
+    }
 }
 
 /// [`crate::nn::gelu_fast`] on 16 lanes with the same operations in the same order (no FMA
@@ -459,6 +485,20 @@ pub(crate) unsafe fn gelu_slice_avx512(v: &mut [f32]) {
     }
 }
 
+/// `vpermt2w` indices interleaving the first 16 lanes of two vectors: lane `2f` ← `a[f]`,
+/// `2f + 1` ← `b[f]` (`b` is lanes 32 ..).
+#[cfg(target_arch = "x86_64")]
+const PAIR_INTERLEAVE: [i16; 32] = {
+    let mut v = [0i16; 32];
+    let mut f = 0;
+    while f < 16 {
+        v[2 * f] = f as i16;
+        v[2 * f + 1] = 32 + f as i16;
+        f += 1;
+    }
+    v
+};
+
 /// The epilogue of one block in AVX-512 registers: per row two vectors of 16, masked to `cols`;
 /// `y = c + b` and [`crate::nn::gelu_fast`] with the same operations in the same order (no FMA
 /// contraction), so the values equal the scalar path's bit for bit.
@@ -520,6 +560,61 @@ unsafe fn block_epilogue_avx512(
                             }
                         };
                         _mm512_mask_storeu_ps(d, m, val);
+                    }
+                }
+                BlockOut::Heads {
+                    part,
+                    base,
+                    i0,
+                    c: c0,
+                    tp,
+                    hd,
+                    rows: real,
+                } => {
+                    let i = i0 + r;
+                    let h = _mm512_cvtne2ps_pbh(y[1], y[0]);
+                    let h = std::mem::transmute::<__m512bh, __m512i>(h);
+                    match part {
+                        0 => _mm512_storeu_si512(base.add(tiled(hd, i, c0)).cast(), h),
+                        // 16 feature pairs of token i, one u32 each, 64 bytes apart.
+                        1 => _mm512_i32scatter_epi32::<4>(
+                            base.add(head_offset(1, i, c0, tp, hd)).cast(),
+                            _mm512_mullo_epi32(
+                                _mm512_setr_epi32(
+                                    0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15,
+                                ),
+                                _mm512_set1_epi32(16),
+                            ),
+                            h,
+                        ),
+                        // Tokens i, i + 1 interleaved (the pair's odd row comes with it).
+                        _ if r % 2 == 0 => {
+                            let next = if r + 1 < real {
+                                let z = [0usize, 16].map(|o| {
+                                    _mm512_add_ps(
+                                        _mm512_loadu_ps(c.as_ptr().add((r + 1) * 32 + o)),
+                                        bv[o / 16],
+                                    )
+                                });
+                                std::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(
+                                    z[1], z[0],
+                                ))
+                            } else {
+                                _mm512_setzero_si512()
+                            };
+                            for half in 0..2 {
+                                // Lane 2f ← token i's feature 16·half + f, 2f + 1 ← token i+1's.
+                                let idx = _mm512_add_epi16(
+                                    _mm512_set1_epi16(16 * half as i16),
+                                    _mm512_loadu_si512(PAIR_INTERLEAVE.as_ptr().cast()),
+                                );
+                                _mm512_storeu_si512(
+                                    base.add(head_offset(2, i, c0 + 16 * half, tp, hd)).cast(),
+                                    _mm512_permutex2var_epi16(h, idx, next),
+                                );
+                            }
+                        }
+                        _ => {}
                     }
                 }
                 BlockOut::GeluBf16(p, kp) => {
@@ -801,6 +896,76 @@ pub enum Sink<'a> {
     F32(&'a mut [f32], Epilogue<'a>),
     /// `gelu(y)` rounded to bf16, ready as the next product's A operand (the MLP's hidden layer).
     GeluBf16(&'a mut Bf16Rows),
+    /// The attention's qkv product (`N = 3·heads·head_dim`, q | k | v): `y` rounded to bf16
+    /// straight into each head's attention operands ([`HeadPacks`]), so the f32 qkv is never
+    /// written and never packed.
+    Heads(&'a mut HeadPacks),
+}
+
+/// Each head's attention operands in bf16, as [`attention_bf16_packed`] reads them: Q tiled
+/// (`tp × hp`, like [`Bf16Rows`]), Kᵀ as VNNI panels (K-dim `hp`, N `tp`: `[tp/16][hp/2][16][2]`)
+/// and V as VNNI panels (K-dim `tp`, N `hp`: `[hp/16][tp/2][16][2]`); `tp`, `hp` the token
+/// count and head width rounded up to 32, padding zero. Written by a qkv product's
+/// [`Sink::Heads`]; head widths and model widths must be multiples of 32
+/// ([`HeadPacks::fits`]).
+#[derive(Clone, Debug, Default)]
+pub struct HeadPacks {
+    q: AlignedVec<u16>,
+    kt: AlignedVec<u16>,
+    v: AlignedVec<u16>,
+    t: usize,
+    nh: usize,
+    hd: usize,
+}
+
+impl HeadPacks {
+    /// Empty packs.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Whether `heads × head_dim` attention can be packed by the sink: the vector paths write
+    /// whole 32-feature runs, so a 32-column output block lies in one head.
+    pub fn fits(heads: usize, head_dim: usize) -> bool {
+        heads > 0 && head_dim > 0 && head_dim.is_multiple_of(32)
+    }
+
+    /// Shapes the packs for `t` tokens of `nh × hd`: reallocated (zeroed) when the shape
+    /// changes, else kept — the sink writes only real tokens and features, so the padding stays
+    /// zero.
+    ///
+    /// # Panics
+    /// When the shape does not [`fit`](Self::fits).
+    pub fn reset(&mut self, t: usize, nh: usize, hd: usize) {
+        assert!(
+            Self::fits(nh, hd),
+            "HeadPacks: {nh} heads of {hd} do not fit"
+        );
+        if (t, nh, hd) != (self.t, self.nh, self.hd) {
+            let n = nh * padded(t) * hd;
+            (self.q, self.kt, self.v) = (
+                AlignedVec::zeroed(n),
+                AlignedVec::zeroed(n),
+                AlignedVec::zeroed(n),
+            );
+            (self.t, self.nh, self.hd) = (t, nh, hd);
+        }
+    }
+
+    /// Tokens, heads, head width.
+    pub fn shape(&self) -> (usize, usize, usize) {
+        (self.t, self.nh, self.hd)
+    }
+
+    /// Head `h`'s (Q, Kᵀ, V).
+    fn head(&self, h: usize) -> (&[u16], &[u16], &[u16]) {
+        let n = padded(self.t) * self.hd;
+        (
+            &self.q[h * n..(h + 1) * n],
+            &self.kt[h * n..(h + 1) * n],
+            &self.v[h * n..(h + 1) * n],
+        )
+    }
 }
 
 /// `out[M×N] = x[M×K] · W + b` with W in bf16 on the AMX tiles (x rounded to bf16, f32
@@ -857,6 +1022,8 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
     enum Dst<'e> {
         F32(*mut f32, Epilogue<'e>),
         Bf16(*mut u16, usize),
+        /// The packs' (Q, Kᵀ, V) bases, tokens padded, heads, head width.
+        Heads([*mut u16; 3], usize, usize, usize),
     }
     let dst = match sink {
         Sink::F32(out, e) => {
@@ -873,6 +1040,24 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
         Sink::GeluBf16(rows) => {
             rows.reset(m, n);
             Dst::Bf16(rows.data.as_mut_ptr(), rows.kp)
+        }
+        Sink::Heads(packs) => {
+            let (nh, hd) = (packs.nh, packs.hd);
+            assert!(
+                packs.t == m && n == 3 * nh * hd && HeadPacks::fits(nh, hd),
+                "linear_bf16: a {m}×{n} product into packs of {} tokens, {nh}×{hd}",
+                packs.t
+            );
+            Dst::Heads(
+                [
+                    packs.q.as_mut_ptr(),
+                    packs.kt.as_mut_ptr(),
+                    packs.v.as_mut_ptr(),
+                ],
+                padded(m),
+                nh,
+                hd,
+            )
         }
     };
     let wide = avx512_bf16();
@@ -992,6 +1177,20 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                 Dst::Bf16(p, okp) => {
                     BlockOut::GeluBf16(unsafe { p.add(tiled(*okp, i0, j0)) }, *okp)
                 }
+                &Dst::Heads(bases, tp, nh, hd) => {
+                    // The block's 32 columns lie in one head of one of q | k | v (hd a multiple
+                    // of 32); each head's buffer holds tp × hd values.
+                    let (part, rem) = (j0 / (nh * hd), j0 % (nh * hd));
+                    BlockOut::Heads {
+                        part,
+                        base: unsafe { bases[part].add((rem / hd) * tp * hd) },
+                        i0,
+                        c: rem % hd,
+                        tp,
+                        hd,
+                        rows,
+                    }
+                }
             };
             if wide {
                 // SAFETY: AVX-512 F/BW/BF16 detected; the block's rows and columns are in the
@@ -1018,6 +1217,24 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                             std::slice::from_raw_parts_mut(p.add(tiled_row(kp, r)), cols)
                         };
                         to_bf16_slice(&y[..cols], dst);
+                    }
+                    BlockOut::Heads {
+                        part,
+                        base,
+                        i0,
+                        c: c0,
+                        tp,
+                        hd,
+                        ..
+                    } => {
+                        epilogue_row(&mut y[..cols], src, bias, Epilogue::Store);
+                        for (f, &v) in y[..cols].iter().enumerate() {
+                            // SAFETY: token i0 + r < m and feature c0 + f < hd of this head's
+                            // pack (tp × hd values); only this task writes it.
+                            unsafe {
+                                *base.add(head_offset(part, i0 + r, c0 + f, tp, hd)) = to_bf16(v)
+                            };
+                        }
                     }
                 }
             }
@@ -1080,7 +1297,15 @@ pub fn attention_bf16(
         out.len() >= t * d,
         "attention_bf16: output shorter than {t}×{d}"
     );
-    attention_impl(qkv, AttnDst::F32(out.as_mut_ptr()), t, d, nh, hd, scale);
+    attention_impl(
+        AttnSrc::Qkv(qkv),
+        AttnDst::F32(out.as_mut_ptr()),
+        t,
+        d,
+        nh,
+        hd,
+        scale,
+    );
 }
 
 /// [`attention_bf16`] with the output rounded to bf16 as the next product's A operand.
@@ -1095,7 +1320,7 @@ pub fn attention_bf16_rows(
 ) {
     out.reset(t, d);
     attention_impl(
-        qkv,
+        AttnSrc::Qkv(qkv),
         AttnDst::Bf16(out.data.as_mut_ptr(), out.kp),
         t,
         d,
@@ -1103,6 +1328,32 @@ pub fn attention_bf16_rows(
         hd,
         scale,
     );
+}
+
+/// [`attention_bf16_rows`] over operands a qkv product's [`Sink::Heads`] wrote (`t` tokens,
+/// `d = heads × head_dim`), the output rounded to bf16 as the next product's A operand.
+///
+/// # Panics
+/// When the tier has no bf16 unit.
+pub fn attention_bf16_packed(packs: &HeadPacks, out: &mut Bf16Rows, scale: f32) {
+    let (t, nh, hd) = packs.shape();
+    out.reset(t, nh * hd);
+    attention_impl(
+        AttnSrc::Packed(packs),
+        AttnDst::Bf16(out.data.as_mut_ptr(), out.kp),
+        t,
+        nh * hd,
+        nh,
+        hd,
+        scale,
+    );
+}
+
+/// Where attention reads q, k, v: `t × 3d` f32 (packed per head in its task), or packs.
+#[derive(Clone, Copy)]
+enum AttnSrc<'a> {
+    Qkv(&'a [f32]),
+    Packed(&'a HeadPacks),
 }
 
 /// Where attention writes row `i`, columns `c0 .. c0 + n`.
@@ -1262,14 +1513,26 @@ fn pack_head_portable(
     }
 }
 
-fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: usize, scale: f32) {
+fn attention_impl(
+    src: AttnSrc<'_>,
+    dst: AttnDst,
+    t: usize,
+    d: usize,
+    nh: usize,
+    hd: usize,
+    scale: f32,
+) {
     let tier = tier();
     assert!(tier.has_bf16(), "attention_bf16 needs a bf16 tier");
-    assert!(qkv.len() >= t * 3 * d && nh * hd <= d);
+    assert!(nh * hd <= d);
+    match src {
+        AttnSrc::Qkv(qkv) => assert!(qkv.len() >= t * 3 * d),
+        AttnSrc::Packed(p) => assert!(p.shape() == (t, nh, hd) && hd.is_multiple_of(32)),
+    }
     let (tp, hp) = (t.div_ceil(32) * 32, hd.div_ceil(32) * 32);
     // Per head: Q (bf16, tp × hp, tiled), Kᵀ as VNNI panels (K-dim hp, N tp), V as VNNI panels
     // (K-dim tp, N hp); padding zero.
-    let pack = |h: usize| {
+    let pack = |qkv: &[f32], h: usize| {
         let mut q = AlignedVec::zeroed(tp * hp);
         let mut kt = AlignedVec::zeroed(hp * tp);
         let mut v = AlignedVec::zeroed(tp * hp);
@@ -1284,7 +1547,14 @@ fn attention_impl(qkv: &[f32], dst: AttnDst, t: usize, d: usize, nh: usize, hd: 
     // One task per head: pack its q, kᵀ, v, then all its query blocks (one parallel region).
     crate::nn::team::par_tasks(nh, |h| {
         let o = &o;
-        let (q, kt, v) = &pack(h);
+        let packed;
+        let (q, kt, v): (&[u16], &[u16], &[u16]) = match src {
+            AttnSrc::Qkv(qkv) => {
+                packed = pack(qkv, h);
+                (&packed.0, &packed.1, &packed.2)
+            }
+            AttnSrc::Packed(p) => p.head(h),
+        };
         let mut sc = AlignedVec::<f32>::zeroed(32 * tp);
         let mut p = AlignedVec::<u16>::zeroed(32 * tp);
         if tier == CpuTier::AmxBf16 {
@@ -2172,6 +2442,68 @@ mod tests {
                 "t {t}, heads {nh}×{hd}: max abs error {worst}"
             );
             assert!(got.iter().all(|v| v.is_finite()), "every output written");
+        }
+    }
+
+    /// The qkv product's [`Sink::Heads`] writes exactly the operands the attention packs from
+    /// the f32 qkv, and attention over them gives the same bits (odd token counts; 64-wide heads
+    /// take the Q-in-tiles scores, the others the block products).
+    #[test]
+    fn heads_sink_equals_packing_the_f32_qkv() {
+        if !tier().has_bf16() {
+            eprintln!(
+                "tier {}: no bf16 unit on this CPU, the f32 attention serves",
+                tier().name()
+            );
+            return;
+        }
+        eprintln!("tier {}", tier().name());
+        let mut r = uniform(0x0bad_cafe, 1.0);
+        let mut packs = HeadPacks::new();
+        for (t, nh, hd, k) in [
+            (145usize, 6usize, 64usize, 384usize),
+            (1, 2, 32, 40),
+            (33, 3, 96, 64),
+            (77, 1, 64, 33),
+            (145, 6, 64, 384), // reused packs, same shape
+        ] {
+            let d = nh * hd;
+            let x: Vec<f32> = (0..t * k).map(|_| r()).collect();
+            let wt: Vec<f32> = (0..k * 3 * d).map(|_| r()).collect();
+            let b: Vec<f32> = (0..3 * d).map(|_| r()).collect();
+            let w = PackedBf16::new(&wt, k, 3 * d);
+            let mut xa = Bf16Rows::new();
+            xa.fill(&x, t, k);
+            let mut qkv = vec![f32::NAN; t * 3 * d];
+            linear_bf16_rows(&xa, &w, Some(&b), Sink::F32(&mut qkv, Epilogue::Store));
+            packs.reset(t, nh, hd);
+            linear_bf16_rows(&xa, &w, Some(&b), Sink::Heads(&mut packs));
+            let (tp, hp) = (t.div_ceil(32) * 32, hd);
+            for h in 0..nh {
+                let (mut q, mut kt, mut v) = (
+                    vec![0u16; tp * hp],
+                    vec![0u16; tp * hp],
+                    vec![0u16; tp * hp],
+                );
+                pack_head(&qkv, h, t, d, hd, (tp, hp), (&mut q, &mut kt, &mut v));
+                let (pq, pk, pv) = packs.head(h);
+                assert!(pq == &q[..], "t {t}, {nh}×{hd}: Q of head {h}");
+                assert!(pk == &kt[..], "t {t}, {nh}×{hd}: Kᵀ of head {h}");
+                assert!(pv == &v[..], "t {t}, {nh}×{hd}: V of head {h}");
+            }
+            let scale = 1.0 / (hd as f32).sqrt();
+            let (mut from_qkv, mut from_packs) = (Bf16Rows::new(), Bf16Rows::new());
+            attention_bf16_rows(&qkv, &mut from_qkv, t, d, nh, hd, scale);
+            attention_bf16_packed(&packs, &mut from_packs, scale);
+            for i in 0..t {
+                for c in 0..d {
+                    assert_eq!(
+                        from_packs.get(i, c),
+                        from_qkv.get(i, c),
+                        "t {t}, {nh}×{hd}: attention ({i}, {c})"
+                    );
+                }
+            }
         }
     }
 }
