@@ -9,8 +9,8 @@ use tinynav::encoder::cpu::CpuEncoder;
 use tinynav::encoder::weights::EncoderWeights;
 use tinynav::encoder::{EncoderConfig, InputSize, Precision};
 use tinynav::nn::bf16::{
-    Bf16Rows, Epilogue, PackedBf16, Sink, attention_bf16_rows, layernorm_bf16, linear_bf16_rows,
-    tier,
+    Bf16Rows, Epilogue, HeadPacks, PackedBf16, Sink, attention_bf16_packed, layernorm_bf16,
+    linear_bf16_rows, tier,
 };
 use tinynav::nn::matmul::linear_cpu;
 
@@ -90,7 +90,9 @@ fn main() {
         if tier.has_bf16() {
             let x0 = rnd(t * d, 1.0);
             let (mut xa, mut ha) = (Bf16Rows::new(), Bf16Rows::new());
-            let mut qkv = vec![0f32; t * 3 * d];
+            // As the encoder runs them: the qkv product writes the heads' packs.
+            let mut heads = HeadPacks::new();
+            heads.reset(t, nh, hd);
             let mut x = x0.clone();
             let scale = 1.0 / (hd as f32).sqrt();
             let mut per_op: Vec<Vec<f64>> = vec![Vec::new(); OPS.len()];
@@ -106,16 +108,9 @@ fn main() {
                         };
                         lap(0, &mut || layernorm_bf16(&x, &lw, &lb, d, 1e-6, &mut xa));
                         lap(1, &mut || {
-                            linear_bf16_rows(
-                                &xa,
-                                &b.qkv,
-                                Some(&bq),
-                                Sink::F32(&mut qkv, Epilogue::Store),
-                            )
+                            linear_bf16_rows(&xa, &b.qkv, Some(&bq), Sink::Heads(&mut heads))
                         });
-                        lap(2, &mut || {
-                            attention_bf16_rows(&qkv, &mut ha, t, d, nh, hd, scale)
-                        });
+                        lap(2, &mut || attention_bf16_packed(&heads, &mut ha, scale));
                         lap(3, &mut || {
                             linear_bf16_rows(
                                 &ha,
