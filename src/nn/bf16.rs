@@ -1225,8 +1225,10 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                         c: c0,
                         tp,
                         hd,
-                        ..
+                        rows: real,
                     } => {
+                        // Element by element: V's token pairs need no pairing here.
+                        debug_assert!(r < real);
                         epilogue_row(&mut y[..cols], src, bias, Epilogue::Store);
                         for (f, &v) in y[..cols].iter().enumerate() {
                             // SAFETY: token i0 + r < m and feature c0 + f < hd of this head's
