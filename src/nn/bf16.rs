@@ -23,7 +23,9 @@
 //! rows, each group `K/32` chunks of 16 rows × 32 values stored contiguously (1 KB, one tile).
 //! Both operands' tile loads then read 1 KB in one run with a 64-byte stride; with A's rows `K`
 //! apart the tile loads — not the multiply-adds — bounded the products (measured: twice the
-//! multiply-adds per second with the tiled A at the encoder's shapes).
+//! multiply-adds per second with the tiled A at the encoder's shapes). Every tile operand also
+//! starts on a cache line ([`crate::nn::aligned`]): a row straddling two lines made each tile
+//! load ~3× slower.
 
 use crate::nn::aligned::{AlignedVec, Block32};
 use rayon::prelude::*;
@@ -1546,7 +1548,8 @@ fn attention_impl(
     unsafe impl Sync for Out {}
     let o = Out(dst);
     let blocks = tp / 32;
-    // One task per head: pack its q, kᵀ, v, then all its query blocks (one parallel region).
+    // One task per head: its q, kᵀ, v (packed here from the f32 qkv, or the packs the qkv
+    // product wrote), then all its query blocks (one parallel region).
     crate::nn::team::par_tasks(nh, |h| {
         let o = &o;
         let packed;
