@@ -20,6 +20,28 @@ use std::sync::{Condvar, Mutex, OnceLock};
 
 use rayon::prelude::*;
 
+/// A wait that spins, then yields: after `SPINS` spins the thread waited on may be off its
+/// core (a 2-vCPU VM), and yielding hands the core back instead of spinning against it.
+struct Backoff(u32);
+
+impl Backoff {
+    const SPINS: u32 = 20_000;
+
+    fn new() -> Self {
+        Self(0)
+    }
+
+    /// One step of the wait.
+    fn wait(&mut self) {
+        self.0 = self.0.saturating_add(1);
+        if self.0 > Self::SPINS {
+            std::thread::yield_now();
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
 /// One region: `n` tasks of `f`, claimed through `next`, counted done in `done`.
 struct Job<'a> {
     f: &'a (dyn Fn(usize) + Sync),
@@ -106,16 +128,11 @@ fn helper(team: &'static Team) {
             seen = *frame;
         }
         team.spinning.fetch_add(1, SeqCst);
-        let mut idle = 0u32;
+        // A long serial stretch of the owner's lets the OS run something else.
+        let mut idle = Backoff::new();
         while team.owned.load(SeqCst) {
             if team.current.load(SeqCst).is_null() {
-                idle = idle.saturating_add(1);
-                if idle > 20_000 {
-                    // A long serial stretch of the owner's: let the OS run something else.
-                    std::thread::yield_now();
-                } else {
-                    std::hint::spin_loop();
-                }
+                idle.wait();
                 continue;
             }
             team.busy.fetch_add(1, SeqCst);
@@ -127,7 +144,7 @@ fn helper(team: &'static Team) {
                 let job = unsafe { &*job };
                 if job.next.load(SeqCst) < job.n {
                     job.work();
-                    idle = 0;
+                    idle = Backoff::new();
                 }
             }
             team.busy.fetch_sub(1, SeqCst);
@@ -168,14 +185,9 @@ pub fn with_team<R: Send>(f: impl FnOnce() -> R + Send) -> R {
             self.0.owned.store(false, SeqCst);
             // The next owner starts from helpers that left this frame's loop (one that is off
             // its core gets the core back rather than a spinning owner).
-            let mut spins = 0u32;
+            let mut backoff = Backoff::new();
             while self.0.spinning.load(SeqCst) != 0 {
-                spins += 1;
-                if spins > 20_000 {
-                    std::thread::yield_now();
-                } else {
-                    std::hint::spin_loop();
-                }
+                backoff.wait();
             }
         }
     }
@@ -230,15 +242,10 @@ pub fn par_tasks(n: usize, f: impl Fn(usize) + Sync) {
     let ptr = &job as *const Job<'_> as *mut Job<'static>;
     team.current.store(ptr, SeqCst);
     job.work();
-    let mut spins = 0u32;
+    // A helper still on a task; if it stays long, it may be waiting for a core.
+    let mut backoff = Backoff::new();
     while job.done.load(SeqCst) < n {
-        // A helper still on a task; if it stays long, it may be waiting for a core.
-        spins += 1;
-        if spins > 20_000 {
-            std::thread::yield_now();
-        } else {
-            std::hint::spin_loop();
-        }
+        backoff.wait();
     }
     team.current.store(std::ptr::null_mut(), SeqCst);
     while team.busy.load(SeqCst) != 0 {
