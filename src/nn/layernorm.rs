@@ -42,31 +42,7 @@ pub fn layernorm_cpu(x: &[f32], w: &[f32], b: &[f32], dim: usize, eps: f32, out:
 /// stayed serial and latency-bound), compiled for AVX-512 or AVX2+FMA where the CPU has them
 /// (runtime detection); the same result on every path.
 pub fn layernorm_row(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the feature was detected at run time.
-            return unsafe { layernorm_row_avx512(r, w, b, eps, o) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the features were detected at run time.
-            return unsafe { layernorm_row_avx2(r, w, b, eps, o) };
-        }
-    }
-    layernorm_lanes(r, w, b, eps, o)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn layernorm_row_avx512(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]) {
-    layernorm_lanes(r, w, b, eps, o)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn layernorm_row_avx2(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]) {
-    layernorm_lanes(r, w, b, eps, o)
+    dispatch_wide!(layernorm_lanes(r: &[f32], w: &[f32], b: &[f32], eps: f32, o: &mut [f32]))
 }
 
 /// [`layernorm_row`]'s arithmetic (Rust does not contract `a·b + c` into an FMA, so every

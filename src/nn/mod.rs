@@ -1,6 +1,36 @@
 //! Tensor ops shared by the learned stages (encoder now, heads later): each op a module with its
 //! CPU reference and its WGSL kernel (`shaders/<op>.wgsl`).
 
+/// Calls `$f($args)` — an `#[inline(always)]` body written to vectorise — compiled for
+/// AVX-512F or AVX2+FMA where the CPU has them (runtime detection), else for the baseline
+/// target. Rust never contracts `a·b + c` into an FMA, so every copy gives the same values.
+macro_rules! dispatch_wide {
+    ($f:ident($($a:ident: $t:ty),* $(,)?)) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx512f")]
+            fn avx512($($a: $t),*) {
+                $f($($a),*)
+            }
+            #[target_feature(enable = "avx2,fma")]
+            fn avx2($($a: $t),*) {
+                $f($($a),*)
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { avx512($($a),*) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the features were detected at run time.
+                return unsafe { avx2($($a),*) };
+            }
+        }
+        $f($($a),*)
+    }};
+}
+
 pub mod aligned;
 pub mod bf16;
 pub mod conv2d;

@@ -25,31 +25,7 @@ pub const SHADER: crate::gpu::Shader = crate::gpu::Shader {
 /// encoder frame at 224×224), compiled for AVX-512 or AVX2+FMA where the CPU has them (runtime
 /// detection).
 pub fn softmax_row(r: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the feature was detected at run time.
-            return unsafe { softmax_row_avx512(r) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the features were detected at run time.
-            return unsafe { softmax_row_avx2(r) };
-        }
-    }
-    softmax_lanes(r)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn softmax_row_avx512(r: &mut [f32]) {
-    softmax_lanes(r)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn softmax_row_avx2(r: &mut [f32]) {
-    softmax_lanes(r)
+    dispatch_wide!(softmax_lanes(r: &mut [f32]))
 }
 
 /// [`softmax_row`]'s arithmetic: per-lane max and sum over 16-value chunks, then the lanes
