@@ -1074,8 +1074,9 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
     unsafe impl Sync for Shared<'_> {}
     let o = Shared(dst);
     // TASKS_PER_THREAD tasks a thread; whole column blocks where there are enough of them, so
-    // no two tasks stream the same weight panels from memory. Tasks share the blocks evenly (sizes differ by at most one column block or one block):
-    // rounding every task up to the same size left the last one short and a thread idle.
+    // no two tasks stream the same weight panels from memory. Tasks share the blocks evenly
+    // (sizes differ by at most one column block or one block): rounding every task up to the
+    // same size left the last one short and a thread idle.
     let want = rayon::current_num_threads() * TASKS_PER_THREAD;
     let by_columns = nb >= want / 2;
     let tasks = want.min(if by_columns { nb } else { mb * nb });
@@ -1103,6 +1104,15 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
             4.. => 16,
             _ => 0,
         };
+        // Block `blk`'s A rows and B panels.
+        let operands = |blk: usize| {
+            let (bi, bj) = (blk % mb, blk / mb);
+            (
+                xa.data[bi * 32 * kp..].as_ptr(),
+                w.data[(2 * bj) * kp * 16..].as_ptr(),
+                w.data[(2 * bj + 1) * kp * 16..].as_ptr(),
+            )
+        };
         // Block `blk`'s product, first half: the tiles' loads and products (results left in
         // the tiles).
         let start = |blk: usize, between: &mut dyn FnMut(usize)| {
@@ -1114,11 +1124,7 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
                 let next = &w.data[(2 * bj + 2) * kp * 16..(2 * bj + 4) * kp * 16];
                 prefetch_share(next, bi, mb);
             }
-            let (a, p0, p1) = (
-                xa.data[bi * 32 * kp..].as_ptr(),
-                w.data[(2 * bj) * kp * 16..].as_ptr(),
-                w.data[(2 * bj + 1) * kp * 16..].as_ptr(),
-            );
+            let (a, p0, p1) = operands(blk);
             // SAFETY: A has 32 rows of kp from bi·32; each panel has kp/2 rows of 32 u16;
             // AMX configured above when these run.
             match tile_rows(32.min(m - bi * 32)) {
@@ -1130,14 +1136,8 @@ pub fn linear_bf16_rows(xa: &Bf16Rows, w: &PackedBf16, b: Option<&[f32]>, sink: 
         // Second half: the tiles' results into `c`, the rows past them (or the whole block off
         // the AMX tier) on AVX-512.
         let finish_product = |blk: usize, c: &mut [f32; 1024]| {
-            let (bi, bj) = (blk % mb, blk / mb);
-            let (a, p0, p1, cp) = (
-                xa.data[bi * 32 * kp..].as_ptr(),
-                w.data[(2 * bj) * kp * 16..].as_ptr(),
-                w.data[(2 * bj + 1) * kp * 16..].as_ptr(),
-                c.as_mut_ptr(),
-            );
-            let rows = 32.min(m - bi * 32);
+            let ((a, p0, p1), cp) = (operands(blk), c.as_mut_ptr());
+            let rows = 32.min(m - (blk % mb) * 32);
             // SAFETY: as in `start`; C is 32×32; the AVX-512 paths run only where detected.
             unsafe {
                 match (tier, tile_rows(rows)) {
@@ -2078,6 +2078,21 @@ mod amx {
 mod tests {
     use super::*;
 
+    /// Whether this CPU has a bf16 tier; says which tier runs, or what serves instead (so a
+    /// test that finds none says so rather than passing silently).
+    fn bf16_tier(instead: &str) -> bool {
+        if tier().has_bf16() {
+            eprintln!("tier {}", tier().name());
+            true
+        } else {
+            eprintln!(
+                "tier {}: no bf16 unit on this CPU, {instead} (nothing to check)",
+                tier().name()
+            );
+            false
+        }
+    }
+
     /// A seeded LCG drawing uniformly from [−half, half).
     fn uniform(seed: u32, half: f32) -> impl FnMut() -> f32 {
         let mut s = seed;
@@ -2115,14 +2130,9 @@ mod tests {
     /// error only), on odd sizes with every padding path; says which tier ran.
     #[test]
     fn amx_linear_matches_a_bf16_reference_on_odd_sizes() {
-        if !tier().has_bf16() {
-            eprintln!(
-                "tier {}: no bf16 unit on this CPU, the f32 GEMM serves (nothing to check)",
-                tier().name()
-            );
+        if !bf16_tier("the f32 GEMM serves") {
             return;
         }
-        eprintln!("tier {}", tier().name());
         let mut r = uniform(0x9e37_79b9, 1.0);
         for (m, k, n) in [
             (1usize, 1usize, 1usize),
@@ -2287,8 +2297,7 @@ mod tests {
     /// converts its f32 input — on odd sizes, with a reused (dirty) buffer.
     #[test]
     fn bf16_producers_equal_the_f32_path_rounded() {
-        if !tier().has_bf16() {
-            eprintln!("tier {}: no bf16 unit, nothing to check", tier().name());
+        if !bf16_tier("the f32 paths serve") {
             return;
         }
         let mut r = uniform(0x2468_ace1, 1.5);
@@ -2404,11 +2413,7 @@ mod tests {
     /// bf16 too, hence 1e-2), odd token counts and a head width that is not a multiple of 32.
     #[test]
     fn amx_attention_matches_naive_on_odd_sizes() {
-        if !tier().has_bf16() {
-            eprintln!(
-                "tier {}: no bf16 unit on this CPU, the f32 attention serves",
-                tier().name()
-            );
+        if !bf16_tier("the f32 attention serves") {
             return;
         }
         let mut r = uniform(0x1357_9bdf, 2.0);
@@ -2459,14 +2464,9 @@ mod tests {
     /// take the Q-in-tiles scores, the others the block products).
     #[test]
     fn heads_sink_equals_packing_the_f32_qkv() {
-        if !tier().has_bf16() {
-            eprintln!(
-                "tier {}: no bf16 unit on this CPU, the f32 attention serves",
-                tier().name()
-            );
+        if !bf16_tier("the f32 attention serves") {
             return;
         }
-        eprintln!("tier {}", tier().name());
         let mut r = uniform(0x0bad_cafe, 1.0);
         let mut packs = HeadPacks::new();
         for (t, nh, hd, k) in [
