@@ -303,7 +303,8 @@ fn softmax_bf16_avx512(row: &[f32], scale: f32, out: &mut [u16], kp: usize, r: u
 }
 
 /// The unnormalised softmax of `row` rounded to bf16 into row `r` of the tiled `out` (`kp`
-/// columns), returning `1 / Σ e` ([`softmax_bf16_avx512`]; `row` is left as scratch).
+/// columns; the row's last chunk past `row.len()` gets 0), returning `1 / Σ e`
+/// ([`softmax_bf16_avx512`]; `row` is left as scratch).
 fn softmax_to_bf16(row: &mut [f32], scale: f32, out: &mut [u16], kp: usize, r: usize) -> f32 {
     #[cfg(target_arch = "x86_64")]
     if avx512_bf16() {
@@ -317,6 +318,10 @@ fn softmax_to_bf16(row: &mut [f32], scale: f32, out: &mut [u16], kp: usize, r: u
         sum += *x;
     }
     put_row(out, kp, r, row);
+    // The rest of the last chunk: padding keys get probability 0 (as on AVX-512).
+    for c in row.len()..row.len().div_ceil(32) * 32 {
+        out[tiled(kp, r, c)] = 0;
+    }
     1.0 / sum
 }
 
@@ -1460,8 +1465,12 @@ fn attention_impl(
             }
             AttnSrc::Packed(p) => p.head(h),
         };
-        let mut sc = AlignedVec::<f32>::zeroed(32 * tp);
-        let mut p = AlignedVec::<u16>::zeroed(32 * tp);
+        // Scores and probabilities of one query block: this thread's, kept between calls (two
+        // allocations per head and layer otherwise). Every value read is written first: the
+        // scores fill all tp columns of the 32 rows, the softmax every chunk of its row.
+        let (mut sc, mut p) = ATTN_SCRATCH.take();
+        sc.resize_zeroed(32 * tp);
+        p.resize_zeroed(32 * tp);
         if tier == CpuTier::AmxBf16 {
             // SAFETY: AMX granted (the tier says so); the configuration is per thread.
             unsafe { amx::configure() };
@@ -1540,7 +1549,15 @@ fn attention_impl(
                 }
             }
         }
+        ATTN_SCRATCH.set((sc, p));
     });
+}
+
+std::thread_local! {
+    /// [`attention_impl`]'s per-thread scores and probabilities (taken, not borrowed: a thread
+    /// waiting in a parallel region may run another attention task).
+    static ATTN_SCRATCH: std::cell::Cell<(AlignedVec<f32>, AlignedVec<u16>)> =
+        std::cell::Cell::new(Default::default());
 }
 
 #[cfg(target_arch = "x86_64")]
