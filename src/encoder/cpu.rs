@@ -220,11 +220,16 @@ impl CpuEncoder {
                 &mut own
             }
         };
-        let bf16 = matches!(self.lin.patch, Lin::Bf16(_));
+        let bf16 = self.lin.tier.has_bf16();
+        // The bf16 qkv product writes each head's attention operands itself where the widths
+        // allow (ViT-S: 6 heads of 64), else the attention packs them from an f32 qkv.
+        let packed = bf16 && d == nh * hd && HeadPacks::fits(nh, hd);
         let sized = |v: &mut Vec<f32>, n: usize| v.resize(n, 0.0);
         sized(&mut sc.x, t * d);
         sized(&mut sc.xn, t * d);
-        sized(&mut sc.qkv, t * 3 * d);
+        if !packed {
+            sized(&mut sc.qkv, t * 3 * d);
+        }
         if !bf16 {
             sized(&mut sc.attn, t * d);
             sized(&mut sc.proj, t * d);
@@ -241,13 +246,10 @@ impl CpuEncoder {
             ha,
             heads,
         } = sc;
-        // The bf16 qkv product writes each head's attention operands itself where the widths
-        // allow (ViT-S: 6 heads of 64), else the attention packs them from an f32 qkv.
-        let packed = bf16 && d == nh * hd && HeadPacks::fits(nh, hd);
         if packed {
             heads.reset(t, nh, hd);
         }
-        let (x, xn, qkv) = (&mut x[..t * d], &mut xn[..t * d], &mut qkv[..t * 3 * d]);
+        let (x, xn) = (&mut x[..t * d], &mut xn[..t * d]);
         self.lin.patch.run(
             &patches,
             &w.patch_b,
