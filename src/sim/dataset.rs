@@ -39,6 +39,8 @@ use crate::sim::{Rng, render::wrap};
 pub const FRAMES_PER_SCENE: usize = 64;
 /// Reference routes sampled per training scene.
 pub const EPISODES_PER_SCENE: u32 = 8;
+/// Format tag of the manifest (3: `true_clearance` per frame, `encoder_precision`).
+pub const FORMAT: &str = "tinynav-dataset/3";
 /// Points of the stored 0–6 m path (every 0.1 m).
 pub const PATH_POINTS: usize = 61;
 
@@ -152,6 +154,10 @@ pub struct Sample {
     pub occupancy: Vec<u8>,
     /// The runtime's costmap C_t (row 0 = far, column 0 = left).
     pub costmap: Vec<f32>,
+    /// The true map's clearance (m, distance to the nearest obstacle, ≤ 0 inside one) at each BEV
+    /// cell centre, same layout: what the route labels are planned on (training side), so routes
+    /// to any local goal can be replanned there without the scene.
+    pub true_clearance: Vec<f32>,
     /// Encoder input pixels (for the feature cache; not stored).
     pub rgb_for_cache: Vec<u8>,
 }
@@ -304,6 +310,26 @@ pub fn egress_label(
     (Vec2::new(u, ih - 1.0), EgressKind::Turn)
 }
 
+/// The true map's clearance at the BEV cell centres of a robot at `pose` (row 0 = far edge,
+/// column 0 = left edge); cells off the map count as inside an obstacle.
+pub fn bev_clearance(map: &TrueMap, pose: Pose2, grid: &crate::geometry::GridSpec) -> Vec<f32> {
+    let (rows, cols) = (grid.rows as usize, grid.cols as usize);
+    let mut out = Vec::with_capacity(rows * cols);
+    for r in 0..rows {
+        for c in 0..cols {
+            let q = Vec2::new(
+                grid.x_max() - (r as f32 + 0.5) * grid.resolution,
+                grid.y_max() - (c as f32 + 0.5) * grid.resolution,
+            );
+            out.push(
+                map.cell(pose.to_odom(q))
+                    .map_or(-map.res, |i| map.clearance[i]),
+            );
+        }
+    }
+    out
+}
+
 /// Makes frame `f`: a perturbed rollout of the oracle tracker, then the frame at its end.
 fn make_frame(
     cfg: &DatasetConfig,
@@ -423,6 +449,7 @@ fn make_frame(
             Vec::new()
         };
         let rgb_for_cache = frame.rgb;
+        let true_clearance = bev_clearance(&sd.map, pose, &grid);
         return Ok(Sample {
             family: sd.scene.family,
             scene_seed: sd.scene.seed,
@@ -445,6 +472,7 @@ fn make_frame(
             local_goal_ray: g_ray,
             occupancy: geo.occupancy.iter().map(|&s| s as u8).collect(),
             costmap: geo.cost,
+            true_clearance,
             rgb_for_cache,
         });
     }
@@ -480,6 +508,9 @@ pub struct Manifest {
     pub with_walk_label: usize,
     /// Encoder identity of the feature cache (`None`: no cache).
     pub encoder: Option<String>,
+    /// What the cache's encoder ran on (`cpu f32`, `cpu amx-bf16`, …): heads trained on a bf16
+    /// cache are best run with the bf16 encoder.
+    pub encoder_precision: Option<String>,
     /// Training scenes used: (family, seed).
     pub scenes: Vec<(Family, u64)>,
     /// Settings.
@@ -507,14 +538,14 @@ fn existing_shard(
     let bytes = std::fs::read(out.join(name)).ok()?;
     let st = safetensors::SafeTensors::deserialize(&bytes).ok()?;
     let kind = st.tensor("egress_kind").ok()?;
-    if kind.shape() != [n] {
+    if kind.shape() != [n] || st.tensor("true_clearance").is_err() {
         return None;
     }
     if let Some((fname, fe)) = features {
         let fb = std::fs::read(out.join(fname)).ok()?;
         let (_, meta) = safetensors::SafeTensors::read_metadata(&fb).ok()?;
-        let id = meta.metadata().as_ref()?.get("encoder")?;
-        if *id != fe.identity {
+        let m = meta.metadata().as_ref()?;
+        if *m.get("encoder")? != fe.identity || *m.get("precision")? != fe.encoder.backend() {
             return None;
         }
     }
@@ -654,6 +685,7 @@ pub fn export(
             )];
             let meta = [
                 ("encoder".to_string(), fe.identity.clone()),
+                ("precision".to_string(), fe.encoder.backend()),
                 ("first_frame".to_string(), start.to_string()),
                 (
                     "input".to_string(),
@@ -678,7 +710,8 @@ pub fn export(
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let (mut target, mut g_t, mut g_ray, mut cost) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut occ, mut seeds, mut fam) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut occ, mut seeds, mut fam, mut clear) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for s in &samples {
             rgb.extend_from_slice(&s.rgb);
             depth.extend_from_slice(&s.depth_mm);
@@ -695,6 +728,7 @@ pub fn export(
             g_ray.extend([s.local_goal_ray.x, s.local_goal_ray.y]);
             cost.extend_from_slice(&s.costmap);
             occ.extend_from_slice(&s.occupancy);
+            clear.extend(s.true_clearance.iter().map(|&v| half::f16::from_f32(v)));
             seeds.push(s.scene_seed);
             fam.push(Family::ALL.iter().position(|f| *f == s.family).unwrap_or(0) as u8);
         }
@@ -718,6 +752,12 @@ pub fn export(
             ("local_goal_ray", Dtype::F32, vec![n, 2], b(&g_ray)),
             ("occupancy", Dtype::U8, vec![n, rows, cols], occ),
             ("costmap", Dtype::F32, vec![n, rows, cols], b(&cost)),
+            (
+                "true_clearance",
+                Dtype::F16,
+                vec![n, rows, cols],
+                bytemuck::cast_slice(&clear).to_vec(),
+            ),
             (
                 "scene_seed",
                 Dtype::U64,
@@ -756,11 +796,12 @@ pub fn export(
     let e = cam.extrinsics;
     let g = cfg.geometry.grid;
     let manifest = Manifest {
-        format: "tinynav-dataset/2",
+        format: FORMAT,
         frames: cfg.frames,
         shards,
         with_walk_label: with_walk,
         encoder: features.map(|f| f.identity.clone()),
+        encoder_precision: features.map(|f| f.encoder.backend()),
         scenes: (0..n_scenes).map(scene_of).collect(),
         config: cfg.clone(),
         camera: [
@@ -801,6 +842,7 @@ pub fn export(
             ("local_goal_ray", "f32 [N,2] the same before the depth clamp"),
             ("occupancy", "u8 [N,rows,cols] 0 unknown, 1 free, 2 occupied (runtime geometry stage)"),
             ("costmap", "f32 [N,rows,cols] the runtime's C_t, row 0 = far, column 0 = left"),
+            ("true_clearance", "f16 [N,rows,cols] the true map's clearance (m; <= 0 inside obstacles) at each cell centre: route labels are planned on it"),
             ("scene_seed", "u64 [N] training scene seed"),
             ("family", "u8 [N] 0 cluttered-easy, 1 cluttered-hard, 2 home, 3 commercial"),
             ("tokens (features_XXXXX)", "f16 [N,gh,gw,384] final-norm patch tokens of the frozen encoder"),

@@ -11,9 +11,9 @@ import torch
 from safetensors import safe_open
 from safetensors.numpy import load_file
 
-FORMAT = "tinynav-dataset/2"
+FORMAT = "tinynav-dataset/3"
 KEYS = ["goal", "velocity", "path", "path_valid", "egress_cell", "egress_target", "egress_kind",
-        "local_goal", "local_goal_ray", "occupancy", "costmap", "scene_seed", "family"]
+        "local_goal", "local_goal_ray", "occupancy", "costmap", "true_clearance", "scene_seed", "family"]
 
 
 class DataError(RuntimeError):
@@ -152,7 +152,8 @@ class Dataset:
                   for k, v in parts.items()}
         self.tokens = torch.from_numpy(np.concatenate(tokens)) if need_features else None
         self.n = int(self.t["goal"].shape[0])
-        for k in ("goal", "velocity", "path", "local_goal", "costmap", "egress_target"):
+        self.t["true_clearance"] = self.t["true_clearance"].float()
+        for k in ("goal", "velocity", "path", "local_goal", "costmap", "egress_target", "true_clearance"):
             if not torch.isfinite(self.t[k]).all():
                 raise DataError(f"{folder}: non-finite values in {k}")
 

@@ -280,6 +280,10 @@ enum Cmd {
         /// Leave RGB and depth out of the shards (needs --features).
         #[arg(long)]
         no_images: bool,
+        /// The feature cache's encoder in bf16 on the CPU's matrix units (run the heads trained
+        /// on it with `eval --bf16`).
+        #[arg(long)]
+        bf16: bool,
         #[command(flatten)]
         noise: NoiseArgs,
     },
@@ -303,6 +307,10 @@ enum Cmd {
         /// Seed of the dataset and of training.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// The feature cache's encoder in bf16 on the CPU's matrix units (run the heads trained
+        /// on it with `eval --bf16`).
+        #[arg(long)]
+        bf16: bool,
         /// Extra arguments for `python3 -m tinynav_training.train` (e.g. "--epochs-scale 0.1").
         #[arg(long, default_value = "", allow_hyphen_values = true)]
         train_args: String,
@@ -654,6 +662,7 @@ fn png_scale(scene: &Scene) -> f32 {
 fn feature_encoder(
     encoder: &Option<PathBuf>,
     cfg: &tinynav::sim::dataset::DatasetConfig,
+    bf16: bool,
 ) -> Result<tinynav::sim::dataset::FeatureEncoder> {
     let ec = EncoderConfig::vits();
     let file = encoder
@@ -664,7 +673,14 @@ fn feature_encoder(
     let cam = cfg.geometry.camera.intrinsics;
     let size = InputSize::for_image(cam.width as usize, cam.height as usize, 224, ec.patch)?;
     Ok(tinynav::sim::dataset::FeatureEncoder {
-        encoder: tinynav::encoder::cpu::CpuEncoder::new(std::sync::Arc::new(w))?,
+        encoder: tinynav::encoder::cpu::CpuEncoder::with_precision(
+            std::sync::Arc::new(w),
+            if bf16 {
+                tinynav::encoder::Precision::Bf16Weights
+            } else {
+                tinynav::encoder::Precision::F32
+            },
+        )?,
         size,
         identity,
     })
@@ -1133,6 +1149,7 @@ fn run(cli: Cli) -> Result<()> {
             features,
             encoder,
             no_images,
+            bf16,
             noise,
         } => {
             let cfg = tinynav::sim::dataset::DatasetConfig {
@@ -1144,7 +1161,7 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             let fe = if features || no_images {
-                Some(feature_encoder(&encoder, &cfg)?)
+                Some(feature_encoder(&encoder, &cfg, bf16)?)
             } else {
                 None
             };
@@ -1156,6 +1173,7 @@ fn run(cli: Cli) -> Result<()> {
             frames,
             encoder,
             seed,
+            bf16,
             train_args,
         } => {
             let t0 = std::time::Instant::now();
@@ -1166,7 +1184,7 @@ fn run(cli: Cli) -> Result<()> {
                 store_images: false,
                 ..Default::default()
             };
-            let fe = feature_encoder(&encoder, &cfg)?;
+            let fe = feature_encoder(&encoder, &cfg, bf16)?;
             let data = work.join("data");
             note!("== phase 1/2: frames + feature cache ({}) ==", fe.identity);
             export_dataset(&cfg, &data, Some(&fe))?;
