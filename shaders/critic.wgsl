@@ -46,6 +46,16 @@ fn far_outside(x: f32, y: f32) -> bool {
 // Score of one candidate; returns false when it is rejected.
 fn score(cand: u32, out: ptr<function, f32>) -> bool {
     var sum = 0.0;
+    // A robot already closer than min_clearance (after a contact) may keep its distance.
+    var need = cfg.min_clearance;
+    let q0 = samples[cand * cfg.n_samples];
+    let c0 = cell_of(grid, q0.x, q0.y);
+    if (is_finite2(q0) && c0.x >= 0) {
+        let d0 = dist_bits[u32(c0.x) * grid.cols + u32(c0.y)];
+        if (is_finite_bits(d0)) {
+            need = min(need, bitcast<f32>(d0));
+        }
+    }
     for (var k = 0u; k < cfg.n_samples; k++) {
         let q = samples[cand * cfg.n_samples + k];
         if (!is_finite2(q) || far_outside(q.x, q.y)) {
@@ -56,7 +66,7 @@ fn score(cand: u32, out: ptr<function, f32>) -> bool {
             let i = u32(c.x) * grid.cols + u32(c.y);
             // dist is +inf (not finite) without obstacles: never closer than min_clearance.
             let db = dist_bits[i];
-            if (state[i] == 2u || (is_finite_bits(db) && bitcast<f32>(db) < cfg.min_clearance)) {
+            if (state[i] == 2u || (is_finite_bits(db) && bitcast<f32>(db) < need)) {
                 return false;
             }
         }

@@ -380,7 +380,8 @@ fn critic_rejects_and_prefers_clearance() {
     .unwrap();
     assert_eq!(
         near.best, None,
-        "every sample is within 1e9 m of the obstacle"
+        "every candidate comes closer to the obstacle than it starts (the clearance then \
+         relaxes to the start's distance, no further)"
     );
     let p1 = CriticParams::new(1, 16, 1.0 / 0.3, 0.0);
     let all_bad = critic::critic_cpu(&p1, &g, &line(0.0), &dist, &state).unwrap();

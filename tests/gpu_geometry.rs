@@ -361,6 +361,30 @@ fn critic_gpu_matches_cpu() {
         assert_eq!(cpu.best.is_some(), kept, "clearance {clearance}");
         assert_eq!(gpu.best, cpu.best, "clearance {clearance}");
     }
+    // 0.3 m required. A robot starting inside it (its cell 0.1 m beside the obstacle cell) is
+    // not left without a plan: moving away is kept, and so is going on past it (never closer
+    // than it starts); a candidate from 0.63 m off that comes to 0.1 m is rejected.
+    let run = |samples: &[f32]| {
+        let p = CriticParams::new(1, (samples.len() / 2) as u32, 1.0 / 0.3, 0.3);
+        let cpu = critic::critic_cpu(&p, &grid.params(), samples, &dist, &state).unwrap();
+        let gpu = CriticGpu::new(&ctx, &grid, p)
+            .unwrap()
+            .run(&ctx, samples, &dist, &state)
+            .unwrap();
+        assert_eq!(gpu.best, cpu.best);
+        cpu.best.is_some()
+    };
+    let away: Vec<f32> = (0..9).flat_map(|k| [1.05, -0.1 * k as f32]).collect();
+    let along: Vec<f32> = (0..9).flat_map(|k| [1.05 + 0.1 * k as f32, 0.0]).collect();
+    let closer: Vec<f32> = (0..9)
+        .flat_map(|k| [0.45 + 0.1 * k as f32, -0.1 + 0.012 * k as f32])
+        .collect();
+    assert!(run(&away), "moving away from a close obstacle is kept");
+    assert!(run(&along), "never closer than the start is kept");
+    assert!(
+        !run(&closer),
+        "coming closer than the start and the clearance is rejected"
+    );
 }
 
 #[test]

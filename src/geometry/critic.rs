@@ -1,7 +1,9 @@
 //! Trajectory critic: `J(τ) = mean over samples of exp(−d(x)/λ_d)`, with `exp(−d/λ)` interpolated
 //! bilinearly between cell centres (interpolating the bounded proximity rather than `d` keeps
-//! "no obstacle" = `+∞` harmless). A candidate with any sample in an occupied cell, or any
-//! non-finite sample, is rejected (score `+∞`). The best is the lowest score, ties to the lowest
+//! "no obstacle" = `+∞` harmless). A candidate with any sample in an occupied cell, any sample
+//! closer to an obstacle than the footprint's clearance (`min_clearance`, relaxed to the start's
+//! own distance when the robot is already closer), or any non-finite sample, is rejected (score
+//! `+∞`). The best is the lowest score, ties to the lowest
 //! index; `None` when every candidate is rejected (the caller then stops or rotates in place).
 //! Samples outside the window read the nearest edge values and are not occupancy-checked, up to
 //! one window extent beyond each edge ([`far_outside`]); a sample farther out rejects its
@@ -20,7 +22,9 @@ use crate::gpu::{
 crate::gpu_struct! {
     /// Shape and λ for the critic kernel; `min_clearance` (m): a sample whose cell is closer
     /// than this to an obstacle (the EDT at the cell) rejects its candidate too (0 = only
-    /// samples in occupied cells do).
+    /// samples in occupied cells do) — or closer than the candidate's first sample's cell is,
+    /// where that is less: a robot already that close (after a contact) may keep its distance
+    /// or move away, and is not left with every candidate rejected.
     pub struct CriticParams {
         pub n_curves: u32,
         pub n_samples: u32,
@@ -117,23 +121,29 @@ pub fn critic_cpu(
         });
     }
     let mut scores = Vec::with_capacity(p.n_curves as usize);
+    let cell = |x: f32, y: f32| -> Option<usize> {
+        let fr = ((g.x_max - x) / g.res).floor();
+        let fc = ((g.y_max - y) / g.res).floor();
+        (fr >= 0.0 && fc >= 0.0 && fr < g.rows as f32 && fc < g.cols as f32)
+            .then(|| fr as usize * g.cols as usize + fc as usize)
+    };
     for cand in samples.chunks_exact(p.n_samples as usize * 2) {
         let mut sum = 0.0f32;
         let mut rejected = false;
+        // A robot already closer than min_clearance (after a contact) may keep its distance.
+        let start = cell(cand[0], cand[1]).map_or(f32::INFINITY, |i| dist[i]);
+        let need = p.min_clearance.min(start);
         for q in cand.chunks_exact(2) {
             let (x, y) = (q[0], q[1]);
             if !(x.is_finite() && y.is_finite()) || far_outside(g, x, y) {
                 rejected = true;
                 break;
             }
-            let fr = ((g.x_max - x) / g.res).floor();
-            let fc = ((g.y_max - y) / g.res).floor();
-            if fr >= 0.0 && fc >= 0.0 && fr < g.rows as f32 && fc < g.cols as f32 {
-                let i = fr as usize * g.cols as usize + fc as usize;
-                if state[i] == OCCUPIED || dist[i] < p.min_clearance {
-                    rejected = true;
-                    break;
-                }
+            if let Some(i) = cell(x, y)
+                && (state[i] == OCCUPIED || dist[i] < need)
+            {
+                rejected = true;
+                break;
             }
             sum += sample_proximity(g, dist, p.inv_lambda, x, y);
         }
