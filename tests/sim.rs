@@ -11,7 +11,7 @@ use tinynav::navigator::Pose2;
 use tinynav::sim::baselines::{AstarCostmap, Dwa, Oracle, StraightLine};
 use tinynav::sim::bench::{
     Contact, Episode, EpisodeResult, MAP_RES, Metrics, Observation, Planner, PlannerOutput,
-    RunConfig, Suite, Termination, run_episode, run_suite, spl,
+    RunConfig, Suite, Termination, candidate_spread, run_episode, run_suite, spl, wilson95,
 };
 use tinynav::sim::gridplan::{self, PlanCost, TrueMap};
 use tinynav::sim::render::{self, Renderer, SensorNoise, Surface};
@@ -438,6 +438,9 @@ fn result(
         planner_calls: 4,
         planner_ms: 2.5,
         fallbacks: 0,
+        candidate_plans: 0,
+        candidate_spread_sum: 0.0,
+        mixed_plans: 0,
         plans: Vec::new(),
         robot_path: Vec::new(),
     }
@@ -465,6 +468,19 @@ fn metric_formulas_on_hand_made_episodes() {
     assert!((m.collisions_per_10m - 10.0 * 3.0 / 20.0).abs() < 1e-5);
     assert!((m.hard_per_10m - 10.0 * 1.0 / 20.0).abs() < 1e-5);
     assert!((m.with_contact - 200.0 / 3.0).abs() < 1e-4);
+    // Wilson 95 % of 2 in 3, from the formula in f64 (z = 1.96): (0.2077, 0.9385).
+    assert!((m.sr_ci95.0 - 20.77).abs() < 0.01 && (m.sr_ci95.1 - 93.85).abs() < 0.01);
+    let (lo, hi) = wilson95(0, 10);
+    assert!(lo == 0.0 && (hi - 27.75).abs() < 0.01, "0 of 10: {lo}–{hi}");
+    assert_eq!(wilson95(0, 0), (0.0, 100.0));
+    // Candidate spread: the widest pair at half their samples.
+    let c = |y: f32| {
+        (0..5)
+            .map(|k| Vec2::new(k as f32, y * (k == 2) as u8 as f32))
+            .collect()
+    };
+    assert!((candidate_spread(&[c(1.0), c(-0.5), c(0.2)]) - 1.5).abs() < 1e-6);
+    assert_eq!(candidate_spread(&[c(1.0)]), 0.0);
     // One of the two episodes with contact failed (the NavDP split).
     assert!((m.with_contact_failed - 100.0 / 3.0).abs() < 1e-4);
     assert!((m.path_length - 20.0 / 3.0).abs() < 1e-5);

@@ -2,7 +2,7 @@
 # Runs the closed-loop tables of BENCHMARKS.md (main table, ablations, sensor corruption, 10 Hz)
 # into results/ (gitignored), skipping runs whose summary exists — so it resumes. Subsets are
 # chosen so each table fits about an hour on the 2-core dev machine; see BENCHMARKS.md.
-#   sh tools/closed_loop_tables.sh [main|ablations|corruption|rate|explore|gpu]...
+#   sh tools/closed_loop_tables.sh [val|main600|main|ablations|corruption|rate|explore|gpu]...
 set -u
 cd "$(dirname "$0")/.."
 bin=./target/release/tinynav
@@ -18,9 +18,20 @@ std2="--suite standard --episodes 2"
 home="--suite standard --episodes 3 --family home"
 std1="--suite standard --episodes 1"
 abl=train_work
-for t in "${@:-main ablations corruption rate}"; do
+for t in "${@:-val main600 ablations corruption rate}"; do
 for table in $t; do
 case $table in
+val)
+  # Tuning (issue #21): the val suite's training-seed scenes, never the standard suite. The heads
+  # were trained on a bf16 feature cache, so tinynav runs with --bf16.
+  v="--suite val --episodes 2"
+  run val_astar $v --planner astar
+  run val_tinynav_clear000 $v --planner tinynav --bf16 --critic-clearance 0
+  run val_tinynav_clear030 $v --planner tinynav --bf16 --critic-clearance 0.30 ;;
+main600)
+  # The main table on the whole standard suite (60 scenes x 10 = 600 episodes), for reporting.
+  for p in oracle straight astar dwa; do run "std_$p" --suite standard --planner $p --png 1 --png-failures 3; done
+  run std_tinynav --suite standard --planner tinynav --bf16 --png 1 --png-failures 3 ;;
 main)
   for p in oracle straight astar dwa tinynav; do run "main_$p" $std2 --planner $p --png 1 --png-failures 3; done ;;
 ablations)

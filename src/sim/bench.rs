@@ -377,12 +377,74 @@ pub struct EpisodeResult {
     /// rejected).
     #[serde(default)]
     pub fallbacks: u32,
+    /// Replanning steps whose planner showed two or more candidates ([`Planner::detail`]).
+    #[serde(default)]
+    pub candidate_plans: u32,
+    /// Sum over those steps of the candidates' spread: the largest distance between two
+    /// candidates at half their length (m). A collapsed generator's is ~0.
+    #[serde(default)]
+    pub candidate_spread_sum: f32,
+    /// Those steps where the critic kept some candidates and rejected others (a critic that
+    /// chooses; with collapsed candidates it keeps all or none).
+    #[serde(default)]
+    pub mixed_plans: u32,
     /// Every replanning step, when [`RunConfig::record_plans`] is set.
     #[serde(skip)]
     pub plans: Vec<PlanRecord>,
     /// Robot positions every control step (world).
     #[serde(skip)]
     pub robot_path: Vec<Vec2>,
+}
+
+/// Running candidate-diversity counts of an episode (see [`EpisodeResult::candidate_plans`]).
+#[derive(Default)]
+struct Diversity {
+    plans: u32,
+    spread_sum: f32,
+    mixed: u32,
+}
+
+impl Diversity {
+    fn add(&mut self, d: &PlanDetail) {
+        if d.candidates.len() < 2 {
+            return;
+        }
+        self.plans += 1;
+        self.spread_sum += candidate_spread(&d.candidates);
+        let kept = d.rejected.iter().filter(|&&r| !r).count();
+        self.mixed += (kept > 0 && kept < d.rejected.len()) as u32;
+    }
+}
+
+/// The largest distance between two candidates at half their samples (m).
+pub fn candidate_spread(candidates: &[Vec<Vec2>]) -> f32 {
+    let mids: Vec<Vec2> = candidates
+        .iter()
+        .filter_map(|c| c.get(c.len() / 2).copied())
+        .collect();
+    let mut best = 0.0f32;
+    for (i, a) in mids.iter().enumerate() {
+        for b in &mids[i + 1..] {
+            best = best.max((*a - *b).length());
+        }
+    }
+    best
+}
+
+/// Wilson score interval (95 %, z = 1.96) of `k` successes in `n` trials, in %.
+pub fn wilson95(k: usize, n: usize) -> (f32, f32) {
+    if n == 0 {
+        return (0.0, 100.0);
+    }
+    let (k, n, z) = (k as f64, n as f64, 1.96f64);
+    let p = k / n;
+    let den = 1.0 + z * z / n;
+    let mid = (p + z * z / (2.0 * n)) / den;
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / den;
+    (
+        (100.0 * (mid - half)).max(0.0) as f32,
+        (100.0 * (mid + half)).min(100.0) as f32,
+    )
 }
 
 /// SPL of one episode: `S · ℓ / max(p, ℓ)`.
@@ -579,6 +641,7 @@ pub fn run_episode(
     let mut contact_normal: Option<Vec2> = None;
     let mut contacts = Vec::new();
     let mut fallbacks = 0u32;
+    let mut diversity = Diversity::default();
     let steps_max = (cfg.time_limit / spec.dt).ceil() as usize;
     let termination = loop {
         if (ep.goal - d.here()).length() < cfg.arrival {
@@ -606,6 +669,9 @@ pub fn run_episode(
             d.plan(planner, &obs, cfg)?;
             if !matches!(d.mode, PlannerOutput::Trajectory(_)) {
                 fallbacks += 1;
+            }
+            if let Some(det) = planner.detail() {
+                diversity.add(&det);
             }
             contact_since_plan = false;
             contact_normal = None;
@@ -648,10 +714,18 @@ pub fn run_episode(
         planner_calls: d.calls,
         planner_ms: d.planner_ms(),
         fallbacks,
+        candidate_plans: diversity.plans,
+        candidate_spread_sum: diversity.spread_sum,
+        mixed_plans: diversity.mixed,
         plans: d.plans,
         robot_path: d.robot_path,
     })
 }
+
+/// First training-scene index of the `val` suite: a dataset uses training scenes `0..frames/256`
+/// per family (64 frames a scene, families in turn), so below 23 million frames none of the
+/// validation scenes was trained on.
+pub const VAL_SEED_OFFSET: u32 = 90_000;
 
 /// A benchmark suite: scenes × episodes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -667,15 +741,19 @@ pub struct Suite {
 }
 
 impl Suite {
-    /// `smoke` (one short episode per family, for CI), `standard` (60 scenes × 10) or `full`
-    /// (60 scenes × 101 = the paper's 6060 episodes).
+    /// `smoke` (one short episode per family, for CI), `standard` (60 scenes × 10), `full`
+    /// (60 scenes × 101 = the paper's 6060 episodes) or `val` (60 scenes × 10 with the standard
+    /// suite's family mix, drawn from the *training* seeds at [`VAL_SEED_OFFSET`] on, which no
+    /// dataset reaches: the suite to tune on, so the standard suite stays for reporting).
     pub fn named(name: &str) -> Result<Suite> {
-        let scenes_of = |counts: [(Family, u32); 4]| -> Vec<(Family, u64)> {
-            counts
-                .iter()
-                .flat_map(|&(f, n)| (0..n).map(move |i| (f, f.eval_seed(i))))
-                .collect()
-        };
+        let scenes_by =
+            |counts: [(Family, u32); 4], seed: fn(Family, u32) -> u64| -> Vec<(Family, u64)> {
+                counts
+                    .iter()
+                    .flat_map(|&(f, n)| (0..n).map(move |i| (f, seed(f, i))))
+                    .collect()
+            };
+        let scenes_of = |counts| scenes_by(counts, Family::eval_seed);
         let standard = [
             (Family::ClutteredEasy, 10),
             (Family::ClutteredHard, 10),
@@ -701,10 +779,16 @@ impl Suite {
                 episodes: 101,
                 range: None,
             },
+            "val" => Suite {
+                name: name.into(),
+                scenes: scenes_by(standard, |f, i| f.train_seed(VAL_SEED_OFFSET + i)),
+                episodes: 10,
+                range: None,
+            },
             _ => {
                 return Err(Error::config(
                     "suite",
-                    format!("{name:?}: one of smoke, standard, full"),
+                    format!("{name:?}: one of smoke, standard, full, val"),
                 ));
             }
         })
@@ -747,6 +831,18 @@ pub struct Metrics {
     pub episodes: usize,
     /// Success rate (%).
     pub sr: f32,
+    /// Wilson 95 % interval of `sr` (%): differences inside it are noise.
+    #[serde(default)]
+    pub sr_ci95: (f32, f32),
+    /// Replanning steps answered by a fallback (rotate, turn, stop), % of planner calls.
+    #[serde(default)]
+    pub fallback_share: f32,
+    /// Mean candidate spread over the steps that showed candidates (m).
+    #[serde(default)]
+    pub candidate_spread: f32,
+    /// Steps where the critic kept some candidates and rejected others, % of those steps.
+    #[serde(default)]
+    pub mixed_plans: f32,
     /// Mean SPL, straight-line (NavDP), %.
     pub spl_straight: f32,
     /// Mean SPL, geodesic (Anderson et al.), %.
@@ -789,9 +885,21 @@ impl Metrics {
                 0.0
             }
         };
+        let ok = r.iter().filter(|e| e.success).count();
+        let calls: u32 = r.iter().map(|e| e.planner_calls).sum();
+        let cplans: u32 = r.iter().map(|e| e.candidate_plans).sum();
+        let share = |k: f32, of: u32| if of > 0 { 100.0 * k / of as f32 } else { 0.0 };
         Metrics {
             episodes: n,
-            sr: 100.0 * r.iter().filter(|e| e.success).count() as f32 / nf,
+            sr: 100.0 * ok as f32 / nf,
+            sr_ci95: wilson95(ok, n),
+            fallback_share: share(r.iter().map(|e| e.fallbacks).sum::<u32>() as f32, calls),
+            candidate_spread: if cplans > 0 {
+                r.iter().map(|e| e.candidate_spread_sum).sum::<f32>() / cplans as f32
+            } else {
+                0.0
+            },
+            mixed_plans: share(r.iter().map(|e| e.mixed_plans).sum::<u32>() as f32, cplans),
             spl_straight: 100.0 * r.iter().map(|e| e.spl_straight).sum::<f32>() / nf,
             spl_geodesic: 100.0 * r.iter().map(|e| e.spl_geodesic).sum::<f32>() / nf,
             collisions_per_10m: per10(contacts),
@@ -858,15 +966,17 @@ impl SuiteReport {
     pub fn markdown(&self) -> String {
         let mut s = format!(
             "Suite `{}`, planner `{}` ({} episodes, {:.0} s wall)\n\n\
-             | family | episodes | SR % | SPL % (straight) | SPL % (geodesic) | coll./10 m | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % |\n\
-             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+             | family | episodes | SR % | SR 95 % CI | SPL % (straight) | SPL % (geodesic) | coll./10 m | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % | fallback % of plans | candidate spread m | mixed accept/reject % |\n\
+             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
             self.suite, self.planner, self.overall.episodes, self.wall_s
         );
         let row = |name: &str, m: &Metrics| {
             format!(
-                "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {:.1} / {:.1} |\n",
+                "| {name} | {} | {:.1} | {:.1}–{:.1} | {:.1} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {:.1} / {:.1} | {:.1} | {:.3} | {:.1} |\n",
                 m.episodes,
                 m.sr,
+                m.sr_ci95.0,
+                m.sr_ci95.1,
                 m.spl_straight,
                 m.spl_geodesic,
                 m.collisions_per_10m,
@@ -875,7 +985,10 @@ impl SuiteReport {
                 m.path_length,
                 m.planner_ms,
                 m.with_contact_failed,
-                m.with_contact - m.with_contact_failed
+                m.with_contact - m.with_contact_failed,
+                m.fallback_share,
+                m.candidate_spread,
+                m.mixed_plans
             )
         };
         for (f, m) in &self.families {
