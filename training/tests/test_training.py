@@ -1,4 +1,4 @@
-"""Loss pieces, the posterior path sampler and B-spline fit, the dataset reader's errors, and a
+"""Loss pieces, the route labels and posterior-mode targets, the B-spline fit, the dataset reader's errors, and a
 tiny end-to-end training run on a synthetic dataset (losses fall, the export reloads)."""
 import json
 import math
@@ -10,10 +10,11 @@ import torch
 from safetensors.numpy import save_file
 
 from tinynav_training import losses as L
+from tinynav_training import routes as R
 from tinynav_training.bspline import basis_matrix, decode_residual, encode_residual, greville, straight_line_control_points
 from tinynav_training.data import DataError, Dataset
 from tinynav_training.export import load
-from tinynav_training.train import TrainError, check_finite, main, sample_paths
+from tinynav_training.train import TrainError, candidate_spread, check_finite, main
 
 G = L.Grid()
 
@@ -108,19 +109,89 @@ def test_pinned_fit_reproduces_the_spline_it_was_made_from():
     assert encode_residual(straight_line_control_points(goal)).abs().max() < 1e-6
 
 
-def test_posterior_paths_follow_the_corridor():
-    # Posterior mass on a bent corridor: up the left side, then across to the goal.
+def _clearance(occupied):
+    """True clearance (m) of a 64×64 occupied mask, as the dataset stores it."""
+    from scipy.ndimage import distance_transform_edt
+    c = distance_transform_edt(~occupied) * G.res - 0.5 * G.res
+    c[occupied] = -G.res
+    return c
+
+
+def _box(cx, cy, hx, hy):
+    p = R.centres(G)
+    return ((np.abs(p[:, 0] - cx) < hx) & (np.abs(p[:, 1] - cy) < hy)).reshape(64, 64)
+
+
+def _mid_lateral(p):
+    return float(R.resample(p, 33)[16, 1])
+
+
+def test_route_labels_find_both_ways_round_a_box_and_one_in_the_open():
+    # A 1 m box centred on the line to g_t: one route each side, the shortest first, both ends pinned.
+    rs = R.route_set(_clearance(_box(2.5, 0.0, 0.5, 0.5)), (4.5, 0.0), G)
+    assert len(rs) == 2
+    assert sorted(np.sign([_mid_lateral(r) for r in rs])) == [-1, 1]
+    for r in rs:
+        assert np.allclose(r[0], 0) and np.allclose(r[-1], (4.5, 0.0))
+        assert min(abs(_mid_lateral(r)), 9) > 0.8          # round the box with the robot's clearance
+    lens = [np.linalg.norm(np.diff(r, axis=0), axis=1).sum() for r in rs]
+    assert lens[0] <= lens[1] + 1e-9 and lens[1] <= 1.3 * lens[0] + 0.2
+    # Open floor: a V through a side cell is not another way round anything.
+    assert len(R.route_set(np.full((64, 64), 5.0), (4.5, 1.0), G)) == 1
+    # A wall with one door: one route, through the door.
+    wall = _box(3.0, 0.0, 0.1, 9.0) & ~_box(3.0, 0.0, 0.2, 0.5)
+    rs = R.route_set(_clearance(wall), (5.0, 2.0), G)
+    assert len(rs) == 1
+    at_wall = rs[0][np.argmin(np.abs(rs[0][:, 0] - 3.0))]
+    assert abs(at_wall[1]) < 0.5
+    # The trainer's fixed-size labels: unused slots repeat the shortest.
+    lab, n = R.route_labels(_clearance(_box(2.5, 0.0, 0.5, 0.5)), (4.5, 0.0), G, max_routes=4)
+    assert n == 2 and lab.shape == (4, 48, 2) and np.array_equal(lab[2], lab[1]) and np.array_equal(lab[3], lab[1])
+    # A goal inside an obstacle is reached at the nearest reachable cell, then the goal itself.
+    rs = R.route_set(_clearance(_box(4.5, 0.0, 0.5, 0.5)), (4.5, 0.0), G)
+    assert len(rs) >= 1 and np.allclose(rs[0][-1], (4.5, 0.0))
+
+
+def test_posterior_targets_take_each_mode_by_its_mass():
+    # Two corridors round a box carrying 70 % and 30 % of the posterior.
+    rs = R.route_set(_clearance(_box(2.5, 0.0, 0.5, 0.5)), (4.5, 0.0), G)
+    pts = R.centres(G)
+    d = [np.sqrt(((pts[:, None] - R.resample(r, 60)[None]) ** 2).sum(-1)).min(1) for r in rs]
+    post = (0.7 * np.exp(-d[0] ** 2 / 0.02) + 0.3 * np.exp(-d[1] ** 2 / 0.02)).reshape(64, 64)
+    post /= post.sum()
+    out, share, mode = R.posterior_modes(post, (4.5, 0.0), G, 16, np.random.default_rng(0))
+    assert len(out) == 16 and len(share) == 2
+    assert abs(share[0] - 0.7) < 0.1
+    side = np.sign([_mid_lateral(p) for p in out])
+    first = np.sign(_mid_lateral(rs[0]))
+    assert 9 <= (side == first).sum() <= 13 and (side == -first).sum() >= 3
+    for p in out:
+        assert np.allclose(p[0], 0) and np.allclose(p[-1], (4.5, 0.0))
+    # A bent single corridor: every target follows it.
     post = np.full((64, 64), 1e-6)
     post[20:64, 10:14] = 1.0   # rows 20..63 (x 0..4.4 m), cols 10..13 (y ~ +1.9..+2.2 m)
     post[16:22, 10:40] = 1.0   # across at x ~ 4.4..4.8 m
     post /= post.sum()
-    goal = (4.6, -0.5)
-    paths = sample_paths(post, goal, 3, np.random.default_rng(0), G)
-    assert len(paths) == 3
-    for p in paths:
-        assert np.allclose(p[0], 0) and np.allclose(p[-1], goal)
-        # Most of the way through the corridor, not the straight line (y stays near 0 on it).
+    out, share, _ = R.posterior_modes(post, (4.6, -0.5), G, 4, np.random.default_rng(0))
+    assert len(share) == 1
+    for p in out:
         assert (p[:, 1] > 1.5).mean() > 0.4
+
+
+def test_mixture_targets_and_spread():
+    a = torch.stack([torch.linspace(0, 4, 48), torch.full((48,), 1.0)], -1)
+    b = torch.stack([torch.linspace(0, 4, 48), torch.full((48,), -1.0)], -1)
+    taus = torch.stack([a, b]).unsqueeze(0)
+    t = L.mixture_raster(taus, torch.tensor([[0.5, 0.5]]), G)
+    assert abs(float(t.sum()) - 1) < 1e-5
+    left, right = t[0, :, :32].sum(), t[0, :, 32:].sum()
+    assert abs(float(left - right)) < 1e-3
+    # Tangents of several routes: the nearest one's direction (+x here for both).
+    h = L.tangent_targets(taus, G)
+    assert h.shape == (1, 2, 64, 64) and float(h[0, 0].mean()) > 0.99
+    # Spread at half the arc length and both sides of the line.
+    sp, both = candidate_spread(taus, torch.tensor([[4.0, 0.0]]))
+    assert abs(float(sp[0]) - 2.0) < 1e-4 and bool(both[0])
 
 
 def _write_synthetic(folder, n=96, seed=0, encoder="standin-vits14-seed0", break_shard=None):
@@ -144,11 +215,12 @@ def _write_synthetic(folder, n=96, seed=0, encoder="standin-vits14-seed0", break
         path[:, :, 1] += (np.sign(goal[:, 1:2]) * 0.6 * np.sin(np.pi * s[..., 0])).astype(np.float32)
         occ = np.ones((m, 64, 64), np.uint8)
         occ[:, :10, :10] = 2
+        clear = np.broadcast_to(_clearance(occ[0] == 2), (m, 64, 64)).astype(np.float16)
         t = {
             "goal": goal, "velocity": rng.uniform(0, 0.5, (m, 2)).astype(np.float32), "path": path,
             "path_valid": np.full(m, 61, np.int32), "egress_cell": cell, "egress_target": target,
             "egress_kind": np.zeros(m, np.uint8), "local_goal": g_t, "local_goal_ray": g_t,
-            "occupancy": occ, "costmap": rng.uniform(0, 1, (m, 64, 64)).astype(np.float32),
+            "occupancy": occ, "true_clearance": clear, "costmap": rng.uniform(0, 1, (m, 64, 64)).astype(np.float32),
             "scene_seed": (np.arange(start, start + m) // 8).astype(np.uint64), "family": np.zeros(m, np.uint8),
             "egress_pixel": np.zeros((m, 2), np.float32), "pose": np.zeros((m, 3), np.float32),
         }
@@ -164,7 +236,7 @@ def _write_synthetic(folder, n=96, seed=0, encoder="standin-vits14-seed0", break
         with open(p, "wb") as f:
             f.write(b[: len(b) // 2])
     manifest = {
-        "format": "tinynav-dataset/2", "frames": n, "shards": shards, "encoder": encoder,
+        "format": "tinynav-dataset/3", "frames": n, "shards": shards, "encoder": encoder,
         "scenes": [["home", i] for i in range(n // 8)],
         "config": {"patch_grid": [gh, gw], "seed": seed},
         "camera": {"width": 640, "height": 360, "fx": 476.6, "fy": 476.6, "cx": 320, "cy": 180,
@@ -213,7 +285,10 @@ def test_tiny_end_to_end_run_learns_and_exports(tmp_path):
     cfg = json.load(open(os.path.join(out, "heads.json")))
     assert cfg["training"]["trained"] and cfg["encoder"]["standin"]
     assert "STAND-IN" in cfg["training"]["note"]
-    assert cfg["heads"]["residual_scale"] == 2.0
+    # The residual scale comes from the targets' statistics and is recorded with them.
+    res = cfg["training"]["residual"]
+    assert cfg["heads"]["residual_scale"] == res["scale"] > 0
+    assert abs(res["rms_m"] / res["scale"] - res["target_std"]) < 1e-6 or res["scale"] == 0.05
     heads = load(os.path.join(out, "heads.safetensors"), os.path.join(out, "heads.json"))
     ref = torch.load(os.path.join(work, "egress.pt"), weights_only=False)["model"]
     for k, v in ref.items():

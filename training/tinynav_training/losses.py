@@ -106,18 +106,31 @@ def raster(tau, grid: Grid, samples: int = 96, sigma_cells: float = 1.0):
 
 def tangent_targets(tau, grid: Grid, samples: int = 96):
     """Per cell, the unit tangent of the route at its nearest point: (B, 2, rows, cols) in the
-    robot frame (x forward, y left)."""
-    pts = resample(tau, samples)
+    robot frame (x forward, y left). `tau` (B, n, 2) is one route per frame, or (B, M, n, 2)
+    several (the nearest point over all of them)."""
+    if tau.dim() == 3:
+        tau = tau.unsqueeze(1)
+    b, m = tau.shape[:2]
+    pts = resample(tau.reshape(b * m, -1, 2), samples)
     tan = torch.zeros_like(pts)
     tan[:, 1:-1] = pts[:, 2:] - pts[:, :-2]
     tan[:, 0] = pts[:, 1] - pts[:, 0]
     tan[:, -1] = pts[:, -1] - pts[:, -2]
     tan = tan / tan.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+    pts, tan = pts.reshape(b, m * samples, 2), tan.reshape(b, m * samples, 2)
     cells = grid.centres(tau.device)
-    d = torch.cdist(cells.unsqueeze(0).expand(tau.shape[0], -1, -1), pts)
+    d = torch.cdist(cells.unsqueeze(0).expand(b, -1, -1), pts)
     nearest = d.argmin(-1)
     t = torch.gather(tan, 1, nearest.unsqueeze(-1).expand(-1, -1, 2))
-    return t.permute(0, 2, 1).reshape(tau.shape[0], 2, grid.rows, grid.cols)
+    return t.permute(0, 2, 1).reshape(b, 2, grid.rows, grid.cols)
+
+
+def mixture_raster(taus, weights, grid: Grid, **kw):
+    """T = sum_m w_m raster(tau_m): the route target of several routes per frame. taus (B, M, n, 2),
+    weights (B, M) summing to 1 per frame. -> (B, rows, cols) summing to 1."""
+    b, m = taus.shape[:2]
+    r = raster(taus.reshape(b * m, *taus.shape[2:]), grid, **kw).view(b, m, grid.rows, grid.cols)
+    return (r * weights.view(b, m, 1, 1)).sum(1)
 
 
 def route_loss(logits, heading, target, theta_star, lambda_theta):

@@ -155,11 +155,16 @@ class Generator(nn.Module):
         return self.post_fc(x.flatten(1))
 
     def forward(self, delta, t, post_code, goal, vel):
-        """delta (B, N, 12), t (B,) int, post_code (B, gen_post), goal (B, 2), vel (B, 2) -> x0 (B, N, 12)."""
-        n = delta.shape[1]
+        """delta (B, N, 12), t (B,) int — or (B, N), a step per sample (training) —, post_code
+        (B, gen_post), goal (B, 2), vel (B, 2) -> x0 (B, N, 12)."""
+        b, n = delta.shape[:2]
         c = self.cond(torch.cat([goal / 10, vel], -1))
-        s = self.step(step_embedding(t, self.c.step_embed))
-        ctx = torch.cat([post_code, c, s], -1).unsqueeze(1).expand(-1, n, -1)
+        if t.dim() == 2:
+            s = self.step(step_embedding(t.reshape(-1), self.c.step_embed)).view(b, n, -1)
+            ctx = torch.cat([torch.cat([post_code, c], -1).unsqueeze(1).expand(-1, n, -1), s], -1)
+        else:
+            s = self.step(step_embedding(t, self.c.step_embed))
+            ctx = torch.cat([post_code, c, s], -1).unsqueeze(1).expand(-1, n, -1)
         h = F.gelu(self.fc1(torch.cat([delta, ctx], -1)))
         h = F.gelu(self.fc2(h))
         return self.fc3(h)

@@ -2,10 +2,13 @@
 
   egress      cross-entropy over the patch grid against the label target (the bilinear splat of
               the label pixel c_t, so the runtime's soft arg-max recovers the pixel);
+  routes      every distinct route robot -> g_t on the frame's true clearance map (via-cell routes
+              within 1.3x the shortest, an obstacle between any two; routes.py), the shortest first;
   navpred     sum_k [H(T_k, P_k) + lambda_theta <T_k, 1 - cossim(theta_k, theta*_k)>] + lambda_c Omega(P_K),
-              tau_k annealed from the straight line to the ground truth, on the runtime's g_t;
-  targets     N stochastic paths per frame through the trained predictor's posterior (Dijkstra on
-              noisy -log P from the origin to g_t), each fitted to the pinned residual B-spline;
+              T_k the mixture raster of the routes, each annealed from the straight line (alpha_k = k/K);
+  targets     16 paths per frame through the trained predictor's posterior, grouped into modes and
+              drawn with each mode's share of the posterior mass (routes.posterior_modes), fitted
+              to the pinned residual B-spline; the residual scale from their statistics;
   generator   x0-prediction MSE over t in {0..9} + lambda_c coll(C_t, tau_0 + B delta_hat_0);
   export      safetensors + JSON (encoder identity, dataset, seeds, loss weights, final losses,
               validation metrics, phase wall times) and a loss-curve PNG.
@@ -26,6 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from . import losses as L
+from . import routes as R
 from .bspline import basis_matrix, decode_residual
 from .data import DataError, Dataset, soft_argmax_pixel
 from .ddpm import DdpmSchedule
@@ -129,6 +133,18 @@ class Inputs:
         prior = s * g.unsqueeze(1)
         return prior, L.resample(gt, n)
 
+    def route_set(self, idx, labels):
+        """(tau_prior (B, n, 2), routes (B, M, n, 2), weights (B, M)): the straight line to g_t and
+        the frames' route labels (the `routes` phase), equal weights over each frame's distinct
+        routes (the straight line alone where none was found)."""
+        routes, count = labels["routes"][idx].float(), labels["count"][idx]
+        b, m, n = routes.shape[:3]
+        g = self.ds.t["local_goal"][idx]
+        prior = torch.linspace(0, 1, n).view(1, n, 1) * g.unsqueeze(1)
+        k = count.clamp(min=1).view(-1, 1)
+        w = (torch.arange(m).view(1, -1) < k).float() / k
+        return prior, routes, w
+
 
 # ---------------------------------------------------------------------------------------------
 # Phases
@@ -189,15 +205,130 @@ def train_egress(heads, inp: Inputs, tr, epochs, work, gen, lr=2e-3, bs=128):
     return fit("egress", m, tr, epochs, work, gen, lr, bs, loss_of)
 
 
-def route_targets(inp: Inputs, idx, k_steps, bs=256):
-    """Per frame and refinement step k: T_k = raster(tau_k) and theta*_k, as f16
-    (B, K, n, n) and (B, K, 2, n, n). Fixed per frame, so computed once before training."""
+def _labels_chunk(args):
+    """Worker (forked, NumPy/SciPy only): route labels of a chunk of frames."""
+    clear, gts, max_routes, n_points = args
+    grid = L.Grid()
+    routes = np.zeros((len(gts), max_routes, n_points, 2), np.float32)
+    count = np.zeros(len(gts), np.int64)
+    for i in range(len(gts)):
+        routes[i], count[i] = R.route_labels(clear[i], gts[i], grid, n_points=n_points, max_routes=max_routes)
+    return routes, count
+
+
+def pool_map(fn, jobs, phase, t0, n_total, chunk):
+    """`fn` over `jobs` in (at most two) forked workers, in order, with progress lines."""
+    import multiprocessing as mp
+    out = []
+    with mp.get_context("fork").Pool(max(1, min(2, os.cpu_count() or 1))) as pool:
+        for k, r in enumerate(pool.imap(fn, jobs)):
+            out.append(r)
+            if k % 8 == 0:
+                log(f"[{phase}] {min((k + 1) * chunk, n_total)}/{n_total} frames ({time.time() - t0:.0f} s)")
+    return out
+
+
+def clamp_into_window(p, grid, eps=1e-3):
+    """Twin of local_goal::clamp_into_window: (B, 2) points scaled along their bearing into the
+    window, then clamped."""
+    lo = torch.tensor([grid.x_min + eps, grid.y_min + eps])
+    hi = torch.tensor([grid.x_max - eps, grid.y_max - eps])
+    k = torch.ones(p.shape[0])
+    k = torch.where(p[:, 0] > hi[0], torch.minimum(k, hi[0] / p[:, 0]), k)
+    k = torch.where(p[:, 1] > hi[1], torch.minimum(k, hi[1] / p[:, 1]), k)
+    k = torch.where(p[:, 1] < lo[1], torch.minimum(k, lo[1] / p[:, 1]), k)
+    return torch.maximum(torch.minimum(p * k.clamp(min=0).unsqueeze(-1), hi), lo)
+
+
+def occlusion_clamp(g, clear, grid, origin, margin=0.3, step=0.05):
+    """The runtime's depth clamp of g_t ("no farther than the depth observed along its ray, less
+    0.3 m"), on the true map instead of a depth image: g (B, 2) pulled back towards the camera's
+    ground point `origin` to `margin` before the first obstacle cell (clearance <= 0) on the way."""
+    o = torch.tensor(origin, dtype=torch.float32)
+    v = g - o
+    dist = v.norm(dim=-1).clamp(min=1e-6)
+    d = v / dist.unsqueeze(-1)
+    s = torch.arange(0, float(grid.rows * grid.res * 1.5), step)
+    pts = o + s.view(1, -1, 1) * d.unsqueeze(1)                       # (B, S, 2)
+    rc = grid.to_cell(pts).round().long()
+    ok = (rc[..., 0] >= 0) & (rc[..., 0] < grid.rows) & (rc[..., 1] >= 0) & (rc[..., 1] < grid.cols)
+    c = clear[torch.arange(g.shape[0]).view(-1, 1), rc[..., 0].clamp(0, grid.rows - 1), rc[..., 1].clamp(0, grid.cols - 1)]
+    hit = ok & (c <= 0) & (s.view(1, -1) <= dist.view(-1, 1))
+    first = torch.where(hit.any(-1), s[hit.float().argmax(-1)], torch.full_like(dist, float("inf")))
+    keep = torch.minimum(dist, (first - margin).clamp(min=0.0))
+    return o + d * keep.unsqueeze(-1)
+
+
+@torch.no_grad()
+def inference_goals(heads, inp, seed, bs=256):
+    """The g_t each frame trains on, drawn as inference meets it (so the navigation predictor and
+    generator see the goals they will get, off the route included, with routes replanned to them):
+    a third each the label's g_t, the trained egress head's soft arg-max, and a patch sampled from
+    its distribution (the egress-sampling variant) — both through ray ∩ ground and the occlusion
+    clamp on the true map —, then the runtime's fallback rule (closer than 0.5 m: the episode goal
+    clamped into the window). -> (B, 2) goals, (B,) kind 0/1/2."""
+    ds, t = inp.ds, inp.ds.t
+    gen = torch.Generator().manual_seed(seed * 7919 + 17)
+    n = ds.n
+    kind = torch.randint(3, (n,), generator=gen)
+    u = torch.rand(n, generator=gen)
+    out = t["local_goal"].clone()
+    for i in range(0, n, bs):
+        b = torch.arange(i, min(i + bs, n))
+        logits = heads.egress(*inp.egress(b)).flatten(1)
+        _, px_soft = soft_argmax_pixel(logits, inp.pixels, inp.gh, inp.gw)
+        cdf = torch.softmax(logits, -1).cumsum(-1)
+        pick = (cdf < u[b].unsqueeze(-1)).sum(-1).clamp(max=logits.shape[1] - 1)
+        px = torch.where((kind[b] == 1).unsqueeze(-1), px_soft, inp.pixels[pick])
+        g = ds.camera.ray_ground(px, inp.grid, inp.max_range)
+        g = occlusion_clamp(g, t["true_clearance"][b], inp.grid, (ds.camera.forward, 0.0))
+        sel = kind[b] > 0
+        out[b[sel]] = g[sel]
+    short = out.norm(dim=-1) < 0.5
+    out[short] = clamp_into_window(t["goal"][short], inp.grid)
+    return out, kind
+
+
+def make_route_labels(heads, inp, work, seed, max_routes=4, n_points=48, chunk=256):
+    """The `routes` phase: each frame's training g_t (`inference_goals`) and its distinct routes to
+    it on the frame's true clearance map."""
+    ph = Phase(work, "routes")
+    st = ph.load()
+    if st is not None:
+        return st
+    t0 = time.time()
+    ds = inp.ds
+    goals, kind = inference_goals(heads, inp, seed)
+    clear = ds.t["true_clearance"].numpy()
+    gts = goals.numpy()
+    jobs = [(clear[i:i + chunk], gts[i:i + chunk], max_routes, n_points) for i in range(0, ds.n, chunk)]
+    res = pool_map(_labels_chunk, jobs, "routes", t0, ds.n, chunk)
+    count = torch.from_numpy(np.concatenate([r[1] for r in res]))
+    st = {"routes": torch.from_numpy(np.concatenate([r[0] for r in res])).half(), "count": count,
+          "goals": goals, "goal_kind": kind, "wall": time.time() - t0,
+          "histogram": {int(k): int((count == k).sum()) for k in range(max_routes + 1)}}
+    ph.save(st)
+    two = [float((count[kind == k] >= 2).float().mean()) for k in range(3)]
+    st["two_route_share_by_goal_kind"] = {"label": two[0], "egress_argmax": two[1], "egress_sample": two[2]}
+    ph.save(st)
+    log(f"[routes] {ds.n} frames in {st['wall']:.0f} s; frames by number of routes {st['histogram']}; "
+        f">= 2 routes by g_t kind (label, arg-max, sample) {two}")
+    return st
+
+
+def route_targets(inp: Inputs, idx, k_steps, labels, bs=256):
+    """Per frame and refinement step k: T_k = the mixture raster of the frame's routes, each
+    annealed from the straight line (tau_k = (1 - k/K) tau_prior + (k/K) route), and theta*_k the
+    tangent of the nearest of them, as f16 (B, K, n, n) and (B, K, 2, n, n). Fixed per frame, so
+    computed once before training."""
     ts, hs = [], []
     for i in range(0, len(idx), bs):
         b = idx[i:i + bs]
-        prior, gt = inp.routes(b)
-        taus = L.annealed_routes(prior, gt, k_steps)
-        ts.append(torch.stack([L.raster(tau, inp.grid) for tau in taus], 1).half())
+        prior, routes, w = inp.route_set(b, labels)
+        m = routes.shape[1]
+        pr = prior.unsqueeze(1).expand(-1, m, -1, -1)
+        taus = L.annealed_routes(pr, routes, k_steps)
+        ts.append(torch.stack([L.mixture_raster(tau, w, inp.grid) for tau in taus], 1).half())
         hs.append(torch.stack([L.tangent_targets(tau, inp.grid, samples=64) for tau in taus], 1).half())
     return torch.cat(ts), torch.cat(hs)
 
@@ -215,13 +346,13 @@ def navpred_loss(heads, inp: Inputs, b, targets, lam_theta, lam_c):
     return total + lam_c * omega.mean(), outs, omega
 
 
-def train_navpred(heads, inp, tr, epochs, work, gen, lam_theta, lam_c, lr=2e-3, bs=64):
-    """The annealed route losses on precomputed targets, + lambda_c Omega(P_K)."""
+def train_navpred(heads, inp, tr, epochs, work, gen, lam_theta, lam_c, labels, lr=2e-3, bs=64):
+    """The annealed route losses on precomputed mixture targets, + lambda_c Omega(P_K)."""
     cache = {}
 
     def prepare():
         t0 = time.time()
-        cache["t"] = route_targets(inp, tr, heads.config.np_steps)
+        cache["t"] = route_targets(inp, tr, heads.config.np_steps, labels)
         cache["pos"] = torch.full((inp.ds.n,), -1, dtype=torch.long)
         cache["pos"][tr] = torch.arange(len(tr))
         log(f"[navpred] route targets of {len(tr)} frames in {time.time() - t0:.0f} s")
@@ -233,95 +364,39 @@ def train_navpred(heads, inp, tr, epochs, work, gen, lam_theta, lam_c, lr=2e-3, 
     return fit("navpred", heads.navpred, tr, epochs, work, gen, lr, bs, loss_of, clip=5.0, prepare=prepare)
 
 
-# Posterior path sampling --------------------------------------------------------------------
-
-def _grid_graph(rows, cols):
-    """8-neighbour edges (src, dst, length in cells) sorted by src, and the CSR row pointers."""
-    src, dst, ln = [], [], []
-    for r in range(rows):
-        for c in range(cols):
-            for dr in (-1, 0, 1):
-                for dc in (-1, 0, 1):
-                    if dr == 0 and dc == 0:
-                        continue
-                    rr, cc = r + dr, c + dc
-                    if 0 <= rr < rows and 0 <= cc < cols:
-                        src.append(r * cols + c)
-                        dst.append(rr * cols + cc)
-                        ln.append(math.hypot(dr, dc))
-    src, dst, ln = np.array(src), np.array(dst), np.array(ln)
-    indptr = np.searchsorted(src, np.arange(rows * cols + 1))
-    return src, dst, ln, indptr
-
-
-_GRAPH = None
-
-
-def sample_paths(post, g_t, n_paths, rng, grid: L.Grid, noise_sigma=0.6, floor=0.05):
-    """N stochastic paths through a posterior's high-probability corridor from the origin to g_t:
-    Dijkstra over the 8-connected grid with cell cost floor + (-log(P / max P + 1e-4)), each path
-    with its own smooth log-normal noise field. post (rows, cols) numpy; -> list of (m, 2) robot-
-    frame polylines (origin first, g_t last)."""
-    from scipy.ndimage import gaussian_filter
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
-
-    global _GRAPH
-    if _GRAPH is None:
-        _GRAPH = _grid_graph(grid.rows, grid.cols)
-    src, dst, ln, indptr = _GRAPH
-    base = floor - np.log(post / post.max() + 1e-4)
-    base = base.reshape(-1)
-    cell = lambda p: (int(min(max((grid.x_max - p[0]) / grid.res, 0), grid.rows - 1)),
-                      int(min(max((grid.y_max - p[1]) / grid.res, 0), grid.cols - 1)))
-    s_rc = cell((0.05, 0.0))
-    g_rc = cell(g_t)
-    s_i, g_i = s_rc[0] * grid.cols + s_rc[1], g_rc[0] * grid.cols + g_rc[1]
-    out = []
-    for _ in range(n_paths):
-        z = gaussian_filter(rng.standard_normal((grid.rows, grid.cols)), 3.0)
-        z = z / (z.std() + 1e-9)
-        c = base * np.exp(noise_sigma * z.reshape(-1))
-        w = ln * 0.5 * (c[src] + c[dst])
-        g = csr_matrix((w, dst, indptr), shape=(grid.rows * grid.cols,) * 2)
-        _, pred = dijkstra(g, directed=True, indices=s_i, return_predecessors=True)
-        cells = [g_i]
-        while cells[-1] != s_i and pred[cells[-1]] >= 0:
-            cells.append(pred[cells[-1]])
-        cells = cells[::-1]
-        pts = np.array([[grid.x_max - (i // grid.cols + 0.5) * grid.res, grid.y_max - (i % grid.cols + 0.5) * grid.res]
-                        for i in cells], dtype=np.float32)
-        pts[0] = 0.0
-        pts = np.concatenate([pts, np.asarray(g_t, np.float32).reshape(1, 2)])
-        out.append(pts)
-    return out
-
-
-def _smooth(p, h=2):
-    q = p.copy()
-    for i in range(1, len(p) - 1):
-        k = min(h, i, len(p) - 1 - i)
-        q[i] = p[i - k:i + k + 1].mean(0)
-    return q
-
+# Posterior targets ---------------------------------------------------------------------------
 
 def _targets_chunk(args):
     """Worker (a forked process: NumPy/SciPy only, no torch — torch's thread pool does not survive
-    a fork): posterior paths of a chunk of frames, fitted to residuals."""
-    posts, gts, n_paths, seed, scale, fit = args
+    a fork): posterior-mode paths of a chunk of frames, fitted to residuals in metres, and the
+    number of modes holding > 10 % of the mass."""
+    posts, gts, n_paths, seed, fit = args
     rng = np.random.default_rng(seed)
     grid = L.Grid()
     out = np.zeros((len(posts), n_paths, 6, 2), np.float32)
+    modes = np.zeros(len(posts), np.int64)
     for i, (post, g) in enumerate(zip(posts, gts)):
-        for j, p in enumerate(sample_paths(post.astype(np.float64), g, n_paths, rng, grid)):
-            p = _smooth(p.astype(np.float64))
+        paths, share, _ = R.posterior_modes(post.astype(np.float64), g, grid, n_paths, rng)
+        modes[i] = int((share > 0.1).sum())
+        for j, p in enumerate(paths):
+            p = R.smooth(p.astype(np.float64))
             if len(p) < 2:
                 p = np.concatenate([p, p])
-            out[i, j] = L.fit_pinned_residual_np(L.resample_np(p, 32), g, fit, scale)
-    return out
+            out[i, j] = L.fit_pinned_residual_np(L.resample_np(p, 32), g, fit, 1.0)
+    return out, modes
 
 
-def make_targets(heads, inp, work, n_paths, seed, scale, bs=256):
+def residual_statistics(delta_m, idx, target_std):
+    """The residual normalisation: scale (m per unit) = RMS of the training targets' residuals /
+    `target_std`, so normalised residuals spread well above the DDPM's smallest noise std; the
+    per-component mean and std (m) are recorded beside it."""
+    d = delta_m[idx].reshape(-1, 12).double()
+    rms = float(d.pow(2).mean().sqrt())
+    return {"scale": max(rms / target_std, 0.05), "rms_m": rms, "target_std": target_std,
+            "mean_m": d.mean(0).tolist(), "std_m": d.std(0).tolist()}
+
+
+def make_targets(heads, inp, work, n_paths, seed, tr, target_std, scale=None, bs=256):
     ph = Phase(work, "targets")
     st = ph.load()
     if st is not None:
@@ -338,18 +413,20 @@ def make_targets(heads, inp, work, n_paths, seed, scale, bs=256):
     gts = ds.t["local_goal"].numpy()
     chunk = 256
     fit = L.pinned_fit_matrix(8, 32)
-    jobs = [(posts[i:i + chunk].float().numpy(), gts[i:i + chunk], n_paths, seed * 1000003 + i, scale, fit)
+    jobs = [(posts[i:i + chunk].float().numpy(), gts[i:i + chunk], n_paths, seed * 1000003 + i, fit)
             for i in range(0, ds.n, chunk)]
-    import multiprocessing as mp
-    deltas = []
-    with mp.get_context("fork").Pool(max(1, min(2, os.cpu_count() or 1))) as pool:
-        for k, d in enumerate(pool.imap(_targets_chunk, jobs)):
-            deltas.append(torch.from_numpy(d))
-            if k % 8 == 0:
-                log(f"[targets] {min((k + 1) * chunk, ds.n)}/{ds.n} frames ({time.time() - t0:.0f} s)")
-    st = {"posterior": posts, "delta": torch.cat(deltas).clamp(-1, 1), "wall": time.time() - t0,
-          "clipped": float((torch.cat(deltas).abs() > 1).float().mean())}
+    res = pool_map(_targets_chunk, jobs, "targets", t0, ds.n, chunk)
+    delta_m = torch.from_numpy(np.concatenate([r[0] for r in res]))
+    modes = torch.from_numpy(np.concatenate([r[1] for r in res]))
+    stats = residual_statistics(delta_m, tr, target_std)
+    if scale:
+        stats["scale"] = scale
+    d = delta_m / stats["scale"]
+    st = {"posterior": posts, "delta": d.clamp(-1, 1), "delta_m": delta_m, "modes": modes, "stats": stats,
+          "wall": time.time() - t0, "clipped": float((d.abs() > 1).float().mean())}
     ph.save(st)
+    log(f"[targets] residual RMS {stats['rms_m']:.3f} m -> scale {stats['scale']:.3f} m/unit, "
+        f"{100 * st['clipped']:.2f} % clipped; frames with >= 2 modes {float((modes >= 2).float().mean()):.3f}")
     return st
 
 
@@ -371,11 +448,12 @@ def generator_condition(heads, inp, b, posts, gen_input):
     return m.encode_posterior(posts[b].float())
 
 
-def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr=1e-3, bs=128, m_per=4,
+def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr=1e-3, bs=128, m_per=16,
                     gen_input="posterior", velocity=True, name="generator"):
-    """x0-prediction MSE over t in {0..9} against `m_per` posterior targets per frame, + lambda_c
-    times the mean costmap along the decoded prediction. Ablations: `gen_input="occupancy"`
-    (conditioned on the occupancy map), `velocity=False` (zeros for (v, w))."""
+    """x0-prediction MSE over t in {0..9} against `m_per` targets per frame (all of a frame's 16
+    posterior targets, each with its own noise and step), + lambda_c times the mean costmap along
+    the decoded prediction. Ablations: `gen_input="occupancy"` (conditioned on the occupancy map),
+    `velocity=False` (zeros for (v, w))."""
     m = heads.generator
     sch = DdpmSchedule(10, 10)
     basis = basis_matrix(8, 32)
@@ -384,11 +462,16 @@ def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr
 
     def loss_of(b):
         n = len(b)
-        pick = torch.randint(deltas.shape[1], (n, m_per), generator=gen)
+        if deltas.shape[1] == m_per:
+            pick = torch.arange(m_per).view(1, -1).expand(n, -1)
+        else:
+            pick = torch.randint(deltas.shape[1], (n, m_per), generator=gen)
         x0 = deltas[b.view(-1, 1), pick].reshape(n, m_per, 12)
-        step = torch.randint(10, (n,), generator=gen)
+        # A step per target (not per frame): every frame sees the whole schedule each batch.
+        step = torch.randint(10, (n, m_per), generator=gen)
         noise = torch.randn(x0.shape, generator=gen)
-        xt = sch.add_noise(x0, noise, step)
+        xt = sch.add_noise(x0.reshape(n * m_per, 12), noise.reshape(n * m_per, 12), step.reshape(-1))
+        xt = xt.view(n, m_per, 12)
         code = generator_condition(heads, inp, b, posts, gen_input)
         goal, vel = t["local_goal"][b], t["velocity"][b]
         if not velocity:
@@ -401,28 +484,35 @@ def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr
     return fit(name, m, tr, epochs, work, gen, lr, bs, loss_of)
 
 
-def gt_targets(inp, targets, scale, work, bs=512):
-    """The "generator trained on tau_gt" ablation's targets: each frame's ground-truth path (cut
-    at g_t) fitted to the pinned residual spline, one per frame, beside the posterior targets'
-    posteriors (the generator still reads P)."""
-    ph = Phase(work, "targets_gt")
+def label_targets(inp, targets, labels, work, which, n_per=16):
+    """Targets from the route labels instead of the posterior, with the posterior targets' scale
+    (and their posteriors, which the generator reads unless it is the occupancy ablation):
+    `which="gt"` — the shortest route only (the "generator trained on tau_gt" ablation);
+    `which="labels"` — `n_per` draws over all of a frame's distinct routes, equal shares (the "no
+    navigation predictor" ablation: the generator conditioned on the occupancy learns the
+    route distribution itself, with no predictor's posterior anywhere)."""
+    ph = Phase(work, f"targets_{which}")
     st = ph.load()
     if st is not None:
         return st
     t0 = time.time()
     fit = L.pinned_fit_matrix(8, 32)
     gts = inp.ds.t["local_goal"].numpy()
-    out = np.zeros((inp.ds.n, 1, 6, 2), np.float32)
-    for i in range(0, inp.ds.n, bs):
-        b = torch.arange(i, min(i + bs, inp.ds.n))
-        _, route = inp.routes(b, 32)
-        for k, j in enumerate(b.tolist()):
-            out[j, 0] = L.fit_pinned_residual_np(route[k].double().numpy(), gts[j], fit, scale)
+    routes, count = labels["routes"].float().numpy(), labels["count"].numpy()
+    scale = targets["stats"]["scale"]
+    m = 1 if which == "gt" else n_per
+    out = np.zeros((inp.ds.n, m, 6, 2), np.float32)
+    rng = np.random.default_rng(0)
+    for j in range(inp.ds.n):
+        k = max(int(count[j]), 1)
+        pick = [0] if which == "gt" else rng.integers(0, k, m)
+        for a, r in enumerate(pick):
+            out[j, a] = L.fit_pinned_residual_np(L.resample_np(routes[j, r].astype(np.float64), 32), gts[j], fit, scale)
     delta = torch.from_numpy(out)
-    st = {"posterior": targets["posterior"], "delta": delta.clamp(-1, 1), "wall": time.time() - t0,
-          "clipped": float((delta.abs() > 1).float().mean())}
+    st = {"posterior": targets["posterior"], "delta": delta.clamp(-1, 1), "stats": targets["stats"],
+          "wall": time.time() - t0, "clipped": float((delta.abs() > 1).float().mean())}
     ph.save(st)
-    log(f"[targets_gt] {inp.ds.n} ground-truth paths fitted in {st['wall']:.0f} s")
+    log(f"[targets_{which}] {inp.ds.n} frames of label routes fitted in {st['wall']:.0f} s")
     return st
 
 
@@ -431,8 +521,34 @@ def gt_targets(inp, targets, scale, work, bs=512):
 
 
 @torch.no_grad()
+def candidate_spread(curves, goal):
+    """curves (B, M, S, 2) from the origin to g_t -> (max pairwise distance of the M curves at half
+    their arc length (B,), whether some pass > 0.3 m left and some > 0.3 m right of the straight
+    line there (B,))."""
+    b, m, s_, _ = curves.shape
+    mid = L.resample(curves.reshape(b * m, s_, 2), 33)[:, 16].view(b, m, 2)
+    spread = torch.cdist(mid, mid).flatten(1).amax(-1)
+    d = goal / goal.norm(dim=-1, keepdim=True).clamp(min=1e-6)
+    lat = d[:, :1] * mid[..., 1] - d[:, 1:] * mid[..., 0]
+    return spread, (lat.amax(-1) > 0.3) & (lat.amin(-1) < -0.3)
+
+
+def input_sensitivity(gen_model, x, code, goal, vel):
+    """Mean over frames and candidates of ||d x0_hat / d x_t||_F / sqrt(12) at t = 0: how much the
+    denoiser's output follows its input (a collapsed generator ignores it: ~0)."""
+    with torch.enable_grad():
+        x = x.detach().clone().requires_grad_(True)
+        y = gen_model(x, torch.zeros(x.shape[0], dtype=torch.long), code.detach(), goal, vel)
+        sq = torch.zeros(x.shape[:2])
+        for k in range(y.shape[-1]):
+            (g,) = torch.autograd.grad(y[..., k].sum(), x, retain_graph=True)
+            sq = sq + g.pow(2).sum(-1)
+    return float((sq / y.shape[-1]).sqrt().mean())
+
+
+@torch.no_grad()
 def validate(heads, inp: Inputs, va, targets, lam_theta, lam_c, scale, n_gen=256, seed=0,
-             gen_input="posterior", velocity=True):
+             gen_input="posterior", velocity=True, labels=None):
     ds, t = inp.ds, inp.ds.t
     out = {"frames": int(len(va))}
     # Egress.
@@ -456,21 +572,29 @@ def validate(heads, inp: Inputs, va, targets, lam_theta, lam_c, scale, n_gen=256
     out["g_t_error_m_mean"] = float(gerr.mean())
     out["g_t_error_m_median_within_5m_labels"] = float(gerr[within5].median()) if within5.any() else None
     out["walk_label_fraction"] = float((t["egress_kind"][va] == 0).float().mean())
-    # Navigation predictor.
-    nll, mass, omega = [], [], []
+    # Navigation predictor: against the shortest route (tau_gt) and against all label routes.
+    nll, mass, mass_any, mix_nll, omega = [], [], [], [], []
     for i in range(0, len(va), 128):
         b = va[i:i + 128]
-        _, outs, om = navpred_loss(heads, inp, b, route_targets(inp, b, heads.config.np_steps), lam_theta, lam_c)
-        _, gt = inp.routes(b)
+        tk = route_targets(inp, b, heads.config.np_steps, labels)
+        _, outs, om = navpred_loss(heads, inp, b, tk, lam_theta, lam_c)
+        _, routes, w = inp.route_set(b, labels)
+        gt = routes[:, 0]
         lg = outs[-1][0].flatten(1)
         logp = F.log_softmax(lg, -1)
-        target = L.raster(gt, inp.grid).flatten(1)
-        nll.append(-(target * logp).sum(-1))
-        d = torch.cdist(inp.cells.unsqueeze(0).expand(len(b), -1, -1), L.resample(gt, 96)).min(-1).values
+        nll.append(-(L.raster(gt, inp.grid).flatten(1) * logp).sum(-1))
+        mix_nll.append(-(L.mixture_raster(routes, w, inp.grid).flatten(1) * logp).sum(-1))
+        cells = inp.cells.unsqueeze(0).expand(len(b), -1, -1)
+        d = torch.cdist(cells, L.resample(gt, 96)).min(-1).values
         mass.append((logp.exp() * (d <= 0.3)).sum(-1))
+        bm = routes.shape[1]
+        da = torch.cdist(cells, L.resample(routes.reshape(-1, routes.shape[2], 2), 96).view(len(b), bm * 96, 2))
+        mass_any.append((logp.exp() * (da.min(-1).values <= 0.3)).sum(-1))
         omega.append(om)
     out["route_nll"] = float(torch.cat(nll).mean())
+    out["route_nll_mixture_of_label_routes"] = float(torch.cat(mix_nll).mean())
     out["posterior_mass_on_gt_corridor_0.3m"] = float(torch.cat(mass).mean())
+    out["posterior_mass_on_any_label_route_0.3m"] = float(torch.cat(mass_any).mean())
     out["posterior_mass_on_occupied"] = float(torch.cat(omega).mean())
     # Generator: 16 candidates per frame, 10 DDPM steps, on the navigation predictor's posterior.
     gen = torch.Generator().manual_seed(seed)
@@ -489,34 +613,63 @@ def validate(heads, inp: Inputs, va, targets, lam_theta, lam_c, scale, n_gen=256
         vel = torch.zeros_like(vel)
     x = torch.randn(n, 16, 12, generator=gen)
     for st in sch.timesteps:
+        if st == 0:
+            out["gen_dx0_dxt_at_t0"] = input_sensitivity(heads.generator, x, code, goal, vel)
         x0 = heads.generator(x, torch.full((n,), st), code, goal, vel)
         x = sch.step(x0, st, x, torch.randn(x.shape, generator=gen))
     ctrl = decode(x.view(n, 16, 6, 2), goal, scale)
     curves = torch.einsum("sk,bmkd->bmsd", basis, ctrl)
-    _, gt = inp.routes(b, 32)
+    gt = L.resample(labels["routes"][b][:, 0].float(), 32)
     ade = (curves - gt.unsqueeze(1)).norm(dim=-1).mean(-1)
     fde = (curves[:, :, -1] - gt[:, -1].unsqueeze(1)).norm(dim=-1)
     occ = (t["occupancy"][b] == 2).float()
     rc = inp.grid.to_cell(curves).round().long()
     inside = (rc[..., 0] >= 0) & (rc[..., 0] < 64) & (rc[..., 1] >= 0) & (rc[..., 1] < 64)
-    hit = occ[torch.arange(n).view(-1, 1, 1), rc[..., 0].clamp(0, 63), rc[..., 1].clamp(0, 63)] * inside
+    rr, cc = rc[..., 0].clamp(0, 63), rc[..., 1].clamp(0, 63)
+    ar3 = torch.arange(n).view(-1, 1, 1)
+    hit = occ[ar3, rr, cc] * inside
     through = hit.amax(-1) > 0
+    # The footprint: samples past the first 0.3 m closer than radius + margin to an occupied cell.
+    from scipy.ndimage import distance_transform_edt
+    edt = torch.from_numpy(np.stack([distance_transform_edt(o.numpy() == 0) * inp.grid.res for o in occ])).float()
+    near = (edt[ar3, rr, cc] < 0.30) & inside & (torch.arange(curves.shape[2]).view(1, 1, -1) >= 2)
     cost = L.coll(t["costmap"][b], ctrl, inp.grid, basis)
     cost = torch.where(through, torch.full_like(cost, float("inf")), cost)
     pick = cost.argmin(-1)
     ar = torch.arange(n)
+    some = torch.isfinite(cost).any(-1)
     out["gen_min_ade_m"] = float(ade.min(-1).values.mean())
     out["gen_min_fde_m"] = float(fde.min(-1).values.mean())
     out["gen_pick_ade_m"] = float(ade[ar, pick].mean())
     out["gen_pick_fde_m"] = float(fde[ar, pick].mean())
     out["gen_fraction_through_occupied"] = float(through.float().mean())
     out["gen_frames_all_rejected"] = float(through.all(-1).float().mean())
+    out["gen_fraction_within_footprint_clearance"] = float((through | near.any(-1)).float().mean())
+    out["gen_frames_all_rejected_footprint"] = float((through | near.any(-1)).all(-1).float().mean())
+    out["gen_pick_not_first"] = float(((pick != 0) & some).float().sum() / some.float().sum().clamp(min=1))
+    # Diversity: spread at half the arc length, both sides of the straight line.
+    sp, both = candidate_spread(curves, goal)
+    tgt = targets["delta"][b].float()
+    tc = torch.einsum("sk,bmkd->bmsd", basis, decode(tgt.view(n, -1, 6, 2), goal, scale))
+    tsp, tboth = candidate_spread(tc, goal)
+    out["gen_candidate_spread_m"] = float(sp.mean())
+    out["target_spread_m"] = float(tsp.mean())
+    out["gen_spread_over_target_spread"] = float(sp.mean() / tsp.mean().clamp(min=1e-9))
+    out["gen_frames_both_sides_0.3m"] = float(both.float().mean())
+    out["target_frames_both_sides_0.3m"] = float(tboth.float().mean())
+    if labels is not None:
+        two = labels["count"][b] >= 2
+        out["label_frames_with_two_or_more_routes"] = float((labels["count"][va] >= 2).float().mean())
+        out["gen_candidate_spread_m_on_two_route_frames"] = float(sp[two].mean()) if two.any() else None
+        out["target_spread_m_on_two_route_frames"] = float(tsp[two].mean()) if two.any() else None
+        if "modes" in targets:
+            tv = labels["count"][va] >= 2
+            out["posterior_two_modes_on_two_route_frames"] = (
+                float((targets["modes"][va][tv] >= 2).float().mean()) if tv.any() else None)
     # The straight line (zero residual) for reference.
     line = decode(torch.zeros(n, 1, 6, 2), goal, scale)
     lc = torch.einsum("sk,bmkd->bmsd", basis, line)
     out["straight_line_ade_m"] = float((lc[:, 0] - gt).norm(dim=-1).mean())
-    tgt_ctrl = decode(targets["delta"][b][:, :1], goal, scale)
-    tc = torch.einsum("sk,bmkd->bmsd", basis, tgt_ctrl)
     out["posterior_target_ade_m"] = float((tc[:, 0] - gt).norm(dim=-1).mean())
     return out
 
@@ -553,11 +706,15 @@ def main(argv=None):
     ap.add_argument("--epochs-generator", type=int, default=30)
     ap.add_argument("--epochs-scale", type=float, default=1.0, help="multiply every phase's epochs (smoke runs)")
     ap.add_argument("--max-frames", type=int, default=0, help="use only the first N frames (0 = all)")
-    ap.add_argument("--paths", type=int, default=6, help="posterior paths per frame (generator targets)")
+    ap.add_argument("--paths", type=int, default=16, help="posterior targets per frame (generator targets)")
     ap.add_argument("--lambda-theta", type=float, default=0.5)
     ap.add_argument("--lambda-c-np", type=float, default=2.0)
     ap.add_argument("--lambda-c-gen", type=float, default=0.1)
-    ap.add_argument("--residual-scale", type=float, default=2.0)
+    ap.add_argument("--residual-scale", type=float, default=0.0,
+                    help="metres per unit of the generator's residual (0: the targets' RMS / --residual-std)")
+    ap.add_argument("--residual-std", type=float, default=0.4,
+                    help="the normalised residuals' RMS the scale is chosen for (the DDPM's smallest noise std is 0.17)")
+    ap.add_argument("--max-routes", type=int, default=4, help="route labels per frame (distinct routes to g_t)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--data-wall-s", type=float, default=None, help="wall time of the export (recorded)")
     ap.add_argument("--loss-png", default=None)
@@ -582,7 +739,7 @@ def main(argv=None):
     gen_ablated = (a.generator_targets, a.generator_input, a.no_velocity) != ("posterior", "posterior", False)
     if a.from_work:
         import shutil
-        reuse = ["run.json", "navpred.pt", "targets.pt"]
+        reuse = ["run.json", "routes.pt", "navpred.pt", "targets.pt"]
         reuse += [] if a.no_goal else ["egress.pt"]
         reuse += [] if gen_ablated else ["generator.pt"]
         for ph in reuse:
@@ -610,7 +767,7 @@ def main(argv=None):
     with open(meta_path, "w") as f:
         json.dump(run, f)
     walls["load_s"] = time.time() - t0
-    cfg = HeadsConfig(residual_scale=a.residual_scale)
+    cfg = HeadsConfig()
     heads = TinyNavHeads(cfg)
     inp = Inputs(ds, cfg)
     inp.goal = not a.no_goal
@@ -629,28 +786,39 @@ def main(argv=None):
     heads.egress.load_state_dict(st["model"])
     walls["egress_s"] = st.get("wall", time.time() - t)
     t = time.time()
-    st_np = train_navpred(heads, inp, tr, E(a.epochs_navpred), a.work, gen, a.lambda_theta, a.lambda_c_np)
+    t = time.time()
+    labels = make_route_labels(heads, inp, a.work, a.seed, max_routes=a.max_routes)
+    # Every later phase trains on these goals (the label's g_t stays in local_goal_label).
+    ds.t["local_goal_label"] = ds.t["local_goal"]
+    ds.t["local_goal"] = labels["goals"]
+    walls["routes_s"] = labels.get("wall", time.time() - t)
+    t = time.time()
+    st_np = train_navpred(heads, inp, tr, E(a.epochs_navpred), a.work, gen, a.lambda_theta, a.lambda_c_np, labels)
     heads.navpred.load_state_dict(st_np["model"])
     walls["navpred_s"] = st_np.get("wall", time.time() - t)
     heads.eval()
     t = time.time()
-    targets = make_targets(heads, inp, a.work, a.paths, a.seed, a.residual_scale)
+    targets = make_targets(heads, inp, a.work, a.paths, a.seed, tr, a.residual_std, a.residual_scale or None)
+    scale = targets["stats"]["scale"]
+    heads.config.residual_scale = scale
     if a.generator_targets == "gt":
-        targets = gt_targets(inp, targets, a.residual_scale, a.work)
+        targets = label_targets(inp, targets, labels, a.work, "gt")
+    elif a.generator_input == "occupancy":
+        targets = label_targets(inp, targets, labels, a.work, "labels", n_per=a.paths)
     walls["targets_s"] = targets.get("wall", time.time() - t)
     heads.train()
     t = time.time()
     st_gen = train_generator(heads, inp, tr, targets, E(a.epochs_generator), a.work, gen, a.lambda_c_gen,
-                             a.residual_scale, gen_input=a.generator_input, velocity=not a.no_velocity)
+                             scale, gen_input=a.generator_input, velocity=not a.no_velocity)
     heads.generator.load_state_dict(st_gen["model"])
     walls["generator_s"] = st_gen.get("wall", time.time() - t)
     heads.eval()
     t = time.time()
-    val = validate(heads, inp, va, targets, a.lambda_theta, a.lambda_c_np, a.residual_scale, seed=a.seed,
+    val = validate(heads, inp, va, targets, a.lambda_theta, a.lambda_c_np, scale, seed=a.seed, labels=labels,
                    gen_input=a.generator_input, velocity=not a.no_velocity)
     walls["validate_s"] = time.time() - t
     walls["this_run_s"] = time.time() - t0
-    walls["training_total_s"] = sum(walls[k] for k in ("load_s", "egress_s", "navpred_s", "targets_s",
+    walls["training_total_s"] = sum(walls[k] for k in ("load_s", "egress_s", "routes_s", "navpred_s", "targets_s",
                                                        "generator_s", "validate_s"))
     if a.data_wall_s is not None:
         walls["frames_and_cache_s"] = a.data_wall_s
@@ -681,6 +849,13 @@ def main(argv=None):
         "loss_weights": {"lambda_theta": a.lambda_theta, "lambda_c_navpred": a.lambda_c_np,
                          "lambda_c_generator": a.lambda_c_gen},
         "posterior_paths_per_frame": a.paths,
+        # The route supervision and the residual normalisation (scale = heads.residual_scale).
+        "route_labels": {"max_routes": a.max_routes, "stretch": 1.3, "frames_by_route_count": labels["histogram"],
+                         "goals": "a third each: label g_t, egress soft arg-max, egress sample (occlusion-clamped on "
+                                  "the true map), then the fallback rule",
+                         "two_route_share_by_goal_kind": labels.get("two_route_share_by_goal_kind")},
+        "residual": dict(targets["stats"], clipped_fraction=targets["clipped"]),
+        "feature_precision": ds.manifest.get("encoder_precision") or "cpu f32",
         # How the heads are fed (the Rust navigator reads this and feeds them the same way).
         "inputs": {"generator": a.generator_input, "velocity": not a.no_velocity, "goal": not a.no_goal},
         "ablation": ablation if gen_ablated or a.no_goal else None,
