@@ -300,3 +300,81 @@ fn bf16_navpred_and_posterior_code_match_pytorch_within_bf16_rounding() {
     eprintln!("posterior code ({tier}): rel err {e:.2e}");
     assert!(e <= tol, "posterior code: {e}");
 }
+
+/// The centred-box probe (issue #21) on the shipped heads: a 1 m box centred between the robot
+/// and g_t = (4, 0), the floor in view observed free. The posterior must go round it and the
+/// generator's 64 samples must too — none through the box, some on each side of it (a
+/// collapsed generator averages the two ways into one curve through the box).
+#[test]
+#[ignore = "issue #21's acceptance probe, not met yet: the shipped heads put 64 of 64 samples \
+            through the box (BENCHMARKS.md, 2026-12-19); run with --ignored"]
+fn centred_box_probe_shipped_heads_go_round_on_both_sides() {
+    use tinynav::diffusion::ddpm::{DdpmConfig, DdpmSchedule, initial_noise, step_cpu};
+    use tinynav::geometry::GridSpec;
+    use tinynav::geometry::bspline::{GREVILLE_8, de_boor};
+    let root = env!("CARGO_MANIFEST_DIR");
+    let h = HeadsWeights::load(
+        format!("{root}/weights/heads.safetensors"),
+        format!("{root}/weights/heads.json"),
+    )
+    .unwrap();
+    let grid = GridSpec::default();
+    let n = grid.cells();
+    let g_t = glam::Vec2::new(4.0, 0.0);
+    let in_box = |p: glam::Vec2| (p.x - 2.0).abs() < 0.5 && p.y.abs() < 0.5;
+    let mut bev = vec![0.0f32; 3 * n];
+    for i in 0..n {
+        let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);
+        let seen = p.x > 1.0 && p.y.atan2(p.x).abs() < 0.59;
+        // What the camera sees: the box's front, free floor beside it, not behind it.
+        let behind = p.x > 2.5 && (p.y / p.x).abs() < 0.5 / 1.5;
+        bev[i] = in_box(p) as u32 as f32;
+        bev[n + i] = (seen && !in_box(p) && !behind) as u32 as f32;
+        bev[2 * n + i] = (-(p - g_t).length_squared() / (2.0 * 0.3 * 0.3)).exp();
+    }
+    let outs = h.navpred(&bev).unwrap();
+    let post = HeadsWeights::posterior(&outs.last().unwrap().0);
+    let code = h.encode_posterior(&post).unwrap();
+    let sched = DdpmSchedule::new(DdpmConfig::default()).unwrap();
+    let (nc, seed) = (64u32, 7u64);
+    let mut x = initial_noise(seed, nc, 12);
+    for st in &sched.steps {
+        let x0 = h
+            .generator(&x, st.t, &code, [g_t.x, g_t.y], [0.3, 0.0])
+            .unwrap();
+        step_cpu(st, sched.config.clip, &x0, &mut x, 12, seed);
+    }
+    let scale = h.config.residual_scale;
+    let (mut through, mut left, mut right) = (0, 0, 0);
+    for cand in x.chunks_exact(12) {
+        let ctrl: Vec<[f32; 2]> = GREVILLE_8
+            .iter()
+            .enumerate()
+            .map(|(i, g)| {
+                let d = if (1..7).contains(&i) {
+                    glam::Vec2::new(cand[2 * (i - 1)], cand[2 * (i - 1) + 1])
+                } else {
+                    glam::Vec2::ZERO
+                };
+                (g_t * *g + scale * d).to_array()
+            })
+            .collect();
+        // u over [0, n − 3] = [0, 5] for 8 control points.
+        let pts: Vec<glam::Vec2> = (0..=64)
+            .map(|k| glam::Vec2::from(de_boor(&ctrl, 5.0 * k as f32 / 64.0)))
+            .collect();
+        through += pts.iter().any(|&p| in_box(p)) as u32;
+        let mid = pts
+            .iter()
+            .min_by(|a, b| (a.x - 2.0).abs().total_cmp(&(b.x - 2.0).abs()))
+            .unwrap();
+        left += (mid.y > 0.3) as u32;
+        right += (mid.y < -0.3) as u32;
+    }
+    eprintln!("centred box: {through}/64 through, {left} left, {right} right");
+    assert_eq!(through, 0, "no sample through the box");
+    assert!(
+        left > 0 && right > 0,
+        "both ways round: {left} left, {right} right"
+    );
+}
