@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from .losses import resample_np as resample  # (P, 2) polyline -> (n, 2) points even in arc length
+
 _GRAPHS = {}
 
 
@@ -188,21 +190,6 @@ def route_set(clear, g_t, grid, radius=0.25, inflate=0.30, max_routes=4, stretch
     return [r for _, r in routes]
 
 
-_DISK = None
-
-
-def _cover(covered, cells, grid, k=3):
-    """Marks the cells within `k` cells of a route: via cells there give the same route."""
-    from scipy.ndimage import binary_dilation
-    global _DISK
-    if _DISK is None:
-        y, x = np.mgrid[-k:k + 1, -k:k + 1]
-        _DISK = x * x + y * y <= k * k
-    m = np.zeros(grid.rows * grid.cols, bool)
-    m[np.asarray(cells)] = True
-    covered |= binary_dilation(m.reshape(grid.rows, grid.cols), _DISK).ravel()
-
-
 def smooth(p, h=2):
     """Moving average over 2h+1 points, ends kept (grid routes turn in 45° steps)."""
     q = p.copy()
@@ -210,14 +197,6 @@ def smooth(p, h=2):
         k = min(h, i, len(p) - 1 - i)
         q[i] = p[i - k:i + k + 1].mean(0)
     return q
-
-
-def resample(path, n):
-    """(P, 2) polyline -> (n, 2) points evenly spaced by arc length."""
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    q = np.linspace(0.0, max(s[-1], 1e-6), n)
-    return np.stack([np.interp(q, s, path[:, 0]), np.interp(q, s, path[:, 1])], -1)
 
 
 def route_labels(clear, g_t, grid, n_points=48, max_routes=4, **kw):
