@@ -24,4 +24,6 @@ pub mod robot;
 pub mod sim;
 
 pub use error::{Error, Result};
-pub use navigator::{ContactReport, Navigator, NavigatorConfig, Plan, Pose2};
+pub use navigator::{
+    ContactReport, Navigator, NavigatorConfig, Plan, Pose2, Recovery, RecoveryConfig,
+};

@@ -356,9 +356,9 @@ fn verdict(r: &tinynav::Result<tinynav::Plan>) -> String {
             assert!(p.trajectory.iter().all(|q| q.is_finite()));
             assert!(p.local_goal.is_finite());
             format!(
-                "plan fallback={} turn={} chosen={}",
+                "plan fallback={} recovery={:?} chosen={}",
                 p.fallback,
-                p.turn,
+                p.recovery,
                 p.best.is_some()
             )
         }
@@ -415,7 +415,7 @@ fn fuzz_navigator_plan_inputs() {
         // geometry's written tolerance); whether the frame is refused (and why), planned blind
         // or planned may not.
         let kind = |r: &tinynav::Result<tinynav::Plan>| match r {
-            Ok(p) if p.fallback && p.turn == 0.0 => "blind stop".to_string(),
+            Ok(p) if p.recovery == tinynav::Recovery::Stop => "blind stop".to_string(),
             Ok(_) => "plan".to_string(),
             Err(e) => format!("error {}", variant(e)),
         };

@@ -108,6 +108,7 @@ fn plans_are_well_formed_and_deterministic() {
     assert!(p.occupancy.iter().all(|&s| s == 0));
     assert_eq!(p.candidates.len(), 16);
     assert!(p.fallback && p.turn == 0.0 && p.trajectory.is_empty() && p.best.is_none());
+    assert_eq!(p.recovery, tinynav::Recovery::Stop);
     assert_eq!(p.depth_valid_fraction, 0.0);
     // Zero, negative and infinite depth are invalid too; the real frame is not blind.
     let mut bad = depth.clone();
@@ -117,7 +118,7 @@ fn plans_are_well_formed_and_deterministic() {
     let p = nav
         .plan(&rgb, &bad, Vec2::new(4.0, 0.5), [0.0, 0.0])
         .unwrap();
-    assert!(p.fallback && p.turn == 0.0 && p.depth_valid_fraction == 0.0);
+    assert!(p.fallback && p.recovery == tinynav::Recovery::Stop && p.depth_valid_fraction == 0.0);
     let p = nav
         .plan(&rgb, &depth, Vec2::new(4.0, 0.5), [0.0, 0.0])
         .unwrap();
@@ -525,5 +526,80 @@ fn navigator_config_is_validated_field_by_field() {
             what: "encoder input size",
             ..
         })
+    ));
+}
+
+/// A frame whose every candidate is rejected (a wall right ahead, the critic's clearance larger
+/// than the room) right after a bumper contact ahead backs up `back_up_frames` frames, then spins
+/// on one side; a contact behind, or backing up switched off, spins at once.
+#[test]
+fn fallback_after_a_contact_ahead_backs_up_then_spins() {
+    use tinynav::{ContactReport, Pose2, Recovery, RecoveryConfig};
+    let make = |recovery: RecoveryConfig| {
+        let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+        let heads = HeadsWeights::load(
+            format!("{FIX}heads_random.safetensors"),
+            format!("{FIX}heads_random.json"),
+        )
+        .unwrap();
+        let cfg = NavigatorConfig {
+            critic_clearance: 100.0,
+            recovery,
+            ..Default::default()
+        };
+        Navigator::new_cpu(enc, heads, cfg).unwrap()
+    };
+    let cam = NavigatorConfig::default().geometry.camera;
+    let rgb = render_rgb(&cam, &[]);
+    let wall = vec![0.8f32; (cam.intrinsics.width * cam.intrinsics.height) as usize];
+    let goal = Vec2::new(5.0, 0.0);
+    let pose = Pose2::default();
+    let rc = RecoveryConfig::default();
+    let mut nav = make(rc);
+    let plan = |nav: &mut Navigator, contact: ContactReport| {
+        let p = nav
+            .plan_with_odometry(&rgb, &wall, goal, [0.3, 0.0], Some(pose), contact)
+            .unwrap();
+        assert!(
+            p.fallback && p.trajectory.is_empty(),
+            "every candidate rejected"
+        );
+        assert!(p.depth_valid_fraction > 0.9);
+        p
+    };
+    let first = plan(&mut nav, ContactReport::Ahead);
+    assert_eq!(first.recovery, Recovery::BackUp(rc.back_up_speed));
+    assert_eq!(first.turn, 0.0);
+    for _ in 1..rc.back_up_frames {
+        let p = plan(&mut nav, ContactReport::None);
+        assert_eq!(p.recovery, Recovery::BackUp(rc.back_up_speed));
+    }
+    let spin = plan(&mut nav, ContactReport::None);
+    let Recovery::Spin(side) = spin.recovery else {
+        panic!("spins after backing up: {:?}", spin.recovery)
+    };
+    assert!(side.abs() == 1.0 && spin.turn == side);
+    assert_eq!(
+        plan(&mut nav, ContactReport::None).recovery,
+        Recovery::Spin(side)
+    );
+    // A new episode forgets the contact.
+    nav.reset();
+    assert!(matches!(
+        plan(&mut nav, ContactReport::None).recovery,
+        Recovery::Spin(_)
+    ));
+    // A contact behind (reversing into something) does not back up further.
+    nav.reset();
+    let behind = ContactReport::Towards(Vec2::new(-1.0, 0.0));
+    assert!(matches!(plan(&mut nav, behind).recovery, Recovery::Spin(_)));
+    // Off: spin only.
+    let mut off = make(RecoveryConfig {
+        back_up_frames: 0,
+        ..rc
+    });
+    assert!(matches!(
+        plan(&mut off, ContactReport::Ahead).recovery,
+        Recovery::Spin(_)
     ));
 }

@@ -340,6 +340,7 @@ enum Verdict {
     Plan {
         fallback: bool,
         turn: f32,
+        recovery: tinynav::Recovery,
         chosen: bool,
     },
 }
@@ -349,6 +350,7 @@ fn verdict(r: tinynav::Result<Plan>) -> Verdict {
         Ok(p) => Verdict::Plan {
             fallback: p.fallback,
             turn: p.turn,
+            recovery: p.recovery,
             chosen: p.best.is_some(),
         },
         Err(tinynav::Error::InvalidInput { what, .. }) => Verdict::Error(format!("input {what}")),
@@ -455,7 +457,7 @@ fn bad_frames_get_the_same_verdict_on_both_backends() {
         let (_, rgb, depth, goal, vel) = &frames[i];
         let p = cpu.plan(rgb, depth, *goal, *vel).unwrap();
         assert_eq!(
-            p.fallback && p.turn == 0.0,
+            p.recovery == tinynav::Recovery::Stop,
             expect,
             "{what}: a blind frame stops"
         );

@@ -910,3 +910,52 @@ fn bar_chart_svg_has_one_bar_per_value() {
     assert_eq!(svg.matches("<rect").count(), 5 + 2 + 1);
     assert!(svg.contains("b &amp; c") && svg.contains("planner &lt;1&gt;"));
 }
+
+#[test]
+fn reversing_is_clamped_stops_at_walls_behind_and_can_be_off() {
+    let spec = RobotSpec::default();
+    let mut scene = empty_scene(10.0);
+    // A wall at x = 3; the robot faces +x from x = 4, so the wall is behind it.
+    scene.obstacles.push(obstacle(
+        Shape::Box {
+            c: Vec2::new(3.0, 5.0),
+            half: Vec2::new(0.01, 4.0),
+            yaw: 0.0,
+        },
+        1.0,
+    ));
+    let start = Pose2 {
+        x: 4.0,
+        y: 5.0,
+        yaw: 0.0,
+    };
+    let (np, out) = robot::step(&scene, &spec, start, -10.0, 0.0);
+    let moved = start.x - np.x;
+    assert!(
+        (moved - spec.v_reverse * spec.dt).abs() < 1e-5,
+        "reverse clamped to v_reverse: moved {moved} m"
+    );
+    assert!(!out.contact && (out.travelled - moved).abs() < 1e-5);
+    let mut p = start;
+    let mut touched = false;
+    for _ in 0..100 {
+        let (np, out) = robot::step(&scene, &spec, p, -spec.v_reverse, 0.0);
+        assert!(
+            np.x > 3.0 + 0.01 + spec.radius - 1e-4,
+            "reversed into the wall: {}",
+            np.x
+        );
+        touched |= out.contact;
+        p = np;
+    }
+    assert!(touched, "backing into the wall is a contact");
+    let n = robot::step(&scene, &spec, p, -spec.v_reverse, 0.0)
+        .1
+        .contact_normal;
+    assert!((n.unwrap() - Vec2::new(1.0, 0.0)).length() < 1e-3);
+    let fwd_only = RobotSpec {
+        v_reverse: 0.0,
+        ..spec
+    };
+    assert_eq!(robot::step(&scene, &fwd_only, start, -0.2, 0.0).0, start);
+}

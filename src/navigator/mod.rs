@@ -36,9 +36,12 @@ use crate::heads::{GeneratorInput, HeadsWeights};
 mod gpu;
 pub mod local_goal;
 pub mod panel;
+pub mod recovery;
 use gpu::{FrameInputs, FrameOut, GpuPipeline, PipelineSpec};
 pub use gpu::{NavFrame, NavParams, SHADER};
 use local_goal::LocalGoal;
+use recovery::RecoveryState;
+pub use recovery::{Recovery, RecoveryConfig};
 
 /// Navigator settings.
 #[derive(Clone, Debug, PartialEq)]
@@ -80,6 +83,9 @@ pub struct NavigatorConfig {
     /// below this is planned blind — every cell unknown — so its plan is a stop
     /// ([`Plan::fallback`] with `turn` 0, [`Plan::depth_valid_fraction`] says why). 0 = never.
     pub min_valid_depth: f32,
+    /// What a frame without a trajectory asks for: back up after a contact ahead, else spin
+    /// ([`Plan::recovery`]).
+    pub recovery: RecoveryConfig,
 }
 
 /// The most candidates a navigator may sample per frame (the design uses 16).
@@ -101,6 +107,7 @@ impl NavigatorConfig {
     pub fn validate(&self) -> Result<()> {
         self.geometry.validate()?;
         self.ddpm.validate()?;
+        self.recovery.validate()?;
         if !(14..=8192).contains(&self.encoder_long_side) {
             return Err(Error::config(
                 "navigator.encoder_long_side",
@@ -213,6 +220,7 @@ impl Default for NavigatorConfig {
             min_local_goal: 0.5,
             critic_clearance: 0.0,
             min_valid_depth: 0.05,
+            recovery: RecoveryConfig::default(),
         }
     }
 }
@@ -279,13 +287,16 @@ pub struct Plan {
     /// The local goal `g_t`.
     pub local_goal: Vec2,
     /// True when every candidate was rejected, or the depth was too sparse to plan on
-    /// ([`NavigatorConfig::min_valid_depth`]): stop, or rotate in place (see `turn`).
+    /// ([`NavigatorConfig::min_valid_depth`]): do what `recovery` says.
     pub fallback: bool,
+    /// With `fallback`: back up (the last contact lay ahead), spin (`turn`'s side) or stop (too
+    /// little valid depth); [`Recovery::None`] otherwise.
+    pub recovery: Recovery,
     /// Share of the frame's depth pixels that were valid (finite, ≥ the occupancy's
     /// `min_depth`). Below [`NavigatorConfig::min_valid_depth`] the plan is a stop.
     pub depth_valid_fraction: f32,
-    /// With `fallback`: the side to rotate in place to, +1 = left (counter-clockwise), −1 =
-    /// right; else 0 (also for a stop on a frame without enough valid depth). The first fallback
+    /// With a [`Recovery::Spin`]: the side to rotate in place to, +1 = left (counter-clockwise),
+    /// −1 = right; else 0 (a back-up, a stop, a trajectory). The first spin
     /// frame picks the side with fewer occupied cells within
     /// 2 m (the goal's side on a tie), and later ones keep it until a candidate is accepted —
     /// turning towards the goal instead faces the same obstacle again (a deadlock where the goal
@@ -319,8 +330,8 @@ pub struct Navigator {
     frame: u64,
     /// Reported contacts: odometry-frame point and the frame they expire at.
     contacts: Vec<(Vec2, u64)>,
-    /// The turn direction of the last frame if it was a fallback (kept while fallbacks last).
-    last_turn: Option<f32>,
+    /// The last contact, the back-ups spent on it and the spin side (see [`recovery`]).
+    recovery: RecoveryState,
 }
 
 /// Geometry of one encoder patch (see [`Navigator`]'s `patches`).
@@ -427,7 +438,7 @@ impl Navigator {
             cfg,
             frame: 0,
             contacts: Vec::new(),
-            last_turn: None,
+            recovery: RecoveryState::default(),
         })
     }
 
@@ -486,7 +497,7 @@ impl Navigator {
             cfg,
             frame: 0,
             contacts: Vec::new(),
-            last_turn: None,
+            recovery: RecoveryState::default(),
         })
     }
 
@@ -751,26 +762,28 @@ impl Navigator {
             None => (Vec::new(), Vec::new()),
         };
         let fallback = best.is_none();
-        let turn = if blind {
-            0.0
-        } else if fallback {
-            let t = self
-                .last_turn
-                .unwrap_or_else(|| turn_side(&self.cfg.geometry.grid, &out.occupancy, goal));
-            self.last_turn = Some(t);
-            t
-        } else {
-            self.last_turn = None;
-            0.0
+        let (recovery, recovery_state) = self.recovery.next(
+            &self.cfg.recovery,
+            contact,
+            velocity[0],
+            !fallback,
+            blind,
+            || turn_side(&self.cfg.geometry.grid, &out.occupancy, goal),
+        );
+        let turn = match recovery {
+            Recovery::Spin(side) => side,
+            _ => 0.0,
         };
-        // The frame succeeded: commit its collision memory.
+        // The frame succeeded: commit its collision memory and recovery state.
         if let Some(m) = memory {
             self.contacts = m;
         }
+        self.recovery = recovery_state;
         self.frame += 1;
         timings.total = ms(t_all);
         Ok(Plan {
             turn,
+            recovery,
             trajectory,
             control_points,
             candidates,
@@ -1012,7 +1025,7 @@ impl Navigator {
     pub fn reset(&mut self) {
         self.contacts.clear();
         self.frame = 0;
-        self.last_turn = None;
+        self.recovery = RecoveryState::default();
     }
 
     /// Contacts currently remembered (odometry frame).

@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::geometry::occupancy::OCCUPIED;
 use crate::geometry::stage::geometry_cpu;
 use crate::geometry::{GeometryConfig, GeometryOutput, GridSpec};
-use crate::navigator::{ContactReport, Navigator, Plan};
+use crate::navigator::{ContactReport, Navigator, Plan, Recovery};
 use crate::sim::bench::{Observation, PlanDetail, Planner, PlannerOutput};
 
 /// Follows the reference path from its point nearest to the robot, 6 m ahead.
@@ -445,13 +445,12 @@ impl Planner for NavigatorPlanner {
                 (c, _) => c.into(),
             },
         )?;
-        let out = if p.fallback && p.turn == 0.0 {
+        let out = match p.recovery {
+            Recovery::None => PlannerOutput::Trajectory(p.trajectory.clone()),
+            Recovery::Spin(side) => PlannerOutput::Turn(side),
+            Recovery::BackUp(speed) => PlannerOutput::Reverse(speed),
             // Too little valid depth to plan on: the navigator says stop.
-            PlannerOutput::Stop
-        } else if p.fallback {
-            PlannerOutput::Turn(p.turn)
-        } else {
-            PlannerOutput::Trajectory(p.trajectory.clone())
+            Recovery::Stop => PlannerOutput::Stop,
         };
         if let Some(hook) = &mut self.on_plan {
             hook(obs, &p, self.nav.config())?;

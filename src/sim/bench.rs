@@ -58,6 +58,9 @@ pub enum PlannerOutput {
     Turn(f32),
     /// Stand still.
     Stop,
+    /// Drive straight backwards at this speed (m/s, positive; clamped to the robot's reverse
+    /// limit): a recovery after a contact ahead.
+    Reverse(f32),
 }
 
 /// A navigation policy under test.
@@ -325,7 +328,11 @@ impl RunConfig {
             self.robot.dt,
             self.robot.max_substep,
         ];
-        if !pos.iter().all(|v| v.is_finite() && *v > 0.0) || self.robot.w_max < 0.0 {
+        let reverse = self.robot.v_reverse;
+        if !pos.iter().all(|v| v.is_finite() && *v > 0.0)
+            || self.robot.w_max < 0.0
+            || !(reverse.is_finite() && reverse >= 0.0)
+        {
             return Err(Error::config(
                 "run config",
                 "rates, limits and sizes must be > 0",
@@ -587,6 +594,7 @@ impl Drive {
             PlannerOutput::Rotate => (0.0, spec.w_max * rotate_side),
             PlannerOutput::Turn(side) => (0.0, spec.w_max * side.signum()),
             PlannerOutput::Stop => (0.0, 0.0),
+            PlannerOutput::Reverse(speed) => (-speed.max(0.0), 0.0),
         };
         let (np, out) = robot::step(scene, spec, self.pose, v, w);
         self.pose = np;

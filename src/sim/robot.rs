@@ -15,8 +15,11 @@ use crate::sim::scene::Scene;
 pub struct RobotSpec {
     /// Disk radius (m).
     pub radius: f32,
-    /// Forward speed limit (m/s); reverse is not allowed.
+    /// Forward speed limit (m/s).
     pub v_max: f32,
+    /// Reverse speed limit (m/s, ≥ 0; 0 = the robot cannot reverse). Only a recovery backs up.
+    #[serde(default = "default_v_reverse")]
+    pub v_reverse: f32,
     /// Turn-rate limit (rad/s).
     pub w_max: f32,
     /// Control step (s).
@@ -32,12 +35,17 @@ impl Default for RobotSpec {
         Self {
             radius: 0.25,
             v_max: 0.5,
+            v_reverse: default_v_reverse(),
             w_max: 0.5,
             dt: 0.15,
             max_substep: 0.02,
             hard_speed: 0.2,
         }
     }
+}
+
+fn default_v_reverse() -> f32 {
+    0.2
 }
 
 /// What one control step did.
@@ -57,7 +65,7 @@ pub struct StepOutcome {
 /// happened. Commands are clamped to the limits.
 pub fn step(scene: &Scene, spec: &RobotSpec, pose: Pose2, v: f32, w: f32) -> (Pose2, StepOutcome) {
     let v = if v.is_finite() {
-        v.clamp(0.0, spec.v_max)
+        v.clamp(-spec.v_reverse.max(0.0), spec.v_max)
     } else {
         0.0
     };
@@ -103,8 +111,8 @@ pub fn step(scene: &Scene, spec: &RobotSpec, pose: Pose2, v: f32, w: f32) -> (Po
         };
     }
     // A robot already in contact (touching, not moving in) still counts as in contact.
-    if !out.contact && v > 0.0 {
-        let ahead = Vec2::new(p.x, p.y) + Vec2::new(p.yaw.cos(), p.yaw.sin()) * 0.01;
+    if !out.contact && v != 0.0 {
+        let ahead = Vec2::new(p.x, p.y) + Vec2::new(p.yaw.cos(), p.yaw.sin()) * (0.01 * v.signum());
         if scene.clearance(ahead) < spec.radius {
             out.contact = true;
             if let Some((_, i)) = scene.nearest(ahead) {

@@ -162,6 +162,9 @@ struct PlannerOpts {
     /// obstacle.
     #[arg(long)]
     critic_clearance: Option<f32>,
+    /// tinynav planner: fallback frames that back up after a contact ahead (0 = spin only).
+    #[arg(long)]
+    back_up_frames: Option<u32>,
 }
 
 /// Sensor corruption flags (all off by default).
@@ -784,6 +787,7 @@ fn plans_json(r: &tinynav::sim::bench::EpisodeResult) -> serde_json::Value {
                 PlannerOutput::Rotate => ("rotate", Vec::new()),
                 PlannerOutput::Turn(_) => ("turn", Vec::new()),
                 PlannerOutput::Stop => ("stop", Vec::new()),
+                PlannerOutput::Reverse(_) => ("reverse", Vec::new()),
             };
             let d = p.detail.as_ref();
             serde_json::json!({
@@ -873,6 +877,9 @@ fn make_planner(
     }
     if let Some(c) = opts.critic_clearance {
         nav_cfg.critic_clearance = c;
+    }
+    if let Some(n) = opts.back_up_frames {
+        nav_cfg.recovery.back_up_frames = n;
     }
     if opts.depth_median {
         nav_cfg.geometry.depth_filter = tinynav::geometry::DepthFilter::Median3;
