@@ -10,6 +10,7 @@
 //! ([`sim`]). See `docs/ARCHITECTURE.md`.
 #![warn(missing_docs)]
 
+pub mod control;
 pub mod diffusion;
 pub mod encoder;
 pub mod error;
@@ -25,5 +26,5 @@ pub mod sim;
 
 pub use error::{Error, Result};
 pub use navigator::{
-    ContactReport, Navigator, NavigatorConfig, Plan, Pose2, Recovery, RecoveryConfig,
+    ContactReport, DepthImage, Navigator, NavigatorConfig, Plan, Pose2, Recovery, RecoveryConfig,
 };

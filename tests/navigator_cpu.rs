@@ -603,3 +603,49 @@ fn fallback_after_a_contact_ahead_backs_up_then_spins() {
         Recovery::Spin(_)
     ));
 }
+
+/// Depth in millimetres (a 16UC1 image, 0 = no reading) plans exactly as the same depth in
+/// metres; a bad scale is a typed error, and a wrong-sized image the same shape error as f32.
+#[test]
+fn millimetre_depth_plans_as_metres() {
+    use tinynav::DepthImage;
+    let cam = NavigatorConfig::default().geometry.camera;
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let mm: Vec<u16> = depth
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| {
+            if i % 97 == 0 || !d.is_finite() {
+                0
+            } else {
+                (d * 1000.0).round().clamp(1.0, 65535.0) as u16
+            }
+        })
+        .collect();
+    let metres: Vec<f32> = mm
+        .iter()
+        .map(|&c| if c == 0 { f32::NAN } else { c as f32 / 1000.0 })
+        .collect();
+    let goal = Vec2::new(6.0, -1.0);
+    let a = navigator(3).plan(&rgb, &metres, goal, [0.2, 0.0]).unwrap();
+    let mut nav = navigator(3);
+    let b = nav
+        .plan(&rgb, DepthImage::Millimetres(&mm), goal, [0.2, 0.0])
+        .unwrap();
+    assert_eq!(a.candidates, b.candidates);
+    assert_eq!(a.occupancy, b.occupancy);
+    assert_eq!(a.depth_valid_fraction, b.depth_valid_fraction);
+    let bad = DepthImage::Scaled {
+        counts: &mm,
+        metres_per_count: -1.0,
+    };
+    assert!(matches!(
+        nav.plan(&rgb, bad, goal, [0.0, 0.0]),
+        Err(Error::InvalidInput { .. })
+    ));
+    assert!(matches!(
+        nav.plan(&rgb, DepthImage::Millimetres(&mm[1..]), goal, [0.0, 0.0]),
+        Err(Error::Shape { .. })
+    ));
+}

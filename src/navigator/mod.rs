@@ -33,10 +33,12 @@ use crate::geometry::{GeometryConfig, GridSpec};
 use crate::gpu::GpuContext;
 use crate::heads::{GeneratorInput, HeadsWeights};
 
+mod depth;
 mod gpu;
 pub mod local_goal;
 pub mod panel;
 pub mod recovery;
+pub use depth::DepthImage;
 use gpu::{FrameInputs, FrameOut, GpuPipeline, PipelineSpec};
 pub use gpu::{NavFrame, NavParams, SHADER};
 use local_goal::LocalGoal;
@@ -332,6 +334,8 @@ pub struct Navigator {
     contacts: Vec<(Vec2, u64)>,
     /// The last contact, the back-ups spent on it and the spin side (see [`recovery`]).
     recovery: RecoveryState,
+    /// Depth converted to metres (frames given in counts), kept so a loop does not allocate.
+    depth_scratch: Vec<f32>,
 }
 
 /// Geometry of one encoder patch (see [`Navigator`]'s `patches`).
@@ -439,6 +443,7 @@ impl Navigator {
             frame: 0,
             contacts: Vec::new(),
             recovery: RecoveryState::default(),
+            depth_scratch: Vec::new(),
         })
     }
 
@@ -498,6 +503,7 @@ impl Navigator {
             frame: 0,
             contacts: Vec::new(),
             recovery: RecoveryState::default(),
+            depth_scratch: Vec::new(),
         })
     }
 
@@ -575,12 +581,13 @@ impl Navigator {
     }
 
     /// Plans one frame without odometry (no collision memory). `rgb`: `H × W × 3` u8 and
-    /// `depth`: `H × W` metres, both of the camera's size; `goal`: the episode goal in the robot
-    /// frame (m); `velocity`: (v, ω).
-    pub fn plan(
+    /// `depth`: `H × W` — f32 metres (`&[f32]` converts) or u16 counts ([`DepthImage`]) —
+    /// both of the camera's size; `goal`: the episode goal in the robot frame (m); `velocity`:
+    /// (v, ω).
+    pub fn plan<'d>(
         &mut self,
         rgb: &[u8],
-        depth: &[f32],
+        depth: impl Into<DepthImage<'d>>,
         goal: Vec2,
         velocity: [f32; 2],
     ) -> Result<Plan> {
@@ -597,16 +604,35 @@ impl Navigator {
     /// A frame that fails (bad input, a GPU error) leaves the navigator as it was: the collision
     /// memory and the fallback side change only once a frame has succeeded, so failing frames
     /// cannot pile contacts up.
-    pub fn plan_with_odometry(
+    pub fn plan_with_odometry<'d>(
+        &mut self,
+        rgb: &[u8],
+        depth: impl Into<DepthImage<'d>>,
+        goal: Vec2,
+        velocity: [f32; 2],
+        odom: Option<Pose2>,
+        contact: impl Into<ContactReport>,
+    ) -> Result<Plan> {
+        // Depth in counts is converted into a buffer kept across frames.
+        let mut scratch = std::mem::take(&mut self.depth_scratch);
+        let out = match depth.into().metres(&mut scratch) {
+            Ok(metres) => self.plan_frame(rgb, metres, goal, velocity, odom, contact.into()),
+            Err(e) => Err(e),
+        };
+        self.depth_scratch = scratch;
+        out
+    }
+
+    /// [`Navigator::plan_with_odometry`] on depth in metres.
+    fn plan_frame(
         &mut self,
         rgb: &[u8],
         depth: &[f32],
         goal: Vec2,
         velocity: [f32; 2],
         odom: Option<Pose2>,
-        contact: impl Into<ContactReport>,
+        contact: ContactReport,
     ) -> Result<Plan> {
-        let contact = contact.into();
         let t_all = Instant::now();
         let cam = self.cfg.geometry.camera;
         let (iw, ih) = (

@@ -6,11 +6,12 @@ use std::collections::BinaryHeap;
 
 use glam::Vec2;
 
+use crate::control::{Command, Limits};
 use crate::error::Result;
 use crate::geometry::occupancy::OCCUPIED;
 use crate::geometry::stage::geometry_cpu;
 use crate::geometry::{GeometryConfig, GeometryOutput, GridSpec};
-use crate::navigator::{ContactReport, Navigator, Plan, Recovery};
+use crate::navigator::{ContactReport, Navigator, Plan};
 use crate::sim::bench::{Observation, PlanDetail, Planner, PlannerOutput};
 
 /// Follows the reference path from its point nearest to the robot, 6 m ahead.
@@ -445,12 +446,12 @@ impl Planner for NavigatorPlanner {
                 (c, _) => c.into(),
             },
         )?;
-        let out = match p.recovery {
-            Recovery::None => PlannerOutput::Trajectory(p.trajectory.clone()),
-            Recovery::Spin(side) => PlannerOutput::Turn(side),
-            Recovery::BackUp(speed) => PlannerOutput::Reverse(speed),
-            // Too little valid depth to plan on: the navigator says stop.
-            Recovery::Stop => PlannerOutput::Stop,
+        // The library's plan → command mapping, as a robot app gets it.
+        let out = match Command::of(&p, &Limits::default()) {
+            Command::Follow(t) => PlannerOutput::Trajectory(t),
+            Command::Turn(rate) => PlannerOutput::Turn(rate.signum()),
+            Command::BackUp(speed) => PlannerOutput::Reverse(speed),
+            Command::Stop(_) => PlannerOutput::Stop,
         };
         if let Some(hook) = &mut self.on_plan {
             hook(obs, &p, self.nav.config())?;

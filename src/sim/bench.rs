@@ -7,6 +7,7 @@ use glam::Vec2;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::control::{Command, Controller, Limits};
 use crate::error::{Error, Result};
 use crate::geometry::Camera;
 use crate::navigator::Pose2;
@@ -482,7 +483,8 @@ pub(crate) struct Drive {
     pub plans: Vec<PlanRecord>,
     /// Planner calls.
     pub calls: u32,
-    world_path: Vec<Vec2>,
+    /// Tracks the last trajectory (the library's controller, with the run's limits and tracker).
+    tracker: Controller,
     /// (time, position) per control step, for the stuck test.
     history: Vec<(f32, Vec2)>,
     plan_ms: f64,
@@ -502,7 +504,7 @@ impl Drive {
             robot_path: vec![p],
             plans: Vec::new(),
             calls: 0,
-            world_path: Vec::new(),
+            tracker: Controller::new(Limits::default()),
             history: vec![(0.0, p)],
             plan_ms: 0.0,
             next_plan: 0.0,
@@ -572,10 +574,10 @@ impl Drive {
             ));
         }
         if let PlannerOutput::Trajectory(tr) = &self.mode {
-            let (here, pose) = (self.here(), self.pose);
-            self.world_path = std::iter::once(here)
-                .chain(tr.iter().map(|p| pose.to_odom(*p)))
-                .collect();
+            // The library's controller holds it in the odometry (here: world) frame.
+            self.tracker.limits = cfg.robot.limits();
+            self.tracker.tracker = cfg.tracker;
+            self.tracker.set(Command::Follow(tr.clone()), self.pose);
         }
         Ok(())
     }
@@ -590,7 +592,7 @@ impl Drive {
     ) -> robot::StepOutcome {
         let spec = &cfg.robot;
         let (v, w) = match &self.mode {
-            PlannerOutput::Trajectory(_) => cfg.tracker.command(spec, self.pose, &self.world_path),
+            PlannerOutput::Trajectory(_) => self.tracker.step(self.pose),
             PlannerOutput::Rotate => (0.0, spec.w_max * rotate_side),
             PlannerOutput::Turn(side) => (0.0, spec.w_max * side.signum()),
             PlannerOutput::Stop => (0.0, 0.0),

@@ -382,7 +382,8 @@ fn make_frame(
         let mut vel = [0.0f32; 2];
         for _ in 0..rng.below(cfg.rollout_steps + 1) {
             let here = Vec2::new(pose.x, pose.y);
-            let (mut v, mut w) = tracker.command(&spec, pose, &oracle_path(reference, here));
+            let (mut v, mut w) =
+                tracker.command(&spec.limits(), pose, &oracle_path(reference, here));
             if rng.unit() < cfg.kick_prob {
                 v = rng.range(0.0, spec.v_max);
                 w = rng.range(-spec.w_max, spec.w_max);
