@@ -142,3 +142,66 @@ impl Error {
         }
     }
 }
+
+/// Opens `path` for reading if it is a regular file (symlinks followed). Checked with `stat`
+/// before `open`: opening a FIFO blocks until a writer appears, so `--weights /dev/stdin`-like
+/// mistakes would hang instead of failing; directories, sockets and devices are refused too.
+pub(crate) fn open_regular(path: &std::path::Path) -> Result<std::fs::File> {
+    let io = |source| Error::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let meta = std::fs::metadata(path).map_err(io)?;
+    if !meta.is_file() {
+        let kind = if meta.is_dir() {
+            "a directory"
+        } else {
+            "a FIFO, socket or device"
+        };
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("not a regular file ({kind})"),
+        )));
+    }
+    std::fs::File::open(path).map_err(io)
+}
+
+/// The bytes of `path` if it is a regular file ([`open_regular`]).
+pub(crate) fn read_regular(path: &std::path::Path) -> Result<Vec<u8>> {
+    use std::io::Read;
+    let mut f = open_regular(path)?;
+    let mut out = Vec::new();
+    f.read_to_end(&mut out).map_err(|source| Error::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    Ok(out)
+}
+
+#[cfg(all(test, unix))]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fifo_or_directory_is_refused_without_blocking() {
+        let dir = std::env::temp_dir().join(format!("tinynav-fifo-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let fifo = dir.join("weights.safetensors");
+        let _ = std::fs::remove_file(&fifo);
+        let ok = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .expect("mkfifo runs")
+            .success();
+        assert!(ok, "mkfifo made the FIFO");
+        // Would block forever on open() without the stat check (no writer ever comes).
+        let e = read_regular(&fifo).unwrap_err().to_string();
+        assert!(e.contains("not a regular file (a FIFO"), "{e}");
+        let e = open_regular(&dir).unwrap_err().to_string();
+        assert!(e.contains("a directory"), "{e}");
+        let file = dir.join("f.bin");
+        std::fs::write(&file, [1u8, 2, 3]).unwrap();
+        assert_eq!(read_regular(&file).unwrap(), vec![1, 2, 3]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -64,10 +64,7 @@ pub fn decode_depth(bytes: &[u8], scale: f32) -> Result<(Vec<f32>, u32, u32)> {
 }
 
 fn read(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| Error::Io {
-        path: path.display().to_string(),
-        source: e,
-    })
+    crate::error::read_regular(path)
 }
 
 /// [`decode_rgb`] of a file.

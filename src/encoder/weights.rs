@@ -167,10 +167,7 @@ pub fn standin_identity(seed: u64) -> String {
 /// Identity of an encoder checkpoint file: the FNV-1a 64 hash of its bytes (`fnv64-…`).
 pub fn file_identity(path: impl AsRef<Path>) -> Result<String> {
     let p = path.as_ref();
-    let bytes = std::fs::read(p).map_err(|e| Error::Io {
-        path: p.display().to_string(),
-        source: e,
-    })?;
+    let bytes = crate::error::read_regular(p)?;
     let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
         (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
     });
@@ -241,17 +238,16 @@ impl EncoderWeights {
     /// Loads a safetensors file (memory-mapped).
     pub fn load(path: impl AsRef<Path>, config: &EncoderConfig) -> Result<Self> {
         let path = path.as_ref();
-        let file = std::fs::File::open(path).map_err(|e| Error::Io {
-            path: path.display().to_string(),
-            source: e,
+        // Mapping a directory fails with ENODEV and opening a FIFO blocks: say what is wrong.
+        let file = crate::error::open_regular(path).map_err(|e| match e {
+            Error::Io { path, source } if source.kind() == std::io::ErrorKind::InvalidInput => {
+                Error::Weights {
+                    what: path,
+                    reason: format!("{source}: expected a .safetensors file"),
+                }
+            }
+            e => e,
         })?;
-        // Mapping a directory fails with ENODEV ("No such device"): say what is wrong instead.
-        if file.metadata().map(|m| !m.is_file()).unwrap_or(false) {
-            return Err(Error::Weights {
-                what: path.display().to_string(),
-                reason: "not a regular file (a directory?): expected a .safetensors file".into(),
-            });
-        }
         // SAFETY: the map is read-only and dropped before returning; a file truncated by another
         // process while mapped is outside what this loader defends against.
         let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::Io {

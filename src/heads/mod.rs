@@ -363,15 +363,13 @@ impl HeadsWeights {
     /// Loads `weights` (safetensors) against `config` (JSON); every tensor is checked.
     pub fn load(weights: impl AsRef<Path>, config: impl AsRef<Path>) -> Result<Self> {
         let cp = config.as_ref();
-        let text = std::fs::read_to_string(cp).map_err(|e| Error::Io {
-            path: cp.display().to_string(),
-            source: e,
-        })?;
+        let text =
+            String::from_utf8(crate::error::read_regular(cp)?).map_err(|_| Error::Weights {
+                what: cp.display().to_string(),
+                reason: "the heads JSON is not UTF-8".into(),
+            })?;
         let wp = weights.as_ref();
-        let bytes = std::fs::read(wp).map_err(|e| Error::Io {
-            path: wp.display().to_string(),
-            source: e,
-        })?;
+        let bytes = crate::error::read_regular(wp)?;
         Self::from_json_and_bytes(&text, &bytes, &cp.display().to_string())
     }
 

@@ -177,10 +177,7 @@ impl Bag {
                 )),
             };
         }
-        let file = std::fs::File::open(p).map_err(|e| Error::Io {
-            path: p.display().to_string(),
-            source: e,
-        })?;
+        let file = crate::error::open_regular(p)?;
         // SAFETY: the map is read-only and private; a bag truncated underneath us is the same
         // hazard as for any mapped file, accepted as the weights loader does.
         let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::Io {
