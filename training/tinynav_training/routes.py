@@ -219,11 +219,11 @@ def posterior_cost(post, floor=0.05):
     return floor - np.log(p / p.max() + 1e-4)
 
 
-def posterior_modes(post, g_t, grid, n_targets, rng, corridor=0.3, min_peak=0.02, noise_sigma=0.6,
-                    max_modes=4, variants=3):
+def posterior_modes(post, g_t, grid, n_targets, rng, corridor=0.3, min_peak=0.01, noise_sigma=0.6,
+                    max_modes=4, variants=3, separator=0.03):
     """`n_targets` paths origin → g_t through the posterior `post` (rows, cols), mode by mode.
     Modes: the cheapest path under −log P, then `distinct_routes`' penalised searches, kept when
-    low-posterior cells (P < 1e-3 max) lie between them and every mode kept and 80 % of their
+    low-posterior cells (P < `separator` × max P) lie between them and every mode kept and 80 % of their
     inner cells have P ≥ `min_peak` × max P (a ridge of P). Each mode's share = its exclusive posterior mass (cells within `corridor` of its
     path and of no other's); targets are allotted by share (largest remainder) and each drawn by a
     search under smooth log-normal noise on the cost with the other modes' exclusive cells
@@ -243,7 +243,7 @@ def posterior_modes(post, g_t, grid, n_targets, rng, corridor=0.3, min_peak=0.02
         inner = [c for c in cells if np.linalg.norm(pts[c]) > 0.5 and np.linalg.norm(pts[c] - g_t) > 0.5]
         return len(inner) == 0 or ridge[np.asarray(inner)].mean() >= 0.8
 
-    modes = distinct_routes(cost, grid, g_t, pts[p < 1e-3 * p.max()], accept, max_modes, s=s, g=g)
+    modes = distinct_routes(cost, grid, g_t, pts[p < separator * p.max()], accept, max_modes, s=s, g=g)
     if not modes:
         line = np.stack([np.zeros(2), np.asarray(g_t, np.float64)])
         return [line] * n_targets, np.ones(1), np.zeros(n_targets, int)

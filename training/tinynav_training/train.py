@@ -370,13 +370,13 @@ def _targets_chunk(args):
     """Worker (a forked process: NumPy/SciPy only, no torch — torch's thread pool does not survive
     a fork): posterior-mode paths of a chunk of frames, fitted to residuals in metres, and the
     number of modes holding > 10 % of the mass."""
-    posts, gts, n_paths, seed, fit = args
+    posts, gts, n_paths, seed, fit, mode_test = args
     rng = np.random.default_rng(seed)
     grid = L.Grid()
     out = np.zeros((len(posts), n_paths, 6, 2), np.float32)
     modes = np.zeros(len(posts), np.int64)
     for i, (post, g) in enumerate(zip(posts, gts)):
-        paths, share, _ = R.posterior_modes(post.astype(np.float64), g, grid, n_paths, rng)
+        paths, share, _ = R.posterior_modes(post.astype(np.float64), g, grid, n_paths, rng, **mode_test)
         modes[i] = int((share > 0.1).sum())
         for j, p in enumerate(paths):
             p = R.smooth(p.astype(np.float64))
@@ -396,7 +396,10 @@ def residual_statistics(delta_m, idx, target_std):
             "mean_m": d.mean(0).tolist(), "std_m": d.std(0).tolist()}
 
 
-def make_targets(heads, inp, work, n_paths, seed, tr, target_std, scale=None, bs=256):
+def make_targets(heads, inp, work, n_paths, seed, tr, target_std, scale=None, bs=256, mode_test=None):
+    """The `targets` phase: `n_paths` posterior-mode paths per frame (`routes.posterior_modes`
+    with the keyword arguments `mode_test`), fitted to residuals and normalised."""
+    mode_test = mode_test or {}
     ph = Phase(work, "targets")
     st = ph.load()
     if st is not None:
@@ -413,7 +416,7 @@ def make_targets(heads, inp, work, n_paths, seed, tr, target_std, scale=None, bs
     gts = ds.t["local_goal"].numpy()
     chunk = 256
     fit = L.pinned_fit_matrix(8, 32)
-    jobs = [(posts[i:i + chunk].float().numpy(), gts[i:i + chunk], n_paths, seed * 1000003 + i, fit)
+    jobs = [(posts[i:i + chunk].float().numpy(), gts[i:i + chunk], n_paths, seed * 1000003 + i, fit, mode_test)
             for i in range(0, ds.n, chunk)]
     res = pool_map(_targets_chunk, jobs, "targets", t0, ds.n, chunk)
     delta_m = torch.from_numpy(np.concatenate([r[0] for r in res]))
@@ -714,6 +717,10 @@ def main(argv=None):
                     help="metres per unit of the generator's residual (0: the targets' RMS / --residual-std)")
     ap.add_argument("--residual-std", type=float, default=0.4,
                     help="the normalised residuals' RMS the scale is chosen for (the DDPM's smallest noise std is 0.17)")
+    ap.add_argument("--mode-separator", type=float, default=0.03,
+                    help="posterior modes: cells below this fraction of max P separate two modes")
+    ap.add_argument("--mode-min-peak", type=float, default=0.01,
+                    help="posterior modes: 80 %% of a mode's inner cells hold at least this fraction of max P")
     ap.add_argument("--max-routes", type=int, default=4, help="route labels per frame (distinct routes to g_t)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--data-wall-s", type=float, default=None, help="wall time of the export (recorded)")
@@ -798,7 +805,9 @@ def main(argv=None):
     walls["navpred_s"] = st_np.get("wall", time.time() - t)
     heads.eval()
     t = time.time()
-    targets = make_targets(heads, inp, a.work, a.paths, a.seed, tr, a.residual_std, a.residual_scale or None)
+    mode_test = {"separator": a.mode_separator, "min_peak": a.mode_min_peak}
+    targets = make_targets(heads, inp, a.work, a.paths, a.seed, tr, a.residual_std, a.residual_scale or None,
+                           mode_test=mode_test)
     scale = targets["stats"]["scale"]
     heads.config.residual_scale = scale
     if a.generator_targets == "gt":
@@ -849,6 +858,7 @@ def main(argv=None):
         "loss_weights": {"lambda_theta": a.lambda_theta, "lambda_c_navpred": a.lambda_c_np,
                          "lambda_c_generator": a.lambda_c_gen},
         "posterior_paths_per_frame": a.paths,
+        "posterior_mode_test": mode_test,
         # The route supervision and the residual normalisation (scale = heads.residual_scale).
         "route_labels": {"max_routes": a.max_routes, "stretch": 1.3, "frames_by_route_count": labels["histogram"],
                          "goals": "a third each: label g_t, egress soft arg-max, egress sample (occlusion-clamped on "
