@@ -33,6 +33,7 @@ use crate::geometry::{GeometryConfig, GridSpec};
 use crate::gpu::GpuContext;
 use crate::heads::{GeneratorInput, HeadsWeights};
 
+pub mod builder;
 mod depth;
 mod gpu;
 pub mod local_goal;
