@@ -767,3 +767,103 @@ fn tinynav_replay_runs_end_to_end() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nope"));
 }
+
+/// A bag whose one chunk is cut short reports the damage, not a missing topic; a bad CameraInfo
+/// is skipped with its topic and the next good one is used; `max_frames` stops the reading.
+#[test]
+fn damage_is_named_bad_camera_info_is_skipped_and_max_frames_stops_reading() {
+    let (cam, frames) = sim_frames(4);
+    let whole = write_bag(&cam, &frames, None, None);
+    let p = tmp("one_chunk_cut.mcap");
+    std::fs::write(&p, &whole[..whole.len() * 9 / 10]).unwrap();
+    let bag = Bag::open(&p).unwrap();
+    let (topics, damage) = bag.topics_and_damage();
+    assert!(topics.iter().all(|t| t.topic != "/rgb"), "{topics:?}");
+    assert!(!damage.is_empty(), "the scan says why it stopped");
+    let e = bag.replay(&cfg(), |_| Ok(())).unwrap_err().to_string();
+    assert!(e.contains("damaged") && e.contains("\"/rgb\""), "{e}");
+
+    let mut b = BagWriter::new(None, None);
+    b.put("/camera_info", T0, b"\x00\x01\x00\x00garbage");
+    b.put("/camera_info", T0 + 1, &info_msg(&cam));
+    let q = tmp("bad_info.mcap");
+    std::fs::write(&q, b.finish()).unwrap();
+    let (ci, skipped) = Bag::open(&q)
+        .unwrap()
+        .camera_info_reporting("/camera_info")
+        .unwrap();
+    assert_eq!(ci.unwrap().intrinsics().unwrap(), cam.intrinsics);
+    assert_eq!(skipped.len(), 1);
+    assert_eq!(skipped[0].topic, "/camera_info");
+
+    let r = tmp("max_frames.mcap");
+    std::fs::write(&r, &whole).unwrap();
+    let bag = Bag::open(&r).unwrap();
+    let full = bag.replay(&cfg(), |_| Ok(())).unwrap();
+    let mut c = cfg();
+    c.max_frames = Some(2);
+    let mut got = 0;
+    let st = bag
+        .replay(&c, |e| {
+            got += matches!(e, ReplayEvent::Frame(_)) as usize;
+            Ok(())
+        })
+        .unwrap();
+    assert_eq!((got, st.frames), (2, 2));
+    assert!(
+        st.messages < full.messages,
+        "{} of {} messages read",
+        st.messages,
+        full.messages
+    );
+}
+
+/// A rosbag2 folder: `metadata.yaml` names the file, says when the storage is not MCAP or the
+/// file is compressed whole; without it, a `*.mcap.zstd` is named as compressed.
+#[test]
+fn rosbag2_folders_follow_their_metadata() {
+    let (cam, frames) = sim_frames(2);
+    let bytes = write_bag(&cam, &frames, None, None);
+    let meta = |storage: &str, file: &str, mode: &str| {
+        format!(
+            "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: {storage}\n  \
+             relative_file_paths:\n    - {file}\n  duration:\n    nanoseconds: 1\n  \
+             compression_format: \"zstd\"\n  compression_mode: {mode}\n"
+        )
+    };
+    let d = tmp("rosbag2_ok");
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("rec_0.mcap"), &bytes).unwrap();
+    std::fs::write(d.join("metadata.yaml"), meta("mcap", "rec_0.mcap", "\"\"")).unwrap();
+    assert_eq!(replay_all(&Bag::open(&d).unwrap(), &cfg()).0.len(), 2);
+    std::fs::write(
+        d.join("metadata.yaml"),
+        meta("sqlite3", "rec_0.db3", "\"\""),
+    )
+    .unwrap();
+    let e = Bag::open(&d).err().unwrap().to_string();
+    assert!(
+        e.contains("sqlite3") && e.contains("ros2 bag convert"),
+        "{e}"
+    );
+    std::fs::write(
+        d.join("metadata.yaml"),
+        meta("mcap", "rec_0.mcap.zstd", "FILE"),
+    )
+    .unwrap();
+    let e = Bag::open(&d).err().unwrap().to_string();
+    assert!(
+        e.contains("compression_mode FILE") && e.contains("rec_0.mcap.zstd"),
+        "{e}"
+    );
+    assert!(!e.contains("  "), "no stray spaces: {e}");
+    let z = tmp("rosbag2_zstd");
+    std::fs::create_dir_all(&z).unwrap();
+    std::fs::write(z.join("rec_0.mcap.zstd"), b"(zstd bytes)").unwrap();
+    let e = Bag::open(&z).err().unwrap().to_string();
+    assert!(e.contains("compressed whole"), "{e}");
+    let empty = tmp("rosbag2_empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let e = Bag::open(&empty).err().unwrap().to_string();
+    assert!(!e.contains("  "), "no stray spaces: {e}");
+}

@@ -8,7 +8,7 @@
 
 use std::collections::VecDeque;
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use super::msgs::{CameraInfo, CompressedImage, Image, MsgType, Odometry, Time};
 use crate::error::{Error, Result};
@@ -36,6 +36,9 @@ pub struct ReplayConfig {
     pub odom_tolerance_ns: i64,
     /// Unpaired messages kept waiting per topic before the oldest is dropped (bounds memory).
     pub max_pending: usize,
+    /// Stop reading once this many frames have been handed out (`None`: the whole bag): the rest
+    /// of the bag is neither decoded nor counted.
+    pub max_frames: Option<usize>,
 }
 
 impl ReplayConfig {
@@ -48,6 +51,7 @@ impl ReplayConfig {
             tolerance_ns: 20_000_000,
             odom_tolerance_ns: 200_000_000,
             max_pending: 64,
+            max_frames: None,
         }
     }
 
@@ -151,25 +155,43 @@ struct Raw {
 }
 
 impl Bag {
-    /// Opens (maps) a bag — an `.mcap` file, or a rosbag2 folder holding one — and reads its
-    /// summary if it has a readable one.
+    /// Opens (maps) a bag — an `.mcap` file, or a rosbag2 folder holding one (the file its
+    /// `metadata.yaml` names, which also says when the storage is not MCAP or the file is
+    /// compressed whole) — and reads its summary if it has a readable one.
     pub fn open(path: impl AsRef<Path>) -> Result<Self> {
         let p = path.as_ref();
         if p.is_dir() {
-            let mut files: Vec<_> = std::fs::read_dir(p)
+            if let Some(meta) = Rosbag2Metadata::read(p)? {
+                return meta.open(p);
+            }
+            let mut files: Vec<PathBuf> = std::fs::read_dir(p)
                 .map_err(|e| Error::Io {
                     path: p.display().to_string(),
                     source: e,
                 })?
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| f.extension().is_some_and(|x| x == "mcap"))
                 .collect();
             files.sort();
+            if let Some(z) = files.iter().find(|f| {
+                let n = f.to_string_lossy();
+                n.ends_with(".mcap.zstd") || n.ends_with(".mcap.zst")
+            }) {
+                return Err(bag_err(
+                    p.display().to_string(),
+                    format!(
+                        "{} is compressed whole (rosbag2 FILE compression): decompress it first \
+                         (e.g. `zstd -d`)",
+                        z.display()
+                    ),
+                ));
+            }
+            files.retain(|f| f.extension().is_some_and(|x| x == "mcap"));
             return match files.as_slice() {
                 [one] => Self::open(one),
                 [] => Err(bag_err(
                     p.display().to_string(),
-                    "a folder without an .mcap file (tinynav reads the MCAP storage of rosbag2,                      not sqlite3: convert with `ros2 bag convert`)",
+                    "a folder without an .mcap file or metadata.yaml (tinynav reads rosbag2's MCAP \
+                     storage)",
                 )),
                 many => Err(bag_err(
                     p.display().to_string(),
@@ -205,7 +227,14 @@ impl Bag {
 
     /// The topics, from the summary (or a scan of the file without one).
     pub fn topics(&self) -> Vec<TopicInfo> {
+        self.topics_and_damage().0
+    }
+
+    /// [`Bag::topics`] and, when the file had to be scanned, why the scan stopped early (a bag
+    /// cut short, a damaged chunk): a topic missing from the list may only be beyond the damage.
+    pub fn topics_and_damage(&self) -> (Vec<TopicInfo>, Vec<String>) {
         let mut out: Vec<TopicInfo> = Vec::new();
+        let mut damage = Vec::new();
         if let Some(s) = &self.summary
             && !s.channels.is_empty()
         {
@@ -226,28 +255,43 @@ impl Bag {
                 });
             }
         } else {
-            let _ = self.for_each_message(&mut |m| {
-                if let Some(t) = out.iter_mut().find(|t| t.topic == m.topic) {
-                    *t.messages.get_or_insert(0) += 1;
-                } else {
-                    out.push(TopicInfo {
-                        topic: m.topic.clone(),
-                        schema: m.schema.clone(),
-                        message_encoding: m.encoding.clone(),
-                        messages: Some(1),
-                    });
-                }
-                Ok(true)
-            });
+            let _ = self.for_each_message_reporting(
+                &mut |m| {
+                    if let Some(t) = out.iter_mut().find(|t| t.topic == m.topic) {
+                        *t.messages.get_or_insert(0) += 1;
+                    } else {
+                        out.push(TopicInfo {
+                            topic: m.topic.clone(),
+                            schema: m.schema.clone(),
+                            message_encoding: m.encoding.clone(),
+                            messages: Some(1),
+                        });
+                    }
+                    Ok(true)
+                },
+                &mut |sk| {
+                    damage.push(sk.reason);
+                    Ok(())
+                },
+            );
         }
         out.sort_by(|a, b| a.topic.cmp(&b.topic));
-        out
+        (out, damage)
     }
 
-    /// The first `CameraInfo` on `topic`, if any.
+    /// The first `CameraInfo` on `topic` that decodes, if any (see
+    /// [`Bag::camera_info_reporting`]).
     pub fn camera_info(&self, topic: &str) -> Result<Option<CameraInfo>> {
+        Ok(self.camera_info_reporting(topic)?.0)
+    }
+
+    /// The first `CameraInfo` on `topic` that decodes, and every message skipped before it (a
+    /// bad one does not stop the search; each is reported with the topic and its reason). A
+    /// topic whose schema is not CameraInfo is an error naming it.
+    pub fn camera_info_reporting(&self, topic: &str) -> Result<(Option<CameraInfo>, Vec<Skipped>)> {
         let mut found = None;
         let mut err = None;
+        let mut skipped = Vec::new();
         self.for_each_message(&mut |m| {
             if m.topic != topic {
                 return Ok(true);
@@ -265,14 +309,18 @@ impl Bag {
                     Ok(false)
                 }
                 Err(e) => {
-                    err = Some(e);
-                    Ok(false)
+                    skipped.push(Skipped {
+                        topic: topic.to_string(),
+                        stamp: None,
+                        reason: format!("CameraInfo skipped: {e}"),
+                    });
+                    Ok(true)
                 }
             }
         })?;
         match err {
             Some(e) => Err(e),
-            None => Ok(found),
+            None => Ok((found, skipped)),
         }
     }
 
@@ -374,17 +422,22 @@ impl Bag {
         mut on_event: impl FnMut(ReplayEvent) -> Result<()>,
     ) -> Result<ReplayStats> {
         cfg.validate()?;
-        let topics = self.topics();
+        let (topics, damage) = self.topics_and_damage();
         for (t, what) in [(&cfg.rgb_topic, "RGB"), (&cfg.depth_topic, "depth")]
             .into_iter()
             .chain(cfg.odom_topic.as_ref().map(|t| (t, "odometry")))
         {
             if !topics.iter().any(|x| &x.topic == t) {
                 let have: Vec<&str> = topics.iter().map(|x| x.topic.as_str()).collect();
-                return Err(bag_err(
-                    &self.path,
-                    format!("no {what} topic {t:?}; the bag has {have:?}"),
-                ));
+                // Damage first: the topic may well be in the part that could not be read.
+                let reason = match damage.first() {
+                    Some(d) => format!(
+                        "damaged: {d} — no {what} message on {t:?} before the damage (readable \
+                         topics: {have:?})"
+                    ),
+                    None => format!("no {what} topic {t:?}; the bag has {have:?}"),
+                };
+                return Err(bag_err(&self.path, reason));
             }
         }
         let mut st = ReplayStats::default();
@@ -396,10 +449,16 @@ impl Bag {
             next_index: 0,
             unpaired: 0,
         };
-        let (mut frames, mut skipped, mut messages) = (0, 0, 0);
+        let (mut skipped, mut messages) = (0, 0);
+        let frames = std::cell::Cell::new(0usize);
+        let limit = cfg.max_frames.unwrap_or(usize::MAX);
+        // Once `limit` frames are out nothing more is handed out, and reading stops.
         let mut emit = |e: ReplayEvent| -> Result<()> {
+            if frames.get() >= limit {
+                return Ok(());
+            }
             match &e {
-                ReplayEvent::Frame(_) => frames += 1,
+                ReplayEvent::Frame(_) => frames.set(frames.get() + 1),
                 ReplayEvent::Skipped(_) => skipped += 1,
             }
             on_event(e)
@@ -408,6 +467,9 @@ impl Bag {
         let pending = std::cell::RefCell::new(Vec::new());
         self.for_each_message_reporting(
             &mut |m| {
+                if frames.get() >= limit {
+                    return Ok(false);
+                }
                 let is_rgb = m.topic == cfg.rgb_topic;
                 let is_depth = m.topic == cfg.depth_topic;
                 let is_odom = cfg.odom_topic.as_deref() == Some(m.topic.as_str());
@@ -419,23 +481,114 @@ impl Bag {
                     emit(ReplayEvent::Skipped(s))?;
                 }
                 pairing.push(m, is_rgb, is_depth, &mut emit)?;
-                Ok(true)
+                Ok(frames.get() < limit)
             },
             &mut |s| {
                 pending.borrow_mut().push(s);
                 Ok(())
             },
         )?;
-        for s in pending.into_inner() {
-            emit(ReplayEvent::Skipped(s))?;
+        if frames.get() < limit {
+            for s in pending.into_inner() {
+                emit(ReplayEvent::Skipped(s))?;
+            }
+            pairing.drain(true, &mut emit)?;
         }
-        pairing.drain(true, &mut emit)?;
-        st.frames = frames;
+        st.frames = frames.get();
         st.skipped = skipped;
         st.messages = messages;
         st.unpaired_depth = pairing.unpaired + pairing.depth.len();
         Ok(st)
     }
+}
+
+/// What a rosbag2 folder's `metadata.yaml` says about its storage (read with a line scan: the
+/// few keys needed, no YAML dependency).
+#[derive(Debug, Default, PartialEq)]
+struct Rosbag2Metadata {
+    storage: Option<String>,
+    files: Vec<String>,
+    compression_mode: Option<String>,
+    compression_format: Option<String>,
+}
+
+impl Rosbag2Metadata {
+    /// `dir/metadata.yaml`, or `None` when the folder has none.
+    fn read(dir: &Path) -> Result<Option<Self>> {
+        let p = dir.join("metadata.yaml");
+        if !p.exists() {
+            return Ok(None);
+        }
+        let text = String::from_utf8_lossy(&crate::error::read_regular(&p)?).into_owned();
+        Ok(Some(Self::parse(&text)))
+    }
+
+    fn parse(text: &str) -> Self {
+        let mut m = Self::default();
+        let mut in_files = false;
+        for line in text.lines() {
+            let t = line.trim();
+            if in_files {
+                if let Some(f) = t.strip_prefix("- ") {
+                    m.files.push(unquote(f).to_string());
+                    continue;
+                }
+                in_files = false;
+            }
+            let value = |key: &str| t.strip_prefix(key).map(|v| unquote(v.trim()).to_string());
+            if let Some(v) = value("storage_identifier:") {
+                m.storage = Some(v);
+            } else if let Some(v) = value("compression_mode:") {
+                m.compression_mode = Some(v);
+            } else if let Some(v) = value("compression_format:") {
+                m.compression_format = Some(v);
+            } else if t == "relative_file_paths:" {
+                in_files = true;
+            }
+        }
+        m
+    }
+
+    /// Opens the bag file it names, or says why tinynav cannot.
+    fn open(&self, dir: &Path) -> Result<Bag> {
+        let what = dir.display().to_string();
+        if let Some(st) = self.storage.as_deref().filter(|s| *s != "mcap") {
+            return Err(bag_err(
+                what,
+                format!(
+                    "rosbag2 storage {st:?} (metadata.yaml): tinynav reads the MCAP storage; \
+                     convert with `ros2 bag convert`"
+                ),
+            ));
+        }
+        if self
+            .compression_mode
+            .as_deref()
+            .is_some_and(|m| m.eq_ignore_ascii_case("file"))
+        {
+            return Err(bag_err(
+                what,
+                format!(
+                    "file-compressed bag (metadata.yaml: compression_mode FILE, format {}): \
+                     decompress {} first (e.g. `zstd -d`), or record with MCAP chunk compression",
+                    self.compression_format.as_deref().unwrap_or("unknown"),
+                    self.files.join(", ")
+                ),
+            ));
+        }
+        match self.files.as_slice() {
+            [one] => Bag::open(dir.join(one)),
+            [] => Err(bag_err(what, "metadata.yaml lists no bag file")),
+            many => Err(bag_err(
+                what,
+                format!("{} bag files (a split bag): pass one of them", many.len()),
+            )),
+        }
+    }
+}
+
+fn unquote(s: &str) -> &str {
+    s.trim_matches(|c| c == '"' || c == '\'')
 }
 
 /// Channels seen (from the summary, or from the records as they come): id → (topic, schema

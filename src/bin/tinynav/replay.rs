@@ -50,7 +50,8 @@ pub struct ReplayArgs {
     /// RGB and depth stamps further apart than this (ms) are not a pair.
     #[arg(long, default_value_t = 20.0)]
     pub tolerance_ms: f64,
-    /// Stop after this many planned frames.
+    /// Stop after this many paired frames (planned, or skipped with a reason); the rest of the
+    /// bag is not read.
     #[arg(long)]
     pub max_frames: Option<usize>,
     /// Output folder: plans.csv, plans.jsonl, skipped.txt and a panel PNG every `--panel-every`.
@@ -117,8 +118,19 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
             .any(|t| t.topic == sibling)
             .then_some(sibling)
     });
+    // A bad CameraInfo is skipped with its reason; the first good one is used.
+    let info = match &info_topic {
+        Some(t) => {
+            let (ci, skipped) = bag.camera_info_reporting(t)?;
+            for s in skipped {
+                note!("skipped: {}: {}", s.topic, s.reason);
+            }
+            ci
+        }
+        None => None,
+    };
     match &info_topic {
-        Some(t) => match bag.camera_info(t)? {
+        Some(t) => match info {
             Some(ci) => {
                 cam.intrinsics = ci.intrinsics()?;
                 note!(
@@ -158,6 +170,8 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
     let mut rc = ReplayConfig::new(&a.rgb, &a.depth);
     rc.odom_topic = a.odom.clone();
     rc.tolerance_ns = (a.tolerance_ms * 1e6) as i64;
+    // Reading stops there too: the rest of the bag is neither decoded nor counted.
+    rc.max_frames = a.max_frames;
     let mut files = match &a.out {
         Some(out) => {
             let open = |name: &str| -> Result<std::io::BufWriter<std::fs::File>> {
