@@ -959,3 +959,73 @@ fn reversing_is_clamped_stops_at_walls_behind_and_can_be_off() {
     };
     assert_eq!(robot::step(&scene, &fwd_only, start, -0.2, 0.0).0, start);
 }
+
+/// The smoke suite as 3 shards, merged, is the unsharded run: the same episode records in the
+/// same order and the same summary once timings are masked; merge refuses a missing, repeated or
+/// foreign shard and unsharded reports.
+#[test]
+fn three_shards_merged_equal_the_unsharded_run() {
+    use tinynav::sim::shard::{Shard, merge};
+    let suite = Suite::named("smoke").unwrap();
+    let cfg = RunConfig::default();
+    let make = || Ok(Box::new(Oracle) as Box<dyn Planner + Send>);
+    let whole = run_suite(&suite, &cfg, &make, false, &|_, _| {}).unwrap();
+    let shards: Vec<_> = (0..3)
+        .map(|k| {
+            let sh = Shard { index: k, count: 3 };
+            let mut r = run_suite(&sh.of(&suite).unwrap(), &cfg, &make, false, &|_, _| {}).unwrap();
+            r.shard = Some(sh);
+            r
+        })
+        .collect();
+    assert_eq!(shards.iter().map(|r| r.episodes.len()).sum::<usize>(), 4);
+    // Timings differ run to run; everything else must not.
+    let untimed = |r: &tinynav::sim::SuiteReport| {
+        let mut r = r.clone();
+        r.wall_s = 0.0;
+        for e in &mut r.episodes {
+            e.planner_ms = 0.0;
+        }
+        for m in r
+            .families
+            .iter_mut()
+            .map(|(_, m)| m)
+            .chain([&mut r.overall])
+        {
+            m.planner_ms = 0.0;
+        }
+        r
+    };
+    let merged = merge(vec![
+        shards[2].clone(),
+        shards[0].clone(),
+        shards[1].clone(),
+    ])
+    .unwrap();
+    assert_eq!(untimed(&merged).episodes, untimed(&whole).episodes);
+    assert_eq!(untimed(&merged).markdown(), untimed(&whole).markdown());
+    assert!(merged.shard.is_none());
+    let err = |parts: Vec<tinynav::sim::SuiteReport>| merge(parts).unwrap_err().to_string();
+    assert!(err(vec![shards[0].clone(), shards[2].clone()]).contains("missing shards [1]"));
+    assert!(
+        err(vec![
+            shards[0].clone(),
+            shards[0].clone(),
+            shards[1].clone()
+        ])
+        .contains("twice")
+    );
+    let mut other = shards[1].clone();
+    other.planner = "astar-costmap".into();
+    assert!(err(vec![shards[0].clone(), other, shards[2].clone()]).contains("different runs"));
+    let mut overlap = shards[1].clone();
+    overlap.episodes.push(shards[0].episodes[0].clone());
+    assert!(err(vec![shards[0].clone(), overlap, shards[2].clone()]).contains("two shards"));
+    assert!(err(vec![whole.clone()]).contains("not a shard"));
+    assert!(Shard::parse("3/3").is_err() && Shard::parse("1-3").is_err());
+    assert_eq!(Shard::parse("2/5").unwrap(), Shard { index: 2, count: 5 });
+    assert!(
+        Shard { index: 4, count: 5 }.of(&suite).is_err(),
+        "a shard without scenes"
+    );
+}

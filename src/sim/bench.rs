@@ -943,6 +943,10 @@ pub struct SuiteReport {
     pub wall_s: f64,
     /// Every episode.
     pub episodes: Vec<EpisodeResult>,
+    /// The part of the suite this run was (`None`: all of it; [`crate::sim::shard::merge`]
+    /// joins the parts).
+    #[serde(default)]
+    pub shard: Option<crate::sim::shard::Shard>,
 }
 
 impl SuiteReport {
@@ -969,6 +973,7 @@ impl SuiteReport {
             overall: Metrics::of(&episodes),
             wall_s,
             episodes,
+            shard: None,
         }
     }
 
@@ -978,7 +983,13 @@ impl SuiteReport {
             "Suite `{}`, planner `{}` ({} episodes, {:.0} s wall)\n\n\
              | family | episodes | SR % | SR 95 % CI | SPL % (straight) | SPL % (geodesic) | coll./10 m | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % | fallback % of plans | candidate spread m | mixed accept/reject % |\n\
              |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
-            self.suite, self.planner, self.overall.episodes, self.wall_s
+            match self.shard {
+                Some(sh) => format!("{} (shard {}/{})", self.suite, sh.index, sh.count),
+                None => self.suite.clone(),
+            },
+            self.planner,
+            self.overall.episodes,
+            self.wall_s
         );
         let row = |name: &str, m: &Metrics| {
             format!(

@@ -12,7 +12,8 @@
 //! - [`baselines`]: oracle, straight line, A* and DWA on the runtime's costmap, frontier
 //!   exploration, and the navigator;
 //! - [`explore`]: no-goal exploration (explored area, time to first contact);
-//! - [`draw`]: top-down PNGs; [`dataset`]: training-frame export (sharded safetensors).
+//! - [`draw`]: top-down PNGs; [`dataset`]: training-frame export (sharded safetensors);
+//! - [`shard`]: a suite split over machines (`--shard K/N`) and the shards merged back.
 //!
 //! [`Camera`]: crate::geometry::Camera
 
@@ -25,6 +26,7 @@ pub mod gridplan;
 pub mod render;
 pub mod robot;
 pub mod scene;
+pub mod shard;
 
 pub use bench::{Episode, EpisodeResult, Observation, Planner, PlannerOutput, Suite, SuiteReport};
 pub use scene::{Family, Scene};

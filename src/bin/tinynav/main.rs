@@ -49,6 +49,7 @@ macro_rules! note {
     }};
 }
 
+mod merge;
 #[cfg(feature = "mcap")]
 mod replay;
 
@@ -213,6 +214,11 @@ enum Cmd {
         /// episodes.
         #[arg(long, value_delimiter = ',')]
         scene: Vec<u32>,
+        /// Run shard K of N (0-based): every N-th scene from the K-th, all its episodes; `tinynav
+        /// merge` joins the N output folders into the unsharded run's (Slurm: the array task id,
+        /// Kubernetes: JOB_COMPLETION_INDEX).
+        #[arg(long)]
+        shard: Option<String>,
         /// Planner.
         #[arg(long, value_enum, default_value = "oracle")]
         planner: PlannerArg,
@@ -248,6 +254,9 @@ enum Cmd {
         #[arg(long)]
         mcap: Option<PathBuf>,
     },
+    /// Merge the output folders of `eval --shard K/N` runs into one (refuses mismatched,
+    /// overlapping or missing shards).
+    Merge(merge::MergeArgs),
     /// A grouped bar chart (SVG) of SR per family from `eval` output folders.
     Chart {
         /// `eval --out` folders (each with results.json), one bar series each.
@@ -993,6 +1002,7 @@ fn run(cli: Cli) -> Result<()> {
             episodes,
             family,
             scene,
+            shard,
             planner,
             task,
             time_limit,
@@ -1038,6 +1048,13 @@ fn run(cli: Cli) -> Result<()> {
                     "no scene of the suite is left",
                 ));
             }
+            let shard = shard
+                .as_deref()
+                .map(tinynav::sim::shard::Shard::parse)
+                .transpose()?;
+            if let Some(sh) = shard {
+                suite = sh.of(&suite)?;
+            }
             let cfg = RunConfig {
                 replan_hz,
                 noise: noise.noise(),
@@ -1066,9 +1083,10 @@ fn run(cli: Cli) -> Result<()> {
             }
             let total = suite.scenes.len() as u64 * suite.episodes as u64;
             let bar = progress_bar(total, "episodes");
-            let report = run_suite(&suite, &cfg, make.as_ref(), !serial, &|d, _| {
+            let mut report = run_suite(&suite, &cfg, make.as_ref(), !serial, &|d, _| {
                 bar.set_position(d as u64)
             })?;
+            report.shard = shard;
             bar.finish();
             #[cfg(feature = "mcap")]
             if let (Some(rec), Some(path)) = (recorder, &mcap) {
@@ -1289,6 +1307,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         #[cfg(feature = "mcap")]
         Cmd::Replay(args) => replay::replay(args)?,
+        Cmd::Merge(args) => merge::merge(args)?,
         Cmd::Soak {
             frames,
             backend,
