@@ -836,22 +836,16 @@ fn rosbag2_folders_follow_their_metadata() {
     std::fs::write(d.join("rec_0.mcap"), &bytes).unwrap();
     std::fs::write(d.join("metadata.yaml"), meta("mcap", "rec_0.mcap", "\"\"")).unwrap();
     assert_eq!(replay_all(&Bag::open(&d).unwrap(), &cfg()).0.len(), 2);
-    std::fs::write(
-        d.join("metadata.yaml"),
-        meta("sqlite3", "rec_0.db3", "\"\""),
-    )
-    .unwrap();
-    let e = Bag::open(&d).err().unwrap().to_string();
+    let refused = |yaml: String| {
+        std::fs::write(d.join("metadata.yaml"), yaml).unwrap();
+        Bag::open(&d).err().unwrap().to_string()
+    };
+    let e = refused(meta("sqlite3", "rec_0.db3", "\"\""));
     assert!(
         e.contains("sqlite3") && e.contains("ros2 bag convert"),
         "{e}"
     );
-    std::fs::write(
-        d.join("metadata.yaml"),
-        meta("mcap", "rec_0.mcap.zstd", "FILE"),
-    )
-    .unwrap();
-    let e = Bag::open(&d).err().unwrap().to_string();
+    let e = refused(meta("mcap", "rec_0.mcap.zstd", "FILE"));
     assert!(
         e.contains("compression_mode FILE") && e.contains("rec_0.mcap.zstd"),
         "{e}"

@@ -15,21 +15,21 @@ use tinynav::{Error, Navigator, NavigatorConfig};
 const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
 
 fn navigator(seed: u64) -> Navigator {
+    navigator_with(NavigatorConfig {
+        seed,
+        ..Default::default()
+    })
+}
+
+/// The stand-in encoder and the random-init heads with `cfg`.
+fn navigator_with(cfg: NavigatorConfig) -> Navigator {
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
     let heads = HeadsWeights::load(
         format!("{FIX}heads_random.safetensors"),
         format!("{FIX}heads_random.json"),
     )
     .unwrap();
-    Navigator::new_cpu(
-        enc,
-        heads,
-        NavigatorConfig {
-            seed,
-            ..Default::default()
-        },
-    )
-    .unwrap()
+    Navigator::new_cpu(enc, heads, cfg).unwrap()
 }
 
 #[test]
@@ -536,18 +536,11 @@ fn navigator_config_is_validated_field_by_field() {
 fn fallback_after_a_contact_ahead_backs_up_then_spins() {
     use tinynav::{ContactReport, Pose2, Recovery, RecoveryConfig};
     let make = |recovery: RecoveryConfig| {
-        let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-        let heads = HeadsWeights::load(
-            format!("{FIX}heads_random.safetensors"),
-            format!("{FIX}heads_random.json"),
-        )
-        .unwrap();
-        let cfg = NavigatorConfig {
+        navigator_with(NavigatorConfig {
             critic_clearance: 100.0,
             recovery,
             ..Default::default()
-        };
-        Navigator::new_cpu(enc, heads, cfg).unwrap()
+        })
     };
     let cam = NavigatorConfig::default().geometry.camera;
     let rgb = render_rgb(&cam, &[]);

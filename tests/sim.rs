@@ -273,11 +273,9 @@ fn sensor_noise_is_deterministic_and_as_configured() {
     );
 }
 
-#[test]
-fn collisions_never_tunnel_and_slide() {
-    let spec = RobotSpec::default();
+/// A 10 m empty scene with a 2 cm wall along x = 3 (y from 1 to 9).
+fn wall_at_x3() -> Scene {
     let mut scene = empty_scene(10.0);
-    // A 2 cm wall at x = 3.
     scene.obstacles.push(obstacle(
         Shape::Box {
             c: Vec2::new(3.0, 5.0),
@@ -286,6 +284,14 @@ fn collisions_never_tunnel_and_slide() {
         },
         1.0,
     ));
+    scene
+}
+
+#[test]
+fn collisions_never_tunnel_and_slide() {
+    let spec = RobotSpec::default();
+    // A 2 cm wall at x = 3.
+    let scene = wall_at_x3();
     // Head-on at full speed, far more steps than needed to cross.
     let mut p = Pose2 {
         x: 1.0,
@@ -914,16 +920,8 @@ fn bar_chart_svg_has_one_bar_per_value() {
 #[test]
 fn reversing_is_clamped_stops_at_walls_behind_and_can_be_off() {
     let spec = RobotSpec::default();
-    let mut scene = empty_scene(10.0);
     // A wall at x = 3; the robot faces +x from x = 4, so the wall is behind it.
-    scene.obstacles.push(obstacle(
-        Shape::Box {
-            c: Vec2::new(3.0, 5.0),
-            half: Vec2::new(0.01, 4.0),
-            yaw: 0.0,
-        },
-        1.0,
-    ));
+    let scene = wall_at_x3();
     let start = Pose2 {
         x: 4.0,
         y: 5.0,

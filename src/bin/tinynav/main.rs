@@ -427,6 +427,21 @@ fn write(path: &PathBuf, bytes: &[u8]) -> Result<()> {
     })
 }
 
+/// An eval-style output folder: `png/` (created), `summary.md` and `results.json`.
+pub(crate) fn write_report(
+    out: &std::path::Path,
+    md: &str,
+    report: &impl serde::Serialize,
+) -> Result<()> {
+    std::fs::create_dir_all(out.join("png")).map_err(io_err(out))?;
+    std::fs::write(out.join("summary.md"), md).map_err(io_err(out))?;
+    let json = serde_json::to_string_pretty(report).map_err(|e| Error::InvalidInput {
+        what: "report",
+        reason: e.to_string(),
+    })?;
+    std::fs::write(out.join("results.json"), json).map_err(io_err(out))
+}
+
 pub(crate) fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
     move |e| Error::Io {
         path: path.display().to_string(),
@@ -742,14 +757,8 @@ fn explore(
     let bar = progress_bar(total, "respawns");
     let report = run_explore_suite(suite, cfg, &ex, make, &|d, _| bar.set_position(d as u64))?;
     bar.finish();
-    std::fs::create_dir_all(out.join("png")).map_err(io_err(out))?;
     let md = report.markdown();
-    std::fs::write(out.join("summary.md"), &md).map_err(io_err(out))?;
-    let json = serde_json::to_string_pretty(&report).map_err(|e| Error::InvalidInput {
-        what: "report",
-        reason: e.to_string(),
-    })?;
-    std::fs::write(out.join("results.json"), json).map_err(io_err(out))?;
+    write_report(out, &md, &report)?;
     let tag = report.planner.split(' ').next().unwrap_or("planner");
     for fam in Family::ALL {
         for r in report
@@ -1100,14 +1109,8 @@ fn run(cli: Cli) -> Result<()> {
                     out!("recorded {steps} replanning steps to {}", path.display());
                 }
             }
-            std::fs::create_dir_all(out.join("png")).map_err(io_err(&out))?;
             let md = report.markdown();
-            std::fs::write(out.join("summary.md"), &md).map_err(io_err(&out))?;
-            let json = serde_json::to_string_pretty(&report).map_err(|e| Error::InvalidInput {
-                what: "report",
-                reason: e.to_string(),
-            })?;
-            std::fs::write(out.join("results.json"), json).map_err(io_err(&out))?;
+            write_report(&out, &md, &report)?;
             let planner_tag = report.planner.split(' ').next().unwrap_or("planner");
             for fam in Family::ALL {
                 let of_fam = || report.episodes.iter().filter(|r| r.episode.family == fam);

@@ -49,12 +49,7 @@ pub fn merge(a: MergeArgs) -> Result<()> {
         }
     }
     let md = report.markdown();
-    std::fs::write(a.out.join("summary.md"), &md).map_err(io_err(&a.out))?;
-    let json = serde_json::to_string_pretty(&report).map_err(|e| Error::InvalidInput {
-        what: "report",
-        reason: e.to_string(),
-    })?;
-    std::fs::write(a.out.join("results.json"), json).map_err(io_err(&a.out))?;
+    crate::write_report(&a.out, &md, &report)?;
     out!("{md}");
     out!(
         "merged {} shards into {}/summary.md, results.json, png/",
