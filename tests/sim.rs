@@ -766,6 +766,85 @@ fn dataset_export_writes_consistent_deterministic_shards() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+#[test]
+fn dataset_parts_merge_into_the_whole_export() {
+    use tinynav::sim::dataset::{DatasetConfig, export, export_shard, merge_manifests};
+    use tinynav::sim::shard::Shard;
+    let dir = std::env::temp_dir().join(format!("tinynav_dsp_{}", std::process::id()));
+    let cfg = DatasetConfig {
+        frames: 7,
+        shard_size: 3,
+        seed: 2,
+        ..Default::default()
+    };
+    let whole = export(&cfg, &dir.join("whole"), None, &|_, _| {}).unwrap();
+    let part = |k: u32, n: u32| {
+        let out = dir.join(format!("p{k}of{n}"));
+        let m = export_shard(
+            &cfg,
+            &out,
+            None,
+            Some(Shard { index: k, count: n }),
+            &|_, _| {},
+        )
+        .unwrap();
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap())
+                .unwrap();
+        (m, json, out)
+    };
+    let (m0, j0, d0) = part(0, 2);
+    let (m1, j1, d1) = part(1, 2);
+    // Files 0 and 2 (frames 0–2, 6) in part 0, file 1 (frames 3–5) in part 1: the same bytes.
+    assert_eq!((m0.frames, m1.frames), (4, 3));
+    assert_eq!(m0.shards.len() + m1.shards.len(), whole.shards.len());
+    for (d, m) in [(&d0, &m0), (&d1, &m1)] {
+        for (name, _) in &m.shards {
+            assert_eq!(
+                std::fs::read(d.join(name)).unwrap(),
+                std::fs::read(dir.join("whole").join(name)).unwrap(),
+                "{name}: a part's file is the whole export's"
+            );
+        }
+    }
+    let strip = |mut v: serde_json::Value| {
+        let o = v.as_object_mut().unwrap();
+        o.remove("wall_s");
+        o.remove("frames_per_s");
+        v
+    };
+    let whole_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("whole/manifest.json")).unwrap())
+            .unwrap();
+    let merged = merge_manifests(&[j1.clone(), j0.clone()]).unwrap();
+    assert_eq!(strip(merged), strip(whole_json.clone()));
+    // Refused: a missing part, a part twice, an unsharded manifest, other settings, another split.
+    let err = |parts: &[serde_json::Value]| merge_manifests(parts).unwrap_err().to_string();
+    assert!(err(std::slice::from_ref(&j0)).contains("missing dataset parts [1]"));
+    assert!(err(&[j0.clone(), j0.clone()]).contains("given twice"));
+    assert!(err(&[whole_json, j0.clone()]).contains("without a part"));
+    let mut other = j1.clone();
+    other["config"]["seed"] = 9.into();
+    assert!(err(&[j0.clone(), other]).contains("config"));
+    let (_, j3, _) = part(0, 3);
+    assert!(err(&[j0.clone(), j3]).contains("different splits"));
+    let mut overlap = j1.clone();
+    overlap["shards"] = j0["shards"].clone();
+    assert!(err(&[j0, overlap]).contains("in two dataset parts"));
+    // A part with no file is an error, not an empty folder.
+    assert!(
+        export_shard(
+            &cfg,
+            &dir.join("p5"),
+            None,
+            Some(Shard { index: 5, count: 6 }),
+            &|_, _| {}
+        )
+        .is_err()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// An empty 20 m × 20 m room with optional obstacles.
 fn room(obstacles: Vec<Obstacle>) -> Scene {
     Scene {

@@ -33,6 +33,7 @@ use crate::sim::render::{self, Renderer, SensorNoise};
 use crate::sim::robot::RobotSpec;
 use crate::sim::robot::{self, PurePursuit};
 use crate::sim::scene::{Family, Scene};
+use crate::sim::shard::Shard;
 use crate::sim::{Rng, render::wrap};
 
 /// Consecutive frames drawn from one training scene.
@@ -503,6 +504,9 @@ pub struct Manifest {
     pub format: &'static str,
     /// Frames written.
     pub frames: usize,
+    /// Which part of the dataset this folder holds (`export_shard`; absent when whole).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shard: Option<Shard>,
     /// Shard files and their frame counts.
     pub shards: Vec<(String, usize)>,
     /// Frames whose egress label is a walk-end point (the rest are turn labels).
@@ -581,6 +585,21 @@ pub fn export(
     features: Option<&FeatureEncoder>,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Manifest> {
+    export_shard(cfg, out, features, None, progress)
+}
+
+/// [`export`] of one part of the dataset: with `shard` = `K/N` only the files
+/// `shard_XXXXX` whose number is `K` mod `N` (frames keep their ids: frame `f` is the same
+/// function of (seed, f) in every part), and the manifest says which part it is and lists only
+/// its files, frames and scenes. [`merge_manifests`] joins the parts' manifests into the
+/// unsharded export's. Each part is resumable on its own.
+pub fn export_shard(
+    cfg: &DatasetConfig,
+    out: &Path,
+    features: Option<&FeatureEncoder>,
+    shard: Option<Shard>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Manifest> {
     if cfg.frames == 0 || cfg.shard_size == 0 {
         return Err(Error::config(
             "dataset",
@@ -635,13 +654,34 @@ pub fn export(
             "the encoder's patch grid differs from the dataset's",
         ));
     }
-    let n_scenes = cfg.frames.div_ceil(FRAMES_PER_SCENE);
+    let mine = |si: usize| shard.is_none_or(|s| si as u32 % s.count == s.index);
+    let files: Vec<(usize, usize)> = (0..cfg.frames)
+        .step_by(cfg.shard_size)
+        .enumerate()
+        .filter(|&(si, _)| mine(si))
+        .collect();
+    if files.is_empty() {
+        let s = shard.unwrap_or(Shard { index: 0, count: 1 });
+        return Err(Error::config(
+            "--shard",
+            format!(
+                "part {}/{} of a {}-frame dataset in files of {} has no file: use fewer parts",
+                s.index, s.count, cfg.frames, cfg.shard_size
+            ),
+        ));
+    }
+    let total: usize = files
+        .iter()
+        .map(|&(_, start)| (start + cfg.shard_size).min(cfg.frames) - start)
+        .sum();
+    let mut scene_ids = std::collections::BTreeSet::new();
     let mut shards = Vec::new();
     let mut with_walk = 0;
     let mut done = 0;
     let mut cache: BTreeMap<usize, SceneData> = BTreeMap::new();
-    for (si, start) in (0..cfg.frames).step_by(cfg.shard_size).enumerate() {
+    for (si, start) in files {
         let end = (start + cfg.shard_size).min(cfg.frames);
+        scene_ids.extend(start / FRAMES_PER_SCENE..=(end - 1) / FRAMES_PER_SCENE);
         let name = format!("shard_{si:05}.safetensors");
         let fname = format!("features_{si:05}.safetensors");
         if let Some(walk) = existing_shard(out, &name, end - start, features.map(|f| (&*fname, f)))
@@ -649,7 +689,7 @@ pub fn export(
             with_walk += walk;
             shards.push((name, end - start));
             done += end - start;
-            progress(done, cfg.frames);
+            progress(done, total);
             continue;
         }
         // Scenes this shard needs, built in parallel; older ones dropped.
@@ -790,7 +830,7 @@ pub fn export(
         std::fs::rename(&tmp, out.join(&name)).map_err(io)?;
         shards.push((name, n));
         done += n;
-        progress(done, cfg.frames);
+        progress(done, total);
     }
     let wall_s = t0.elapsed().as_secs_f64();
     let i = cam.intrinsics;
@@ -798,12 +838,13 @@ pub fn export(
     let g = cfg.geometry.grid;
     let manifest = Manifest {
         format: FORMAT,
-        frames: cfg.frames,
+        frames: total,
+        shard,
         shards,
         with_walk_label: with_walk,
         encoder: features.map(|f| f.identity.clone()),
         encoder_precision: features.map(|f| f.encoder.backend()),
-        scenes: (0..n_scenes).map(scene_of).collect(),
+        scenes: scene_ids.into_iter().map(scene_of).collect(),
         config: cfg.clone(),
         camera: [
             ("width", i.width as f32),
@@ -851,7 +892,7 @@ pub fn export(
         .into_iter()
         .collect(),
         wall_s,
-        frames_per_s: cfg.frames as f64 / wall_s.max(1e-9),
+        frames_per_s: total as f64 / wall_s.max(1e-9),
     };
     let json = serde_json::to_string_pretty(&manifest).map_err(|e| Error::InvalidInput {
         what: "manifest",
@@ -859,4 +900,111 @@ pub fn export(
     })?;
     std::fs::write(out.join("manifest.json"), json).map_err(io)?;
     Ok(manifest)
+}
+
+/// The manifests (`manifest.json` as JSON values) of the parts of one `export_shard` run as the
+/// unsharded export's: every file of every part, the frame and walk-label counts summed, the
+/// scenes of the whole dataset, the wall time the longest part's. Refuses manifests of other
+/// formats, different settings, encoders, cameras or grids, unsharded ones, parts of different
+/// splits, a part given twice or a file in two parts, counts that do not add up to the dataset's
+/// frames, and names the missing parts.
+pub fn merge_manifests(parts: &[serde_json::Value]) -> Result<serde_json::Value> {
+    use serde_json::Value;
+    let refuse = |why: String| Error::config("merge", why);
+    let first = parts
+        .first()
+        .ok_or_else(|| refuse("no dataset part given".into()))?;
+    let part_of = |m: &Value| -> Result<Shard> {
+        serde_json::from_value(m.get("shard").cloned().unwrap_or(Value::Null)).map_err(|_| {
+            refuse("a dataset manifest without a part (export with `dataset --shard K/N`)".into())
+        })
+    };
+    let count = part_of(first)?.count;
+    let same = [
+        "format",
+        "config",
+        "encoder",
+        "encoder_precision",
+        "camera",
+        "grid",
+        "tensors",
+    ];
+    let mut seen = vec![false; count as usize];
+    let mut files: BTreeMap<String, u64> = BTreeMap::new();
+    let (mut frames, mut walk, mut wall) = (0u64, 0u64, 0.0f64);
+    for m in parts {
+        let sh = part_of(m)?;
+        if sh.count != count {
+            return Err(refuse(format!(
+                "dataset parts of different splits: {}/{} beside .../{count}",
+                sh.index, sh.count
+            )));
+        }
+        if let Some(k) = same.iter().find(|k| m.get(**k) != first.get(**k)) {
+            return Err(refuse(format!(
+                "dataset part {}/{count} differs from part {} in {k:?}",
+                sh.index,
+                part_of(first)?.index
+            )));
+        }
+        if std::mem::replace(&mut seen[sh.index as usize], true) {
+            return Err(refuse(format!(
+                "dataset part {}/{count} given twice",
+                sh.index
+            )));
+        }
+        let list: Vec<(String, u64)> =
+            serde_json::from_value(m.get("shards").cloned().unwrap_or(Value::Null))
+                .map_err(|e| refuse(format!("part {}/{count}: shards: {e}", sh.index)))?;
+        for (name, n) in list {
+            if files.insert(name.clone(), n).is_some() {
+                return Err(refuse(format!("{name} is in two dataset parts")));
+            }
+            frames += n;
+        }
+        walk += m
+            .get("with_walk_label")
+            .and_then(Value::as_u64)
+            .unwrap_or(0);
+        wall = wall.max(m.get("wall_s").and_then(Value::as_f64).unwrap_or(0.0));
+    }
+    let missing: Vec<u32> = (0..count).filter(|&k| !seen[k as usize]).collect();
+    if !missing.is_empty() {
+        return Err(refuse(format!(
+            "missing dataset parts {missing:?} of {count}"
+        )));
+    }
+    let want = first
+        .pointer("/config/frames")
+        .and_then(Value::as_u64)
+        .ok_or_else(|| refuse("manifest without config.frames".into()))?;
+    if frames != want {
+        return Err(refuse(format!(
+            "the parts hold {frames} frames, the dataset {want}"
+        )));
+    }
+    let mut out = first.clone();
+    let o = out
+        .as_object_mut()
+        .ok_or_else(|| refuse("a manifest is not a JSON object".into()))?;
+    o.remove("shard");
+    o.insert("frames".into(), frames.into());
+    o.insert(
+        "shards".into(),
+        serde_json::to_value(files.into_iter().collect::<Vec<_>>()).unwrap_or_default(),
+    );
+    o.insert("with_walk_label".into(), walk.into());
+    let scenes: Vec<(Family, u64)> = (0..(want as usize).div_ceil(FRAMES_PER_SCENE))
+        .map(scene_of)
+        .collect();
+    o.insert(
+        "scenes".into(),
+        serde_json::to_value(scenes).unwrap_or_default(),
+    );
+    o.insert("wall_s".into(), wall.into());
+    o.insert(
+        "frames_per_s".into(),
+        (frames as f64 / wall.max(1e-9)).into(),
+    );
+    Ok(out)
 }

@@ -280,6 +280,11 @@ enum Cmd {
         /// Frames per shard.
         #[arg(long, default_value_t = 256)]
         shard_size: usize,
+        /// Export part K of N (0-based): the shard files whose number is K mod N, frame ids as in
+        /// the whole export (each part a complete, resumable folder); `tinynav merge` joins the
+        /// N folders into the whole export's (Slurm: the array task id, Kubernetes: the index).
+        #[arg(long = "shard", value_name = "K/N")]
+        part: Option<String>,
         /// Seed of the rollouts (start states, kicks) and route choice.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -717,9 +722,13 @@ fn export_dataset(
     cfg: &tinynav::sim::dataset::DatasetConfig,
     out: &std::path::Path,
     fe: Option<&tinynav::sim::dataset::FeatureEncoder>,
+    part: Option<tinynav::sim::shard::Shard>,
 ) -> Result<()> {
     let bar = progress_bar(cfg.frames as u64, "frames");
-    let m = tinynav::sim::dataset::export(cfg, out, fe, &|d, _| bar.set_position(d as u64))?;
+    let m = tinynav::sim::dataset::export_shard(cfg, out, fe, part, &|d, n| {
+        bar.set_length(n as u64);
+        bar.set_position(d as u64)
+    })?;
     bar.finish();
     note!(
         "wrote {} frames in {} shards ({} walk labels, the rest turn labels) from {} training \
@@ -1173,6 +1182,7 @@ fn run(cli: Cli) -> Result<()> {
             frames,
             out,
             shard_size,
+            part,
             seed,
             features,
             encoder,
@@ -1180,6 +1190,10 @@ fn run(cli: Cli) -> Result<()> {
             bf16,
             noise,
         } => {
+            let part = part
+                .as_deref()
+                .map(tinynav::sim::shard::Shard::parse)
+                .transpose()?;
             let cfg = tinynav::sim::dataset::DatasetConfig {
                 frames,
                 shard_size,
@@ -1193,7 +1207,7 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 None
             };
-            export_dataset(&cfg, &out, fe.as_ref())?;
+            export_dataset(&cfg, &out, fe.as_ref(), part)?;
         }
         Cmd::Train {
             out,
@@ -1215,7 +1229,7 @@ fn run(cli: Cli) -> Result<()> {
             let fe = feature_encoder(&encoder, &cfg, bf16)?;
             let data = work.join("data");
             note!("== phase 1/2: frames + feature cache ({}) ==", fe.identity);
-            export_dataset(&cfg, &data, Some(&fe))?;
+            export_dataset(&cfg, &data, Some(&fe), None)?;
             let t_data = t0.elapsed().as_secs_f64();
             note!("== phase 2/2: PyTorch training (python3 -m tinynav_training.train) ==");
             let status = std::process::Command::new("python3")
