@@ -200,7 +200,7 @@ fn run() -> Result<()> {
     let plan = nav.plan(&rgb, &depth, goal, [0.0, 0.0])?;
     report(&plan);
     let out = arg(&args, "--out").unwrap_or("single_frame.png".into());
-    tinynav::navigator::panel::plan_panel(nav.config(), &rgb, &plan).save(&out)?;
+    tinynav::navigator::panel::plan_panel(nav.config(), &rgb, &plan, Some(goal)).save(&out)?;
     println!("wrote {out}");
     if let Some(m) = arg(&args, "--mcap") {
         record_mcap(&nav, &rgb, &depth, &plan, &m)?;
@@ -272,6 +272,7 @@ fn record(nav: Navigator, n: usize, out: &str) -> Result<()> {
                     self.inner.navigator().config(),
                     obs.rgb,
                     p,
+                    Some(obs.goal),
                 );
                 let (w, h) = (img.width() / 3, img.height() / 3);
                 self.frames

@@ -300,7 +300,7 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
             && (planned - 1) % a.panel_every == 0
         {
             let p = out.join(format!("panel_{:05}.png", f.index));
-            plan_panel(nav.config(), &f.rgb, &plan).save(&p)?;
+            plan_panel(nav.config(), &f.rgb, &plan, Some(g)).save(&p)?;
         }
         if let Some(r) = &mut rec {
             r.record(&RecordStep {
