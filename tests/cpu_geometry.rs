@@ -553,3 +553,132 @@ fn depth_median_removes_floor_outliers_and_keeps_obstacles() {
         Err(Error::Shape { .. })
     ));
 }
+
+/// A wall cell row beside a straight 8-point curve: the refinement moves the curve out to the
+/// clearance (min sampled EDT ≥ clearance − 2 cm), keeps its end points, leaves a curve that
+/// already clears (and every curve on a grid without obstacles) bit-identical, skips a
+/// non-finite candidate, and refuses bad shapes.
+#[test]
+fn refine_pushes_candidates_to_the_clearance() {
+    use tinynav::geometry::refine::{self, RefineParams};
+    let grid = GridSpec {
+        rows: 40,
+        cols: 31,
+        resolution: 0.1,
+        x_min: 0.0,
+        y_min: -1.55,
+    };
+    let g = grid.params();
+    // A wall along x at y ≈ −0.3 m (cells from x = 0.5 to 3.5 m).
+    let state: Vec<u32> = (0..grid.cells() as u32)
+        .map(|i| {
+            let p = grid.cell_centre(i / grid.cols, i % grid.cols);
+            if (p.y + 0.3).abs() < 0.05 && p.x > 0.5 && p.x < 3.5 {
+                OCCUPIED
+            } else {
+                FREE
+            }
+        })
+        .collect();
+    let dist = edt::edt_cpu(&grid, &state).unwrap().dist;
+    let (nk, ns) = (8u32, 32u32);
+    let basis = bspline::basis_matrix(nk, ns);
+    let line = |y_end: f32| -> Vec<f32> {
+        bspline::GREVILLE_8
+            .iter()
+            .flat_map(|&a| [4.0 * a, y_end * a])
+            .collect()
+    };
+    // Candidate 0 runs along y = −0.2 (0.1 m beside the wall), 1 heads left away from it,
+    // 2 is not finite.
+    let mut ctrl: Vec<f32> = [line(0.0), line(2.0), line(0.0)].concat();
+    for k in 0..8 {
+        ctrl[2 * k + 1] = -0.2;
+    }
+    ctrl[2 * 8 + 2 * 8 + 5] = f32::NAN;
+    let before = ctrl.clone();
+    let clearance = 0.35;
+    let p = RefineParams::new(3, nk, ns, 20, clearance);
+    refine::refine_cpu(&p, &g, &basis, &dist, &mut ctrl).unwrap();
+    let min_d = |c: &[f32]| {
+        let pts = bspline::eval_cpu(&BsplineParams::new(1, nk, 64), c).unwrap();
+        pts.chunks_exact(2)
+            .filter(|q| q[0] > 0.6 && q[0] < 3.4) // beside the wall, away from the pinned ends
+            .map(|q| refine::distance_and_gradient(&g, &dist, q[0], q[1]).unwrap()[0])
+            .fold(f32::INFINITY, f32::min)
+    };
+    let (d0, d1) = (min_d(&before[..16]), min_d(&ctrl[..16]));
+    eprintln!("grazing candidate: min EDT {d0:.3} → {d1:.3} m (clearance {clearance})");
+    assert!(d0 < 0.15, "the test's candidate grazes: {d0}");
+    assert!(d1 >= clearance - 0.02, "refined to {d1}");
+    assert!(ctrl[7] > before[7] + 0.1, "pushed away from the wall (+y)");
+    assert_eq!(&ctrl[..2], &before[..2], "start pinned");
+    assert_eq!(&ctrl[14..16], &before[14..16], "end pinned");
+    assert_eq!(
+        &ctrl[16..32],
+        &before[16..32],
+        "a clear candidate is untouched"
+    );
+    assert!(
+        ctrl[32..]
+            .iter()
+            .zip(&before[32..])
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
+    // No obstacle anywhere: nothing moves.
+    let free = edt::edt_cpu(&grid, &vec![FREE; grid.cells()]).unwrap().dist;
+    let mut c2 = before.clone();
+    refine::refine_cpu(&p, &g, &basis, &free, &mut c2).unwrap();
+    assert!(
+        c2.iter()
+            .zip(&before)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
+    // Bad shapes are typed errors.
+    assert!(refine::refine_cpu(&p, &g, &basis[1..], &dist, &mut ctrl.clone()).is_err());
+    assert!(refine::refine_cpu(&p, &g, &basis, &dist[1..], &mut ctrl.clone()).is_err());
+    assert!(refine::refine_cpu(&p, &g, &basis, &dist, &mut ctrl[1..].to_vec()).is_err());
+    let big = RefineParams::new(1, 17, ns, 1, 0.3);
+    let b17 = bspline::basis_matrix(17, ns);
+    assert!(refine::refine_cpu(&big, &g, &b17, &dist, &mut [0.0; 34]).is_err());
+}
+
+/// The distance gradient is the derivative of the bilinear distance it comes with (central
+/// differences inside cells, on random grids and points).
+#[test]
+fn refine_distance_gradient_matches_finite_differences() {
+    use tinynav::geometry::refine::distance_and_gradient;
+    let mut rng = Rng::fresh("refine_grad");
+    let grid = GridSpec {
+        rows: 27,
+        cols: 33,
+        resolution: 0.1,
+        x_min: 0.0,
+        y_min: -1.65,
+    };
+    let g = grid.params();
+    let state: Vec<u32> = (0..grid.cells())
+        .map(|_| if rng.f32() < 0.03 { OCCUPIED } else { FREE })
+        .collect();
+    let dist = edt::edt_cpu(&grid, &state).unwrap().dist;
+    let h = 1e-3f32;
+    let mut checked = 0;
+    for _ in 0..400 {
+        let (x, y) = (rng.range(0.1, 2.6), rng.range(-1.55, 1.55));
+        // Skip points within h of a cell-centre line (the bilinear patch changes there).
+        let near = |v: f32| (v - v.round()).abs() < 0.02;
+        if near((g.x_max - x) / g.res - 0.5) || near((g.y_max - y) / g.res - 0.5) {
+            continue;
+        }
+        let [_, gx, gy] = distance_and_gradient(&g, &dist, x, y).unwrap();
+        let d = |x: f32, y: f32| distance_and_gradient(&g, &dist, x, y).unwrap()[0];
+        let fx = (d(x + h, y) - d(x - h, y)) / (2.0 * h);
+        let fy = (d(x, y + h) - d(x, y - h)) / (2.0 * h);
+        assert!(
+            (fx - gx).abs() < 2e-2 && (fy - gy).abs() < 2e-2,
+            "({x},{y}): {gx},{gy} vs {fx},{fy}"
+        );
+        checked += 1;
+    }
+    assert!(checked > 200);
+}

@@ -659,3 +659,83 @@ fn geometry_runner_from_occupancy_matches_cpu() {
         assert!(matches!(r, Err(Error::Shape { .. })), "{r:?}");
     }
 }
+
+/// `refine.wgsl` vs `refine_cpu` on random grids, odd sizes and curves that cross obstacles
+/// (the output buffer is the input, poisoned first then written). Tolerance 1e-3 m per control
+/// point: the kernel repeats the CPU's operations, but FMA contraction can move a sample across
+/// a cell's edge and change its gradient patch, so up to 2 % of candidates may differ by more —
+/// each of those by ≤ 5 cm.
+#[test]
+fn refine_gpu_matches_cpu() {
+    use tinynav::geometry::refine::{self, RefineGpu, RefineParams};
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let mut rng = Rng::fresh("refine_gpu");
+    let (mut moved, mut off) = (0usize, 0usize);
+    let mut total = 0usize;
+    for (rows, cols, n_curves, n_ctrl, n_samples, iters, clearance) in [
+        (64u32, 64u32, 16u32, 8u32, 32u32, 8u32, 0.30f32),
+        (23, 41, 7, 8, 9, 3, 0.25),
+        (37, 29, 65, 5, 17, 12, 0.4),
+        (64, 64, 130, 11, 33, 1, 0.2),
+    ] {
+        let grid = GridSpec {
+            rows,
+            cols,
+            resolution: 0.1,
+            x_min: 0.0,
+            y_min: -(cols as f32) * 0.05,
+        };
+        let state: Vec<u32> = (0..rows * cols)
+            .map(|_| if rng.f32() < 0.02 { OCCUPIED } else { FREE })
+            .collect();
+        let dist = edt::edt_cpu(&grid, &state).unwrap().dist;
+        let p = RefineParams::new(n_curves, n_ctrl, n_samples, iters, clearance);
+        let k = RefineGpu::new(&ctx, &grid, p).unwrap();
+        let mut ctrl = Vec::new();
+        for _ in 0..n_curves {
+            let (gx, gy) = (rng.range(0.5, 6.0), rng.range(-3.0, 3.0));
+            for i in 0..n_ctrl {
+                let a = i as f32 / (n_ctrl - 1) as f32;
+                ctrl.push(gx * a + rng.range(-0.2, 0.2));
+                ctrl.push(gy * a * a + rng.range(-0.2, 0.2));
+            }
+        }
+        ctrl[2 * n_ctrl as usize + 3] = f32::NAN; // candidate 1 is left as it is
+        k.pool().fill_u32(&ctx, k.tensors().ctrl, POISON).unwrap();
+        let gpu = k.run(&ctx, &dist, &ctrl).unwrap();
+        let basis = bspline::basis_matrix(n_ctrl, n_samples);
+        let mut cpu = ctrl.clone();
+        refine::refine_cpu(&p, &grid.params(), &basis, &dist, &mut cpu).unwrap();
+        let w = 2 * n_ctrl as usize;
+        for (c, ((g, r), x)) in gpu
+            .chunks_exact(w)
+            .zip(cpu.chunks_exact(w))
+            .zip(ctrl.chunks_exact(w))
+            .enumerate()
+        {
+            total += 1;
+            if c == 1 {
+                assert!(g.iter().zip(x).all(|(a, b)| a.to_bits() == b.to_bits()));
+                continue;
+            }
+            moved += r.iter().zip(x).any(|(a, b)| a != b) as usize;
+            let err = g
+                .iter()
+                .zip(r)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(err <= 0.05, "candidate {c}: GPU and CPU differ by {err} m");
+            off += (err > 1e-3) as usize;
+        }
+    }
+    eprintln!("refine: {moved}/{total} candidates moved, {off} beyond 1e-3 m");
+    assert!(
+        moved * 4 > total,
+        "the test must exercise the refinement: {moved}/{total} moved"
+    );
+    assert!(
+        off * 50 <= total,
+        "{off} of {total} candidates beyond 1e-3 m"
+    );
+}

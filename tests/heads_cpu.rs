@@ -309,9 +309,21 @@ fn bf16_navpred_and_posterior_code_match_pytorch_within_bf16_rounding() {
 #[ignore = "issue #21's acceptance probe, not met yet: the shipped heads put 64 of 64 samples \
             through the box (BENCHMARKS.md, 2026-12-19); run with --ignored"]
 fn centred_box_probe_shipped_heads_go_round_on_both_sides() {
+    let (through, left, right) = centred_box_probe(0.0);
+    assert_eq!(through, 0, "no sample through the box");
+    assert!(
+        left > 0 && right > 0,
+        "both ways round: {left} left, {right} right"
+    );
+}
+
+/// The centred-box probe's counts (through, left, right) of 64 samples, their control points
+/// refined towards `clearance` (m; 0 = not refined, [`tinynav::geometry::refine`]).
+fn centred_box_probe(clearance: f32) -> (u32, u32, u32) {
     use tinynav::diffusion::ddpm::{DdpmConfig, DdpmSchedule, initial_noise, step_cpu};
     use tinynav::geometry::GridSpec;
-    use tinynav::geometry::bspline::{GREVILLE_8, de_boor};
+    use tinynav::geometry::bspline::{GREVILLE_8, basis_matrix, de_boor};
+    use tinynav::geometry::refine::{self, RefineParams};
     let root = env!("CARGO_MANIFEST_DIR");
     let h = HeadsWeights::load(
         format!("{root}/weights/heads.safetensors"),
@@ -332,6 +344,16 @@ fn centred_box_probe_shipped_heads_go_round_on_both_sides() {
         bev[n + i] = (seen && !in_box(p) && !behind) as u32 as f32;
         bev[2 * n + i] = (-(p - g_t).length_squared() / (2.0 * 0.3 * 0.3)).exp();
     }
+    let occ: Vec<u32> = (0..n)
+        .map(|i| {
+            if bev[i] > 0.5 {
+                tinynav::geometry::occupancy::OCCUPIED
+            } else {
+                0
+            }
+        })
+        .collect();
+    let dist = tinynav::geometry::edt::edt_cpu(&grid, &occ).unwrap().dist;
     let outs = h.navpred(&bev).unwrap();
     let post = HeadsWeights::posterior(&outs.last().unwrap().0);
     let code = h.encode_posterior(&post).unwrap();
@@ -347,7 +369,7 @@ fn centred_box_probe_shipped_heads_go_round_on_both_sides() {
     let scale = h.config.residual_scale;
     let (mut through, mut left, mut right) = (0, 0, 0);
     for cand in x.chunks_exact(12) {
-        let ctrl: Vec<[f32; 2]> = GREVILLE_8
+        let mut ctrl: Vec<[f32; 2]> = GREVILLE_8
             .iter()
             .enumerate()
             .map(|(i, g)| {
@@ -359,6 +381,11 @@ fn centred_box_probe_shipped_heads_go_round_on_both_sides() {
                 (g_t * *g + scale * d).to_array()
             })
             .collect();
+        if clearance > 0.0 {
+            let p = RefineParams::new(1, 8, 32, 8, clearance);
+            let flat: &mut [f32] = bytemuck::cast_slice_mut(&mut ctrl);
+            refine::refine_cpu(&p, &grid.params(), &basis_matrix(8, 32), &dist, flat).unwrap();
+        }
         // u over [0, n − 3] = [0, 5] for 8 control points.
         let pts: Vec<glam::Vec2> = (0..=64)
             .map(|k| glam::Vec2::from(de_boor(&ctrl, 5.0 * k as f32 / 64.0)))
@@ -371,10 +398,16 @@ fn centred_box_probe_shipped_heads_go_round_on_both_sides() {
         left += (mid.y > 0.3) as u32;
         right += (mid.y < -0.3) as u32;
     }
-    eprintln!("centred box: {through}/64 through, {left} left, {right} right");
-    assert_eq!(through, 0, "no sample through the box");
-    assert!(
-        left > 0 && right > 0,
-        "both ways round: {left} left, {right} right"
+    eprintln!(
+        "centred box, refined to {clearance} m: {through}/64 through, {left} left, {right} right"
     );
+    (through, left, right)
+}
+
+#[test]
+#[ignore = "measurement"]
+fn centred_box_probe_refinement_sweep() {
+    for c in [0.0, 0.3, 0.35, 0.45] {
+        centred_box_probe(c);
+    }
 }

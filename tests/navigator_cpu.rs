@@ -504,6 +504,20 @@ fn navigator_config_is_validated_field_by_field() {
                 ..d()
             },
         ),
+        (
+            "navigator.refine_clearance",
+            NavigatorConfig {
+                refine_clearance: f32::NAN,
+                ..d()
+            },
+        ),
+        (
+            "navigator.refine_iters",
+            NavigatorConfig {
+                refine_iters: u32::MAX,
+                ..d()
+            },
+        ),
     ];
     for (field, cfg) in cases {
         match Navigator::new_cpu(enc.clone(), heads.clone(), cfg) {

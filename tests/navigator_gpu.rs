@@ -239,6 +239,59 @@ fn gpu_plan_equals_cpu_plan_on_trained_heads() {
     }
 }
 
+/// The clearance refinement on both backends (the shipped heads, the demo scene and a frame
+/// with a wall 1.5 m ahead): the same plan, and the refinement moved candidates (a plan without
+/// it differs).
+#[test]
+fn gpu_plan_equals_cpu_plan_with_refinement() {
+    let _g = gpu_lock();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let heads = HeadsWeights::load(
+        format!("{root}/weights/heads.safetensors"),
+        format!("{root}/weights/heads.json"),
+    )
+    .unwrap();
+    let plain = NavigatorConfig {
+        seed: 3,
+        ..Default::default()
+    };
+    let cfg = NavigatorConfig {
+        refine_clearance: 0.35,
+        ..plain.clone()
+    };
+    let cam = cfg.geometry.camera;
+    let (mut cpu, mut gpu) = navigators_with(&cfg, heads.clone());
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let mut unrefined = Navigator::new_cpu(enc, heads, plain).unwrap();
+    let rgb = render_rgb(&cam, &demo_scene());
+    let depth = render_depth(&cam, &demo_scene());
+    let mut moved = 0;
+    for (i, goal) in [
+        Vec2::new(7.0, -1.0),
+        Vec2::new(6.0, 2.0),
+        Vec2::new(8.0, 0.0),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let c = cpu.plan(&rgb, &depth, goal, [0.25, -0.1]).unwrap();
+        let g = gpu.plan(&rgb, &depth, goal, [0.25, -0.1]).unwrap();
+        let u = unrefined.plan(&rgb, &depth, goal, [0.25, -0.1]).unwrap();
+        assert_same_plan(&g, &c, &format!("refined frame {i}"));
+        moved += c
+            .candidates
+            .iter()
+            .zip(&u.candidates)
+            .filter(|(a, b)| a != b)
+            .count();
+    }
+    eprintln!("refinement moved {moved} of 48 candidates");
+    assert!(
+        moved > 0,
+        "the refinement moved no candidate: the test is vacuous"
+    );
+}
+
 /// Collision memory on the GPU (`mark_contacts` before the EDT) gives the CPU's plan, frame after
 /// frame with the robot moving; and a whole frame creates no buffer.
 #[test]

@@ -13,6 +13,7 @@ fn all() -> Vec<Shader> {
         geometry::costmap::SHADER,
         geometry::bspline::SHADER,
         geometry::critic::SHADER,
+        geometry::refine::SHADER,
         nn::matmul::SHADER,
         nn::matmul::SHADER_F16,
         nn::layernorm::SHADER,

@@ -9,6 +9,7 @@ use tinynav::geometry::bspline::{self, BsplineGpu, BsplineParams};
 use tinynav::geometry::critic::{self, CriticGpu, CriticParams};
 use tinynav::geometry::edt::{self, EdtGpu};
 use tinynav::geometry::occupancy::{FREE, OCCUPIED, occupancy_cpu};
+use tinynav::geometry::refine::{self, RefineGpu, RefineParams};
 use tinynav::geometry::stage::geometry_cpu;
 use tinynav::geometry::synthetic::{demo_scene, render_depth};
 use tinynav::geometry::{GeometryConfig, GeometryRunner, GridSpec, costmap};
@@ -161,6 +162,38 @@ pub fn cases(ctx: &Arc<GpuContext>) -> Vec<Case> {
             }),
             cpu: Box::new(move || {
                 critic::critic_cpu(&p, &gp, &samples, &dist, &state).unwrap();
+            }),
+        });
+    }
+    for n_curves in [16u32, 1024] {
+        // The refinement's worst case: a clearance (100 m) no sample meets, so all 8 rounds run
+        // for every candidate on every call (at a real clearance a cleared candidate stops early).
+        let g = GridSpec::default();
+        let state = random_state(64, 7);
+        let dist = edt::edt_cpu(&g, &state).unwrap().dist;
+        let p = RefineParams::new(n_curves, 8, 32, 8, 100.0);
+        let ctrl: Vec<f32> = (0..n_curves)
+            .flat_map(|cand| {
+                let y = (cand as f32 / n_curves as f32 - 0.5) * 4.0;
+                bspline::GREVILLE_8
+                    .into_iter()
+                    .flat_map(move |a| [5.0 * a, y * a])
+            })
+            .collect();
+        let k = Arc::new(RefineGpu::new(ctx, &g, p).unwrap());
+        k.run(ctx, &dist, &ctrl).unwrap();
+        let c = ctx.clone();
+        let k2 = k.clone();
+        let gp = g.params();
+        let basis = bspline::basis_matrix(8, 32);
+        out.push(Case {
+            name: format!("refine {n_curves}x8 (32 samples, 8 rounds) on 64x64"),
+            gpu: Box::new(move |n| {
+                time_dispatches(&c, std::slice::from_ref(k2.dispatch()), k2.pool(), n).unwrap()
+            }),
+            cpu: Box::new(move || {
+                let mut x = ctrl.clone();
+                refine::refine_cpu(&p, &gp, &basis, &dist, &mut x).unwrap();
             }),
         });
     }

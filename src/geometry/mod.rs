@@ -9,6 +9,7 @@ pub mod depth_filter;
 pub mod edt;
 pub mod grid;
 pub mod occupancy;
+pub mod refine;
 pub mod stage;
 pub mod synthetic;
 

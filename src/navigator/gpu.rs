@@ -22,6 +22,7 @@ use crate::geometry::bspline::{self, BsplineParams};
 use crate::geometry::camera::{CameraParams, GROUND_WGSL};
 use crate::geometry::critic::{self, CriticParams, CriticTensors};
 use crate::geometry::grid::GridParams;
+use crate::geometry::refine::{self, RefineParams, RefineTensors};
 use crate::geometry::stage::{GeometryStage, GeometryTensors};
 use crate::gpu::{
     COMMON_WGSL, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Pool, PoolBuilder,
@@ -211,6 +212,12 @@ impl GpuPipeline {
         let bs_u = pb.uniform::<BsplineParams>("nav.bspline");
         let crit_grid_u = pb.uniform::<GridParams>("nav.critic_grid");
         let crit_u = pb.uniform::<CriticParams>("nav.critic");
+        // The clearance refinement (when on) between the control points and the B-spline.
+        let refining = cfg.refine_clearance > 0.0 && cfg.refine_iters > 0;
+        let refine_decl = refining.then(|| {
+            let basis = pb.input("nav.refine_basis", (cfg.samples * 8 * 4) as u64, FOREVER);
+            (basis, pb.uniform::<RefineParams>("nav.refine"))
+        });
         let scores = pb.activation("nav.scores", nc as u64 * 4, 0, FOREVER);
         let best = pb.activation("nav.best", 4, 0, FOREVER);
         let timer_decl = if ctx.has_timestamps() {
@@ -351,6 +358,21 @@ impl GpuPipeline {
             flat_groups(nc * 8),
             vec![(6, b(goal)), (11, b(generator.io.x)), (12, b(ctrl))],
         )?;
+        let refine = match refine_decl {
+            Some((basis, ru)) => {
+                let rp =
+                    RefineParams::new(nc, 8, cfg.samples, cfg.refine_iters, cfg.refine_clearance);
+                pool.write_uniform(&ctx, ru, &rp);
+                pool.write(&ctx, basis, &bspline::basis_matrix(8, cfg.samples))?;
+                let t = RefineTensors {
+                    basis,
+                    dist: gt.edt.dist,
+                    ctrl,
+                };
+                Some(refine::dispatch(&ctx, &pool, crit_grid_u, ru, nc, &t)?)
+            }
+            None => None,
+        };
         let spline = bspline::dispatch(&ctx, &pool, bs_u, &bs, ctrl, samples)?;
         let critic_t = CriticTensors {
             samples,
@@ -384,7 +406,13 @@ impl GpuPipeline {
         np.push(softmax);
         stage(&mut d, np);
         stage(&mut d, generator.dispatches);
-        stage(&mut d, vec![cps, spline, crit]);
+        stage(
+            &mut d,
+            std::iter::once(cps)
+                .chain(refine)
+                .chain([spline, crit])
+                .collect(),
+        );
         let [geo_r, enc_r, eg_r, np_r, gen_r, cr_r]: [std::ops::Range<usize>; STAGES] = ranges
             .try_into()
             .map_err(|_| Error::Pool("stage ranges".into()))?;

@@ -28,6 +28,7 @@ use crate::error::{Error, Result};
 use crate::geometry::bspline::{self, BsplineParams};
 use crate::geometry::critic::{self, CriticParams};
 use crate::geometry::occupancy::{FREE, OCCUPIED};
+use crate::geometry::refine::{self, RefineParams};
 use crate::geometry::stage::{GeometryOutput, geometry_cpu_marked};
 use crate::geometry::{GeometryConfig, GridSpec};
 use crate::gpu::GpuContext;
@@ -82,6 +83,12 @@ pub struct NavigatorConfig {
     /// The critic also rejects a candidate with a sample closer than this (m) to an obstacle
     /// (the EDT at its cell); 0 = the paper's critic (only samples in occupied cells reject).
     pub critic_clearance: f32,
+    /// Clearance refinement of the candidates before the critic
+    /// ([`crate::geometry::refine`]): samples closer than this (m) to an obstacle push their
+    /// control points away. 0 = the paper's planner.
+    pub refine_clearance: f32,
+    /// Rounds of the clearance refinement (0 = off).
+    pub refine_iters: u32,
     /// A frame whose share of valid depth pixels (finite, ≥ the occupancy's `min_depth`) is
     /// below this is planned blind — every cell unknown — so its plan is a stop
     /// ([`Plan::fallback`] with `turn` 0, [`Plan::depth_valid_fraction`] says why). 0 = never.
@@ -91,6 +98,8 @@ pub struct NavigatorConfig {
     pub recovery: RecoveryConfig,
 }
 
+/// The most rounds of the clearance refinement ([`NavigatorConfig::refine_iters`]).
+pub const MAX_REFINE_ITERS: u32 = 1000;
 /// The most candidates a navigator may sample per frame (the design uses 16).
 pub const MAX_CANDIDATES: u32 = 1024;
 /// The most critic samples per candidate (the design uses 32).
@@ -141,6 +150,15 @@ impl NavigatorConfig {
                 ),
             ));
         }
+        if self.refine_iters > MAX_REFINE_ITERS {
+            return Err(Error::config(
+                "navigator.refine_iters",
+                format!(
+                    "must be in 0..={MAX_REFINE_ITERS}, got {}",
+                    self.refine_iters
+                ),
+            ));
+        }
         if !(0.0..=1.0).contains(&self.min_valid_depth) {
             return Err(Error::config(
                 "navigator.min_valid_depth",
@@ -153,6 +171,7 @@ impl NavigatorConfig {
             ("navigator.contact_offset", self.contact_offset, false),
             ("navigator.min_local_goal", self.min_local_goal, false),
             ("navigator.critic_clearance", self.critic_clearance, false),
+            ("navigator.refine_clearance", self.refine_clearance, false),
         ] {
             let ok = v.is_finite() && v <= 100.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
             if !ok {
@@ -222,6 +241,8 @@ impl Default for NavigatorConfig {
             goal_source: GoalSource::Egress,
             min_local_goal: 0.5,
             critic_clearance: 0.0,
+            refine_clearance: 0.0,
+            refine_iters: 8,
             min_valid_depth: 0.05,
             recovery: RecoveryConfig::default(),
         }
@@ -1004,6 +1025,17 @@ impl Navigator {
                 };
                 ctrl.extend_from_slice(&[line.x + scale * dx, line.y + scale * dy]);
             }
+        }
+        if self.cfg.refine_clearance > 0.0 && self.cfg.refine_iters > 0 {
+            let rp = RefineParams::new(
+                nc,
+                8,
+                self.cfg.samples,
+                self.cfg.refine_iters,
+                self.cfg.refine_clearance,
+            );
+            let basis = bspline::basis_matrix(8, self.cfg.samples);
+            refine::refine_cpu(&rp, &grid.params(), &basis, &geo.dist, &mut ctrl)?;
         }
         let bp = BsplineParams::new(nc, 8, self.cfg.samples);
         let samples = bspline::eval_cpu(&bp, &ctrl)?;

@@ -163,6 +163,13 @@ struct PlannerOpts {
     /// obstacle.
     #[arg(long)]
     critic_clearance: Option<f32>,
+    /// tinynav planner: refine the candidates towards this clearance (m) from obstacles before
+    /// the critic (0 = off, the paper's planner).
+    #[arg(long)]
+    refine_clearance: Option<f32>,
+    /// tinynav planner: rounds of that refinement.
+    #[arg(long)]
+    refine_iters: Option<u32>,
     /// tinynav planner: fallback frames that back up after a contact ahead (0 = spin only).
     #[arg(long)]
     back_up_frames: Option<u32>,
@@ -904,6 +911,12 @@ fn make_planner(
     }
     if let Some(c) = opts.critic_clearance {
         nav_cfg.critic_clearance = c;
+    }
+    if let Some(c) = opts.refine_clearance {
+        nav_cfg.refine_clearance = c;
+    }
+    if let Some(n) = opts.refine_iters {
+        nav_cfg.refine_iters = n;
     }
     if let Some(n) = opts.back_up_frames {
         nav_cfg.recovery.back_up_frames = n;

@@ -1,0 +1,308 @@
+//! Clearance refinement of the candidates: the generator proposes where to go, this stage keeps
+//! each proposal at the robot's clearance from what it passes. For `iters` rounds, every sample
+//! `p_k = Σ_i B_ki c_i` of a candidate that lies closer than `clearance` to an obstacle (the EDT
+//! interpolated bilinearly between cell centres) asks to move by its deficit along the distance
+//! gradient, `e_k = (clearance − d(p_k)) · ∇d/|∇d|`, and each interior control point moves by the
+//! basis-weighted mean of its samples' requests, `Δc_i = Σ_k B_ki e_k / Σ_k B_ki`. The first and
+//! last control points (the robot, `g_t`) stay. A sample deep inside an obstacle (flat EDT, no
+//! gradient) or where the grid has no obstacle asks nothing; the critic still rejects what goes
+//! through occupied cells. `iters = 0` or `clearance = 0` is the paper's planner.
+//!
+//! A* inflates its costmap by the robot's radius; the critic alone can only reject a grazing
+//! candidate, and with candidates a few cm apart it rejects all or none. Moving them instead keeps
+//! the learned route and gives it the clearance.
+//!
+//! CPU reference [`refine_cpu`]; GPU twin `refine.wgsl` (one invocation per candidate).
+
+use crate::error::{Error, Result};
+use crate::geometry::grid::{GridParams, GridSpec};
+use crate::gpu::{
+    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
+    flat_groups, pool::FOREVER, submit_and_read,
+};
+
+/// Most control points per curve the refinement takes (the shader keeps a curve in registers).
+pub const MAX_CTRL: u32 = 16;
+
+crate::gpu_struct! {
+    /// Shape and settings of the refinement: `n_curves` candidates of `n_ctrl` control points,
+    /// `n_samples` points each (the rows of the basis matrix), the target `clearance` (m) and
+    /// the number of rounds.
+    pub struct RefineParams {
+        pub n_curves: u32,
+        pub n_ctrl: u32,
+        pub n_samples: u32,
+        pub iters: u32,
+        pub clearance: f32,
+    }
+}
+
+impl RefineParams {
+    /// `iters` rounds towards `clearance` (m) for `n_curves` curves of `n_ctrl` control points
+    /// sampled at `n_samples` points.
+    pub const fn new(
+        n_curves: u32,
+        n_ctrl: u32,
+        n_samples: u32,
+        iters: u32,
+        clearance: f32,
+    ) -> Self {
+        Self::from_fields(n_curves, n_ctrl, n_samples, iters, clearance)
+    }
+}
+
+/// Bilinear EDT distance and its gradient `(d, ∂d/∂x, ∂d/∂y)` at a robot-frame point, between
+/// cell centres (edges clamped; the gradient is 0 along a clamped axis). `None` when a corner has
+/// no finite distance (a grid without obstacles) or the point is not finite.
+pub fn distance_and_gradient(g: &GridParams, dist: &[f32], x: f32, y: f32) -> Option<[f32; 3]> {
+    if !(x.is_finite() && y.is_finite()) {
+        return None;
+    }
+    let (rr, rc) = ((g.x_max - x) / g.res - 0.5, (g.y_max - y) / g.res - 0.5);
+    let fr = rr.clamp(0.0, (g.rows - 1) as f32);
+    let fc = rc.clamp(0.0, (g.cols - 1) as f32);
+    let r0 = fr.floor() as u32;
+    let c0 = fc.floor() as u32;
+    let r1 = (r0 + 1).min(g.rows - 1);
+    let c1 = (c0 + 1).min(g.cols - 1);
+    let (wr, wc) = (fr - r0 as f32, fc - c0 as f32);
+    let d = |r: u32, c: u32| dist[(r * g.cols + c) as usize];
+    let (d00, d01, d10, d11) = (d(r0, c0), d(r0, c1), d(r1, c0), d(r1, c1));
+    if !(d00.is_finite() && d01.is_finite() && d10.is_finite() && d11.is_finite()) {
+        return None;
+    }
+    let top = d00 * (1.0 - wc) + d01 * wc;
+    let bot = d10 * (1.0 - wc) + d11 * wc;
+    let v = top * (1.0 - wr) + bot * wr;
+    // fr = (x_max − x)/res − ½, so ∂fr/∂x = −1/res (0 where clamped); likewise fc in y.
+    let gx = if (0.0..=(g.rows - 1) as f32).contains(&rr) {
+        -(bot - top) / g.res
+    } else {
+        0.0
+    };
+    let gy = if (0.0..=(g.cols - 1) as f32).contains(&rc) {
+        -((1.0 - wr) * (d01 - d00) + wr * (d11 - d10)) / g.res
+    } else {
+        0.0
+    };
+    Some([v, gx, gy])
+}
+
+/// Validates the shapes of a refinement.
+pub fn check(
+    p: &RefineParams,
+    g: &GridParams,
+    basis: &[f32],
+    dist: &[f32],
+    ctrl: &[f32],
+) -> Result<()> {
+    let (nc, nk, ns) = (p.n_curves as usize, p.n_ctrl as usize, p.n_samples as usize);
+    if nk < 3 || nk > MAX_CTRL as usize || ns == 0 || basis.len() != ns * nk {
+        return Err(Error::Shape {
+            what: "refine basis",
+            expected: format!("{ns}×{nk} (3..={MAX_CTRL} control points, ≥ 1 sample)"),
+            got: format!("{}", basis.len()),
+        });
+    }
+    if ctrl.len() != nc * nk * 2 {
+        return Err(Error::Shape {
+            what: "refine control points",
+            expected: format!("{nc}×{nk}×2"),
+            got: format!("{}", ctrl.len()),
+        });
+    }
+    if dist.len() != (g.rows * g.cols) as usize {
+        return Err(Error::Shape {
+            what: "refine distance grid",
+            expected: format!("{} cells", g.rows * g.cols),
+            got: format!("{}", dist.len()),
+        });
+    }
+    if !(p.clearance.is_finite() && p.clearance >= 0.0) {
+        return Err(Error::config("refine.clearance", "must be finite and ≥ 0"));
+    }
+    Ok(())
+}
+
+/// CPU reference of `refine.wgsl`: refines `ctrl` (`[n_curves][n_ctrl][2]`, robot frame, m) in
+/// place. `basis` is the `[n_samples][n_ctrl]` basis matrix
+/// ([`crate::geometry::bspline::basis_matrix`]), `dist` the EDT (m). A candidate with a
+/// non-finite control point is left as it is (the critic rejects it).
+pub fn refine_cpu(
+    p: &RefineParams,
+    g: &GridParams,
+    basis: &[f32],
+    dist: &[f32],
+    ctrl: &mut [f32],
+) -> Result<()> {
+    check(p, g, basis, dist, ctrl)?;
+    let nk = p.n_ctrl as usize;
+    for cand in ctrl.chunks_exact_mut(nk * 2) {
+        if cand.iter().any(|v| !v.is_finite()) {
+            continue;
+        }
+        for _ in 0..p.iters {
+            let mut num = vec![[0.0f32; 2]; nk];
+            let mut den = vec![0.0f32; nk];
+            let mut moved = false;
+            for row in basis.chunks_exact(nk) {
+                let (mut x, mut y) = (0.0f32, 0.0f32);
+                for (i, b) in row.iter().enumerate() {
+                    x += b * cand[2 * i];
+                    y += b * cand[2 * i + 1];
+                }
+                let mut e = [0.0f32; 2];
+                if let Some([d, gx, gy]) = distance_and_gradient(g, dist, x, y) {
+                    let n = (gx * gx + gy * gy).sqrt();
+                    if d < p.clearance && n > 1e-6 {
+                        let k = (p.clearance - d) / n;
+                        e = [k * gx, k * gy];
+                        moved = true;
+                    }
+                }
+                for i in 1..nk - 1 {
+                    num[i][0] += row[i] * e[0];
+                    num[i][1] += row[i] * e[1];
+                    den[i] += row[i];
+                }
+            }
+            if !moved {
+                break;
+            }
+            for i in 1..nk - 1 {
+                if den[i] > 0.0 {
+                    cand[2 * i] += num[i][0] / den[i];
+                    cand[2 * i + 1] += num[i][1] / den[i];
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `refine.wgsl`.
+pub const SHADER: Shader = Shader {
+    name: "refine",
+    source: include_str!("../../shaders/refine.wgsl"),
+    prelude: &[GridParams::WGSL, RefineParams::WGSL, COMMON_WGSL],
+    specialise: &[],
+    f16: false,
+};
+
+/// Pool tensors the refinement reads and writes.
+#[derive(Clone, Copy, Debug)]
+pub struct RefineTensors {
+    /// `[n_samples][n_ctrl]` basis matrix (written once).
+    pub basis: TensorId,
+    /// EDT distances (m).
+    pub dist: TensorId,
+    /// `[n_curves][n_ctrl]` vec2 control points, refined in place.
+    pub ctrl: TensorId,
+}
+
+/// The refinement dispatch (one invocation per candidate).
+pub fn dispatch(
+    ctx: &GpuContext,
+    pool: &Pool,
+    grid: UniformId,
+    params: UniformId,
+    n_curves: u32,
+    t: &RefineTensors,
+) -> Result<Dispatch> {
+    let pipeline = ctx.pipeline(&SHADER, "refine")?;
+    let bind_group = ctx.bind_group(
+        "refine",
+        &pipeline,
+        vec![
+            (0, pool.uniform_binding(grid)),
+            (1, pool.uniform_binding(params)),
+            (2, pool.binding(t.basis)),
+            (3, pool.binding(t.dist)),
+            (4, pool.binding(t.ctrl)),
+        ],
+    )?;
+    Ok(Dispatch {
+        label: "refine",
+        pipeline,
+        bind_group,
+        workgroups: flat_groups(n_curves),
+    })
+}
+
+/// Standalone GPU refinement with its own pool (tests, benches).
+pub struct RefineGpu {
+    pool: Pool,
+    grid: GridSpec,
+    params: RefineParams,
+    tensors: RefineTensors,
+    dispatch: Dispatch,
+}
+
+impl RefineGpu {
+    /// A refinement of `params.n_curves` curves on `grid` with the clamped cubic B-spline's
+    /// basis for `params.n_ctrl` points and `params.n_samples` samples.
+    pub fn new(ctx: &GpuContext, grid: &GridSpec, params: RefineParams) -> Result<Self> {
+        grid.validate()?;
+        if params.n_curves == 0 {
+            return Err(Error::config("refine", "need at least one candidate"));
+        }
+        let basis = crate::geometry::bspline::basis_matrix(params.n_ctrl, params.n_samples);
+        let dist = vec![0.0; grid.cells()];
+        let ctrl = vec![0.0; (params.n_curves * params.n_ctrl * 2) as usize];
+        check(&params, &grid.params(), &basis, &dist, &ctrl)?;
+        let mut pb = PoolBuilder::new();
+        let tensors = RefineTensors {
+            basis: pb.input("refine.basis", basis.len() as u64 * 4, FOREVER),
+            dist: pb.activation("refine.dist", grid.cells() as u64 * 4, 0, FOREVER),
+            ctrl: pb.activation("refine.ctrl", ctrl.len() as u64 * 4, 0, FOREVER),
+        };
+        let ugrid = pb.uniform::<GridParams>("grid");
+        let uparams = pb.uniform::<RefineParams>("refine");
+        pb.readback(ctrl.len() as u64 * 4 + 256);
+        let pool = pb.build(ctx)?;
+        pool.write_uniform(ctx, ugrid, &grid.params());
+        pool.write_uniform(ctx, uparams, &params);
+        pool.write(ctx, tensors.basis, &basis)?;
+        let dispatch = dispatch(ctx, &pool, ugrid, uparams, params.n_curves, &tensors)?;
+        Ok(Self {
+            pool,
+            grid: *grid,
+            params,
+            tensors,
+            dispatch,
+        })
+    }
+
+    /// Refines `ctrl` (`[n_curves][n_ctrl][2]`) against `dist`; returns the refined points.
+    pub fn run(&self, ctx: &GpuContext, dist: &[f32], ctrl: &[f32]) -> Result<Vec<f32>> {
+        let basis = vec![0.0; (self.params.n_samples * self.params.n_ctrl) as usize];
+        check(&self.params, &self.grid.params(), &basis, dist, ctrl)?;
+        let t = &self.tensors;
+        self.pool.write(ctx, t.dist, dist)?;
+        self.pool.write(ctx, t.ctrl, ctrl)?;
+        let out = submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            std::slice::from_ref(&self.dispatch),
+            None,
+            &[t.ctrl],
+        )?;
+        Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+    }
+
+    /// Tensors (tests poison the control points' buffer).
+    pub fn tensors(&self) -> &RefineTensors {
+        &self.tensors
+    }
+
+    /// The pool.
+    pub fn pool(&self) -> &Pool {
+        &self.pool
+    }
+
+    /// The recorded dispatch (benches time it).
+    pub fn dispatch(&self) -> &Dispatch {
+        &self.dispatch
+    }
+}
