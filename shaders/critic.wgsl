@@ -1,5 +1,6 @@
-// Trajectory critic: mean bilinear exp(-d/lambda) along each candidate, rejection through occupied
-// cells, argmin. One workgroup; invocations stride over candidates. CPU twin: critic_cpu.
+// Trajectory critic: mean bilinear exp(-d/lambda) along each candidate (with view_cost: the costmap
+// C), rejection through occupied cells, argmin. One workgroup; invocations stride over
+// candidates. CPU twin: critic_cpu_on.
 
 @group(0) @binding(0) var<uniform> grid: GridParams;
 @group(0) @binding(1) var<uniform> cfg: CriticParams;
@@ -8,6 +9,7 @@
 @group(0) @binding(4) var<storage, read_write> state: array<u32>;
 @group(0) @binding(5) var<storage, read_write> scores: array<f32>;
 @group(0) @binding(6) var<storage, read_write> best: array<i32>;
+@group(0) @binding(7) var<storage, read_write> cost: array<f32>;
 
 const WG: u32 = 64u;
 var<workgroup> wg_score: array<f32, 64>;
@@ -32,6 +34,21 @@ fn sample_prox(x: f32, y: f32) -> f32 {
     let wc = fc - f32(c0);
     let top = prox(r0, c0) * (1.0 - wc) + prox(r0, c1) * wc;
     let bot = prox(r1, c0) * (1.0 - wc) + prox(r1, c1) * wc;
+    return top * (1.0 - wr) + bot * wr;
+}
+
+// Bilinear costmap value (CPU twin: critic::sample_grid).
+fn sample_cost(x: f32, y: f32) -> f32 {
+    let fr = clamp((grid.x_max - x) / grid.res - 0.5, 0.0, f32(grid.rows - 1u));
+    let fc = clamp((grid.y_max - y) / grid.res - 0.5, 0.0, f32(grid.cols - 1u));
+    let r0 = u32(floor(fr));
+    let c0 = u32(floor(fc));
+    let r1 = min(r0 + 1u, grid.rows - 1u);
+    let c1 = min(c0 + 1u, grid.cols - 1u);
+    let wr = fr - f32(r0);
+    let wc = fc - f32(c0);
+    let top = cost[r0 * grid.cols + c0] * (1.0 - wc) + cost[r0 * grid.cols + c1] * wc;
+    let bot = cost[r1 * grid.cols + c0] * (1.0 - wc) + cost[r1 * grid.cols + c1] * wc;
     return top * (1.0 - wr) + bot * wr;
 }
 
@@ -70,7 +87,11 @@ fn score(cand: u32, out: ptr<function, f32>) -> bool {
                 return false;
             }
         }
-        sum += sample_prox(q.x, q.y);
+        if (cfg.view_cost != 0u) {
+            sum += sample_cost(q.x, q.y);
+        } else {
+            sum += sample_prox(q.x, q.y);
+        }
     }
     *out = sum / f32(cfg.n_samples);
     return true;

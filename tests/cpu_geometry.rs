@@ -682,3 +682,38 @@ fn refine_distance_gradient_matches_finite_differences() {
     }
     assert!(checked > 200);
 }
+
+/// The critic on the costmap (`view_cost`): two candidates equally far from every obstacle, one
+/// inside the camera's view and one leaving it — the plain critic scores them alike, the view cost
+/// prefers the one in view (A*'s cost on `C`); without the costmap it is a shape error.
+#[test]
+fn critic_view_cost_prefers_candidates_in_view() {
+    let cfg = GeometryConfig::default();
+    let grid = cfg.grid;
+    let g = grid.params();
+    let n = grid.cells();
+    let state = vec![FREE; n];
+    let dist = vec![f32::INFINITY; n];
+    let cost = costmap_cpu(&dist, &grid, &cfg.costmap.params(&cfg.camera)).unwrap();
+    let line = |bearing: f32| -> Vec<f32> {
+        (0..16)
+            .flat_map(|k| {
+                let r = 3.0 * k as f32 / 15.0;
+                [r * bearing.cos(), r * bearing.sin()]
+            })
+            .collect()
+    };
+    let samples = [line(0.0), line(1.2)].concat(); // straight ahead, 69° left (out of view)
+    let plain = CriticParams::new(2, 16, 1.0 / 0.3, 0.0);
+    let a = critic::critic_cpu(&plain, &g, &samples, &dist, &state).unwrap();
+    assert_eq!(
+        a.scores[0], a.scores[1],
+        "no obstacle: the plain critic cannot tell them apart"
+    );
+    let vc = plain.with_view_cost(true);
+    let b = critic::critic_cpu_on(&vc, &g, &samples, &dist, &state, Some(&cost)).unwrap();
+    assert!(b.scores[1] > b.scores[0] + 0.3, "{:?}", b.scores);
+    assert_eq!(b.best, Some(0));
+    assert!(critic::critic_cpu_on(&vc, &g, &samples, &dist, &state, None).is_err());
+    assert!(critic::critic_cpu_on(&vc, &g, &samples, &dist, &state, Some(&cost[1..])).is_err());
+}

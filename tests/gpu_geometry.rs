@@ -292,12 +292,14 @@ fn critic_gpu_matches_cpu() {
     let _g = gpu_lock();
     let ctx = ctx();
     let mut rng = Rng::fresh("critic_gpu");
-    for (rows, cols, n_curves, n_samples, min_clearance) in [
-        (64u32, 64u32, 16u32, 32u32, 0.0f32),
-        (23, 41, 7, 9, 0.0),
-        (64, 64, 130, 5, 0.0),
-        (64, 64, 40, 32, 0.25),
-        (37, 29, 9, 17, 0.11),
+    for (rows, cols, n_curves, n_samples, min_clearance, view_cost) in [
+        (64u32, 64u32, 16u32, 32u32, 0.0f32, false),
+        (23, 41, 7, 9, 0.0, false),
+        (64, 64, 130, 5, 0.0, false),
+        (64, 64, 40, 32, 0.25, false),
+        (37, 29, 9, 17, 0.11, false),
+        (64, 64, 16, 32, 0.0, true),
+        (31, 43, 11, 13, 0.15, true),
     ] {
         let grid = GridSpec {
             rows,
@@ -311,8 +313,10 @@ fn critic_gpu_matches_cpu() {
             .collect();
         let sq = edt::edt_sq_cpu(&state, rows as usize, cols as usize).unwrap();
         let dist: Vec<f32> = sq.iter().map(|&s| edt::sq_to_metres(s, 0.1)).collect();
-        let p = CriticParams::new(n_curves, n_samples, 1.0 / 0.3, min_clearance);
+        let p = CriticParams::new(n_curves, n_samples, 1.0 / 0.3, min_clearance)
+            .with_view_cost(view_cost);
         let k = CriticGpu::new(&ctx, &grid, p).unwrap();
+        let cost: Vec<f32> = (0..rows * cols).map(|_| rng.f32()).collect();
         let mut samples = Vec::new();
         for _ in 0..n_curves {
             let (gx, gy) = (rng.range(0.5, 7.0), rng.range(-4.0, 4.0));
@@ -325,8 +329,26 @@ fn critic_gpu_matches_cpu() {
         samples[3] = f32::NAN; // candidate 0 carries a non-finite sample: rejected
         k.pool().fill_u32(&ctx, k.tensors().scores, POISON).unwrap();
         k.pool().fill_u32(&ctx, k.tensors().best, POISON).unwrap();
-        let gpu = k.run(&ctx, &samples, &dist, &state).unwrap();
-        let cpu = critic::critic_cpu(&p, &grid.params(), &samples, &dist, &state).unwrap();
+        let gpu = k
+            .run_on(&ctx, &samples, &dist, &state, Some(&cost))
+            .unwrap();
+        let cpu = critic::critic_cpu_on(&p, &grid.params(), &samples, &dist, &state, Some(&cost))
+            .unwrap();
+        if view_cost {
+            // Scored on the costmap, not the proximity: the scores differ from the plain critic's.
+            let plain = CriticParams::new(n_curves, n_samples, 1.0 / 0.3, min_clearance);
+            let c0 = critic::critic_cpu(&plain, &grid.params(), &samples, &dist, &state).unwrap();
+            assert!(
+                cpu.scores
+                    .iter()
+                    .zip(&c0.scores)
+                    .any(|(a, b)| a.is_finite() && a != b)
+            );
+            assert!(
+                k.run(&ctx, &samples, &dist, &state).is_err(),
+                "view cost needs the costmap"
+            );
+        }
         assert!(cpu.scores[0].is_infinite());
         for (a, b) in gpu.scores.iter().zip(&cpu.scores) {
             assert!(a == b || (a - b).abs() <= 1e-5, "score {a} vs {b}");

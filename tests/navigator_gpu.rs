@@ -239,9 +239,9 @@ fn gpu_plan_equals_cpu_plan_on_trained_heads() {
     }
 }
 
-/// The clearance refinement on both backends (the shipped heads, the demo scene and a frame
-/// with a wall 1.5 m ahead): the same plan, and the refinement moved candidates (a plan without
-/// it differs).
+/// The clearance refinement and the critic on the costmap (`critic_view_cost`) on both backends
+/// (the shipped heads, the demo scene, three goals): the same plan, and the refinement moved
+/// candidates (a plan without it differs).
 #[test]
 fn gpu_plan_equals_cpu_plan_with_refinement() {
     let _g = gpu_lock();
@@ -257,6 +257,7 @@ fn gpu_plan_equals_cpu_plan_with_refinement() {
     };
     let cfg = NavigatorConfig {
         refine_clearance: 0.35,
+        critic_view_cost: true,
         ..plain.clone()
     };
     let cam = cfg.geometry.camera;

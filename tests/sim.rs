@@ -438,6 +438,9 @@ fn result(
                 speed: if hard { 0.4 } else { 0.05 },
                 hard,
                 time: 0.0,
+                mode: None,
+                bearing_deg: None,
+                plan_clearance: None,
             })
             .collect(),
         time: 10.0,

@@ -1,6 +1,7 @@
 //! Trajectory critic: `J(τ) = mean over samples of exp(−d(x)/λ_d)`, with `exp(−d/λ)` interpolated
 //! bilinearly between cell centres (interpolating the bounded proximity rather than `d` keeps
-//! "no obstacle" = `+∞` harmless). A candidate with any sample in an occupied cell, any sample
+//! "no obstacle" = `+∞` harmless) — or, with `view_cost`, of the costmap `C = max(exp(−d/λ), ρ)`
+//! so that leaving the camera's view costs too. A candidate with any sample in an occupied cell, any sample
 //! closer to an obstacle than the footprint's clearance (`min_clearance`, relaxed to the start's
 //! own distance when the robot is already closer), or any non-finite sample, is rejected (score
 //! `+∞`). The best is the lowest score, ties to the lowest
@@ -30,6 +31,7 @@ crate::gpu_struct! {
         pub n_samples: u32,
         pub inv_lambda: f32,
         pub min_clearance: f32,
+        pub view_cost: u32,
     }
 }
 
@@ -37,7 +39,16 @@ impl CriticParams {
     /// `n_curves` candidates of `n_samples` points each, the costmap's `1/λ_d` and the clearance
     /// (m) below which a sample rejects its candidate.
     pub const fn new(n_curves: u32, n_samples: u32, inv_lambda: f32, min_clearance: f32) -> Self {
-        Self::from_fields(n_curves, n_samples, inv_lambda, min_clearance)
+        Self::from_fields(n_curves, n_samples, inv_lambda, min_clearance, 0)
+    }
+
+    /// The same critic scoring each sample on the costmap `C = max(exp(−d/λ), ρ)` (bilinear
+    /// between cell centres) instead of `exp(−d/λ)` alone, so a candidate that leaves the
+    /// camera's view costs as it does for A* on `C` (`view_cost = 1`; the kernel then reads the
+    /// costmap, [`critic_cpu_on`] takes it).
+    pub const fn with_view_cost(mut self, on: bool) -> Self {
+        self.view_cost = on as u32;
+        self
     }
 }
 
@@ -95,6 +106,22 @@ pub fn far_outside(g: &GridParams, x: f32, y: f32) -> bool {
     x > g.x_max + ex || x < g.x_max - 2.0 * ex || y > g.y_max + ey || y < g.y_max - 2.0 * ey
 }
 
+/// Bilinear value of a per-cell grid at a robot-frame point (edges clamped), as
+/// [`sample_proximity`] interpolates.
+pub fn sample_grid(g: &GridParams, grid: &[f32], x: f32, y: f32) -> f32 {
+    let fr = ((g.x_max - x) / g.res - 0.5).clamp(0.0, (g.rows - 1) as f32);
+    let fc = ((g.y_max - y) / g.res - 0.5).clamp(0.0, (g.cols - 1) as f32);
+    let r0 = fr.floor() as u32;
+    let c0 = fc.floor() as u32;
+    let r1 = (r0 + 1).min(g.rows - 1);
+    let c1 = (c0 + 1).min(g.cols - 1);
+    let (wr, wc) = (fr - r0 as f32, fc - c0 as f32);
+    let e = |r: u32, c: u32| grid[(r * g.cols + c) as usize];
+    let top = e(r0, c0) * (1.0 - wc) + e(r0, c1) * wc;
+    let bot = e(r1, c0) * (1.0 - wc) + e(r1, c1) * wc;
+    top * (1.0 - wr) + bot * wr
+}
+
 /// CPU reference of `critic.wgsl`. `samples` is `[n_curves][n_samples][2]` (robot frame, m);
 /// `dist` the EDT in metres; `state` the occupancy grid.
 pub fn critic_cpu(
@@ -104,7 +131,31 @@ pub fn critic_cpu(
     dist: &[f32],
     state: &[u32],
 ) -> Result<CriticResult> {
+    critic_cpu_on(p, g, samples, dist, state, None)
+}
+
+/// [`critic_cpu`] with the costmap `cost` that a critic with `view_cost` set scores on
+/// ([`CriticParams::with_view_cost`]; required then).
+pub fn critic_cpu_on(
+    p: &CriticParams,
+    g: &GridParams,
+    samples: &[f32],
+    dist: &[f32],
+    state: &[u32],
+    cost: Option<&[f32]>,
+) -> Result<CriticResult> {
     let cells = (g.rows * g.cols) as usize;
+    let cost = match (p.view_cost != 0, cost) {
+        (false, _) => None,
+        (true, Some(c)) if c.len() == cells => Some(c),
+        (true, c) => {
+            return Err(Error::Shape {
+                what: "critic costmap",
+                expected: format!("{cells} cells"),
+                got: c.map_or("none".into(), |c| c.len().to_string()),
+            });
+        }
+    };
     if dist.len() != cells || state.len() != cells {
         return Err(Error::Shape {
             what: "critic grids",
@@ -145,7 +196,10 @@ pub fn critic_cpu(
                 rejected = true;
                 break;
             }
-            sum += sample_proximity(g, dist, p.inv_lambda, x, y);
+            sum += match cost {
+                Some(c) => sample_grid(g, c, x, y),
+                None => sample_proximity(g, dist, p.inv_lambda, x, y),
+            };
         }
         scores.push(if rejected {
             f32::INFINITY
@@ -179,6 +233,8 @@ pub struct CriticTensors {
     pub scores: TensorId,
     /// Output best index (i32, −1 = none).
     pub best: TensorId,
+    /// The costmap (f32 per cell), read when `view_cost` is set.
+    pub cost: TensorId,
 }
 
 /// The critic dispatch (one workgroup).
@@ -201,6 +257,7 @@ pub fn dispatch(
             (4, pool.binding(t.state)),
             (5, pool.binding(t.scores)),
             (6, pool.binding(t.best)),
+            (7, pool.binding(t.cost)),
         ],
     )?;
     Ok(Dispatch {
@@ -246,6 +303,7 @@ impl CriticGpu {
             state: pb.activation("critic.state", cells * 4, 0, FOREVER),
             scores: pb.activation("critic.scores", params.n_curves as u64 * 4, 0, FOREVER),
             best: pb.activation("critic.best", 4, 0, FOREVER),
+            cost: pb.activation("critic.cost", cells * 4, 0, FOREVER),
         };
         let ugrid = pb.uniform::<GridParams>("grid");
         let uparams = pb.uniform::<CriticParams>("critic");
@@ -271,7 +329,31 @@ impl CriticGpu {
         dist: &[f32],
         state: &[u32],
     ) -> Result<CriticResult> {
+        self.run_on(ctx, samples, dist, state, None)
+    }
+
+    /// [`run`](Self::run) with the costmap a `view_cost` critic scores on (required then).
+    pub fn run_on(
+        &self,
+        ctx: &GpuContext,
+        samples: &[f32],
+        dist: &[f32],
+        state: &[u32],
+        cost: Option<&[f32]>,
+    ) -> Result<CriticResult> {
         let cells = self.grid.cells();
+        if self.params.view_cost != 0 {
+            match cost {
+                Some(c) if c.len() == cells => self.pool.write(ctx, self.tensors.cost, c)?,
+                c => {
+                    return Err(Error::Shape {
+                        what: "critic costmap",
+                        expected: format!("{cells} cells"),
+                        got: c.map_or("none".into(), |c| c.len().to_string()),
+                    });
+                }
+            }
+        }
         if dist.len() != cells || state.len() != cells {
             return Err(Error::Shape {
                 what: "critic grids",

@@ -291,7 +291,8 @@ impl GpuPipeline {
                 cfg.samples,
                 1.0 / geo_cfg.costmap.lambda_d,
                 cfg.critic_clearance,
-            ),
+            )
+            .with_view_cost(cfg.critic_view_cost),
         );
         let gt: &GeometryTensors = geometry.tensors();
         let glue = |entry: &'static str,
@@ -380,6 +381,7 @@ impl GpuPipeline {
             state: gt.edt.state,
             scores,
             best,
+            cost: gt.cost,
         };
         let crit = critic::dispatch(&ctx, &pool, crit_grid_u, crit_u, &critic_t)?;
 

@@ -83,6 +83,9 @@ pub struct NavigatorConfig {
     /// The critic also rejects a candidate with a sample closer than this (m) to an obstacle
     /// (the EDT at its cell); 0 = the paper's critic (only samples in occupied cells reject).
     pub critic_clearance: f32,
+    /// The critic scores candidates on the costmap `C = max(exp(−d/λ), ρ)` — A*'s cost, where
+    /// leaving the camera's view costs — instead of the paper's `exp(−d/λ)` alone.
+    pub critic_view_cost: bool,
     /// Clearance refinement of the candidates before the critic
     /// ([`crate::geometry::refine`]): samples closer than this (m) to an obstacle push their
     /// control points away. 0 = the paper's planner.
@@ -241,6 +244,7 @@ impl Default for NavigatorConfig {
             goal_source: GoalSource::Egress,
             min_local_goal: 0.5,
             critic_clearance: 0.0,
+            critic_view_cost: false,
             refine_clearance: 0.0,
             refine_iters: 8,
             min_valid_depth: 0.05,
@@ -1044,8 +1048,16 @@ impl Navigator {
             self.cfg.samples,
             1.0 / self.cfg.geometry.costmap.lambda_d,
             self.cfg.critic_clearance,
-        );
-        let cr = critic::critic_cpu(&cp, &grid.params(), &samples, &geo.dist, &geo.occupancy)?;
+        )
+        .with_view_cost(self.cfg.critic_view_cost);
+        let cr = critic::critic_cpu_on(
+            &cp,
+            &grid.params(),
+            &samples,
+            &geo.dist,
+            &geo.occupancy,
+            Some(&geo.cost),
+        )?;
         timings.critic = ms(t);
         Ok(FrameOut {
             local_goal: gt,

@@ -343,6 +343,22 @@ impl RunConfig {
     }
 }
 
+/// The kind of a planner's answer ([`PlannerOutput`] without its data).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DriveMode {
+    /// Following a trajectory.
+    Trajectory,
+    /// Rotating towards the goal.
+    Rotate,
+    /// Rotating to one side.
+    Turn,
+    /// Standing still.
+    Stop,
+    /// Backing up.
+    Reverse,
+}
+
 /// One contact onset.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Contact {
@@ -354,6 +370,19 @@ pub struct Contact {
     pub hard: bool,
     /// Simulated time (s).
     pub time: f32,
+    /// What the robot was doing (the planner's last answer); `None` in older records.
+    #[serde(default)]
+    pub mode: Option<DriveMode>,
+    /// Where the obstacle was, robot frame (degrees, 0 = straight ahead, + = left): within the
+    /// camera's half field of view the planner could have seen it.
+    /// `None` when the contact had no normal, or in older records.
+    #[serde(default)]
+    pub bearing_deg: Option<f32>,
+    /// The trajectory being followed: its least true clearance (m, from the robot centre to the
+    /// nearest obstacle surface) — below the robot's radius the plan itself ran into the
+    /// obstacle, above it the robot left the plan. `None` outside trajectory mode.
+    #[serde(default)]
+    pub plan_clearance: Option<f32>,
 }
 
 /// Result of one episode.
@@ -490,6 +519,8 @@ pub(crate) struct Drive {
     plan_ms: f64,
     next_plan: f32,
     frame_no: u64,
+    /// The pose the last answer was planned from (its trajectory's frame).
+    plan_pose: Pose2,
 }
 
 impl Drive {
@@ -501,6 +532,7 @@ impl Drive {
             length: 0.0,
             vel: [0.0; 2],
             mode: PlannerOutput::Stop,
+            plan_pose: start,
             robot_path: vec![p],
             plans: Vec::new(),
             calls: 0,
@@ -555,6 +587,28 @@ impl Drive {
 
     /// Asks `planner` (timed, recorded when configured) and keeps a trajectory in the world
     /// frame for the tracker.
+    /// The last answer's kind, for the contact records.
+    pub(crate) fn drive_mode(&self) -> DriveMode {
+        match self.mode {
+            PlannerOutput::Trajectory(_) => DriveMode::Trajectory,
+            PlannerOutput::Rotate => DriveMode::Rotate,
+            PlannerOutput::Turn(_) => DriveMode::Turn,
+            PlannerOutput::Stop => DriveMode::Stop,
+            PlannerOutput::Reverse(_) => DriveMode::Reverse,
+        }
+    }
+
+    /// The least true clearance along the trajectory being followed (see
+    /// [`Contact::plan_clearance`]).
+    pub(crate) fn plan_clearance(&self, scene: &Scene) -> Option<f32> {
+        let PlannerOutput::Trajectory(tr) = &self.mode else {
+            return None;
+        };
+        tr.iter()
+            .map(|q| scene.clearance(self.plan_pose.to_odom(*q)))
+            .reduce(f32::min)
+    }
+
     pub(crate) fn plan(
         &mut self,
         planner: &mut dyn Planner,
@@ -563,6 +617,7 @@ impl Drive {
     ) -> Result<()> {
         let t0 = Instant::now();
         self.mode = planner.plan(obs)?;
+        self.plan_pose = self.pose;
         self.plan_ms += t0.elapsed().as_secs_f64() * 1e3;
         self.calls += 1;
         if cfg.record_plans {
@@ -696,6 +751,12 @@ pub fn run_episode(
                 speed: out.approach_speed,
                 hard: out.approach_speed >= spec.hard_speed,
                 time: t,
+                mode: Some(d.drive_mode()),
+                bearing_deg: out.contact_normal.map(|n| {
+                    let to = d.pose.to_robot(p - n);
+                    to.y.atan2(to.x).to_degrees()
+                }),
+                plan_clearance: d.plan_clearance(scene),
             });
         }
         contact_since_plan |= out.contact;

@@ -163,6 +163,9 @@ struct PlannerOpts {
     /// obstacle.
     #[arg(long)]
     critic_clearance: Option<f32>,
+    /// tinynav planner: the critic scores on the costmap C (A*'s cost: leaving the view costs).
+    #[arg(long)]
+    critic_view_cost: bool,
     /// tinynav planner: refine the candidates towards this clearance (m) from obstacles before
     /// the critic (0 = off, the paper's planner).
     #[arg(long)]
@@ -915,6 +918,7 @@ fn make_planner(
     if let Some(c) = opts.refine_clearance {
         nav_cfg.refine_clearance = c;
     }
+    nav_cfg.critic_view_cost |= opts.critic_view_cost;
     if let Some(n) = opts.refine_iters {
         nav_cfg.refine_iters = n;
     }
@@ -985,6 +989,46 @@ fn make_planner(
             .collect();
             if !ablated.is_empty() {
                 name = format!("{name}, ablation: {}", ablated.join(", "));
+            }
+            // Settings off their defaults go in the name too, so `tinynav merge` refuses shards
+            // of differently configured runs and the tables say what ran.
+            let d = tinynav::NavigatorConfig::default();
+            let mut set: Vec<String> = Vec::new();
+            if let Some(h) = &opts.heads {
+                set.push(format!("heads {}", h.display()));
+            }
+            if nav_cfg.critic_clearance != d.critic_clearance {
+                set.push(format!("critic clearance {} m", nav_cfg.critic_clearance));
+            }
+            if nav_cfg.critic_view_cost != d.critic_view_cost {
+                set.push(format!("critic view cost {}", nav_cfg.critic_view_cost));
+            }
+            if nav_cfg.refine_clearance > 0.0 && nav_cfg.refine_iters > 0 {
+                set.push(format!(
+                    "refine {} m × {}",
+                    nav_cfg.refine_clearance, nav_cfg.refine_iters
+                ));
+            }
+            if nav_cfg.min_local_goal != d.min_local_goal {
+                set.push(format!("min local goal {} m", nav_cfg.min_local_goal));
+            }
+            if nav_cfg.recovery.back_up_frames != d.recovery.back_up_frames {
+                set.push(format!(
+                    "back-up frames {}",
+                    nav_cfg.recovery.back_up_frames
+                ));
+            }
+            if nav_cfg.geometry.depth_filter != d.geometry.depth_filter {
+                set.push("depth median".into());
+            }
+            if nav_cfg.geometry.occupancy.min_points != d.geometry.occupancy.min_points {
+                set.push(format!(
+                    "min points {}",
+                    nav_cfg.geometry.occupancy.min_points
+                ));
+            }
+            if !set.is_empty() {
+                name = format!("{name}, {}", set.join(", "));
             }
             let precision = if opts.bf16 {
                 if opts.backend == Backend::Gpu {
