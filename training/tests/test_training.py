@@ -342,3 +342,36 @@ def test_ablations_retrain_only_the_generator_and_record_their_inputs(tmp_path):
     assert gt["delta"].shape == (96, 1, 6, 2) and gt["clipped"] < 0.05
     with pytest.raises(SystemExit, match="has no"):
         main(common + ["--work", str(tmp_path / "x"), "--out", aout, "--from-work", str(tmp_path / "nothing")])
+
+
+def test_torchrun_two_processes_match_one(tmp_path):
+    """The same tiny run in one process and as 2 gloo ranks under torchrun: every phase's loss
+    history agrees within 1e-5 relative (the N-rank step is the one-process step on the whole
+    batch up to float summation order: the same batches and noise on every rank, each rank's slice
+    weighted by its share, gradients summed), and both export heads."""
+    import subprocess
+    import sys
+
+    data = _write_synthetic(str(tmp_path / "data"), n=96)
+    common = ["--data", data, "--epochs-egress", "3", "--epochs-navpred", "2", "--epochs-generator", "3",
+              "--paths", "2", "--threads", "1"]
+    one_w, one_o = str(tmp_path / "w1"), str(tmp_path / "o1")
+    main(common + ["--work", one_w, "--out", one_o])
+    two_w, two_o = str(tmp_path / "w2"), str(tmp_path / "o2")
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+                        "-m", "tinynav_training.train"] + common + ["--work", two_w, "--out", two_o],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    worst = 0.0
+    for k in ("egress", "navpred", "generator"):
+        h1 = torch.load(os.path.join(one_w, f"{k}.pt"), weights_only=False)["hist"]
+        h2 = torch.load(os.path.join(two_w, f"{k}.pt"), weights_only=False)["hist"]
+        assert len(h1) == len(h2)
+        for a, b in zip(h1, h2):
+            worst = max(worst, abs(a - b) / max(abs(a), 1e-12))
+    print(f"torchrun 2 ranks vs 1 process: worst relative loss difference {worst:.2e}")
+    assert worst <= 1e-5, worst
+    j1 = json.load(open(os.path.join(one_o, "heads.json")))
+    j2 = json.load(open(os.path.join(two_o, "heads.json")))
+    assert (j1["training"]["processes"], j2["training"]["processes"]) == (1, 2)

@@ -17,6 +17,17 @@ Each phase writes a checkpoint per epoch under --work and is skipped when its fi
 exists, so an interrupted run resumes where it stopped. Deterministic for a given seed (CPU).
 
   python -m tinynav_training.train --data DIR --work DIR --out weights/ [--epochs-scale 1.0]
+
+Across processes with PyTorch's launcher (DDP semantics; gloo on CPU, NCCL with GPUs):
+
+  torchrun --nproc-per-node N -m tinynav_training.train --data DIR --work DIR --out weights/
+
+Every rank draws the same shuffled batches and the same noise; each computes the loss on its
+contiguous slice of the batch, weighted by the slice's share, and the gradients are summed over
+the ranks (all_reduce) — so a step is the one-process step on the whole batch, up to float
+summation order. The label, target and validation phases run on every rank (deterministic);
+rank 0 alone writes checkpoints and the export, the others wait for it (checkpoints resume either
+way: one process or N).
 """
 import argparse
 import json
@@ -26,6 +37,7 @@ import time
 
 import numpy as np
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F
 
 from . import losses as L
@@ -41,8 +53,21 @@ class TrainError(RuntimeError):
     pass
 
 
+def world():
+    """(rank, world size): under torchrun the process group's, else (0, 1)."""
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def barrier():
+    if world()[1] > 1:
+        dist.barrier()
+
+
 def log(msg):
-    print(msg, flush=True)
+    if world()[0] == 0:
+        print(msg, flush=True)
 
 
 def bar(phase, epoch, epochs, i, n, loss, t0):
@@ -73,9 +98,12 @@ class Phase:
         return None
 
     def save(self, state):
-        tmp = self.path + ".tmp"
-        torch.save(state, tmp)
-        os.replace(tmp, self.path)
+        """Rank 0 writes (atomically); every rank returns once the file is there."""
+        if world()[0] == 0:
+            tmp = self.path + ".tmp"
+            torch.save(state, tmp)
+            os.replace(tmp, self.path)
+        barrier()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -173,19 +201,36 @@ def fit(name, m, tr, epochs, work, gen, lr, bs, loss_of, clip=None, prepare=None
     t0 = time.time()
     if start < epochs and prepare is not None:
         prepare()
+    rank, size = world()
     for ep in range(start, epochs):
         bl = batches(tr, bs, gen)
         tot = 0.0
         for i, b in enumerate(bl):
-            loss = loss_of(b)
-            check_finite(name, loss)
+            if size > 1:
+                # This rank's slice of the batch; the loss weighted by its share, so the summed
+                # gradients are the whole batch's mean-loss gradient.
+                sel = torch.tensor_split(torch.arange(len(b)), size)[rank]
+                if len(sel):
+                    loss = loss_of(b, sel) * (len(sel) / len(b))
+                else:
+                    loss = sum(p.sum() * 0.0 for p in m.parameters())
+                full = loss.detach().clone()
+                dist.all_reduce(full)
+            else:
+                loss = loss_of(b, None)
+                full = loss.detach()
+            check_finite(name, full)
             opt.zero_grad()
             loss.backward()
+            if size > 1:
+                for p in m.parameters():
+                    if p.grad is not None:
+                        dist.all_reduce(p.grad)
             if clip is not None:
                 torch.nn.utils.clip_grad_norm_(m.parameters(), clip)
             opt.step()
             sched.step()
-            tot += loss.item()
+            tot += full.item()
             bar(name, ep, epochs, i + 1, len(bl), tot / (i + 1), t0)
         hist.append(tot / len(bl))
         ph.save({"model": m.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "hist": hist,
@@ -197,7 +242,8 @@ def train_egress(heads, inp: Inputs, tr, epochs, work, gen, lr=2e-3, bs=128):
     """Cross-entropy over the patch grid against the label target."""
     m = heads.egress
 
-    def loss_of(b):
+    def loss_of(b, sel=None):
+        b = b if sel is None else b[sel]
         logits = m(*inp.egress(b)).flatten(1)
         target = inp.ds.t["egress_target"][b].flatten(1)
         return -(target * F.log_softmax(logits, -1)).sum(-1).mean()
@@ -357,7 +403,8 @@ def train_navpred(heads, inp, tr, epochs, work, gen, lam_theta, lam_c, labels, l
         cache["pos"][tr] = torch.arange(len(tr))
         log(f"[navpred] route targets of {len(tr)} frames in {time.time() - t0:.0f} s")
 
-    def loss_of(b):
+    def loss_of(b, sel=None):
+        b = b if sel is None else b[sel]
         (tk, hk), pos = cache["t"], cache["pos"]
         return navpred_loss(heads, inp, b, (tk[pos[b]], hk[pos[b]]), lam_theta, lam_c)[0]
 
@@ -463,7 +510,7 @@ def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr
     posts, deltas = targets["posterior"], targets["delta"]
     t = inp.ds.t
 
-    def loss_of(b):
+    def loss_of(b, sel=None):
         n = len(b)
         if deltas.shape[1] == m_per:
             pick = torch.arange(m_per).view(1, -1).expand(n, -1)
@@ -473,6 +520,10 @@ def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr
         # A step per target (not per frame): every frame sees the whole schedule each batch.
         step = torch.randint(10, (n, m_per), generator=gen)
         noise = torch.randn(x0.shape, generator=gen)
+        if sel is not None:
+            # The whole batch's draws (every rank the same), then this rank's rows.
+            b, x0, step, noise = b[sel], x0[sel], step[sel], noise[sel]
+            n = len(b)
         xt = sch.add_noise(x0.reshape(n * m_per, 12), noise.reshape(n * m_per, 12), step.reshape(-1))
         xt = xt.view(n, m_per, 12)
         code = generator_condition(heads, inp, b, posts, gen_input)
@@ -738,6 +789,9 @@ def main(argv=None):
                     help="no-goal exploration: retrain only the egress head with the goal conditioning zeroed "
                          "(with --from-work the other heads are the base run's)")
     a = ap.parse_args(argv)
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not dist.is_initialized():
+        # torchrun: one process per rank; gloo on the CPU, NCCL when every rank has a GPU.
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
     if a.threads:
         torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
@@ -753,8 +807,9 @@ def main(argv=None):
             src, dst = os.path.join(a.from_work, ph), os.path.join(a.work, ph)
             if not os.path.exists(src):
                 raise SystemExit(f"error: --from-work {a.from_work} has no {ph}: finish that run first")
-            if not os.path.exists(dst):
+            if not os.path.exists(dst) and world()[0] == 0:
                 shutil.copyfile(src, dst)
+        barrier()
     ablation = {"generator_targets": a.generator_targets, "generator_input": a.generator_input,
                 "velocity": not a.no_velocity, "goal": not a.no_goal}
     walls = {}
@@ -771,8 +826,10 @@ def main(argv=None):
         if prev.get("encoder") != ds.encoder or prev.get("frames") != ds.n:
             raise SystemExit(f"error: {a.work} holds a run on {prev.get('frames')} frames of encoder "
                              f"{prev.get('encoder')!r}, the data has {ds.n} of {ds.encoder!r}: use another --work")
-    with open(meta_path, "w") as f:
-        json.dump(run, f)
+    if world()[0] == 0:
+        with open(meta_path, "w") as f:
+            json.dump(run, f)
+    barrier()
     walls["load_s"] = time.time() - t0
     cfg = HeadsConfig()
     heads = TinyNavHeads(cfg)
@@ -876,10 +933,15 @@ def main(argv=None):
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
     }
-    cfg_out = export(heads, os.path.join(a.out, "heads.safetensors"), os.path.join(a.out, "heads.json"), meta)
-    if a.loss_png:
-        plot_losses(hists, a.loss_png)
-    log(json.dumps({"validation": val, "wall_s": walls, "parameters": cfg_out["parameters"]}, indent=2))
+    meta["training"]["processes"] = world()[1]
+    if world()[0] == 0:
+        cfg_out = export(heads, os.path.join(a.out, "heads.safetensors"), os.path.join(a.out, "heads.json"), meta)
+        if a.loss_png:
+            plot_losses(hists, a.loss_png)
+        log(json.dumps({"validation": val, "wall_s": walls, "parameters": cfg_out["parameters"]}, indent=2))
+    barrier()
+    if world()[1] > 1:
+        dist.destroy_process_group()
 
 
 if __name__ == "__main__":

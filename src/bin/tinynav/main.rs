@@ -341,6 +341,11 @@ enum Cmd {
         /// Extra arguments for `python3 -m tinynav_training.train` (e.g. "--epochs-scale 0.1").
         #[arg(long, default_value = "", allow_hyphen_values = true)]
         train_args: String,
+        /// Train in N processes on this machine with PyTorch's launcher (`torchrun
+        /// --standalone`, DDP: gloo on the CPU, NCCL with GPUs); the checkpoints resume either
+        /// way. Across machines, run the torchrun command of docs/SCALE.md.
+        #[arg(long, default_value_t = 1)]
+        nproc: u32,
     },
     /// Generate a scene and draw it from above (and optionally render a camera view).
     Scene {
@@ -1274,7 +1279,11 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             bf16,
             train_args,
+            nproc,
         } => {
+            if nproc == 0 {
+                return Err(Error::config("--nproc", "must be ≥ 1"));
+            }
             let t0 = std::time::Instant::now();
             let cfg = tinynav::sim::dataset::DatasetConfig {
                 frames,
@@ -1288,8 +1297,20 @@ fn run(cli: Cli) -> Result<()> {
             note!("== phase 1/2: frames + feature cache ({}) ==", fe.identity);
             export_dataset(&cfg, &data, Some(&fe), None)?;
             let t_data = t0.elapsed().as_secs_f64();
-            note!("== phase 2/2: PyTorch training (python3 -m tinynav_training.train) ==");
-            let status = std::process::Command::new("python3")
+            note!(
+                "== phase 2/2: PyTorch training (python3 -m tinynav_training.train{}) ==",
+                if nproc > 1 {
+                    format!(", {nproc} processes under torchrun")
+                } else {
+                    String::new()
+                }
+            );
+            let mut py = std::process::Command::new("python3");
+            if nproc > 1 {
+                py.args(["-m", "torch.distributed.run", "--standalone"])
+                    .arg(format!("--nproc-per-node={nproc}"));
+            }
+            let status = py
                 .args(["-m", "tinynav_training.train", "--data"])
                 .arg(&data)
                 .arg("--work")
