@@ -15,8 +15,8 @@ const WG: u32 = 64u;
 var<workgroup> wg_score: array<f32, 64>;
 var<workgroup> wg_index: array<i32, 64>;
 
-fn prox(r: u32, c: u32) -> f32 {
-    let bits = dist_bits[r * grid.cols + c];
+fn prox(i: u32) -> f32 {
+    let bits = dist_bits[i];
     if (!is_finite_bits(bits)) {
         return 0.0;
     }
@@ -24,32 +24,14 @@ fn prox(r: u32, c: u32) -> f32 {
 }
 
 fn sample_prox(x: f32, y: f32) -> f32 {
-    let fr = clamp((grid.x_max - x) / grid.res - 0.5, 0.0, f32(grid.rows - 1u));
-    let fc = clamp((grid.y_max - y) / grid.res - 0.5, 0.0, f32(grid.cols - 1u));
-    let r0 = u32(floor(fr));
-    let c0 = u32(floor(fc));
-    let r1 = min(r0 + 1u, grid.rows - 1u);
-    let c1 = min(c0 + 1u, grid.cols - 1u);
-    let wr = fr - f32(r0);
-    let wc = fc - f32(c0);
-    let top = prox(r0, c0) * (1.0 - wc) + prox(r0, c1) * wc;
-    let bot = prox(r1, c0) * (1.0 - wc) + prox(r1, c1) * wc;
-    return top * (1.0 - wr) + bot * wr;
+    let b = bilinear_at(grid, x, y);
+    return bilinear_value(b, vec4<f32>(prox(b.cells.x), prox(b.cells.y), prox(b.cells.z), prox(b.cells.w)));
 }
 
 // Bilinear costmap value (CPU twin: critic::sample_grid).
 fn sample_cost(x: f32, y: f32) -> f32 {
-    let fr = clamp((grid.x_max - x) / grid.res - 0.5, 0.0, f32(grid.rows - 1u));
-    let fc = clamp((grid.y_max - y) / grid.res - 0.5, 0.0, f32(grid.cols - 1u));
-    let r0 = u32(floor(fr));
-    let c0 = u32(floor(fc));
-    let r1 = min(r0 + 1u, grid.rows - 1u);
-    let c1 = min(c0 + 1u, grid.cols - 1u);
-    let wr = fr - f32(r0);
-    let wc = fc - f32(c0);
-    let top = cost[r0 * grid.cols + c0] * (1.0 - wc) + cost[r0 * grid.cols + c1] * wc;
-    let bot = cost[r1 * grid.cols + c0] * (1.0 - wc) + cost[r1 * grid.cols + c1] * wc;
-    return top * (1.0 - wr) + bot * wr;
+    let b = bilinear_at(grid, x, y);
+    return bilinear_value(b, vec4<f32>(cost[b.cells.x], cost[b.cells.y], cost[b.cells.z], cost[b.cells.w]));
 }
 
 // More than one window extent beyond the window's edges (CPU twin: critic::far_outside).

@@ -15,39 +15,14 @@ const MAX_CTRL: u32 = 16u;
 // Bilinear distance and gradient (d, ∂d/∂x, ∂d/∂y, 1) at (x, y); w = 0 when a corner has no
 // finite distance. CPU twin: refine::distance_and_gradient.
 fn distance_and_gradient(x: f32, y: f32) -> vec4<f32> {
-    let rr = (grid.x_max - x) / grid.res - 0.5;
-    let rc = (grid.y_max - y) / grid.res - 0.5;
-    let fr = clamp(rr, 0.0, f32(grid.rows - 1u));
-    let fc = clamp(rc, 0.0, f32(grid.cols - 1u));
-    let r0 = u32(floor(fr));
-    let c0 = u32(floor(fc));
-    let r1 = min(r0 + 1u, grid.rows - 1u);
-    let c1 = min(c0 + 1u, grid.cols - 1u);
-    let wr = fr - f32(r0);
-    let wc = fc - f32(c0);
-    let b00 = dist_bits[r0 * grid.cols + c0];
-    let b01 = dist_bits[r0 * grid.cols + c1];
-    let b10 = dist_bits[r1 * grid.cols + c0];
-    let b11 = dist_bits[r1 * grid.cols + c1];
-    if (!(is_finite_bits(b00) && is_finite_bits(b01) && is_finite_bits(b10) && is_finite_bits(b11))) {
+    let b = bilinear_at(grid, x, y);
+    let bits = vec4<u32>(dist_bits[b.cells.x], dist_bits[b.cells.y], dist_bits[b.cells.z], dist_bits[b.cells.w]);
+    if (!(is_finite_bits(bits.x) && is_finite_bits(bits.y) && is_finite_bits(bits.z) && is_finite_bits(bits.w))) {
         return vec4<f32>(0.0);
     }
-    let d00 = bitcast<f32>(b00);
-    let d01 = bitcast<f32>(b01);
-    let d10 = bitcast<f32>(b10);
-    let d11 = bitcast<f32>(b11);
-    let top = d00 * (1.0 - wc) + d01 * wc;
-    let bot = d10 * (1.0 - wc) + d11 * wc;
-    let v = top * (1.0 - wr) + bot * wr;
-    var gx = 0.0;
-    if (rr >= 0.0 && rr <= f32(grid.rows - 1u)) {
-        gx = -(bot - top) / grid.res;
-    }
-    var gy = 0.0;
-    if (rc >= 0.0 && rc <= f32(grid.cols - 1u)) {
-        gy = -((1.0 - wr) * (d01 - d00) + wr * (d11 - d10)) / grid.res;
-    }
-    return vec4<f32>(v, gx, gy, 1.0);
+    let v = bitcast<vec4<f32>>(bits);
+    let g = bilinear_gradient(b, v, grid.res);
+    return vec4<f32>(bilinear_value(b, v), g.x, g.y, 1.0);
 }
 
 @compute @workgroup_size(64, 1, 1)

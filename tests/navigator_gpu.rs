@@ -245,12 +245,7 @@ fn gpu_plan_equals_cpu_plan_on_trained_heads() {
 #[test]
 fn gpu_plan_equals_cpu_plan_with_refinement() {
     let _g = gpu_lock();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let heads = HeadsWeights::load(
-        format!("{root}/weights/heads.safetensors"),
-        format!("{root}/weights/heads.json"),
-    )
-    .unwrap();
+    let heads = tinynav::navigator::builder::shipped_heads().unwrap();
     let plain = NavigatorConfig {
         seed: 3,
         ..Default::default()

@@ -12,8 +12,8 @@
 
 use crate::error::{Error, Result};
 use crate::geometry::costmap::proximity;
-use crate::geometry::grid::GridParams;
 use crate::geometry::grid::GridSpec;
+use crate::geometry::grid::{Bilinear, GridParams};
 use crate::geometry::occupancy::OCCUPIED;
 use crate::gpu::{
     COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
@@ -63,17 +63,8 @@ pub struct CriticResult {
 
 /// Bilinear `exp(−d/λ)` at a robot-frame point (edges clamped).
 pub fn sample_proximity(g: &GridParams, dist: &[f32], inv_lambda: f32, x: f32, y: f32) -> f32 {
-    let fr = ((g.x_max - x) / g.res - 0.5).clamp(0.0, (g.rows - 1) as f32);
-    let fc = ((g.y_max - y) / g.res - 0.5).clamp(0.0, (g.cols - 1) as f32);
-    let r0 = fr.floor() as u32;
-    let c0 = fc.floor() as u32;
-    let r1 = (r0 + 1).min(g.rows - 1);
-    let c1 = (c0 + 1).min(g.cols - 1);
-    let (wr, wc) = (fr - r0 as f32, fc - c0 as f32);
-    let e = |r: u32, c: u32| proximity(dist[(r * g.cols + c) as usize], inv_lambda);
-    let top = e(r0, c0) * (1.0 - wc) + e(r0, c1) * wc;
-    let bot = e(r1, c0) * (1.0 - wc) + e(r1, c1) * wc;
-    top * (1.0 - wr) + bot * wr
+    let b = Bilinear::at(g, x, y);
+    b.value(b.corners(|i| proximity(dist[i], inv_lambda)))
 }
 
 /// Index of the lowest finite score (ties to the lowest index).
@@ -109,17 +100,8 @@ pub fn far_outside(g: &GridParams, x: f32, y: f32) -> bool {
 /// Bilinear value of a per-cell grid at a robot-frame point (edges clamped), as
 /// [`sample_proximity`] interpolates.
 pub fn sample_grid(g: &GridParams, grid: &[f32], x: f32, y: f32) -> f32 {
-    let fr = ((g.x_max - x) / g.res - 0.5).clamp(0.0, (g.rows - 1) as f32);
-    let fc = ((g.y_max - y) / g.res - 0.5).clamp(0.0, (g.cols - 1) as f32);
-    let r0 = fr.floor() as u32;
-    let c0 = fc.floor() as u32;
-    let r1 = (r0 + 1).min(g.rows - 1);
-    let c1 = (c0 + 1).min(g.cols - 1);
-    let (wr, wc) = (fr - r0 as f32, fc - c0 as f32);
-    let e = |r: u32, c: u32| grid[(r * g.cols + c) as usize];
-    let top = e(r0, c0) * (1.0 - wc) + e(r0, c1) * wc;
-    let bot = e(r1, c0) * (1.0 - wc) + e(r1, c1) * wc;
-    top * (1.0 - wr) + bot * wr
+    let b = Bilinear::at(g, x, y);
+    b.value(b.corners(|i| grid[i]))
 }
 
 /// CPU reference of `critic.wgsl`. `samples` is `[n_curves][n_samples][2]` (robot frame, m);

@@ -130,3 +130,71 @@ impl GridSpec {
         }
     }
 }
+
+/// The bilinear patch between cell centres that holds a robot-frame point (edges clamped): its
+/// four cells, the weights, and whether each axis lies inside (a clamped axis has derivative 0).
+/// One definition for the critic's and the refinement's interpolation (their shaders repeat it).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bilinear {
+    /// Row-major indices of the corners `(r0,c0), (r0,c1), (r1,c0), (r1,c1)`.
+    pub cells: [usize; 4],
+    /// Weight of the second row.
+    pub wr: f32,
+    /// Weight of the second column.
+    pub wc: f32,
+    /// The point lies between row centres (not clamped in x).
+    pub in_rows: bool,
+    /// The point lies between column centres (not clamped in y).
+    pub in_cols: bool,
+}
+
+impl Bilinear {
+    /// The patch of `(x, y)` on `g`.
+    pub fn at(g: &GridParams, x: f32, y: f32) -> Self {
+        let (rr, rc) = ((g.x_max - x) / g.res - 0.5, (g.y_max - y) / g.res - 0.5);
+        let fr = rr.clamp(0.0, (g.rows - 1) as f32);
+        let fc = rc.clamp(0.0, (g.cols - 1) as f32);
+        let r0 = fr.floor() as u32;
+        let c0 = fc.floor() as u32;
+        let r1 = (r0 + 1).min(g.rows - 1);
+        let c1 = (c0 + 1).min(g.cols - 1);
+        let i = |r: u32, c: u32| (r * g.cols + c) as usize;
+        Self {
+            cells: [i(r0, c0), i(r0, c1), i(r1, c0), i(r1, c1)],
+            wr: fr - r0 as f32,
+            wc: fc - c0 as f32,
+            in_rows: (0.0..=(g.rows - 1) as f32).contains(&rr),
+            in_cols: (0.0..=(g.cols - 1) as f32).contains(&rc),
+        }
+    }
+
+    /// The corners' values of a per-cell field, in [`cells`](Self::cells) order.
+    pub fn corners(&self, f: impl Fn(usize) -> f32) -> [f32; 4] {
+        self.cells.map(f)
+    }
+
+    /// The interpolated value of corner values `v`.
+    pub fn value(&self, v: [f32; 4]) -> f32 {
+        let top = v[0] * (1.0 - self.wc) + v[1] * self.wc;
+        let bot = v[2] * (1.0 - self.wc) + v[3] * self.wc;
+        top * (1.0 - self.wr) + bot * self.wr
+    }
+
+    /// `(∂/∂x, ∂/∂y)` (per metre) of the interpolation of `v` on a grid of resolution `res`:
+    /// rows run towards −x and columns towards −y.
+    pub fn gradient(&self, v: [f32; 4], res: f32) -> [f32; 2] {
+        let top = v[0] * (1.0 - self.wc) + v[1] * self.wc;
+        let bot = v[2] * (1.0 - self.wc) + v[3] * self.wc;
+        let gx = if self.in_rows {
+            -(bot - top) / res
+        } else {
+            0.0
+        };
+        let gy = if self.in_cols {
+            -((1.0 - self.wr) * (v[1] - v[0]) + self.wr * (v[3] - v[2])) / res
+        } else {
+            0.0
+        };
+        [gx, gy]
+    }
+}

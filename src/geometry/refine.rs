@@ -15,7 +15,7 @@
 //! CPU reference [`refine_cpu`]; GPU twin `refine.wgsl` (one invocation per candidate).
 
 use crate::error::{Error, Result};
-use crate::geometry::grid::{GridParams, GridSpec};
+use crate::geometry::grid::{Bilinear, GridParams, GridSpec};
 use crate::gpu::{
     COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
     flat_groups, pool::FOREVER, submit_and_read,
@@ -58,64 +58,44 @@ pub fn distance_and_gradient(g: &GridParams, dist: &[f32], x: f32, y: f32) -> Op
     if !(x.is_finite() && y.is_finite()) {
         return None;
     }
-    let (rr, rc) = ((g.x_max - x) / g.res - 0.5, (g.y_max - y) / g.res - 0.5);
-    let fr = rr.clamp(0.0, (g.rows - 1) as f32);
-    let fc = rc.clamp(0.0, (g.cols - 1) as f32);
-    let r0 = fr.floor() as u32;
-    let c0 = fc.floor() as u32;
-    let r1 = (r0 + 1).min(g.rows - 1);
-    let c1 = (c0 + 1).min(g.cols - 1);
-    let (wr, wc) = (fr - r0 as f32, fc - c0 as f32);
-    let d = |r: u32, c: u32| dist[(r * g.cols + c) as usize];
-    let (d00, d01, d10, d11) = (d(r0, c0), d(r0, c1), d(r1, c0), d(r1, c1));
-    if !(d00.is_finite() && d01.is_finite() && d10.is_finite() && d11.is_finite()) {
+    let b = Bilinear::at(g, x, y);
+    let v = b.corners(|i| dist[i]);
+    if !v.iter().all(|d| d.is_finite()) {
         return None;
     }
-    let top = d00 * (1.0 - wc) + d01 * wc;
-    let bot = d10 * (1.0 - wc) + d11 * wc;
-    let v = top * (1.0 - wr) + bot * wr;
-    // fr = (x_max − x)/res − ½, so ∂fr/∂x = −1/res (0 where clamped); likewise fc in y.
-    let gx = if (0.0..=(g.rows - 1) as f32).contains(&rr) {
-        -(bot - top) / g.res
-    } else {
-        0.0
-    };
-    let gy = if (0.0..=(g.cols - 1) as f32).contains(&rc) {
-        -((1.0 - wr) * (d01 - d00) + wr * (d11 - d10)) / g.res
-    } else {
-        0.0
-    };
-    Some([v, gx, gy])
+    let [gx, gy] = b.gradient(v, g.res);
+    Some([b.value(v), gx, gy])
 }
 
-/// Validates the shapes of a refinement.
+/// Validates the shapes of a refinement: the basis, distance grid and control points' lengths
+/// (values, not bytes) against `p` and `g`.
 pub fn check(
     p: &RefineParams,
     g: &GridParams,
-    basis: &[f32],
-    dist: &[f32],
-    ctrl: &[f32],
+    basis_len: usize,
+    dist_len: usize,
+    ctrl_len: usize,
 ) -> Result<()> {
     let (nc, nk, ns) = (p.n_curves as usize, p.n_ctrl as usize, p.n_samples as usize);
-    if nk < 3 || nk > MAX_CTRL as usize || ns == 0 || basis.len() != ns * nk {
+    if nk < 3 || nk > MAX_CTRL as usize || ns == 0 || basis_len != ns * nk {
         return Err(Error::Shape {
             what: "refine basis",
             expected: format!("{ns}×{nk} (3..={MAX_CTRL} control points, ≥ 1 sample)"),
-            got: format!("{}", basis.len()),
+            got: format!("{basis_len}"),
         });
     }
-    if ctrl.len() != nc * nk * 2 {
+    if ctrl_len != nc * nk * 2 {
         return Err(Error::Shape {
             what: "refine control points",
             expected: format!("{nc}×{nk}×2"),
-            got: format!("{}", ctrl.len()),
+            got: format!("{ctrl_len}"),
         });
     }
-    if dist.len() != (g.rows * g.cols) as usize {
+    if dist_len != (g.rows * g.cols) as usize {
         return Err(Error::Shape {
             what: "refine distance grid",
             expected: format!("{} cells", g.rows * g.cols),
-            got: format!("{}", dist.len()),
+            got: format!("{dist_len}"),
         });
     }
     if !(p.clearance.is_finite() && p.clearance >= 0.0) {
@@ -135,7 +115,7 @@ pub fn refine_cpu(
     dist: &[f32],
     ctrl: &mut [f32],
 ) -> Result<()> {
-    check(p, g, basis, dist, ctrl)?;
+    check(p, g, basis.len(), dist.len(), ctrl.len())?;
     let nk = p.n_ctrl as usize;
     for cand in ctrl.chunks_exact_mut(nk * 2) {
         if cand.iter().any(|v| !v.is_finite()) {
@@ -246,19 +226,24 @@ impl RefineGpu {
         if params.n_curves == 0 {
             return Err(Error::config("refine", "need at least one candidate"));
         }
+        let ctrl_len = (params.n_curves * params.n_ctrl * 2) as usize;
+        check(
+            &params,
+            &grid.params(),
+            (params.n_samples * params.n_ctrl) as usize,
+            grid.cells(),
+            ctrl_len,
+        )?;
         let basis = crate::geometry::bspline::basis_matrix(params.n_ctrl, params.n_samples);
-        let dist = vec![0.0; grid.cells()];
-        let ctrl = vec![0.0; (params.n_curves * params.n_ctrl * 2) as usize];
-        check(&params, &grid.params(), &basis, &dist, &ctrl)?;
         let mut pb = PoolBuilder::new();
         let tensors = RefineTensors {
             basis: pb.input("refine.basis", basis.len() as u64 * 4, FOREVER),
             dist: pb.activation("refine.dist", grid.cells() as u64 * 4, 0, FOREVER),
-            ctrl: pb.activation("refine.ctrl", ctrl.len() as u64 * 4, 0, FOREVER),
+            ctrl: pb.activation("refine.ctrl", ctrl_len as u64 * 4, 0, FOREVER),
         };
         let ugrid = pb.uniform::<GridParams>("grid");
         let uparams = pb.uniform::<RefineParams>("refine");
-        pb.readback(ctrl.len() as u64 * 4 + 256);
+        pb.readback(ctrl_len as u64 * 4 + 256);
         let pool = pb.build(ctx)?;
         pool.write_uniform(ctx, ugrid, &grid.params());
         pool.write_uniform(ctx, uparams, &params);
@@ -275,8 +260,9 @@ impl RefineGpu {
 
     /// Refines `ctrl` (`[n_curves][n_ctrl][2]`) against `dist`; returns the refined points.
     pub fn run(&self, ctx: &GpuContext, dist: &[f32], ctrl: &[f32]) -> Result<Vec<f32>> {
-        let basis = vec![0.0; (self.params.n_samples * self.params.n_ctrl) as usize];
-        check(&self.params, &self.grid.params(), &basis, dist, ctrl)?;
+        let p = &self.params;
+        let basis_len = (p.n_samples * p.n_ctrl) as usize;
+        check(p, &self.grid.params(), basis_len, dist.len(), ctrl.len())?;
         let t = &self.tensors;
         self.pool.write(ctx, t.dist, dist)?;
         self.pool.write(ctx, t.ctrl, ctrl)?;

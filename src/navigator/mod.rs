@@ -362,6 +362,9 @@ pub struct Navigator {
     recovery: RecoveryState,
     /// Depth converted to metres (frames given in counts), kept so a loop does not allocate.
     depth_scratch: Vec<f32>,
+    /// The clearance refinement's `[samples][8]` B-spline basis (fixed by the config; empty
+    /// when the refinement is off).
+    refine_basis: Vec<f32>,
 }
 
 /// Geometry of one encoder patch (see [`Navigator`]'s `patches`).
@@ -447,6 +450,7 @@ impl Navigator {
         let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
         size.validate(encoder.config.patch)?;
         let patches = patch_rays(&cam, size, encoder.config.patch);
+        let refine_basis = refine_basis(&cfg);
         Ok(Self {
             size,
             local_goal: {
@@ -470,6 +474,7 @@ impl Navigator {
             contacts: Vec::new(),
             recovery: RecoveryState::default(),
             depth_scratch: Vec::new(),
+            refine_basis,
         })
     }
 
@@ -514,6 +519,7 @@ impl Navigator {
                 precision,
             },
         )?;
+        let refine_basis = refine_basis(&cfg);
         Ok(Self {
             size,
             local_goal: {
@@ -530,6 +536,7 @@ impl Navigator {
             contacts: Vec::new(),
             recovery: RecoveryState::default(),
             depth_scratch: Vec::new(),
+            refine_basis,
         })
     }
 
@@ -1038,8 +1045,13 @@ impl Navigator {
                 self.cfg.refine_iters,
                 self.cfg.refine_clearance,
             );
-            let basis = bspline::basis_matrix(8, self.cfg.samples);
-            refine::refine_cpu(&rp, &grid.params(), &basis, &geo.dist, &mut ctrl)?;
+            refine::refine_cpu(
+                &rp,
+                &grid.params(),
+                &self.refine_basis,
+                &geo.dist,
+                &mut ctrl,
+            )?;
         }
         let bp = BsplineParams::new(nc, 8, self.cfg.samples);
         let samples = bspline::eval_cpu(&bp, &ctrl)?;
@@ -1102,6 +1114,15 @@ impl Navigator {
     /// Contacts currently remembered (odometry frame).
     pub fn remembered_contacts(&self) -> Vec<Vec2> {
         self.contacts.iter().map(|(q, _)| *q).collect()
+    }
+}
+
+/// The refinement's basis matrix for `cfg` (empty when it is off).
+fn refine_basis(cfg: &NavigatorConfig) -> Vec<f32> {
+    if cfg.refine_clearance > 0.0 && cfg.refine_iters > 0 {
+        bspline::basis_matrix(8, cfg.samples)
+    } else {
+        Vec::new()
     }
 }
 
