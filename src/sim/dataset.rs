@@ -33,7 +33,7 @@ use crate::sim::render::{self, Renderer, SensorNoise};
 use crate::sim::robot::RobotSpec;
 use crate::sim::robot::{self, PurePursuit};
 use crate::sim::scene::{Family, Scene};
-use crate::sim::shard::Shard;
+use crate::sim::shard::{PartSet, Shard};
 use crate::sim::{Rng, render::wrap};
 
 /// Consecutive frames drawn from one training scene.
@@ -929,17 +929,11 @@ pub fn merge_manifests(parts: &[serde_json::Value]) -> Result<serde_json::Value>
         "grid",
         "tensors",
     ];
-    let mut seen = vec![false; count as usize];
+    let mut seen = PartSet::new(count, "dataset part");
     let mut files: BTreeMap<String, u64> = BTreeMap::new();
     let (mut frames, mut walk, mut wall) = (0u64, 0u64, 0.0f64);
     for m in parts {
         let sh = part_of(m)?;
-        if sh.count != count {
-            return Err(refuse(format!(
-                "dataset parts of different splits: {}/{} beside .../{count}",
-                sh.index, sh.count
-            )));
-        }
         if let Some(k) = same.iter().find(|k| m.get(**k) != first.get(**k)) {
             return Err(refuse(format!(
                 "dataset part {}/{count} differs from part {} in {k:?}",
@@ -947,12 +941,7 @@ pub fn merge_manifests(parts: &[serde_json::Value]) -> Result<serde_json::Value>
                 part_of(first)?.index
             )));
         }
-        if std::mem::replace(&mut seen[sh.index as usize], true) {
-            return Err(refuse(format!(
-                "dataset part {}/{count} given twice",
-                sh.index
-            )));
-        }
+        seen.add(sh)?;
         let list: Vec<(String, u64)> =
             serde_json::from_value(m.get("shards").cloned().unwrap_or(Value::Null))
                 .map_err(|e| refuse(format!("part {}/{count}: shards: {e}", sh.index)))?;
@@ -968,12 +957,7 @@ pub fn merge_manifests(parts: &[serde_json::Value]) -> Result<serde_json::Value>
             .unwrap_or(0);
         wall = wall.max(m.get("wall_s").and_then(Value::as_f64).unwrap_or(0.0));
     }
-    let missing: Vec<u32> = (0..count).filter(|&k| !seen[k as usize]).collect();
-    if !missing.is_empty() {
-        return Err(refuse(format!(
-            "missing dataset parts {missing:?} of {count}"
-        )));
-    }
+    seen.finish()?;
     let want = first
         .pointer("/config/frames")
         .and_then(Value::as_u64)

@@ -67,6 +67,63 @@ impl Shard {
     }
 }
 
+/// The parts of one `K/N` split that a merge has been given (eval shards, dataset parts): refuses
+/// a part of another split, out of range or given twice, and names the missing ones.
+pub(crate) struct PartSet {
+    count: u32,
+    seen: Vec<bool>,
+    /// What a part is called in the messages ("shard", "dataset part").
+    noun: &'static str,
+}
+
+impl PartSet {
+    /// An empty set of the `count` parts of a split.
+    pub(crate) fn new(count: u32, noun: &'static str) -> Self {
+        Self {
+            count,
+            seen: vec![false; count.min(MAX_SHARDS) as usize],
+            noun,
+        }
+    }
+
+    /// Takes part `sh`.
+    pub(crate) fn add(&mut self, sh: Shard) -> Result<()> {
+        let (count, noun) = (self.count, self.noun);
+        let refuse = |why: String| Error::config("merge", why);
+        if sh.count != count {
+            return Err(refuse(format!(
+                "{noun}s of different splits: {}/{} beside .../{count}",
+                sh.index, sh.count
+            )));
+        }
+        let Some(seen) = self.seen.get_mut(sh.index as usize) else {
+            return Err(refuse(format!(
+                "{noun} {}/{count} is out of range",
+                sh.index
+            )));
+        };
+        if std::mem::replace(seen, true) {
+            return Err(refuse(format!("{noun} {}/{count} given twice", sh.index)));
+        }
+        Ok(())
+    }
+
+    /// Refuses an incomplete set, naming what is missing.
+    pub(crate) fn finish(&self) -> Result<()> {
+        let missing: Vec<usize> = (0..self.seen.len()).filter(|&k| !self.seen[k]).collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        Err(Error::config(
+            "merge",
+            format!(
+                "missing {}s {missing:?} of {}: merge needs them all",
+                self.noun, self.count
+            ),
+        ))
+    }
+}
+
 /// The shards' reports as the unsharded run's: the same episodes in the same order (scene `i`
 /// of the suite was scene `i / N` of shard `i % N`), metrics recomputed, the wall time the
 /// longest shard's. Refuses reports of different suites, planners or run settings, unsharded
@@ -88,7 +145,7 @@ pub fn merge(mut parts: Vec<SuiteReport>) -> Result<SuiteReport> {
             ))
         })?
         .count;
-    let mut seen = vec![false; count as usize];
+    let mut seen = PartSet::new(count, "shard");
     for p in &parts {
         let Some(sh) = p.shard else {
             return Err(refuse(format!("a report of {:?} is not a shard", p.suite)));
@@ -105,22 +162,9 @@ pub fn merge(mut parts: Vec<SuiteReport>) -> Result<SuiteReport> {
                 sh.index, sh.count
             )));
         }
-        if sh.count != count {
-            return Err(refuse(format!(
-                "shards of different splits: {}/{} beside .../{count}",
-                sh.index, sh.count
-            )));
-        }
-        if std::mem::replace(&mut seen[sh.index as usize], true) {
-            return Err(refuse(format!("shard {}/{count} given twice", sh.index)));
-        }
+        seen.add(sh)?;
     }
-    let missing: Vec<u32> = (0..count).filter(|&k| !seen[k as usize]).collect();
-    if !missing.is_empty() {
-        return Err(refuse(format!(
-            "missing shards {missing:?} of {count}: merge needs them all"
-        )));
-    }
+    seen.finish()?;
     let mut ids = std::collections::HashSet::new();
     for e in parts.iter().flat_map(|p| &p.episodes) {
         let id = (e.episode.family, e.episode.scene_seed, e.episode.index);
