@@ -140,6 +140,8 @@ pub(crate) struct PipelineSpec<'a> {
     pub patch_pixels: Vec<Vec2>,
     pub schedule: &'a DdpmSchedule,
     pub precision: Precision,
+    /// The clearance refinement's basis (the navigator's; empty when it is off).
+    pub refine_basis: &'a [f32],
 }
 
 impl GpuPipeline {
@@ -364,7 +366,7 @@ impl GpuPipeline {
                 let rp =
                     RefineParams::new(nc, 8, cfg.samples, cfg.refine_iters, cfg.refine_clearance);
                 pool.write_uniform(&ctx, ru, &rp);
-                pool.write(&ctx, basis, &bspline::basis_matrix(8, cfg.samples))?;
+                pool.write(&ctx, basis, spec.refine_basis)?;
                 let t = RefineTensors {
                     basis,
                     dist: gt.edt.dist,

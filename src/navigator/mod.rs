@@ -507,6 +507,7 @@ impl Navigator {
         let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
         size.validate(encoder.config.patch)?;
         let patches = patch_rays(&cfg.geometry.camera, size, encoder.config.patch);
+        let refine_basis = refine_basis(&cfg);
         let pipeline = GpuPipeline::new(
             ctx,
             &encoder,
@@ -517,9 +518,9 @@ impl Navigator {
                 patch_pixels: patches.iter().map(|p| p.pixel).collect(),
                 schedule: &schedule,
                 precision,
+                refine_basis: &refine_basis,
             },
         )?;
-        let refine_basis = refine_basis(&cfg);
         Ok(Self {
             size,
             local_goal: {
