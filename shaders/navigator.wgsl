@@ -3,7 +3,9 @@
 //   local_goal      egress logits → argmax patch → soft arg-max pixel (3×3) → its ray ∩ ground,
 //                   no farther than the observed depth → g_t; the generator's
 //                   [g_x/10, g_y/10, v, ω] row
-//   mark_contacts   remembered contacts (robot frame) → occupied cells, before the EDT
+//   mark_contacts   before the EDT: the obstacle memory's cells → occupied where the frame's
+//                   cell is unknown (memory[] then holds the frame's own occupied cells, for
+//                   the host's memory), and remembered contacts (robot frame) → occupied cells
 //   bev_input       occupancy + g_t → the navigation predictor's 5 input channels
 //   control_points  sampled residuals + g_t → 8 control points per candidate
 
@@ -22,8 +24,11 @@
 @group(0) @binding(11) var<storage, read_write> x: array<f32>;
 @group(0) @binding(12) var<storage, read_write> ctrl: array<f32>;
 @group(0) @binding(13) var<storage, read_write> depth: array<f32>;
+// In: 1 where the obstacle memory holds the cell; out: 1 where the depth saw it occupied.
+@group(0) @binding(14) var<storage, read_write> memory: array<u32>;
 
 const NO_PATCH: u32 = 0xffffffffu;
+const UNKNOWN: u32 = 0u;
 const FREE: u32 = 1u;
 const OCCUPIED: u32 = 2u;
 const OCCLUSION_TOL: f32 = 0.2;    // local_goal::OCCLUSION_TOL
@@ -143,6 +148,14 @@ fn mark_contacts(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     if (i >= p.cells) {
         return;
+    }
+    // Memory first, on the depth's own cells (memory::mark_remembered_cpu), then the contacts.
+    if (fr.memory != 0u) {
+        let s = state[i];
+        if (memory[i] != 0u && s == UNKNOWN) {
+            state[i] = OCCUPIED;
+        }
+        memory[i] = u32(s == OCCUPIED);
     }
     let q = cell_centre(i);
     for (var k = 0u; k < fr.n_contacts; k++) {

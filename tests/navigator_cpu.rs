@@ -261,6 +261,112 @@ fn collision_memory_follows_odometry_and_expires() {
     ));
 }
 
+/// Obstacle memory: the cells the depth saw occupied are marked again, moved with the odometry,
+/// where a later frame knows nothing — never where it sees free — for `obstacle_frames` frames
+/// after the last sighting; failed frames, frames without odometry and `reset` behave.
+#[test]
+fn obstacle_memory_remembers_what_left_the_view() {
+    use tinynav::Pose2;
+    use tinynav::geometry::occupancy::FREE;
+    let cfg = NavigatorConfig {
+        obstacle_frames: 3,
+        collision_frames: 0,
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let grid = cfg.geometry.grid;
+    let rgb = render_rgb(&cam, &demo_scene());
+    let depth = render_depth(&cam, &demo_scene());
+    let floor = render_depth(&cam, &[]);
+    let blind = vec![f32::NAN; depth.len()];
+    let mut nav = navigator_with(cfg.clone());
+    let goal = Vec2::new(5.0, 0.0);
+    let occupied = |p: &tinynav::Plan| -> Vec<usize> {
+        (0..p.occupancy.len())
+            .filter(|&i| p.occupancy[i] == OCCUPIED)
+            .collect()
+    };
+    let home = Pose2 {
+        x: 1.0,
+        y: -2.0,
+        yaw: 0.3,
+    };
+    let plan = |nav: &mut Navigator, d: &[f32], pose: Option<Pose2>| {
+        nav.plan_with_odometry(&rgb, d, goal, [0.3, 0.0], pose, false)
+            .unwrap()
+    };
+    // Frame 0 sees the boxes.
+    let seen = occupied(&plan(&mut nav, &depth, Some(home)));
+    assert!(
+        seen.len() > 20,
+        "the demo scene has obstacles: {}",
+        seen.len()
+    );
+    assert_eq!(nav.remembered_obstacles().len(), seen.len());
+    // Frame 1, blind, same pose: exactly the same cells.
+    assert_eq!(occupied(&plan(&mut nav, &blind, Some(home))), seen);
+    // Frame 2, the robot turned 45° left and moved: each remembered cell where odometry puts it.
+    let turned = Pose2 {
+        x: 1.2,
+        y: -1.9,
+        yaw: 0.3 + std::f32::consts::FRAC_PI_4,
+    };
+    let p = plan(&mut nav, &blind, Some(turned));
+    let mut want: Vec<usize> = seen
+        .iter()
+        .filter_map(|&i| {
+            let q = home.to_odom(grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols));
+            let r = turned.to_robot(q);
+            grid.cell_of(r.x, r.y)
+                .map(|(r, c)| (r * grid.cols + c) as usize)
+        })
+        .collect();
+    want.sort();
+    want.dedup();
+    assert!(want.len() > 10);
+    assert_eq!(occupied(&p), want);
+    // Frame 3 back home sees the floor: what it sees free stays free, unknown cells remembered.
+    let single = navigator_with(cfg.clone())
+        .plan(&rgb, &floor, goal, [0.3, 0.0])
+        .unwrap();
+    let p = plan(&mut nav, &floor, Some(home));
+    let mut free_kept = 0;
+    for &i in &seen {
+        if single.occupancy[i] == FREE {
+            assert_eq!(p.occupancy[i], FREE, "cell {i} seen free now");
+            free_kept += 1;
+        } else {
+            assert_eq!(p.occupancy[i], OCCUPIED, "cell {i} unknown now");
+        }
+    }
+    assert!(free_kept > 0 && free_kept < seen.len(), "{free_kept}");
+    // Only the depth refreshes the memory: frame 4 is past the last sighting + 3.
+    let p = plan(&mut nav, &blind, Some(home));
+    assert!(occupied(&p).is_empty(), "expired");
+    assert!(nav.remembered_obstacles().is_empty());
+    // A failed frame changes nothing; a frame without odometry uses no memory; reset forgets.
+    plan(&mut nav, &depth, Some(home));
+    let before = nav.remembered_obstacles();
+    assert!(
+        nav.plan_with_odometry(&rgb, &depth[1..], goal, [0.0; 2], Some(home), false)
+            .is_err()
+    );
+    assert_eq!(nav.remembered_obstacles(), before);
+    assert!(occupied(&plan(&mut nav, &blind, None)).is_empty());
+    assert_eq!(nav.remembered_obstacles(), before);
+    nav.reset();
+    assert!(nav.remembered_obstacles().is_empty());
+    assert!(occupied(&plan(&mut nav, &blind, Some(home))).is_empty());
+    // obstacle_frames = 0 remembers nothing.
+    let mut off = navigator_with(NavigatorConfig {
+        obstacle_frames: 0,
+        ..cfg
+    });
+    plan(&mut off, &depth, Some(home));
+    assert!(off.remembered_obstacles().is_empty());
+    assert!(occupied(&plan(&mut off, &blind, Some(home))).is_empty());
+}
+
 /// Heads whose JSON records ablated inputs (`training.inputs`) are fed as trained: zero
 /// velocity, no goal features, or the occupancy map instead of the posterior (CPU only).
 #[test]

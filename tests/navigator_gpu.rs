@@ -541,3 +541,49 @@ fn bad_frames_get_the_same_verdict_on_both_backends() {
         }
     }
 }
+
+/// Obstacle memory on the GPU (`mark_contacts` marks the remembered cells and hands back the
+/// depth's own occupied cells): the CPU's plan and the same memory, frame after frame, the robot
+/// turning away from what it saw and going blind.
+#[test]
+fn gpu_obstacle_memory_equals_cpu() {
+    let _g = gpu_lock();
+    let cfg = NavigatorConfig {
+        seed: 5,
+        obstacle_frames: 4,
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let blind = vec![f32::NAN; depth.len()];
+    let (mut cpu, mut gpu) = navigators(&cfg);
+    let goal = Vec2::new(4.0, 1.0);
+    let mut marked_blind = 0;
+    for f in 0..5 {
+        let pose = Pose2 {
+            x: 0.15 * f as f32,
+            y: 0.0,
+            yaw: 0.25 * f as f32,
+        };
+        let d = if f < 2 { &depth } else { &blind };
+        let hit = f == 3;
+        let c = cpu
+            .plan_with_odometry(&rgb, d, goal, [0.3, 0.1], Some(pose), hit)
+            .unwrap();
+        let g = gpu
+            .plan_with_odometry(&rgb, d, goal, [0.3, 0.1], Some(pose), hit)
+            .unwrap();
+        assert_same_plan(&g, &c, &format!("memory frame {f}"));
+        assert_eq!(
+            gpu.remembered_obstacles(),
+            cpu.remembered_obstacles(),
+            "frame {f}: the memories differ"
+        );
+        if f >= 2 {
+            marked_blind += g.occupancy.iter().filter(|&&s| s == 2).count();
+        }
+    }
+    eprintln!("{marked_blind} cells marked from memory on the blind frames");
+    assert!(marked_blind > 20, "the memory marked nothing: vacuous");
+}

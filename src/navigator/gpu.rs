@@ -57,6 +57,8 @@ crate::gpu_struct! {
         pub min_local_goal: f32,
         pub fallback_goal_x: f32,
         pub fallback_goal_y: f32,
+        /// 1 if `nav.memory` holds this frame's remembered cells (the obstacle memory is on).
+        pub memory: u32,
     }
 }
 
@@ -85,6 +87,9 @@ pub(crate) struct FrameOut {
     pub best_patch: Option<usize>,
     pub posterior: Vec<f32>,
     pub occupancy: Vec<u32>,
+    /// Per cell, 1 if the depth saw it occupied (before any memory); empty when the obstacle
+    /// memory is off.
+    pub seen_occupied: Vec<u32>,
     pub cost: Vec<f32>,
     pub samples: Vec<f32>,
     pub ctrl: Vec<f32>,
@@ -103,6 +108,8 @@ pub(crate) struct FrameInputs<'a> {
     pub patch_feat: &'a [f32],
     pub velocity: [f32; 2],
     pub contacts: &'a [Vec2],
+    /// The obstacle memory's cells (one flag per cell) or empty (off).
+    pub memory: &'a [u32],
     pub seed: u64,
     /// `NavigatorConfig::min_local_goal` and the goal clamped into the window that replaces a
     /// closer `g_t`.
@@ -122,6 +129,7 @@ pub(crate) struct GpuPipeline {
     frame_u: UniformId,
     contacts: TensorId,
     contact_cap: usize,
+    memory: TensorId,
     goal: TensorId,
     ctrl: TensorId,
     critic: CriticTensors,
@@ -192,6 +200,8 @@ impl GpuPipeline {
         let goal_vel = pb.activation("nav.goal_vel", 16, 0, FOREVER);
         let contact_cap = cfg.collision_frames.max(1) as usize;
         let contacts = pb.input("nav.contacts", contact_cap as u64 * 8, FOREVER);
+        // In: the remembered cells; out (after `mark_contacts`): the depth's own occupied cells.
+        let memory = pb.input("nav.memory", cells as u64 * 4, FOREVER);
         let nav_u = pb.uniform::<NavParams>("nav.params");
         let frame_u = pb.uniform::<NavFrame>("nav.frame");
         let cam_u = pb.uniform::<CameraParams>("nav.camera");
@@ -322,6 +332,7 @@ impl GpuPipeline {
                 (3, u(grid_u)),
                 (8, b(gt.edt.state)),
                 (9, b(contacts)),
+                (14, b(memory)),
             ],
         )?;
         // One workgroup: the argmax is a workgroup reduction.
@@ -434,6 +445,7 @@ impl GpuPipeline {
             frame_u,
             contacts,
             contact_cap,
+            memory,
             goal,
             ctrl,
             critic: critic_t,
@@ -497,6 +509,16 @@ impl GpuPipeline {
             let c: Vec<f32> = inp.contacts.iter().flat_map(|p| [p.x, p.y]).collect();
             pool.write(ctx, self.contacts, &c)?;
         }
+        let memory = !inp.memory.is_empty();
+        if memory {
+            if inp.memory.len() != self.cells {
+                return Err(Error::InvalidInput {
+                    what: "obstacle memory",
+                    reason: format!("{} cells, the grid has {}", inp.memory.len(), self.cells),
+                });
+            }
+            pool.write(ctx, self.memory, inp.memory)?;
+        }
         pool.write_uniform(
             ctx,
             self.frame_u,
@@ -507,6 +529,7 @@ impl GpuPipeline {
                 min_local_goal: inp.min_local_goal,
                 fallback_goal_x: inp.fallback_goal.x,
                 fallback_goal_y: inp.fallback_goal.y,
+                memory: memory as u32,
                 ..Default::default()
             },
         );
@@ -514,7 +537,7 @@ impl GpuPipeline {
         let occ = self.geometry.tensors().edt.state;
         let cost = self.geometry.tensors().cost;
         let post = *self.navpred.outs.last().expect("declared with ≥1 step");
-        let outputs = [
+        let mut outputs = vec![
             self.goal,
             post,
             occ,
@@ -524,6 +547,9 @@ impl GpuPipeline {
             self.critic.scores,
             self.critic.best,
         ];
+        if memory {
+            outputs.push(self.memory);
+        }
         let (off, len) = self.navpred.state_range;
         let timer = self.timer.as_ref().filter(|_| self.profile);
         let r = submit_and_read(
@@ -554,6 +580,10 @@ impl GpuPipeline {
             best_patch: (best_patch != u32::MAX).then_some(best_patch as usize),
             posterior: f32s(&o[1])[..self.cells].to_vec(),
             occupancy: bytemuck::cast_slice::<u8, u32>(&o[2]).to_vec(),
+            seen_occupied: o
+                .get(8)
+                .map(|m| bytemuck::cast_slice::<u8, u32>(m)[..self.cells].to_vec())
+                .unwrap_or_default(),
             cost: f32s(&o[3]),
             samples: f32s(&o[4]),
             ctrl: f32s(&o[5]),

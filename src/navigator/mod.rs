@@ -38,6 +38,7 @@ pub mod builder;
 mod depth;
 mod gpu;
 pub mod local_goal;
+pub mod memory;
 pub mod panel;
 pub mod recovery;
 pub use depth::DepthImage;
@@ -70,6 +71,10 @@ pub struct NavigatorConfig {
     pub collision_frames: u32,
     /// Distance from the robot centre to a contact point (robot radius + margin, m).
     pub contact_offset: f32,
+    /// Obstacle memory: a cell the depth saw occupied stays occupied for this many later frames
+    /// where the current frame's cell is unknown (out of view, occluded), given odometry (0 =
+    /// off; see [`memory`]).
+    pub obstacle_frames: u32,
     /// Where `g_t` comes from: the egress head (the system) or, for the paper's "no egress
     /// predictor" ablation, the episode goal clamped along its bearing into the BEV window.
     pub goal_source: GoalSource,
@@ -113,6 +118,9 @@ pub const MAX_GOAL_DISTANCE: f32 = 10_000.0;
 pub const MAX_SPEED: f32 = 100.0;
 /// The longest collision memory in frames (the GPU pipeline keeps one contact slot per frame).
 pub const MAX_COLLISION_FRAMES: u32 = 10_000;
+/// The longest obstacle memory in frames (the points it keeps are bounded anyway, by
+/// [`memory::MAX_OBSTACLE_POINTS`]).
+pub const MAX_OBSTACLE_FRAMES: u32 = 10_000;
 
 impl NavigatorConfig {
     /// Checks every field against its range and documented limit ([`MAX_CANDIDATES`],
@@ -150,6 +158,15 @@ impl NavigatorConfig {
                 format!(
                     "must be in 0..={MAX_COLLISION_FRAMES}, got {}",
                     self.collision_frames
+                ),
+            ));
+        }
+        if self.obstacle_frames > MAX_OBSTACLE_FRAMES {
+            return Err(Error::config(
+                "navigator.obstacle_frames",
+                format!(
+                    "must be in 0..={MAX_OBSTACLE_FRAMES}, got {}",
+                    self.obstacle_frames
                 ),
             ));
         }
@@ -241,6 +258,7 @@ impl Default for NavigatorConfig {
             collision_radius: 0.3,
             collision_frames: 20,
             contact_offset: 0.3,
+            obstacle_frames: 0,
             goal_source: GoalSource::Egress,
             min_local_goal: 0.5,
             critic_clearance: 0.0,
@@ -358,6 +376,11 @@ pub struct Navigator {
     frame: u64,
     /// Reported contacts: odometry-frame point and the frame they expire at.
     contacts: Vec<(Vec2, u64)>,
+    /// Occupied cells of the last frames (odometry frame), see [`memory`].
+    obstacles: memory::ObstacleMemory,
+    /// This frame's remembered cells (robot frame, one flag per cell), kept so a loop does not
+    /// allocate.
+    memory_mask: Vec<u32>,
     /// The last contact, the back-ups spent on it and the spin side (see [`recovery`]).
     recovery: RecoveryState,
     /// Depth converted to metres (frames given in counts), kept so a loop does not allocate.
@@ -365,6 +388,15 @@ pub struct Navigator {
     /// The clearance refinement's `[samples][8]` B-spline basis (fixed by the config; empty
     /// when the refinement is off).
     refine_basis: Vec<f32>,
+}
+
+/// The CPU frame's geometry branch: the filtered depth, the geometry stage's output, the depth's
+/// own occupied cells (for the obstacle memory; empty when it is off) and its time (ms).
+struct GeometryBranch<'a> {
+    depth: std::borrow::Cow<'a, [f32]>,
+    geo: GeometryOutput,
+    seen_occupied: Vec<u32>,
+    ms: f64,
 }
 
 /// Geometry of one encoder patch (see [`Navigator`]'s `patches`).
@@ -472,6 +504,8 @@ impl Navigator {
             cfg,
             frame: 0,
             contacts: Vec::new(),
+            obstacles: memory::ObstacleMemory::new(),
+            memory_mask: Vec::new(),
             recovery: RecoveryState::default(),
             depth_scratch: Vec::new(),
             refine_basis,
@@ -535,6 +569,8 @@ impl Navigator {
             cfg,
             frame: 0,
             contacts: Vec::new(),
+            obstacles: memory::ObstacleMemory::new(),
+            memory_mask: Vec::new(),
             recovery: RecoveryState::default(),
             depth_scratch: Vec::new(),
             refine_basis,
@@ -722,6 +758,18 @@ impl Navigator {
             });
         }
         let memory = self.next_contacts(odom, contact, velocity[0]);
+        // The obstacle memory's cells in this frame's robot frame (empty: off, or no odometry).
+        let mut memory_mask = std::mem::take(&mut self.memory_mask);
+        match odom.filter(|_| self.cfg.obstacle_frames > 0) {
+            Some(pose) => self.obstacles.mask(
+                &self.cfg.geometry.grid,
+                pose,
+                self.frame,
+                self.cfg.obstacle_frames,
+                &mut memory_mask,
+            ),
+            None => memory_mask.clear(),
+        }
         let contacts: Vec<Vec2> = match (odom, &memory) {
             (Some(pose), Some(m)) => m.iter().map(|(q, _)| pose.to_robot(*q)).collect(),
             _ => Vec::new(),
@@ -755,46 +803,20 @@ impl Navigator {
         let velocity = if inputs.velocity { velocity } else { [0.0; 2] };
         let seed = self.cfg.seed ^ self.frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let mut timings = StageTimings::default();
-        let out = match &self.engine {
-            Engine::Gpu(g) => {
-                let f = g.run(&FrameInputs {
-                    rgb,
-                    depth,
-                    goal_feat: &gf,
-                    patch_feat: &pf,
-                    velocity,
-                    contacts: &contacts,
-                    seed,
-                    min_local_goal: self.cfg.min_local_goal,
-                    fallback_goal: local_goal::clamp_into_window(&self.cfg.geometry.grid, goal),
-                })?;
-                if let Some(s) = f.stage_ms {
-                    [
-                        timings.encoder,
-                        timings.egress,
-                        timings.geometry,
-                        timings.navpred,
-                        timings.generator,
-                        timings.critic,
-                    ] = s;
-                }
-                f
-            }
-            Engine::Cpu(e) => crate::nn::in_pool(|| {
-                self.plan_cpu(
-                    e,
-                    rgb,
-                    depth,
-                    goal,
-                    &gf,
-                    &pf,
-                    velocity,
-                    &contacts,
-                    seed,
-                    &mut timings,
-                )
-            })?,
-        };
+        let out = self.run_engine(
+            rgb,
+            depth,
+            goal,
+            &gf,
+            &pf,
+            velocity,
+            &contacts,
+            &memory_mask,
+            seed,
+            &mut timings,
+        );
+        self.memory_mask = memory_mask;
+        let out = out?;
         let best_patch = out.best_patch.ok_or_else(|| Error::InvalidInput {
             what: "egress head output",
             reason: "no finite logit: the heads overflowed on this frame (weights or inputs far \
@@ -837,6 +859,15 @@ impl Navigator {
         // The frame succeeded: commit its collision memory and recovery state.
         if let Some(m) = memory {
             self.contacts = m;
+        }
+        if let Some(pose) = odom.filter(|_| self.cfg.obstacle_frames > 0) {
+            self.obstacles.commit(
+                &self.cfg.geometry.grid,
+                pose,
+                self.frame,
+                self.cfg.obstacle_frames,
+                &out.seen_occupied,
+            );
         }
         self.recovery = recovery_state;
         self.frame += 1;
@@ -894,6 +925,55 @@ impl Navigator {
         Some(memory)
     }
 
+    /// One frame on the navigator's backend (see [`Navigator::plan_cpu`] and `GpuPipeline::run`).
+    #[allow(clippy::too_many_arguments)]
+    fn run_engine(
+        &self,
+        rgb: &[u8],
+        depth: &[f32],
+        goal: Vec2,
+        gf: &[f32],
+        pf: &[f32],
+        velocity: [f32; 2],
+        contacts: &[Vec2],
+        memory: &[u32],
+        seed: u64,
+        timings: &mut StageTimings,
+    ) -> Result<FrameOut> {
+        match &self.engine {
+            Engine::Gpu(g) => {
+                let f = g.run(&FrameInputs {
+                    rgb,
+                    depth,
+                    goal_feat: gf,
+                    patch_feat: pf,
+                    velocity,
+                    contacts,
+                    memory,
+                    seed,
+                    min_local_goal: self.cfg.min_local_goal,
+                    fallback_goal: local_goal::clamp_into_window(&self.cfg.geometry.grid, goal),
+                })?;
+                if let Some(s) = f.stage_ms {
+                    [
+                        timings.encoder,
+                        timings.egress,
+                        timings.geometry,
+                        timings.navpred,
+                        timings.generator,
+                        timings.critic,
+                    ] = s;
+                }
+                Ok(f)
+            }
+            Engine::Cpu(e) => crate::nn::in_pool(|| {
+                self.plan_cpu(
+                    e, rgb, depth, goal, gf, pf, velocity, contacts, memory, seed, timings,
+                )
+            }),
+        }
+    }
+
     /// The CPU backend's frame: every stage's CPU reference in turn, timed per stage.
     #[allow(clippy::too_many_arguments)]
     fn plan_cpu(
@@ -906,6 +986,7 @@ impl Navigator {
         pf: &[f32],
         velocity: [f32; 2],
         contacts: &[Vec2],
+        memory: &[u32],
         seed: u64,
         timings: &mut StageTimings,
     ) -> Result<FrameOut> {
@@ -929,7 +1010,7 @@ impl Navigator {
                 let logits = self.heads.egress(&enc.tokens, gf, pf, gh, gw)?;
                 Ok((logits, t_enc, ms(t)))
             },
-            || -> Result<(std::borrow::Cow<'_, [f32]>, GeometryOutput, f64)> {
+            || -> Result<GeometryBranch<'_>> {
                 let t = Instant::now();
                 // The configured depth filter runs once: the depth clamp of g_t and the geometry
                 // stage read the same (filtered) depth, as on the GPU.
@@ -938,14 +1019,29 @@ impl Navigator {
                     depth,
                     &cam.params(),
                 )?;
+                // Memory first (on the depth's own cells), then the contacts.
+                let mut seen = Vec::new();
                 let geo = geometry_cpu_marked(&self.cfg.geometry, &depth, |occ| {
+                    if !memory.is_empty() {
+                        seen = memory::mark_remembered_cpu(occ, memory);
+                    }
                     self.mark_contacts(contacts, occ);
                 })?;
-                Ok((depth, geo, ms(t)))
+                Ok(GeometryBranch {
+                    depth,
+                    geo,
+                    seen_occupied: seen,
+                    ms: ms(t),
+                })
             },
         );
         let (logits, t_enc, t_egress) = logits?;
-        let (depth, geo, t_geo) = geo?;
+        let GeometryBranch {
+            depth,
+            geo,
+            seen_occupied,
+            ms: t_geo,
+        } = geo?;
         timings.encoder = t_enc;
         timings.geometry = t_geo;
         // The local goal g_t from the logits and the filtered depth.
@@ -1077,6 +1173,7 @@ impl Navigator {
             best_patch,
             posterior,
             occupancy: geo.occupancy,
+            seen_occupied,
             cost: geo.cost,
             samples,
             ctrl,
@@ -1104,12 +1201,18 @@ impl Navigator {
         }
     }
 
-    /// Forgets the collision memory and restarts the frame counter (a new episode): the next
+    /// Forgets the collision and obstacle memories and restarts the frame counter (a new episode): the next
     /// plans repeat those of a freshly built navigator.
     pub fn reset(&mut self) {
         self.contacts.clear();
+        self.obstacles.clear();
         self.frame = 0;
         self.recovery = RecoveryState::default();
+    }
+
+    /// Obstacle points currently remembered (odometry frame), see [`memory`].
+    pub fn remembered_obstacles(&self) -> Vec<Vec2> {
+        self.obstacles.points()
     }
 
     /// Contacts currently remembered (odometry frame).

@@ -9,8 +9,9 @@ use glam::Vec2;
 use crate::control::{Command, Limits};
 use crate::error::Result;
 use crate::geometry::occupancy::OCCUPIED;
-use crate::geometry::stage::geometry_cpu;
+use crate::geometry::stage::{geometry_cpu, geometry_cpu_marked};
 use crate::geometry::{GeometryConfig, GeometryOutput, GridSpec};
+use crate::navigator::memory::{ObstacleMemory, mark_remembered_cpu};
 use crate::navigator::{ContactReport, Navigator, Plan};
 use crate::sim::bench::{Observation, PlanDetail, Planner, PlannerOutput};
 
@@ -71,6 +72,15 @@ pub struct AstarCostmap {
     pub inflate: f32,
     /// Weight of the costmap in the step cost.
     pub cost_weight: f32,
+    /// Obstacle memory length in frames (0 = single-frame map, the paper's row); the same
+    /// memory as the navigator's [`NavigatorConfig::obstacle_frames`], so the two compare on
+    /// the same map.
+    ///
+    /// [`NavigatorConfig::obstacle_frames`]: crate::NavigatorConfig::obstacle_frames
+    pub obstacle_frames: u32,
+    memory: ObstacleMemory,
+    memory_mask: Vec<u32>,
+    frame: u64,
 }
 
 impl AstarCostmap {
@@ -80,7 +90,17 @@ impl AstarCostmap {
             geometry,
             inflate: robot_radius,
             cost_weight: 4.0,
+            obstacle_frames: 0,
+            memory: ObstacleMemory::new(),
+            memory_mask: Vec::new(),
+            frame: 0,
         }
+    }
+
+    /// With an obstacle memory of `frames` frames (see [`AstarCostmap::obstacle_frames`]).
+    pub fn with_obstacle_memory(mut self, frames: u32) -> Self {
+        self.obstacle_frames = frames;
+        self
     }
 
     /// A* towards the robot-frame `goal` on a geometry stage's output (its costmap, EDT and
@@ -248,15 +268,36 @@ pub fn astar(
 
 impl Planner for AstarCostmap {
     fn name(&self) -> String {
-        "astar-costmap".into()
+        match self.obstacle_frames {
+            0 => "astar-costmap".into(),
+            n => format!("astar-costmap (obstacle memory {n} frames)"),
+        }
     }
 
     fn needs_depth(&self) -> bool {
         true
     }
 
+    fn reset(&mut self) {
+        self.memory.clear();
+        self.frame = 0;
+    }
+
     fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
-        let geo = geometry_cpu(&self.geometry, obs.depth)?;
+        if self.obstacle_frames == 0 {
+            let geo = geometry_cpu(&self.geometry, obs.depth)?;
+            return Ok(self.plan_on(&geo, obs.goal));
+        }
+        let grid = self.geometry.grid;
+        let (frame, frames) = (self.frame, self.obstacle_frames);
+        self.memory
+            .mask(&grid, obs.pose, frame, frames, &mut self.memory_mask);
+        let mut seen = Vec::new();
+        let geo = geometry_cpu_marked(&self.geometry, obs.depth, |occ| {
+            seen = mark_remembered_cpu(occ, &self.memory_mask);
+        })?;
+        self.memory.commit(&grid, obs.pose, frame, frames, &seen);
+        self.frame += 1;
         Ok(self.plan_on(&geo, obs.goal))
     }
 }

@@ -173,6 +173,10 @@ struct PlannerOpts {
     /// tinynav planner: rounds of that refinement.
     #[arg(long)]
     refine_iters: Option<u32>,
+    /// tinynav and A*: remember the cells the depth saw occupied for this many frames where the
+    /// current frame knows nothing (out of view, occluded); 0 = single-frame map.
+    #[arg(long)]
+    obstacle_frames: Option<u32>,
     /// tinynav planner: fallback frames that back up after a contact ahead (0 = spin only).
     #[arg(long)]
     back_up_frames: Option<u32>,
@@ -927,6 +931,9 @@ fn make_planner(
     if let Some(n) = opts.refine_iters {
         nav_cfg.refine_iters = n;
     }
+    if let Some(n) = opts.obstacle_frames {
+        nav_cfg.obstacle_frames = n;
+    }
     if let Some(n) = opts.back_up_frames {
         nav_cfg.recovery.back_up_frames = n;
     }
@@ -935,17 +942,23 @@ fn make_planner(
     }
     nav_cfg.geometry.occupancy.min_points = opts.min_points;
     nav_cfg.geometry.validate()?;
+    nav_cfg.validate()?;
     let geometry = nav_cfg.geometry;
+    let obstacle_frames = nav_cfg.obstacle_frames;
     use tinynav::sim::baselines::{
         AstarCostmap, Dwa, FrontierExplorer, NavigatorPlanner, Oracle, StraightLine,
     };
     Ok(match planner {
         PlannerArg::Oracle => Box::new(|| Ok(Box::new(Oracle) as Box<dyn Planner + Send>)),
         PlannerArg::Straight => Box::new(|| Ok(Box::new(StraightLine) as Box<dyn Planner + Send>)),
-        PlannerArg::Astar => Box::new(move || {
-            let r = RobotSpec::default();
-            Ok(Box::new(AstarCostmap::new(geometry, r.radius)) as Box<dyn Planner + Send>)
-        }),
+        PlannerArg::Astar => {
+            Box::new(move || {
+                let r = RobotSpec::default();
+                Ok(Box::new(
+                    AstarCostmap::new(geometry, r.radius).with_obstacle_memory(obstacle_frames),
+                ) as Box<dyn Planner + Send>)
+            })
+        }
         PlannerArg::Dwa => Box::new(move || {
             let r = RobotSpec::default();
             Ok(Box::new(Dwa::new(geometry, r.radius, r.v_max, r.w_max)) as Box<dyn Planner + Send>)
@@ -1012,6 +1025,12 @@ fn make_planner(
                 set.push(format!(
                     "refine {} m × {}",
                     nav_cfg.refine_clearance, nav_cfg.refine_iters
+                ));
+            }
+            if nav_cfg.obstacle_frames != d.obstacle_frames {
+                set.push(format!(
+                    "obstacle memory {} frames",
+                    nav_cfg.obstacle_frames
                 ));
             }
             if nav_cfg.min_local_goal != d.min_local_goal {
