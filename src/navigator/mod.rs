@@ -19,205 +19,37 @@ use std::time::Instant;
 
 use glam::Vec2;
 
-use crate::diffusion::ddpm::{self, DdpmConfig, DdpmSchedule};
+use crate::diffusion::ddpm::DdpmSchedule;
 use crate::encoder::InputSize;
 use crate::encoder::Precision;
 use crate::encoder::cpu::CpuEncoder;
 use crate::encoder::weights::EncoderWeights;
 use crate::error::{Error, Result};
-use crate::geometry::bspline::{self, BsplineParams};
-use crate::geometry::critic::{self, CriticParams};
-use crate::geometry::occupancy::{FREE, OCCUPIED};
-use crate::geometry::refine::{self, RefineParams};
-use crate::geometry::stage::{GeometryOutput, geometry_cpu_marked};
-use crate::geometry::{GeometryConfig, GridSpec};
+use crate::geometry::GridSpec;
+use crate::geometry::bspline;
+use crate::geometry::occupancy::OCCUPIED;
 use crate::gpu::GpuContext;
 use crate::heads::{GeneratorInput, HeadsWeights};
 
 pub mod builder;
+mod config;
+mod cpu;
 mod depth;
 mod gpu;
 pub mod local_goal;
 pub mod memory;
 pub mod panel;
 pub mod recovery;
+pub use config::{
+    GoalSource, MAX_CANDIDATES, MAX_COLLISION_FRAMES, MAX_GOAL_DISTANCE, MAX_OBSTACLE_FRAMES,
+    MAX_REFINE_ITERS, MAX_SAMPLES, MAX_SPEED, NavigatorConfig,
+};
 pub use depth::DepthImage;
 use gpu::{FrameInputs, FrameOut, GpuPipeline, PipelineSpec};
 pub use gpu::{NavFrame, NavParams, SHADER};
 use local_goal::LocalGoal;
 use recovery::RecoveryState;
 pub use recovery::{Recovery, RecoveryConfig};
-
-/// Navigator settings.
-#[derive(Clone, Debug, PartialEq)]
-pub struct NavigatorConfig {
-    /// Camera, grid, occupancy and costmap settings.
-    pub geometry: GeometryConfig,
-    /// Long side of the encoder input (multiples of 14 are kept per side).
-    pub encoder_long_side: usize,
-    /// DDPM settings.
-    pub ddpm: DdpmConfig,
-    /// Candidates per frame.
-    pub candidates: u32,
-    /// Samples per candidate for the critic.
-    pub samples: u32,
-    /// Standard deviation of the goal heat-map (m).
-    pub goal_sigma: f32,
-    /// Seed of the sampler's noise (the frame counter is mixed in per call).
-    pub seed: u64,
-    /// Collision memory: cells within this radius (m) of a reported contact are occupied...
-    pub collision_radius: f32,
-    /// ... for this many frames, the current one included (0 = no collision memory).
-    pub collision_frames: u32,
-    /// Distance from the robot centre to a contact point (robot radius + margin, m).
-    pub contact_offset: f32,
-    /// Obstacle memory: a cell the depth saw occupied stays occupied for this many later frames
-    /// where the current frame's cell is unknown (out of view, occluded), given odometry (0 =
-    /// off; see [`memory`]).
-    pub obstacle_frames: u32,
-    /// Where `g_t` comes from: the egress head (the system) or, for the paper's "no egress
-    /// predictor" ablation, the episode goal clamped along its bearing into the BEV window.
-    pub goal_source: GoalSource,
-    /// A `g_t` from the egress head closer than this (m) says nothing about where to go — the
-    /// chosen pixel lies in the camera's blind zone or the depth clamp pulled it onto the robot
-    /// (an obstacle right ahead) — so the navigator aims at the episode goal clamped into the
-    /// window instead. 0 = never; the default 0.5 m is the dataset's blind zone (no walk label
-    /// is closer), and lifted SR on 60 Home / Cluttered-Hard episodes from 63 % (off) to 70 %
-    /// (BENCHMARKS.md).
-    pub min_local_goal: f32,
-    /// The critic also rejects a candidate with a sample closer than this (m) to an obstacle
-    /// (the EDT at its cell); 0 = the paper's critic (only samples in occupied cells reject).
-    pub critic_clearance: f32,
-    /// The critic scores candidates on the costmap `C = max(exp(−d/λ), ρ)` — A*'s cost, where
-    /// leaving the camera's view costs — instead of the paper's `exp(−d/λ)` alone.
-    pub critic_view_cost: bool,
-    /// Clearance refinement of the candidates before the critic
-    /// ([`crate::geometry::refine`]): samples closer than this (m) to an obstacle push their
-    /// control points away. 0 = the paper's planner.
-    pub refine_clearance: f32,
-    /// Rounds of the clearance refinement (0 = off).
-    pub refine_iters: u32,
-    /// A frame whose share of valid depth pixels (finite, ≥ the occupancy's `min_depth`) is
-    /// below this is planned blind — every cell unknown — so its plan is a stop
-    /// ([`Plan::fallback`] with `turn` 0, [`Plan::depth_valid_fraction`] says why). 0 = never.
-    pub min_valid_depth: f32,
-    /// What a frame without a trajectory asks for: back up after a contact ahead, else spin
-    /// ([`Plan::recovery`]).
-    pub recovery: RecoveryConfig,
-}
-
-/// The most rounds of the clearance refinement ([`NavigatorConfig::refine_iters`]).
-pub const MAX_REFINE_ITERS: u32 = 1000;
-/// The most candidates a navigator may sample per frame (the design uses 16).
-pub const MAX_CANDIDATES: u32 = 1024;
-/// The most critic samples per candidate (the design uses 32).
-pub const MAX_SAMPLES: u32 = 1024;
-/// The farthest goal a frame accepts (m): farther is a unit or frame mix-up, not a goal.
-pub const MAX_GOAL_DISTANCE: f32 = 10_000.0;
-/// The largest |v| (m/s) and |ω| (rad/s) a frame accepts as the last command.
-pub const MAX_SPEED: f32 = 100.0;
-/// The longest collision memory in frames (the GPU pipeline keeps one contact slot per frame).
-pub const MAX_COLLISION_FRAMES: u32 = 10_000;
-/// The longest obstacle memory in frames (the points it keeps are bounded anyway, by
-/// [`memory::MAX_OBSTACLE_POINTS`]).
-pub const MAX_OBSTACLE_FRAMES: u32 = 10_000;
-
-impl NavigatorConfig {
-    /// Checks every field against its range and documented limit ([`MAX_CANDIDATES`],
-    /// [`MAX_SAMPLES`], [`MAX_COLLISION_FRAMES`], the geometry's and the sampler's own): both
-    /// backends call it at construction, so a bad value is one typed error naming the field, not
-    /// an abort in an allocation or a plan built on NaN.
-    pub fn validate(&self) -> Result<()> {
-        self.geometry.validate()?;
-        self.ddpm.validate()?;
-        self.recovery.validate()?;
-        if !(14..=8192).contains(&self.encoder_long_side) {
-            return Err(Error::config(
-                "navigator.encoder_long_side",
-                format!(
-                    "must be in 14..=8192 pixels, got {}",
-                    self.encoder_long_side
-                ),
-            ));
-        }
-        if !(1..=MAX_CANDIDATES).contains(&self.candidates) {
-            return Err(Error::config(
-                "navigator.candidates",
-                format!("must be in 1..={MAX_CANDIDATES}, got {}", self.candidates),
-            ));
-        }
-        if !(2..=MAX_SAMPLES).contains(&self.samples) {
-            return Err(Error::config(
-                "navigator.samples",
-                format!("must be in 2..={MAX_SAMPLES}, got {}", self.samples),
-            ));
-        }
-        if self.collision_frames > MAX_COLLISION_FRAMES {
-            return Err(Error::config(
-                "navigator.collision_frames",
-                format!(
-                    "must be in 0..={MAX_COLLISION_FRAMES}, got {}",
-                    self.collision_frames
-                ),
-            ));
-        }
-        if self.obstacle_frames > MAX_OBSTACLE_FRAMES {
-            return Err(Error::config(
-                "navigator.obstacle_frames",
-                format!(
-                    "must be in 0..={MAX_OBSTACLE_FRAMES}, got {}",
-                    self.obstacle_frames
-                ),
-            ));
-        }
-        if self.refine_iters > MAX_REFINE_ITERS {
-            return Err(Error::config(
-                "navigator.refine_iters",
-                format!(
-                    "must be in 0..={MAX_REFINE_ITERS}, got {}",
-                    self.refine_iters
-                ),
-            ));
-        }
-        if !(0.0..=1.0).contains(&self.min_valid_depth) {
-            return Err(Error::config(
-                "navigator.min_valid_depth",
-                format!("must be a fraction in [0, 1], got {}", self.min_valid_depth),
-            ));
-        }
-        for (field, v, lo_open) in [
-            ("navigator.goal_sigma", self.goal_sigma, true),
-            ("navigator.collision_radius", self.collision_radius, false),
-            ("navigator.contact_offset", self.contact_offset, false),
-            ("navigator.min_local_goal", self.min_local_goal, false),
-            ("navigator.critic_clearance", self.critic_clearance, false),
-            ("navigator.refine_clearance", self.refine_clearance, false),
-        ] {
-            let ok = v.is_finite() && v <= 100.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
-            if !ok {
-                let range = if lo_open { "(0, 100]" } else { "[0, 100]" };
-                return Err(Error::config(
-                    field,
-                    format!("must be finite, in {range} metres, got {v}"),
-                ));
-            }
-        }
-        Ok(())
-    }
-}
-
-/// See [`NavigatorConfig::goal_source`].
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum GoalSource {
-    /// The egress head's soft arg-max → ray ∩ ground → depth clamp ([`local_goal`]).
-    #[default]
-    Egress,
-    /// Ablation: a patch sampled from the egress distribution (its centre pixel) instead of
-    /// the soft arg-max (CPU backend).
-    EgressSample,
-    /// Ablation: the episode goal itself, clamped along its bearing into the window (CPU backend).
-    EpisodeGoal,
-}
 
 /// A planar pose in the odometry frame (x, y in m, yaw in rad).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -242,32 +74,6 @@ impl Pose2 {
         let (s, c) = self.yaw.sin_cos();
         let d = q - Vec2::new(self.x, self.y);
         Vec2::new(c * d.x + s * d.y, -s * d.x + c * d.y)
-    }
-}
-
-impl Default for NavigatorConfig {
-    fn default() -> Self {
-        Self {
-            geometry: GeometryConfig::default(),
-            encoder_long_side: 224,
-            ddpm: DdpmConfig::default(),
-            candidates: 16,
-            samples: 32,
-            goal_sigma: 0.3,
-            seed: 0,
-            collision_radius: 0.3,
-            collision_frames: 20,
-            contact_offset: 0.3,
-            obstacle_frames: 0,
-            goal_source: GoalSource::Egress,
-            min_local_goal: 0.5,
-            critic_clearance: 0.0,
-            critic_view_cost: false,
-            refine_clearance: 0.0,
-            refine_iters: 8,
-            min_valid_depth: 0.05,
-            recovery: RecoveryConfig::default(),
-        }
     }
 }
 
@@ -388,15 +194,6 @@ pub struct Navigator {
     /// The clearance refinement's `[samples][8]` B-spline basis (fixed by the config; empty
     /// when the refinement is off).
     refine_basis: Vec<f32>,
-}
-
-/// The CPU frame's geometry branch: the filtered depth, the geometry stage's output, the depth's
-/// own occupied cells (for the obstacle memory; empty when it is off) and its time (ms).
-struct GeometryBranch<'a> {
-    depth: std::borrow::Cow<'a, [f32]>,
-    geo: GeometryOutput,
-    seen_occupied: Vec<u32>,
-    ms: f64,
 }
 
 /// Geometry of one encoder patch (see [`Navigator`]'s `patches`).
@@ -973,234 +770,9 @@ impl Navigator {
             }),
         }
     }
-
-    /// The CPU backend's frame: every stage's CPU reference in turn, timed per stage.
-    #[allow(clippy::too_many_arguments)]
-    fn plan_cpu(
-        &self,
-        encoder: &CpuEncoder,
-        rgb: &[u8],
-        depth: &[f32],
-        goal: Vec2,
-        gf: &[f32],
-        pf: &[f32],
-        velocity: [f32; 2],
-        contacts: &[Vec2],
-        memory: &[u32],
-        seed: u64,
-        timings: &mut StageTimings,
-    ) -> Result<FrameOut> {
-        let cam = self.cfg.geometry.camera;
-        let (iw, ih) = (
-            cam.intrinsics.width as usize,
-            cam.intrinsics.height as usize,
-        );
-        // 1–2. Encoder → egress logits, and beside them 3. geometry (it reads only the depth and
-        // the contacts): the two branches share the pool, so the geometry fills the cores the
-        // encoder leaves idle in its serial stretches. Each branch times itself, so on the CPU
-        // the encoder, egress and geometry times overlap (their sum can exceed `total`).
-        let grid = self.cfg.geometry.grid;
-        let (logits, geo) = rayon::join(
-            || -> Result<(Vec<f32>, f64, f64)> {
-                let t = Instant::now();
-                let enc = encoder.encode_rgb(rgb, iw, ih, self.size)?;
-                let t_enc = ms(t);
-                let t = Instant::now();
-                let (gh, gw) = enc.grid;
-                let logits = self.heads.egress(&enc.tokens, gf, pf, gh, gw)?;
-                Ok((logits, t_enc, ms(t)))
-            },
-            || -> Result<GeometryBranch<'_>> {
-                let t = Instant::now();
-                // The configured depth filter runs once: the depth clamp of g_t and the geometry
-                // stage read the same (filtered) depth, as on the GPU.
-                let depth = crate::geometry::depth_filter::apply_cpu(
-                    self.cfg.geometry.depth_filter,
-                    depth,
-                    &cam.params(),
-                )?;
-                // Memory first (on the depth's own cells), then the contacts.
-                let mut seen = Vec::new();
-                let geo = geometry_cpu_marked(&self.cfg.geometry, &depth, |occ| {
-                    if !memory.is_empty() {
-                        seen = memory::mark_remembered_cpu(occ, memory);
-                    }
-                    self.mark_contacts(contacts, occ);
-                })?;
-                Ok(GeometryBranch {
-                    depth,
-                    geo,
-                    seen_occupied: seen,
-                    ms: ms(t),
-                })
-            },
-        );
-        let (logits, t_enc, t_egress) = logits?;
-        let GeometryBranch {
-            depth,
-            geo,
-            seen_occupied,
-            ms: t_geo,
-        } = geo?;
-        timings.encoder = t_enc;
-        timings.geometry = t_geo;
-        // The local goal g_t from the logits and the filtered depth.
-        let t = Instant::now();
-        let soft = match self.cfg.goal_source {
-            GoalSource::EgressSample => {
-                // A uniform from its own philox stream of the frame's seed (the DDPM noise uses
-                // streams from 0 up).
-                let r = crate::diffusion::rng::philox4x32(
-                    [0, 0, u32::MAX, 0],
-                    [seed as u32, (seed >> 32) as u32],
-                );
-                let u = (r[0] >> 8) as f32 * (1.0 / 16_777_216.0);
-                self.local_goal.sample(&logits, u, &depth)
-            }
-            _ => self.local_goal.from_logits(&logits, &depth),
-        };
-        let best_patch = soft.map(|(b, _, _)| b);
-        let gt = match self.cfg.goal_source {
-            GoalSource::Egress | GoalSource::EgressSample => soft.map_or(Vec2::ZERO, |(_, _, g)| g),
-            GoalSource::EpisodeGoal => local_goal::clamp_into_window(&grid, goal),
-        };
-        let gt = if gt.length() < self.cfg.min_local_goal {
-            local_goal::clamp_into_window(&grid, goal)
-        } else {
-            gt
-        };
-        timings.egress = t_egress + ms(t);
-        // 4. Navigation predictor (or, for heads trained on the occupancy instead, its map).
-        let t = Instant::now();
-        let n = grid.cells();
-        let posterior = match self.heads.inputs.generator {
-            GeneratorInput::Posterior => {
-                let mut bev = vec![0.0f32; 3 * n];
-                let inv2s2 = 1.0 / (2.0 * self.cfg.goal_sigma * self.cfg.goal_sigma);
-                for i in 0..n {
-                    bev[i] = (geo.occupancy[i] == OCCUPIED) as u32 as f32;
-                    bev[n + i] = (geo.occupancy[i] == FREE) as u32 as f32;
-                    let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);
-                    bev[2 * n + i] = (-(p - gt).length_squared() * inv2s2).exp();
-                }
-                let outs = self.heads.navpred(&bev)?;
-                HeadsWeights::posterior(
-                    &outs
-                        .last()
-                        .ok_or_else(|| Error::config("heads", "np_steps is 0"))?
-                        .0,
-                )
-            }
-            // The generator's first convolution is scaled by `cells` at load (it reads P·cells):
-            // divide here so it sees the occupancy field itself, as in training.
-            GeneratorInput::Occupancy => geo
-                .occupancy
-                .iter()
-                .map(|&s| {
-                    let v = match s {
-                        OCCUPIED => 1.0,
-                        FREE => 0.0,
-                        _ => 0.5,
-                    };
-                    v / n as f32
-                })
-                .collect(),
-        };
-        timings.navpred = ms(t);
-        // 5. Generator + DDPM.
-        let t = Instant::now();
-        let nc = self.cfg.candidates;
-        let code = self.heads.encode_posterior(&posterior)?;
-        let mut x = ddpm::initial_noise(seed, nc, 12);
-        for st in &self.schedule.steps {
-            let x0 = self
-                .heads
-                .generator(&x, st.t, &code, [gt.x, gt.y], velocity)?;
-            ddpm::step_cpu(st, self.cfg.ddpm.clip, &x0, &mut x, 12, seed);
-        }
-        timings.generator = ms(t);
-        // 6. Decode, critic.
-        let t = Instant::now();
-        let scale = self.heads.config.residual_scale;
-        let mut ctrl = Vec::with_capacity(nc as usize * 16);
-        for cand in x.chunks_exact(12) {
-            for (i, g) in bspline::GREVILLE_8.iter().enumerate() {
-                let line = gt * *g;
-                let (dx, dy) = if (1..7).contains(&i) {
-                    (cand[2 * (i - 1)], cand[2 * (i - 1) + 1])
-                } else {
-                    (0.0, 0.0)
-                };
-                ctrl.extend_from_slice(&[line.x + scale * dx, line.y + scale * dy]);
-            }
-        }
-        if self.cfg.refine_clearance > 0.0 && self.cfg.refine_iters > 0 {
-            let rp = RefineParams::new(
-                nc,
-                8,
-                self.cfg.samples,
-                self.cfg.refine_iters,
-                self.cfg.refine_clearance,
-            );
-            refine::refine_cpu(
-                &rp,
-                &grid.params(),
-                &self.refine_basis,
-                &geo.dist,
-                &mut ctrl,
-            )?;
-        }
-        let bp = BsplineParams::new(nc, 8, self.cfg.samples);
-        let samples = bspline::eval_cpu(&bp, &ctrl)?;
-        let cp = CriticParams::new(
-            nc,
-            self.cfg.samples,
-            1.0 / self.cfg.geometry.costmap.lambda_d,
-            self.cfg.critic_clearance,
-        )
-        .with_view_cost(self.cfg.critic_view_cost);
-        let cr = critic::critic_cpu_on(
-            &cp,
-            &grid.params(),
-            &samples,
-            &geo.dist,
-            &geo.occupancy,
-            Some(&geo.cost),
-        )?;
-        timings.critic = ms(t);
-        Ok(FrameOut {
-            local_goal: gt,
-            best_patch,
-            posterior,
-            occupancy: geo.occupancy,
-            seen_occupied,
-            cost: geo.cost,
-            samples,
-            ctrl,
-            scores: cr.scores,
-            best: cr.best,
-            stage_ms: None,
-        })
-    }
 }
 
 impl Navigator {
-    /// Marks the cells within `collision_radius` of the robot-frame `contacts` occupied (CPU twin
-    /// of `mark_contacts` in `navigator.wgsl`).
-    fn mark_contacts(&self, contacts: &[Vec2], occupancy: &mut [u32]) {
-        let g = self.cfg.geometry.grid;
-        let r2 = self.cfg.collision_radius * self.cfg.collision_radius;
-        for c in contacts {
-            for (i, s) in occupancy.iter_mut().enumerate() {
-                let p = g.cell_centre(i as u32 / g.cols, i as u32 % g.cols);
-                let d = p - *c;
-                if d.x * d.x + d.y * d.y <= r2 {
-                    *s = OCCUPIED;
-                }
-            }
-        }
-    }
-
     /// Forgets the collision and obstacle memories and restarts the frame counter (a new episode): the next
     /// plans repeat those of a freshly built navigator.
     pub fn reset(&mut self) {
