@@ -373,6 +373,32 @@ pub struct Readout {
     pub outputs: Vec<Vec<u8>>,
     /// Milliseconds per dispatch when a timer was given.
     pub pass_ms: Vec<f64>,
+    /// The requested tensors, in request order (for [`Readout::get`]).
+    ids: Vec<TensorId>,
+}
+
+impl Readout {
+    /// The bytes read back for tensor `id` (the whole region, which may be longer than asked).
+    pub fn bytes(&self, id: TensorId) -> Result<&[u8]> {
+        self.ids
+            .iter()
+            .position(|&i| i == id)
+            .map(|k| self.outputs[k].as_slice())
+            .ok_or_else(|| Error::Pool(format!("tensor {id:?} was not read back")))
+    }
+
+    /// Tensor `id` read back as `T`s (by the tensor, not by its place in the request).
+    pub fn get<T: bytemuck::Pod>(&self, id: TensorId) -> Result<Vec<T>> {
+        let b = self.bytes(id)?;
+        if !b.len().is_multiple_of(std::mem::size_of::<T>()) {
+            return Err(Error::Pool(format!(
+                "tensor {id:?}: {} bytes is not a whole number of {}-byte values",
+                b.len(),
+                std::mem::size_of::<T>()
+            )));
+        }
+        Ok(bytemuck::pod_collect_to_vec(b))
+    }
 }
 
 /// A standalone kernel's run: `dispatch` alone (the inputs already written), one submission, the
@@ -433,6 +459,7 @@ pub fn submit_and_read(
     Ok(Readout {
         outputs: outs,
         pass_ms,
+        ids: outputs.to_vec(),
     })
 }
 

@@ -563,11 +563,9 @@ impl GpuPipeline {
             timer,
             &outputs,
         )?;
-        let o = &r.outputs;
-        let g: &[f32] = bytemuck::cast_slice(&o[0]);
+        let g: Vec<f32> = r.get(self.goal)?;
         let best_patch = g[2].to_bits();
-        let f32s = |b: &Vec<u8>| bytemuck::cast_slice::<u8, f32>(b).to_vec();
-        let cr = critic::parse_result(&o[6], &o[7]);
+        let cr = critic::parse_result(r.bytes(self.critic.scores)?, r.bytes(self.critic.best)?);
         let stage_ms = (!r.pass_ms.is_empty()).then(|| {
             let mut s = [0.0; STAGES];
             for (k, range) in self.stage_ranges.iter().enumerate() {
@@ -575,18 +573,24 @@ impl GpuPipeline {
             }
             s
         });
+        let seen_occupied = if memory {
+            let mut m: Vec<u32> = r.get(self.memory)?;
+            m.truncate(self.cells);
+            m
+        } else {
+            Vec::new()
+        };
+        let mut posterior: Vec<f32> = r.get(post)?;
+        posterior.truncate(self.cells);
         Ok(FrameOut {
             local_goal: Vec2::new(g[0], g[1]),
             best_patch: (best_patch != u32::MAX).then_some(best_patch as usize),
-            posterior: f32s(&o[1])[..self.cells].to_vec(),
-            occupancy: bytemuck::cast_slice::<u8, u32>(&o[2]).to_vec(),
-            seen_occupied: o
-                .get(8)
-                .map(|m| bytemuck::cast_slice::<u8, u32>(m)[..self.cells].to_vec())
-                .unwrap_or_default(),
-            cost: f32s(&o[3]),
-            samples: f32s(&o[4]),
-            ctrl: f32s(&o[5]),
+            posterior,
+            occupancy: r.get(occ)?,
+            seen_occupied,
+            cost: r.get(cost)?,
+            samples: r.get(self.critic.samples)?,
+            ctrl: r.get(self.ctrl)?,
             scores: cr.scores,
             best: cr.best,
             stage_ms,

@@ -174,7 +174,8 @@ struct PlannerOpts {
     #[arg(long)]
     refine_iters: Option<u32>,
     /// tinynav and A*: remember the cells the depth saw occupied for this many frames where the
-    /// current frame knows nothing (out of view, occluded); 0 = single-frame map.
+    /// current frame knows nothing (out of view, occluded); 0 = single-frame map. Without it
+    /// tinynav uses its config's default and A* the single-frame map (the paper's row).
     #[arg(long)]
     obstacle_frames: Option<u32>,
     /// tinynav planner: fallback frames that back up after a contact ahead (0 = spin only).
@@ -944,7 +945,8 @@ fn make_planner(
     nav_cfg.geometry.validate()?;
     nav_cfg.validate()?;
     let geometry = nav_cfg.geometry;
-    let obstacle_frames = nav_cfg.obstacle_frames;
+    // A* keeps the paper's single-frame map unless the flag asks for the memory.
+    let astar_memory = opts.obstacle_frames.unwrap_or(0);
     use tinynav::sim::baselines::{
         AstarCostmap, Dwa, FrontierExplorer, NavigatorPlanner, Oracle, StraightLine,
     };
@@ -955,7 +957,7 @@ fn make_planner(
             Box::new(move || {
                 let r = RobotSpec::default();
                 Ok(Box::new(
-                    AstarCostmap::new(geometry, r.radius).with_obstacle_memory(obstacle_frames),
+                    AstarCostmap::new(geometry, r.radius).with_obstacle_memory(astar_memory),
                 ) as Box<dyn Planner + Send>)
             })
         }

@@ -1,0 +1,95 @@
+#!/usr/bin/env python3
+"""Paired comparison of `tinynav eval` runs on the episodes they share.
+
+    python3 tools/compare_runs.py BASE RUN [RUN ...] [--episode-index K]
+
+Each argument is a run directory (its `results.json`). The episodes common to all runs (by scene
+seed and episode index) are compared: SR with its Wilson 95 % interval, contacts and hard contacts
+per 10 m, episodes with a contact, fallback share of plans, candidate spread, and the episodes each
+run gained and lost against the first (a paired view: two runs with the same SR can differ on many
+episodes). Per family: successes / episodes and contacts per 10 m. `--episode-index K` keeps only
+the K-th episode of each scene (e.g. 1: the half of `--episodes 2` a tuning run on `--episodes 1`
+did not see).
+"""
+
+import argparse
+import collections
+import json
+import math
+import sys
+
+
+def wilson(k, n, z=1.96):
+    """Wilson score interval of k successes in n trials, in percent."""
+    if n == 0:
+        return (0.0, 0.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = p + z * z / (2 * n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (100 * (c - h) / d, 100 * (c + h) / d)
+
+
+def load(run):
+    with open(f"{run}/results.json") as f:
+        r = json.load(f)
+    return r["planner"], {
+        (e["episode"]["scene_seed"], e["episode"]["index"]): e for e in r["episodes"]
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("runs", nargs="+", help="run directories; the first is the base")
+    ap.add_argument("--episode-index", type=int, default=None)
+    a = ap.parse_args(argv)
+    runs = [(p, *load(p)) for p in a.runs]
+    common = set(runs[0][2])
+    for _, _, eps in runs[1:]:
+        common &= set(eps)
+    if a.episode_index is not None:
+        common = {k for k in common if k[1] == a.episode_index}
+    common = sorted(common)
+    if not common:
+        sys.exit("no common episodes")
+    n = len(common)
+    print(f"{n} common episodes")
+    base = runs[0][2]
+    for path, planner, eps in runs:
+        e = [eps[k] for k in common]
+        k = sum(x["success"] for x in e)
+        dist = sum(x["path_length"] for x in e) or 1e-9
+        contacts = sum(len(x["contacts"]) for x in e)
+        hard = sum(sum(c["hard"] for c in x["contacts"]) for x in e)
+        fb = sum(x["fallbacks"] for x in e)
+        calls = max(sum(x["planner_calls"] for x in e), 1)
+        cp = max(sum(x.get("candidate_plans", 0) for x in e), 1)
+        spread = sum(x.get("candidate_spread_sum", 0.0) for x in e) / cp
+        with_c = sum(bool(x["contacts"]) for x in e)
+        gained = sum(eps[c]["success"] and not base[c]["success"] for c in common)
+        lost = sum(base[c]["success"] and not eps[c]["success"] for c in common)
+        lo, hi = wilson(k, n)
+        print(
+            f"{path} [{planner}]: SR {100 * k / n:.1f} [{lo:.1f}–{hi:.1f}], "
+            f"contacts/10 m {10 * contacts / dist:.3f} (hard {10 * hard / dist:.3f}), "
+            f"w/ contact {100 * with_c / n:.1f} %, fallback {100 * fb / calls:.1f} %, "
+            f"spread {spread:.3f} m, +{gained}/−{lost} vs {runs[0][0]}"
+        )
+        fam = collections.defaultdict(lambda: [0, 0, 0.0, 0])
+        for x in e:
+            f = fam[x["episode"]["family"]]
+            f[0] += 1
+            f[1] += x["success"]
+            f[2] += x["path_length"]
+            f[3] += len(x["contacts"])
+        print(
+            "    "
+            + ", ".join(
+                f"{name} {v[1]}/{v[0]} ({10 * v[3] / max(v[2], 1e-9):.2f}/10 m)"
+                for name, v in sorted(fam.items())
+            )
+        )
+
+
+if __name__ == "__main__":
+    main()
