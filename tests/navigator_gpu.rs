@@ -248,6 +248,7 @@ fn gpu_plan_equals_cpu_plan_with_refinement() {
     let heads = tinynav::navigator::builder::shipped_heads().unwrap();
     let plain = NavigatorConfig {
         seed: 3,
+        refine_clearance: 0.0,
         ..Default::default()
     };
     let cfg = NavigatorConfig {

@@ -31,7 +31,9 @@ pub struct NavigatorConfig {
     pub contact_offset: f32,
     /// Obstacle memory: a cell the depth saw occupied stays occupied for this many later frames
     /// where the current frame's cell is unknown (out of view, occluded), given odometry (0 =
-    /// off; see [`super::memory`]).
+    /// off, the paper's single-frame map; see [`super::memory`]). 20 = 10 s at the simulator's
+    /// 2 Hz replanning; with the refinement and the critic's clearance it halves the closed
+    /// loop's contacts (BENCHMARKS "Obstacle memory").
     pub obstacle_frames: u32,
     /// Where `g_t` comes from: the egress head (the system) or, for the paper's "no egress
     /// predictor" ablation, the episode goal clamped along its bearing into the BEV window.
@@ -45,13 +47,16 @@ pub struct NavigatorConfig {
     pub min_local_goal: f32,
     /// The critic also rejects a candidate with a sample closer than this (m) to an obstacle
     /// (the EDT at its cell); 0 = the paper's critic (only samples in occupied cells reject).
+    /// The default is the simulated robot's radius: on with the obstacle memory (without it, it
+    /// rejected too much of what the view had forgotten and cost SR).
     pub critic_clearance: f32,
     /// The critic scores candidates on the costmap `C = max(exp(−d/λ), ρ)` — A*'s cost, where
     /// leaving the camera's view costs — instead of the paper's `exp(−d/λ)` alone.
     pub critic_view_cost: bool,
     /// Clearance refinement of the candidates before the critic
     /// ([`crate::geometry::refine`]): samples closer than this (m) to an obstacle push their
-    /// control points away. 0 = the paper's planner.
+    /// control points away. 0 = the paper's planner; the default 0.35 m is the robot's radius
+    /// plus a 0.1 m margin.
     pub refine_clearance: f32,
     /// Rounds of the clearance refinement (0 = off).
     pub refine_iters: u32,
@@ -190,12 +195,12 @@ impl Default for NavigatorConfig {
             collision_radius: 0.3,
             collision_frames: 20,
             contact_offset: 0.3,
-            obstacle_frames: 0,
+            obstacle_frames: 20,
             goal_source: GoalSource::Egress,
             min_local_goal: 0.5,
-            critic_clearance: 0.0,
+            critic_clearance: 0.25,
             critic_view_cost: false,
-            refine_clearance: 0.0,
+            refine_clearance: 0.35,
             refine_iters: 8,
             min_valid_depth: 0.05,
             recovery: RecoveryConfig::default(),

@@ -953,14 +953,13 @@ fn make_planner(
     Ok(match planner {
         PlannerArg::Oracle => Box::new(|| Ok(Box::new(Oracle) as Box<dyn Planner + Send>)),
         PlannerArg::Straight => Box::new(|| Ok(Box::new(StraightLine) as Box<dyn Planner + Send>)),
-        PlannerArg::Astar => {
-            Box::new(move || {
-                let r = RobotSpec::default();
-                Ok(Box::new(
-                    AstarCostmap::new(geometry, r.radius).with_obstacle_memory(astar_memory),
-                ) as Box<dyn Planner + Send>)
-            })
-        }
+        PlannerArg::Astar => Box::new(move || {
+            let r = RobotSpec::default();
+            Ok(
+                Box::new(AstarCostmap::new(geometry, r.radius).with_obstacle_memory(astar_memory))
+                    as Box<dyn Planner + Send>,
+            )
+        }),
         PlannerArg::Dwa => Box::new(move || {
             let r = RobotSpec::default();
             Ok(Box::new(Dwa::new(geometry, r.radius, r.v_max, r.w_max)) as Box<dyn Planner + Send>)
@@ -1023,11 +1022,19 @@ fn make_planner(
             if nav_cfg.critic_view_cost != d.critic_view_cost {
                 set.push(format!("critic view cost {}", nav_cfg.critic_view_cost));
             }
-            if nav_cfg.refine_clearance > 0.0 && nav_cfg.refine_iters > 0 {
-                set.push(format!(
-                    "refine {} m × {}",
-                    nav_cfg.refine_clearance, nav_cfg.refine_iters
-                ));
+            if (nav_cfg.refine_clearance, nav_cfg.refine_iters)
+                != (d.refine_clearance, d.refine_iters)
+            {
+                set.push(
+                    if nav_cfg.refine_clearance > 0.0 && nav_cfg.refine_iters > 0 {
+                        format!(
+                            "refine {} m × {}",
+                            nav_cfg.refine_clearance, nav_cfg.refine_iters
+                        )
+                    } else {
+                        "no refinement".into()
+                    },
+                );
             }
             if nav_cfg.obstacle_frames != d.obstacle_frames {
                 set.push(format!(
