@@ -115,32 +115,29 @@ impl NavigatorConfig {
                 format!("must be in 2..={MAX_SAMPLES}, got {}", self.samples),
             ));
         }
-        if self.collision_frames > MAX_COLLISION_FRAMES {
-            return Err(Error::config(
+        for (name, value, max) in [
+            (
                 "navigator.collision_frames",
-                format!(
-                    "must be in 0..={MAX_COLLISION_FRAMES}, got {}",
-                    self.collision_frames
-                ),
-            ));
-        }
-        if self.obstacle_frames > MAX_OBSTACLE_FRAMES {
-            return Err(Error::config(
+                self.collision_frames,
+                MAX_COLLISION_FRAMES,
+            ),
+            (
                 "navigator.obstacle_frames",
-                format!(
-                    "must be in 0..={MAX_OBSTACLE_FRAMES}, got {}",
-                    self.obstacle_frames
-                ),
-            ));
-        }
-        if self.refine_iters > MAX_REFINE_ITERS {
-            return Err(Error::config(
+                self.obstacle_frames,
+                MAX_OBSTACLE_FRAMES,
+            ),
+            (
                 "navigator.refine_iters",
-                format!(
-                    "must be in 0..={MAX_REFINE_ITERS}, got {}",
-                    self.refine_iters
-                ),
-            ));
+                self.refine_iters,
+                MAX_REFINE_ITERS,
+            ),
+        ] {
+            if value > max {
+                return Err(Error::config(
+                    name,
+                    format!("must be in 0..={max}, got {value}"),
+                ));
+            }
         }
         if !(0.0..=1.0).contains(&self.min_valid_depth) {
             return Err(Error::config(

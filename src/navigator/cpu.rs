@@ -5,8 +5,8 @@ use std::time::Instant;
 
 use glam::Vec2;
 
-use super::gpu::FrameOut;
-use super::{GeneratorInput, GoalSource, Navigator, StageTimings, local_goal, memory, ms};
+use super::gpu::{FrameInputs, FrameOut};
+use super::{GeneratorInput, GoalSource, Navigator, StageTimings, memory, ms};
 use crate::diffusion::ddpm;
 use crate::encoder::cpu::CpuEncoder;
 use crate::error::{Error, Result};
@@ -28,21 +28,24 @@ struct GeometryBranch<'a> {
 
 impl Navigator {
     /// The CPU backend's frame: every stage's CPU reference in turn, timed per stage.
-    #[allow(clippy::too_many_arguments)]
     pub(super) fn plan_cpu(
         &self,
         encoder: &CpuEncoder,
-        rgb: &[u8],
-        depth: &[f32],
-        goal: Vec2,
-        gf: &[f32],
-        pf: &[f32],
-        velocity: [f32; 2],
-        contacts: &[Vec2],
-        memory: &[u32],
-        seed: u64,
+        inputs: &FrameInputs<'_>,
         timings: &mut StageTimings,
     ) -> Result<FrameOut> {
+        let FrameInputs {
+            rgb,
+            depth,
+            goal_feat: gf,
+            patch_feat: pf,
+            velocity,
+            contacts,
+            memory,
+            seed,
+            fallback_goal,
+            ..
+        } = *inputs;
         let cam = self.cfg.geometry.camera;
         let (iw, ih) = (
             cam.intrinsics.width as usize,
@@ -115,10 +118,10 @@ impl Navigator {
         let best_patch = soft.map(|(b, _, _)| b);
         let gt = match self.cfg.goal_source {
             GoalSource::Egress | GoalSource::EgressSample => soft.map_or(Vec2::ZERO, |(_, _, g)| g),
-            GoalSource::EpisodeGoal => local_goal::clamp_into_window(&grid, goal),
+            GoalSource::EpisodeGoal => fallback_goal,
         };
-        let gt = if gt.length() < self.cfg.min_local_goal {
-            local_goal::clamp_into_window(&grid, goal)
+        let gt = if gt.length() < inputs.min_local_goal {
+            fallback_goal
         } else {
             gt
         };

@@ -100,7 +100,7 @@ pub(crate) struct FrameOut {
     pub stage_ms: Option<[f64; STAGES]>,
 }
 
-/// Per-frame host inputs.
+/// Per-frame host inputs (both backends: `GpuPipeline::run` and `Navigator::plan_cpu`).
 pub(crate) struct FrameInputs<'a> {
     pub rgb: &'a [u8],
     pub depth: &'a [f32],

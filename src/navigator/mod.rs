@@ -600,18 +600,19 @@ impl Navigator {
         let velocity = if inputs.velocity { velocity } else { [0.0; 2] };
         let seed = self.cfg.seed ^ self.frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let mut timings = StageTimings::default();
-        let out = self.run_engine(
+        let inputs = FrameInputs {
             rgb,
             depth,
-            goal,
-            &gf,
-            &pf,
+            goal_feat: &gf,
+            patch_feat: &pf,
             velocity,
-            &contacts,
-            &memory_mask,
+            contacts: &contacts,
+            memory: &memory_mask,
             seed,
-            &mut timings,
-        );
+            min_local_goal: self.cfg.min_local_goal,
+            fallback_goal: local_goal::clamp_into_window(&self.cfg.geometry.grid, goal),
+        };
+        let out = self.run_engine(&inputs, &mut timings);
         self.memory_mask = memory_mask;
         let out = out?;
         let best_patch = out.best_patch.ok_or_else(|| Error::InvalidInput {
@@ -723,34 +724,10 @@ impl Navigator {
     }
 
     /// One frame on the navigator's backend (see [`Navigator::plan_cpu`] and `GpuPipeline::run`).
-    #[allow(clippy::too_many_arguments)]
-    fn run_engine(
-        &self,
-        rgb: &[u8],
-        depth: &[f32],
-        goal: Vec2,
-        gf: &[f32],
-        pf: &[f32],
-        velocity: [f32; 2],
-        contacts: &[Vec2],
-        memory: &[u32],
-        seed: u64,
-        timings: &mut StageTimings,
-    ) -> Result<FrameOut> {
+    fn run_engine(&self, inputs: &FrameInputs<'_>, timings: &mut StageTimings) -> Result<FrameOut> {
         match &self.engine {
             Engine::Gpu(g) => {
-                let f = g.run(&FrameInputs {
-                    rgb,
-                    depth,
-                    goal_feat: gf,
-                    patch_feat: pf,
-                    velocity,
-                    contacts,
-                    memory,
-                    seed,
-                    min_local_goal: self.cfg.min_local_goal,
-                    fallback_goal: local_goal::clamp_into_window(&self.cfg.geometry.grid, goal),
-                })?;
+                let f = g.run(inputs)?;
                 if let Some(s) = f.stage_ms {
                     [
                         timings.encoder,
@@ -763,11 +740,7 @@ impl Navigator {
                 }
                 Ok(f)
             }
-            Engine::Cpu(e) => crate::nn::in_pool(|| {
-                self.plan_cpu(
-                    e, rgb, depth, goal, gf, pf, velocity, contacts, memory, seed, timings,
-                )
-            }),
+            Engine::Cpu(e) => crate::nn::in_pool(|| self.plan_cpu(e, inputs, timings)),
         }
     }
 }
