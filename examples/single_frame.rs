@@ -98,7 +98,11 @@ fn run() -> Result<()> {
         ));
     }
     let root = env!("CARGO_MANIFEST_DIR");
-    let cfg = NavigatorConfig::default();
+    // The panel and the recording draw the frame's grids and candidates.
+    let cfg = NavigatorConfig {
+        plan_detail: true,
+        ..Default::default()
+    };
     let cam = cfg.geometry.camera;
     let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
     let (rgb, depth, source) = match (arg(&args, "--rgb"), arg(&args, "--depth")) {
@@ -241,7 +245,7 @@ fn record(nav: Navigator, n: usize, out: &str) -> Result<()> {
     use image::codecs::gif::{GifEncoder, Repeat};
     use image::{Delay, Frame as GifFrame, imageops};
     use tinynav::sim::baselines::NavigatorPlanner;
-    use tinynav::sim::bench::{Observation, PlanDetail, Planner, PlannerOutput, RunConfig};
+    use tinynav::sim::bench::{Observation, Planner, PlannerDetail, PlannerOutput, RunConfig};
     use tinynav::sim::render::Renderer;
 
     /// The navigator as a planner that keeps the panel of every plan.
@@ -262,7 +266,7 @@ fn record(nav: Navigator, n: usize, out: &str) -> Result<()> {
         fn reset(&mut self) {
             self.inner.reset();
         }
-        fn detail(&self) -> Option<PlanDetail> {
+        fn detail(&self) -> Option<PlannerDetail> {
             self.inner.detail()
         }
         fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput> {
@@ -344,12 +348,12 @@ fn report(p: &Plan) {
     match p.best {
         Some(b) => println!(
             "chosen candidate {b} of {} ({ok} not through obstacles), score {:.4}",
-            p.candidates.len(),
+            p.scores.len(),
             p.scores[b]
         ),
         None => println!(
             "all {} candidates cross obstacles: STOP / rotate in place (fallback)",
-            p.candidates.len()
+            p.scores.len()
         ),
     }
     if !p.control_points.is_empty() {

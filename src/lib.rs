@@ -26,5 +26,6 @@ pub mod sim;
 
 pub use error::{Error, Result};
 pub use navigator::{
-    ContactReport, DepthImage, Navigator, NavigatorConfig, Plan, Pose2, Recovery, RecoveryConfig,
+    ContactReport, DepthImage, Navigator, NavigatorConfig, Plan, PlanDetail, Pose2, Recovery,
+    RecoveryConfig,
 };

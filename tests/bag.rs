@@ -576,7 +576,10 @@ fn plan_for(cam: &Camera, rgb: &[u8], depth: &[f32]) -> (Navigator, tinynav::Pla
         format!("{root}/weights/heads.json"),
     )
     .unwrap();
-    let mut cfg = NavigatorConfig::default();
+    let mut cfg = NavigatorConfig {
+        plan_detail: true,
+        ..Default::default()
+    };
     cfg.geometry.camera = *cam;
     let mut nav = Navigator::new_cpu(enc, heads, cfg).unwrap();
     let plan = nav
@@ -676,19 +679,23 @@ fn a_recording_reads_back_with_its_channels_schemas_and_contents() {
                 // (rows−1−i, cols−1−j).
                 for (n, cell) in d.chunks_exact(5).enumerate() {
                     let (i, jj) = (n % rows, n / rows);
-                    let want = plan.occupancy[(rows - 1 - i) * cols + (cols - 1 - jj)];
+                    let want =
+                        plan.detail().unwrap().occupancy[(rows - 1 - i) * cols + (cols - 1 - jj)];
                     assert_eq!(cell[0] as u32, want, "cell {n}");
                 }
             }
             "/tinynav/costmap" => {
                 let d = b64(&j["data"]);
                 let first = f32::from_le_bytes([d[0], d[1], d[2], d[3]]);
-                assert_eq!(first, plan.cost[(rows - 1) * cols + cols - 1]);
+                assert_eq!(
+                    first,
+                    plan.detail().unwrap().cost[(rows - 1) * cols + cols - 1]
+                );
             }
             "/tinynav/plan" => {
                 let lines = j["entities"][0]["lines"].as_array().unwrap();
                 let traj = usize::from(!plan.trajectory.is_empty());
-                assert_eq!(lines.len(), plan.candidates.len() + traj);
+                assert_eq!(lines.len(), plan.detail().unwrap().candidates.len() + traj);
             }
             "/tinynav/plan_info" => {
                 assert_eq!(j["fallback"].as_bool().unwrap(), plan.fallback);

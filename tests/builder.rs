@@ -48,9 +48,13 @@ fn builder_checks_the_encoder_and_warm_up_changes_no_plan() {
         let a = cold.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
         let b = warm.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
         assert_eq!(
-            a.candidates, b.candidates,
+            a.trajectory, b.trajectory,
             "warm-up leaves no trace in the plans"
         );
         assert_eq!(a.scores, b.scores);
+        // The default plan is lean: no grids, no candidates, and asking says how to get them.
+        assert!(a.detail.is_none());
+        let e = a.detail().unwrap_err().to_string();
+        assert!(e.contains("plan_detail"), "{e}");
     }
 }

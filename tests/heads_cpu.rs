@@ -309,7 +309,7 @@ fn bf16_navpred_and_posterior_code_match_pytorch_within_bf16_rounding() {
 #[ignore = "issue #21's acceptance probe, not met yet: the shipped heads put 64 of 64 samples \
             through the box (BENCHMARKS.md, 2026-12-19); run with --ignored"]
 fn centred_box_probe_shipped_heads_go_round_on_both_sides() {
-    let (through, left, right) = centred_box_probe(0.0);
+    let (through, left, right) = centred_box_probe(0.0, false);
     assert_eq!(through, 0, "no sample through the box");
     assert!(
         left > 0 && right > 0,
@@ -318,8 +318,10 @@ fn centred_box_probe_shipped_heads_go_round_on_both_sides() {
 }
 
 /// The centred-box probe's counts (through, left, right) of 64 samples, their control points
-/// refined towards `clearance` (m; 0 = not refined, [`tinynav::geometry::refine`]).
-fn centred_box_probe(clearance: f32) -> (u32, u32, u32) {
+/// refined towards `clearance` (m; 0 = not refined, [`tinynav::geometry::refine`]); with
+/// `sides`, 32 samples are conditioned on each half of the posterior
+/// ([`tinynav::navigator::sides`]) instead of all 64 on the whole.
+fn centred_box_probe(clearance: f32, sides: bool) -> (u32, u32, u32) {
     use tinynav::diffusion::ddpm::{DdpmConfig, DdpmSchedule, initial_noise, step_cpu};
     use tinynav::geometry::GridSpec;
     use tinynav::geometry::bspline::{GREVILLE_8, basis_matrix, de_boor};
@@ -356,14 +358,29 @@ fn centred_box_probe(clearance: f32) -> (u32, u32, u32) {
     let dist = tinynav::geometry::edt::edt_cpu(&grid, &occ).unwrap().dist;
     let outs = h.navpred(&bev).unwrap();
     let post = HeadsWeights::posterior(&outs.last().unwrap().0);
-    let code = h.encode_posterior(&post).unwrap();
+    use tinynav::navigator::sides::{Side, groups, side_posterior};
     let sched = DdpmSchedule::new(DdpmConfig::default()).unwrap();
     let (nc, seed) = (64u32, 7u64);
+    let codes: Vec<(std::ops::Range<u32>, Vec<f32>)> = groups(nc, if sides { 32 } else { 0 })
+        .into_iter()
+        .filter(|(r, _)| !r.is_empty())
+        .map(|(r, side): (_, Option<Side>)| {
+            let p = side
+                .and_then(|s| side_posterior(&grid, &post, g_t, s))
+                .unwrap_or_else(|| post.clone());
+            (r, h.encode_posterior(&p).unwrap())
+        })
+        .collect();
     let mut x = initial_noise(seed, nc, 12);
+    let mut x0 = vec![0.0f32; x.len()];
     for st in &sched.steps {
-        let x0 = h
-            .generator(&x, st.t, &code, [g_t.x, g_t.y], [0.3, 0.0])
-            .unwrap();
+        for (r, code) in &codes {
+            let rows = r.start as usize * 12..r.end as usize * 12;
+            let out = h
+                .generator(&x[rows.clone()], st.t, code, [g_t.x, g_t.y], [0.3, 0.0])
+                .unwrap();
+            x0[rows].copy_from_slice(&out);
+        }
         step_cpu(st, sched.config.clip, &x0, &mut x, 12, seed);
     }
     let scale = h.config.residual_scale;
@@ -399,7 +416,8 @@ fn centred_box_probe(clearance: f32) -> (u32, u32, u32) {
         right += (mid.y < -0.3) as u32;
     }
     eprintln!(
-        "centred box, refined to {clearance} m: {through}/64 through, {left} left, {right} right"
+        "centred box (sides {sides}), refined to {clearance} m: {through}/64 through, {left} left, \
+         {right} right"
     );
     (through, left, right)
 }
@@ -407,7 +425,9 @@ fn centred_box_probe(clearance: f32) -> (u32, u32, u32) {
 #[test]
 #[ignore = "measurement"]
 fn centred_box_probe_refinement_sweep() {
-    for c in [0.0, 0.3, 0.35, 0.45] {
-        centred_box_probe(c);
+    for sides in [false, true] {
+        for c in [0.0, 0.3, 0.35, 0.45] {
+            centred_box_probe(c, sides);
+        }
     }
 }

@@ -12,6 +12,14 @@ use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
 use tinynav::heads::HeadsWeights;
 use tinynav::{Error, Navigator, NavigatorConfig};
 
+/// Navigators in these tests keep their plans' grids and candidates (what they compare).
+fn detailed(cfg: NavigatorConfig) -> NavigatorConfig {
+    NavigatorConfig {
+        plan_detail: true,
+        ..cfg
+    }
+}
+
 const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
 
 fn navigator(seed: u64) -> Navigator {
@@ -29,7 +37,7 @@ fn navigator_with(cfg: NavigatorConfig) -> Navigator {
         format!("{FIX}heads_random.json"),
     )
     .unwrap();
-    Navigator::new_cpu(enc, heads, cfg).unwrap()
+    Navigator::new_cpu(enc, heads, detailed(cfg)).unwrap()
 }
 
 #[test]
@@ -42,7 +50,7 @@ fn plans_are_well_formed_and_deterministic() {
     let plan = nav
         .plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.2, 0.0])
         .unwrap();
-    assert_eq!(plan.candidates.len(), 16);
+    assert_eq!(plan.detail().unwrap().candidates.len(), 16);
     assert_eq!(plan.scores.len(), 16);
     let g = plan.local_goal;
     let grid = cfg.geometry.grid;
@@ -50,20 +58,20 @@ fn plans_are_well_formed_and_deterministic() {
         grid.cell_of(g.x, g.y).is_some(),
         "g_t {g} inside the BEV window"
     );
-    for c in &plan.candidates {
+    for c in &plan.detail().unwrap().candidates {
         assert_eq!(c.len(), 32);
         assert!(c[0].length() < 1e-5, "starts at the robot");
         assert!((c[31] - g).length() < 1e-4, "ends at g_t");
     }
-    let s: f32 = plan.posterior.iter().sum();
+    let s: f32 = plan.detail().unwrap().posterior.iter().sum();
     assert!((s - 1.0).abs() < 1e-4, "posterior sums to 1");
     match plan.best {
         Some(b) => {
-            assert!(!plan.fallback && plan.trajectory == plan.candidates[b]);
+            assert!(!plan.fallback && plan.trajectory == plan.detail().unwrap().candidates[b]);
             for p in &plan.trajectory {
                 if let Some((r, c)) = grid.cell_of(p.x, p.y) {
                     assert_ne!(
-                        plan.occupancy[(r * grid.cols + c) as usize],
+                        plan.detail().unwrap().occupancy[(r * grid.cols + c) as usize],
                         OCCUPIED,
                         "chosen path crosses an obstacle"
                     );
@@ -82,7 +90,10 @@ fn plans_are_well_formed_and_deterministic() {
     let again = navigator(7)
         .plan(&rgb, &depth, Vec2::new(8.0, 1.0), [0.2, 0.0])
         .unwrap();
-    assert_eq!(again.candidates, plan.candidates);
+    assert_eq!(
+        again.detail().unwrap().candidates,
+        plan.detail().unwrap().candidates
+    );
     // Bad input.
     assert!(matches!(
         nav.plan(&rgb[1..], &depth, Vec2::new(3.0, 0.0), [0.0, 0.0]),
@@ -105,8 +116,8 @@ fn plans_are_well_formed_and_deterministic() {
     let p = nav
         .plan(&rgb, &nan, Vec2::new(-4.0, 0.5), [0.0, 0.0])
         .unwrap();
-    assert!(p.occupancy.iter().all(|&s| s == 0));
-    assert_eq!(p.candidates.len(), 16);
+    assert!(p.detail().unwrap().occupancy.iter().all(|&s| s == 0));
+    assert_eq!(p.detail().unwrap().candidates.len(), 16);
     assert!(p.fallback && p.turn == 0.0 && p.trajectory.is_empty() && p.best.is_none());
     assert_eq!(p.recovery, tinynav::Recovery::Stop);
     assert_eq!(p.depth_valid_fraction, 0.0);
@@ -123,6 +134,53 @@ fn plans_are_well_formed_and_deterministic() {
         .plan(&rgb, &depth, Vec2::new(4.0, 0.5), [0.0, 0.0])
         .unwrap();
     assert!(p.depth_valid_fraction > 0.5, "{}", p.depth_valid_fraction);
+}
+
+/// Side-conditioned candidates condition only their own rows: the candidates on the whole
+/// posterior are those of a navigator without sides (≤ 1e-5 m), the side ones differ (> 1 mm),
+/// and a count above half the candidates is half of them.
+#[test]
+fn side_candidates_condition_only_their_own_rows() {
+    let cam = NavigatorConfig::default().geometry.camera;
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let goal = Vec2::new(6.0, 0.5);
+    let plan = |side_candidates: u32, candidates: u32| {
+        navigator_with(NavigatorConfig {
+            seed: 9,
+            side_candidates,
+            candidates,
+            ..Default::default()
+        })
+        .plan(&rgb, &depth, goal, [0.2, 0.0])
+        .unwrap()
+    };
+    let (p0, p4) = (plan(0, 16), plan(4, 16));
+    let (d0, d4) = (p0.detail().unwrap(), p4.detail().unwrap());
+    // The same within 1e-5 m: the CPU GEMM blocks 8 rows differently from 16, so the sums'
+    // order (not the inputs) differs.
+    let far = |a: &[Vec2], b: &[Vec2]| {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| (*p - *q).length())
+            .fold(0.0f32, f32::max)
+    };
+    for k in 0..8 {
+        let d = far(&d0.candidates[k], &d4.candidates[k]);
+        assert!(d <= 1e-5, "candidate {k} on P moved {d} m");
+    }
+    for k in 8..16 {
+        let d = far(&d0.candidates[k], &d4.candidates[k]);
+        assert!(d > 1e-3, "side candidate {k} moved only {d} m");
+    }
+    // 3 candidates, 8 a side asked: one on P, one on each half.
+    let (q0, q8) = (plan(0, 3), plan(8, 3));
+    let (e0, e8) = (q0.detail().unwrap(), q8.detail().unwrap());
+    assert_eq!(e8.candidates.len(), 3);
+    assert!(far(&e0.candidates[0], &e8.candidates[0]) <= 1e-5);
+    for k in 1..3 {
+        assert!(far(&e0.candidates[k], &e8.candidates[k]) > 1e-3, "{k}");
+    }
 }
 
 #[test]
@@ -142,11 +200,11 @@ fn collision_memory_follows_odometry_and_expires() {
         format!("{FIX}heads_random.json"),
     )
     .unwrap();
-    let mut nav = Navigator::new_cpu(enc, heads, cfg).unwrap();
+    let mut nav = Navigator::new_cpu(enc, heads, detailed(cfg)).unwrap();
     let goal = Vec2::new(5.0, 0.0);
     let occupied_near = |p: &tinynav::Plan, at: Vec2| {
         let (r, c) = grid.cell_of(at.x, at.y).unwrap();
-        p.occupancy[(r * grid.cols + c) as usize] == OCCUPIED
+        p.detail().unwrap().occupancy[(r * grid.cols + c) as usize] == OCCUPIED
     };
     let home = Pose2 {
         x: 2.0,
@@ -160,7 +218,15 @@ fn collision_memory_follows_odometry_and_expires() {
         occupied_near(&p, Vec2::new(0.3, 0.0)),
         "contact 0.3 m ahead is occupied"
     );
-    assert!(p.occupancy.iter().filter(|&&s| s == OCCUPIED).count() > 3);
+    assert!(
+        p.detail()
+            .unwrap()
+            .occupancy
+            .iter()
+            .filter(|&&s| s == OCCUPIED)
+            .count()
+            > 3
+    );
     let q = nav.remembered_contacts()[0];
     assert!(
         (q - Vec2::new(2.0, 1.3)).length() < 1e-5,
@@ -177,7 +243,7 @@ fn collision_memory_follows_odometry_and_expires() {
         .unwrap();
     assert!(occupied_near(&p, Vec2::new(1.3, 0.0)) && !occupied_near(&p, Vec2::new(0.3, 0.0)));
     assert!(
-        p.cost[{
+        p.detail().unwrap().cost[{
             let (r, c) = grid.cell_of(1.3, 0.0).unwrap();
             (r * grid.cols + c) as usize
         }] == 1.0
@@ -199,7 +265,10 @@ fn collision_memory_follows_odometry_and_expires() {
     let p = nav
         .plan_with_odometry(&rgb, &depth, goal, [0.0, 0.0], Some(back), false)
         .unwrap();
-    assert!(p.occupancy.iter().all(|&s| s != OCCUPIED), "memory expired");
+    assert!(
+        p.detail().unwrap().occupancy.iter().all(|&s| s != OCCUPIED),
+        "memory expired"
+    );
     assert!(nav.remembered_contacts().is_empty());
     let bad = Pose2 {
         x: f32::NAN,
@@ -237,16 +306,16 @@ fn collision_memory_follows_odometry_and_expires() {
             format!("{FIX}heads_random.json"),
         )
         .unwrap(),
-        NavigatorConfig {
+        detailed(NavigatorConfig {
             collision_frames: 0,
             ..Default::default()
-        },
+        }),
     )
     .unwrap();
     let p = off
         .plan_with_odometry(&rgb, &depth, goal, [0.3, 0.0], Some(home), true)
         .unwrap();
-    assert!(p.occupancy.iter().all(|&s| s != OCCUPIED));
+    assert!(p.detail().unwrap().occupancy.iter().all(|&s| s != OCCUPIED));
     assert!(off.remembered_contacts().is_empty());
     assert!(matches!(
         nav.plan_with_odometry(
@@ -282,8 +351,8 @@ fn obstacle_memory_remembers_what_left_the_view() {
     let mut nav = navigator_with(cfg.clone());
     let goal = Vec2::new(5.0, 0.0);
     let occupied = |p: &tinynav::Plan| -> Vec<usize> {
-        (0..p.occupancy.len())
-            .filter(|&i| p.occupancy[i] == OCCUPIED)
+        (0..p.detail().unwrap().occupancy.len())
+            .filter(|&i| p.detail().unwrap().occupancy[i] == OCCUPIED)
             .collect()
     };
     let home = Pose2 {
@@ -332,11 +401,19 @@ fn obstacle_memory_remembers_what_left_the_view() {
     let p = plan(&mut nav, &floor, Some(home));
     let mut free_kept = 0;
     for &i in &seen {
-        if single.occupancy[i] == FREE {
-            assert_eq!(p.occupancy[i], FREE, "cell {i} seen free now");
+        if single.detail().unwrap().occupancy[i] == FREE {
+            assert_eq!(
+                p.detail().unwrap().occupancy[i],
+                FREE,
+                "cell {i} seen free now"
+            );
             free_kept += 1;
         } else {
-            assert_eq!(p.occupancy[i], OCCUPIED, "cell {i} unknown now");
+            assert_eq!(
+                p.detail().unwrap().occupancy[i],
+                OCCUPIED,
+                "cell {i} unknown now"
+            );
         }
     }
     assert!(free_kept > 0 && free_kept < seen.len(), "{free_kept}");
@@ -392,7 +469,7 @@ fn heads_inputs_from_the_json_are_honoured() {
     let scene = demo_scene();
     let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let nav = |h: HeadsWeights| Navigator::new_cpu(enc.clone(), h, cfg.clone()).unwrap();
+    let nav = |h: HeadsWeights| Navigator::new_cpu(enc.clone(), h, detailed(cfg.clone())).unwrap();
 
     // No velocity: two commands give the same plan; with velocity they differ.
     let h = load(serde_json::json!({ "velocity": false }));
@@ -401,14 +478,18 @@ fn heads_inputs_from_the_json_are_honoured() {
     let goal = Vec2::new(7.0, 1.0);
     let pa = a.plan(&rgb, &depth, goal, [0.0, 0.0]).unwrap();
     let pb = b.plan(&rgb, &depth, goal, [0.4, 0.3]).unwrap();
-    assert_eq!(pa.candidates, pb.candidates);
+    assert_eq!(
+        pa.detail().unwrap().candidates,
+        pb.detail().unwrap().candidates
+    );
     let full = load(serde_json::json!({}));
     assert_eq!(full.inputs, tinynav::heads::HeadsInputs::default());
     let (mut c, mut d) = (nav(full.clone()), nav(full));
     let pc = c.plan(&rgb, &depth, goal, [0.0, 0.0]).unwrap();
     let pd = d.plan(&rgb, &depth, goal, [0.4, 0.3]).unwrap();
     assert_ne!(
-        pc.candidates, pd.candidates,
+        pc.detail().unwrap().candidates,
+        pd.detail().unwrap().candidates,
         "velocity conditions the generator"
     );
 
@@ -428,8 +509,14 @@ fn heads_inputs_from_the_json_are_honoured() {
     assert_eq!(h.inputs.generator, GeneratorInput::Occupancy);
     let mut f = nav(h.clone());
     let p = f.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
-    let n = p.occupancy.len() as f32;
-    for (q, s) in p.posterior.iter().zip(&p.occupancy) {
+    let n = p.detail().unwrap().occupancy.len() as f32;
+    for (q, s) in p
+        .detail()
+        .unwrap()
+        .posterior
+        .iter()
+        .zip(&p.detail().unwrap().occupancy)
+    {
         let want = match *s {
             OCCUPIED => 1.0,
             1 => 0.0,
@@ -483,7 +570,7 @@ fn a_failed_frame_leaves_the_collision_memory_as_it_was() {
         render_depth(&cam, &demo_scene()),
     );
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let mut nav = Navigator::new_cpu(enc, overflowing_egress_heads(), cfg).unwrap();
+    let mut nav = Navigator::new_cpu(enc, overflowing_egress_heads(), detailed(cfg)).unwrap();
     let pose = Pose2::default();
     for _ in 0..5 {
         let r = nav.plan_with_odometry(
@@ -746,8 +833,11 @@ fn millimetre_depth_plans_as_metres() {
     let b = nav
         .plan(&rgb, DepthImage::Millimetres(&mm), goal, [0.2, 0.0])
         .unwrap();
-    assert_eq!(a.candidates, b.candidates);
-    assert_eq!(a.occupancy, b.occupancy);
+    assert_eq!(
+        a.detail().unwrap().candidates,
+        b.detail().unwrap().candidates
+    );
+    assert_eq!(a.detail().unwrap().occupancy, b.detail().unwrap().occupancy);
     assert_eq!(a.depth_valid_fraction, b.depth_valid_fraction);
     let bad = DepthImage::Scaled {
         counts: &mm,

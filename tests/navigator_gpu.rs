@@ -11,6 +11,14 @@ use tinynav::heads::HeadsWeights;
 use tinynav::navigator::{Plan, Pose2};
 use tinynav::{Navigator, NavigatorConfig};
 
+/// Navigators in these tests keep their plans' grids and candidates (what they compare).
+fn detailed(cfg: NavigatorConfig) -> NavigatorConfig {
+    NavigatorConfig {
+        plan_detail: true,
+        ..cfg
+    }
+}
+
 /// Asserts the GPU plan equals the CPU plan within the written tolerances: egress patch and
 /// occupancy identical, g_t ≤ 1e-4 m, posterior ≤ 1e-4 relative, candidate points ≤ 1e-3 m,
 /// scores ≤ 1e-4, the same best candidate (or one scoring within 1e-4).
@@ -22,20 +30,38 @@ fn assert_same_plan(g: &Plan, c: &Plan, what: &str) {
         g.local_goal,
         c.local_goal
     );
-    assert_eq!(g.occupancy, c.occupancy, "{what}: occupancy");
+    assert_eq!(
+        g.detail().unwrap().occupancy,
+        c.detail().unwrap().occupancy,
+        "{what}: occupancy"
+    );
     let cost_err = g
+        .detail()
+        .unwrap()
         .cost
         .iter()
-        .zip(&c.cost)
+        .zip(&c.detail().unwrap().cost)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
     assert!(cost_err <= 1e-5, "{what}: costmap differs by {cost_err}");
     assert!(
-        rel_err(&g.posterior, &c.posterior) <= 1e-4,
+        rel_err(
+            &g.detail().unwrap().posterior,
+            &c.detail().unwrap().posterior
+        ) <= 1e-4,
         "{what}: posterior"
     );
-    assert_eq!(g.candidates.len(), c.candidates.len());
-    for (a, b) in g.candidates.iter().zip(&c.candidates) {
+    assert_eq!(
+        g.detail().unwrap().candidates.len(),
+        c.detail().unwrap().candidates.len()
+    );
+    for (a, b) in g
+        .detail()
+        .unwrap()
+        .candidates
+        .iter()
+        .zip(&c.detail().unwrap().candidates)
+    {
         for (p, q) in a.iter().zip(b) {
             assert!(
                 (*p - *q).length() <= 1e-3,
@@ -52,7 +78,7 @@ fn assert_same_plan(g: &Plan, c: &Plan, what: &str) {
     }
     assert_eq!(g.fallback, c.fallback);
     if let Some(b) = g.best {
-        assert_eq!(g.trajectory, g.candidates[b]);
+        assert_eq!(g.trajectory, g.detail().unwrap().candidates[b]);
         assert_eq!(g.control_points.len(), 8);
     }
 }
@@ -63,8 +89,8 @@ fn navigators(cfg: &NavigatorConfig) -> (Navigator, Navigator) {
 
 fn navigators_with(cfg: &NavigatorConfig, heads: HeadsWeights) -> (Navigator, Navigator) {
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let cpu = Navigator::new_cpu(enc.clone(), heads.clone(), cfg.clone()).unwrap();
-    let gpu = Navigator::new_gpu(ctx(), enc, heads, cfg.clone(), Precision::F32).unwrap();
+    let cpu = Navigator::new_cpu(enc.clone(), heads.clone(), detailed(cfg.clone())).unwrap();
+    let gpu = Navigator::new_gpu(ctx(), enc, heads, detailed(cfg.clone()), Precision::F32).unwrap();
     assert!(gpu.is_gpu() && !cpu.is_gpu());
     (cpu, gpu)
 }
@@ -132,9 +158,13 @@ fn gpu_plan_equals_cpu_plan_with_median_depth() {
         ..cfg.clone()
     };
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let mut unfiltered = Navigator::new_cpu(enc, fixture_heads().0, plain).unwrap();
+    let mut unfiltered = Navigator::new_cpu(enc, fixture_heads().0, detailed(plain)).unwrap();
     let u = unfiltered.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
-    assert_ne!(u.occupancy, c.occupancy, "the filter acted");
+    assert_ne!(
+        u.detail().unwrap().occupancy,
+        c.detail().unwrap().occupancy,
+        "the filter acted"
+    );
 }
 
 /// `min_local_goal` on both backends: a wall 0.5 m ahead clamps g_t onto the robot, so the goal
@@ -259,7 +289,7 @@ fn gpu_plan_equals_cpu_plan_with_refinement() {
     let cam = cfg.geometry.camera;
     let (mut cpu, mut gpu) = navigators_with(&cfg, heads.clone());
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let mut unrefined = Navigator::new_cpu(enc, heads, plain).unwrap();
+    let mut unrefined = Navigator::new_cpu(enc, heads, detailed(plain)).unwrap();
     let rgb = render_rgb(&cam, &demo_scene());
     let depth = render_depth(&cam, &demo_scene());
     let mut moved = 0;
@@ -276,9 +306,11 @@ fn gpu_plan_equals_cpu_plan_with_refinement() {
         let u = unrefined.plan(&rgb, &depth, goal, [0.25, -0.1]).unwrap();
         assert_same_plan(&g, &c, &format!("refined frame {i}"));
         moved += c
+            .detail()
+            .unwrap()
             .candidates
             .iter()
-            .zip(&u.candidates)
+            .zip(&u.detail().unwrap().candidates)
             .filter(|(a, b)| a != b)
             .count();
     }
@@ -326,7 +358,13 @@ fn gpu_collision_memory_and_no_buffers_per_frame() {
             .unwrap();
         assert_same_plan(&g, &c, &format!("odometry frame {f}"));
         // Same depth every frame: extra occupied cells come from the remembered contacts.
-        let occupied = g.occupancy.iter().filter(|&&s| s == 2).count();
+        let occupied = g
+            .detail()
+            .unwrap()
+            .occupancy
+            .iter()
+            .filter(|&&s| s == 2)
+            .count();
         eprintln!("frame {f}: {occupied} occupied cells");
         if f == 0 {
             occupied0 = occupied;
@@ -376,7 +414,10 @@ fn gpu_bad_input() {
         .plan(&rgb, &nan, Vec2::new(-3.0, 1.0), [0.0; 2])
         .unwrap();
     assert_same_plan(&g, &c, "all-invalid depth, goal behind");
-    assert!(g.occupancy.iter().all(|&s| s == 0), "nothing observed");
+    assert!(
+        g.detail().unwrap().occupancy.iter().all(|&s| s == 0),
+        "nothing observed"
+    );
 }
 
 /// A named frame: RGB, depth, goal, last command.
@@ -582,9 +623,122 @@ fn gpu_obstacle_memory_equals_cpu() {
             "frame {f}: the memories differ"
         );
         if f >= 2 {
-            marked_blind += g.occupancy.iter().filter(|&&s| s == 2).count();
+            marked_blind += g
+                .detail()
+                .unwrap()
+                .occupancy
+                .iter()
+                .filter(|&&s| s == 2)
+                .count();
         }
     }
     eprintln!("{marked_blind} cells marked from memory on the blind frames");
     assert!(marked_blind > 20, "the memory marked nothing: vacuous");
+}
+
+/// `sides.wgsl` vs `sides::side_posterior` on random posteriors, odd grids and lines in every
+/// direction (outputs poisoned first). Tolerance 1e-5 relative per cell: the kernel sums the
+/// masses in a tree of f32s, the CPU in f64. A half without a way (and a `g_t` at the origin)
+/// must come back as P itself, as the CPU's `None` makes the candidates read the whole P.
+#[test]
+fn gpu_side_posterior_equals_cpu() {
+    use tinynav::geometry::GridSpec;
+    use tinynav::navigator::sides::{Side, SidesGpu, side_posterior};
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let mut rng = Rng::fresh("side_posterior_gpu");
+    let mut halves_seen = [0usize; 2];
+    for (rows, cols) in [(64u32, 64u32), (37, 29), (23, 41), (1, 300)] {
+        let grid = GridSpec {
+            rows,
+            cols,
+            resolution: 0.1,
+            x_min: 0.0,
+            y_min: -(cols as f32) * 0.05,
+        };
+        let k = SidesGpu::new(&ctx, &grid).unwrap();
+        let n = grid.cells();
+        for trial in 0..6 {
+            let mut p: Vec<f32> = (0..n).map(|_| rng.f32().powi(8)).collect();
+            if trial == 4 {
+                // All the mass on one side of the line: the other half holds no way.
+                for (i, v) in p.iter_mut().enumerate() {
+                    let c = grid.cell_centre(i as u32 / cols, i as u32 % cols);
+                    if c.y < 0.3 {
+                        *v = 0.0;
+                    }
+                }
+            }
+            let s: f32 = p.iter().sum();
+            p.iter_mut().for_each(|v| *v /= s.max(1e-30));
+            let gt = match trial {
+                0 => Vec2::ZERO,
+                4 => Vec2::new(2.0, 0.0),
+                _ => Vec2::new(rng.range(-4.0, 6.0), rng.range(-3.0, 3.0)),
+            };
+            for t in [k.tensors().left, k.tensors().right] {
+                k.pool().fill_u32(&ctx, t, 0x7fc0_dead).unwrap();
+            }
+            let [gl, gr] = k.run(&ctx, &p, gt).unwrap();
+            for (side, got) in [(Side::Left, &gl), (Side::Right, &gr)] {
+                let want = side_posterior(&grid, &p, gt, side);
+                halves_seen[want.is_some() as usize] += 1;
+                let want = want.unwrap_or_else(|| p.clone());
+                assert_eq!(got.len(), n);
+                for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                    assert!(
+                        (a - b).abs() <= 1e-5 * b.abs().max(1e-6),
+                        "{rows}×{cols} trial {trial} {side:?} cell {i}: GPU {a} vs CPU {b}"
+                    );
+                }
+            }
+        }
+    }
+    // Both outcomes exercised: real halves and "no way on that side".
+    assert!(halves_seen[0] > 0 && halves_seen[1] > 0, "{halves_seen:?}");
+}
+
+/// Side-conditioned candidates on both backends give the same plans; the candidates on the whole
+/// posterior are those of a navigator without sides (≤ 1e-5 m: the halves condition only their
+/// own rows), and the side candidates differ from them (> 1 mm: the halves reach the generator).
+#[test]
+fn gpu_plan_equals_cpu_plan_with_side_candidates() {
+    let _g = gpu_lock();
+    let cfg = NavigatorConfig {
+        seed: 5,
+        side_candidates: 4,
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let scene = vec![tinynav::geometry::synthetic::Box3 {
+        lo: [2.0, -0.4, 0.0],
+        hi: [2.4, 0.4, 0.8],
+    }];
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let goal = Vec2::new(5.0, 0.0);
+    let (mut cpu, mut gpu) = navigators(&cfg);
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let plain = NavigatorConfig {
+        side_candidates: 0,
+        ..cfg.clone()
+    };
+    let mut cpu0 = Navigator::new_cpu(enc, fixture_heads().0, detailed(plain)).unwrap();
+    let c = cpu.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
+    let g = gpu.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
+    let c0 = cpu0.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
+    assert_same_plan(&g, &c, "side candidates");
+    let (cd, c0d) = (c.detail().unwrap(), c0.detail().unwrap());
+    // Within 1e-5 m: the CPU GEMM sums 8 rows in another order than 16.
+    for k in 0..16 {
+        let d = cd.candidates[k]
+            .iter()
+            .zip(&c0d.candidates[k])
+            .map(|(p, q)| (*p - *q).length())
+            .fold(0.0f32, f32::max);
+        if k < 8 {
+            assert!(d <= 1e-5, "candidate {k} on P moved {d} m");
+        } else {
+            assert!(d > 1e-3, "side candidate {k} moved only {d} m");
+        }
+    }
 }

@@ -24,6 +24,7 @@ fn all() -> Vec<Shader> {
         diffusion::ddpm::SHADER,
         heads::gpu::SHADER,
         navigator::SHADER,
+        navigator::sides::SHADER,
     ]
 }
 

@@ -316,6 +316,28 @@ pub struct GeneratorIo {
     pub sampler: SamplerUniforms,
 }
 
+/// Side-conditioned candidates on the GPU ([`crate::navigator::sides`]): the posterior's halves
+/// (written by an earlier dispatch) and how many candidates each conditions — the last
+/// `2 · per_side` of them (at most half each), after those on the whole posterior.
+#[derive(Clone, Copy, Debug)]
+pub struct SidePosteriors {
+    /// P's left half (or P).
+    pub left: TensorId,
+    /// P's right half (or P).
+    pub right: TensorId,
+    /// Candidates per side.
+    pub per_side: u32,
+}
+
+/// One candidate group's rows and tensors in [`GeneratorGpu::declare`].
+struct GroupTensors {
+    rows: std::ops::Range<u32>,
+    post: TensorId,
+    code: TensorId,
+    base: TensorId,
+    ctxrow: TensorId,
+}
+
 /// The DDPM sampler's uniform slots; [`SamplerUniforms::set_seed`] rewrites them.
 #[derive(Clone, Debug)]
 pub struct SamplerUniforms {
@@ -354,7 +376,7 @@ impl GeneratorGpu {
         seed: u64,
     ) -> Result<Self> {
         let mut pb = PoolBuilder::new();
-        let decl = Self::declare(&mut pb, heads, schedule, candidates, None)?;
+        let decl = Self::declare(&mut pb, heads, schedule, candidates, None, None)?;
         pb.readback((candidates as usize * heads.config.delta_dim()) as u64 * 4 + 256);
         let pool = pb.build(ctx)?;
         let stage = decl.bind(ctx, &pool)?;
@@ -364,13 +386,16 @@ impl GeneratorGpu {
     }
 
     /// Declares the generator on a shared pool builder. `inputs` = (posterior, goal/velocity)
-    /// tensors written by earlier dispatches, or `None` for host-written inputs.
+    /// tensors written by earlier dispatches, or `None` for host-written inputs; `sides`
+    /// conditions some candidates on the posterior's halves instead (one posterior code, one
+    /// conditioning row and one fc1 per group; fc2, fc3 and the DDPM step stay whole).
     pub fn declare(
         pb: &mut PoolBuilder,
         heads: &HeadsWeights,
         schedule: &crate::diffusion::ddpm::DdpmSchedule,
         candidates: u32,
         inputs: Option<(TensorId, TensorId)>,
+        sides: Option<SidePosteriors>,
     ) -> Result<Declared<GeneratorIo>> {
         use crate::diffusion::ddpm::{DdpmStepParams, SHADER as DDPM};
         use crate::nn::matmul::{Epilogue, MatmulParams};
@@ -458,10 +483,35 @@ impl GeneratorGpu {
                 )
             })
             .collect();
-        let code = pb.activation("generator.code", post_w as u64 * 4, 0, FOREVER);
+        // Candidate groups and the posterior each reads: all on P, or P then its two halves.
+        let per_side = sides.map_or(0, |s| s.per_side);
+        let group_post: Vec<(std::ops::Range<u32>, TensorId)> =
+            crate::navigator::sides::groups(candidates, per_side)
+                .into_iter()
+                .filter(|(r, _)| !r.is_empty())
+                .map(|(r, side)| {
+                    let t = match (side, sides) {
+                        (Some(crate::navigator::sides::Side::Left), Some(s)) => s.left,
+                        (Some(crate::navigator::sides::Side::Right), Some(s)) => s.right,
+                        _ => post,
+                    };
+                    (r, t)
+                })
+                .collect();
         let cvec = pb.activation("generator.cond_vec", cond_w as u64 * 4, 0, FOREVER);
-        let base = pb.activation("generator.base", hid as u64 * 4, 0, FOREVER);
-        let ctxrow = pb.activation("generator.ctx", hid as u64 * 4, 0, FOREVER);
+        // Per group: its posterior code, its conditioning row (code·W_code + c·W_c + b) and the
+        // step's context row.
+        let groups: Vec<GroupTensors> = group_post
+            .iter()
+            .enumerate()
+            .map(|(g, (rows, p))| GroupTensors {
+                rows: rows.clone(),
+                post: *p,
+                code: pb.activation(format!("generator.code{g}"), post_w as u64 * 4, 0, FOREVER),
+                base: pb.activation(format!("generator.base{g}"), hid as u64 * 4, 0, FOREVER),
+                ctxrow: pb.activation(format!("generator.ctx{g}"), hid as u64 * 4, 0, FOREVER),
+            })
+            .collect();
         let x = pb.activation("generator.x", (candidates * dd) as u64 * 4, 0, FOREVER);
         let h1 = pb.activation("generator.h1", (candidates * hid) as u64 * 4, 0, FOREVER);
         let h2 = pb.activation("generator.h2", (candidates * hid) as u64 * 4, 0, FOREVER);
@@ -501,11 +551,22 @@ impl GeneratorGpu {
             off_b: (dd + post_w) * hid,
             ..dense(1, hid, cond_w)
         };
-        let mm_fc1 = MatmulParams {
-            has_bias: 1,
-            epilogue: Epilogue::Gelu as u32,
-            ..dense(candidates, hid, dd)
-        };
+        // fc1 per group: its rows of x and h1, its context row as the bias.
+        let fc1_u: Vec<(MatmulParams, UniformId)> = groups
+            .iter()
+            .map(|g| {
+                (
+                    MatmulParams {
+                        has_bias: 1,
+                        epilogue: Epilogue::Gelu as u32,
+                        off_a: g.rows.start * dd,
+                        off_c: g.rows.start * hid,
+                        ..dense(g.rows.len() as u32, hid, dd)
+                    },
+                    pb.uniform::<MatmulParams>("generator.fc1"),
+                )
+            })
+            .collect();
         let mm_fc2 = MatmulParams {
             has_bias: 1,
             epilogue: Epilogue::Gelu as u32,
@@ -516,7 +577,7 @@ impl GeneratorGpu {
             ..dense(candidates, dd, hid)
         };
         let fixed: Vec<(MatmulParams, UniformId)> =
-            [mm_post, mm_cond, mm_base, mm_base_c, mm_fc1, mm_fc2, mm_fc3]
+            [mm_post, mm_cond, mm_base, mm_base_c, mm_fc2, mm_fc3]
                 .into_iter()
                 .map(|p| (p, pb.uniform::<MatmulParams>("generator.mm")))
                 .collect();
@@ -553,7 +614,7 @@ impl GeneratorGpu {
             for (p, u) in conv_p.iter().zip(&conv_u) {
                 pool.write_uniform(ctx, *u, p);
             }
-            for (p, u) in fixed.iter().chain(&ctx_u) {
+            for (p, u) in fixed.iter().chain(&ctx_u).chain(&fc1_u) {
                 pool.write_uniform(ctx, *u, p);
             }
             let total = candidates * dd;
@@ -580,34 +641,38 @@ impl GeneratorGpu {
                 mm_dispatch(ctx, pool, "generator_matmul", *u, p, batches, ops)
             };
             let mut d = Vec::new();
-            let mut src = post;
-            for i in 0..4 {
-                let bg = ctx.bind_group(
-                    "generator conv",
-                    &conv_pl,
-                    vec![
-                        (0, pool.uniform_binding(conv_u[i])),
-                        (1, b(src)),
-                        (2, b(convw[i].0)),
-                        (3, b(convw[i].1)),
-                        (4, b(feats[i])),
-                    ],
-                )?;
-                let p = &conv_p[i];
-                d.push(Dispatch {
-                    label: "generator_conv",
-                    pipeline: conv_pl.clone(),
-                    bind_group: bg,
-                    workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
-                });
-                src = feats[i];
-            }
-            d.push(mm(
-                &fixed[0], feats[3], post_fc.0, code, post_fc.1, ones, 1,
-            )?);
             d.push(mm(&fixed[1], gv, cond.0, cvec, cond.1, ones, 1)?);
-            d.push(mm(&fixed[2], code, fc1.0, base, fc1.1, ones, 1)?);
-            d.push(mm(&fixed[3], cvec, fc1.0, base, fc1.1, ones, 1)?);
+            // Each group's posterior through the encoder (the feature maps are reused in turn),
+            // then its conditioning row.
+            for g in &groups {
+                let mut src = g.post;
+                for i in 0..4 {
+                    let bg = ctx.bind_group(
+                        "generator conv",
+                        &conv_pl,
+                        vec![
+                            (0, pool.uniform_binding(conv_u[i])),
+                            (1, b(src)),
+                            (2, b(convw[i].0)),
+                            (3, b(convw[i].1)),
+                            (4, b(feats[i])),
+                        ],
+                    )?;
+                    let p = &conv_p[i];
+                    d.push(Dispatch {
+                        label: "generator_conv",
+                        pipeline: conv_pl.clone(),
+                        bind_group: bg,
+                        workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
+                    });
+                    src = feats[i];
+                }
+                d.push(mm(
+                    &fixed[0], feats[3], post_fc.0, g.code, post_fc.1, ones, 1,
+                )?);
+                d.push(mm(&fixed[2], g.code, fc1.0, g.base, fc1.1, ones, 1)?);
+                d.push(mm(&fixed[3], cvec, fc1.0, g.base, fc1.1, ones, 1)?);
+            }
             let bg = ctx.bind_group(
                 "ddpm_init",
                 &init_pl,
@@ -620,10 +685,12 @@ impl GeneratorGpu {
                 workgroups: crate::gpu::flat_groups(total),
             });
             for i in 0..steps as usize {
-                d.push(mm(&ctx_u[i], ones, table, ctxrow, base, ones, 1)?);
-                d.push(mm(&fixed[4], x, fc1.0, h1, ctxrow, ones, 1)?);
-                d.push(mm(&fixed[5], h1, fc2.0, h2, fc2.1, ones, 1)?);
-                d.push(mm(&fixed[6], h2, fc3.0, x0, fc3.1, ones, 1)?);
+                for (g, f) in groups.iter().zip(&fc1_u) {
+                    d.push(mm(&ctx_u[i], ones, table, g.ctxrow, g.base, ones, 1)?);
+                    d.push(mm(f, x, fc1.0, h1, g.ctxrow, ones, 1)?);
+                }
+                d.push(mm(&fixed[4], h1, fc2.0, h2, fc2.1, ones, 1)?);
+                d.push(mm(&fixed[5], h2, fc3.0, x0, fc3.1, ones, 1)?);
                 let bg = ctx.bind_group(
                     "ddpm_step",
                     &step_pl,

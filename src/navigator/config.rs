@@ -60,6 +60,16 @@ pub struct NavigatorConfig {
     pub refine_clearance: f32,
     /// Rounds of the clearance refinement (0 = off).
     pub refine_iters: u32,
+    /// Side-conditioned candidates: this many of the candidates are generated from the
+    /// posterior's half left of the straight line robot → `g_t`, as many from its right half
+    /// (each renormalised; [`super::sides`]), the rest from the whole posterior — so that a
+    /// posterior with a way round either side of an obstacle yields candidates on both sides
+    /// for the critic to choose from instead of one averaged curve. At most half the
+    /// candidates go to each side (a larger value is that). 0 = the paper's sampler.
+    pub side_candidates: u32,
+    /// Every plan carries its grids and candidates ([`super::PlanDetail`]); off, a plan is
+    /// what a controller needs (and the GPU reads back only that and the occupancy).
+    pub plan_detail: bool,
     /// A frame whose share of valid depth pixels (finite, ≥ the occupancy's `min_depth`) is
     /// below this is planned blind — every cell unknown — so its plan is a stop
     /// ([`super::Plan::fallback`] with `turn` 0, [`super::Plan::depth_valid_fraction`] says why). 0 = never.
@@ -199,6 +209,8 @@ impl Default for NavigatorConfig {
             critic_view_cost: false,
             refine_clearance: 0.35,
             refine_iters: 8,
+            side_candidates: 0,
+            plan_detail: false,
             min_valid_depth: 0.05,
             recovery: RecoveryConfig::default(),
         }

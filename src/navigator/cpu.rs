@@ -6,7 +6,7 @@ use std::time::Instant;
 use glam::Vec2;
 
 use super::gpu::{FrameInputs, FrameOut};
-use super::{GeneratorInput, GoalSource, Navigator, StageTimings, memory, ms};
+use super::{GeneratorInput, GoalSource, Navigator, StageTimings, memory, ms, sides};
 use crate::diffusion::ddpm;
 use crate::encoder::cpu::CpuEncoder;
 use crate::error::{Error, Result};
@@ -166,12 +166,34 @@ impl Navigator {
         // 5. Generator + DDPM.
         let t = Instant::now();
         let nc = self.cfg.candidates;
-        let code = self.heads.encode_posterior(&posterior)?;
+        let whole = self.heads.encode_posterior(&posterior)?;
+        // One posterior code per candidate group (the whole P, then its halves; a half that
+        // holds no way uses the whole).
+        let side_input = self.heads.inputs.generator == GeneratorInput::Posterior;
+        let mut codes = Vec::with_capacity(3);
+        for (range, side) in sides::groups(nc, self.cfg.side_candidates) {
+            let half = side
+                .filter(|_| side_input)
+                .and_then(|s| sides::side_posterior(&grid, &posterior, gt, s));
+            let code = match half {
+                Some(h) => self.heads.encode_posterior(&h)?,
+                None => whole.clone(),
+            };
+            codes.push((range, code));
+        }
         let mut x = ddpm::initial_noise(seed, nc, 12);
+        let mut x0 = vec![0.0f32; x.len()];
         for st in &self.schedule.steps {
-            let x0 = self
-                .heads
-                .generator(&x, st.t, &code, [gt.x, gt.y], velocity)?;
+            for (range, code) in &codes {
+                if range.is_empty() {
+                    continue;
+                }
+                let rows = range.start as usize * 12..range.end as usize * 12;
+                let out =
+                    self.heads
+                        .generator(&x[rows.clone()], st.t, code, [gt.x, gt.y], velocity)?;
+                x0[rows].copy_from_slice(&out);
+            }
             ddpm::step_cpu(st, self.cfg.ddpm.clip, &x0, &mut x, 12, seed);
         }
         timings.generator = ms(t);

@@ -29,9 +29,10 @@ use crate::gpu::{
     Shader, TensorId, UniformId, flat_groups, pool::FOREVER, submit_and_read,
 };
 use crate::heads::HeadsWeights;
-use crate::heads::gpu::SamplerUniforms;
 use crate::heads::gpu::{EgressGpu, EgressIo, GeneratorGpu, NavPredIo, NavPredictorGpu};
+use crate::heads::gpu::{SamplerUniforms, SidePosteriors};
 use crate::navigator::NavigatorConfig;
+use crate::navigator::sides::{self, SideTensors};
 use crate::nn::softmax::{SHADER as SM_SHADER, SoftmaxParams};
 
 crate::gpu_struct! {
@@ -115,6 +116,8 @@ pub(crate) struct FrameInputs<'a> {
     /// closer `g_t`.
     pub min_local_goal: f32,
     pub fallback_goal: Vec2,
+    /// Read back the posterior and the costmap too ([`super::NavigatorConfig::plan_detail`]).
+    pub detail: bool,
 }
 
 /// The single-pool, single-submission GPU pipeline.
@@ -215,8 +218,25 @@ impl GpuPipeline {
             .ok_or_else(|| Error::config("heads", "np_steps is 0"))?;
         let sm_u = pb.uniform::<SoftmaxParams>("nav.softmax");
         // 6. Generator on (P_K, [g_t, v]).
-        let generator =
-            GeneratorGpu::declare(&mut pb, heads, spec.schedule, nc, Some((post, goal_vel)))?;
+        // Side-conditioned candidates (when on): P's halves, from the `side_posterior` kernel.
+        let side_t = (cfg.side_candidates > 0).then(|| SideTensors {
+            post,
+            goal,
+            left: pb.activation("nav.post_left", cells as u64 * 4, 0, FOREVER),
+            right: pb.activation("nav.post_right", cells as u64 * 4, 0, FOREVER),
+        });
+        let generator = GeneratorGpu::declare(
+            &mut pb,
+            heads,
+            spec.schedule,
+            nc,
+            Some((post, goal_vel)),
+            side_t.map(|t| SidePosteriors {
+                left: t.left,
+                right: t.right,
+                per_side: cfg.side_candidates,
+            }),
+        )?;
         // 7. Control points, B-spline, critic.
         let ctrl = pb.activation("nav.ctrl", nc as u64 * 8 * 8, 0, FOREVER);
         let samples_bytes = (nc * cfg.samples) as u64 * 8;
@@ -420,7 +440,14 @@ impl GpuPipeline {
         np.extend(navpred.dispatches);
         np.push(softmax);
         stage(&mut d, np);
-        stage(&mut d, generator.dispatches);
+        let side_d = match &side_t {
+            Some(t) => Some(sides::dispatch(&ctx, &pool, grid_u, t)?),
+            None => None,
+        };
+        stage(
+            &mut d,
+            side_d.into_iter().chain(generator.dispatches).collect(),
+        );
         stage(
             &mut d,
             std::iter::once(cps)
@@ -539,14 +566,15 @@ impl GpuPipeline {
         let post = *self.navpred.outs.last().expect("declared with ≥1 step");
         let mut outputs = vec![
             self.goal,
-            post,
             occ,
-            cost,
             self.critic.samples,
             self.ctrl,
             self.critic.scores,
             self.critic.best,
         ];
+        if inp.detail {
+            outputs.extend([post, cost]);
+        }
         if memory {
             outputs.push(self.memory);
         }
@@ -580,15 +608,20 @@ impl GpuPipeline {
         } else {
             Vec::new()
         };
-        let mut posterior: Vec<f32> = r.get(post)?;
-        posterior.truncate(self.cells);
+        let (posterior, cost) = if inp.detail {
+            let mut p: Vec<f32> = r.get(post)?;
+            p.truncate(self.cells);
+            (p, r.get(cost)?)
+        } else {
+            (Vec::new(), Vec::new())
+        };
         Ok(FrameOut {
             local_goal: Vec2::new(g[0], g[1]),
             best_patch: (best_patch != u32::MAX).then_some(best_patch as usize),
             posterior,
             occupancy: r.get(occ)?,
             seen_occupied,
-            cost: r.get(cost)?,
+            cost,
             samples: r.get(self.critic.samples)?,
             ctrl: r.get(self.ctrl)?,
             scores: cr.scores,

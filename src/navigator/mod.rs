@@ -40,6 +40,7 @@ pub mod local_goal;
 pub mod memory;
 pub mod panel;
 pub mod recovery;
+pub mod sides;
 pub use config::{
     GoalSource, MAX_CANDIDATES, MAX_COLLISION_FRAMES, MAX_GOAL_DISTANCE, MAX_OBSTACLE_FRAMES,
     MAX_REFINE_ITERS, MAX_SAMPLES, MAX_SPEED, NavigatorConfig,
@@ -121,16 +122,16 @@ pub struct StageTimings {
     pub total: f64,
 }
 
-/// One frame's plan, robot frame (x forward, y left, metres).
+/// One frame's plan, robot frame (x forward, y left, metres): what a controller needs. The
+/// frame's grids and every candidate are in [`Plan::detail`] when the config asks for them
+/// ([`NavigatorConfig::plan_detail`]), so a fast loop does not copy ~60 KB it never reads.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
     /// Samples of the chosen trajectory (empty when `fallback`).
     pub trajectory: Vec<Vec2>,
     /// Its control points.
     pub control_points: Vec<Vec2>,
-    /// All candidates' samples (`candidates × samples`).
-    pub candidates: Vec<Vec<Vec2>>,
-    /// Critic score per candidate (`+∞` = rejected).
+    /// Critic score per candidate (`+∞` = rejected): how many the critic kept.
     pub scores: Vec<f32>,
     /// Index of the chosen candidate.
     pub best: Option<usize>,
@@ -154,14 +155,38 @@ pub struct Plan {
     /// turning towards the goal instead faces the same obstacle again (a deadlock where the goal
     /// lies straight behind a wall).
     pub turn: f32,
+    /// Stage timings.
+    pub timings: StageTimings,
+    /// The frame's grids and candidates, with [`NavigatorConfig::plan_detail`] (recording,
+    /// replay, the panels and the benchmark ask for them); `None` otherwise.
+    pub detail: Option<PlanDetail>,
+}
+
+/// What a [`Plan`] carries on request ([`NavigatorConfig::plan_detail`]): the frame's BEV grids
+/// (the config's grid, row-major) and every candidate the critic scored.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlanDetail {
+    /// All candidates' samples (`candidates × samples`), in [`Plan::scores`]' order.
+    pub candidates: Vec<Vec<Vec2>>,
     /// The posterior P_K over the BEV grid.
     pub posterior: Vec<f32>,
-    /// Occupancy states of this frame.
+    /// Occupancy states of this frame (after the collision and obstacle memories).
     pub occupancy: Vec<u32>,
     /// Costmap of this frame.
     pub cost: Vec<f32>,
-    /// Stage timings.
-    pub timings: StageTimings,
+}
+
+impl Plan {
+    /// The frame's grids and candidates, or the typed error that says how to ask for them.
+    pub fn detail(&self) -> Result<&PlanDetail> {
+        self.detail.as_ref().ok_or_else(|| {
+            Error::config(
+                "navigator.plan_detail",
+                "this plan has no grids or candidates: build the navigator with \
+                 NavigatorConfig::plan_detail = true",
+            )
+        })
+    }
 }
 
 /// The navigator (CPU backend).
@@ -611,6 +636,7 @@ impl Navigator {
             seed,
             min_local_goal: self.cfg.min_local_goal,
             fallback_goal: local_goal::clamp_into_window(&self.cfg.geometry.grid, goal),
+            detail: self.cfg.plan_detail,
         };
         let out = self.run_engine(&inputs, &mut timings);
         self.memory_mask = memory_mask;
@@ -627,18 +653,17 @@ impl Navigator {
                 .map(|q| Vec2::new(q[0], q[1]))
                 .collect::<Vec<_>>()
         };
-        let candidates: Vec<Vec<Vec2>> = out
-            .samples
-            .chunks_exact(self.cfg.samples as usize * 2)
-            .map(pts)
-            .collect();
+        let per = self.cfg.samples as usize * 2;
         // Too little valid depth: every cell is unknown, so no candidate means anything — stop.
         let depth_valid_fraction =
             valid_depth_fraction(depth, self.cfg.geometry.occupancy.min_depth);
         let blind = depth_valid_fraction < self.cfg.min_valid_depth;
         let best = if blind { None } else { out.best };
         let (trajectory, control_points) = match best {
-            Some(b) => (candidates[b].clone(), pts(&out.ctrl[b * 16..(b + 1) * 16])),
+            Some(b) => (
+                pts(&out.samples[b * per..(b + 1) * per]),
+                pts(&out.ctrl[b * 16..(b + 1) * 16]),
+            ),
             None => (Vec::new(), Vec::new()),
         };
         let fallback = best.is_none();
@@ -670,22 +695,25 @@ impl Navigator {
         self.recovery = recovery_state;
         self.frame += 1;
         timings.total = ms(t_all);
+        let detail = self.cfg.plan_detail.then(|| PlanDetail {
+            candidates: out.samples.chunks_exact(per).map(pts).collect(),
+            posterior: out.posterior,
+            occupancy: out.occupancy,
+            cost: out.cost,
+        });
         Ok(Plan {
             turn,
             recovery,
             trajectory,
             control_points,
-            candidates,
             scores: out.scores,
             best,
             egress_cell: (best_patch / gw, best_patch % gw),
             local_goal: out.local_goal,
             fallback,
             depth_valid_fraction,
-            posterior: out.posterior,
-            occupancy: out.occupancy,
-            cost: out.cost,
             timings,
+            detail,
         })
     }
 

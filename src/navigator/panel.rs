@@ -401,7 +401,10 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
             }
         }
     }
-    let pmax = p
+    // A plan without its detail draws its grids blank (gray) and no candidates.
+    let empty = super::PlanDetail::default();
+    let d = p.detail.as_ref().unwrap_or(&empty);
+    let pmax = d
         .posterior
         .iter()
         .copied()
@@ -414,13 +417,13 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
             for x in 0..side {
                 let i = ((y * g.rows / side) * g.cols + x * g.cols / side) as usize;
                 let c = match k {
-                    0 => match p.occupancy.get(i) {
+                    0 => match d.occupancy.get(i) {
                         Some(2) => Rgb([220, 40, 40]),
                         Some(1) => white,
                         _ => Rgb([90, 90, 90]),
                     },
-                    1 | 3 => ramp(p.cost.get(i).copied().unwrap_or(0.0)),
-                    _ => ramp((p.posterior.get(i).copied().unwrap_or(0.0) / pmax).sqrt()),
+                    1 | 3 => ramp(d.cost.get(i).copied().unwrap_or(0.0)),
+                    _ => ramp((d.posterior.get(i).copied().unwrap_or(0.0) / pmax).sqrt()),
                 };
                 img.put_pixel(ox + x, top + y, c);
             }
@@ -446,7 +449,7 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
             line(img, q, q, r, c);
         }
     };
-    for c in &p.candidates {
+    for c in &d.candidates {
         for q in c {
             dot(&mut img, *q, 1, Rgb([170, 170, 170]));
         }

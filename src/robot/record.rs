@@ -228,15 +228,12 @@ impl<W: Write + Seek> McapRecorder<W> {
                 got: format!("{} RGB bytes, {} depth values", s.rgb.len(), s.depth.len()),
             });
         }
-        if s.plan.occupancy.len() != cells || s.plan.cost.len() != cells {
+        let d = s.plan.detail()?;
+        if d.occupancy.len() != cells || d.cost.len() != cells {
             return Err(Error::Shape {
                 what: "recorded grids",
                 expected: format!("{cells} cells"),
-                got: format!(
-                    "occupancy {}, costmap {}",
-                    s.plan.occupancy.len(),
-                    s.plan.cost.len()
-                ),
+                got: format!("occupancy {}, costmap {}", d.occupancy.len(), d.cost.len()),
             });
         }
         let t = s.time_ns;
@@ -284,7 +281,7 @@ impl<W: Write + Seek> McapRecorder<W> {
         };
         let occ: Vec<u8> = foxglove_order(g)
             .flat_map(|i| {
-                let st = s.plan.occupancy[i];
+                let st = d.occupancy[i];
                 let [r, gg, b, a] = state_rgba(st);
                 [st as u8, r, gg, b, a]
             })
@@ -298,7 +295,7 @@ impl<W: Write + Seek> McapRecorder<W> {
         ]);
         self.put(2, t, &grid_msg(occ_fields, 5, &occ))?;
         let cost: Vec<u8> = foxglove_order(g)
-            .flat_map(|i| s.plan.cost[i].to_le_bytes())
+            .flat_map(|i| d.cost[i].to_le_bytes())
             .collect();
         self.put(
             3,
@@ -316,8 +313,7 @@ impl<W: Write + Seek> McapRecorder<W> {
                    "thickness": thick, "scale_invariant": false, "points": pts(v),
                    "color": {"r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3]}})
         };
-        let mut lines: Vec<Value> = s
-            .plan
+        let mut lines: Vec<Value> = d
             .candidates
             .iter()
             .zip(&s.plan.scores)

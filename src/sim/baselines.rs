@@ -13,7 +13,7 @@ use crate::geometry::stage::{geometry_cpu, geometry_cpu_marked};
 use crate::geometry::{GeometryConfig, GeometryOutput, GridSpec};
 use crate::navigator::memory::{ObstacleMemory, mark_remembered_cpu};
 use crate::navigator::{ContactReport, Navigator, Plan};
-use crate::sim::bench::{Observation, PlanDetail, Planner, PlannerOutput};
+use crate::sim::bench::{Observation, Planner, PlannerDetail, PlannerOutput};
 
 /// Follows the reference path from its point nearest to the robot, 6 m ahead.
 #[derive(Clone, Debug, Default)]
@@ -463,10 +463,14 @@ impl Planner for NavigatorPlanner {
         self.last = None;
     }
 
-    fn detail(&self) -> Option<PlanDetail> {
-        self.last.as_ref().map(|p| PlanDetail {
+    fn detail(&self) -> Option<PlannerDetail> {
+        self.last.as_ref().map(|p| PlannerDetail {
             rejected: p.scores.iter().map(|s| !s.is_finite()).collect(),
-            candidates: p.candidates.clone(),
+            candidates: p
+                .detail
+                .as_ref()
+                .map(|d| d.candidates.clone())
+                .unwrap_or_default(),
             local_goal: Some(p.local_goal),
         })
     }
@@ -516,7 +520,7 @@ pub struct FrontierExplorer {
     pub clearance: f32,
     /// World cells seen: `true` occupied, `false` free.
     map: std::collections::HashMap<(i32, i32), bool>,
-    last: Option<PlanDetail>,
+    last: Option<PlannerDetail>,
 }
 
 impl FrontierExplorer {
@@ -554,7 +558,7 @@ impl Planner for FrontierExplorer {
         self.last = None;
     }
 
-    fn detail(&self) -> Option<PlanDetail> {
+    fn detail(&self) -> Option<PlannerDetail> {
         self.last.clone()
     }
 
@@ -602,7 +606,7 @@ impl Planner for FrontierExplorer {
         };
         let local = obs.pose.to_robot(target);
         let out = self.astar.plan_on(&geo, local);
-        self.last = Some(PlanDetail {
+        self.last = Some(PlannerDetail {
             candidates: Vec::new(),
             rejected: Vec::new(),
             local_goal: Some(local),

@@ -82,14 +82,14 @@ pub trait Planner {
     fn plan(&mut self, obs: &Observation<'_>) -> Result<PlannerOutput>;
     /// What the last [`plan`](Planner::plan) weighed (robot frame), for pictures and diagnosis;
     /// planners without candidates leave it `None`.
-    fn detail(&self) -> Option<PlanDetail> {
+    fn detail(&self) -> Option<PlannerDetail> {
         None
     }
 }
 
 /// A planner's view of one step beyond its answer (robot frame at the observation).
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct PlanDetail {
+pub struct PlannerDetail {
     /// Candidate trajectories.
     pub candidates: Vec<Vec<Vec2>>,
     /// Per candidate: rejected by the planner's critic.
@@ -109,7 +109,7 @@ pub struct PlanRecord {
     /// The answer, its trajectory in the world frame.
     pub output: PlannerOutput,
     /// [`Planner::detail`], candidates and local goal in the world frame.
-    pub detail: Option<PlanDetail>,
+    pub detail: Option<PlannerDetail>,
 }
 
 impl PlanRecord {
@@ -117,7 +117,7 @@ impl PlanRecord {
         time: f32,
         pose: Pose2,
         output: &PlannerOutput,
-        detail: Option<PlanDetail>,
+        detail: Option<PlannerDetail>,
     ) -> Self {
         let world = |v: &[Vec2]| v.iter().map(|p| pose.to_odom(*p)).collect::<Vec<_>>();
         Self {
@@ -127,7 +127,7 @@ impl PlanRecord {
                 PlannerOutput::Trajectory(t) => PlannerOutput::Trajectory(world(t)),
                 o => o.clone(),
             },
-            detail: detail.map(|d| PlanDetail {
+            detail: detail.map(|d| PlannerDetail {
                 candidates: d.candidates.iter().map(|c| world(c)).collect(),
                 rejected: d.rejected,
                 local_goal: d.local_goal.map(|g| pose.to_odom(g)),
@@ -442,7 +442,7 @@ struct Diversity {
 }
 
 impl Diversity {
-    fn add(&mut self, d: &PlanDetail) {
+    fn add(&mut self, d: &PlannerDetail) {
         if d.candidates.len() < 2 {
             return;
         }

@@ -173,6 +173,10 @@ struct PlannerOpts {
     /// tinynav planner: rounds of that refinement.
     #[arg(long)]
     refine_iters: Option<u32>,
+    /// tinynav planner: this many candidates from the posterior's left half and as many from
+    /// its right half (of the line to g_t), the rest from the whole (0 = the paper's sampler).
+    #[arg(long)]
+    side_candidates: Option<u32>,
     /// tinynav and A*: remember the cells the depth saw occupied for this many frames where the
     /// current frame knows nothing (out of view, occluded); 0 = single-frame map. Without it
     /// tinynav uses its config's default and A* the single-frame map (the paper's row).
@@ -910,7 +914,12 @@ fn make_planner(
     opts: &PlannerOpts,
     hook: Option<HookFactory>,
 ) -> Result<Box<PlannerFactory>> {
-    let mut nav_cfg = tinynav::NavigatorConfig::default();
+    // The benchmark's diagnostics (candidate spread, mixed accept/reject), recording and panels
+    // read the candidates and grids.
+    let mut nav_cfg = tinynav::NavigatorConfig {
+        plan_detail: true,
+        ..Default::default()
+    };
     match opts.ablation {
         Ablation::None => {}
         Ablation::NoEgress => nav_cfg.goal_source = tinynav::navigator::GoalSource::EpisodeGoal,
@@ -931,6 +940,9 @@ fn make_planner(
     nav_cfg.critic_view_cost |= opts.critic_view_cost;
     if let Some(n) = opts.refine_iters {
         nav_cfg.refine_iters = n;
+    }
+    if let Some(n) = opts.side_candidates {
+        nav_cfg.side_candidates = n;
     }
     if let Some(n) = opts.obstacle_frames {
         nav_cfg.obstacle_frames = n;
@@ -1035,6 +1047,9 @@ fn make_planner(
                         "no refinement".into()
                     },
                 );
+            }
+            if nav_cfg.side_candidates != d.side_candidates {
+                set.push(format!("side candidates {}", nav_cfg.side_candidates));
             }
             if nav_cfg.obstacle_frames != d.obstacle_frames {
                 set.push(format!(

@@ -164,6 +164,8 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
     cam.extrinsics.forward_offset = a.camera_forward;
     let mut cfg = NavigatorConfig::default();
     cfg.geometry.camera = cam;
+    // The recording and the panels draw the grids and candidates.
+    cfg.plan_detail = true;
     let mut nav = build_navigator(&a, cfg)?;
     note!("navigator: {}", nav.encoder_backend());
 
