@@ -65,7 +65,9 @@ pub struct NavigatorConfig {
     /// (each renormalised; [`super::sides`]), the rest from the whole posterior — so that a
     /// posterior with a way round either side of an obstacle yields candidates on both sides
     /// for the critic to choose from instead of one averaged curve. At most half the
-    /// candidates go to each side (a larger value is that). 0 = the paper's sampler.
+    /// candidates go to each side (a larger value is that). 0 = the paper's sampler; the default
+    /// 8 (of 16, none on the whole P) spread the candidates 5× and lifted SR on 120 val episodes
+    /// from 77.5 to 84.2 % (BENCHMARKS "Candidates on both sides").
     pub side_candidates: u32,
     /// Every plan carries its grids and candidates ([`super::PlanDetail`]); off, a plan is
     /// what a controller needs (and the GPU reads back only that and the occupancy).
@@ -209,7 +211,7 @@ impl Default for NavigatorConfig {
             critic_view_cost: false,
             refine_clearance: 0.35,
             refine_iters: 8,
-            side_candidates: 0,
+            side_candidates: 8,
             plan_detail: false,
             min_valid_depth: 0.05,
             recovery: RecoveryConfig::default(),

@@ -253,7 +253,7 @@ impl GpuPipeline {
         let scores = pb.activation("nav.scores", nc as u64 * 4, 0, FOREVER);
         let best = pb.activation("nav.best", 4, 0, FOREVER);
         let timer_decl = if ctx.has_timestamps() {
-            // The dispatch count is known only after binding (238 at the defaults); the timer
+            // The dispatch count is known only after binding (267 at the defaults); the timer
             // is declared for an upper bound and used only if the frame fits.
             GpuTimerDecl::declare(&ctx, &mut pb, 1024)
         } else {
