@@ -66,8 +66,9 @@ pub struct NavigatorConfig {
     /// posterior with a way round either side of an obstacle yields candidates on both sides
     /// for the critic to choose from instead of one averaged curve. At most half the
     /// candidates go to each side (a larger value is that). 0 = the paper's sampler; the default
-    /// 8 (of 16, none on the whole P) spread the candidates 5× and lifted SR on 120 val episodes
-    /// from 77.5 to 84.2 % (BENCHMARKS "Candidates on both sides").
+    /// 8 (of 16, none on the whole P) spread the candidates 5×, lifted SR on 120 val episodes
+    /// from 77.5 to 84.2 % and cut contacts; on the standard suite SR is level (78.3 vs 80.8 %,
+    /// inside the intervals) with fewer contacts (BENCHMARKS "Candidates on both sides").
     pub side_candidates: u32,
     /// Every plan carries its grids and candidates ([`super::PlanDetail`]); off, a plan is
     /// what a controller needs (and the GPU reads back only that and the occupancy).
