@@ -11,7 +11,8 @@ use tinynav::navigator::Pose2;
 use tinynav::sim::baselines::{AstarCostmap, Dwa, Oracle, StraightLine};
 use tinynav::sim::bench::{
     Contact, Episode, EpisodeResult, MAP_RES, Metrics, Observation, Planner, PlannerOutput,
-    RunConfig, Suite, Termination, candidate_spread, run_episode, run_suite, spl, wilson95,
+    RunConfig, Suite, Termination, candidate_spread, candidates_on_both_sides, run_episode,
+    run_suite, spl, wilson95,
 };
 use tinynav::sim::gridplan::{self, PlanCost, TrueMap};
 use tinynav::sim::render::{self, Renderer, SensorNoise, Surface};
@@ -450,6 +451,7 @@ fn result(
         candidate_plans: 0,
         candidate_spread_sum: 0.0,
         mixed_plans: 0,
+        both_sides_plans: 0,
         plans: Vec::new(),
         robot_path: Vec::new(),
     }
@@ -490,6 +492,17 @@ fn metric_formulas_on_hand_made_episodes() {
     };
     assert!((candidate_spread(&[c(1.0), c(-0.5), c(0.2)]) - 1.5).abs() < 1e-6);
     assert_eq!(candidate_spread(&[c(1.0)]), 0.0);
+    // Both sides: midpoints beyond 0.3 m left and right of the line (0,0) → (4,0); the line's
+    // direction sets the sign (the same candidates seen along (−4, 0) swap sides, still both).
+    let (o, g) = (Vec2::ZERO, Vec2::new(4.0, 0.0));
+    assert!(candidates_on_both_sides(&[c(0.5), c(-0.4), c(0.0)], o, g));
+    assert!(candidates_on_both_sides(&[c(0.5), c(-0.4)], o, -g));
+    assert!(!candidates_on_both_sides(&[c(0.5), c(0.9), c(-0.2)], o, g));
+    assert!(!candidates_on_both_sides(&[c(0.5), c(-0.4)], o, o));
+    // Offset from the line, not from the origin: a line along y = 1.
+    let up = Vec2::new(0.0, 1.0);
+    assert!(!candidates_on_both_sides(&[c(0.5), c(-0.4)], up, g + up));
+    assert!(candidates_on_both_sides(&[c(1.5), c(0.5)], up, g + up));
     // One of the two episodes with contact failed (the NavDP split).
     assert!((m.with_contact_failed - 100.0 / 3.0).abs() < 1e-4);
     assert!((m.path_length - 20.0 / 3.0).abs() < 1e-5);

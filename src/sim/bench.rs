@@ -425,6 +425,11 @@ pub struct EpisodeResult {
     /// chooses; with collapsed candidates it keeps all or none).
     #[serde(default)]
     pub mixed_plans: u32,
+    /// Those steps with candidates more than [`SIDE_OFFSET`] left *and* right of the straight
+    /// line to the local goal at half their length ([`candidates_on_both_sides`]): a generator
+    /// that offers both ways round an obstacle.
+    #[serde(default)]
+    pub both_sides_plans: u32,
     /// Every replanning step, when [`RunConfig::record_plans`] is set.
     #[serde(skip)]
     pub plans: Vec<PlanRecord>,
@@ -439,6 +444,7 @@ struct Diversity {
     plans: u32,
     spread_sum: f32,
     mixed: u32,
+    both_sides: u32,
 }
 
 impl Diversity {
@@ -450,7 +456,34 @@ impl Diversity {
         self.spread_sum += candidate_spread(&d.candidates);
         let kept = d.rejected.iter().filter(|&&r| !r).count();
         self.mixed += (kept > 0 && kept < d.rejected.len()) as u32;
+        if let Some(g) = d.local_goal {
+            self.both_sides += candidates_on_both_sides(&d.candidates, Vec2::ZERO, g) as u32;
+        }
     }
+}
+
+/// How far (m) a candidate's midpoint must lie off the straight line to count as one side in
+/// [`candidates_on_both_sides`] (issue #21's diagnostic).
+pub const SIDE_OFFSET: f32 = 0.3;
+
+/// Whether some candidate passes more than [`SIDE_OFFSET`] left of the line `from → to` and
+/// another more than that right of it, each measured at half its samples.
+pub fn candidates_on_both_sides(candidates: &[Vec<Vec2>], from: Vec2, to: Vec2) -> bool {
+    let d = to - from;
+    let len = d.length();
+    if len.is_nan() || len <= 1e-6 {
+        return false;
+    }
+    let dir = d / len;
+    let (mut left, mut right) = (false, false);
+    for c in candidates {
+        if let Some(m) = c.get(c.len() / 2) {
+            let off = dir.perp_dot(*m - from);
+            left |= off > SIDE_OFFSET;
+            right |= off < -SIDE_OFFSET;
+        }
+    }
+    left && right
 }
 
 /// The largest distance between two candidates at half their samples (m).
@@ -788,6 +821,7 @@ pub fn run_episode(
         candidate_plans: diversity.plans,
         candidate_spread_sum: diversity.spread_sum,
         mixed_plans: diversity.mixed,
+        both_sides_plans: diversity.both_sides,
         plans: d.plans,
         robot_path: d.robot_path,
     })
@@ -914,6 +948,9 @@ pub struct Metrics {
     /// Steps where the critic kept some candidates and rejected others, % of those steps.
     #[serde(default)]
     pub mixed_plans: f32,
+    /// Steps with candidates on both sides of the line to the local goal, % of those steps.
+    #[serde(default)]
+    pub both_sides: f32,
     /// Mean SPL, straight-line (NavDP), %.
     pub spl_straight: f32,
     /// Mean SPL, geodesic (Anderson et al.), %.
@@ -971,6 +1008,10 @@ impl Metrics {
                 0.0
             },
             mixed_plans: share(r.iter().map(|e| e.mixed_plans).sum::<u32>() as f32, cplans),
+            both_sides: share(
+                r.iter().map(|e| e.both_sides_plans).sum::<u32>() as f32,
+                cplans,
+            ),
             spl_straight: 100.0 * r.iter().map(|e| e.spl_straight).sum::<f32>() / nf,
             spl_geodesic: 100.0 * r.iter().map(|e| e.spl_geodesic).sum::<f32>() / nf,
             collisions_per_10m: per10(contacts),
@@ -1042,8 +1083,8 @@ impl SuiteReport {
     pub fn markdown(&self) -> String {
         let mut s = format!(
             "Suite `{}`, planner `{}` ({} episodes, {:.0} s wall)\n\n\
-             | family | episodes | SR % | SR 95 % CI | SPL % (straight) | SPL % (geodesic) | coll./10 m | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % | fallback % of plans | candidate spread m | mixed accept/reject % |\n\
-             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+             | family | episodes | SR % | SR 95 % CI | SPL % (straight) | SPL % (geodesic) | coll./10 m | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % | fallback % of plans | candidate spread m | mixed accept/reject % | both sides % |\n\
+             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
             match self.shard {
                 Some(sh) => format!("{} (shard {}/{})", self.suite, sh.index, sh.count),
                 None => self.suite.clone(),
@@ -1054,7 +1095,7 @@ impl SuiteReport {
         );
         let row = |name: &str, m: &Metrics| {
             format!(
-                "| {name} | {} | {:.1} | {:.1}–{:.1} | {:.1} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {:.1} / {:.1} | {:.1} | {:.3} | {:.1} |\n",
+                "| {name} | {} | {:.1} | {:.1}–{:.1} | {:.1} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {:.1} / {:.1} | {:.1} | {:.3} | {:.1} | {:.1} |\n",
                 m.episodes,
                 m.sr,
                 m.sr_ci95.0,
@@ -1070,7 +1111,8 @@ impl SuiteReport {
                 m.with_contact - m.with_contact_failed,
                 m.fallback_share,
                 m.candidate_spread,
-                m.mixed_plans
+                m.mixed_plans,
+                m.both_sides
             )
         };
         for (f, m) in &self.families {
