@@ -1005,11 +1005,17 @@ fn bar_chart_svg_has_one_bar_per_value() {
         ("planner <1>".to_string(), vec![10.0, 50.0, 30.0]),
         ("planner 2".to_string(), vec![100.0, f32::NAN, 0.0]),
     ];
-    let svg = tinynav::sim::draw::bar_chart_svg("SR", "SR %", &groups, &series);
+    let svg = tinynav::sim::draw::bar_chart_svg("SR", "SR %", &groups, &series).unwrap();
     assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
-    // 5 finite bars + 2 legend swatches + the background.
-    assert_eq!(svg.matches("<rect").count(), 5 + 2 + 1);
-    assert!(svg.contains("b &amp; c") && svg.contains("planner &lt;1&gt;"));
+    // Per series: its finite bars and its legend swatch, in its colour (3 + 1, 2 + 1).
+    assert_eq!(svg.matches("fill=\"#4C72B0\"").count(), 3 + 1, "{svg}");
+    assert_eq!(svg.matches("fill=\"#DD8452\"").count(), 2 + 1, "{svg}");
+    // Labels escaped, the title and the axis named.
+    assert!(
+        svg.contains("b &amp; c") && svg.contains("planner &lt;1&gt;"),
+        "{svg}"
+    );
+    assert!(svg.contains(">\nSR\n<") && svg.contains("SR %"), "{svg}");
 }
 
 #[test]

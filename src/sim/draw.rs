@@ -163,21 +163,29 @@ impl Canvas {
     }
 }
 
-/// A grouped bar chart as SVG text (no font or plotting dependency: the viewer renders the
-/// labels): one group per entry of `groups`, one bar per series in each, values in `0..=max`.
+/// A grouped bar chart as SVG text, drawn with plotters' SVG backend (no font dependency: the
+/// viewer renders the labels): one group per entry of `groups`, one bar per series in each,
+/// values from 0 (a non-finite value draws no bar); the y axis ends at 100 for percentages.
 pub fn bar_chart_svg(
     title: &str,
     unit: &str,
     groups: &[String],
     series: &[(String, Vec<f32>)],
-) -> String {
-    const COLOURS: [&str; 8] = [
-        "#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860", "#da8bc3", "#8c8c8c",
+) -> Result<String> {
+    use plotters::prelude::*;
+    const COLOURS: [RGBColor; 8] = [
+        RGBColor(0x4c, 0x72, 0xb0),
+        RGBColor(0xdd, 0x84, 0x52),
+        RGBColor(0x55, 0xa8, 0x68),
+        RGBColor(0xc4, 0x4e, 0x52),
+        RGBColor(0x81, 0x72, 0xb3),
+        RGBColor(0x93, 0x78, 0x60),
+        RGBColor(0xda, 0x8b, 0xc3),
+        RGBColor(0x8c, 0x8c, 0x8c),
     ];
-    let esc = |s: &str| {
-        s.replace('&', "&amp;")
-            .replace('<', "&lt;")
-            .replace('>', "&gt;")
+    let plot = |e: &dyn std::fmt::Display| Error::InvalidInput {
+        what: "bar chart",
+        reason: e.to_string(),
     };
     let max = series
         .iter()
@@ -190,73 +198,83 @@ pub fn bar_chart_svg(
     } else {
         max * 1.1
     };
-    let (left, right, upper, lower) = (60.0f32, 20.0f32, 40.0f32, 60.0f32);
-    let bar = 14.0f32;
-    let group_w = bar * series.len() as f32 + 24.0;
-    let plot_h = 260.0f32;
-    let legend_h = 18.0 * series.len() as f32;
-    let w = left + right + group_w * groups.len() as f32;
-    let h = upper + plot_h + lower + legend_h;
-    let mut s = format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w:.0}\" height=\"{h:.0}\" \
-         font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
-         <text x=\"{:.0}\" y=\"22\" font-size=\"15\" text-anchor=\"middle\">{}</text>\n",
-        w / 2.0,
-        esc(title)
-    );
-    let y_of = |v: f32| upper + plot_h * (1.0 - (v / top).clamp(0.0, 1.0));
-    for k in 0..=5 {
-        let v = top * k as f32 / 5.0;
-        let y = y_of(v);
-        s += &format!(
-            "<line x1=\"{left}\" x2=\"{:.0}\" y1=\"{y:.1}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>\
-             <text x=\"{:.0}\" y=\"{:.1}\" text-anchor=\"end\">{v:.0}</text>\n",
-            w - right,
-            left - 6.0,
-            y + 4.0
-        );
-    }
-    s += &format!(
-        "<text x=\"14\" y=\"{:.0}\" transform=\"rotate(-90 14 {:.0})\" text-anchor=\"middle\">{}</text>\n",
-        upper + plot_h / 2.0,
-        upper + plot_h / 2.0,
-        esc(unit)
-    );
-    for (g, name) in groups.iter().enumerate() {
-        let x0 = left + g as f32 * group_w + 12.0;
-        for (k, (_, vals)) in series.iter().enumerate() {
-            let v = vals.get(g).copied().unwrap_or(f32::NAN);
-            if !v.is_finite() {
-                continue;
-            }
-            let (x, y) = (x0 + k as f32 * bar, y_of(v));
-            s += &format!(
-                "<rect x=\"{x:.1}\" y=\"{y:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"{}\">\
-                 <title>{}: {v:.1}</title></rect>\n",
-                bar - 2.0,
-                upper + plot_h - y,
-                COLOURS[k % COLOURS.len()],
-                esc(&series[k].0)
-            );
+    let n = groups.len().max(1);
+    let k = series.len().max(1);
+    // Bars ≥ 14 px wide and room for a group's label; a legend line per series below, as wide
+    // as its longest name (~7 px a character at 12 px).
+    let longest = |names: &mut dyn Iterator<Item = &String>| {
+        names.map(|s| s.chars().count()).max().unwrap_or(0) as u32
+    };
+    let group_w = (14 * k as u32 + 24).max(7 * longest(&mut groups.iter()) + 16);
+    let legend_w = 90 + 7 * longest(&mut series.iter().map(|(s, _)| s));
+    let (w, h) = ((80 + group_w * n as u32).max(legend_w), 360 + 18 * k as u32);
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot(&e))?;
+        let (chart_area, legend_area) = root.split_vertically(330);
+        let mut chart = ChartBuilder::on(&chart_area)
+            .caption(title, ("sans-serif", 15))
+            .margin(10)
+            .x_label_area_size(28)
+            .y_label_area_size(44)
+            .build_cartesian_2d(0f32..n as f32, 0f32..top)
+            .map_err(|e| plot(&e))?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .disable_x_axis()
+            .y_desc(unit)
+            .y_labels(6)
+            .y_label_formatter(&|v| format!("{v:.0}"))
+            .max_light_lines(0)
+            .draw()
+            .map_err(|e| plot(&e))?;
+        let bar = 0.8 / k as f32;
+        for (s, (_, vals)) in series.iter().enumerate() {
+            let colour = COLOURS[s % COLOURS.len()];
+            chart
+                .draw_series(
+                    vals.iter()
+                        .take(n)
+                        .enumerate()
+                        .filter(|(_, v)| v.is_finite())
+                        .map(|(g, &v)| {
+                            let x0 = g as f32 + 0.1 + s as f32 * bar;
+                            Rectangle::new(
+                                [(x0, 0.0), (x0 + bar * 0.9, v.min(top))],
+                                colour.filled(),
+                            )
+                        }),
+                )
+                .map_err(|e| plot(&e))?;
         }
-        s += &format!(
-            "<text x=\"{:.1}\" y=\"{:.0}\" text-anchor=\"middle\">{}</text>\n",
-            x0 + bar * series.len() as f32 / 2.0,
-            upper + plot_h + 18.0,
-            esc(name)
-        );
+        let label = ("sans-serif", 12).into_text_style(&root);
+        chart
+            .draw_series(groups.iter().enumerate().map(|(g, name)| {
+                EmptyElement::at((g as f32 + 0.5, 0.0))
+                    + Text::new(
+                        name.clone(),
+                        (0, 6),
+                        label.pos(plotters::style::text_anchor::Pos::new(
+                            plotters::style::text_anchor::HPos::Center,
+                            plotters::style::text_anchor::VPos::Top,
+                        )),
+                    )
+            }))
+            .map_err(|e| plot(&e))?;
+        // The legend: a swatch and the series' name per line.
+        for (s, (name, _)) in series.iter().enumerate() {
+            let y = 18 * s as i32 + 8;
+            let colour = COLOURS[s % COLOURS.len()];
+            legend_area
+                .draw(&Rectangle::new([(54, y), (66, y + 12)], colour.filled()))
+                .map_err(|e| plot(&e))?;
+            legend_area
+                .draw(&Text::new(name.clone(), (72, y), label.clone()))
+                .map_err(|e| plot(&e))?;
+        }
+        root.present().map_err(|e| plot(&e))?;
     }
-    for (k, (name, _)) in series.iter().enumerate() {
-        let y = upper + plot_h + lower - 10.0 + 18.0 * k as f32;
-        s += &format!(
-            "<rect x=\"{left}\" y=\"{:.0}\" width=\"12\" height=\"12\" fill=\"{}\"/>\
-             <text x=\"{:.0}\" y=\"{:.0}\">{}</text>\n",
-            y - 10.0,
-            COLOURS[k % COLOURS.len()],
-            left + 18.0,
-            y,
-            esc(name)
-        );
-    }
-    s + "</svg>\n"
+    Ok(svg)
 }

@@ -135,9 +135,10 @@ pub(crate) fn chart(a: ChartArgs) -> Result<()> {
         }
         let mut vals: Vec<f32> = r.families.iter().map(|(_, m)| m.sr).collect();
         vals.push(r.overall.sr);
-        series.push((r.planner.clone(), vals));
+        // The suite in the legend too: the same planner on two suites is two series.
+        series.push((format!("{} — {}", r.planner, r.suite), vals));
     }
-    let svg = tinynav::sim::draw::bar_chart_svg(&title, "SR %", &groups, &series);
+    let svg = tinynav::sim::draw::bar_chart_svg(&title, "SR %", &groups, &series)?;
     std::fs::write(&out, svg).map_err(io_err(&out))?;
     out!("wrote {}", out.display());
     Ok(())
