@@ -116,7 +116,7 @@ impl GeneratorGpu {
         inputs: Option<(TensorId, TensorId)>,
         sides: Option<SidePosteriors>,
     ) -> Result<Declared<GeneratorIo>> {
-        use crate::diffusion::ddpm::{DdpmStepParams, SHADER as DDPM};
+        use crate::diffusion::ddpm::DdpmStepParams;
         use crate::nn::matmul::{Epilogue, MatmulParams};
         let c = &heads.config;
         let n = c.bev_size as u32;
@@ -125,64 +125,18 @@ impl GeneratorGpu {
         if candidates == 0 {
             return Err(Error::config("generator", "need at least one candidate"));
         }
-        let mut uploads: Vec<(TensorId, Vec<f32>)> = Vec::new();
-        let mut put = |pb: &mut PoolBuilder, name: &str, data: Vec<f32>| {
-            let id = pb.persistent(name.to_string(), data.len() as u64 * 4);
-            uploads.push((id, data));
-            id
-        };
-        // Posterior encoder convs (PyTorch layout) and the Linears (transposed).
-        let mut convw = Vec::new();
-        for i in 0..4 {
-            let w = put(
-                pb,
-                &format!("generator.post.{i}.weight"),
-                heads.tensor(&format!("generator.post.{i}.weight")).to_vec(),
-            );
-            let b = put(
-                pb,
-                &format!("generator.post.{i}.bias"),
-                heads.tensor(&format!("generator.post.{i}.bias")).to_vec(),
-            );
-            convw.push((w, b));
-        }
-        let mut lin = |pb: &mut PoolBuilder, name: &str| {
-            let (wt, b, _, _) = heads.linear_t(name);
-            (
-                put(pb, &format!("{name}.wT"), wt.to_vec()),
-                put(pb, &format!("{name}.b"), b.to_vec()),
-            )
-        };
-        let post_fc = lin(pb, "generator.post_fc");
-        let cond = lin(pb, "generator.cond");
-        let fc1 = lin(pb, "generator.fc1");
-        let fc2 = lin(pb, "generator.fc2");
-        let fc3 = lin(pb, "generator.fc3");
-        // s_t·W_s for every sampling step.
-        let (w1t, _, _, _) = heads.linear_t("generator.fc1");
-        let s_row0 = (dd + post_w + cond_w) as usize;
-        let mut table = Vec::with_capacity(schedule.steps.len() * hid as usize);
-        for st in &schedule.steps {
-            let s = heads.step_vector(st.t);
-            let mut row = vec![0.0f32; hid as usize];
-            crate::nn::matmul::linear_cpu(
-                &s,
-                &w1t[s_row0 * hid as usize..],
-                None,
-                1,
-                hid as usize,
-                s.len(),
-                &mut row,
-            );
-            table.extend(row);
-        }
+        let GeneratorWeights {
+            uploads,
+            convw,
+            post_fc,
+            cond,
+            fc1,
+            fc2,
+            fc3,
+            table,
+            ones,
+        } = GeneratorWeights::declare(pb, heads, schedule);
         let steps = schedule.steps.len() as u32;
-        let table = put(pb, "generator.step_table", table);
-        let ones = put(
-            pb,
-            "generator.ones",
-            vec![1.0; hid.max(post_w).max(cond_w) as usize],
-        );
         let (post, gv) = match inputs {
             Some(t) => t,
             None => (
@@ -326,109 +280,39 @@ impl GeneratorGpu {
                 dd,
             },
         };
-        let bind = move |ctx: &GpuContext, pool: &Pool| -> Result<Vec<Dispatch>> {
-            for (id, d) in &uploads {
-                pool.write(ctx, *id, d)?;
-            }
-            for (p, u) in conv_p.iter().zip(&conv_u) {
-                pool.write_uniform(ctx, *u, p);
-            }
-            for (p, u) in fixed.iter().chain(&ctx_u).chain(&fc1_u) {
-                pool.write_uniform(ctx, *u, p);
-            }
-            let total = candidates * dd;
-            let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
-            let init_pl = ctx.pipeline(&DDPM, "ddpm_init")?;
-            let step_pl = ctx.pipeline(&DDPM, "ddpm_step")?;
-            let b = |id: TensorId| pool.binding(id);
-            let mm = |(p, u): &(MatmulParams, UniformId),
-                      a: TensorId,
-                      bm: TensorId,
-                      cm: TensorId,
-                      bias: TensorId,
-                      gamma: TensorId,
-                      batches: u32|
-             -> Result<Dispatch> {
-                let ops = MatmulOperands {
-                    a: b(a),
-                    b: b(bm),
-                    c: b(cm),
-                    bias: b(bias),
-                    gamma: b(gamma),
-                    half_b: false,
-                };
-                mm_dispatch(ctx, pool, "generator_matmul", *u, p, batches, ops)
-            };
-            let mut d = Vec::new();
-            d.push(mm(&fixed[1], gv, cond.0, cvec, cond.1, ones, 1)?);
-            // Each group's posterior through the encoder (the feature maps are reused in turn),
-            // then its conditioning row.
-            for g in &groups {
-                let mut src = g.post;
-                for i in 0..4 {
-                    let bg = ctx.bind_group(
-                        "generator conv",
-                        &conv_pl,
-                        vec![
-                            (0, pool.uniform_binding(conv_u[i])),
-                            (1, b(src)),
-                            (2, b(convw[i].0)),
-                            (3, b(convw[i].1)),
-                            (4, b(feats[i])),
-                        ],
-                    )?;
-                    let p = &conv_p[i];
-                    d.push(Dispatch {
-                        label: "generator_conv",
-                        pipeline: conv_pl.clone(),
-                        bind_group: bg,
-                        workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
-                    });
-                    src = feats[i];
-                }
-                d.push(mm(
-                    &fixed[0], feats[3], post_fc.0, g.code, post_fc.1, ones, 1,
-                )?);
-                d.push(mm(&fixed[2], g.code, fc1.0, g.base, fc1.1, ones, 1)?);
-                d.push(mm(&fixed[3], cvec, fc1.0, g.base, fc1.1, ones, 1)?);
-            }
-            let bg = ctx.bind_group(
-                "ddpm_init",
-                &init_pl,
-                vec![(0, pool.uniform_binding(ddpm_u[0])), (1, b(x))],
-            )?;
-            d.push(Dispatch {
-                label: "ddpm_init",
-                pipeline: init_pl,
-                bind_group: bg,
-                workgroups: crate::gpu::flat_groups(total),
-            });
-            for i in 0..steps as usize {
-                for (g, f) in groups.iter().zip(&fc1_u) {
-                    d.push(mm(&ctx_u[i], ones, table, g.ctxrow, g.base, ones, 1)?);
-                    d.push(mm(f, x, fc1.0, h1, g.ctxrow, ones, 1)?);
-                }
-                d.push(mm(&fixed[4], h1, fc2.0, h2, fc2.1, ones, 1)?);
-                d.push(mm(&fixed[5], h2, fc3.0, x0, fc3.1, ones, 1)?);
-                let bg = ctx.bind_group(
-                    "ddpm_step",
-                    &step_pl,
-                    vec![
-                        (0, pool.uniform_binding(ddpm_u[i + 1])),
-                        (1, b(x)),
-                        (2, b(x0)),
-                    ],
-                )?;
-                d.push(Dispatch {
-                    label: "ddpm_step",
-                    pipeline: step_pl.clone(),
-                    bind_group: bg,
-                    workgroups: crate::gpu::flat_groups(total),
-                });
-            }
-            Ok(d)
+        let plan = GeneratorPlan {
+            weights: GeneratorWeights {
+                uploads,
+                convw,
+                post_fc,
+                cond,
+                fc1,
+                fc2,
+                fc3,
+                table,
+                ones,
+            },
+            groups,
+            goal_vel: gv,
+            feats,
+            cvec,
+            x,
+            h1,
+            h2,
+            x0,
+            conv_p,
+            conv_u,
+            fixed,
+            ctx_u,
+            fc1_u,
+            ddpm_u,
+            candidates,
+            dd,
         };
-        Ok(Declared::new(io, Box::new(bind)))
+        Ok(Declared::new(
+            io,
+            Box::new(move |ctx, pool| plan.bind(ctx, pool)),
+        ))
     }
 
     /// Changes the noise seed (rewrites the sampler's uniforms; takes effect at the next sample).
@@ -461,5 +345,261 @@ impl GeneratorGpu {
             &[io.x],
         )?;
         Ok(bytemuck::cast_slice(&r.outputs[0]).to_vec())
+    }
+}
+
+/// What the generator's dispatches bind, from `declare` to `bind`.
+struct GeneratorPlan {
+    weights: GeneratorWeights,
+    groups: Vec<GroupTensors>,
+    goal_vel: TensorId,
+    feats: Vec<TensorId>,
+    cvec: TensorId,
+    x: TensorId,
+    h1: TensorId,
+    h2: TensorId,
+    x0: TensorId,
+    conv_p: Vec<Conv2dParams>,
+    conv_u: Vec<UniformId>,
+    /// post_fc, cond, base, base += c·W_c, fc2, fc3.
+    fixed: Vec<(crate::nn::matmul::MatmulParams, UniformId)>,
+    ctx_u: Vec<(crate::nn::matmul::MatmulParams, UniformId)>,
+    fc1_u: Vec<(crate::nn::matmul::MatmulParams, UniformId)>,
+    ddpm_u: Vec<UniformId>,
+    candidates: u32,
+    dd: u32,
+}
+
+impl GeneratorPlan {
+    /// Writes the weights and uniforms and records the dispatches: the conditioning, per group
+    /// its posterior through the encoder and its conditioning row, then the DDPM steps.
+    fn bind(self, ctx: &GpuContext, pool: &Pool) -> Result<Vec<Dispatch>> {
+        use crate::diffusion::ddpm::SHADER as DDPM;
+        use crate::nn::matmul::MatmulParams;
+        let GeneratorPlan {
+            weights:
+                GeneratorWeights {
+                    uploads,
+                    convw,
+                    post_fc,
+                    cond,
+                    fc1,
+                    fc2,
+                    fc3,
+                    table,
+                    ones,
+                },
+            groups,
+            goal_vel: gv,
+            feats,
+            cvec,
+            x,
+            h1,
+            h2,
+            x0,
+            conv_p,
+            conv_u,
+            fixed,
+            ctx_u,
+            fc1_u,
+            ddpm_u,
+            candidates,
+            dd,
+        } = self;
+        let steps = ctx_u.len();
+        for (id, d) in &uploads {
+            pool.write(ctx, *id, d)?;
+        }
+        for (p, u) in conv_p.iter().zip(&conv_u) {
+            pool.write_uniform(ctx, *u, p);
+        }
+        for (p, u) in fixed.iter().chain(&ctx_u).chain(&fc1_u) {
+            pool.write_uniform(ctx, *u, p);
+        }
+        let total = candidates * dd;
+        let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
+        let init_pl = ctx.pipeline(&DDPM, "ddpm_init")?;
+        let step_pl = ctx.pipeline(&DDPM, "ddpm_step")?;
+        let b = |id: TensorId| pool.binding(id);
+        let mm = |(p, u): &(MatmulParams, UniformId),
+                  a: TensorId,
+                  bm: TensorId,
+                  cm: TensorId,
+                  bias: TensorId,
+                  gamma: TensorId,
+                  batches: u32|
+         -> Result<Dispatch> {
+            let ops = MatmulOperands {
+                a: b(a),
+                b: b(bm),
+                c: b(cm),
+                bias: b(bias),
+                gamma: b(gamma),
+                half_b: false,
+            };
+            mm_dispatch(ctx, pool, "generator_matmul", *u, p, batches, ops)
+        };
+        let mut d = Vec::new();
+        d.push(mm(&fixed[1], gv, cond.0, cvec, cond.1, ones, 1)?);
+        // Each group's posterior through the encoder (the feature maps are reused in turn),
+        // then its conditioning row.
+        for g in &groups {
+            let mut src = g.post;
+            for i in 0..4 {
+                let bg = ctx.bind_group(
+                    "generator conv",
+                    &conv_pl,
+                    vec![
+                        (0, pool.uniform_binding(conv_u[i])),
+                        (1, b(src)),
+                        (2, b(convw[i].0)),
+                        (3, b(convw[i].1)),
+                        (4, b(feats[i])),
+                    ],
+                )?;
+                let p = &conv_p[i];
+                d.push(Dispatch {
+                    label: "generator_conv",
+                    pipeline: conv_pl.clone(),
+                    bind_group: bg,
+                    workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
+                });
+                src = feats[i];
+            }
+            d.push(mm(
+                &fixed[0], feats[3], post_fc.0, g.code, post_fc.1, ones, 1,
+            )?);
+            d.push(mm(&fixed[2], g.code, fc1.0, g.base, fc1.1, ones, 1)?);
+            d.push(mm(&fixed[3], cvec, fc1.0, g.base, fc1.1, ones, 1)?);
+        }
+        let bg = ctx.bind_group(
+            "ddpm_init",
+            &init_pl,
+            vec![(0, pool.uniform_binding(ddpm_u[0])), (1, b(x))],
+        )?;
+        d.push(Dispatch {
+            label: "ddpm_init",
+            pipeline: init_pl,
+            bind_group: bg,
+            workgroups: crate::gpu::flat_groups(total),
+        });
+        for i in 0..steps {
+            for (g, f) in groups.iter().zip(&fc1_u) {
+                d.push(mm(&ctx_u[i], ones, table, g.ctxrow, g.base, ones, 1)?);
+                d.push(mm(f, x, fc1.0, h1, g.ctxrow, ones, 1)?);
+            }
+            d.push(mm(&fixed[4], h1, fc2.0, h2, fc2.1, ones, 1)?);
+            d.push(mm(&fixed[5], h2, fc3.0, x0, fc3.1, ones, 1)?);
+            let bg = ctx.bind_group(
+                "ddpm_step",
+                &step_pl,
+                vec![
+                    (0, pool.uniform_binding(ddpm_u[i + 1])),
+                    (1, b(x)),
+                    (2, b(x0)),
+                ],
+            )?;
+            d.push(Dispatch {
+                label: "ddpm_step",
+                pipeline: step_pl.clone(),
+                bind_group: bg,
+                workgroups: crate::gpu::flat_groups(total),
+            });
+        }
+        Ok(d)
+    }
+}
+
+/// The generator's weights in the pool: the posterior encoder's convolutions, the Linears
+/// (transposed), the per-step table of `s_t·W_s` and a row of ones; `uploads` writes them.
+struct GeneratorWeights {
+    uploads: Vec<(TensorId, Vec<f32>)>,
+    convw: Vec<(TensorId, TensorId)>,
+    post_fc: (TensorId, TensorId),
+    cond: (TensorId, TensorId),
+    fc1: (TensorId, TensorId),
+    fc2: (TensorId, TensorId),
+    fc3: (TensorId, TensorId),
+    table: TensorId,
+    ones: TensorId,
+}
+
+impl GeneratorWeights {
+    fn declare(
+        pb: &mut PoolBuilder,
+        heads: &HeadsWeights,
+        schedule: &crate::diffusion::ddpm::DdpmSchedule,
+    ) -> Self {
+        let c = &heads.config;
+        let dd = c.delta_dim() as u32;
+        let (hid, post_w, cond_w) = (c.gen_hidden as u32, c.gen_post as u32, c.gen_cond as u32);
+        let mut uploads: Vec<(TensorId, Vec<f32>)> = Vec::new();
+        let mut put = |pb: &mut PoolBuilder, name: &str, data: Vec<f32>| {
+            let id = pb.persistent(name.to_string(), data.len() as u64 * 4);
+            uploads.push((id, data));
+            id
+        };
+        // Posterior encoder convs (PyTorch layout) and the Linears (transposed).
+        let mut convw = Vec::new();
+        for i in 0..4 {
+            let w = put(
+                pb,
+                &format!("generator.post.{i}.weight"),
+                heads.tensor(&format!("generator.post.{i}.weight")).to_vec(),
+            );
+            let b = put(
+                pb,
+                &format!("generator.post.{i}.bias"),
+                heads.tensor(&format!("generator.post.{i}.bias")).to_vec(),
+            );
+            convw.push((w, b));
+        }
+        let mut lin = |pb: &mut PoolBuilder, name: &str| {
+            let (wt, b, _, _) = heads.linear_t(name);
+            (
+                put(pb, &format!("{name}.wT"), wt.to_vec()),
+                put(pb, &format!("{name}.b"), b.to_vec()),
+            )
+        };
+        let post_fc = lin(pb, "generator.post_fc");
+        let cond = lin(pb, "generator.cond");
+        let fc1 = lin(pb, "generator.fc1");
+        let fc2 = lin(pb, "generator.fc2");
+        let fc3 = lin(pb, "generator.fc3");
+        // s_t·W_s for every sampling step.
+        let (w1t, _, _, _) = heads.linear_t("generator.fc1");
+        let s_row0 = (dd + post_w + cond_w) as usize;
+        let mut table = Vec::with_capacity(schedule.steps.len() * hid as usize);
+        for st in &schedule.steps {
+            let s = heads.step_vector(st.t);
+            let mut row = vec![0.0f32; hid as usize];
+            crate::nn::matmul::linear_cpu(
+                &s,
+                &w1t[s_row0 * hid as usize..],
+                None,
+                1,
+                hid as usize,
+                s.len(),
+                &mut row,
+            );
+            table.extend(row);
+        }
+        let table = put(pb, "generator.step_table", table);
+        let ones = put(
+            pb,
+            "generator.ones",
+            vec![1.0; hid.max(post_w).max(cond_w) as usize],
+        );
+        Self {
+            uploads,
+            convw,
+            post_fc,
+            cond,
+            fc1,
+            fc2,
+            fc3,
+            table,
+            ones,
+        }
     }
 }
