@@ -124,7 +124,8 @@ pub struct StageTimings {
 
 /// One frame's plan, robot frame (x forward, y left, metres): what a controller needs. The
 /// frame's grids and every candidate are in [`Plan::detail`] when the config asks for them
-/// ([`NavigatorConfig::plan_detail`]), so a fast loop does not copy ~60 KB it never reads.
+/// ([`NavigatorConfig::plan_detail`]), so a fast loop does not copy the ~52 KB it never reads
+/// (three 64×64 grids, 16 × 32 samples).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
     /// Samples of the chosen trajectory (empty when `fallback`).
