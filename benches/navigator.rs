@@ -31,12 +31,26 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(15);
     println!(
-        "| encoder | ms: encoder | egress | geometry | navpred | generator (10 steps × 16) | critic | outside stages | total | total/encoder |"
+        "| encoder, sampler | ms: encoder | egress | geometry | navpred | generator (10 steps × 16) | critic | outside stages | total | total/encoder |"
     );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    // The default sampler (side-conditioned candidates) and the paper's (all on the whole P).
+    let samplers = [
+        ("side candidates 8", cfg.clone()),
+        (
+            "side candidates 0",
+            NavigatorConfig {
+                side_candidates: 0,
+                ..cfg.clone()
+            },
+        ),
+    ];
     // TINYNAV_BENCH_ONLY=f32|bf16 runs one row (e.g. to profile it).
     let only = std::env::var("TINYNAV_BENCH_ONLY").unwrap_or_default();
-    for precision in [Precision::F32, Precision::Bf16Weights] {
+    for (precision, (sampler, cfg)) in [Precision::F32, Precision::Bf16Weights]
+        .into_iter()
+        .flat_map(|p| samplers.iter().map(move |s| (p, s)))
+    {
         if (only == "f32" && precision != Precision::F32)
             || (only == "bf16" && precision == Precision::F32)
         {
@@ -72,7 +86,7 @@ fn main() {
         );
         let ratio = median(plans.iter().map(|t| t.total / t.encoder).collect());
         println!(
-            "| {} | {enc:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {glue:.2} | {total:.1} | {ratio:.2} |",
+            "| {}, {sampler} | {enc:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {glue:.2} | {total:.1} | {ratio:.2} |",
             nav.encoder_backend(),
             m(|t| t.egress),
             m(|t| t.geometry),
