@@ -125,17 +125,7 @@ impl GeneratorGpu {
         if candidates == 0 {
             return Err(Error::config("generator", "need at least one candidate"));
         }
-        let GeneratorWeights {
-            uploads,
-            convw,
-            post_fc,
-            cond,
-            fc1,
-            fc2,
-            fc3,
-            table,
-            ones,
-        } = GeneratorWeights::declare(pb, heads, schedule);
+        let weights = GeneratorWeights::declare(pb, heads, schedule);
         let steps = schedule.steps.len() as u32;
         let (post, gv) = match inputs {
             Some(t) => t,
@@ -281,17 +271,7 @@ impl GeneratorGpu {
             },
         };
         let plan = GeneratorPlan {
-            weights: GeneratorWeights {
-                uploads,
-                convw,
-                post_fc,
-                cond,
-                fc1,
-                fc2,
-                fc3,
-                table,
-                ones,
-            },
+            weights,
             groups,
             goal_vel: gv,
             feats,
