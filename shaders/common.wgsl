@@ -12,6 +12,14 @@ fn cell_of(grid: GridParams, x: f32, y: f32) -> vec2<i32> {
     return vec2<i32>(-1, -1);
 }
 
+// Robot-frame centre of cell i (row-major). CPU twin: GridSpec::cell_centre.
+fn grid_cell_centre(grid: GridParams, i: u32) -> vec2<f32> {
+    return vec2<f32>(
+        grid.x_max - (f32(i / grid.cols) + 0.5) * grid.res,
+        grid.y_max - (f32(i % grid.cols) + 0.5) * grid.res,
+    );
+}
+
 // The bilinear patch between cell centres holding robot-frame point (x, y), edges clamped: the
 // corners' indices (r0c0, r0c1, r1c0, r1c1), the weights, and whether each axis lies inside (a
 // clamped axis has derivative 0). CPU twin: grid::Bilinear.

@@ -135,12 +135,7 @@ fn goal_from_pixel(px: vec2<f32>) -> vec4<f32> {
 }
 
 fn cell_centre(i: u32) -> vec2<f32> {
-    let r = i / grid.cols;
-    let c = i % grid.cols;
-    return vec2<f32>(
-        grid.x_max - (f32(r) + 0.5) * grid.res,
-        grid.y_max - (f32(c) + 0.5) * grid.res,
-    );
+    return grid_cell_centre(grid, i);
 }
 
 @compute @workgroup_size(64, 1, 1)

@@ -18,10 +18,7 @@ var<workgroup> red: array<vec3<f32>, 256>;
 
 // Signed distance of cell i's centre to the line along `dir` (positive left of it).
 fn offset(i: u32, dir: vec2<f32>) -> f32 {
-    let c = vec2<f32>(
-        grid.x_max - (f32(i / grid.cols) + 0.5) * grid.res,
-        grid.y_max - (f32(i % grid.cols) + 0.5) * grid.res,
-    );
+    let c = grid_cell_centre(grid, i);
     return dir.x * c.y - dir.y * c.x;
 }
 
