@@ -166,18 +166,26 @@ impl Navigator {
         // 5. Generator + DDPM.
         let t = Instant::now();
         let nc = self.cfg.candidates;
-        let whole = self.heads.encode_posterior(&posterior)?;
-        // One posterior code per candidate group (the whole P, then its halves; a half that
-        // holds no way uses the whole).
+        // One posterior code per non-empty candidate group (the whole P, then its halves; a half
+        // that holds no way uses the whole, encoded once and only if some group needs it).
         let side_input = self.heads.inputs.generator == GeneratorInput::Posterior;
+        let mut whole: Option<Vec<f32>> = None;
         let mut codes = Vec::with_capacity(3);
         for (range, side) in sides::groups(nc, self.cfg.side_candidates) {
+            if range.is_empty() {
+                continue;
+            }
             let half = side
                 .filter(|_| side_input)
                 .and_then(|s| sides::side_posterior(&grid, &posterior, gt, s));
             let code = match half {
                 Some(h) => self.heads.encode_posterior(&h)?,
-                None => whole.clone(),
+                None => match &whole {
+                    Some(w) => w.clone(),
+                    None => whole
+                        .insert(self.heads.encode_posterior(&posterior)?)
+                        .clone(),
+                },
             };
             codes.push((range, code));
         }
@@ -185,9 +193,6 @@ impl Navigator {
         let mut x0 = vec![0.0f32; x.len()];
         for st in &self.schedule.steps {
             for (range, code) in &codes {
-                if range.is_empty() {
-                    continue;
-                }
                 let rows = range.start as usize * 12..range.end as usize * 12;
                 let out =
                     self.heads
