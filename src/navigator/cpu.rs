@@ -34,54 +34,89 @@ impl Navigator {
         inputs: &FrameInputs<'_>,
         timings: &mut StageTimings,
     ) -> Result<FrameOut> {
-        let FrameInputs {
-            rgb,
+        // 1–3. Encoder → egress logits beside the geometry.
+        let (logits, t_egress, branch) = self.encode_beside_geometry(encoder, inputs, timings)?;
+        let GeometryBranch {
             depth,
-            goal_feat: gf,
-            patch_feat: pf,
-            velocity,
-            contacts,
-            memory,
-            seed,
-            fallback_goal,
+            geo,
+            seen_occupied,
             ..
-        } = *inputs;
+        } = branch;
+        // The local goal g_t from the logits and the filtered depth.
+        let t = Instant::now();
+        let (gt, best_patch) = self.local_goal_cpu(&logits, &depth, inputs);
+        timings.egress = t_egress + ms(t);
+        // 4. Navigation predictor (or, for heads trained on the occupancy instead, its map).
+        let t = Instant::now();
+        let posterior = self.posterior_cpu(&geo, gt)?;
+        timings.navpred = ms(t);
+        // 5. Generator + DDPM.
+        let t = Instant::now();
+        let x = self.generate_cpu(&posterior, gt, inputs)?;
+        timings.generator = ms(t);
+        // 6. Decode, refine, critic.
+        let t = Instant::now();
+        let (ctrl, samples, cr) = self.decode_and_score_cpu(&x, gt, &geo)?;
+        timings.critic = ms(t);
+        Ok(FrameOut {
+            local_goal: gt,
+            best_patch,
+            posterior,
+            occupancy: geo.occupancy,
+            seen_occupied,
+            cost: geo.cost,
+            samples,
+            ctrl,
+            scores: cr.scores,
+            best: cr.best,
+            stage_ms: None,
+        })
+    }
+
+    /// Stages 1–3: encoder → egress logits, and beside them the geometry (it reads only the
+    /// depth and the contacts). The two branches share the pool, so the geometry fills the cores
+    /// the encoder leaves idle in its serial stretches. Each branch times itself, so on the CPU
+    /// the encoder, egress and geometry times overlap (their sum can exceed `total`). Returns the
+    /// logits, the egress head's time (ms) and the geometry branch.
+    fn encode_beside_geometry<'a>(
+        &self,
+        encoder: &CpuEncoder,
+        inputs: &FrameInputs<'a>,
+        timings: &mut StageTimings,
+    ) -> Result<(Vec<f32>, f64, GeometryBranch<'a>)> {
         let cam = self.cfg.geometry.camera;
         let (iw, ih) = (
             cam.intrinsics.width as usize,
             cam.intrinsics.height as usize,
         );
-        // 1–2. Encoder → egress logits, and beside them 3. geometry (it reads only the depth and
-        // the contacts): the two branches share the pool, so the geometry fills the cores the
-        // encoder leaves idle in its serial stretches. Each branch times itself, so on the CPU
-        // the encoder, egress and geometry times overlap (their sum can exceed `total`).
-        let grid = self.cfg.geometry.grid;
         let (logits, geo) = rayon::join(
             || -> Result<(Vec<f32>, f64, f64)> {
                 let t = Instant::now();
-                let enc = encoder.encode_rgb(rgb, iw, ih, self.size)?;
+                let enc = encoder.encode_rgb(inputs.rgb, iw, ih, self.size)?;
                 let t_enc = ms(t);
                 let t = Instant::now();
                 let (gh, gw) = enc.grid;
-                let logits = self.heads.egress(&enc.tokens, gf, pf, gh, gw)?;
+                let logits =
+                    self.heads
+                        .egress(&enc.tokens, inputs.goal_feat, inputs.patch_feat, gh, gw)?;
                 Ok((logits, t_enc, ms(t)))
             },
-            || -> Result<GeometryBranch<'_>> {
+            || -> Result<GeometryBranch<'a>> {
                 let t = Instant::now();
                 // The configured depth filter runs once: the depth clamp of g_t and the geometry
                 // stage read the same (filtered) depth, as on the GPU.
                 let depth = crate::geometry::depth_filter::apply_cpu(
                     self.cfg.geometry.depth_filter,
-                    depth,
+                    inputs.depth,
                     &cam.params(),
                 )?;
                 // Memory first (on the depth's own cells), then the contacts.
                 let mut seen = Vec::new();
                 let geo = geometry_cpu_marked(&self.cfg.geometry, &depth, |occ| {
-                    if !memory.is_empty() {
-                        seen = memory::mark_remembered_cpu(occ, memory);
+                    if !inputs.memory.is_empty() {
+                        seen = memory::mark_remembered_cpu(occ, inputs.memory);
                     }
-                    self.mark_contacts(contacts, occ);
+                    self.mark_contacts(inputs.contacts, occ);
                 })?;
                 Ok(GeometryBranch {
                     depth,
@@ -92,44 +127,54 @@ impl Navigator {
             },
         );
         let (logits, t_enc, t_egress) = logits?;
-        let GeometryBranch {
-            depth,
-            geo,
-            seen_occupied,
-            ms: t_geo,
-        } = geo?;
+        let geo = geo?;
         timings.encoder = t_enc;
-        timings.geometry = t_geo;
-        // The local goal g_t from the logits and the filtered depth.
-        let t = Instant::now();
+        timings.geometry = geo.ms;
+        Ok((logits, t_egress, geo))
+    }
+
+    /// The local goal g_t (robot frame) and the egress head's best patch, from the logits and
+    /// the filtered depth: the configured goal source, then the fallback goal where g_t is closer
+    /// than `min_local_goal`.
+    fn local_goal_cpu(
+        &self,
+        logits: &[f32],
+        depth: &[f32],
+        inputs: &FrameInputs<'_>,
+    ) -> (Vec2, Option<usize>) {
         let soft = match self.cfg.goal_source {
             GoalSource::EgressSample => {
                 // A uniform from its own philox stream of the frame's seed (the DDPM noise uses
                 // streams from 0 up).
+                let seed = inputs.seed;
                 let r = crate::diffusion::rng::philox4x32(
                     [0, 0, u32::MAX, 0],
                     [seed as u32, (seed >> 32) as u32],
                 );
                 let u = (r[0] >> 8) as f32 * (1.0 / 16_777_216.0);
-                self.local_goal.sample(&logits, u, &depth)
+                self.local_goal.sample(logits, u, depth)
             }
-            _ => self.local_goal.from_logits(&logits, &depth),
+            _ => self.local_goal.from_logits(logits, depth),
         };
         let best_patch = soft.map(|(b, _, _)| b);
         let gt = match self.cfg.goal_source {
             GoalSource::Egress | GoalSource::EgressSample => soft.map_or(Vec2::ZERO, |(_, _, g)| g),
-            GoalSource::EpisodeGoal => fallback_goal,
+            GoalSource::EpisodeGoal => inputs.fallback_goal,
         };
         let gt = if gt.length() < inputs.min_local_goal {
-            fallback_goal
+            inputs.fallback_goal
         } else {
             gt
         };
-        timings.egress = t_egress + ms(t);
-        // 4. Navigation predictor (or, for heads trained on the occupancy instead, its map).
-        let t = Instant::now();
+        (gt, best_patch)
+    }
+
+    /// Stage 4: the navigation predictor's posterior P over the grid (row-major), or, for heads
+    /// trained on the occupancy instead, that map.
+    fn posterior_cpu(&self, geo: &GeometryOutput, gt: Vec2) -> Result<Vec<f32>> {
+        let grid = self.cfg.geometry.grid;
         let n = grid.cells();
-        let posterior = match self.heads.inputs.generator {
+        Ok(match self.heads.inputs.generator {
             GeneratorInput::Posterior => {
                 let mut bev = vec![0.0f32; 3 * n];
                 let inv2s2 = 1.0 / (2.0 * self.cfg.goal_sigma * self.cfg.goal_sigma);
@@ -161,13 +206,20 @@ impl Navigator {
                     v / n as f32
                 })
                 .collect(),
-        };
-        timings.navpred = ms(t);
-        // 5. Generator + DDPM.
-        let t = Instant::now();
+        })
+    }
+
+    /// Stage 5: the generator's DDPM sampling, `candidates × 12` residuals. Each non-empty
+    /// candidate group reads its own posterior code (the whole P, then its halves; a half that
+    /// holds no way uses the whole, encoded once and only if some group needs it).
+    fn generate_cpu(
+        &self,
+        posterior: &[f32],
+        gt: Vec2,
+        inputs: &FrameInputs<'_>,
+    ) -> Result<Vec<f32>> {
+        let grid = self.cfg.geometry.grid;
         let nc = self.cfg.candidates;
-        // One posterior code per non-empty candidate group (the whole P, then its halves; a half
-        // that holds no way uses the whole, encoded once and only if some group needs it).
         let side_input = self.heads.inputs.generator == GeneratorInput::Posterior;
         let mut whole: Option<Vec<f32>> = None;
         let mut codes = Vec::with_capacity(3);
@@ -177,33 +229,49 @@ impl Navigator {
             }
             let half = side
                 .filter(|_| side_input)
-                .and_then(|s| sides::side_posterior(&grid, &posterior, gt, s));
+                .and_then(|s| sides::side_posterior(&grid, posterior, gt, s));
             let code = match half {
                 Some(h) => self.heads.encode_posterior(&h)?,
                 None => match &whole {
                     Some(w) => w.clone(),
                     None => whole
-                        .insert(self.heads.encode_posterior(&posterior)?)
+                        .insert(self.heads.encode_posterior(posterior)?)
                         .clone(),
                 },
             };
             codes.push((range, code));
         }
+        let seed = inputs.seed;
         let mut x = ddpm::initial_noise(seed, nc, 12);
         let mut x0 = vec![0.0f32; x.len()];
         for st in &self.schedule.steps {
             for (range, code) in &codes {
                 let rows = range.start as usize * 12..range.end as usize * 12;
-                let out =
-                    self.heads
-                        .generator(&x[rows.clone()], st.t, code, [gt.x, gt.y], velocity)?;
+                let out = self.heads.generator(
+                    &x[rows.clone()],
+                    st.t,
+                    code,
+                    [gt.x, gt.y],
+                    inputs.velocity,
+                )?;
                 x0[rows].copy_from_slice(&out);
             }
             ddpm::step_cpu(st, self.cfg.ddpm.clip, &x0, &mut x, 12, seed);
         }
-        timings.generator = ms(t);
-        // 6. Decode, critic.
-        let t = Instant::now();
+        Ok(x)
+    }
+
+    /// Stage 6: the residuals decoded into control points about the line to g_t, refined where
+    /// configured, sampled along their B-splines and scored by the critic. Returns the control
+    /// points, the samples and the critic's output.
+    fn decode_and_score_cpu(
+        &self,
+        x: &[f32],
+        gt: Vec2,
+        geo: &GeometryOutput,
+    ) -> Result<(Vec<f32>, Vec<f32>, critic::CriticResult)> {
+        let grid = self.cfg.geometry.grid;
+        let nc = self.cfg.candidates;
         let scale = self.heads.config.residual_scale;
         let mut ctrl = Vec::with_capacity(nc as usize * 16);
         for cand in x.chunks_exact(12) {
@@ -250,20 +318,7 @@ impl Navigator {
             &geo.occupancy,
             Some(&geo.cost),
         )?;
-        timings.critic = ms(t);
-        Ok(FrameOut {
-            local_goal: gt,
-            best_patch,
-            posterior,
-            occupancy: geo.occupancy,
-            seen_occupied,
-            cost: geo.cost,
-            samples,
-            ctrl,
-            scores: cr.scores,
-            best: cr.best,
-            stage_ms: None,
-        })
+        Ok((ctrl, samples, cr))
     }
 
     /// Marks the cells within `collision_radius` of the robot-frame `contacts` occupied (CPU twin

@@ -534,96 +534,17 @@ impl Navigator {
         );
         crate::encoder::preprocess::check_rgb(rgb, iw, ih)?;
         crate::geometry::occupancy::check_depth_shape(depth, &cam.params())?;
-        if !(goal.is_finite() && velocity.iter().all(|v| v.is_finite())) {
-            return Err(Error::InvalidInput {
-                what: "goal/velocity",
-                reason: "must be finite".into(),
-            });
-        }
-        if goal.length() < 1e-3 {
-            return Err(Error::InvalidInput {
-                what: "goal",
-                reason: "at the robot (closer than 1 mm)".into(),
-            });
-        }
-        if goal.length() > MAX_GOAL_DISTANCE {
-            return Err(Error::InvalidInput {
-                what: "goal",
-                reason: format!(
-                    "{} m away, farther than {MAX_GOAL_DISTANCE} m (a unit or frame mix-up?)",
-                    goal.length()
-                ),
-            });
-        }
-        if velocity.iter().any(|v| v.abs() > MAX_SPEED) {
-            return Err(Error::InvalidInput {
-                what: "velocity",
-                reason: format!(
-                    "({}, {}) exceeds {MAX_SPEED} m/s or rad/s (a unit mix-up?)",
-                    velocity[0], velocity[1]
-                ),
-            });
-        }
-        if let Some(pose) = odom
-            && !(pose.x.is_finite() && pose.y.is_finite() && pose.yaw.is_finite())
-        {
-            return Err(Error::InvalidInput {
-                what: "odometry",
-                reason: "must be finite".into(),
-            });
-        }
-        if let ContactReport::Towards(d) = contact
-            && !(d.is_finite() && d.length() > 1e-6)
-        {
-            return Err(Error::InvalidInput {
-                what: "contact direction",
-                reason: "must be finite and non-zero".into(),
-            });
-        }
+        check_frame_inputs(goal, velocity, odom, contact)?;
         let memory = self.next_contacts(odom, contact, velocity[0]);
-        // The obstacle memory's cells in this frame's robot frame (empty: off, or no odometry).
-        let mut memory_mask = std::mem::take(&mut self.memory_mask);
-        match odom.filter(|_| self.cfg.obstacle_frames > 0) {
-            Some(pose) => self.obstacles.mask(
-                &self.cfg.geometry.grid,
-                pose,
-                self.frame,
-                self.cfg.obstacle_frames,
-                &mut memory_mask,
-            ),
-            None => memory_mask.clear(),
-        }
-        let contacts: Vec<Vec2> = match (odom, &memory) {
-            (Some(pose), Some(m)) => m.iter().map(|(q, _)| pose.to_robot(*q)).collect(),
-            _ => Vec::new(),
-        };
-        // Egress features: the goal's, and per patch its ray's normalised position and bearing
-        // relative to the goal.
-        let half_fov = cam
-            .intrinsics
-            .half_fov_left()
-            .max(cam.intrinsics.half_fov_right());
-        // Heads trained without the goal (no-goal exploration) get zeros where it would be.
-        let inputs = self.heads.inputs;
-        let gf = if inputs.goal {
-            goal_features(goal, half_fov)
-        } else {
-            [0.0; 8]
-        };
-        let goal_bearing = goal.y.atan2(goal.x);
-        let mut pf = Vec::with_capacity(self.patches.len() * 4);
-        for pr in &self.patches {
-            let b = pr.bearing - goal_bearing;
-            let (c, s) = if inputs.goal {
-                (b.cos(), b.sin())
-            } else {
-                (0.0, 0.0)
-            };
-            pf.extend_from_slice(&[pr.uv[0], pr.uv[1], c, s]);
-        }
+        let (memory_mask, contacts) = self.remembered_in_frame(odom, memory.as_deref());
+        let (gf, pf) = self.egress_features(goal);
         // Heads trained without velocity conditioning get zeros (the collision memory above
         // still used the real command).
-        let velocity = if inputs.velocity { velocity } else { [0.0; 2] };
+        let velocity = if self.heads.inputs.velocity {
+            velocity
+        } else {
+            [0.0; 2]
+        };
         let seed = self.cfg.seed ^ self.frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let mut timings = StageTimings::default();
         let inputs = FrameInputs {
@@ -681,18 +602,7 @@ impl Navigator {
             _ => 0.0,
         };
         // The frame succeeded: commit its collision memory and recovery state.
-        if let Some(m) = memory {
-            self.contacts = m;
-        }
-        if let Some(pose) = odom.filter(|_| self.cfg.obstacle_frames > 0) {
-            self.obstacles.commit(
-                &self.cfg.geometry.grid,
-                pose,
-                self.frame,
-                self.cfg.obstacle_frames,
-                &out.seen_occupied,
-            );
-        }
+        self.commit_memories(memory, odom, &out.seen_occupied);
         self.recovery = recovery_state;
         self.frame += 1;
         timings.total = ms(t_all);
@@ -716,6 +626,82 @@ impl Navigator {
             timings,
             detail,
         })
+    }
+
+    /// The obstacle memory's cells in this frame's robot frame (empty: off, or no odometry) and
+    /// the collision memory's contacts there (empty without odometry).
+    fn remembered_in_frame(
+        &mut self,
+        odom: Option<Pose2>,
+        memory: Option<&[(Vec2, u64)]>,
+    ) -> (Vec<u32>, Vec<Vec2>) {
+        let mut memory_mask = std::mem::take(&mut self.memory_mask);
+        match odom.filter(|_| self.cfg.obstacle_frames > 0) {
+            Some(pose) => self.obstacles.mask(
+                &self.cfg.geometry.grid,
+                pose,
+                self.frame,
+                self.cfg.obstacle_frames,
+                &mut memory_mask,
+            ),
+            None => memory_mask.clear(),
+        }
+        let contacts: Vec<Vec2> = match (odom, memory) {
+            (Some(pose), Some(m)) => m.iter().map(|(q, _)| pose.to_robot(*q)).collect(),
+            _ => Vec::new(),
+        };
+        (memory_mask, contacts)
+    }
+
+    /// Commits a successful frame's collision memory and its occupied cells to the obstacle
+    /// memory.
+    fn commit_memories(
+        &mut self,
+        memory: Option<Vec<(Vec2, u64)>>,
+        odom: Option<Pose2>,
+        seen_occupied: &[u32],
+    ) {
+        if let Some(m) = memory {
+            self.contacts = m;
+        }
+        if let Some(pose) = odom.filter(|_| self.cfg.obstacle_frames > 0) {
+            self.obstacles.commit(
+                &self.cfg.geometry.grid,
+                pose,
+                self.frame,
+                self.cfg.obstacle_frames,
+                seen_occupied,
+            );
+        }
+    }
+
+    /// The egress head's conditioning: the goal's features, and per patch its ray's normalised
+    /// position and bearing relative to the goal (zeros where heads trained without the goal,
+    /// for no-goal exploration, would read it).
+    fn egress_features(&self, goal: Vec2) -> ([f32; 8], Vec<f32>) {
+        let cam = self.cfg.geometry.camera;
+        let half_fov = cam
+            .intrinsics
+            .half_fov_left()
+            .max(cam.intrinsics.half_fov_right());
+        let inputs = self.heads.inputs;
+        let gf = if inputs.goal {
+            goal_features(goal, half_fov)
+        } else {
+            [0.0; 8]
+        };
+        let goal_bearing = goal.y.atan2(goal.x);
+        let mut pf = Vec::with_capacity(self.patches.len() * 4);
+        for pr in &self.patches {
+            let b = pr.bearing - goal_bearing;
+            let (c, s) = if inputs.goal {
+                (b.cos(), b.sin())
+            } else {
+                (0.0, 0.0)
+            };
+            pf.extend_from_slice(&[pr.uv[0], pr.uv[1], c, s]);
+        }
+        (gf, pf)
     }
 
     /// The collision memory after this frame: expired contacts dropped and a new one added (in
@@ -840,4 +826,61 @@ pub fn goal_features(goal: Vec2, half_fov: f32) -> [f32; 8] {
         d.ln_1p(),
         1.0,
     ]
+}
+
+/// Refuses a frame's goal, velocity, odometry and contact direction that cannot be right (not
+/// finite, a goal at the robot or absurdly far, speeds no robot this size makes).
+fn check_frame_inputs(
+    goal: Vec2,
+    velocity: [f32; 2],
+    odom: Option<Pose2>,
+    contact: ContactReport,
+) -> Result<()> {
+    if !(goal.is_finite() && velocity.iter().all(|v| v.is_finite())) {
+        return Err(Error::InvalidInput {
+            what: "goal/velocity",
+            reason: "must be finite".into(),
+        });
+    }
+    if goal.length() < 1e-3 {
+        return Err(Error::InvalidInput {
+            what: "goal",
+            reason: "at the robot (closer than 1 mm)".into(),
+        });
+    }
+    if goal.length() > MAX_GOAL_DISTANCE {
+        return Err(Error::InvalidInput {
+            what: "goal",
+            reason: format!(
+                "{} m away, farther than {MAX_GOAL_DISTANCE} m (a unit or frame mix-up?)",
+                goal.length()
+            ),
+        });
+    }
+    if velocity.iter().any(|v| v.abs() > MAX_SPEED) {
+        return Err(Error::InvalidInput {
+            what: "velocity",
+            reason: format!(
+                "({}, {}) exceeds {MAX_SPEED} m/s or rad/s (a unit mix-up?)",
+                velocity[0], velocity[1]
+            ),
+        });
+    }
+    if let Some(pose) = odom
+        && !(pose.x.is_finite() && pose.y.is_finite() && pose.yaw.is_finite())
+    {
+        return Err(Error::InvalidInput {
+            what: "odometry",
+            reason: "must be finite".into(),
+        });
+    }
+    if let ContactReport::Towards(d) = contact
+        && !(d.is_finite() && d.length() > 1e-6)
+    {
+        return Err(Error::InvalidInput {
+            what: "contact direction",
+            reason: "must be finite and non-zero".into(),
+        });
+    }
+    Ok(())
 }

@@ -358,13 +358,62 @@ pub const LEGEND_H: u32 = 22;
 /// bearing (magenta arrow from the robot). A legend strip below names the colours. `rgb` is the
 /// frame the plan was made from (`H × W × 3`, the camera's size).
 pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2>) -> RgbImage {
-    let cam = cfg.geometry.camera;
-    let g = cfg.geometry.grid;
-    let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
-    let side = h; // BEV panels as tall as the image
-    let top = CAPTION_H;
-    let white = Rgb([235, 235, 235]);
-    let mut img = RgbImage::from_pixel(w + 4 * (side + 6), top + h + LEGEND_H, Rgb([25, 25, 25]));
+    let l = Layout::of(cfg);
+    let mut img = RgbImage::from_pixel(
+        l.w + 4 * (l.side + 6),
+        l.top + l.h + LEGEND_H,
+        Rgb([25, 25, 25]),
+    );
+    draw_rgb(&mut img, &l, cfg, rgb, p.egress_cell);
+    // A plan without its detail draws its grids blank (gray) and no candidates.
+    let empty = super::PlanDetail::default();
+    let d = p.detail.as_ref().unwrap_or(&empty);
+    draw_grids(&mut img, &l, d);
+    draw_candidates(&mut img, &l, d, p, goal);
+    draw_captions_and_legends(&mut img, &l);
+    img
+}
+
+/// Where [`plan_panel`] puts things: the image's size, the BEV panels' side (as tall as the
+/// image) and the caption strip's height.
+struct Layout {
+    w: u32,
+    h: u32,
+    side: u32,
+    top: u32,
+    grid: crate::geometry::GridSpec,
+}
+
+const WHITE: Rgb<u8> = Rgb([235, 235, 235]);
+
+impl Layout {
+    fn of(cfg: &NavigatorConfig) -> Self {
+        let cam = cfg.geometry.camera;
+        let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+        Self {
+            w,
+            h,
+            side: h,
+            top: CAPTION_H,
+            grid: cfg.geometry.grid,
+        }
+    }
+
+    /// The left edge of BEV panel `k` (0 occupancy, 1 costmap, 2 posterior, 3 candidates).
+    fn panel_x(&self, k: u32) -> u32 {
+        self.w + 6 + k * (self.side + 6)
+    }
+}
+
+/// The RGB frame with the egress patch outlined (encoder grid over the raw image).
+fn draw_rgb(
+    img: &mut RgbImage,
+    l: &Layout,
+    cfg: &NavigatorConfig,
+    rgb: &[u8],
+    (gr, gc): (usize, usize),
+) {
+    let (w, h, top) = (l.w, l.h, l.top);
     // Inputs of the wrong size are drawn as far as they go, never indexed out of bounds.
     if rgb.len() == (w * h * 3) as usize {
         for y in 0..h {
@@ -374,8 +423,6 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
             }
         }
     }
-    // Egress patch outline (encoder grid over the raw image).
-    let (gr, gc) = p.egress_cell;
     let size =
         crate::encoder::InputSize::for_image(w as usize, h as usize, cfg.encoder_long_side, 14)
             .unwrap_or(crate::encoder::InputSize {
@@ -401,18 +448,19 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
             }
         }
     }
-    // A plan without its detail draws its grids blank (gray) and no candidates.
-    let empty = super::PlanDetail::default();
-    let d = p.detail.as_ref().unwrap_or(&empty);
+}
+
+/// The occupancy, costmap and posterior panels (and the costmap again under the candidates).
+fn draw_grids(img: &mut RgbImage, l: &Layout, d: &super::PlanDetail) {
+    let (side, top, g, white) = (l.side, l.top, l.grid, WHITE);
     let pmax = d
         .posterior
         .iter()
         .copied()
         .fold(0.0f32, f32::max)
         .max(1e-12);
-    let panel_x = |k: u32| w + 6 + k * (side + 6);
     for k in 0..4u32 {
-        let ox = panel_x(k);
+        let ox = l.panel_x(k);
         for y in 0..side {
             for x in 0..side {
                 let i = ((y * g.rows / side) * g.cols + x * g.cols / side) as usize;
@@ -429,8 +477,20 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
             }
         }
     }
+}
+
+/// The last panel's overlay: the candidates, the chosen trajectory (outlined), g_t, the goal's
+/// bearing and a 1 m scale bar.
+fn draw_candidates(
+    img: &mut RgbImage,
+    l: &Layout,
+    d: &super::PlanDetail,
+    p: &Plan,
+    goal: Option<Vec2>,
+) {
+    let (side, top, g, white) = (l.side, l.top, l.grid, WHITE);
     // Robot-frame point → pixel of the last panel.
-    let ox = panel_x(3);
+    let ox = l.panel_x(3);
     let px = |pt: Vec2| {
         Vec2::new(
             ox as f32 + (g.y_max() - pt.y) / g.resolution / g.cols as f32 * side as f32,
@@ -451,7 +511,7 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
     };
     for c in &d.candidates {
         for q in c {
-            dot(&mut img, *q, 1, Rgb([170, 170, 170]));
+            dot(img, *q, 1, Rgb([170, 170, 170]));
         }
     }
     // The chosen trajectory stands out: outlined, thicker.
@@ -459,20 +519,20 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
     for (r, c) in [(3, Rgb([0, 0, 0])), (1, Rgb([40, 230, 60]))] {
         for seg in pts.windows(2) {
             if inside(seg[0]) && inside(seg[1]) {
-                line(&mut img, seg[0], seg[1], r, c);
+                line(img, seg[0], seg[1], r, c);
             }
         }
     }
-    dot(&mut img, p.local_goal, 3, Rgb([255, 255, 0]));
+    dot(img, p.local_goal, 3, Rgb([255, 255, 0]));
     // The episode goal's bearing: an arrow from the robot, 1.5 m long.
     if let Some(goal) = goal.filter(|v| v.is_finite() && v.length() > 1e-6) {
         let dir = goal.normalize();
         let (a, b) = (px(Vec2::ZERO), px(dir * 1.5));
-        line(&mut img, a, b, 1, Rgb([230, 60, 230]));
+        line(img, a, b, 1, Rgb([230, 60, 230]));
         let side_v = Vec2::new(-dir.y, dir.x);
         for s in [-1.0f32, 1.0] {
             line(
-                &mut img,
+                img,
                 b,
                 px(dir * 1.2 + side_v * (0.15 * s)),
                 1,
@@ -481,7 +541,7 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
         }
         let label = format!("GOAL {:.1} M", goal.length());
         draw_text(
-            &mut img,
+            img,
             b.x as u32 + 4,
             (b.y as u32).max(top + 2),
             &label,
@@ -492,8 +552,14 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
     // 1 m scale bar in the last panel's lower left corner.
     let m = side as f32 / (g.cols as f32 * g.resolution);
     let (bx, by) = (ox + 8, top + side - 14);
-    fill(&mut img, bx, by, m.round() as u32, 3, white);
-    draw_text(&mut img, bx + m.round() as u32 + 5, by - 2, "1 M", 1, white);
+    fill(img, bx, by, m.round() as u32, 3, white);
+    draw_text(img, bx + m.round() as u32 + 5, by - 2, "1 M", 1, white);
+}
+
+/// The captions above the panels and the colour keys below them.
+fn draw_captions_and_legends(img: &mut RgbImage, l: &Layout) {
+    let (w, h, side, top, white) = (l.w, l.h, l.side, l.top, WHITE);
+    let panel_x = |k: u32| l.panel_x(k);
     // Captions.
     let captions = [
         (0, w, "RGB + EGRESS PATCH"),
@@ -504,14 +570,7 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
     ];
     for (x, width, text) in captions {
         let tw = text_width(text, 2);
-        draw_text(
-            &mut img,
-            x + width.saturating_sub(tw) / 2,
-            5,
-            text,
-            2,
-            white,
-        );
+        draw_text(img, x + width.saturating_sub(tw) / 2, 5, text, 2, white);
     }
     // Legends.
     let ly = top + h + 6;
@@ -520,21 +579,20 @@ pub fn plan_panel(cfg: &NavigatorConfig, rgb: &[u8], p: &Plan, goal: Option<Vec2
         draw_text(img, x + 14, ly + 1, text, 1, white);
         x + 14 + text_width(text, 1) + 12
     };
-    let x = key(&mut img, panel_x(0) + 4, Rgb([220, 40, 40]), "OCCUPIED");
-    let x = key(&mut img, x, white, "FREE");
-    key(&mut img, x, Rgb([90, 90, 90]), "UNKNOWN");
+    let x = key(img, panel_x(0) + 4, Rgb([220, 40, 40]), "OCCUPIED");
+    let x = key(img, x, white, "FREE");
+    key(img, x, Rgb([90, 90, 90]), "UNKNOWN");
     for (k, lo, hi) in [(1, "0", "1"), (2, "0", "MAX")] {
         let x = panel_x(k) + 4;
-        draw_text(&mut img, x, ly + 1, lo, 1, white);
+        draw_text(img, x, ly + 1, lo, 1, white);
         let (rx, rw) = (x + 10, side - 40);
         for i in 0..rw {
-            fill(&mut img, rx + i, ly, 1, 9, ramp(i as f32 / (rw - 1) as f32));
+            fill(img, rx + i, ly, 1, 9, ramp(i as f32 / (rw - 1) as f32));
         }
-        draw_text(&mut img, rx + rw + 4, ly + 1, hi, 1, white);
+        draw_text(img, rx + rw + 4, ly + 1, hi, 1, white);
     }
-    let x = key(&mut img, panel_x(3) + 4, Rgb([170, 170, 170]), "SAMPLES");
-    let x = key(&mut img, x, Rgb([40, 230, 60]), "CHOSEN");
-    let x = key(&mut img, x, Rgb([255, 255, 0]), "G_T");
-    key(&mut img, x, Rgb([230, 60, 230]), "GOAL");
-    img
+    let x = key(img, panel_x(3) + 4, Rgb([170, 170, 170]), "SAMPLES");
+    let x = key(img, x, Rgb([40, 230, 60]), "CHOSEN");
+    let x = key(img, x, Rgb([255, 255, 0]), "G_T");
+    key(img, x, Rgb([230, 60, 230]), "GOAL");
 }

@@ -331,6 +331,105 @@ pub fn bev_clearance(map: &TrueMap, pose: Pose2, grid: &crate::geometry::GridSpe
     out
 }
 
+/// A rollout's start: a point along the route (not in the last metre), offset across it and
+/// turned (`None` where it lands too close to an obstacle).
+fn start_pose(
+    cfg: &DatasetConfig,
+    sd: &SceneData,
+    reference: &[Vec2],
+    spec: &RobotSpec,
+    rng: &mut Rng,
+) -> Option<Pose2> {
+    let k = rng.below((reference.len() as u32).saturating_sub(10).max(1)) as usize;
+    let a = reference[k];
+    let b = reference[(k + 2).min(reference.len() - 1)];
+    let tan = (b - a).try_normalize().unwrap_or(Vec2::X);
+    let nrm = Vec2::new(-tan.y, tan.x);
+    let p = a + nrm * (cfg.lateral_sigma * rng.normal());
+    if sd.scene.clearance(p) < spec.radius + 0.02 {
+        return None;
+    }
+    let yaw = if rng.unit() < cfg.uniform_yaw_fraction {
+        rng.range(-std::f32::consts::PI, std::f32::consts::PI)
+    } else {
+        wrap(tan.y.atan2(tan.x) + cfg.heading_sigma * rng.normal())
+    };
+    Some(Pose2 {
+        x: p.x,
+        y: p.y,
+        yaw,
+    })
+}
+
+/// The oracle tracker with random kicks from `pose` for a random number of steps: the end pose
+/// and the last command (the frame's velocity).
+fn roll_out(
+    cfg: &DatasetConfig,
+    sd: &SceneData,
+    reference: &[Vec2],
+    mut pose: Pose2,
+    spec: &RobotSpec,
+    tracker: &PurePursuit,
+    rng: &mut Rng,
+) -> (Pose2, [f32; 2]) {
+    let mut vel = [0.0f32; 2];
+    for _ in 0..rng.below(cfg.rollout_steps + 1) {
+        let here = Vec2::new(pose.x, pose.y);
+        let (mut v, mut w) = tracker.command(&spec.limits(), pose, &oracle_path(reference, here));
+        if rng.unit() < cfg.kick_prob {
+            v = rng.range(0.0, spec.v_max);
+            w = rng.range(-spec.w_max, spec.w_max);
+        }
+        let (np, _) = robot::step(&sd.scene, spec, pose, v, w);
+        pose = np;
+        vel = [v.clamp(0.0, spec.v_max), w.clamp(-spec.w_max, spec.w_max)];
+    }
+    (pose, vel)
+}
+
+/// The ground-truth path of episode `ei` from `pose`, robot frame, every 0.1 m up to
+/// `path_length`, padded to [`PATH_POINTS`] with its last point, and its valid points.
+fn path_ahead(
+    cfg: &DatasetConfig,
+    sd: &SceneData,
+    ei: usize,
+    pose: Pose2,
+) -> Option<(Vec<Vec2>, u32)> {
+    let world = route_from(sd, ei, Vec2::new(pose.x, pose.y))?;
+    let mut ahead = vec![world[0]];
+    let mut len = 0.0;
+    for w in smooth(&resample(&world, 0.1)).windows(2) {
+        len += (w[1] - w[0]).length();
+        ahead.push(w[1]);
+        if len >= cfg.path_length {
+            break;
+        }
+    }
+    let mut pts: Vec<Vec2> = resample(&ahead, 0.1)
+        .into_iter()
+        .take(PATH_POINTS)
+        .map(|q| pose.to_robot(q))
+        .collect();
+    let valid = pts.len() as u32;
+    let last = *pts.last().unwrap_or(&Vec2::ZERO);
+    pts.resize(PATH_POINTS, last);
+    Some((pts, valid))
+}
+
+/// Depth (m) as the u16 millimetres depth cameras publish (0 = invalid).
+fn depth_to_mm(depth: &[f32]) -> Vec<u16> {
+    depth
+        .iter()
+        .map(|&z| {
+            if z.is_finite() && z > 0.0 {
+                (z * 1000.0).round().min(65535.0) as u16
+            } else {
+                0
+            }
+        })
+        .collect()
+}
+
 /// Makes frame `f`: a perturbed rollout of the oracle tracker, then the frame at its end.
 fn make_frame(
     cfg: &DatasetConfig,
@@ -359,65 +458,17 @@ fn make_frame(
         if reference.len() < 12 {
             continue;
         }
-        // Start: a point along the route (not in the last metre), offset and turned.
-        let k = rng.below((reference.len() as u32).saturating_sub(10).max(1)) as usize;
-        let a = reference[k];
-        let b = reference[(k + 2).min(reference.len() - 1)];
-        let tan = (b - a).try_normalize().unwrap_or(Vec2::X);
-        let nrm = Vec2::new(-tan.y, tan.x);
-        let p = a + nrm * (cfg.lateral_sigma * rng.normal());
-        if sd.scene.clearance(p) < spec.radius + 0.02 {
+        let Some(start) = start_pose(cfg, sd, reference, &spec, &mut rng) else {
             continue;
-        }
-        let yaw = if rng.unit() < cfg.uniform_yaw_fraction {
-            rng.range(-std::f32::consts::PI, std::f32::consts::PI)
-        } else {
-            wrap(tan.y.atan2(tan.x) + cfg.heading_sigma * rng.normal())
         };
-        let mut pose = Pose2 {
-            x: p.x,
-            y: p.y,
-            yaw,
-        };
-        // Rollout: the oracle tracker with kicks; the frame's velocity is the last command.
-        let mut vel = [0.0f32; 2];
-        for _ in 0..rng.below(cfg.rollout_steps + 1) {
-            let here = Vec2::new(pose.x, pose.y);
-            let (mut v, mut w) =
-                tracker.command(&spec.limits(), pose, &oracle_path(reference, here));
-            if rng.unit() < cfg.kick_prob {
-                v = rng.range(0.0, spec.v_max);
-                w = rng.range(-spec.w_max, spec.w_max);
-            }
-            let (np, _) = robot::step(&sd.scene, &spec, pose, v, w);
-            pose = np;
-            vel = [v.clamp(0.0, spec.v_max), w.clamp(-spec.w_max, spec.w_max)];
-        }
+        let (pose, vel) = roll_out(cfg, sd, reference, start, &spec, &tracker, &mut rng);
         let here = Vec2::new(pose.x, pose.y);
         if (ep.goal - here).length() < 1.0 || sd.scene.clearance(here) < spec.radius {
             continue;
         }
-        // Ground-truth path from the robot, robot frame, every 0.1 m, up to path_length.
-        let Some(world) = route_from(sd, ei, here) else {
+        let Some((pts, valid)) = path_ahead(cfg, sd, ei, pose) else {
             continue;
         };
-        let mut ahead = vec![world[0]];
-        let mut len = 0.0;
-        for w in smooth(&resample(&world, 0.1)).windows(2) {
-            len += (w[1] - w[0]).length();
-            ahead.push(w[1]);
-            if len >= cfg.path_length {
-                break;
-            }
-        }
-        let mut pts: Vec<Vec2> = resample(&ahead, 0.1)
-            .into_iter()
-            .take(PATH_POINTS)
-            .map(|q| pose.to_robot(q))
-            .collect();
-        let valid = pts.len() as u32;
-        let last = *pts.last().unwrap_or(&Vec2::ZERO);
-        pts.resize(PATH_POINTS, last);
         // Render, corrupt, geometry.
         let mut frame = renderer.render(&sd.scene, pose);
         render::corrupt(&mut frame, &cfg.noise, cfg.seed ^ f as u64);
@@ -436,17 +487,7 @@ fn make_frame(
             .ok_or_else(|| Error::config("dataset", "empty egress target"))?;
         let g_ray = lg.goal_from_pixel(spx, &[]);
         let depth_mm = if cfg.store_images {
-            frame
-                .depth
-                .iter()
-                .map(|&z| {
-                    if z.is_finite() && z > 0.0 {
-                        (z * 1000.0).round().min(65535.0) as u16
-                    } else {
-                        0
-                    }
-                })
-                .collect()
+            depth_to_mm(&frame.depth)
         } else {
             Vec::new()
         };
@@ -575,31 +616,9 @@ fn view<'a>(dt: Dtype, shape: Vec<usize>, data: &'a [u8]) -> Result<TensorView<'
     })
 }
 
-/// Writes `cfg.frames` frames into `out` (shards `shard_XXXXX.safetensors` + `manifest.json`,
-/// and with `features` the encoder's patch tokens as f16 in `features_XXXXX.safetensors`);
-/// `progress(done, total)` after each shard. Resumable: a shard (and its features, made by the
-/// same encoder) already on disk is kept, not remade.
-pub fn export(
-    cfg: &DatasetConfig,
-    out: &Path,
-    features: Option<&FeatureEncoder>,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<Manifest> {
-    export_shard(cfg, out, features, None, progress)
-}
-
-/// [`export`] of one part of the dataset: with `shard` = `K/N` only the files
-/// `shard_XXXXX` whose number is `K` mod `N` (frames keep their ids: frame `f` is the same
-/// function of (seed, f) in every part), and the manifest says which part it is and lists only
-/// its files, frames and scenes. [`merge_manifests`] joins the parts' manifests into the
-/// unsharded export's. Each part is resumable on its own.
-pub fn export_shard(
-    cfg: &DatasetConfig,
-    out: &Path,
-    features: Option<&FeatureEncoder>,
-    shard: Option<Shard>,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<Manifest> {
+/// Refuses an export configuration that cannot make a dataset (sizes, noise, fractions, the
+/// encoder's patch grid).
+fn validate_export(cfg: &DatasetConfig, features: Option<&FeatureEncoder>) -> Result<()> {
     if cfg.frames == 0 || cfg.shard_size == 0 {
         return Err(Error::config(
             "dataset",
@@ -631,6 +650,265 @@ pub fn export_shard(
     }
     cfg.noise.validate()?;
     cfg.geometry.validate()?;
+    if let Some(fe) = features
+        && fe.size.grid(fe.encoder.weights().config.patch) != cfg.patch_grid
+    {
+        return Err(Error::config(
+            "dataset",
+            "the encoder's patch grid differs from the dataset's",
+        ));
+    }
+    Ok(())
+}
+
+/// The feature cache file of one shard: the frozen encoder's patch tokens of every sample as
+/// f16 (the samples' cached RGB is dropped as it goes).
+fn feature_bytes(
+    fe: &FeatureEncoder,
+    samples: &mut [Sample],
+    start: usize,
+    (w, h): (usize, usize),
+    (gh, gw): (usize, usize),
+) -> Result<Vec<u8>> {
+    let n = samples.len();
+    let dim = fe.encoder.weights().config.dim;
+    let mut tok: Vec<half::f16> = Vec::with_capacity(n * gh * gw * dim);
+    for s in samples.iter_mut() {
+        let e = fe.encoder.encode_rgb(&s.rgb_for_cache, w, h, fe.size)?;
+        tok.extend(e.tokens.iter().map(|&v| half::f16::from_f32(v)));
+        s.rgb_for_cache = Vec::new();
+    }
+    let views = vec![(
+        "tokens".to_string(),
+        view(Dtype::F16, vec![n, gh, gw, dim], bytemuck::cast_slice(&tok))?,
+    )];
+    let meta = [
+        ("encoder".to_string(), fe.identity.clone()),
+        ("precision".to_string(), fe.encoder.backend()),
+        ("first_frame".to_string(), start.to_string()),
+        (
+            "input".to_string(),
+            format!("{}x{}", fe.size.width, fe.size.height),
+        ),
+    ]
+    .into_iter()
+    .collect();
+    serialize(views, meta, "feature cache")
+}
+
+/// The shard file of `samples` (frames from `start`): one tensor per field, the images only
+/// with `store_images` (the manifest's `tensors` documents each).
+fn shard_bytes(cfg: &DatasetConfig, samples: &[Sample], start: usize) -> Result<Vec<u8>> {
+    let n = samples.len();
+    let (gh, gw) = cfg.patch_grid;
+    let cam = cfg.geometry.camera;
+    let (w, h) = (
+        cam.intrinsics.width as usize,
+        cam.intrinsics.height as usize,
+    );
+    let mut rgb = Vec::new();
+    let mut depth: Vec<u16> = Vec::new();
+    let (mut pose, mut goal, mut vel, mut path) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut valid, mut cell, mut epix, mut kind) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut target, mut g_t, mut g_ray, mut cost) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut occ, mut seeds, mut fam, mut clear) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for s in samples {
+        rgb.extend_from_slice(&s.rgb);
+        depth.extend_from_slice(&s.depth_mm);
+        pose.extend([s.pose.x, s.pose.y, s.pose.yaw]);
+        goal.extend([s.goal.x, s.goal.y]);
+        vel.extend(s.velocity);
+        path.extend(s.path.iter().flat_map(|p| [p.x, p.y]));
+        valid.push(s.path_valid as i32);
+        cell.extend([s.egress_cell.0 as i32, s.egress_cell.1 as i32]);
+        epix.extend([s.egress_pixel.x, s.egress_pixel.y]);
+        kind.push(s.egress_kind as u8);
+        target.extend_from_slice(&s.egress_target);
+        g_t.extend([s.local_goal.x, s.local_goal.y]);
+        g_ray.extend([s.local_goal_ray.x, s.local_goal_ray.y]);
+        cost.extend_from_slice(&s.costmap);
+        occ.extend_from_slice(&s.occupancy);
+        clear.extend(s.true_clearance.iter().map(|&v| half::f16::from_f32(v)));
+        seeds.push(s.scene_seed);
+        fam.push(Family::ALL.iter().position(|f| *f == s.family).unwrap_or(0) as u8);
+    }
+    let b = |v: &[f32]| bytemuck::cast_slice::<f32, u8>(v).to_vec();
+    let bi = |v: &[i32]| bytemuck::cast_slice::<i32, u8>(v).to_vec();
+    let (rows, cols) = (
+        cfg.geometry.grid.rows as usize,
+        cfg.geometry.grid.cols as usize,
+    );
+    let mut bufs: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
+        ("pose", Dtype::F32, vec![n, 3], b(&pose)),
+        ("goal", Dtype::F32, vec![n, 2], b(&goal)),
+        ("velocity", Dtype::F32, vec![n, 2], b(&vel)),
+        ("path", Dtype::F32, vec![n, PATH_POINTS, 2], b(&path)),
+        ("path_valid", Dtype::I32, vec![n], bi(&valid)),
+        ("egress_cell", Dtype::I32, vec![n, 2], bi(&cell)),
+        ("egress_pixel", Dtype::F32, vec![n, 2], b(&epix)),
+        ("egress_kind", Dtype::U8, vec![n], kind),
+        ("egress_target", Dtype::F32, vec![n, gh, gw], b(&target)),
+        ("local_goal", Dtype::F32, vec![n, 2], b(&g_t)),
+        ("local_goal_ray", Dtype::F32, vec![n, 2], b(&g_ray)),
+        ("occupancy", Dtype::U8, vec![n, rows, cols], occ),
+        ("costmap", Dtype::F32, vec![n, rows, cols], b(&cost)),
+        (
+            "true_clearance",
+            Dtype::F16,
+            vec![n, rows, cols],
+            bytemuck::cast_slice(&clear).to_vec(),
+        ),
+        (
+            "scene_seed",
+            Dtype::U64,
+            vec![n],
+            bytemuck::cast_slice(&seeds).to_vec(),
+        ),
+        ("family", Dtype::U8, vec![n], fam),
+    ];
+    if cfg.store_images {
+        bufs.push(("rgb", Dtype::U8, vec![n, h, w, 3], rgb));
+        bufs.push((
+            "depth_mm",
+            Dtype::U16,
+            vec![n, h, w],
+            bytemuck::cast_slice(&depth).to_vec(),
+        ));
+    }
+    let views = bufs
+        .iter()
+        .map(|(k, dt, s, d)| view(*dt, s.clone(), d).map(|v| (k.to_string(), v)))
+        .collect::<Result<Vec<_>>>()?;
+    let meta = [("first_frame".to_string(), start.to_string())]
+        .into_iter()
+        .collect();
+    serialize(views, meta, "dataset shard")
+}
+
+/// The manifest's camera: intrinsics (px) and mounting (m, rad).
+fn camera_entries(cam: &crate::geometry::camera::Camera) -> BTreeMap<&'static str, f32> {
+    let (i, e) = (cam.intrinsics, cam.extrinsics);
+    [
+        ("width", i.width as f32),
+        ("height", i.height as f32),
+        ("fx", i.fx),
+        ("fy", i.fy),
+        ("cx", i.cx),
+        ("cy", i.cy),
+        ("height_m", e.height),
+        ("pitch_rad", e.pitch),
+        ("forward_offset_m", e.forward_offset),
+    ]
+    .into_iter()
+    .collect()
+}
+
+/// The manifest's BEV grid.
+fn grid_entries(g: &crate::geometry::GridSpec) -> BTreeMap<&'static str, f32> {
+    [
+        ("rows", g.rows as f32),
+        ("cols", g.cols as f32),
+        ("resolution", g.resolution),
+        ("x_min", g.x_min),
+        ("y_min", g.y_min),
+    ]
+    .into_iter()
+    .collect()
+}
+
+/// What each tensor of a shard (and of its feature cache) holds, for the manifest.
+const TENSOR_DOCS: &[(&str, &str)] = &[
+    ("rgb", "u8 [N,H,W,3] (only with store_images)"),
+    (
+        "depth_mm",
+        "u16 [N,H,W] z-depth in mm, 0 = invalid (only with store_images)",
+    ),
+    ("pose", "f32 [N,3] world x, y (m), yaw (rad) of the robot"),
+    ("goal", "f32 [N,2] episode goal, robot frame (m)"),
+    (
+        "velocity",
+        "f32 [N,2] (v m/s, ω rad/s): the last command of the rollout",
+    ),
+    (
+        "path",
+        "f32 [N,61,2] ground-truth path from the robot (first point) to the goal, robot frame, every 0.1 m, padded",
+    ),
+    ("path_valid", "i32 [N] valid points of path"),
+    (
+        "egress_cell",
+        "i32 [N,2] (row, col): arg-max of egress_target",
+    ),
+    (
+        "egress_pixel",
+        "f32 [N,2] label pixel (u, v) in the raw image",
+    ),
+    (
+        "egress_kind",
+        "u8 [N] 0 = walk-end point, 1 = turn label (no path point visible)",
+    ),
+    (
+        "egress_target",
+        "f32 [N,gh,gw] bilinear splat of egress_pixel over the patch centres (sums to 1)",
+    ),
+    (
+        "local_goal",
+        "f32 [N,2] g_t the runtime derives from egress_target (soft arg-max, ray ∩ ground, depth clamp)",
+    ),
+    (
+        "local_goal_ray",
+        "f32 [N,2] the same before the depth clamp",
+    ),
+    (
+        "occupancy",
+        "u8 [N,rows,cols] 0 unknown, 1 free, 2 occupied (runtime geometry stage)",
+    ),
+    (
+        "costmap",
+        "f32 [N,rows,cols] the runtime's C_t, row 0 = far, column 0 = left",
+    ),
+    (
+        "true_clearance",
+        "f16 [N,rows,cols] the true map's clearance (m; <= 0 inside obstacles) at each cell centre: route labels are planned on it",
+    ),
+    ("scene_seed", "u64 [N] training scene seed"),
+    (
+        "family",
+        "u8 [N] 0 cluttered-easy, 1 cluttered-hard, 2 home, 3 commercial",
+    ),
+    (
+        "tokens (features_XXXXX)",
+        "f16 [N,gh,gw,384] final-norm patch tokens of the frozen encoder",
+    ),
+];
+
+/// Writes `cfg.frames` frames into `out` (shards `shard_XXXXX.safetensors` + `manifest.json`,
+/// and with `features` the encoder's patch tokens as f16 in `features_XXXXX.safetensors`);
+/// `progress(done, total)` after each shard. Resumable: a shard (and its features, made by the
+/// same encoder) already on disk is kept, not remade.
+pub fn export(
+    cfg: &DatasetConfig,
+    out: &Path,
+    features: Option<&FeatureEncoder>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Manifest> {
+    export_shard(cfg, out, features, None, progress)
+}
+
+/// [`export`] of one part of the dataset: with `shard` = `K/N` only the files
+/// `shard_XXXXX` whose number is `K` mod `N` (frames keep their ids: frame `f` is the same
+/// function of (seed, f) in every part), and the manifest says which part it is and lists only
+/// its files, frames and scenes. [`merge_manifests`] joins the parts' manifests into the
+/// unsharded export's. Each part is resumable on its own.
+pub fn export_shard(
+    cfg: &DatasetConfig,
+    out: &Path,
+    features: Option<&FeatureEncoder>,
+    shard: Option<Shard>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Manifest> {
+    validate_export(cfg, features)?;
     let io = |e: std::io::Error| Error::Io {
         path: out.display().to_string(),
         source: e,
@@ -646,14 +924,6 @@ pub fn export_shard(
     );
     let (gh, gw) = cfg.patch_grid;
     let lg = LocalGoal::new(&cam, cfg.geometry.grid, gh, gw);
-    if let Some(fe) = features
-        && fe.size.grid(fe.encoder.weights().config.patch) != cfg.patch_grid
-    {
-        return Err(Error::config(
-            "dataset",
-            "the encoder's patch grid differs from the dataset's",
-        ));
-    }
     let mine = |si: usize| shard.is_none_or(|s| si as u32 % s.count == s.index);
     let files: Vec<(usize, usize)> = (0..cfg.frames)
         .step_by(cfg.shard_size)
@@ -707,123 +977,17 @@ pub fn export_shard(
             .map(|f| make_frame(cfg, &renderer, &cache[&(f / FRAMES_PER_SCENE)], &lg, f))
             .collect::<Result<_>>()?;
         let n = samples.len();
-        // Feature cache: the frozen encoder once per frame (its GEMMs use every core).
+        // Feature cache: the frozen encoder once per frame (its GEMMs use every core), written
+        // first: a shard without its features is remade on resume.
         if let Some(fe) = features {
-            let mut tok: Vec<half::f16> =
-                Vec::with_capacity(n * gh * gw * fe.encoder.weights().config.dim);
-            for s in &mut samples {
-                let e = fe.encoder.encode_rgb(&s.rgb_for_cache, w, h, fe.size)?;
-                tok.extend(e.tokens.iter().map(|&v| half::f16::from_f32(v)));
-                s.rgb_for_cache = Vec::new();
-            }
-            let views = vec![(
-                "tokens".to_string(),
-                view(
-                    Dtype::F16,
-                    vec![n, gh, gw, fe.encoder.weights().config.dim],
-                    bytemuck::cast_slice(&tok),
-                )?,
-            )];
-            let meta = [
-                ("encoder".to_string(), fe.identity.clone()),
-                ("precision".to_string(), fe.encoder.backend()),
-                ("first_frame".to_string(), start.to_string()),
-                (
-                    "input".to_string(),
-                    format!("{}x{}", fe.size.width, fe.size.height),
-                ),
-            ]
-            .into_iter()
-            .collect();
-            let bytes = serialize(views, meta, "feature cache")?;
-            // Written first: a shard without its features is remade on resume.
+            let bytes = feature_bytes(fe, &mut samples, start, (w, h), cfg.patch_grid)?;
             std::fs::write(out.join(&fname), bytes).map_err(io)?;
         }
         with_walk += samples
             .iter()
             .filter(|s| s.egress_kind == EgressKind::Walk)
             .count();
-        let mut rgb = Vec::new();
-        let mut depth: Vec<u16> = Vec::new();
-        let (mut pose, mut goal, mut vel, mut path) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut valid, mut cell, mut epix, mut kind) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut target, mut g_t, mut g_ray, mut cost) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut occ, mut seeds, mut fam, mut clear) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for s in &samples {
-            rgb.extend_from_slice(&s.rgb);
-            depth.extend_from_slice(&s.depth_mm);
-            pose.extend([s.pose.x, s.pose.y, s.pose.yaw]);
-            goal.extend([s.goal.x, s.goal.y]);
-            vel.extend(s.velocity);
-            path.extend(s.path.iter().flat_map(|p| [p.x, p.y]));
-            valid.push(s.path_valid as i32);
-            cell.extend([s.egress_cell.0 as i32, s.egress_cell.1 as i32]);
-            epix.extend([s.egress_pixel.x, s.egress_pixel.y]);
-            kind.push(s.egress_kind as u8);
-            target.extend_from_slice(&s.egress_target);
-            g_t.extend([s.local_goal.x, s.local_goal.y]);
-            g_ray.extend([s.local_goal_ray.x, s.local_goal_ray.y]);
-            cost.extend_from_slice(&s.costmap);
-            occ.extend_from_slice(&s.occupancy);
-            clear.extend(s.true_clearance.iter().map(|&v| half::f16::from_f32(v)));
-            seeds.push(s.scene_seed);
-            fam.push(Family::ALL.iter().position(|f| *f == s.family).unwrap_or(0) as u8);
-        }
-        let b = |v: &[f32]| bytemuck::cast_slice::<f32, u8>(v).to_vec();
-        let bi = |v: &[i32]| bytemuck::cast_slice::<i32, u8>(v).to_vec();
-        let (rows, cols) = (
-            cfg.geometry.grid.rows as usize,
-            cfg.geometry.grid.cols as usize,
-        );
-        let mut bufs: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
-            ("pose", Dtype::F32, vec![n, 3], b(&pose)),
-            ("goal", Dtype::F32, vec![n, 2], b(&goal)),
-            ("velocity", Dtype::F32, vec![n, 2], b(&vel)),
-            ("path", Dtype::F32, vec![n, PATH_POINTS, 2], b(&path)),
-            ("path_valid", Dtype::I32, vec![n], bi(&valid)),
-            ("egress_cell", Dtype::I32, vec![n, 2], bi(&cell)),
-            ("egress_pixel", Dtype::F32, vec![n, 2], b(&epix)),
-            ("egress_kind", Dtype::U8, vec![n], kind),
-            ("egress_target", Dtype::F32, vec![n, gh, gw], b(&target)),
-            ("local_goal", Dtype::F32, vec![n, 2], b(&g_t)),
-            ("local_goal_ray", Dtype::F32, vec![n, 2], b(&g_ray)),
-            ("occupancy", Dtype::U8, vec![n, rows, cols], occ),
-            ("costmap", Dtype::F32, vec![n, rows, cols], b(&cost)),
-            (
-                "true_clearance",
-                Dtype::F16,
-                vec![n, rows, cols],
-                bytemuck::cast_slice(&clear).to_vec(),
-            ),
-            (
-                "scene_seed",
-                Dtype::U64,
-                vec![n],
-                bytemuck::cast_slice(&seeds).to_vec(),
-            ),
-            ("family", Dtype::U8, vec![n], fam),
-        ];
-        if cfg.store_images {
-            bufs.push(("rgb", Dtype::U8, vec![n, h, w, 3], rgb));
-            bufs.push((
-                "depth_mm",
-                Dtype::U16,
-                vec![n, h, w],
-                bytemuck::cast_slice(&depth).to_vec(),
-            ));
-        }
-        let views = bufs
-            .iter()
-            .map(|(k, dt, s, d)| view(*dt, s.clone(), d).map(|v| (k.to_string(), v)))
-            .collect::<Result<Vec<_>>>()?;
-        let meta = [("first_frame".to_string(), start.to_string())]
-            .into_iter()
-            .collect();
-        let bytes = serialize(views, meta, "dataset shard")?;
+        let bytes = shard_bytes(cfg, &samples, start)?;
         // Atomic: a half-written shard never looks finished.
         let tmp = out.join(format!("{name}.tmp"));
         std::fs::write(&tmp, bytes).map_err(io)?;
@@ -833,9 +997,6 @@ pub fn export_shard(
         progress(done, total);
     }
     let wall_s = t0.elapsed().as_secs_f64();
-    let i = cam.intrinsics;
-    let e = cam.extrinsics;
-    let g = cfg.geometry.grid;
     let manifest = Manifest {
         format: FORMAT,
         frames: total,
@@ -846,51 +1007,9 @@ pub fn export_shard(
         encoder_precision: features.map(|f| f.encoder.backend()),
         scenes: scene_ids.into_iter().map(scene_of).collect(),
         config: cfg.clone(),
-        camera: [
-            ("width", i.width as f32),
-            ("height", i.height as f32),
-            ("fx", i.fx),
-            ("fy", i.fy),
-            ("cx", i.cx),
-            ("cy", i.cy),
-            ("height_m", e.height),
-            ("pitch_rad", e.pitch),
-            ("forward_offset_m", e.forward_offset),
-        ]
-        .into_iter()
-        .collect(),
-        grid: [
-            ("rows", g.rows as f32),
-            ("cols", g.cols as f32),
-            ("resolution", g.resolution),
-            ("x_min", g.x_min),
-            ("y_min", g.y_min),
-        ]
-        .into_iter()
-        .collect(),
-        tensors: [
-            ("rgb", "u8 [N,H,W,3] (only with store_images)"),
-            ("depth_mm", "u16 [N,H,W] z-depth in mm, 0 = invalid (only with store_images)"),
-            ("pose", "f32 [N,3] world x, y (m), yaw (rad) of the robot"),
-            ("goal", "f32 [N,2] episode goal, robot frame (m)"),
-            ("velocity", "f32 [N,2] (v m/s, ω rad/s): the last command of the rollout"),
-            ("path", "f32 [N,61,2] ground-truth path from the robot (first point) to the goal, robot frame, every 0.1 m, padded"),
-            ("path_valid", "i32 [N] valid points of path"),
-            ("egress_cell", "i32 [N,2] (row, col): arg-max of egress_target"),
-            ("egress_pixel", "f32 [N,2] label pixel (u, v) in the raw image"),
-            ("egress_kind", "u8 [N] 0 = walk-end point, 1 = turn label (no path point visible)"),
-            ("egress_target", "f32 [N,gh,gw] bilinear splat of egress_pixel over the patch centres (sums to 1)"),
-            ("local_goal", "f32 [N,2] g_t the runtime derives from egress_target (soft arg-max, ray ∩ ground, depth clamp)"),
-            ("local_goal_ray", "f32 [N,2] the same before the depth clamp"),
-            ("occupancy", "u8 [N,rows,cols] 0 unknown, 1 free, 2 occupied (runtime geometry stage)"),
-            ("costmap", "f32 [N,rows,cols] the runtime's C_t, row 0 = far, column 0 = left"),
-            ("true_clearance", "f16 [N,rows,cols] the true map's clearance (m; <= 0 inside obstacles) at each cell centre: route labels are planned on it"),
-            ("scene_seed", "u64 [N] training scene seed"),
-            ("family", "u8 [N] 0 cluttered-easy, 1 cluttered-hard, 2 home, 3 commercial"),
-            ("tokens (features_XXXXX)", "f16 [N,gh,gw,384] final-norm patch tokens of the frozen encoder"),
-        ]
-        .into_iter()
-        .collect(),
+        camera: camera_entries(&cam),
+        grid: grid_entries(&cfg.geometry.grid),
+        tensors: TENSOR_DOCS.iter().copied().collect(),
         wall_s,
         frames_per_s: total as f64 / wall_s.max(1e-9),
     };

@@ -456,8 +456,36 @@ fn make_planner(
     opts: &PlannerOpts,
     hook: Option<HookFactory>,
 ) -> Result<Box<PlannerFactory>> {
-    // The benchmark's diagnostics (candidate spread, mixed accept/reject), recording and panels
-    // read the candidates and grids.
+    let nav_cfg = navigator_config(opts)?;
+    let geometry = nav_cfg.geometry;
+    // A* keeps the paper's single-frame map unless the flag asks for the memory.
+    let astar_memory = opts.obstacle_frames.unwrap_or(0);
+    use tinynav::sim::baselines::{AstarCostmap, Dwa, FrontierExplorer, Oracle, StraightLine};
+    Ok(match planner {
+        PlannerArg::Oracle => Box::new(|| Ok(Box::new(Oracle) as Box<dyn Planner + Send>)),
+        PlannerArg::Straight => Box::new(|| Ok(Box::new(StraightLine) as Box<dyn Planner + Send>)),
+        PlannerArg::Astar => Box::new(move || {
+            let r = RobotSpec::default();
+            Ok(
+                Box::new(AstarCostmap::new(geometry, r.radius).with_obstacle_memory(astar_memory))
+                    as Box<dyn Planner + Send>,
+            )
+        }),
+        PlannerArg::Dwa => Box::new(move || {
+            let r = RobotSpec::default();
+            Ok(Box::new(Dwa::new(geometry, r.radius, r.v_max, r.w_max)) as Box<dyn Planner + Send>)
+        }),
+        PlannerArg::Frontier => Box::new(move || {
+            let r = RobotSpec::default();
+            Ok(Box::new(FrontierExplorer::new(geometry, r.radius)) as Box<dyn Planner + Send>)
+        }),
+        PlannerArg::Tinynav => tinynav_factory(opts, nav_cfg, hook)?,
+    })
+}
+
+/// The navigator's configuration from the flags (the benchmark's diagnostics, recording and
+/// panels read the candidates and grids, so with the plan's detail).
+fn navigator_config(opts: &PlannerOpts) -> Result<tinynav::NavigatorConfig> {
     let mut nav_cfg = tinynav::NavigatorConfig {
         plan_detail: true,
         ..Default::default()
@@ -498,164 +526,155 @@ fn make_planner(
     nav_cfg.geometry.occupancy.min_points = opts.min_points;
     nav_cfg.geometry.validate()?;
     nav_cfg.validate()?;
-    let geometry = nav_cfg.geometry;
-    // A* keeps the paper's single-frame map unless the flag asks for the memory.
-    let astar_memory = opts.obstacle_frames.unwrap_or(0);
-    use tinynav::sim::baselines::{
-        AstarCostmap, Dwa, FrontierExplorer, NavigatorPlanner, Oracle, StraightLine,
+    Ok(nav_cfg)
+}
+
+/// What the run ablates: at run time (flags) or in training (the heads' JSON says so).
+fn ablated_parts(opts: &PlannerOpts, inputs: &tinynav::heads::HeadsInputs) -> Vec<&'static str> {
+    [
+        (opts.ablation == Ablation::NoEgress, "no egress predictor"),
+        (opts.ablation == Ablation::EgressSampling, "egress sampling"),
+        (
+            opts.ablation == Ablation::NoCollisionMemory,
+            "no collision memory",
+        ),
+        (
+            inputs.generator == tinynav::heads::GeneratorInput::Occupancy,
+            "no navigation predictor",
+        ),
+        (!inputs.velocity, "no velocity conditioning"),
+        (!inputs.goal, "no goal conditioning"),
+    ]
+    .into_iter()
+    .filter_map(|(on, what)| on.then_some(what))
+    .collect()
+}
+
+/// The settings off their defaults, for the planner's name.
+fn settings_parts(opts: &PlannerOpts, nav_cfg: &tinynav::NavigatorConfig) -> Vec<String> {
+    let d = tinynav::NavigatorConfig::default();
+    let mut set: Vec<String> = Vec::new();
+    if let Some(h) = &opts.heads {
+        set.push(format!("heads {}", h.display()));
+    }
+    if nav_cfg.critic_clearance != d.critic_clearance {
+        set.push(format!("critic clearance {} m", nav_cfg.critic_clearance));
+    }
+    if nav_cfg.critic_view_cost != d.critic_view_cost {
+        set.push(format!("critic view cost {}", nav_cfg.critic_view_cost));
+    }
+    if (nav_cfg.refine_clearance, nav_cfg.refine_iters) != (d.refine_clearance, d.refine_iters) {
+        set.push(
+            if nav_cfg.refine_clearance > 0.0 && nav_cfg.refine_iters > 0 {
+                format!(
+                    "refine {} m × {}",
+                    nav_cfg.refine_clearance, nav_cfg.refine_iters
+                )
+            } else {
+                "no refinement".into()
+            },
+        );
+    }
+    if nav_cfg.side_candidates != d.side_candidates {
+        set.push(format!("side candidates {}", nav_cfg.side_candidates));
+    }
+    if nav_cfg.obstacle_frames != d.obstacle_frames {
+        set.push(format!(
+            "obstacle memory {} frames",
+            nav_cfg.obstacle_frames
+        ));
+    }
+    if nav_cfg.min_local_goal != d.min_local_goal {
+        set.push(format!("min local goal {} m", nav_cfg.min_local_goal));
+    }
+    if nav_cfg.recovery.back_up_frames != d.recovery.back_up_frames {
+        set.push(format!(
+            "back-up frames {}",
+            nav_cfg.recovery.back_up_frames
+        ));
+    }
+    if nav_cfg.geometry.depth_filter != d.geometry.depth_filter {
+        set.push("depth median".into());
+    }
+    if nav_cfg.geometry.occupancy.min_points != d.geometry.occupancy.min_points {
+        set.push(format!(
+            "min points {}",
+            nav_cfg.geometry.occupancy.min_points
+        ));
+    }
+    set
+}
+
+/// The tinynav planner's factory: the models loaded once, one navigator per episode worker.
+fn tinynav_factory(
+    opts: &PlannerOpts,
+    nav_cfg: tinynav::NavigatorConfig,
+    hook: Option<HookFactory>,
+) -> Result<Box<PlannerFactory>> {
+    use tinynav::sim::baselines::NavigatorPlanner;
+    let file = opts
+        .encoder
+        .as_deref()
+        .map(|e| weights_file(e, "model.safetensors"))
+        .transpose()?;
+    let (enc, hw) = load_models(
+        file.as_deref(),
+        opts.heads.as_deref(),
+        opts.allow_encoder_mismatch,
+        opts.allow_heads_mismatch,
+    )?;
+    let mut name = if !hw.trained {
+        "tinynav (random-init heads)".to_string()
+    } else if hw.trained_on_standin() {
+        "tinynav (trained on the stand-in encoder)".to_string()
+    } else {
+        "tinynav".to_string()
     };
-    Ok(match planner {
-        PlannerArg::Oracle => Box::new(|| Ok(Box::new(Oracle) as Box<dyn Planner + Send>)),
-        PlannerArg::Straight => Box::new(|| Ok(Box::new(StraightLine) as Box<dyn Planner + Send>)),
-        PlannerArg::Astar => Box::new(move || {
-            let r = RobotSpec::default();
-            Ok(
-                Box::new(AstarCostmap::new(geometry, r.radius).with_obstacle_memory(astar_memory))
-                    as Box<dyn Planner + Send>,
-            )
-        }),
-        PlannerArg::Dwa => Box::new(move || {
-            let r = RobotSpec::default();
-            Ok(Box::new(Dwa::new(geometry, r.radius, r.v_max, r.w_max)) as Box<dyn Planner + Send>)
-        }),
-        PlannerArg::Frontier => Box::new(move || {
-            let r = RobotSpec::default();
-            Ok(Box::new(FrontierExplorer::new(geometry, r.radius)) as Box<dyn Planner + Send>)
-        }),
-        PlannerArg::Tinynav => {
-            let file = opts
-                .encoder
-                .as_deref()
-                .map(|e| weights_file(e, "model.safetensors"))
-                .transpose()?;
-            let (enc, hw) = load_models(
-                file.as_deref(),
-                opts.heads.as_deref(),
-                opts.allow_encoder_mismatch,
-                opts.allow_heads_mismatch,
-            )?;
-            let mut name = if !hw.trained {
-                "tinynav (random-init heads)".to_string()
-            } else if hw.trained_on_standin() {
-                "tinynav (trained on the stand-in encoder)".to_string()
-            } else {
-                "tinynav".to_string()
-            };
-            // What is ablated: at run time (flags) or in training (the heads' JSON says so).
-            let inputs = hw.inputs;
-            let ablated: Vec<&str> = [
-                (opts.ablation == Ablation::NoEgress, "no egress predictor"),
-                (opts.ablation == Ablation::EgressSampling, "egress sampling"),
-                (
-                    opts.ablation == Ablation::NoCollisionMemory,
-                    "no collision memory",
-                ),
-                (
-                    inputs.generator == tinynav::heads::GeneratorInput::Occupancy,
-                    "no navigation predictor",
-                ),
-                (!inputs.velocity, "no velocity conditioning"),
-                (!inputs.goal, "no goal conditioning"),
-            ]
-            .into_iter()
-            .filter_map(|(on, what)| on.then_some(what))
-            .collect();
-            if !ablated.is_empty() {
-                name = format!("{name}, ablation: {}", ablated.join(", "));
-            }
-            // Settings off their defaults go in the name too, so `tinynav merge` refuses shards
-            // of differently configured runs and the tables say what ran.
-            let d = tinynav::NavigatorConfig::default();
-            let mut set: Vec<String> = Vec::new();
-            if let Some(h) = &opts.heads {
-                set.push(format!("heads {}", h.display()));
-            }
-            if nav_cfg.critic_clearance != d.critic_clearance {
-                set.push(format!("critic clearance {} m", nav_cfg.critic_clearance));
-            }
-            if nav_cfg.critic_view_cost != d.critic_view_cost {
-                set.push(format!("critic view cost {}", nav_cfg.critic_view_cost));
-            }
-            if (nav_cfg.refine_clearance, nav_cfg.refine_iters)
-                != (d.refine_clearance, d.refine_iters)
-            {
-                set.push(
-                    if nav_cfg.refine_clearance > 0.0 && nav_cfg.refine_iters > 0 {
-                        format!(
-                            "refine {} m × {}",
-                            nav_cfg.refine_clearance, nav_cfg.refine_iters
-                        )
-                    } else {
-                        "no refinement".into()
-                    },
-                );
-            }
-            if nav_cfg.side_candidates != d.side_candidates {
-                set.push(format!("side candidates {}", nav_cfg.side_candidates));
-            }
-            if nav_cfg.obstacle_frames != d.obstacle_frames {
-                set.push(format!(
-                    "obstacle memory {} frames",
-                    nav_cfg.obstacle_frames
-                ));
-            }
-            if nav_cfg.min_local_goal != d.min_local_goal {
-                set.push(format!("min local goal {} m", nav_cfg.min_local_goal));
-            }
-            if nav_cfg.recovery.back_up_frames != d.recovery.back_up_frames {
-                set.push(format!(
-                    "back-up frames {}",
-                    nav_cfg.recovery.back_up_frames
-                ));
-            }
-            if nav_cfg.geometry.depth_filter != d.geometry.depth_filter {
-                set.push("depth median".into());
-            }
-            if nav_cfg.geometry.occupancy.min_points != d.geometry.occupancy.min_points {
-                set.push(format!(
-                    "min points {}",
-                    nav_cfg.geometry.occupancy.min_points
-                ));
-            }
-            if !set.is_empty() {
-                name = format!("{name}, {}", set.join(", "));
-            }
-            let precision = if opts.bf16 {
-                if opts.backend == Backend::Gpu {
-                    return Err(Error::config("--bf16", "a CPU-backend option"));
-                }
-                let tier = tinynav::encoder::cpu_tier(Precision::Bf16Weights)?;
-                name = format!("{name}, encoder cpu {}", tier.name());
-                Precision::Bf16Weights
-            } else {
-                Precision::F32
-            };
-            let ctx = match opts.backend {
-                Backend::Gpu => Some(Arc::new(GpuContext::new()?)),
-                Backend::Cpu => None,
-            };
-            Box::new(move || {
-                let nav = match &ctx {
-                    Some(ctx) => tinynav::Navigator::new_gpu(
-                        ctx.clone(),
-                        enc.clone(),
-                        hw.clone(),
-                        nav_cfg.clone(),
-                        Precision::F32,
-                    )?,
-                    None => tinynav::Navigator::new_cpu_with_precision(
-                        enc.clone(),
-                        hw.clone(),
-                        nav_cfg.clone(),
-                        precision,
-                    )?,
-                };
-                let mut p = NavigatorPlanner::new(nav, name.clone());
-                if let Some(h) = &hook {
-                    p = p.with_plan_hook(h());
-                }
-                Ok(Box::new(p) as Box<dyn Planner + Send>)
-            })
+    // What is ablated: at run time (flags) or in training (the heads' JSON says so).
+    let ablated = ablated_parts(opts, &hw.inputs);
+    if !ablated.is_empty() {
+        name = format!("{name}, ablation: {}", ablated.join(", "));
+    }
+    // Settings off their defaults go in the name too, so `tinynav merge` refuses shards
+    // of differently configured runs and the tables say what ran.
+    let set = settings_parts(opts, &nav_cfg);
+    if !set.is_empty() {
+        name = format!("{name}, {}", set.join(", "));
+    }
+    let precision = if opts.bf16 {
+        if opts.backend == Backend::Gpu {
+            return Err(Error::config("--bf16", "a CPU-backend option"));
         }
-    })
+        let tier = tinynav::encoder::cpu_tier(Precision::Bf16Weights)?;
+        name = format!("{name}, encoder cpu {}", tier.name());
+        Precision::Bf16Weights
+    } else {
+        Precision::F32
+    };
+    let ctx = match opts.backend {
+        Backend::Gpu => Some(Arc::new(GpuContext::new()?)),
+        Backend::Cpu => None,
+    };
+    Ok(Box::new(move || {
+        let nav = match &ctx {
+            Some(ctx) => tinynav::Navigator::new_gpu(
+                ctx.clone(),
+                enc.clone(),
+                hw.clone(),
+                nav_cfg.clone(),
+                Precision::F32,
+            )?,
+            None => tinynav::Navigator::new_cpu_with_precision(
+                enc.clone(),
+                hw.clone(),
+                nav_cfg.clone(),
+                precision,
+            )?,
+        };
+        let mut p = NavigatorPlanner::new(nav, name.clone());
+        if let Some(h) = &hook {
+            p = p.with_plan_hook(h());
+        }
+        Ok(Box::new(p) as Box<dyn Planner + Send>)
+    }))
 }

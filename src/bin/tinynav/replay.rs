@@ -9,10 +9,10 @@ use tinynav::encoder::Precision;
 use tinynav::geometry::Camera;
 use tinynav::gpu::GpuContext;
 use tinynav::navigator::panel::plan_panel;
-use tinynav::navigator::{ContactReport, Navigator, NavigatorConfig};
+use tinynav::navigator::{ContactReport, Navigator, NavigatorConfig, Plan, Pose2};
 use tinynav::robot::msgs::goal_in_robot_frame;
 use tinynav::robot::record::{McapRecorder, RecordStep};
-use tinynav::robot::replay::{Bag, ReplayConfig, ReplayEvent};
+use tinynav::robot::replay::{Bag, BagFrame, ReplayConfig, ReplayEvent};
 use tinynav::{Error, Result};
 
 use crate::Backend;
@@ -86,19 +86,7 @@ pub struct ReplayArgs {
 
 /// Runs `tinynav replay`.
 pub fn replay(a: ReplayArgs) -> Result<()> {
-    let goal: Vec<f32> = a
-        .goal
-        .split(',')
-        .map(|s| s.trim().parse::<f32>())
-        .collect::<std::result::Result<_, _>>()
-        .map_err(|_| Error::config("--goal", format!("x,y in metres, got {:?}", a.goal)))?;
-    let [gx, gy] = goal[..] else {
-        return Err(Error::config(
-            "--goal",
-            format!("x,y in metres, got {:?}", a.goal),
-        ));
-    };
-    let goal = Vec2::new(gx, gy);
+    let goal = parse_goal(&a.goal)?;
     if !(a.tolerance_ms.is_finite() && a.tolerance_ms >= 0.0) {
         return Err(Error::config("--tolerance-ms", "must be ≥ 0"));
     }
@@ -106,7 +94,175 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
     if let Some(out) = &a.out {
         crate::check_out_dir(out)?;
     }
-    // The camera: CameraInfo (explicit, or beside the colour topic), else the default one.
+    let cam = replay_camera(&a, &bag)?;
+    let mut cfg = NavigatorConfig::default();
+    cfg.geometry.camera = cam;
+    // The recording and the panels draw the grids and candidates.
+    cfg.plan_detail = true;
+    let mut nav = build_navigator(&a, cfg)?;
+    note!("navigator: {}", nav.encoder_backend());
+
+    let mut rc = ReplayConfig::new(&a.rgb, &a.depth);
+    rc.odom_topic = a.odom.clone();
+    rc.tolerance_ns = (a.tolerance_ms * 1e6) as i64;
+    // Reading stops there too: the rest of the bag is neither decoded nor counted.
+    rc.max_frames = a.max_frames;
+    let mut sinks = Sinks {
+        files: a.out.as_deref().map(PlanFiles::create).transpose()?,
+        rec: a.mcap.as_deref().map(McapRecorder::create).transpose()?,
+        panels: a.out.clone().filter(|_| a.panel_every > 0),
+        panel_every: a.panel_every,
+        camera: cam,
+        planned: 0,
+        skipped: 0,
+        fallbacks: 0,
+    };
+    let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+    let stop = std::cell::Cell::new(false);
+    let stats = bag.replay(&rc, |ev| {
+        if stop.get() {
+            return Ok(());
+        }
+        let f = match ev {
+            ReplayEvent::Skipped(s) => {
+                let at = s
+                    .stamp
+                    .map(|t| format!(" at {} ns", t.as_nanos()))
+                    .unwrap_or_default();
+                return sinks.skip(format!("{}{at}: {}", s.topic, s.reason));
+            }
+            ReplayEvent::Frame(f) => f,
+        };
+        let stamp = f.stamp.as_nanos();
+        if (f.width, f.height) != (w, h) {
+            return sinks.skip(format!(
+                "frame {} at {stamp} ns: {}×{} but the camera is {w}×{h} (CameraInfo or \
+                 --camera-info)",
+                f.index, f.width, f.height
+            ));
+        }
+        let pose = f.odom.as_ref().map(|o| o.pose2());
+        let velocity = f.odom.as_ref().map(|o| o.velocity()).unwrap_or([0.0; 2]);
+        let g = goal_in_robot_frame(goal, pose);
+        match nav.plan_with_odometry(&f.rgb, &f.depth, g, velocity, pose, ContactReport::None) {
+            Ok(plan) => sinks.plan(nav.config(), &f, g, pose, velocity, &plan)?,
+            Err(e) => {
+                return sinks.skip(format!("frame {} at {stamp} ns: not planned: {e}", f.index));
+            }
+        }
+        if a.max_frames.is_some_and(|m| sinks.planned >= m) {
+            stop.set(true);
+        }
+        Ok(())
+    })?;
+    let (planned, skipped, fallbacks) = (sinks.planned, sinks.skipped, sinks.fallbacks);
+    if let Some(files) = sinks.files {
+        files.flush()?;
+    }
+    if let Some(r) = sinks.rec {
+        let steps = r.steps();
+        r.finish()?;
+        if let Some(p) = &a.mcap {
+            out!("recorded {steps} steps to {}", p.display());
+        }
+    }
+    out!(
+        "replay: {} messages, {} frames paired, {planned} planned ({fallbacks} fallback), {skipped} skipped, {} depth images unpaired",
+        stats.messages,
+        stats.frames,
+        stats.unpaired_depth
+    );
+    if let Some(out) = &a.out {
+        out!(
+            "wrote {}/plans.csv, plans.jsonl, skipped.txt",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+/// Where a replay's frames go: the `--out` files and panels, the `--mcap` recording, and the
+/// counts of the summary line.
+struct Sinks {
+    files: Option<PlanFiles>,
+    rec: Option<McapRecorder<std::io::BufWriter<std::fs::File>>>,
+    /// `--out` when panels are drawn.
+    panels: Option<PathBuf>,
+    panel_every: usize,
+    camera: Camera,
+    planned: usize,
+    skipped: usize,
+    fallbacks: usize,
+}
+
+impl Sinks {
+    /// A skipped message or frame: counted, noted, and a line of skipped.txt.
+    fn skip(&mut self, line: String) -> Result<()> {
+        self.skipped += 1;
+        note!("skipped: {line}");
+        match &mut self.files {
+            Some(f) => f.skipped(&line),
+            None => Ok(()),
+        }
+    }
+
+    /// A planned frame: counted, written, drawn every `panel_every` and recorded.
+    fn plan(
+        &mut self,
+        cfg: &NavigatorConfig,
+        f: &BagFrame,
+        g: Vec2,
+        pose: Option<Pose2>,
+        velocity: [f32; 2],
+        plan: &Plan,
+    ) -> Result<()> {
+        let stamp = f.stamp.as_nanos();
+        self.planned += 1;
+        self.fallbacks += plan.fallback as usize;
+        if let Some(files) = &mut self.files {
+            files.plan(f.index, stamp, g, pose, velocity, plan)?;
+        }
+        if let Some(out) = &self.panels
+            && (self.planned - 1).is_multiple_of(self.panel_every)
+        {
+            let p = out.join(format!("panel_{:05}.png", f.index));
+            plan_panel(cfg, &f.rgb, plan, Some(g)).save(&p)?;
+        }
+        if let Some(r) = &mut self.rec {
+            r.record(&RecordStep {
+                time_ns: stamp.max(0) as u64,
+                camera: &self.camera,
+                grid: &cfg.geometry.grid,
+                rgb: &f.rgb,
+                depth: &f.depth,
+                plan,
+                pose,
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// `--goal x,y` (m).
+fn parse_goal(text: &str) -> Result<Vec2> {
+    let goal: Vec<f32> = text
+        .split(',')
+        .map(|s| s.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| Error::config("--goal", format!("x,y in metres, got {:?}", text)))?;
+    let [gx, gy] = goal[..] else {
+        return Err(Error::config(
+            "--goal",
+            format!("x,y in metres, got {:?}", text),
+        ));
+    };
+    Ok(Vec2::new(gx, gy))
+}
+
+/// The bag's camera: CameraInfo (explicit, or beside the colour topic; a bad message is skipped
+/// with its reason, the first good one used), else the default one; the mounting from the
+/// arguments.
+fn replay_camera(a: &ReplayArgs, bag: &Bag) -> Result<Camera> {
     let mut cam = Camera::default();
     let info_topic = a.camera_info.clone().or_else(|| {
         let sibling = match a.rgb.rsplit_once('/') {
@@ -118,7 +274,6 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
             .any(|t| t.topic == sibling)
             .then_some(sibling)
     });
-    // A bad CameraInfo is skipped with its reason; the first good one is used.
     let info = match &info_topic {
         Some(t) => {
             let (ci, skipped) = bag.camera_info_reporting(t)?;
@@ -162,192 +317,107 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
     cam.extrinsics.height = a.camera_height;
     cam.extrinsics.pitch = a.camera_pitch_deg.to_radians();
     cam.extrinsics.forward_offset = a.camera_forward;
-    let mut cfg = NavigatorConfig::default();
-    cfg.geometry.camera = cam;
-    // The recording and the panels draw the grids and candidates.
-    cfg.plan_detail = true;
-    let mut nav = build_navigator(&a, cfg)?;
-    note!("navigator: {}", nav.encoder_backend());
+    Ok(cam)
+}
 
-    let mut rc = ReplayConfig::new(&a.rgb, &a.depth);
-    rc.odom_topic = a.odom.clone();
-    rc.tolerance_ns = (a.tolerance_ms * 1e6) as i64;
-    // Reading stops there too: the rest of the bag is neither decoded nor counted.
-    rc.max_frames = a.max_frames;
-    let mut files = match &a.out {
-        Some(out) => {
-            let open = |name: &str| -> Result<std::io::BufWriter<std::fs::File>> {
-                let p = out.join(name);
-                Ok(std::io::BufWriter::new(
-                    std::fs::File::create(&p).map_err(crate::io_err(&p))?,
-                ))
-            };
-            let mut csv = open("plans.csv")?;
-            writeln!(
-                csv,
-                "frame,stamp_ns,goal_x,goal_y,odom_x,odom_y,odom_yaw,fallback,best,local_goal_x,\
-                 local_goal_y,turn,depth_valid,end_x,end_y,total_ms"
-            )
-            .map_err(crate::io_err(out))?;
-            Some((csv, open("plans.jsonl")?, open("skipped.txt")?))
-        }
-        None => None,
-    };
-    let mut rec = match &a.mcap {
-        Some(p) => Some(McapRecorder::create(p)?),
-        None => None,
-    };
-    let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
-    let grid = nav.config().geometry.grid;
-    let (mut planned, mut skipped, mut fallbacks) = (0usize, 0usize, 0usize);
-    let stop = std::cell::Cell::new(false);
-    let mut skip_line = |files: &mut Option<_>, line: String| -> Result<()> {
-        skipped += 1;
-        note!("skipped: {line}");
-        if let Some((_, _, s)) = files {
-            let s: &mut std::io::BufWriter<std::fs::File> = s;
-            writeln!(s, "{line}").map_err(|e| Error::Io {
-                path: "skipped.txt".into(),
-                source: e,
-            })?;
-        }
-        Ok(())
-    };
-    let stats = bag.replay(&rc, |ev| {
-        if stop.get() {
-            return Ok(());
-        }
-        let f = match ev {
-            ReplayEvent::Skipped(s) => {
-                let at = s
-                    .stamp
-                    .map(|t| format!(" at {} ns", t.as_nanos()))
-                    .unwrap_or_default();
-                return skip_line(&mut files, format!("{}{at}: {}", s.topic, s.reason));
-            }
-            ReplayEvent::Frame(f) => f,
+/// `--out`'s files: plans.csv, plans.jsonl and skipped.txt.
+struct PlanFiles {
+    csv: std::io::BufWriter<std::fs::File>,
+    jsonl: std::io::BufWriter<std::fs::File>,
+    skipped: std::io::BufWriter<std::fs::File>,
+}
+
+impl PlanFiles {
+    /// Creates the three files in `out`, the CSV with its header.
+    fn create(out: &Path) -> Result<Self> {
+        let open = |name: &str| -> Result<std::io::BufWriter<std::fs::File>> {
+            let p = out.join(name);
+            Ok(std::io::BufWriter::new(
+                std::fs::File::create(&p).map_err(crate::io_err(&p))?,
+            ))
         };
-        let stamp = f.stamp.as_nanos();
-        if (f.width, f.height) != (w, h) {
-            return skip_line(
-                &mut files,
-                format!(
-                    "frame {} at {stamp} ns: {}×{} but the camera is {w}×{h} (CameraInfo or \
-                     --camera-info)",
-                    f.index, f.width, f.height
-                ),
-            );
-        }
-        let pose = f.odom.as_ref().map(|o| o.pose2());
-        let velocity = f.odom.as_ref().map(|o| o.velocity()).unwrap_or([0.0; 2]);
-        let g = goal_in_robot_frame(goal, pose);
-        let plan = match nav.plan_with_odometry(
-            &f.rgb,
-            &f.depth,
-            g,
-            velocity,
-            pose,
-            ContactReport::None,
-        ) {
-            Ok(p) => p,
-            Err(e) => {
-                return skip_line(
-                    &mut files,
-                    format!("frame {} at {stamp} ns: not planned: {e}", f.index),
-                );
-            }
+        let mut csv = open("plans.csv")?;
+        writeln!(
+            csv,
+            "frame,stamp_ns,goal_x,goal_y,odom_x,odom_y,odom_yaw,fallback,best,local_goal_x,\
+             local_goal_y,turn,depth_valid,end_x,end_y,total_ms"
+        )
+        .map_err(crate::io_err(out))?;
+        Ok(Self {
+            csv,
+            jsonl: open("plans.jsonl")?,
+            skipped: open("skipped.txt")?,
+        })
+    }
+
+    /// One line of skipped.txt.
+    fn skipped(&mut self, line: &str) -> Result<()> {
+        writeln!(self.skipped, "{line}").map_err(|e| Error::Io {
+            path: "skipped.txt".into(),
+            source: e,
+        })
+    }
+
+    /// One planned frame: a CSV row and a JSON line.
+    fn plan(
+        &mut self,
+        index: usize,
+        stamp: i64,
+        g: Vec2,
+        pose: Option<Pose2>,
+        velocity: [f32; 2],
+        plan: &Plan,
+    ) -> Result<()> {
+        let (csv, jsonl) = (&mut self.csv, &mut self.jsonl);
+        let p = pose.unwrap_or_default();
+        let end = plan.trajectory.last().copied().unwrap_or(Vec2::ZERO);
+        let e = |e: std::io::Error| Error::Io {
+            path: "plans".into(),
+            source: e,
         };
-        planned += 1;
-        fallbacks += plan.fallback as usize;
-        if let Some((csv, jsonl, _)) = &mut files {
-            let p = pose.unwrap_or_default();
-            let end = plan.trajectory.last().copied().unwrap_or(Vec2::ZERO);
-            let e = |e: std::io::Error| Error::Io {
-                path: "plans".into(),
-                source: e,
-            };
-            writeln!(
-                csv,
-                "{},{stamp},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{:.4},{:.4},{},{:.4},{:.4},{:.4},{:.2}",
-                f.index,
-                g.x,
-                g.y,
-                p.x,
-                p.y,
-                p.yaw,
-                plan.fallback as u8,
-                plan.best.map(|b| b as i64).unwrap_or(-1),
-                plan.local_goal.x,
-                plan.local_goal.y,
-                plan.turn,
-                plan.depth_valid_fraction,
-                end.x,
-                end.y,
-                plan.timings.total
-            )
-            .map_err(e)?;
-            let pts = |v: &[Vec2]| v.iter().map(|q| [q.x, q.y]).collect::<Vec<_>>();
-            let j = serde_json::json!({
-                "frame": f.index, "stamp_ns": stamp, "goal_robot": [g.x, g.y],
-                "odom": pose.map(|p| [p.x, p.y, p.yaw]), "velocity": velocity,
-                "fallback": plan.fallback, "turn": plan.turn, "best": plan.best,
-                "local_goal": [plan.local_goal.x, plan.local_goal.y],
-                "control_points": pts(&plan.control_points), "trajectory": pts(&plan.trajectory),
-                "depth_valid_fraction": plan.depth_valid_fraction, "total_ms": plan.timings.total,
-            });
-            writeln!(jsonl, "{j}").map_err(e)?;
-        }
-        if let Some(out) = &a.out
-            && a.panel_every > 0
-            && (planned - 1) % a.panel_every == 0
-        {
-            let p = out.join(format!("panel_{:05}.png", f.index));
-            plan_panel(nav.config(), &f.rgb, &plan, Some(g)).save(&p)?;
-        }
-        if let Some(r) = &mut rec {
-            r.record(&RecordStep {
-                time_ns: stamp.max(0) as u64,
-                camera: &cam,
-                grid: &grid,
-                rgb: &f.rgb,
-                depth: &f.depth,
-                plan: &plan,
-                pose,
-            })?;
-        }
-        if a.max_frames.is_some_and(|m| planned >= m) {
-            stop.set(true);
-        }
+        writeln!(
+            csv,
+            "{},{stamp},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{:.4},{:.4},{},{:.4},{:.4},{:.4},{:.2}",
+            index,
+            g.x,
+            g.y,
+            p.x,
+            p.y,
+            p.yaw,
+            plan.fallback as u8,
+            plan.best.map(|b| b as i64).unwrap_or(-1),
+            plan.local_goal.x,
+            plan.local_goal.y,
+            plan.turn,
+            plan.depth_valid_fraction,
+            end.x,
+            end.y,
+            plan.timings.total
+        )
+        .map_err(e)?;
+        let pts = |v: &[Vec2]| v.iter().map(|q| [q.x, q.y]).collect::<Vec<_>>();
+        let j = serde_json::json!({
+            "frame": index, "stamp_ns": stamp, "goal_robot": [g.x, g.y],
+            "odom": pose.map(|p| [p.x, p.y, p.yaw]), "velocity": velocity,
+            "fallback": plan.fallback, "turn": plan.turn, "best": plan.best,
+            "local_goal": [plan.local_goal.x, plan.local_goal.y],
+            "control_points": pts(&plan.control_points), "trajectory": pts(&plan.trajectory),
+            "depth_valid_fraction": plan.depth_valid_fraction, "total_ms": plan.timings.total,
+        });
+        writeln!(jsonl, "{j}").map_err(e)?;
         Ok(())
-    })?;
-    if let Some((mut csv, mut jsonl, mut sk)) = files {
-        for f in [&mut csv, &mut jsonl, &mut sk] {
+    }
+
+    /// Flushes the three files.
+    fn flush(mut self) -> Result<()> {
+        for f in [&mut self.csv, &mut self.jsonl, &mut self.skipped] {
             f.flush().map_err(|e| Error::Io {
                 path: "replay output".into(),
                 source: e,
             })?;
         }
+        Ok(())
     }
-    if let Some(r) = rec {
-        let steps = r.steps();
-        r.finish()?;
-        if let Some(p) = &a.mcap {
-            out!("recorded {steps} steps to {}", p.display());
-        }
-    }
-    out!(
-        "replay: {} messages, {} frames paired, {planned} planned ({fallbacks} fallback), {skipped} skipped, {} depth images unpaired",
-        stats.messages,
-        stats.frames,
-        stats.unpaired_depth
-    );
-    if let Some(out) = &a.out {
-        out!(
-            "wrote {}/plans.csv, plans.jsonl, skipped.txt",
-            out.display()
-        );
-    }
-    Ok(())
 }
 
 fn build_navigator(a: &ReplayArgs, cfg: NavigatorConfig) -> Result<Navigator> {
