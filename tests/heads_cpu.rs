@@ -326,10 +326,12 @@ fn centred_box_probe(clearance: f32, sides: bool) -> (u32, u32, u32) {
     use tinynav::geometry::GridSpec;
     use tinynav::geometry::bspline::{GREVILLE_8, basis_matrix, de_boor};
     use tinynav::geometry::refine::{self, RefineParams};
-    let root = env!("CARGO_MANIFEST_DIR");
+    // The shipped heads, or (measuring a retrained set) the folder in TINYNAV_PROBE_HEADS.
+    let dir = std::env::var("TINYNAV_PROBE_HEADS")
+        .unwrap_or_else(|_| format!("{}/weights", env!("CARGO_MANIFEST_DIR")));
     let h = HeadsWeights::load(
-        format!("{root}/weights/heads.safetensors"),
-        format!("{root}/weights/heads.json"),
+        format!("{dir}/heads.safetensors"),
+        format!("{dir}/heads.json"),
     )
     .unwrap();
     let grid = GridSpec::default();

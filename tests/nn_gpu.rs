@@ -76,3 +76,67 @@ fn matmul_matches_reference() {
         }
     }
 }
+
+/// Kernels bind by the WGSL's names (naga reflection): a wrong name, a uniform bound as storage,
+/// a buffer smaller than the WGSL type, a binding given twice or one left out is a typed error
+/// naming the kernel and the binding, and a correctly bound dispatch builds.
+#[test]
+fn kernel_bindings_are_checked_by_name() {
+    use tinynav::geometry::edt::SHADER;
+    use tinynav::geometry::grid::GridParams;
+    use tinynav::gpu::{BindingKind, FOREVER, PoolBuilder};
+    use tinynav::nn::softmax::SoftmaxParams;
+    let _g = gpu_lock();
+    let ctx = ctx();
+    let mut pb = PoolBuilder::new();
+    let big = pb.activation("t.big", 4096, 0, FOREVER);
+    let other = pb.activation("t.other", 4096, 0, FOREVER);
+    let u = pb.uniform::<GridParams>("grid");
+    let small = pb.uniform::<SoftmaxParams>("16 bytes");
+    let pool = pb.build(&ctx).unwrap();
+    let k = ctx.kernel(&SHADER, "edt_columns").unwrap();
+    let names: Vec<(&str, BindingKind)> = k
+        .bindings
+        .iter()
+        .map(|b| (b.name.as_str(), b.kind))
+        .collect();
+    assert_eq!(
+        names,
+        [
+            ("grid", BindingKind::Uniform),
+            ("state", BindingKind::StorageReadWrite),
+            ("g", BindingKind::StorageReadWrite),
+        ],
+        "edt_columns uses grid, state and g only"
+    );
+    let ok = || {
+        k.dispatch(&ctx)
+            .uniform("grid", pool.uniform_binding(u))
+            .storage("state", pool.binding(big))
+    };
+    ok().storage("g", pool.binding(other))
+        .build([1, 1, 1])
+        .unwrap();
+    let err = |r: tinynav::Result<tinynav::gpu::Dispatch>| r.err().expect("refused").to_string();
+    let e = err(ok().storage("sq", pool.binding(other)).build([1, 1, 1]));
+    assert!(e.contains("edt::edt_columns") && e.contains("`sq`"), "{e}");
+    let e = err(ok().uniform("g", pool.uniform_binding(u)).build([1, 1, 1]));
+    assert!(e.contains("`g`") && e.contains("uniform"), "{e}");
+    let e = err(ok().storage("state", pool.binding(other)).build([1, 1, 1]));
+    assert!(e.contains("twice"), "{e}");
+    let e = err(ok().build([1, 1, 1]));
+    assert!(e.contains("\"g\"") && e.contains("not bound"), "{e}");
+    // GridParams is 32 bytes in the WGSL: a 16-byte uniform does not hold it.
+    let e = err(k
+        .dispatch(&ctx)
+        .uniform("grid", pool.uniform_binding(small))
+        .storage("state", pool.binding(big))
+        .storage("g", pool.binding(other))
+        .build([1, 1, 1]));
+    assert!(e.contains("32 bytes") && e.contains("16"), "{e}");
+    let e = err(k
+        .dispatch(&ctx)
+        .storage("grid", pool.binding(big))
+        .build([1, 1, 1]));
+    assert!(e.contains("`grid`"), "{e}");
+}

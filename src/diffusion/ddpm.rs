@@ -275,7 +275,7 @@ impl DdpmGpu {
         dim: u32,
         noise: NoiseSource,
     ) -> Result<Self> {
-        use crate::gpu::{Dispatch, PoolBuilder, pool::FOREVER};
+        use crate::gpu::{PoolBuilder, pool::FOREVER};
         let n = streams
             .checked_mul(dim)
             .filter(|&n| n > 0 && n <= 1 << 28)
@@ -308,41 +308,32 @@ impl DdpmGpu {
         };
         let mut dispatches = Vec::with_capacity(k + 1);
         if !injected {
-            let init = ctx.pipeline(&SHADER, "ddpm_init")?;
             pool.write_uniform(ctx, uinit, &schedule.params(None, n, dim, seed));
-            dispatches.push(Dispatch {
-                label: "ddpm_init",
-                bind_group: ctx.bind_group(
-                    "ddpm_init",
-                    &init,
-                    vec![(0, pool.uniform_binding(uinit)), (1, pool.binding(x))],
-                )?,
-                pipeline: init,
-                workgroups: crate::gpu::flat_groups(n),
-            });
+            dispatches.push(
+                ctx.kernel(&SHADER, "ddpm_init")?
+                    .dispatch(ctx)
+                    .uniform("p", pool.uniform_binding(uinit))
+                    .storage("x", pool.binding(x))
+                    .build(crate::gpu::flat_groups(n))?,
+            );
         }
         let entry = if injected {
             "ddpm_step_injected"
         } else {
             "ddpm_step"
         };
-        let step = ctx.pipeline(&SHADER, entry)?;
+        let step = ctx.kernel(&SHADER, entry)?;
         for (i, u) in usteps.iter().enumerate() {
             pool.write_uniform(ctx, *u, &schedule.params(Some(i), n, dim, seed));
-            let mut res = vec![
-                (0, pool.uniform_binding(*u)),
-                (1, pool.binding(x)),
-                (2, pool.binding(x0[i])),
-            ];
+            let mut d = step
+                .dispatch(ctx)
+                .uniform("p", pool.uniform_binding(*u))
+                .storage("x", pool.binding(x))
+                .storage("x0", pool.binding(x0[i]));
             if injected {
-                res.push((3, pool.binding(eps[i])));
+                d = d.storage("eps", pool.binding(eps[i]));
             }
-            dispatches.push(Dispatch {
-                label: entry,
-                bind_group: ctx.bind_group(entry, &step, res)?,
-                pipeline: step.clone(),
-                workgroups: crate::gpu::flat_groups(n),
-            });
+            dispatches.push(d.build(crate::gpu::flat_groups(n))?);
         }
         Ok(Self {
             pool,

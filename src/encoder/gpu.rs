@@ -599,18 +599,12 @@ fn to_dispatch(ctx: &GpuContext, pool: &Pool, op: &Op) -> Result<Dispatch> {
             out,
         } => {
             pool.write_uniform(ctx, *uid, p);
-            let pl = ctx.pipeline(&PRE_SHADER, "preprocess")?;
-            let bg = ctx.bind_group(
-                "preprocess",
-                &pl,
-                vec![(0, u(*uid)), (1, b(*rgb)), (2, b(*out))],
-            )?;
-            Dispatch {
-                label: "preprocess",
-                pipeline: pl,
-                bind_group: bg,
-                workgroups: [groups(p.dst_w, 8), groups(p.dst_h, 8), 1],
-            }
+            ctx.kernel(&PRE_SHADER, "preprocess")?
+                .dispatch(ctx)
+                .uniform("p", u(*uid))
+                .storage("rgb", b(*rgb))
+                .storage("out", b(*out))
+                .build([groups(p.dst_w, 8), groups(p.dst_h, 8), 1])?
         }
         Op::Glue {
             entry,
@@ -620,22 +614,15 @@ fn to_dispatch(ctx: &GpuContext, pool: &Pool, op: &Op) -> Result<Dispatch> {
             io,
         } => {
             pool.write_uniform(ctx, *uid, p);
-            let pl = ctx.pipeline(&SHADER, entry)?;
-            let used: &[u32] = match *entry {
-                "patchify" | "transpose_k" => &[1, 2],
-                _ => &[2, 3, 4],
-            };
-            let mut res = vec![(0, u(*uid))];
-            for &k in used {
-                res.push((k, b(io[k as usize - 1])));
+            // Each glue entry binds the operands it uses (`io` in the WGSL's order).
+            let k = ctx.kernel(&SHADER, entry)?;
+            let mut d = k.dispatch(ctx).uniform("p", u(*uid));
+            for (name, t) in ["src", "dst", "aux", "aux2"].into_iter().zip(io) {
+                if k.uses(name) {
+                    d = d.storage(name, b(*t));
+                }
             }
-            let bg = ctx.bind_group(entry, &pl, res)?;
-            Dispatch {
-                label: entry,
-                pipeline: pl,
-                bind_group: bg,
-                workgroups: crate::gpu::flat_groups(*n),
-            }
+            d.build(crate::gpu::flat_groups(*n))?
         }
         Op::Mm {
             u: uid,
@@ -675,35 +662,22 @@ fn to_dispatch(ctx: &GpuContext, pool: &Pool, op: &Op) -> Result<Dispatch> {
             b: bias,
         } => {
             pool.write_uniform(ctx, *uid, p);
-            let pl = ctx.pipeline(&LN_SHADER, "layernorm")?;
-            let bg = ctx.bind_group(
-                "layernorm",
-                &pl,
-                vec![
-                    (0, u(*uid)),
-                    (1, b(*x)),
-                    (2, b(*y)),
-                    (3, b(*w)),
-                    (4, b(*bias)),
-                ],
-            )?;
-            Dispatch {
-                label: "layernorm",
-                pipeline: pl,
-                bind_group: bg,
-                workgroups: [p.rows.min(65535), p.rows.div_ceil(65535), 1],
-            }
+            ctx.kernel(&LN_SHADER, "layernorm")?
+                .dispatch(ctx)
+                .uniform("p", u(*uid))
+                .storage("x", b(*x))
+                .storage("y", b(*y))
+                .storage("w", b(*w))
+                .storage("b", b(*bias))
+                .build([p.rows.min(65535), p.rows.div_ceil(65535), 1])?
         }
         Op::Sm { u: uid, p, x } => {
             pool.write_uniform(ctx, *uid, p);
-            let pl = ctx.pipeline(&SM_SHADER, "softmax")?;
-            let bg = ctx.bind_group("softmax", &pl, vec![(0, u(*uid)), (1, b(*x))])?;
-            Dispatch {
-                label: "softmax",
-                pipeline: pl,
-                bind_group: bg,
-                workgroups: [p.rows.min(65535), p.rows.div_ceil(65535), 1],
-            }
+            ctx.kernel(&SM_SHADER, "softmax")?
+                .dispatch(ctx)
+                .uniform("p", u(*uid))
+                .storage("x", b(*x))
+                .build([p.rows.min(65535), p.rows.div_ceil(65535), 1])?
         }
     })
 }

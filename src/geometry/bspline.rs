@@ -161,23 +161,15 @@ pub fn dispatch(
     ctrl: TensorId,
     samples: TensorId,
 ) -> Result<Dispatch> {
-    let pipeline = ctx.pipeline(&SHADER, "bspline")?;
-    let bind_group = ctx.bind_group(
-        "bspline",
-        &pipeline,
-        vec![
-            (0, pool.uniform_binding(params)),
-            (1, pool.binding(ctrl)),
-            (2, pool.binding(samples)),
-        ],
-    )?;
+    let dispatch = ctx
+        .kernel(&SHADER, "bspline")?
+        .dispatch(ctx)
+        .uniform("cfg", pool.uniform_binding(params))
+        .storage("ctrl", pool.binding(ctrl))
+        .storage("samples", pool.binding(samples))
+        .build(flat_groups(shape.n_curves * shape.n_samples))?;
     pool.write_uniform(ctx, params, shape);
-    Ok(Dispatch {
-        label: "bspline",
-        pipeline,
-        bind_group,
-        workgroups: flat_groups(shape.n_curves * shape.n_samples),
-    })
+    Ok(dispatch)
 }
 
 /// Standalone GPU B-spline evaluation with its own pool (tests, benches).

@@ -389,24 +389,15 @@ impl RayGroundGpu {
         let pool = pb.build(ctx)?;
         pool.write_uniform(ctx, ucam, &cam.params());
         pool.write_uniform(ctx, ugrid, &grid.params());
-        let pipeline = ctx.pipeline(&SHADER, "ray_ground")?;
-        let bind_group = ctx.bind_group(
-            "ray_ground",
-            &pipeline,
-            vec![
-                (0, pool.uniform_binding(ucam)),
-                (1, pool.uniform_binding(ugrid)),
-                (2, pool.uniform_binding(params)),
-                (3, pool.binding(pixels)),
-                (4, pool.binding(out)),
-            ],
-        )?;
-        let dispatch = Dispatch {
-            label: "ray_ground",
-            pipeline,
-            bind_group,
-            workgroups: flat_groups(capacity),
-        };
+        let dispatch = ctx
+            .kernel(&SHADER, "ray_ground")?
+            .dispatch(ctx)
+            .uniform("cam", pool.uniform_binding(ucam))
+            .uniform("grid", pool.uniform_binding(ugrid))
+            .uniform("cfg", pool.uniform_binding(params))
+            .storage("pixels", pool.binding(pixels))
+            .storage("out", pool.binding(out))
+            .build(flat_groups(capacity))?;
         Ok(Self {
             pool,
             pixels,

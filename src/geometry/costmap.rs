@@ -151,24 +151,14 @@ pub fn dispatch(
     grid: &GridSpec,
     [dist, ramp, cost]: [TensorId; 3],
 ) -> Result<Dispatch> {
-    let pipeline = ctx.pipeline(&SHADER, "costmap")?;
-    let bind_group = ctx.bind_group(
-        "costmap",
-        &pipeline,
-        vec![
-            (0, pool.uniform_binding(uniforms[0])),
-            (1, pool.uniform_binding(uniforms[1])),
-            (2, pool.binding(dist)),
-            (3, pool.binding(cost)),
-            (4, pool.binding(ramp)),
-        ],
-    )?;
-    Ok(Dispatch {
-        label: "costmap",
-        pipeline,
-        bind_group,
-        workgroups: flat_groups(grid.cells() as u32),
-    })
+    ctx.kernel(&SHADER, "costmap")?
+        .dispatch(ctx)
+        .uniform("grid", pool.uniform_binding(uniforms[0]))
+        .uniform("cfg", pool.uniform_binding(uniforms[1]))
+        .storage("dist_bits", pool.binding(dist))
+        .storage("cost", pool.binding(cost))
+        .storage("ramp", pool.binding(ramp))
+        .build(flat_groups(grid.cells() as u32))
 }
 
 /// Standalone GPU costmap over a pool of its own: an app with its own distance map (or the

@@ -227,27 +227,17 @@ pub fn dispatch(
     params: UniformId,
     t: &CriticTensors,
 ) -> Result<Dispatch> {
-    let pipeline = ctx.pipeline(&SHADER, "critic")?;
-    let bind_group = ctx.bind_group(
-        "critic",
-        &pipeline,
-        vec![
-            (0, pool.uniform_binding(grid)),
-            (1, pool.uniform_binding(params)),
-            (2, pool.binding(t.samples)),
-            (3, pool.binding(t.dist)),
-            (4, pool.binding(t.state)),
-            (5, pool.binding(t.scores)),
-            (6, pool.binding(t.best)),
-            (7, pool.binding(t.cost)),
-        ],
-    )?;
-    Ok(Dispatch {
-        label: "critic",
-        pipeline,
-        bind_group,
-        workgroups: [1, 1, 1],
-    })
+    ctx.kernel(&SHADER, "critic")?
+        .dispatch(ctx)
+        .uniform("grid", pool.uniform_binding(grid))
+        .uniform("cfg", pool.uniform_binding(params))
+        .storage("samples", pool.binding(t.samples))
+        .storage("dist_bits", pool.binding(t.dist))
+        .storage("state", pool.binding(t.state))
+        .storage("scores", pool.binding(t.scores))
+        .storage("best", pool.binding(t.best))
+        .storage("cost", pool.binding(t.cost))
+        .build([1, 1, 1])
 }
 
 /// Standalone GPU critic with its own pool (tests, benches).

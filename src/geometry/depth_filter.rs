@@ -106,22 +106,12 @@ pub fn dispatch(
     src: TensorId,
     dst: TensorId,
 ) -> Result<Dispatch> {
-    let pipeline = ctx.pipeline(&SHADER, "depth_median3")?;
-    let bind_group = ctx.bind_group(
-        "depth_median3",
-        &pipeline,
-        vec![
-            (0, pool.uniform_binding(cam_uniform)),
-            (1, pool.binding(src)),
-            (2, pool.binding(dst)),
-        ],
-    )?;
-    Ok(Dispatch {
-        label: "depth_median3",
-        pipeline,
-        bind_group,
-        workgroups: [groups(cam.width, 16), groups(cam.height, 16), 1],
-    })
+    ctx.kernel(&SHADER, "depth_median3")?
+        .dispatch(ctx)
+        .uniform("cam", pool.uniform_binding(cam_uniform))
+        .storage("src_bits", pool.binding(src))
+        .storage("dst", pool.binding(dst))
+        .build([groups(cam.width, 16), groups(cam.height, 16), 1])
 }
 
 /// The 3×3 median on its own pool (tests, benches, apps that only filter).

@@ -199,31 +199,23 @@ pub fn dispatches(
     grid: &GridSpec,
     t: &EdtTensors,
 ) -> Result<[Dispatch; 2]> {
-    let mut out = Vec::with_capacity(2);
-    for (entry, n, used) in [
-        ("edt_columns", grid.cols, &[1u32, 2][..]),
-        ("edt_rows", grid.rows, &[2u32, 3, 4, 5, 6][..]),
-    ] {
-        let pipeline = ctx.pipeline(&SHADER, entry)?;
-        let all = [t.state, t.g, t.env_s, t.env_t, t.sq, t.dist];
-        let mut res = vec![(0, pool.uniform_binding(grid_u))];
-        for &b in used {
-            res.push((b, pool.binding(all[b as usize - 1])));
-        }
-        let bind_group = ctx.bind_group(entry, &pipeline, res)?;
-        out.push(Dispatch {
-            label: if entry == "edt_columns" {
-                "edt_columns"
-            } else {
-                "edt_rows"
-            },
-            pipeline,
-            bind_group,
-            workgroups: [groups(n, 64), 1, 1],
-        });
-    }
-    let rows = out.pop().ok_or_else(|| Error::Pool("edt".into()))?;
-    let cols = out.pop().ok_or_else(|| Error::Pool("edt".into()))?;
+    let cols = ctx
+        .kernel(&SHADER, "edt_columns")?
+        .dispatch(ctx)
+        .uniform("grid", pool.uniform_binding(grid_u))
+        .storage("state", pool.binding(t.state))
+        .storage("g", pool.binding(t.g))
+        .build([groups(grid.cols, 64), 1, 1])?;
+    let rows = ctx
+        .kernel(&SHADER, "edt_rows")?
+        .dispatch(ctx)
+        .uniform("grid", pool.uniform_binding(grid_u))
+        .storage("g", pool.binding(t.g))
+        .storage("env_s", pool.binding(t.env_s))
+        .storage("env_t", pool.binding(t.env_t))
+        .storage("sq", pool.binding(t.sq))
+        .storage("dist", pool.binding(t.dist))
+        .build([groups(grid.rows, 64), 1, 1])?;
     Ok([cols, rows])
 }
 

@@ -304,44 +304,25 @@ pub fn dispatches(
     tensors: [TensorId; 3],
 ) -> Result<[Dispatch; 2]> {
     let [depth, state, reach] = tensors;
-    let points = ctx.pipeline(&SHADER, "occupancy_points")?;
-    let cells = ctx.pipeline(&SHADER, "occupancy_cells")?;
     let u = |i: usize| pool.uniform_binding(uniforms[i]);
-    let bg_points = ctx.bind_group(
-        "occupancy_points",
-        &points,
-        vec![
-            (0, u(0)),
-            (1, u(1)),
-            (2, u(2)),
-            (3, pool.binding(depth)),
-            (4, pool.binding(state)),
-            (5, pool.binding(reach)),
-        ],
-    )?;
-    let bg_cells = ctx.bind_group(
-        "occupancy_cells",
-        &cells,
-        vec![
-            (0, u(0)),
-            (1, u(1)),
-            (2, u(2)),
-            (4, pool.binding(state)),
-            (5, pool.binding(reach)),
-        ],
-    )?;
-    Ok([
-        Dispatch {
-            label: "occupancy_points",
-            pipeline: points,
-            bind_group: bg_points,
-            workgroups: [groups(cam.width, 16), groups(cam.height, 16), 1],
-        },
-        Dispatch {
-            label: "occupancy_cells",
-            pipeline: cells,
-            bind_group: bg_cells,
-            workgroups: crate::gpu::flat_groups(grid.rows * grid.cols),
-        },
-    ])
+    let points = ctx
+        .kernel(&SHADER, "occupancy_points")?
+        .dispatch(ctx)
+        .uniform("cam", u(0))
+        .uniform("grid", u(1))
+        .uniform("cfg", u(2))
+        .storage("depth_bits", pool.binding(depth))
+        .storage("state", pool.binding(state))
+        .storage("reach", pool.binding(reach))
+        .build([groups(cam.width, 16), groups(cam.height, 16), 1])?;
+    let cells = ctx
+        .kernel(&SHADER, "occupancy_cells")?
+        .dispatch(ctx)
+        .uniform("cam", u(0))
+        .uniform("grid", u(1))
+        .uniform("cfg", u(2))
+        .storage("state", pool.binding(state))
+        .storage("reach", pool.binding(reach))
+        .build(crate::gpu::flat_groups(grid.rows * grid.cols))?;
+    Ok([points, cells])
 }

@@ -189,24 +189,14 @@ pub fn dispatch(
     n_curves: u32,
     t: &RefineTensors,
 ) -> Result<Dispatch> {
-    let pipeline = ctx.pipeline(&SHADER, "refine")?;
-    let bind_group = ctx.bind_group(
-        "refine",
-        &pipeline,
-        vec![
-            (0, pool.uniform_binding(grid)),
-            (1, pool.uniform_binding(params)),
-            (2, pool.binding(t.basis)),
-            (3, pool.binding(t.dist)),
-            (4, pool.binding(t.ctrl)),
-        ],
-    )?;
-    Ok(Dispatch {
-        label: "refine",
-        pipeline,
-        bind_group,
-        workgroups: flat_groups(n_curves),
-    })
+    ctx.kernel(&SHADER, "refine")?
+        .dispatch(ctx)
+        .uniform("grid", pool.uniform_binding(grid))
+        .uniform("cfg", pool.uniform_binding(params))
+        .storage("basis", pool.binding(t.basis))
+        .storage("dist_bits", pool.binding(t.dist))
+        .storage("ctrl", pool.binding(t.ctrl))
+        .build(flat_groups(n_curves))
 }
 
 /// Standalone GPU refinement with its own pool (tests, benches).

@@ -156,26 +156,6 @@ impl GpuContext {
         }
         Ok(p)
     }
-
-    /// A bind group for group 0 of `pipeline` from `(binding, resource)` pairs.
-    pub fn bind_group(
-        &self,
-        label: &str,
-        pipeline: &wgpu::ComputePipeline,
-        resources: Vec<(u32, wgpu::BindingResource<'_>)>,
-    ) -> Result<wgpu::BindGroup> {
-        self.scoped(label, || {
-            let entries: Vec<wgpu::BindGroupEntry<'_>> = resources
-                .into_iter()
-                .map(|(binding, resource)| wgpu::BindGroupEntry { binding, resource })
-                .collect();
-            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some(label),
-                layout: &pipeline.get_bind_group_layout(0),
-                entries: &entries,
-            })
-        })
-    }
 }
 
 /// Number of workgroups to cover `n` items with groups of `size`.

@@ -3,6 +3,7 @@
 mod context;
 mod kernel;
 pub mod pool;
+mod reflect;
 
 pub use context::{ContextOptions, GpuContext};
 pub use kernel::{
@@ -11,3 +12,4 @@ pub use kernel::{
     time_dispatches,
 };
 pub use pool::{FOREVER, MemoryReport, Pool, PoolBuilder, Region, TensorId, UniformId};
+pub use reflect::{BindingInfo, BindingKind, Kernel, KernelDispatch, entry_bindings};

@@ -20,6 +20,19 @@ pub enum DepthImage<'a> {
     },
 }
 
+/// Depth in metres as the u16 millimetres of a 16UC1 image, the inverse of
+/// [`DepthImage::Millimetres`]: rounded, saturated at 65.535 m, 0 where there is no reading
+/// (NaN, ±∞, ≤ 0).
+pub fn to_millimetres(metres: &[f32]) -> impl Iterator<Item = u16> + '_ {
+    metres.iter().map(|&z| {
+        if z.is_finite() && z > 0.0 {
+            (z * 1000.0).round().min(65535.0) as u16
+        } else {
+            0
+        }
+    })
+}
+
 impl<'a> From<&'a [f32]> for DepthImage<'a> {
     fn from(d: &'a [f32]) -> Self {
         DepthImage::Metres(d)
@@ -92,6 +105,17 @@ impl DepthImage<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn metres_round_trip_through_millimetres() {
+        let m = [1.2344f32, 0.0, f32::NAN, -1.0, 70.0, 0.0004, 3.0];
+        let mm: Vec<u16> = to_millimetres(&m).collect();
+        assert_eq!(mm, [1234, 0, 0, 0, 65535, 0, 3000]);
+        let mut scratch = Vec::new();
+        let img = DepthImage::Millimetres(&mm);
+        let back = img.metres(&mut scratch).unwrap();
+        assert!((back[0] - 1.234).abs() < 1e-6 && back[1].is_nan() && back[6] == 3.0);
+    }
 
     #[test]
     fn counts_convert_and_zero_is_no_reading() {

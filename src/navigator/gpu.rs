@@ -327,71 +327,51 @@ impl GpuPipeline {
             .with_view_cost(cfg.critic_view_cost),
         );
         let gt: &GeometryTensors = geometry.tensors();
-        let glue = |entry: &'static str,
-                    workgroups: [u32; 3],
-                    res: Vec<(u32, wgpu::BindingResource<'_>)>|
-         -> Result<Dispatch> {
-            let pl = ctx.pipeline(&SHADER, entry)?;
-            let mut all = vec![(0, pool.uniform_binding(nav_u))];
-            all.extend(res);
-            let bg = ctx.bind_group(entry, &pl, all)?;
-            Ok(Dispatch {
-                label: entry,
-                pipeline: pl,
-                bind_group: bg,
-                workgroups,
-            })
+        // Every navigator.wgsl entry reads `p`; each call binds the rest by name.
+        let glue = |entry: &'static str| -> Result<crate::gpu::KernelDispatch<'_>> {
+            Ok(ctx
+                .kernel(&SHADER, entry)?
+                .dispatch(&ctx)
+                .uniform("p", pool.uniform_binding(nav_u)))
         };
         let b = |id: TensorId| pool.binding(id);
         let u = |id: UniformId| pool.uniform_binding(id);
-        let mark = glue(
-            "mark_contacts",
-            flat_groups(cells as u32),
-            vec![
-                (1, u(frame_u)),
-                (3, u(grid_u)),
-                (8, b(gt.edt.state)),
-                (9, b(contacts)),
-                (14, b(memory)),
-            ],
-        )?;
+        let mark = glue("mark_contacts")?
+            .uniform("fr", u(frame_u))
+            .uniform("grid", u(grid_u))
+            .storage("state", b(gt.edt.state))
+            .storage("contacts", b(contacts))
+            .storage("memory", b(memory))
+            .build(flat_groups(cells as u32))?;
         // One workgroup: the argmax is a workgroup reduction.
-        let local_goal = glue(
-            "local_goal",
-            [1, 1, 1],
-            vec![
-                (1, u(frame_u)),
-                (2, u(cam_u)),
-                (3, u(grid_u)),
-                (4, b(egress.io.logits)),
-                (5, b(patch_px)),
-                (6, b(goal)),
-                (7, b(goal_vel)),
-                (13, b(gt.depth)),
-            ],
-        )?;
-        let bev = glue(
-            "bev_input",
-            flat_groups(cells as u32),
-            vec![
-                (3, u(grid_u)),
-                (6, b(goal)),
-                (8, b(gt.edt.state)),
-                (10, b(navpred.io.input)),
-            ],
-        )?;
-        let sm_pl = ctx.pipeline(&SM_SHADER, "softmax")?;
-        let softmax = Dispatch {
-            label: "grid_softmax",
-            bind_group: ctx.bind_group("grid softmax", &sm_pl, vec![(0, u(sm_u)), (1, b(post))])?,
-            pipeline: sm_pl,
-            workgroups: [1, 1, 1],
-        };
-        let cps = glue(
-            "control_points",
-            flat_groups(nc * 8),
-            vec![(6, b(goal)), (11, b(generator.io.x)), (12, b(ctrl))],
-        )?;
+        let local_goal = glue("local_goal")?
+            .uniform("fr", u(frame_u))
+            .uniform("cam", u(cam_u))
+            .uniform("grid", u(grid_u))
+            .storage("logits", b(egress.io.logits))
+            .storage("patch_px", b(patch_px))
+            .storage("goal", b(goal))
+            .storage("goal_vel", b(goal_vel))
+            .storage("depth", b(gt.depth))
+            .build([1, 1, 1])?;
+        let bev = glue("bev_input")?
+            .uniform("grid", u(grid_u))
+            .storage("goal", b(goal))
+            .storage("state", b(gt.edt.state))
+            .storage("bev", b(navpred.io.input))
+            .build(flat_groups(cells as u32))?;
+        let softmax = ctx
+            .kernel(&SM_SHADER, "softmax")?
+            .dispatch(&ctx)
+            .label("grid_softmax")
+            .uniform("p", u(sm_u))
+            .storage("x", b(post))
+            .build([1, 1, 1])?;
+        let cps = glue("control_points")?
+            .storage("goal", b(goal))
+            .storage("x", b(generator.io.x))
+            .storage("ctrl", b(ctrl))
+            .build(flat_groups(nc * 8))?;
         let refine = match refine_decl {
             Some((basis, ru)) => {
                 let rp =

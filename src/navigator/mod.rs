@@ -45,7 +45,7 @@ pub use config::{
     GoalSource, MAX_CANDIDATES, MAX_COLLISION_FRAMES, MAX_GOAL_DISTANCE, MAX_OBSTACLE_FRAMES,
     MAX_REFINE_ITERS, MAX_SAMPLES, MAX_SPEED, NavigatorConfig,
 };
-pub use depth::DepthImage;
+pub use depth::{DepthImage, to_millimetres};
 use gpu::{FrameInputs, FrameOut, GpuPipeline, PipelineSpec};
 pub use gpu::{NavFrame, NavParams, SHADER};
 use local_goal::LocalGoal;

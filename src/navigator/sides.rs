@@ -107,24 +107,14 @@ pub fn dispatch(
     grid: UniformId,
     t: &SideTensors,
 ) -> Result<Dispatch> {
-    let pipeline = ctx.pipeline(&SHADER, "side_posterior")?;
-    let bind_group = ctx.bind_group(
-        "side_posterior",
-        &pipeline,
-        vec![
-            (0, pool.uniform_binding(grid)),
-            (1, pool.binding(t.post)),
-            (2, pool.binding(t.goal)),
-            (3, pool.binding(t.left)),
-            (4, pool.binding(t.right)),
-        ],
-    )?;
-    Ok(Dispatch {
-        label: "side_posterior",
-        pipeline,
-        bind_group,
-        workgroups: [1, 1, 1],
-    })
+    ctx.kernel(&SHADER, "side_posterior")?
+        .dispatch(ctx)
+        .uniform("grid", pool.uniform_binding(grid))
+        .storage("post", pool.binding(t.post))
+        .storage("goal", pool.binding(t.goal))
+        .storage("left", pool.binding(t.left))
+        .storage("right", pool.binding(t.right))
+        .build([1, 1, 1])
 }
 
 /// Standalone GPU side kernel with its own pool (tests).

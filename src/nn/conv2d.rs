@@ -572,24 +572,15 @@ impl Conv2dGpu {
         pb.readback(out + 256);
         let pool = pb.build(ctx)?;
         pool.write_uniform(ctx, u, &p);
-        let pipeline = ctx.pipeline(&SHADER, "conv2d")?;
-        let bind_group = ctx.bind_group(
-            "conv2d",
-            &pipeline,
-            vec![
-                (0, pool.uniform_binding(u)),
-                (1, pool.binding(x)),
-                (2, pool.binding(w)),
-                (3, pool.binding(b)),
-                (4, pool.binding(y)),
-            ],
-        )?;
-        let dispatch = crate::gpu::Dispatch {
-            label: "conv2d",
-            pipeline,
-            bind_group,
-            workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
-        };
+        let dispatch = ctx
+            .kernel(&SHADER, "conv2d")?
+            .dispatch(ctx)
+            .uniform("p", pool.uniform_binding(u))
+            .storage("x", pool.binding(x))
+            .storage("wt", pool.binding(w))
+            .storage("bias", pool.binding(b))
+            .storage("y", pool.binding(y))
+            .build(crate::gpu::flat_groups(p.cout * p.ho * p.wo))?;
         Ok(Self {
             pool,
             p,
@@ -647,22 +638,13 @@ impl UpsampleGpu {
         pb.readback(out + 256);
         let pool = pb.build(ctx)?;
         pool.write_uniform(ctx, u, &p);
-        let pipeline = ctx.pipeline(&SHADER, "upsample")?;
-        let bind_group = ctx.bind_group(
-            "upsample",
-            &pipeline,
-            vec![
-                (1, pool.binding(x)),
-                (4, pool.binding(y)),
-                (5, pool.uniform_binding(u)),
-            ],
-        )?;
-        let dispatch = crate::gpu::Dispatch {
-            label: "upsample",
-            pipeline,
-            bind_group,
-            workgroups: crate::gpu::flat_groups(p.c * p.ho * p.wo),
-        };
+        let dispatch = ctx
+            .kernel(&SHADER, "upsample")?
+            .dispatch(ctx)
+            .uniform("up", pool.uniform_binding(u))
+            .storage("x", pool.binding(x))
+            .storage("y", pool.binding(y))
+            .build(crate::gpu::flat_groups(p.c * p.ho * p.wo))?;
         Ok(Self {
             pool,
             x,

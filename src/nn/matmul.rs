@@ -303,27 +303,19 @@ pub fn dispatch(
     ops: MatmulOperands<'_>,
 ) -> crate::Result<crate::gpu::Dispatch> {
     let shader = if ops.half_b { &SHADER_F16 } else { &SHADER };
-    let pipeline = ctx.pipeline(shader, "matmul")?;
-    let bind_group = ctx.bind_group(
-        label,
-        &pipeline,
-        vec![
-            (0, pool.uniform_binding(u)),
-            (1, ops.a.clone()),
-            (2, ops.b.clone()),
-            (3, ops.c),
-            (4, ops.bias),
-            (5, ops.gamma),
-            (6, ops.a),
-            (7, ops.b),
-        ],
-    )?;
-    Ok(crate::gpu::Dispatch {
-        label,
-        pipeline,
-        bind_group,
-        workgroups: p.workgroups(batches),
-    })
+    // `A4`/`B4` are the vec4 views of `A`/`B` (the same buffers).
+    ctx.kernel(shader, "matmul")?
+        .dispatch(ctx)
+        .label(label)
+        .uniform("p", pool.uniform_binding(u))
+        .storage("A", ops.a.clone())
+        .storage("B", ops.b.clone())
+        .storage("C", ops.c)
+        .storage("bias", ops.bias)
+        .storage("gamma", ops.gamma)
+        .storage("A4", ops.a)
+        .storage("B4", ops.b)
+        .build(p.workgroups(batches))
 }
 
 /// Standalone GPU matmul over a pool of its own (tests and benches): `C = epilogue(A·B)` for

@@ -24,6 +24,7 @@ use serde_json::{Value, json};
 
 use crate::error::{Error, Result};
 use crate::geometry::{Camera, GridSpec};
+use crate::navigator::PlanDetail;
 use crate::navigator::{Plan, Pose2};
 
 fn rec_err(reason: impl Into<String>) -> Error {
@@ -237,142 +238,17 @@ impl<W: Write + Seek> McapRecorder<W> {
             });
         }
         let t = s.time_ns;
-        let b64 = |b: &[u8]| base64::engine::general_purpose::STANDARD.encode(b);
-        // RGB as JPEG.
-        let mut jpeg = Vec::new();
-        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85).encode(
-            s.rgb,
-            w,
-            h,
-            image::ExtendedColorType::Rgb8,
-        )?;
-        self.put(
-            0,
-            t,
-            &json!({"timestamp": time(t), "frame_id": "camera", "format": "jpeg", "data": b64(&jpeg)}),
-        )?;
-        // Depth as 16UC1 millimetres (0 = no reading).
-        let mm: Vec<u8> = s
-            .depth
-            .iter()
-            .flat_map(|&d| {
-                let v = if d.is_finite() && d > 0.0 {
-                    (d * 1000.0).round().min(65535.0) as u16
-                } else {
-                    0
-                };
-                v.to_le_bytes()
-            })
-            .collect();
-        self.put(
-            1,
-            t,
-            &json!({"timestamp": time(t), "frame_id": "camera", "width": w, "height": h,
-                    "encoding": "16UC1", "step": w * 2, "data": b64(&mm)}),
-        )?;
-        // Grids.
-        let g = s.grid;
-        let origin = pose_json(g.x_min as f64, g.y_min as f64, 0.0, Quat::IDENTITY);
-        let grid_msg = |fields: Value, stride: u32, data: &[u8]| {
-            json!({"timestamp": time(t), "frame_id": "base_link", "pose": origin,
-                   "column_count": g.rows, "cell_size": {"x": g.resolution, "y": g.resolution},
-                   "row_stride": g.rows * stride, "cell_stride": stride,
-                   "fields": fields, "data": b64(data)})
-        };
-        let occ: Vec<u8> = foxglove_order(g)
-            .flat_map(|i| {
-                let st = d.occupancy[i];
-                let [r, gg, b, a] = state_rgba(st);
-                [st as u8, r, gg, b, a]
-            })
-            .collect();
-        let occ_fields = json!([
-            {"name": "state", "offset": 0, "type": 1},
-            {"name": "red", "offset": 1, "type": 1},
-            {"name": "green", "offset": 2, "type": 1},
-            {"name": "blue", "offset": 3, "type": 1},
-            {"name": "alpha", "offset": 4, "type": 1},
-        ]);
-        self.put(2, t, &grid_msg(occ_fields, 5, &occ))?;
-        let cost: Vec<u8> = foxglove_order(g)
-            .flat_map(|i| d.cost[i].to_le_bytes())
-            .collect();
-        self.put(
-            3,
-            t,
-            &grid_msg(json!([{"name": "cost", "offset": 0, "type": 7}]), 4, &cost),
-        )?;
-        // The plan as lines in the robot frame.
-        let pts = |v: &[Vec2]| -> Value {
-            v.iter()
-                .map(|p| json!({"x": p.x, "y": p.y, "z": 0.02}))
-                .collect()
-        };
-        let line = |v: &[Vec2], rgba: [f32; 4], thick: f32| {
-            json!({"type": 0, "pose": pose_json(0.0, 0.0, 0.0, Quat::IDENTITY),
-                   "thickness": thick, "scale_invariant": false, "points": pts(v),
-                   "color": {"r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3]}})
-        };
-        let mut lines: Vec<Value> = d
-            .candidates
-            .iter()
-            .zip(&s.plan.scores)
-            .map(|(c, sc)| {
-                let rgba = if sc.is_finite() {
-                    [0.7, 0.7, 0.7, 0.6]
-                } else {
-                    [0.9, 0.3, 0.3, 0.5]
-                };
-                line(c, rgba, 0.01)
-            })
-            .collect();
-        if !s.plan.trajectory.is_empty() {
-            lines.push(line(&s.plan.trajectory, [0.15, 0.9, 0.25, 1.0], 0.04));
+        let [rgb, depth] = image_messages(s)?;
+        self.put(0, t, &rgb)?;
+        self.put(1, t, &depth)?;
+        let [occupancy, cost] = grid_messages(s.grid, d, t);
+        self.put(2, t, &occupancy)?;
+        self.put(3, t, &cost)?;
+        self.put(4, t, &plan_scene(s, d))?;
+        for tf in transforms(s) {
+            self.put(5, t, &tf)?;
         }
-        let lg = s.plan.local_goal;
-        let goal = json!({"pose": pose_json(lg.x as f64, lg.y as f64, 0.05, Quat::IDENTITY),
-                          "size": {"x": 0.15, "y": 0.15, "z": 0.15},
-                          "color": {"r": 1.0, "g": 0.9, "b": 0.1, "a": 1.0}});
-        self.put(
-            4,
-            t,
-            &json!({"deletions": [], "entities": [{
-                "timestamp": time(t), "frame_id": "base_link", "id": "plan",
-                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": true,
-                "lines": lines, "spheres": [goal]}]}),
-        )?;
-        // Transforms: odometry pose, camera mounting.
-        let p = s.pose.unwrap_or_default();
-        self.put(
-            5,
-            t,
-            &json!({"timestamp": time(t), "parent_frame_id": "odom", "child_frame_id": "base_link",
-                    "translation": {"x": p.x, "y": p.y, "z": 0.0},
-                    "rotation": {"x": 0.0, "y": 0.0, "z": (p.yaw / 2.0).sin(), "w": (p.yaw / 2.0).cos()}}),
-        )?;
-        let q = Quat::from_mat3(&s.camera.rotation());
-        let c = s.camera.position();
-        self.put(
-            5,
-            t,
-            &json!({"timestamp": time(t), "parent_frame_id": "base_link", "child_frame_id": "camera",
-                    "translation": {"x": c.x, "y": c.y, "z": c.z},
-                    "rotation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w}}),
-        )?;
-        let tm = &s.plan.timings;
-        let finite = |v: f32| if v.is_finite() { json!(v) } else { Value::Null };
-        self.put(
-            6,
-            t,
-            &json!({"timestamp": time(t), "fallback": s.plan.fallback,
-                    "best": s.plan.best.map(|b| b as i64).unwrap_or(-1),
-                    "local_goal": [lg.x, lg.y],
-                    "scores": s.plan.scores.iter().map(|&v| finite(v)).collect::<Vec<_>>(),
-                    "depth_valid_fraction": s.plan.depth_valid_fraction, "turn": s.plan.turn,
-                    "timings_ms": {"encoder": tm.encoder, "egress": tm.egress, "geometry": tm.geometry,
-                                   "navpred": tm.navpred, "generator": tm.generator,
-                                   "critic": tm.critic, "total": tm.total}}),
-        )?;
+        self.put(6, t, &plan_status(s))?;
         self.steps += 1;
         Ok(())
     }
@@ -392,4 +268,134 @@ impl<W: Write + Seek> McapRecorder<W> {
             .map_err(|e| rec_err(format!("flushing the recording: {e}")))?;
         Ok(w)
     }
+}
+
+/// Base64 of `b` (Foxglove's JSON encoding of bytes).
+fn b64(b: &[u8]) -> String {
+    base64::engine::general_purpose::STANDARD.encode(b)
+}
+
+/// The step's camera image (JPEG) and depth (16UC1 millimetres, 0 = no reading) messages.
+fn image_messages(s: &RecordStep<'_>) -> Result<[Value; 2]> {
+    let t = s.time_ns;
+    let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85).encode(
+        s.rgb,
+        w,
+        h,
+        image::ExtendedColorType::Rgb8,
+    )?;
+    let mm: Vec<u8> = crate::navigator::to_millimetres(s.depth)
+        .flat_map(u16::to_le_bytes)
+        .collect();
+    Ok([
+        json!({"timestamp": time(t), "frame_id": "camera", "format": "jpeg", "data": b64(&jpeg)}),
+        json!({"timestamp": time(t), "frame_id": "camera", "width": w, "height": h,
+                "encoding": "16UC1", "step": w * 2, "data": b64(&mm)}),
+    ])
+}
+
+/// The occupancy (state + colour per cell) and costmap grid messages.
+fn grid_messages(g: &GridSpec, d: &PlanDetail, t: u64) -> [Value; 2] {
+    let origin = pose_json(g.x_min as f64, g.y_min as f64, 0.0, Quat::IDENTITY);
+    let grid_msg = |fields: Value, stride: u32, data: &[u8]| {
+        json!({"timestamp": time(t), "frame_id": "base_link", "pose": origin,
+               "column_count": g.rows, "cell_size": {"x": g.resolution, "y": g.resolution},
+               "row_stride": g.rows * stride, "cell_stride": stride,
+               "fields": fields, "data": b64(data)})
+    };
+    let occ: Vec<u8> = foxglove_order(g)
+        .flat_map(|i| {
+            let st = d.occupancy[i];
+            let [r, gg, b, a] = state_rgba(st);
+            [st as u8, r, gg, b, a]
+        })
+        .collect();
+    let occ_fields = json!([
+        {"name": "state", "offset": 0, "type": 1},
+        {"name": "red", "offset": 1, "type": 1},
+        {"name": "green", "offset": 2, "type": 1},
+        {"name": "blue", "offset": 3, "type": 1},
+        {"name": "alpha", "offset": 4, "type": 1},
+    ]);
+    let cost: Vec<u8> = foxglove_order(g)
+        .flat_map(|i| d.cost[i].to_le_bytes())
+        .collect();
+    [
+        grid_msg(occ_fields, 5, &occ),
+        grid_msg(json!([{"name": "cost", "offset": 0, "type": 7}]), 4, &cost),
+    ]
+}
+
+/// The plan as a scene update in the robot frame: every candidate (grey, red where rejected),
+/// the chosen trajectory (green, thicker) and g_t (a yellow sphere).
+fn plan_scene(s: &RecordStep<'_>, d: &PlanDetail) -> Value {
+    let t = s.time_ns;
+    let pts = |v: &[Vec2]| -> Value {
+        v.iter()
+            .map(|p| json!({"x": p.x, "y": p.y, "z": 0.02}))
+            .collect()
+    };
+    let line = |v: &[Vec2], rgba: [f32; 4], thick: f32| {
+        json!({"type": 0, "pose": pose_json(0.0, 0.0, 0.0, Quat::IDENTITY),
+               "thickness": thick, "scale_invariant": false, "points": pts(v),
+               "color": {"r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3]}})
+    };
+    let mut lines: Vec<Value> = d
+        .candidates
+        .iter()
+        .zip(&s.plan.scores)
+        .map(|(c, sc)| {
+            let rgba = if sc.is_finite() {
+                [0.7, 0.7, 0.7, 0.6]
+            } else {
+                [0.9, 0.3, 0.3, 0.5]
+            };
+            line(c, rgba, 0.01)
+        })
+        .collect();
+    if !s.plan.trajectory.is_empty() {
+        lines.push(line(&s.plan.trajectory, [0.15, 0.9, 0.25, 1.0], 0.04));
+    }
+    let lg = s.plan.local_goal;
+    let goal = json!({"pose": pose_json(lg.x as f64, lg.y as f64, 0.05, Quat::IDENTITY),
+                      "size": {"x": 0.15, "y": 0.15, "z": 0.15},
+                      "color": {"r": 1.0, "g": 0.9, "b": 0.1, "a": 1.0}});
+    json!({"deletions": [], "entities": [{
+        "timestamp": time(t), "frame_id": "base_link", "id": "plan",
+        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": true,
+        "lines": lines, "spheres": [goal]}]})
+}
+
+/// The transforms: the odometry pose (odom → base_link) and the camera's mounting
+/// (base_link → camera).
+fn transforms(s: &RecordStep<'_>) -> [Value; 2] {
+    let t = s.time_ns;
+    let p = s.pose.unwrap_or_default();
+    let odom = json!({"timestamp": time(t), "parent_frame_id": "odom", "child_frame_id": "base_link",
+                "translation": {"x": p.x, "y": p.y, "z": 0.0},
+                "rotation": {"x": 0.0, "y": 0.0, "z": (p.yaw / 2.0).sin(), "w": (p.yaw / 2.0).cos()}});
+    let q = Quat::from_mat3(&s.camera.rotation());
+    let c = s.camera.position();
+    let camera = json!({"timestamp": time(t), "parent_frame_id": "base_link", "child_frame_id": "camera",
+                "translation": {"x": c.x, "y": c.y, "z": c.z},
+                "rotation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w}});
+    [odom, camera]
+}
+
+/// The plan's status: fallback, pick, g_t, every score, depth validity, turn and stage timings.
+fn plan_status(s: &RecordStep<'_>) -> Value {
+    let t = s.time_ns;
+    let lg = s.plan.local_goal;
+    let tm = &s.plan.timings;
+    let finite = |v: f32| if v.is_finite() { json!(v) } else { Value::Null };
+    json!({"timestamp": time(t), "fallback": s.plan.fallback,
+                "best": s.plan.best.map(|b| b as i64).unwrap_or(-1),
+                "local_goal": [lg.x, lg.y],
+                "scores": s.plan.scores.iter().map(|&v| finite(v)).collect::<Vec<_>>(),
+                "depth_valid_fraction": s.plan.depth_valid_fraction, "turn": s.plan.turn,
+                "timings_ms": {"encoder": tm.encoder, "egress": tm.egress, "geometry": tm.geometry,
+                               "navpred": tm.navpred, "generator": tm.generator,
+                               "critic": tm.critic, "total": tm.total}})
 }

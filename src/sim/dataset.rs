@@ -416,20 +416,6 @@ fn path_ahead(
     Some((pts, valid))
 }
 
-/// Depth (m) as the u16 millimetres depth cameras publish (0 = invalid).
-fn depth_to_mm(depth: &[f32]) -> Vec<u16> {
-    depth
-        .iter()
-        .map(|&z| {
-            if z.is_finite() && z > 0.0 {
-                (z * 1000.0).round().min(65535.0) as u16
-            } else {
-                0
-            }
-        })
-        .collect()
-}
-
 /// Makes frame `f`: a perturbed rollout of the oracle tracker, then the frame at its end.
 fn make_frame(
     cfg: &DatasetConfig,
@@ -487,7 +473,7 @@ fn make_frame(
             .ok_or_else(|| Error::config("dataset", "empty egress target"))?;
         let g_ray = lg.goal_from_pixel(spx, &[]);
         let depth_mm = if cfg.store_images {
-            depth_to_mm(&frame.depth)
+            crate::navigator::to_millimetres(&frame.depth).collect()
         } else {
             Vec::new()
         };

@@ -102,45 +102,7 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
         #[cfg(feature = "mcap")]
         mcap,
     } = a;
-    let mut suite = Suite::named(&suite)?;
-    if let Some(n) = episodes {
-        // Episodes are sampled up front: bound them (the full suite has 101 per scene).
-        if !(1..=1000).contains(&n) {
-            return Err(Error::config("--episodes", "must be in 1..=1000"));
-        }
-        suite.episodes = n;
-        suite.name = format!("{}-{n}", suite.name);
-    }
-    if !family.is_empty() {
-        let fams = family
-            .iter()
-            .map(|f| Family::parse(f))
-            .collect::<Result<Vec<_>>>()?;
-        suite.scenes.retain(|(f, _)| fams.contains(f));
-        suite.name = format!("{} ({})", suite.name, family.join(","));
-    }
-    if !scene.is_empty() {
-        let mut kept = Vec::new();
-        for fam in Family::ALL {
-            let of: Vec<_> = suite.scenes.iter().filter(|(f, _)| *f == fam).collect();
-            kept.extend(scene.iter().filter_map(|&k| of.get(k as usize).copied()));
-        }
-        suite.scenes = kept.into_iter().copied().collect();
-        suite.name = format!("{} (scenes {scene:?})", suite.name);
-    }
-    if suite.scenes.is_empty() {
-        return Err(Error::config(
-            "--family / --scene",
-            "no scene of the suite is left",
-        ));
-    }
-    let shard = shard
-        .as_deref()
-        .map(tinynav::sim::shard::Shard::parse)
-        .transpose()?;
-    if let Some(sh) = shard {
-        suite = sh.of(&suite)?;
-    }
+    let (suite, shard) = select_suite(&suite, episodes, &family, &scene, shard.as_deref())?;
     let cfg = RunConfig {
         replan_hz,
         noise: noise.noise(),
@@ -188,6 +150,69 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
     }
     let md = report.markdown();
     write_report(&out, &md, &report)?;
+    draw_episodes(&report, &out, png, png_failures, cfg.success)?;
+    out!("{md}");
+    out!("wrote {}/summary.md, results.json, png/", out.display());
+    Ok(())
+}
+
+/// The suite's episodes the flags select: `--episodes` per scene, `--family`, `--scene`, then
+/// `--shard K/N` of what is left (returned with the suite).
+fn select_suite(
+    name: &str,
+    episodes: Option<u32>,
+    family: &[String],
+    scene: &[u32],
+    shard: Option<&str>,
+) -> Result<(Suite, Option<tinynav::sim::shard::Shard>)> {
+    let mut suite = Suite::named(name)?;
+    if let Some(n) = episodes {
+        // Episodes are sampled up front: bound them (the full suite has 101 per scene).
+        if !(1..=1000).contains(&n) {
+            return Err(Error::config("--episodes", "must be in 1..=1000"));
+        }
+        suite.episodes = n;
+        suite.name = format!("{}-{n}", suite.name);
+    }
+    if !family.is_empty() {
+        let fams = family
+            .iter()
+            .map(|f| Family::parse(f))
+            .collect::<Result<Vec<_>>>()?;
+        suite.scenes.retain(|(f, _)| fams.contains(f));
+        suite.name = format!("{} ({})", suite.name, family.join(","));
+    }
+    if !scene.is_empty() {
+        let mut kept = Vec::new();
+        for fam in Family::ALL {
+            let of: Vec<_> = suite.scenes.iter().filter(|(f, _)| *f == fam).collect();
+            kept.extend(scene.iter().filter_map(|&k| of.get(k as usize).copied()));
+        }
+        suite.scenes = kept.into_iter().copied().collect();
+        suite.name = format!("{} (scenes {scene:?})", suite.name);
+    }
+    if suite.scenes.is_empty() {
+        return Err(Error::config(
+            "--family / --scene",
+            "no scene of the suite is left",
+        ));
+    }
+    let shard = shard.map(tinynav::sim::shard::Shard::parse).transpose()?;
+    if let Some(sh) = shard {
+        suite = sh.of(&suite)?;
+    }
+    Ok((suite, shard))
+}
+
+/// The top-down PNGs (and plan traces) of the first `png` episodes and the first
+/// `png_failures` failed ones of each family.
+fn draw_episodes(
+    report: &tinynav::sim::bench::SuiteReport,
+    out: &std::path::Path,
+    png: usize,
+    png_failures: usize,
+    success: f32,
+) -> Result<()> {
     let planner_tag = report.planner.split(' ').next().unwrap_or("planner");
     for fam in Family::ALL {
         let of_fam = || report.episodes.iter().filter(|r| r.episode.family == fam);
@@ -197,7 +222,7 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
             let scene = Scene::generate(r.episode.family, r.episode.scene_seed);
             let mut c = Canvas::scene(&scene, png_scale(&scene));
             c.plans(r);
-            c.episode(r, cfg.success);
+            c.episode(r, success);
             let name = format!(
                 "{prefix}{planner_tag}_{}_{}_{}.png",
                 fam.name(),
@@ -210,8 +235,6 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
             std::fs::write(&path, trace.to_string()).map_err(io_err(&path))?;
         }
     }
-    out!("{md}");
-    out!("wrote {}/summary.md, results.json, png/", out.display());
     Ok(())
 }
 

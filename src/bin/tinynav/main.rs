@@ -170,29 +170,22 @@ fn rss_mib() -> Option<f64> {
     Some(pages * 4096.0 / (1024.0 * 1024.0))
 }
 
-/// `tinynav soak`: see [`Cmd::Soak`].
-fn soak(
-    frames: u64,
+/// The soak's navigator (and the GPU context it runs on, to count buffers).
+fn soak_navigator(
+    cfg: &tinynav::navigator::NavigatorConfig,
     backend: Backend,
-    every: Option<u64>,
-    heads: Option<PathBuf>,
+    heads: Option<&std::path::Path>,
     bf16: bool,
-) -> Result<()> {
-    use glam::Vec2;
-    use tinynav::navigator::{ContactReport, Navigator, NavigatorConfig, Pose2};
-    if frames == 0 {
-        return Err(Error::config("--frames", "must be > 0"));
-    }
-    let every = every.unwrap_or((frames / 20).max(1)).max(1);
-    let cfg = NavigatorConfig::default();
+) -> Result<(Option<Arc<GpuContext>>, tinynav::navigator::Navigator)> {
+    use tinynav::navigator::Navigator;
     let (enc, _) = EncoderWeights::load_or_standin(None, &EncoderConfig::vits())?;
-    let (hp, hj) = heads_files(heads.as_deref())?;
+    let (hp, hj) = heads_files(heads)?;
     let hw = tinynav::heads::HeadsWeights::load(&hp, &hj)?;
     let ctx = match backend {
         Backend::Gpu => Some(Arc::new(GpuContext::new()?)),
         Backend::Cpu => None,
     };
-    let mut nav = match &ctx {
+    let nav = match &ctx {
         Some(c) => Navigator::new_gpu(c.clone(), enc, hw, cfg.clone(), Precision::F32)?,
         None => {
             let p = if bf16 {
@@ -203,7 +196,15 @@ fn soak(
             Navigator::new_cpu_with_precision(enc, hw, cfg.clone(), p)?
         }
     };
-    // Eight views of one Home scene from free poses, rendered once.
+    Ok((ctx, nav))
+}
+
+/// Eight views of one Home scene from free poses, rendered once.
+fn soak_views(
+    cfg: &tinynav::navigator::NavigatorConfig,
+) -> Result<Vec<tinynav::sim::render::Frame>> {
+    use glam::Vec2;
+    use tinynav::navigator::Pose2;
     let scene = Scene::generate(Family::Home, 1);
     let renderer = Renderer::new(cfg.geometry.camera);
     let c = (scene.min + scene.max) * 0.5;
@@ -226,6 +227,26 @@ fn soak(
     if views.is_empty() {
         return Err(Error::config("soak", "no free pose in the soak scene"));
     }
+    Ok(views)
+}
+
+/// `tinynav soak`: see [`Cmd::Soak`].
+fn soak(
+    frames: u64,
+    backend: Backend,
+    every: Option<u64>,
+    heads: Option<PathBuf>,
+    bf16: bool,
+) -> Result<()> {
+    use glam::Vec2;
+    use tinynav::navigator::{ContactReport, NavigatorConfig, Pose2};
+    if frames == 0 {
+        return Err(Error::config("--frames", "must be > 0"));
+    }
+    let every = every.unwrap_or((frames / 20).max(1)).max(1);
+    let cfg = NavigatorConfig::default();
+    let (ctx, mut nav) = soak_navigator(&cfg, backend, heads.as_deref(), bf16)?;
+    let views = soak_views(&cfg)?;
     let blind = vec![f32::NAN; views[0].depth.len()];
     let device = match &ctx {
         Some(_) => nav.encoder_backend(),
@@ -303,8 +324,6 @@ fn soak(
     Ok(())
 }
 
-/// Creates `dir` and checks a file can be written in it, before a long run that ends by writing
-/// there.
 /// A weights argument as a local file: an existing path as is, `hf:owner/name[@rev][/file]`
 /// resolved in the Hugging Face cache (`default_file` when the spec names none).
 pub(crate) fn weights_file(p: &std::path::Path, default_file: &str) -> Result<PathBuf> {
@@ -347,6 +366,8 @@ pub(crate) fn load_models(
     Ok((enc, hw))
 }
 
+/// Creates `dir` and checks a file can be written in it, before a long run that ends by writing
+/// there.
 pub(crate) fn check_out_dir(dir: &std::path::Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let probe = dir.join(".tinynav-write-test");

@@ -189,43 +189,34 @@ impl EgressGpu {
             };
             let glue =
                 |entry: &'static str, film_t: TensorId, xc_t: TensorId| -> Result<Dispatch> {
-                    let pl = ctx.pipeline(&SHADER, entry)?;
-                    let mut res = vec![(0, pool.uniform_binding(glue_u)), (1, b(x)), (3, b(xc_t))];
-                    if entry == "film_gelu" {
-                        res.push((2, b(film_t)));
+                    let k = ctx.kernel(&SHADER, entry)?;
+                    let mut d = k
+                        .dispatch(ctx)
+                        .uniform("p", pool.uniform_binding(glue_u))
+                        .storage("x", b(x))
+                        .storage("xc", b(xc_t));
+                    if k.uses("film") {
+                        d = d.storage("film", b(film_t));
                     }
-                    let bg = ctx.bind_group(entry, &pl, res)?;
-                    Ok(Dispatch {
-                        label: entry,
-                        pipeline: pl,
-                        bind_group: bg,
-                        workgroups: crate::gpu::flat_groups(n * w),
-                    })
+                    d.build(crate::gpu::flat_groups(n * w))
                 };
-            let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
-            let dw_bg = ctx.bind_group(
-                "egress dw",
-                &conv_pl,
-                vec![
-                    (0, pool.uniform_binding(conv_u)),
-                    (1, b(xc)),
-                    (2, b(dw_w)),
-                    (3, b(dw_b)),
-                    (4, b(dwo)),
-                ],
-            )?;
+            let dw = ctx
+                .kernel(&CONV, "conv2d")?
+                .dispatch(ctx)
+                .label("egress_dw")
+                .uniform("p", pool.uniform_binding(conv_u))
+                .storage("x", b(xc))
+                .storage("wt", b(dw_w))
+                .storage("bias", b(dw_b))
+                .storage("y", b(dwo))
+                .build(crate::gpu::flat_groups(n * w))?;
             Ok(vec![
                 mm(0, tokens, tp, x)?,
                 mm(1, patch_feat, geo, x)?,
                 mm(2, goal_feat, f1, fa)?,
                 mm(3, fa, f2, film)?,
                 glue("film_gelu", film, xc)?,
-                Dispatch {
-                    label: "egress_dw",
-                    pipeline: conv_pl,
-                    bind_group: dw_bg,
-                    workgroups: crate::gpu::flat_groups(n * w),
-                },
+                dw,
                 glue("add_transposed", film, dwo)?,
                 mm(4, x, pw, y)?,
                 mm(5, y, h1, q)?,

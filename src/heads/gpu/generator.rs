@@ -397,9 +397,8 @@ impl GeneratorPlan {
             pool.write_uniform(ctx, *u, p);
         }
         let total = candidates * dd;
-        let conv_pl = ctx.pipeline(&CONV, "conv2d")?;
-        let init_pl = ctx.pipeline(&DDPM, "ddpm_init")?;
-        let step_pl = ctx.pipeline(&DDPM, "ddpm_step")?;
+        let conv_k = ctx.kernel(&CONV, "conv2d")?;
+        let step_k = ctx.kernel(&DDPM, "ddpm_step")?;
         let b = |id: TensorId| pool.binding(id);
         let mm = |(p, u): &(MatmulParams, UniformId),
                   a: TensorId,
@@ -426,24 +425,18 @@ impl GeneratorPlan {
         for g in &groups {
             let mut src = g.post;
             for i in 0..4 {
-                let bg = ctx.bind_group(
-                    "generator conv",
-                    &conv_pl,
-                    vec![
-                        (0, pool.uniform_binding(conv_u[i])),
-                        (1, b(src)),
-                        (2, b(convw[i].0)),
-                        (3, b(convw[i].1)),
-                        (4, b(feats[i])),
-                    ],
-                )?;
                 let p = &conv_p[i];
-                d.push(Dispatch {
-                    label: "generator_conv",
-                    pipeline: conv_pl.clone(),
-                    bind_group: bg,
-                    workgroups: crate::gpu::flat_groups(p.cout * p.ho * p.wo),
-                });
+                d.push(
+                    conv_k
+                        .dispatch(ctx)
+                        .label("generator_conv")
+                        .uniform("p", pool.uniform_binding(conv_u[i]))
+                        .storage("x", b(src))
+                        .storage("wt", b(convw[i].0))
+                        .storage("bias", b(convw[i].1))
+                        .storage("y", b(feats[i]))
+                        .build(crate::gpu::flat_groups(p.cout * p.ho * p.wo))?,
+                );
                 src = feats[i];
             }
             d.push(mm(
@@ -452,17 +445,13 @@ impl GeneratorPlan {
             d.push(mm(&fixed[2], g.code, fc1.0, g.base, fc1.1, ones, 1)?);
             d.push(mm(&fixed[3], cvec, fc1.0, g.base, fc1.1, ones, 1)?);
         }
-        let bg = ctx.bind_group(
-            "ddpm_init",
-            &init_pl,
-            vec![(0, pool.uniform_binding(ddpm_u[0])), (1, b(x))],
-        )?;
-        d.push(Dispatch {
-            label: "ddpm_init",
-            pipeline: init_pl,
-            bind_group: bg,
-            workgroups: crate::gpu::flat_groups(total),
-        });
+        d.push(
+            ctx.kernel(&DDPM, "ddpm_init")?
+                .dispatch(ctx)
+                .uniform("p", pool.uniform_binding(ddpm_u[0]))
+                .storage("x", b(x))
+                .build(crate::gpu::flat_groups(total))?,
+        );
         for i in 0..steps {
             for (g, f) in groups.iter().zip(&fc1_u) {
                 d.push(mm(&ctx_u[i], ones, table, g.ctxrow, g.base, ones, 1)?);
@@ -470,21 +459,14 @@ impl GeneratorPlan {
             }
             d.push(mm(&fixed[4], h1, fc2.0, h2, fc2.1, ones, 1)?);
             d.push(mm(&fixed[5], h2, fc3.0, x0, fc3.1, ones, 1)?);
-            let bg = ctx.bind_group(
-                "ddpm_step",
-                &step_pl,
-                vec![
-                    (0, pool.uniform_binding(ddpm_u[i + 1])),
-                    (1, b(x)),
-                    (2, b(x0)),
-                ],
-            )?;
-            d.push(Dispatch {
-                label: "ddpm_step",
-                pipeline: step_pl.clone(),
-                bind_group: bg,
-                workgroups: crate::gpu::flat_groups(total),
-            });
+            d.push(
+                step_k
+                    .dispatch(ctx)
+                    .uniform("p", pool.uniform_binding(ddpm_u[i + 1]))
+                    .storage("x", b(x))
+                    .storage("x0", b(x0))
+                    .build(crate::gpu::flat_groups(total))?,
+            );
         }
         Ok(d)
     }

@@ -155,8 +155,8 @@ impl NavPredictorGpu {
                 ..Default::default()
             };
             pool.write_uniform(ctx, uu, &up);
-            let im_pl = ctx.pipeline(&CONV, "im2col_t")?;
-            let up_pl = ctx.pipeline(&CONV, "upsample")?;
+            let im_k = ctx.kernel(&CONV, "im2col_t")?;
+            let up_k = ctx.kernel(&CONV, "upsample")?;
             let ones_b = || pool.binding(ones);
             let conv = |i: usize,
                         x: wgpu::BindingResource<'_>,
@@ -165,21 +165,13 @@ impl NavPredictorGpu {
              -> Result<[Dispatch; 2]> {
                 let (cp, mp) = &convs[i];
                 let (uc, um) = uconv[i];
-                let bg = ctx.bind_group(
-                    "navpred im2col",
-                    &im_pl,
-                    vec![
-                        (0, pool.uniform_binding(uc)),
-                        (1, x),
-                        (4, pool.binding(cols)),
-                    ],
-                )?;
-                let im = Dispatch {
-                    label: "navpred_im2col",
-                    pipeline: im_pl.clone(),
-                    bind_group: bg,
-                    workgroups: crate::gpu::flat_groups(kk(cp) * npx(cp)),
-                };
+                let im = im_k
+                    .dispatch(ctx)
+                    .label("navpred_im2col")
+                    .uniform("p", pool.uniform_binding(uc))
+                    .storage("x", x)
+                    .storage("y", pool.binding(cols))
+                    .build(crate::gpu::flat_groups(kk(cp) * npx(cp)))?;
                 // W (cout × k·k·cin) · cols (k·k·cin × pixels), per-row bias.
                 let mm = mm_dispatch(
                     ctx,
@@ -237,21 +229,14 @@ impl NavPredictorGpu {
                         half_b: false,
                     },
                 )?);
-                let bg = ctx.bind_group(
-                    "navpred upsample",
-                    &up_pl,
-                    vec![
-                        (1, pool.binding_range(zz, 2 * wb * cw, 3 * cw)?),
-                        (4, pool.binding(o)),
-                        (5, pool.uniform_binding(uu)),
-                    ],
-                )?;
-                d.push(Dispatch {
-                    label: "navpred_upsample",
-                    pipeline: up_pl.clone(),
-                    bind_group: bg,
-                    workgroups: crate::gpu::flat_groups(3 * n * n),
-                });
+                d.push(
+                    up_k.dispatch(ctx)
+                        .label("navpred_upsample")
+                        .uniform("up", pool.uniform_binding(uu))
+                        .storage("x", pool.binding_range(zz, 2 * wb * cw, 3 * cw)?)
+                        .storage("y", pool.binding(o))
+                        .build(crate::gpu::flat_groups(3 * n * n))?,
+                );
             }
             Ok(d)
         };
