@@ -117,7 +117,7 @@ fn kernel_bindings_are_checked_by_name() {
     ok().storage("g", pool.binding(other))
         .build([1, 1, 1])
         .unwrap();
-    let err = |r: tinynav::Result<tinynav::gpu::Dispatch>| r.err().expect("refused").to_string();
+    let err = |r: tinynav::Result<tinynav::gpu::Dispatch>| r.expect_err("refused").to_string();
     let e = err(ok().storage("sq", pool.binding(other)).build([1, 1, 1]));
     assert!(e.contains("edt::edt_columns") && e.contains("`sq`"), "{e}");
     let e = err(ok().uniform("g", pool.uniform_binding(u)).build([1, 1, 1]));
