@@ -155,6 +155,288 @@ pub(crate) struct PipelineSpec<'a> {
     pub refine_basis: &'a [f32],
 }
 
+/// The frame's stages' dispatches in recording order, one list, and each stage's index range.
+fn in_stage_order(
+    stages: [Vec<Dispatch>; STAGES],
+) -> (Vec<Dispatch>, [std::ops::Range<usize>; STAGES]) {
+    let mut d = Vec::new();
+    let ranges = stages.map(|items| {
+        let s = d.len();
+        d.extend(items);
+        s..d.len()
+    });
+    (d, ranges)
+}
+
+/// The read-back buffer's size: the frame's outputs, each 256-byte aligned.
+fn readback_bytes(cells: usize, nc: u32, samples: u32) -> u64 {
+    let rb = |b: u64| b.div_ceil(256) * 256;
+    let f = |n: usize| n as u64 * 4;
+    rb(16)
+        + rb(f(3 * cells))
+        + 2 * rb(f(cells))
+        + rb((nc * samples) as u64 * 8)
+        + rb(nc as u64 * 64)
+        + rb(f(nc as usize))
+        + rb(4)
+        + rb(2 * 8 * 1024)
+}
+
+/// `navigator.wgsl`'s own tensors and uniforms (the glue between the stages).
+struct GlueTensors {
+    n_patches: u32,
+    patch_px: TensorId,
+    goal: TensorId,
+    goal_vel: TensorId,
+    contact_cap: usize,
+    contacts: TensorId,
+    /// In: the remembered cells; out (after `mark_contacts`): the depth's own occupied cells.
+    memory: TensorId,
+    nav_u: UniformId,
+    frame_u: UniformId,
+    cam_u: UniformId,
+    grid_u: UniformId,
+    sm_u: UniformId,
+}
+
+/// The stages' tensors the glue kernels read or write.
+struct GlueIo {
+    logits: TensorId,
+    bev: TensorId,
+    post: TensorId,
+    x: TensorId,
+}
+
+impl GlueTensors {
+    fn declare(
+        pb: &mut PoolBuilder,
+        cfg: &NavigatorConfig,
+        cells: usize,
+        n_patches: usize,
+    ) -> Self {
+        let contact_cap = cfg.collision_frames.max(1) as usize;
+        Self {
+            n_patches: n_patches as u32,
+            patch_px: pb.persistent("nav.patch_px", n_patches as u64 * 8),
+            goal: pb.activation("nav.goal", 16, 0, FOREVER),
+            goal_vel: pb.activation("nav.goal_vel", 16, 0, FOREVER),
+            contact_cap,
+            contacts: pb.input("nav.contacts", contact_cap as u64 * 8, FOREVER),
+            memory: pb.input("nav.memory", cells as u64 * 4, FOREVER),
+            nav_u: pb.uniform::<NavParams>("nav.params"),
+            frame_u: pb.uniform::<NavFrame>("nav.frame"),
+            cam_u: pb.uniform::<CameraParams>("nav.camera"),
+            grid_u: pb.uniform::<GridParams>("nav.grid"),
+            sm_u: pb.uniform::<SoftmaxParams>("nav.softmax"),
+        }
+    }
+
+    /// The fixed uniforms: sizes and constants, the camera, the grid, the grid softmax.
+    fn write_uniforms(
+        &self,
+        ctx: &GpuContext,
+        pool: &Pool,
+        cfg: &NavigatorConfig,
+        heads: &HeadsWeights,
+        grid_w: usize,
+    ) -> Result<()> {
+        let (cam, grid) = (cfg.geometry.camera, cfg.geometry.grid);
+        let cells = grid.cells() as u32;
+        pool.write_uniform(
+            ctx,
+            self.nav_u,
+            &NavParams {
+                n_patches: self.n_patches,
+                cells,
+                n_cand: cfg.candidates,
+                grid_w: grid_w as u32,
+                max_range: grid.x_max() - cam.position().x,
+                inv2s2: 1.0 / (2.0 * cfg.goal_sigma * cfg.goal_sigma),
+                residual_scale: heads.config.residual_scale,
+                contact_r2: cfg.collision_radius * cfg.collision_radius,
+                ..Default::default()
+            },
+        );
+        pool.write_uniform(ctx, self.cam_u, &cam.params());
+        pool.write_uniform(ctx, self.grid_u, &grid.params());
+        pool.write_uniform(
+            ctx,
+            self.sm_u,
+            &SoftmaxParams {
+                rows: 1,
+                len: cells,
+                stride: cells,
+                ..Default::default()
+            },
+        );
+        Ok(())
+    }
+
+    /// The glue dispatches: `mark_contacts`, `local_goal`, `bev_input`, the grid softmax and
+    /// `control_points`.
+    #[allow(clippy::too_many_arguments)]
+    fn dispatches(
+        &self,
+        ctx: &GpuContext,
+        pool: &Pool,
+        gt: &GeometryTensors,
+        io: &GlueIo,
+        decode: &DecodeTensors,
+        cells: usize,
+        nc: u32,
+    ) -> Result<[Dispatch; 5]> {
+        // Every navigator.wgsl entry reads `p`; each call binds the rest by name.
+        let glue = |entry: &'static str| -> Result<crate::gpu::KernelDispatch<'_>> {
+            Ok(ctx
+                .kernel(&SHADER, entry)?
+                .dispatch(ctx)
+                .uniform("p", pool.uniform_binding(self.nav_u)))
+        };
+        let b = |id: TensorId| pool.binding(id);
+        let u = |id: UniformId| pool.uniform_binding(id);
+        let mark = glue("mark_contacts")?
+            .uniform("fr", u(self.frame_u))
+            .uniform("grid", u(self.grid_u))
+            .storage("state", b(gt.edt.state))
+            .storage("contacts", b(self.contacts))
+            .storage("memory", b(self.memory))
+            .build(flat_groups(cells as u32))?;
+        // One workgroup: the argmax is a workgroup reduction.
+        let local_goal = glue("local_goal")?
+            .uniform("fr", u(self.frame_u))
+            .uniform("cam", u(self.cam_u))
+            .uniform("grid", u(self.grid_u))
+            .storage("logits", b(io.logits))
+            .storage("patch_px", b(self.patch_px))
+            .storage("goal", b(self.goal))
+            .storage("goal_vel", b(self.goal_vel))
+            .storage("depth", b(gt.depth))
+            .build([1, 1, 1])?;
+        let bev = glue("bev_input")?
+            .uniform("grid", u(self.grid_u))
+            .storage("goal", b(self.goal))
+            .storage("state", b(gt.edt.state))
+            .storage("bev", b(io.bev))
+            .build(flat_groups(cells as u32))?;
+        let softmax = ctx
+            .kernel(&SM_SHADER, "softmax")?
+            .dispatch(ctx)
+            .label("grid_softmax")
+            .uniform("p", u(self.sm_u))
+            .storage("x", b(io.post))
+            .build([1, 1, 1])?;
+        let cps = glue("control_points")?
+            .storage("goal", b(self.goal))
+            .storage("x", b(io.x))
+            .storage("ctrl", b(decode.ctrl))
+            .build(flat_groups(nc * 8))?;
+        Ok([mark, local_goal, bev, softmax, cps])
+    }
+}
+
+/// The decode stage's tensors and uniforms: control points, the refinement's basis (when on),
+/// samples, the critic's scores and pick.
+struct DecodeTensors {
+    ctrl: TensorId,
+    samples: TensorId,
+    bs_u: UniformId,
+    crit_grid_u: UniformId,
+    crit_u: UniformId,
+    /// The refinement's basis and uniform, when it is on.
+    refine: Option<(TensorId, UniformId)>,
+    scores: TensorId,
+    best: TensorId,
+}
+
+impl DecodeTensors {
+    fn declare(pb: &mut PoolBuilder, cfg: &NavigatorConfig) -> Self {
+        let nc = cfg.candidates;
+        let refining = cfg.refine_clearance > 0.0 && cfg.refine_iters > 0;
+        Self {
+            ctrl: pb.activation("nav.ctrl", nc as u64 * 8 * 8, 0, FOREVER),
+            samples: pb.activation("nav.samples", (nc * cfg.samples) as u64 * 8, 0, FOREVER),
+            bs_u: pb.uniform::<BsplineParams>("nav.bspline"),
+            crit_grid_u: pb.uniform::<GridParams>("nav.critic_grid"),
+            crit_u: pb.uniform::<CriticParams>("nav.critic"),
+            refine: refining.then(|| {
+                let basis = pb.input("nav.refine_basis", (cfg.samples * 8 * 4) as u64, FOREVER);
+                (basis, pb.uniform::<RefineParams>("nav.refine"))
+            }),
+            scores: pb.activation("nav.scores", nc as u64 * 4, 0, FOREVER),
+            best: pb.activation("nav.best", 4, 0, FOREVER),
+        }
+    }
+
+    /// The critic's uniforms and the refinement's (with its basis).
+    fn write_uniforms(
+        &self,
+        ctx: &GpuContext,
+        pool: &Pool,
+        cfg: &NavigatorConfig,
+        refine_basis: &[f32],
+    ) -> Result<()> {
+        let nc = cfg.candidates;
+        pool.write_uniform(ctx, self.crit_grid_u, &cfg.geometry.grid.params());
+        pool.write_uniform(
+            ctx,
+            self.crit_u,
+            &CriticParams::new(
+                nc,
+                cfg.samples,
+                1.0 / cfg.geometry.costmap.lambda_d,
+                cfg.critic_clearance,
+            )
+            .with_view_cost(cfg.critic_view_cost),
+        );
+        if let Some((basis, ru)) = self.refine {
+            let rp = RefineParams::new(nc, 8, cfg.samples, cfg.refine_iters, cfg.refine_clearance);
+            pool.write_uniform(ctx, ru, &rp);
+            pool.write(ctx, basis, refine_basis)?;
+        }
+        Ok(())
+    }
+
+    /// The decode stage: `cps` (the control points), the refinement when on, the B-spline and
+    /// the critic; with the critic's tensors (read back).
+    fn dispatches(
+        &self,
+        ctx: &GpuContext,
+        pool: &Pool,
+        gt: &GeometryTensors,
+        cfg: &NavigatorConfig,
+        cps: Dispatch,
+    ) -> Result<(CriticTensors, Vec<Dispatch>)> {
+        let nc = cfg.candidates;
+        let refine = match self.refine {
+            Some((basis, ru)) => {
+                let t = RefineTensors {
+                    basis,
+                    dist: gt.edt.dist,
+                    ctrl: self.ctrl,
+                };
+                Some(refine::dispatch(ctx, pool, self.crit_grid_u, ru, nc, &t)?)
+            }
+            None => None,
+        };
+        let bs = BsplineParams::new(nc, 8, cfg.samples);
+        let spline = bspline::dispatch(ctx, pool, self.bs_u, &bs, self.ctrl, self.samples)?;
+        let critic_t = CriticTensors {
+            samples: self.samples,
+            dist: gt.edt.dist,
+            state: gt.edt.state,
+            scores: self.scores,
+            best: self.best,
+            cost: gt.cost,
+        };
+        let crit = critic::dispatch(ctx, pool, self.crit_grid_u, self.crit_u, &critic_t)?;
+        let d = std::iter::once(cps)
+            .chain(refine)
+            .chain([spline, crit])
+            .collect();
+        Ok((critic_t, d))
+    }
+}
+
 impl GpuPipeline {
     pub(crate) fn new(
         ctx: Arc<GpuContext>,
@@ -165,12 +447,11 @@ impl GpuPipeline {
         let cfg = spec.cfg;
         let geo_cfg = &cfg.geometry;
         let cam = geo_cfg.camera;
-        let grid = geo_cfg.grid;
         let (iw, ih) = (
             cam.intrinsics.width as usize,
             cam.intrinsics.height as usize,
         );
-        let cells = grid.cells();
+        let cells = geo_cfg.grid.cells();
         let n_patches = spec.patch_pixels.len();
         let nc = cfg.candidates;
         let mut pb = PoolBuilder::new();
@@ -197,18 +478,8 @@ impl GpuPipeline {
         // `local_goal` (the next step) reads the depth along the soft arg-max ray.
         let local_goal_step = pb.step();
         pb.extend_to(geometry.tensors().depth, local_goal_step);
-        // 4. Glue tensors.
-        let patch_px = pb.persistent("nav.patch_px", n_patches as u64 * 8);
-        let goal = pb.activation("nav.goal", 16, 0, FOREVER);
-        let goal_vel = pb.activation("nav.goal_vel", 16, 0, FOREVER);
-        let contact_cap = cfg.collision_frames.max(1) as usize;
-        let contacts = pb.input("nav.contacts", contact_cap as u64 * 8, FOREVER);
-        // In: the remembered cells; out (after `mark_contacts`): the depth's own occupied cells.
-        let memory = pb.input("nav.memory", cells as u64 * 4, FOREVER);
-        let nav_u = pb.uniform::<NavParams>("nav.params");
-        let frame_u = pb.uniform::<NavFrame>("nav.frame");
-        let cam_u = pb.uniform::<CameraParams>("nav.camera");
-        let grid_u = pb.uniform::<GridParams>("nav.grid");
+        // 4. Glue tensors and uniforms.
+        let glue = GlueTensors::declare(&mut pb, cfg, cells, n_patches);
         // 5. Navigation predictor, grid softmax.
         let navpred = NavPredictorGpu::declare(&mut pb, heads)?;
         let post = *navpred
@@ -216,12 +487,11 @@ impl GpuPipeline {
             .outs
             .last()
             .ok_or_else(|| Error::config("heads", "np_steps is 0"))?;
-        let sm_u = pb.uniform::<SoftmaxParams>("nav.softmax");
         // 6. Generator on (P_K, [g_t, v]).
         // Side-conditioned candidates (when on): P's halves, from the `side_posterior` kernel.
         let side_t = (cfg.side_candidates > 0).then(|| SideTensors {
             post,
-            goal,
+            goal: glue.goal,
             left: pb.activation("nav.post_left", cells as u64 * 4, 0, FOREVER),
             right: pb.activation("nav.post_right", cells as u64 * 4, 0, FOREVER),
         });
@@ -230,28 +500,15 @@ impl GpuPipeline {
             heads,
             spec.schedule,
             nc,
-            Some((post, goal_vel)),
+            Some((post, glue.goal_vel)),
             side_t.map(|t| SidePosteriors {
                 left: t.left,
                 right: t.right,
                 per_side: cfg.side_candidates,
             }),
         )?;
-        // 7. Control points, B-spline, critic.
-        let ctrl = pb.activation("nav.ctrl", nc as u64 * 8 * 8, 0, FOREVER);
-        let samples_bytes = (nc * cfg.samples) as u64 * 8;
-        let samples = pb.activation("nav.samples", samples_bytes, 0, FOREVER);
-        let bs_u = pb.uniform::<BsplineParams>("nav.bspline");
-        let crit_grid_u = pb.uniform::<GridParams>("nav.critic_grid");
-        let crit_u = pb.uniform::<CriticParams>("nav.critic");
-        // The clearance refinement (when on) between the control points and the B-spline.
-        let refining = cfg.refine_clearance > 0.0 && cfg.refine_iters > 0;
-        let refine_decl = refining.then(|| {
-            let basis = pb.input("nav.refine_basis", (cfg.samples * 8 * 4) as u64, FOREVER);
-            (basis, pb.uniform::<RefineParams>("nav.refine"))
-        });
-        let scores = pb.activation("nav.scores", nc as u64 * 4, 0, FOREVER);
-        let best = pb.activation("nav.best", 4, 0, FOREVER);
+        // 7. Control points, (refinement,) B-spline, critic.
+        let decode = DecodeTensors::declare(&mut pb, cfg);
         let timer_decl = if ctx.has_timestamps() {
             // The dispatch count is known only after binding (267 at the defaults); the timer
             // is declared for an upper bound and used only if the frame fits.
@@ -259,18 +516,7 @@ impl GpuPipeline {
         } else {
             None
         };
-        let rb = |b: u64| b.div_ceil(256) * 256;
-        let f = |n: usize| n as u64 * 4;
-        pb.readback(
-            rb(16)
-                + rb(f(3 * cells))
-                + 2 * rb(f(cells))
-                + rb(samples_bytes)
-                + rb(nc as u64 * 64)
-                + rb(f(nc as usize))
-                + rb(4)
-                + rb(2 * 8 * 1024),
-        );
+        pb.readback(readback_bytes(cells, nc, cfg.samples));
         let pool = pb.build(&ctx)?;
 
         // Bind.
@@ -283,161 +529,39 @@ impl GpuPipeline {
         let navpred = navpred.bind(&ctx, &pool)?;
         let generator = generator.bind(&ctx, &pool)?;
         let pix: Vec<f32> = spec.patch_pixels.iter().flat_map(|p| [p.x, p.y]).collect();
-        pool.write(&ctx, patch_px, &pix)?;
-        let range = grid.x_max() - cam.position().x;
-        pool.write_uniform(
-            &ctx,
-            nav_u,
-            &NavParams {
-                n_patches: n_patches as u32,
-                cells: cells as u32,
-                n_cand: nc,
-                grid_w: gw as u32,
-                max_range: range,
-                inv2s2: 1.0 / (2.0 * cfg.goal_sigma * cfg.goal_sigma),
-                residual_scale: heads.config.residual_scale,
-                contact_r2: cfg.collision_radius * cfg.collision_radius,
-                ..Default::default()
-            },
-        );
-        pool.write_uniform(&ctx, cam_u, &cam.params());
-        pool.write_uniform(&ctx, grid_u, &grid.params());
-        pool.write_uniform(&ctx, crit_grid_u, &grid.params());
-        pool.write_uniform(
-            &ctx,
-            sm_u,
-            &SoftmaxParams {
-                rows: 1,
-                len: cells as u32,
-                stride: cells as u32,
-                ..Default::default()
-            },
-        );
-        let bs = BsplineParams::new(nc, 8, cfg.samples);
-        pool.write_uniform(&ctx, bs_u, &bs);
-        pool.write_uniform(
-            &ctx,
-            crit_u,
-            &CriticParams::new(
-                nc,
-                cfg.samples,
-                1.0 / geo_cfg.costmap.lambda_d,
-                cfg.critic_clearance,
-            )
-            .with_view_cost(cfg.critic_view_cost),
-        );
+        pool.write(&ctx, glue.patch_px, &pix)?;
+        glue.write_uniforms(&ctx, &pool, cfg, heads, gw)?;
+        decode.write_uniforms(&ctx, &pool, cfg, spec.refine_basis)?;
         let gt: &GeometryTensors = geometry.tensors();
-        // Every navigator.wgsl entry reads `p`; each call binds the rest by name.
-        let glue = |entry: &'static str| -> Result<crate::gpu::KernelDispatch<'_>> {
-            Ok(ctx
-                .kernel(&SHADER, entry)?
-                .dispatch(&ctx)
-                .uniform("p", pool.uniform_binding(nav_u)))
+        let io = GlueIo {
+            logits: egress.io.logits,
+            bev: navpred.io.input,
+            post,
+            x: generator.io.x,
         };
-        let b = |id: TensorId| pool.binding(id);
-        let u = |id: UniformId| pool.uniform_binding(id);
-        let mark = glue("mark_contacts")?
-            .uniform("fr", u(frame_u))
-            .uniform("grid", u(grid_u))
-            .storage("state", b(gt.edt.state))
-            .storage("contacts", b(contacts))
-            .storage("memory", b(memory))
-            .build(flat_groups(cells as u32))?;
-        // One workgroup: the argmax is a workgroup reduction.
-        let local_goal = glue("local_goal")?
-            .uniform("fr", u(frame_u))
-            .uniform("cam", u(cam_u))
-            .uniform("grid", u(grid_u))
-            .storage("logits", b(egress.io.logits))
-            .storage("patch_px", b(patch_px))
-            .storage("goal", b(goal))
-            .storage("goal_vel", b(goal_vel))
-            .storage("depth", b(gt.depth))
-            .build([1, 1, 1])?;
-        let bev = glue("bev_input")?
-            .uniform("grid", u(grid_u))
-            .storage("goal", b(goal))
-            .storage("state", b(gt.edt.state))
-            .storage("bev", b(navpred.io.input))
-            .build(flat_groups(cells as u32))?;
-        let softmax = ctx
-            .kernel(&SM_SHADER, "softmax")?
-            .dispatch(&ctx)
-            .label("grid_softmax")
-            .uniform("p", u(sm_u))
-            .storage("x", b(post))
-            .build([1, 1, 1])?;
-        let cps = glue("control_points")?
-            .storage("goal", b(goal))
-            .storage("x", b(generator.io.x))
-            .storage("ctrl", b(ctrl))
-            .build(flat_groups(nc * 8))?;
-        let refine = match refine_decl {
-            Some((basis, ru)) => {
-                let rp =
-                    RefineParams::new(nc, 8, cfg.samples, cfg.refine_iters, cfg.refine_clearance);
-                pool.write_uniform(&ctx, ru, &rp);
-                pool.write(&ctx, basis, spec.refine_basis)?;
-                let t = RefineTensors {
-                    basis,
-                    dist: gt.edt.dist,
-                    ctrl,
-                };
-                Some(refine::dispatch(&ctx, &pool, crit_grid_u, ru, nc, &t)?)
-            }
+        let [mark, local_goal, bev, softmax, cps] =
+            glue.dispatches(&ctx, &pool, gt, &io, &decode, cells, nc)?;
+        let side_d = match &side_t {
+            Some(t) => Some(sides::dispatch(&ctx, &pool, glue.grid_u, t)?),
             None => None,
         };
-        let spline = bspline::dispatch(&ctx, &pool, bs_u, &bs, ctrl, samples)?;
-        let critic_t = CriticTensors {
-            samples,
-            dist: gt.edt.dist,
-            state: gt.edt.state,
-            scores,
-            best,
-            cost: gt.cost,
-        };
-        let crit = critic::dispatch(&ctx, &pool, crit_grid_u, crit_u, &critic_t)?;
+        let (critic_t, decode_d) = decode.dispatches(&ctx, &pool, gt, cfg, cps)?;
 
-        let mut d: Vec<Dispatch> = Vec::new();
-        let mut ranges: Vec<std::ops::Range<usize>> = Vec::new();
-        let mut stage = |d: &mut Vec<Dispatch>, items: Vec<Dispatch>| {
-            let s = d.len();
-            d.extend(items);
-            ranges.push(s..d.len());
-        };
-        let geo_d = geometry.dispatches().to_vec();
+        // Recording order: geometry (+ the contacts after the occupancy), encoder, egress
+        // (+ local goal), navpred (+ BEV, softmax), generator (after the side posteriors),
+        // decode + critic. Timings are reported in STAGES order below.
+        let geo_d = geometry.dispatches();
         let mut geo_all = geo_d[..2].to_vec();
         geo_all.push(mark);
         geo_all.extend_from_slice(&geo_d[2..]);
-        // Recording order: geometry, encoder, egress (+ local goal), navpred (+ BEV, softmax),
-        // generator, decode + critic. Timings are reported in STAGES order below.
-        stage(&mut d, geo_all);
-        stage(&mut d, enc.dispatches);
         let mut eg = egress.dispatches;
         eg.push(local_goal);
-        stage(&mut d, eg);
         let mut np = vec![bev];
         np.extend(navpred.dispatches);
         np.push(softmax);
-        stage(&mut d, np);
-        let side_d = match &side_t {
-            Some(t) => Some(sides::dispatch(&ctx, &pool, grid_u, t)?),
-            None => None,
-        };
-        stage(
-            &mut d,
-            side_d.into_iter().chain(generator.dispatches).collect(),
-        );
-        stage(
-            &mut d,
-            std::iter::once(cps)
-                .chain(refine)
-                .chain([spline, crit])
-                .collect(),
-        );
-        let [geo_r, enc_r, eg_r, np_r, gen_r, cr_r]: [std::ops::Range<usize>; STAGES] = ranges
-            .try_into()
-            .map_err(|_| Error::Pool("stage ranges".into()))?;
+        let gen_d = side_d.into_iter().chain(generator.dispatches).collect();
+        let (d, [geo_r, enc_r, eg_r, np_r, gen_r, cr_r]) =
+            in_stage_order([geo_all, enc.dispatches, eg, np, gen_d, decode_d]);
         let timer = match timer_decl {
             Some(t) if d.len() <= 1024 => Some(t.build(&ctx)?),
             _ => None,
@@ -449,12 +573,12 @@ impl GpuPipeline {
             egress: egress.io,
             navpred: navpred.io,
             sampler: generator.io.sampler,
-            frame_u,
-            contacts,
-            contact_cap,
-            memory,
-            goal,
-            ctrl,
+            frame_u: glue.frame_u,
+            contacts: glue.contacts,
+            contact_cap: glue.contact_cap,
+            memory: glue.memory,
+            goal: glue.goal,
+            ctrl: decode.ctrl,
             critic: critic_t,
             dispatches: d,
             stage_ranges: [enc_r, eg_r, geo_r, np_r, gen_r, cr_r],
