@@ -211,104 +211,15 @@ impl GpuEncoder {
         src: Option<(usize, usize)>,
         precision: Precision,
     ) -> Result<EncoderDecl> {
-        if precision == Precision::Bf16Weights {
-            return Err(Error::config(
-                "encoder precision",
-                "Bf16Weights is a CPU-backend option; the GPU backend offers F16Weights",
-            ));
-        }
-        let half = precision == Precision::F16Weights;
-        if half && !ctx.has_f16() {
-            return Err(Error::config(
-                "encoder precision",
-                format!(
-                    "f16 weights need SHADER_F16, which {} lacks",
-                    ctx.describe()
-                ),
-            ));
-        }
-        w.validate()?;
+        check_declare(ctx, w, size, src, precision)?;
         let c = w.config.clone();
-        size.validate(c.patch)?;
-        if let Some((sw, sh)) = src
-            && (sw == 0 || sh == 0 || sw > 16384 || sh > 16384)
-        {
-            return Err(Error::InvalidInput {
-                what: "source image size",
-                reason: format!("{sw}×{sh}"),
-            });
-        }
-        let (d, hid, hd, nh, p) = (c.dim, c.mlp_hidden, c.head_dim(), c.heads, c.patch);
+        let (d, hid, p) = (c.dim, c.mlp_hidden, c.patch);
         let (gh, gw) = size.grid(p);
         let np = gh * gw;
         let t = np + 1;
-        let f = |n: usize| (n * 4) as u64;
-        let mut persist: Vec<(TensorId, Vec<u8>)> = Vec::new();
-        let mut half_ids: Vec<TensorId> = Vec::new();
-        // Matmul weights (`.wT`) are stored in f16 for `Precision::F16Weights`; the small vectors
-        // (biases, norms, LayerScale, position table) stay f32.
-        let mut wt = |pb: &mut PoolBuilder, name: String, data: Vec<f32>| {
-            let as_f16 = half && name.ends_with(".wT");
-            let mut bytes: Vec<u8> = if as_f16 {
-                data.iter()
-                    .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
-                    .collect()
-            } else {
-                bytemuck::cast_slice(&data).to_vec()
-            };
-            bytes.resize(bytes.len().div_ceil(4) * 4, 0);
-            let id = pb.persistent(name, bytes.len() as u64);
-            if as_f16 {
-                half_ids.push(id);
-            }
-            persist.push((id, bytes));
-            id
-        };
-        // Persistent: weights (transposed Linear weights) and the position table for this size.
-        let pos = posembed::interpolate(&w.pos, c.pos_grid, d, gh, gw, c.pos_recipe);
-        let pos_t = wt(pb, "encoder.pos".into(), pos);
-        let cls_t = wt(pb, "encoder.cls".into(), w.cls.clone());
         let kp = 3 * p * p;
-        let patch_w = wt(pb, "encoder.patch.wT".into(), transpose(&w.patch_w, d, kp));
-        let patch_b = wt(pb, "encoder.patch.b".into(), w.patch_b.clone());
-        struct Bw {
-            n1w: TensorId,
-            n1b: TensorId,
-            qkv_w: TensorId,
-            qkv_b: TensorId,
-            proj_w: TensorId,
-            proj_b: TensorId,
-            ls1: TensorId,
-            n2w: TensorId,
-            n2b: TensorId,
-            fc1_w: TensorId,
-            fc1_b: TensorId,
-            fc2_w: TensorId,
-            fc2_b: TensorId,
-            ls2: TensorId,
-        }
-        let mut bws = Vec::new();
-        for (i, b) in w.blocks.iter().enumerate() {
-            let n = |s: &str| format!("encoder.block{i}.{s}");
-            bws.push(Bw {
-                n1w: wt(pb, n("norm1.w"), b.norm1_w.clone()),
-                n1b: wt(pb, n("norm1.b"), b.norm1_b.clone()),
-                qkv_w: wt(pb, n("qkv.wT"), transpose(&b.qkv_w, 3 * d, d)),
-                qkv_b: wt(pb, n("qkv.b"), b.qkv_b.clone()),
-                proj_w: wt(pb, n("proj.wT"), transpose(&b.proj_w, d, d)),
-                proj_b: wt(pb, n("proj.b"), b.proj_b.clone()),
-                ls1: wt(pb, n("ls1"), b.ls1.clone()),
-                n2w: wt(pb, n("norm2.w"), b.norm2_w.clone()),
-                n2b: wt(pb, n("norm2.b"), b.norm2_b.clone()),
-                fc1_w: wt(pb, n("fc1.wT"), transpose(&b.fc1_w, hid, d)),
-                fc1_b: wt(pb, n("fc1.b"), b.fc1_b.clone()),
-                fc2_w: wt(pb, n("fc2.wT"), transpose(&b.fc2_w, d, hid)),
-                fc2_b: wt(pb, n("fc2.b"), b.fc2_b.clone()),
-                ls2: wt(pb, n("ls2"), b.ls2.clone()),
-            });
-        }
-        let norm_w = wt(pb, "encoder.norm.w".into(), w.norm_w.clone());
-        let norm_b = wt(pb, "encoder.norm.b".into(), w.norm_b.clone());
+        let f = |n: usize| (n * 4) as u64;
+        let wts = WeightIds::declare(pb, w, (gh, gw), precision == Precision::F16Weights);
 
         // Activations. Steps: preprocess, patchify, patch matmul, then one per block; the block
         // tensors live until the last block.
@@ -325,12 +236,14 @@ impl GpuEncoder {
         let pixels = pb.input("encoder.pixels", f(3 * size.height * size.width), s_patch);
         let patches = pb.activation("encoder.patches", f(np * kp), s_patch, s_mm);
         let x = pb.activation("encoder.x", f(t * d), s_mm, s_last);
-        let xn = pb.activation("encoder.xn", f(t * d), s_first, s_last);
-        let qkv = pb.activation("encoder.qkv", f(t * 3 * d), s_first, s_last);
-        let kt = pb.activation("encoder.kT", f(t * d), s_first, s_last);
-        let s = pb.activation("encoder.scores", f(nh * t * t), s_first, s_last);
-        let attn = pb.activation("encoder.attn", f(t * d), s_first, s_last);
-        let hbuf = pb.activation("encoder.mlp", f(t * hid), s_first, s_last);
+        let block = BlockActs {
+            xn: pb.activation("encoder.xn", f(t * d), s_first, s_last),
+            qkv: pb.activation("encoder.qkv", f(t * 3 * d), s_first, s_last),
+            kt: pb.activation("encoder.kT", f(t * d), s_first, s_last),
+            scores: pb.activation("encoder.scores", f(c.heads * t * t), s_first, s_last),
+            attn: pb.activation("encoder.attn", f(t * d), s_first, s_last),
+            mlp: pb.activation("encoder.mlp", f(t * hid), s_first, s_last),
+        };
         let out = pb.activation("encoder.tokens", f(np * d), s_first, FOREVER);
         let taps: Vec<TensorId> = c
             .taps
@@ -338,176 +251,54 @@ impl GpuEncoder {
             .map(|i| pb.activation(format!("encoder.tap{i}"), f(np * d), s_first, FOREVER))
             .collect();
 
-        let ep = EncoderParams {
-            patch_size: p as u32,
-            height: size.height as u32,
-            width: size.width as u32,
-            grid_w: gw as u32,
-            n_patches: np as u32,
-            tokens: t as u32,
-            dim: d as u32,
-            ..Default::default()
+        let mut ops = OpList {
+            pb,
+            ep: EncoderParams {
+                patch_size: p as u32,
+                height: size.height as u32,
+                width: size.width as u32,
+                grid_w: gw as u32,
+                n_patches: np as u32,
+                tokens: t as u32,
+                dim: d as u32,
+                ..Default::default()
+            },
+            dim: d,
+            eps: c.eps,
+            half_ids: &wts.half_ids,
+            ops: Vec::new(),
         };
-        let mut ops = Vec::new();
         if let (Some(rgb), Some(srcsz)) = (rgb, src) {
             let pp = PreprocessParams::new(srcsz, (size.width, size.height));
-            ops.push(Op::Pre {
-                u: pb.uniform::<PreprocessParams>("pre"),
+            let u = ops.pb.uniform::<PreprocessParams>("pre");
+            ops.ops.push(Op::Pre {
+                u,
                 p: pp,
                 rgb,
                 out: pixels,
             });
         }
-        let pixel_start = ops.len();
-        let glue =
-            |pb: &mut PoolBuilder, entry: &'static str, n: usize, io: [TensorId; 4]| Op::Glue {
-                entry,
-                u: pb.uniform::<EncoderParams>(entry),
-                p: ep,
-                n: n as u32,
-                io,
-            };
-        ops.push(glue(
-            pb,
-            "patchify",
-            np * kp,
-            [pixels, patches, patches, patches],
-        ));
-        let mm = |pb: &mut PoolBuilder,
-                  p: MatmulParams,
-                  batches: usize,
-                  abc: [TensorId; 3],
-                  bias: Option<TensorId>,
-                  gamma: Option<TensorId>| {
-            let [a, b, cc] = abc;
-            Op::Mm {
-                u: pb.uniform::<MatmulParams>("matmul"),
-                p: MatmulParams {
-                    has_bias: bias.is_some() as u32,
-                    ..p
-                },
-                batches: batches as u32,
-                a,
-                b,
-                c: cc,
-                bias: bias.unwrap_or(b),
-                gamma: gamma.unwrap_or(b),
-                half: half_ids.contains(&b),
-            }
-        };
-        let dense =
-            |m: usize, n: usize, k: usize| MatmulParams::dense(m as u32, n as u32, k as u32);
-        ops.push(mm(
-            pb,
+        let pixel_start = ops.ops.len();
+        ops.glue("patchify", np * kp, [pixels, patches, patches, patches]);
+        ops.mm(
             MatmulParams {
                 off_c: d as u32,
                 ..dense(np, d, kp)
             },
             1,
-            [patches, patch_w, x],
-            Some(patch_b),
+            [patches, wts.patch_w, x],
+            Some(wts.patch_b),
             None,
-        ));
-        ops.push(glue(pb, "embed", t * d, [x, x, pos_t, cls_t]));
-        let ln = |pb: &mut PoolBuilder,
-                  rows: usize,
-                  skip: usize,
-                  x: TensorId,
-                  y: TensorId,
-                  w: TensorId,
-                  b: TensorId| Op::Ln {
-            u: pb.uniform::<LayerNormParams>("layernorm"),
-            p: LayerNormParams {
-                rows: rows as u32,
-                dim: d as u32,
-                eps: c.eps,
-                in_off: (skip * d) as u32,
-                in_stride: d as u32,
-                out_off: 0,
-                out_stride: d as u32,
-                ..Default::default()
-            },
-            x,
-            y,
-            w,
-            b,
-        };
-        let scale = 1.0 / (hd as f32).sqrt();
-        for (bi, bw) in bws.iter().enumerate() {
-            ops.push(ln(pb, t, 0, x, xn, bw.n1w, bw.n1b));
-            ops.push(mm(
-                pb,
-                dense(t, 3 * d, d),
-                1,
-                [xn, bw.qkv_w, qkv],
-                Some(bw.qkv_b),
-                None,
-            ));
-            ops.push(glue(pb, "transpose_k", t * d, [qkv, kt, kt, kt]));
-            let scores = MatmulParams {
-                lda: (3 * d) as u32,
-                batch_a: hd as u32,
-                batch_b: (hd * t) as u32,
-                batch_c: (t * t) as u32,
-                alpha: scale,
-                ..dense(t, t, hd)
-            };
-            ops.push(mm(pb, scores, nh, [qkv, kt, s], None, None));
-            ops.push(Op::Sm {
-                u: pb.uniform::<SoftmaxParams>("softmax"),
-                p: SoftmaxParams {
-                    rows: (nh * t) as u32,
-                    len: t as u32,
-                    stride: t as u32,
-                    ..Default::default()
-                },
-                x: s,
-            });
-            let pv = MatmulParams {
-                ldb: (3 * d) as u32,
-                ldc: d as u32,
-                off_b: (2 * d) as u32,
-                batch_a: (t * t) as u32,
-                batch_b: hd as u32,
-                batch_c: hd as u32,
-                ..dense(t, hd, t)
-            };
-            ops.push(mm(pb, pv, nh, [s, qkv, attn], None, None));
-            let res = MatmulParams {
-                epilogue: Epilogue::ScaledResidual as u32,
-                ..dense(t, d, d)
-            };
-            ops.push(mm(
-                pb,
-                res,
-                1,
-                [attn, bw.proj_w, x],
-                Some(bw.proj_b),
-                Some(bw.ls1),
-            ));
-            ops.push(ln(pb, t, 0, x, xn, bw.n2w, bw.n2b));
-            let fc1 = MatmulParams {
-                epilogue: Epilogue::Gelu as u32,
-                ..dense(t, hid, d)
-            };
-            ops.push(mm(pb, fc1, 1, [xn, bw.fc1_w, hbuf], Some(bw.fc1_b), None));
-            let fc2 = MatmulParams {
-                epilogue: Epilogue::ScaledResidual as u32,
-                ..dense(t, d, hid)
-            };
-            ops.push(mm(
-                pb,
-                fc2,
-                1,
-                [hbuf, bw.fc2_w, x],
-                Some(bw.fc2_b),
-                Some(bw.ls2),
-            ));
+        );
+        ops.glue("embed", t * d, [x, x, wts.pos, wts.cls]);
+        for (bi, bw) in wts.blocks.iter().enumerate() {
+            ops.block(&c, t, x, bw, &block);
             if let Some(ti) = c.taps.iter().position(|&k| k == bi) {
-                ops.push(ln(pb, np, 1, x, taps[ti], norm_w, norm_b));
+                ops.ln(np, 1, x, taps[ti], wts.norm_w, wts.norm_b);
             }
         }
-        ops.push(ln(pb, np, 1, x, out, norm_w, norm_b));
+        ops.ln(np, 1, x, out, wts.norm_w, wts.norm_b);
+        let ops = ops.ops;
         Ok(EncoderDecl {
             grid: (gh, gw),
             rgb,
@@ -515,7 +306,7 @@ impl GpuEncoder {
             tokens: out,
             taps,
             pixel_start,
-            persist,
+            persist: wts.persist,
             ops,
         })
     }
@@ -585,6 +376,308 @@ impl GpuEncoder {
             },
             r.pass_ms,
         ))
+    }
+}
+
+/// Refuses a precision, weights, input size or source image the GPU encoder cannot run.
+fn check_declare(
+    ctx: &GpuContext,
+    w: &EncoderWeights,
+    size: InputSize,
+    src: Option<(usize, usize)>,
+    precision: Precision,
+) -> Result<()> {
+    if precision == Precision::Bf16Weights {
+        return Err(Error::config(
+            "encoder precision",
+            "Bf16Weights is a CPU-backend option; the GPU backend offers F16Weights",
+        ));
+    }
+    if precision == Precision::F16Weights && !ctx.has_f16() {
+        return Err(Error::config(
+            "encoder precision",
+            format!(
+                "f16 weights need SHADER_F16, which {} lacks",
+                ctx.describe()
+            ),
+        ));
+    }
+    w.validate()?;
+    size.validate(w.config.patch)?;
+    if let Some((sw, sh)) = src
+        && (sw == 0 || sh == 0 || sw > 16384 || sh > 16384)
+    {
+        return Err(Error::InvalidInput {
+            what: "source image size",
+            reason: format!("{sw}×{sh}"),
+        });
+    }
+    Ok(())
+}
+
+/// Dense row-major `m×k · k×n` matmul parameters.
+fn dense(m: usize, n: usize, k: usize) -> MatmulParams {
+    MatmulParams::dense(m as u32, n as u32, k as u32)
+}
+
+/// One block's weights in the pool.
+struct BlockWeights {
+    n1w: TensorId,
+    n1b: TensorId,
+    qkv_w: TensorId,
+    qkv_b: TensorId,
+    proj_w: TensorId,
+    proj_b: TensorId,
+    ls1: TensorId,
+    n2w: TensorId,
+    n2b: TensorId,
+    fc1_w: TensorId,
+    fc1_b: TensorId,
+    fc2_w: TensorId,
+    fc2_b: TensorId,
+    ls2: TensorId,
+}
+
+/// The encoder's persistent tensors (transposed Linear weights, the position table for this
+/// grid), the bytes each is written with, and which are f16.
+struct WeightIds {
+    pos: TensorId,
+    cls: TensorId,
+    patch_w: TensorId,
+    patch_b: TensorId,
+    blocks: Vec<BlockWeights>,
+    norm_w: TensorId,
+    norm_b: TensorId,
+    persist: Vec<(TensorId, Vec<u8>)>,
+    half_ids: Vec<TensorId>,
+}
+
+impl WeightIds {
+    /// Matmul weights (`.wT`) are stored in f16 with `half`; the small vectors (biases, norms,
+    /// LayerScale, position table) stay f32.
+    fn declare(
+        pb: &mut PoolBuilder,
+        w: &EncoderWeights,
+        (gh, gw): (usize, usize),
+        half: bool,
+    ) -> Self {
+        let c = &w.config;
+        let (d, hid, p) = (c.dim, c.mlp_hidden, c.patch);
+        let mut persist: Vec<(TensorId, Vec<u8>)> = Vec::new();
+        let mut half_ids: Vec<TensorId> = Vec::new();
+        let mut wt = |pb: &mut PoolBuilder, name: String, data: Vec<f32>| {
+            let as_f16 = half && name.ends_with(".wT");
+            let mut bytes: Vec<u8> = if as_f16 {
+                data.iter()
+                    .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
+                    .collect()
+            } else {
+                bytemuck::cast_slice(&data).to_vec()
+            };
+            bytes.resize(bytes.len().div_ceil(4) * 4, 0);
+            let id = pb.persistent(name, bytes.len() as u64);
+            if as_f16 {
+                half_ids.push(id);
+            }
+            persist.push((id, bytes));
+            id
+        };
+        let pos = posembed::interpolate(&w.pos, c.pos_grid, d, gh, gw, c.pos_recipe);
+        let pos = wt(pb, "encoder.pos".into(), pos);
+        let cls = wt(pb, "encoder.cls".into(), w.cls.clone());
+        let kp = 3 * p * p;
+        let patch_w = wt(pb, "encoder.patch.wT".into(), transpose(&w.patch_w, d, kp));
+        let patch_b = wt(pb, "encoder.patch.b".into(), w.patch_b.clone());
+        let mut blocks = Vec::new();
+        for (i, b) in w.blocks.iter().enumerate() {
+            let n = |s: &str| format!("encoder.block{i}.{s}");
+            blocks.push(BlockWeights {
+                n1w: wt(pb, n("norm1.w"), b.norm1_w.clone()),
+                n1b: wt(pb, n("norm1.b"), b.norm1_b.clone()),
+                qkv_w: wt(pb, n("qkv.wT"), transpose(&b.qkv_w, 3 * d, d)),
+                qkv_b: wt(pb, n("qkv.b"), b.qkv_b.clone()),
+                proj_w: wt(pb, n("proj.wT"), transpose(&b.proj_w, d, d)),
+                proj_b: wt(pb, n("proj.b"), b.proj_b.clone()),
+                ls1: wt(pb, n("ls1"), b.ls1.clone()),
+                n2w: wt(pb, n("norm2.w"), b.norm2_w.clone()),
+                n2b: wt(pb, n("norm2.b"), b.norm2_b.clone()),
+                fc1_w: wt(pb, n("fc1.wT"), transpose(&b.fc1_w, hid, d)),
+                fc1_b: wt(pb, n("fc1.b"), b.fc1_b.clone()),
+                fc2_w: wt(pb, n("fc2.wT"), transpose(&b.fc2_w, d, hid)),
+                fc2_b: wt(pb, n("fc2.b"), b.fc2_b.clone()),
+                ls2: wt(pb, n("ls2"), b.ls2.clone()),
+            });
+        }
+        let norm_w = wt(pb, "encoder.norm.w".into(), w.norm_w.clone());
+        let norm_b = wt(pb, "encoder.norm.b".into(), w.norm_b.clone());
+        Self {
+            pos,
+            cls,
+            patch_w,
+            patch_b,
+            blocks,
+            norm_w,
+            norm_b,
+            persist,
+            half_ids,
+        }
+    }
+}
+
+/// The activations every block reuses (the residual stream `x` aside).
+struct BlockActs {
+    xn: TensorId,
+    qkv: TensorId,
+    kt: TensorId,
+    scores: TensorId,
+    attn: TensorId,
+    mlp: TensorId,
+}
+
+/// The encoder's op list as it is declared: each op takes its uniform slot from the builder.
+struct OpList<'a> {
+    pb: &'a mut PoolBuilder,
+    ep: EncoderParams,
+    dim: usize,
+    eps: f32,
+    half_ids: &'a [TensorId],
+    ops: Vec<Op>,
+}
+
+impl OpList<'_> {
+    /// An `encoder.wgsl` entry over `n` items on `io` (src, dst, aux, aux2).
+    fn glue(&mut self, entry: &'static str, n: usize, io: [TensorId; 4]) {
+        let u = self.pb.uniform::<EncoderParams>(entry);
+        self.ops.push(Op::Glue {
+            entry,
+            u,
+            p: self.ep,
+            n: n as u32,
+            io,
+        });
+    }
+
+    /// `c = epilogue(a·b)` with an optional bias and LayerScale `gamma`.
+    fn mm(
+        &mut self,
+        p: MatmulParams,
+        batches: usize,
+        [a, b, c]: [TensorId; 3],
+        bias: Option<TensorId>,
+        gamma: Option<TensorId>,
+    ) {
+        let u = self.pb.uniform::<MatmulParams>("matmul");
+        self.ops.push(Op::Mm {
+            u,
+            p: MatmulParams {
+                has_bias: bias.is_some() as u32,
+                ..p
+            },
+            batches: batches as u32,
+            a,
+            b,
+            c,
+            bias: bias.unwrap_or(b),
+            gamma: gamma.unwrap_or(b),
+            half: self.half_ids.contains(&b),
+        });
+    }
+
+    /// LayerNorm of `rows` rows of `x` from row `skip` into `y`.
+    fn ln(&mut self, rows: usize, skip: usize, x: TensorId, y: TensorId, w: TensorId, b: TensorId) {
+        let d = self.dim;
+        let u = self.pb.uniform::<LayerNormParams>("layernorm");
+        self.ops.push(Op::Ln {
+            u,
+            p: LayerNormParams {
+                rows: rows as u32,
+                dim: d as u32,
+                eps: self.eps,
+                in_off: (skip * d) as u32,
+                in_stride: d as u32,
+                out_off: 0,
+                out_stride: d as u32,
+                ..Default::default()
+            },
+            x,
+            y,
+            w,
+            b,
+        });
+    }
+
+    /// One transformer block on the residual stream `x` (`t` tokens): attention (QKV, K
+    /// transposed, scores, softmax, P·V, projection with LayerScale into `x`), then the MLP.
+    fn block(
+        &mut self,
+        c: &crate::encoder::EncoderConfig,
+        t: usize,
+        x: TensorId,
+        bw: &BlockWeights,
+        a: &BlockActs,
+    ) {
+        let (d, hid, hd, nh) = (c.dim, c.mlp_hidden, c.head_dim(), c.heads);
+        self.ln(t, 0, x, a.xn, bw.n1w, bw.n1b);
+        self.mm(
+            dense(t, 3 * d, d),
+            1,
+            [a.xn, bw.qkv_w, a.qkv],
+            Some(bw.qkv_b),
+            None,
+        );
+        self.glue("transpose_k", t * d, [a.qkv, a.kt, a.kt, a.kt]);
+        let scores = MatmulParams {
+            lda: (3 * d) as u32,
+            batch_a: hd as u32,
+            batch_b: (hd * t) as u32,
+            batch_c: (t * t) as u32,
+            alpha: 1.0 / (hd as f32).sqrt(),
+            ..dense(t, t, hd)
+        };
+        self.mm(scores, nh, [a.qkv, a.kt, a.scores], None, None);
+        let u = self.pb.uniform::<SoftmaxParams>("softmax");
+        self.ops.push(Op::Sm {
+            u,
+            p: SoftmaxParams {
+                rows: (nh * t) as u32,
+                len: t as u32,
+                stride: t as u32,
+                ..Default::default()
+            },
+            x: a.scores,
+        });
+        let pv = MatmulParams {
+            ldb: (3 * d) as u32,
+            ldc: d as u32,
+            off_b: (2 * d) as u32,
+            batch_a: (t * t) as u32,
+            batch_b: hd as u32,
+            batch_c: hd as u32,
+            ..dense(t, hd, t)
+        };
+        self.mm(pv, nh, [a.scores, a.qkv, a.attn], None, None);
+        let res = MatmulParams {
+            epilogue: Epilogue::ScaledResidual as u32,
+            ..dense(t, d, d)
+        };
+        self.mm(
+            res,
+            1,
+            [a.attn, bw.proj_w, x],
+            Some(bw.proj_b),
+            Some(bw.ls1),
+        );
+        self.ln(t, 0, x, a.xn, bw.n2w, bw.n2b);
+        let fc1 = MatmulParams {
+            epilogue: Epilogue::Gelu as u32,
+            ..dense(t, hid, d)
+        };
+        self.mm(fc1, 1, [a.xn, bw.fc1_w, a.mlp], Some(bw.fc1_b), None);
+        let fc2 = MatmulParams {
+            epilogue: Epilogue::ScaledResidual as u32,
+            ..dense(t, d, hid)
+        };
+        self.mm(fc2, 1, [a.mlp, bw.fc2_w, x], Some(bw.fc2_b), Some(bw.ls2));
     }
 }
 

@@ -375,3 +375,33 @@ def test_torchrun_two_processes_match_one(tmp_path):
     j1 = json.load(open(os.path.join(one_o, "heads.json")))
     j2 = json.load(open(os.path.join(two_o, "heads.json")))
     assert (j1["training"]["processes"], j2["training"]["processes"]) == (1, 2)
+
+
+def test_side_halves_and_target_sides_follow_the_runtime_split():
+    """`side_halves` is the batch twin of `navigator::sides::side_posterior` (cells within half a
+    cell of the line in both halves, each half scaled to the posterior's mass, a half under 2 % is
+    no way), `target_sides` the side of a target's middle."""
+    import torch
+    from tinynav_training.losses import Grid
+    from tinynav_training.train import side_halves, target_sides
+    g = Grid()
+    c = g.centres()
+    gen = torch.Generator().manual_seed(3)
+    p = torch.rand(3, 64, 64, generator=gen)
+    p[2].view(-1)[c[:, 1] > -0.1] = 0.0  # frame 2: nothing left of (or on) the line to (4, 0)
+    p = p / p.flatten(1).sum(-1).view(-1, 1, 1)
+    goal = torch.tensor([[4.0, 0.0], [3.0, 3.0], [4.0, 0.0]])
+    side = torch.tensor([1.0, -1.0, 1.0])
+    h, ok = side_halves(p, goal, g, side)
+    assert ok.tolist() == [True, True, False]
+    assert torch.allclose(h[:2].flatten(1).sum(-1), torch.ones(2), atol=1e-5)
+    dirv = goal / goal.norm(dim=-1, keepdim=True)
+    lat = side.view(-1, 1) * (dirv[:, :1] * c[:, 1] - dirv[:, 1:] * c[:, 0])
+    for b in range(2):
+        kept = h[b].flatten() > 0
+        assert bool((lat[b][kept] > -0.05 - 1e-6).all()) and bool((lat[b][~kept] <= -0.05 + 1e-6).all())
+    d = torch.zeros(1, 3, 12)
+    d[0, 0, [5, 7]] = 0.5  # control points 3-4 left of the line
+    d[0, 1, [5, 7]] = -0.5
+    d[0, 2, [5, 7]] = 0.01  # within 5 cm: both
+    assert target_sides(d, goal[:1], 1.0).tolist() == [[1.0, -1.0, 0.0]]

@@ -498,12 +498,43 @@ def generator_condition(heads, inp, b, posts, gen_input):
     return m.encode_posterior(posts[b].float())
 
 
+def side_halves(posts, goal, grid, side, min_mass=0.02):
+    """Twin of `navigator::sides::side_posterior` for a batch: (B, 64, 64) posteriors, (B, 2)
+    goals and (B,) sides (+1 left of the line robot -> g_t, -1 right) -> the halves, each scaled to
+    its posterior's mass, and (B,) whether the half is a way (holds >= `min_mass` of the mass;
+    where not, the caller keeps the whole)."""
+    c = grid.centres(posts.device)  # (cells, 2)
+    dirv = goal / goal.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+    d = side.view(-1, 1) * (dirv[:, :1] * c[:, 1].view(1, -1) - dirv[:, 1:] * c[:, 0].view(1, -1))
+    p = posts.flatten(1)
+    keep = (d > -0.5 * grid.res).float()
+    total, kept = p.sum(-1), (p * keep).sum(-1)
+    ok = (kept >= min_mass * total) & (kept > 0) & (goal.norm(dim=-1) > 0)
+    half = p * keep * (total / kept.clamp(min=1e-12)).view(-1, 1)
+    return half.view_as(posts), ok
+
+
+def target_sides(delta, goal, scale, near=0.05):
+    """(B, M, 12) normalised residuals, (B, 2) goals -> (B, M) side of each target's middle
+    (+1 left of the line to g_t, -1 right, 0 within `near` metres of it: both)."""
+    dirv = goal / goal.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+    mid = delta.view(*delta.shape[:2], 6, 2)[:, :, 2:4].mean(2) * scale  # control points 3-4
+    lat = dirv[:, None, 0] * mid[..., 1] - dirv[:, None, 1] * mid[..., 0]
+    return torch.where(lat.abs() < near, torch.zeros_like(lat), lat.sign())
+
+
 def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr=1e-3, bs=128, m_per=16,
-                    gen_input="posterior", velocity=True, name="generator"):
+                    gen_input="posterior", velocity=True, name="generator", side_p=0.0):
     """x0-prediction MSE over t in {0..9} against `m_per` targets per frame (all of a frame's 16
     posterior targets, each with its own noise and step), + lambda_c times the mean costmap along
     the decoded prediction. Ablations: `gen_input="occupancy"` (conditioned on the occupancy map),
-    `velocity=False` (zeros for (v, w))."""
+    `velocity=False` (zeros for (v, w)).
+
+    With `side_p` > 0, that share of the frames is conditioned as the runtime's side candidates
+    are (`navigator::sides`): on the half of the posterior left or right of the line to g_t (a
+    side drawn at random), against the frame's targets whose middle lies on that side (drawn with
+    replacement to `m_per`); a frame whose half holds no way, or whose targets are all on the
+    other side, keeps the whole posterior and all its targets."""
     m = heads.generator
     sch = DdpmSchedule(10, 10)
     basis = basis_matrix(8, 32)
@@ -517,16 +548,36 @@ def train_generator(heads, inp, tr, targets, epochs, work, gen, lam_c, scale, lr
         else:
             pick = torch.randint(deltas.shape[1], (n, m_per), generator=gen)
         x0 = deltas[b.view(-1, 1), pick].reshape(n, m_per, 12)
+        half = None
+        if side_p > 0 and gen_input == "posterior":
+            goal_b = t["local_goal"][b]
+            side = torch.where(torch.rand(n, generator=gen) < 0.5, 1.0, -1.0)
+            on = torch.rand(n, generator=gen) < side_p
+            halves, ok = side_halves(posts[b].float(), goal_b, inp.grid, side)
+            match = (target_sides(x0, goal_b, scale) * side.view(-1, 1)) >= 0
+            use = on & ok & match.any(-1)
+            if use.any():
+                rows = torch.nonzero(use).view(-1)
+                pick2 = torch.multinomial(match[rows].float(), m_per, replacement=True, generator=gen)
+                x0[rows] = torch.gather(x0[rows], 1, pick2.unsqueeze(-1).expand(-1, -1, 12))
+                half = (use, halves)
         # A step per target (not per frame): every frame sees the whole schedule each batch.
         step = torch.randint(10, (n, m_per), generator=gen)
         noise = torch.randn(x0.shape, generator=gen)
         if sel is not None:
             # The whole batch's draws (every rank the same), then this rank's rows.
             b, x0, step, noise = b[sel], x0[sel], step[sel], noise[sel]
+            if half is not None:
+                half = (half[0][sel], half[1][sel])
             n = len(b)
         xt = sch.add_noise(x0.reshape(n * m_per, 12), noise.reshape(n * m_per, 12), step.reshape(-1))
         xt = xt.view(n, m_per, 12)
-        code = generator_condition(heads, inp, b, posts, gen_input)
+        if half is None:
+            code = generator_condition(heads, inp, b, posts, gen_input)
+        else:
+            use, halves = half
+            cond = torch.where(use.view(-1, 1, 1), halves, posts[b].float())
+            code = heads.generator.encode_posterior(cond)
         goal, vel = t["local_goal"][b], t["velocity"][b]
         if not velocity:
             vel = torch.zeros_like(vel)
@@ -773,6 +824,10 @@ def main(argv=None):
     ap.add_argument("--mode-min-peak", type=float, default=0.01,
                     help="posterior modes: 80 %% of a mode's inner cells hold at least this fraction of max P")
     ap.add_argument("--max-routes", type=int, default=4, help="route labels per frame (distinct routes to g_t)")
+    ap.add_argument("--side-conditioning", type=float, default=0.0,
+                    help="share of the generator's training frames conditioned on one half of the posterior "
+                         "(left/right of the line to g_t) against that side's targets, as the runtime's side "
+                         "candidates are (0 = off)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--data-wall-s", type=float, default=None, help="wall time of the export (recorded)")
     ap.add_argument("--loss-png", default=None)
@@ -875,7 +930,8 @@ def main(argv=None):
     heads.train()
     t = time.time()
     st_gen = train_generator(heads, inp, tr, targets, E(a.epochs_generator), a.work, gen, a.lambda_c_gen,
-                             scale, gen_input=a.generator_input, velocity=not a.no_velocity)
+                             scale, gen_input=a.generator_input, velocity=not a.no_velocity,
+                             side_p=a.side_conditioning)
     heads.generator.load_state_dict(st_gen["model"])
     walls["generator_s"] = st_gen.get("wall", time.time() - t)
     heads.eval()
@@ -915,6 +971,7 @@ def main(argv=None):
         "loss_weights": {"lambda_theta": a.lambda_theta, "lambda_c_navpred": a.lambda_c_np,
                          "lambda_c_generator": a.lambda_c_gen},
         "posterior_paths_per_frame": a.paths,
+        "side_conditioning": a.side_conditioning,
         "posterior_mode_test": mode_test,
         # The route supervision and the residual normalisation (scale = heads.residual_scale).
         "route_labels": {"max_routes": a.max_routes, "stretch": 1.3, "frames_by_route_count": labels["histogram"],
