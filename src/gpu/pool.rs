@@ -210,21 +210,10 @@ impl PoolBuilder {
         self.readback = self.readback.max(bytes);
     }
 
-    /// Plans the layout and creates the device buffers.
-    pub fn build(self, ctx: &GpuContext) -> Result<Pool> {
-        let limits = ctx.limits();
-        let align = (limits.min_storage_buffer_offset_alignment as u64).max(256);
-        let max_binding = limits.max_storage_buffer_binding_size;
-        let max_chunk = limits.max_buffer_size.min(1 << 31);
-        for r in &self.reqs {
-            if r.bytes > max_binding {
-                return Err(Error::Limit {
-                    limit: "max_storage_buffer_binding_size",
-                    have: max_binding,
-                    need: r.bytes,
-                });
-            }
-        }
+    /// The layout: persistent tensors bump-allocated into chunks of at most `max_chunk` bytes,
+    /// then the activations packed greedily by size into one region (two share bytes when their
+    /// step ranges do not overlap), every offset `align`ed.
+    fn plan(&self, align: u64, max_chunk: u64) -> Result<Layout> {
         // 1. Persistent tensors: bump allocation, new chunk when one is full.
         let mut slots: Vec<Option<Slot>> = vec![None; self.reqs.len()];
         let mut chunk_sizes: Vec<u64> = vec![0];
@@ -306,7 +295,37 @@ impl PoolBuilder {
                 });
             }
         }
-        let slots: Vec<Slot> = slots.into_iter().flatten().collect();
+        Ok(Layout {
+            slots: slots.into_iter().flatten().collect(),
+            chunk_sizes,
+            persistent,
+            act_end,
+            unshared,
+        })
+    }
+
+    /// Plans the layout and creates the device buffers.
+    pub fn build(self, ctx: &GpuContext) -> Result<Pool> {
+        let limits = ctx.limits();
+        let align = (limits.min_storage_buffer_offset_alignment as u64).max(256);
+        let max_binding = limits.max_storage_buffer_binding_size;
+        let max_chunk = limits.max_buffer_size.min(1 << 31);
+        for r in &self.reqs {
+            if r.bytes > max_binding {
+                return Err(Error::Limit {
+                    limit: "max_storage_buffer_binding_size",
+                    have: max_binding,
+                    need: r.bytes,
+                });
+            }
+        }
+        let Layout {
+            slots,
+            chunk_sizes,
+            persistent,
+            act_end,
+            unshared,
+        } = self.plan(align, max_chunk)?;
         let usage = wgpu::BufferUsages::STORAGE
             | wgpu::BufferUsages::COPY_DST
             | wgpu::BufferUsages::COPY_SRC
@@ -369,6 +388,15 @@ impl PoolBuilder {
             report,
         })
     }
+}
+
+/// A planned pool: every tensor's slot, the chunks' sizes and the totals of the memory report.
+struct Layout {
+    slots: Vec<Slot>,
+    chunk_sizes: Vec<u64>,
+    persistent: u64,
+    act_end: u64,
+    unshared: u64,
 }
 
 /// The built pool. Hands out bindings for tensors and writes/reads their bytes.
@@ -560,5 +588,59 @@ impl Pool {
             .to_vec();
         self.readback.unmap();
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The planner without a device: activations whose step ranges do not overlap share bytes,
+    /// overlapping ones never do, persistent tensors open a new chunk when one is full, and every
+    /// offset is aligned.
+    #[test]
+    fn plan_shares_disjoint_lifetimes_and_splits_full_chunks() {
+        let mut pb = PoolBuilder::new();
+        pb.set_no_reuse(false);
+        let w0 = pb.persistent("w0", 600);
+        let w1 = pb.persistent("w1", 600);
+        let l = pb.plan(256, 1024).unwrap();
+        let slot = |l: &Layout, t: TensorId| l.slots[t.0 as usize].clone();
+        assert_ne!(
+            slot(&l, w0).chunk,
+            slot(&l, w1).chunk,
+            "600 + 600 bytes (aligned to 256) do not fit one 1024-byte chunk"
+        );
+        let mut pb = PoolBuilder::new();
+        pb.set_no_reuse(false);
+        let a = pb.activation("a", 1000, 0, 1);
+        let b = pb.activation("b", 1000, 2, 3);
+        let c = pb.activation("c", 300, 1, 2);
+        let l = pb.plan(256, 1 << 20).unwrap();
+        let (sa, sb, sc) = (slot(&l, a), slot(&l, b), slot(&l, c));
+        assert_eq!(
+            (sa.chunk, sa.offset),
+            (sb.chunk, sb.offset),
+            "steps 0–1 and 2–3 share bytes"
+        );
+        let overlaps =
+            |x: &Slot, y: &Slot| x.offset < y.offset + y.bytes && y.offset < x.offset + x.bytes;
+        assert!(
+            !overlaps(&sa, &sc) && !overlaps(&sb, &sc),
+            "live at once: apart"
+        );
+        assert!(l.slots.iter().all(|s| s.offset % 256 == 0));
+        assert_eq!(l.act_end, 1024 + 512);
+        assert_eq!(l.unshared, 1024 + 1024 + 512);
+        pb.set_no_reuse(true);
+        let l = pb.plan(256, 1 << 20).unwrap();
+        assert_eq!(
+            l.act_end, l.unshared,
+            "no reuse: every activation has its own bytes"
+        );
+        assert!(
+            pb.plan(256, 1024).is_err(),
+            "activations over one chunk are a limit error"
+        );
     }
 }

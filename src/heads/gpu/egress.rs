@@ -8,7 +8,7 @@ use crate::gpu::{
 };
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV};
-use crate::nn::matmul::{MatmulOperands, dispatch as mm_dispatch};
+use crate::nn::matmul::{Epilogue, MatmulOperands, MatmulParams, dispatch as mm_dispatch};
 
 /// The egress head on the GPU for a `gh × gw` patch grid, over its own pool.
 pub struct EgressGpu {
@@ -54,13 +54,197 @@ impl EgressGpu {
         gw: usize,
         tokens: Option<TensorId>,
     ) -> Result<Declared<EgressIo>> {
-        use crate::nn::matmul::{Epilogue, MatmulParams};
         let c = &heads.config;
         let n = (gh * gw) as u32;
         let (w, hd) = (c.egress_width as u32, c.egress_hidden as u32);
         if n == 0 {
             return Err(Error::config("egress", "empty patch grid"));
         }
+        let ew = EgressWeights::declare(pb, heads, w);
+        let f = |v: u32| v as u64 * 4;
+        let tokens =
+            tokens.unwrap_or_else(|| pb.input("egress.tokens", f(n * c.token_dim as u32), FOREVER));
+        let goal_feat = pb.input("egress.goal_feat", f(c.goal_features as u32), FOREVER);
+        let patch_feat = pb.input("egress.patch_feat", f(n * c.patch_features as u32), FOREVER);
+        let x = pb.activation("egress.x", f(n * w), 0, FOREVER);
+        let xc = pb.activation("egress.xc", f(n * w), 0, FOREVER);
+        let dwo = pb.activation("egress.dw_out", f(n * w), 0, FOREVER);
+        let fa = pb.activation("egress.film_hidden", f(64), 0, FOREVER);
+        let film = pb.activation("egress.film", f(2 * w), 0, FOREVER);
+        let y = pb.activation("egress.pw_out", f(n * w), 0, FOREVER);
+        let q = pb.activation("egress.hidden", f(n * hd), 0, FOREVER);
+        let logits = pb.activation("egress.logits", f(n), 0, FOREVER);
+        let mms = egress_matmuls(c, n, w, hd);
+        let mm_u: Vec<UniformId> = mms
+            .iter()
+            .map(|_| pb.uniform::<MatmulParams>("egress.mm"))
+            .collect();
+        let glue_u = pb.uniform::<HeadsGlueParams>("egress.glue");
+        let conv_u = pb.uniform::<Conv2dParams>("egress.dw");
+        let dwp = Conv2dParams::new(w, w, gh as u32, gw as u32, 3, 1, w, false)?;
+        let io = EgressIo {
+            tokens,
+            goal_feat,
+            patch_feat,
+            logits,
+        };
+        let bind = move |ctx: &GpuContext, pool: &Pool| -> Result<Vec<Dispatch>> {
+            for (id, d) in &ew.uploads {
+                pool.write(ctx, *id, d)?;
+            }
+            for (p, u) in mms.iter().zip(&mm_u) {
+                pool.write_uniform(ctx, *u, p);
+            }
+            pool.write_uniform(
+                ctx,
+                glue_u,
+                &HeadsGlueParams {
+                    n,
+                    w,
+                    ..Default::default()
+                },
+            );
+            pool.write_uniform(ctx, conv_u, &dwp);
+            let b = |id: TensorId| pool.binding(id);
+            let mm = |i: usize,
+                      a: TensorId,
+                      (wt, bias): (TensorId, TensorId),
+                      cm: TensorId|
+             -> Result<Dispatch> {
+                let ops = MatmulOperands {
+                    a: b(a),
+                    b: b(wt),
+                    c: b(cm),
+                    bias: b(bias),
+                    gamma: b(ew.ones),
+                    half_b: false,
+                };
+                mm_dispatch(ctx, pool, "egress_matmul", mm_u[i], &mms[i], 1, ops)
+            };
+            let glue =
+                |entry: &'static str, film_t: TensorId, xc_t: TensorId| -> Result<Dispatch> {
+                    let k = ctx.kernel(&SHADER, entry)?;
+                    let mut d = k
+                        .dispatch(ctx)
+                        .uniform("p", pool.uniform_binding(glue_u))
+                        .storage("x", b(x))
+                        .storage("xc", b(xc_t));
+                    if k.uses("film") {
+                        d = d.storage("film", b(film_t));
+                    }
+                    d.build(crate::gpu::flat_groups(n * w))
+                };
+            let dw = ctx
+                .kernel(&CONV, "conv2d")?
+                .dispatch(ctx)
+                .label("egress_dw")
+                .uniform("p", pool.uniform_binding(conv_u))
+                .storage("x", b(xc))
+                .storage("wt", b(ew.dw_w))
+                .storage("bias", b(ew.dw_b))
+                .storage("y", b(dwo))
+                .build(crate::gpu::flat_groups(n * w))?;
+            Ok(vec![
+                mm(0, tokens, ew.tp, x)?,
+                mm(1, patch_feat, ew.geo, x)?,
+                mm(2, goal_feat, ew.f1, fa)?,
+                mm(3, fa, ew.f2, film)?,
+                glue("film_gelu", film, xc)?,
+                dw,
+                glue("add_transposed", film, dwo)?,
+                mm(4, x, ew.pw, y)?,
+                mm(5, y, ew.h1, q)?,
+                mm(6, q, ew.h2, logits)?,
+            ])
+        };
+        Ok(Declared::new(io, Box::new(bind)))
+    }
+
+    /// Logits over the patch grid (see [`HeadsWeights::egress`]).
+    pub fn run(
+        &self,
+        ctx: &GpuContext,
+        tokens: &[f32],
+        goal_feat: &[f32],
+        patch_feat: &[f32],
+    ) -> Result<Vec<f32>> {
+        let io = self.stage.io;
+        self.pool.write(ctx, io.tokens, tokens)?;
+        self.pool.write(ctx, io.goal_feat, goal_feat)?;
+        self.pool.write(ctx, io.patch_feat, patch_feat)?;
+        let r = submit_and_read(
+            ctx,
+            &self.pool,
+            |_| {},
+            &self.stage.dispatches,
+            None,
+            &[io.logits],
+        )?;
+        let v: Vec<f32> = bytemuck::cast_slice(&r.outputs[0]).to_vec();
+        Ok(v[..self.n].to_vec())
+    }
+}
+
+/// The head's seven matmuls in recording order: token and geometry projections (the latter
+/// added onto the former), the FiLM MLP on the goal features, the pointwise layer and the two
+/// head layers.
+fn egress_matmuls(c: &crate::heads::HeadsConfig, n: u32, w: u32, hd: u32) -> [MatmulParams; 7] {
+    let dense = MatmulParams::dense;
+    let gelu = Epilogue::Gelu as u32;
+    [
+        MatmulParams {
+            has_bias: 1,
+            ..dense(n, w, c.token_dim as u32)
+        },
+        MatmulParams {
+            has_bias: 1,
+            epilogue: Epilogue::ScaledResidual as u32,
+            ..dense(n, w, c.patch_features as u32)
+        },
+        MatmulParams {
+            has_bias: 1,
+            epilogue: gelu,
+            ..dense(1, 64, c.goal_features as u32)
+        },
+        MatmulParams {
+            has_bias: 1,
+            ..dense(1, 2 * w, 64)
+        },
+        MatmulParams {
+            has_bias: 1,
+            epilogue: gelu,
+            ..dense(n, w, w)
+        },
+        MatmulParams {
+            has_bias: 1,
+            epilogue: gelu,
+            ..dense(n, hd, w)
+        },
+        MatmulParams {
+            has_bias: 1,
+            ..dense(n, 1, hd)
+        },
+    ]
+}
+
+/// The head's weights in the pool (Linears transposed, `(weight, bias)`), the depthwise
+/// convolution's, a row of ones, and the data `bind` uploads into them.
+struct EgressWeights {
+    uploads: Vec<(TensorId, Vec<f32>)>,
+    tp: (TensorId, TensorId),
+    geo: (TensorId, TensorId),
+    f1: (TensorId, TensorId),
+    f2: (TensorId, TensorId),
+    pw: (TensorId, TensorId),
+    h1: (TensorId, TensorId),
+    h2: (TensorId, TensorId),
+    dw_w: TensorId,
+    dw_b: TensorId,
+    ones: TensorId,
+}
+
+impl EgressWeights {
+    fn declare(pb: &mut PoolBuilder, heads: &HeadsWeights, w: u32) -> Self {
         let mut uploads: Vec<(TensorId, Vec<f32>)> = Vec::new();
         let mut put = |pb: &mut PoolBuilder, name: String, data: Vec<f32>| {
             let id = pb.persistent(name, data.len() as u64 * 4);
@@ -92,161 +276,18 @@ impl EgressGpu {
             heads.tensor("egress.dw.bias").to_vec(),
         );
         let ones = put(pb, "egress.ones".into(), vec![1.0; w as usize]);
-        let f = |v: u32| v as u64 * 4;
-        let tokens =
-            tokens.unwrap_or_else(|| pb.input("egress.tokens", f(n * c.token_dim as u32), FOREVER));
-        let goal_feat = pb.input("egress.goal_feat", f(c.goal_features as u32), FOREVER);
-        let patch_feat = pb.input("egress.patch_feat", f(n * c.patch_features as u32), FOREVER);
-        let x = pb.activation("egress.x", f(n * w), 0, FOREVER);
-        let xc = pb.activation("egress.xc", f(n * w), 0, FOREVER);
-        let dwo = pb.activation("egress.dw_out", f(n * w), 0, FOREVER);
-        let fa = pb.activation("egress.film_hidden", f(64), 0, FOREVER);
-        let film = pb.activation("egress.film", f(2 * w), 0, FOREVER);
-        let y = pb.activation("egress.pw_out", f(n * w), 0, FOREVER);
-        let q = pb.activation("egress.hidden", f(n * hd), 0, FOREVER);
-        let logits = pb.activation("egress.logits", f(n), 0, FOREVER);
-        let dense = MatmulParams::dense;
-        let gelu = Epilogue::Gelu as u32;
-        let mms = [
-            MatmulParams {
-                has_bias: 1,
-                ..dense(n, w, c.token_dim as u32)
-            },
-            MatmulParams {
-                has_bias: 1,
-                epilogue: Epilogue::ScaledResidual as u32,
-                ..dense(n, w, c.patch_features as u32)
-            },
-            MatmulParams {
-                has_bias: 1,
-                epilogue: gelu,
-                ..dense(1, 64, c.goal_features as u32)
-            },
-            MatmulParams {
-                has_bias: 1,
-                ..dense(1, 2 * w, 64)
-            },
-            MatmulParams {
-                has_bias: 1,
-                epilogue: gelu,
-                ..dense(n, w, w)
-            },
-            MatmulParams {
-                has_bias: 1,
-                epilogue: gelu,
-                ..dense(n, hd, w)
-            },
-            MatmulParams {
-                has_bias: 1,
-                ..dense(n, 1, hd)
-            },
-        ];
-        let mm_u: Vec<UniformId> = mms
-            .iter()
-            .map(|_| pb.uniform::<MatmulParams>("egress.mm"))
-            .collect();
-        let glue_u = pb.uniform::<HeadsGlueParams>("egress.glue");
-        let conv_u = pb.uniform::<Conv2dParams>("egress.dw");
-        let dwp = Conv2dParams::new(w, w, gh as u32, gw as u32, 3, 1, w, false)?;
-        let io = EgressIo {
-            tokens,
-            goal_feat,
-            patch_feat,
-            logits,
-        };
-        let bind = move |ctx: &GpuContext, pool: &Pool| -> Result<Vec<Dispatch>> {
-            for (id, d) in &uploads {
-                pool.write(ctx, *id, d)?;
-            }
-            for (p, u) in mms.iter().zip(&mm_u) {
-                pool.write_uniform(ctx, *u, p);
-            }
-            pool.write_uniform(
-                ctx,
-                glue_u,
-                &HeadsGlueParams {
-                    n,
-                    w,
-                    ..Default::default()
-                },
-            );
-            pool.write_uniform(ctx, conv_u, &dwp);
-            let b = |id: TensorId| pool.binding(id);
-            let mm = |i: usize,
-                      a: TensorId,
-                      (wt, bias): (TensorId, TensorId),
-                      cm: TensorId|
-             -> Result<Dispatch> {
-                let ops = MatmulOperands {
-                    a: b(a),
-                    b: b(wt),
-                    c: b(cm),
-                    bias: b(bias),
-                    gamma: b(ones),
-                    half_b: false,
-                };
-                mm_dispatch(ctx, pool, "egress_matmul", mm_u[i], &mms[i], 1, ops)
-            };
-            let glue =
-                |entry: &'static str, film_t: TensorId, xc_t: TensorId| -> Result<Dispatch> {
-                    let k = ctx.kernel(&SHADER, entry)?;
-                    let mut d = k
-                        .dispatch(ctx)
-                        .uniform("p", pool.uniform_binding(glue_u))
-                        .storage("x", b(x))
-                        .storage("xc", b(xc_t));
-                    if k.uses("film") {
-                        d = d.storage("film", b(film_t));
-                    }
-                    d.build(crate::gpu::flat_groups(n * w))
-                };
-            let dw = ctx
-                .kernel(&CONV, "conv2d")?
-                .dispatch(ctx)
-                .label("egress_dw")
-                .uniform("p", pool.uniform_binding(conv_u))
-                .storage("x", b(xc))
-                .storage("wt", b(dw_w))
-                .storage("bias", b(dw_b))
-                .storage("y", b(dwo))
-                .build(crate::gpu::flat_groups(n * w))?;
-            Ok(vec![
-                mm(0, tokens, tp, x)?,
-                mm(1, patch_feat, geo, x)?,
-                mm(2, goal_feat, f1, fa)?,
-                mm(3, fa, f2, film)?,
-                glue("film_gelu", film, xc)?,
-                dw,
-                glue("add_transposed", film, dwo)?,
-                mm(4, x, pw, y)?,
-                mm(5, y, h1, q)?,
-                mm(6, q, h2, logits)?,
-            ])
-        };
-        Ok(Declared::new(io, Box::new(bind)))
-    }
-
-    /// Logits over the patch grid (see [`HeadsWeights::egress`]).
-    pub fn run(
-        &self,
-        ctx: &GpuContext,
-        tokens: &[f32],
-        goal_feat: &[f32],
-        patch_feat: &[f32],
-    ) -> Result<Vec<f32>> {
-        let io = self.stage.io;
-        self.pool.write(ctx, io.tokens, tokens)?;
-        self.pool.write(ctx, io.goal_feat, goal_feat)?;
-        self.pool.write(ctx, io.patch_feat, patch_feat)?;
-        let r = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            &self.stage.dispatches,
-            None,
-            &[io.logits],
-        )?;
-        let v: Vec<f32> = bytemuck::cast_slice(&r.outputs[0]).to_vec();
-        Ok(v[..self.n].to_vec())
+        Self {
+            uploads,
+            tp,
+            geo,
+            f1,
+            f2,
+            pw,
+            h1,
+            h2,
+            dw_w,
+            dw_b,
+            ones,
+        }
     }
 }

@@ -7,7 +7,7 @@ use crate::gpu::{
 };
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV};
-use crate::nn::matmul::{MatmulOperands, dispatch as mm_dispatch};
+use crate::nn::matmul::{Epilogue, MatmulOperands, MatmulParams, dispatch as mm_dispatch};
 
 /// The generator and the DDPM sampler on the GPU: posterior encoder, conditioning, and all
 /// sampling steps in one submission (initial noise, then per step: context row, fc1 + GELU, fc2 +
@@ -117,7 +117,7 @@ impl GeneratorGpu {
         sides: Option<SidePosteriors>,
     ) -> Result<Declared<GeneratorIo>> {
         use crate::diffusion::ddpm::DdpmStepParams;
-        use crate::nn::matmul::{Epilogue, MatmulParams};
+
         let c = &heads.config;
         let n = c.bev_size as u32;
         let dd = c.delta_dim() as u32;
@@ -136,84 +136,21 @@ impl GeneratorGpu {
         };
         let sizes = [n.div_ceil(2), n.div_ceil(4), n.div_ceil(8), n.div_ceil(16)];
         let chans = [16u32, 32, 64, 64];
-        let feats: Vec<TensorId> = (0..4)
-            .map(|i| {
-                pb.activation(
-                    format!("generator.post{i}"),
-                    (chans[i] * sizes[i] * sizes[i]) as u64 * 4,
-                    0,
-                    FOREVER,
-                )
-            })
-            .collect();
-        // Candidate groups and the posterior each reads: all on P, or P then its two halves.
-        let per_side = sides.map_or(0, |s| s.per_side);
-        let group_post: Vec<(std::ops::Range<u32>, TensorId)> =
-            crate::navigator::sides::groups(candidates, per_side)
-                .into_iter()
-                .filter(|(r, _)| !r.is_empty())
-                .map(|(r, side)| {
-                    let t = match (side, sides) {
-                        (Some(crate::navigator::sides::Side::Left), Some(s)) => s.left,
-                        (Some(crate::navigator::sides::Side::Right), Some(s)) => s.right,
-                        _ => post,
-                    };
-                    (r, t)
-                })
-                .collect();
+        let feats = declare_features(pb, chans, sizes);
         let cvec = pb.activation("generator.cond_vec", cond_w as u64 * 4, 0, FOREVER);
-        // Per group: its posterior code, its conditioning row (code·W_code + c·W_c + b) and the
-        // step's context row.
-        let groups: Vec<GroupTensors> = group_post
-            .iter()
-            .enumerate()
-            .map(|(g, (rows, p))| GroupTensors {
-                rows: rows.clone(),
-                post: *p,
-                code: pb.activation(format!("generator.code{g}"), post_w as u64 * 4, 0, FOREVER),
-                base: pb.activation(format!("generator.base{g}"), hid as u64 * 4, 0, FOREVER),
-                ctxrow: pb.activation(format!("generator.ctx{g}"), hid as u64 * 4, 0, FOREVER),
-            })
-            .collect();
+        let groups = declare_groups(pb, candidates, sides, post, post_w, hid);
         let x = pb.activation("generator.x", (candidates * dd) as u64 * 4, 0, FOREVER);
         let h1 = pb.activation("generator.h1", (candidates * hid) as u64 * 4, 0, FOREVER);
         let h2 = pb.activation("generator.h2", (candidates * hid) as u64 * 4, 0, FOREVER);
         let x0 = pb.activation("generator.x0", (candidates * dd) as u64 * 4, 0, FOREVER);
         // Uniform slots.
-        let conv_p: Vec<Conv2dParams> = (0..4)
-            .map(|i| {
-                let (cin, h) = if i == 0 {
-                    (1, n)
-                } else {
-                    (chans[i - 1], sizes[i - 1])
-                };
-                Conv2dParams::new(cin, chans[i], h, h, 3, 2, 1, true)
-            })
-            .collect::<Result<_>>()?;
+        let conv_p = encoder_convs(n, chans, sizes)?;
         let conv_u: Vec<UniformId> = (0..4)
             .map(|_| pb.uniform::<Conv2dParams>("generator.conv"))
             .collect();
-        let flat_in = chans[3] * sizes[3] * sizes[3];
         let dense = MatmulParams::dense;
-        let mm_post = MatmulParams {
-            has_bias: 1,
-            ..dense(1, post_w, flat_in)
-        };
-        let mm_cond = MatmulParams {
-            has_bias: 1,
-            ..dense(1, cond_w, 4)
-        };
-        // base = code·W_code + b1, then += c·W_c (residual epilogue with γ = 1).
-        let mm_base = MatmulParams {
-            has_bias: 1,
-            off_b: dd * hid,
-            ..dense(1, hid, post_w)
-        };
-        let mm_base_c = MatmulParams {
-            epilogue: Epilogue::ScaledResidual as u32,
-            off_b: (dd + post_w) * hid,
-            ..dense(1, hid, cond_w)
-        };
+        let [mm_post, mm_cond, mm_base, mm_base_c] =
+            conditioning_matmuls(chans[3] * sizes[3] * sizes[3], post_w, cond_w, hid, dd);
         // fc1 per group: its rows of x and h1, its context row as the bias.
         let fc1_u: Vec<(MatmulParams, UniformId)> = groups
             .iter()
@@ -244,18 +181,7 @@ impl GeneratorGpu {
                 .into_iter()
                 .map(|p| (p, pb.uniform::<MatmulParams>("generator.mm")))
                 .collect();
-        let ctx_u: Vec<(MatmulParams, UniformId)> = (0..steps)
-            .map(|i| {
-                (
-                    MatmulParams {
-                        has_bias: 1,
-                        off_b: i * hid,
-                        ..dense(1, hid, 1)
-                    },
-                    pb.uniform::<MatmulParams>("generator.ctx"),
-                )
-            })
-            .collect();
+        let ctx_u = context_matmuls(pb, steps, hid);
         let ddpm_u: Vec<UniformId> = (0..=steps)
             .map(|_| pb.uniform::<DdpmStepParams>("generator.ddpm"))
             .collect();
@@ -564,4 +490,122 @@ impl GeneratorWeights {
             ones,
         }
     }
+}
+
+/// The candidate groups and the posterior each reads (all on P, or P then its two halves), each
+/// with its posterior code, its conditioning row (code·W_code + c·W_c + b) and the step's
+/// context row.
+fn declare_groups(
+    pb: &mut PoolBuilder,
+    candidates: u32,
+    sides: Option<SidePosteriors>,
+    post: TensorId,
+    post_w: u32,
+    hid: u32,
+) -> Vec<GroupTensors> {
+    // Candidate groups and the posterior each reads: all on P, or P then its two halves.
+    let per_side = sides.map_or(0, |s| s.per_side);
+    let group_post: Vec<(std::ops::Range<u32>, TensorId)> =
+        crate::navigator::sides::groups(candidates, per_side)
+            .into_iter()
+            .filter(|(r, _)| !r.is_empty())
+            .map(|(r, side)| {
+                let t = match (side, sides) {
+                    (Some(crate::navigator::sides::Side::Left), Some(s)) => s.left,
+                    (Some(crate::navigator::sides::Side::Right), Some(s)) => s.right,
+                    _ => post,
+                };
+                (r, t)
+            })
+            .collect();
+    group_post
+        .iter()
+        .enumerate()
+        .map(|(g, (rows, p))| GroupTensors {
+            rows: rows.clone(),
+            post: *p,
+            code: pb.activation(format!("generator.code{g}"), post_w as u64 * 4, 0, FOREVER),
+            base: pb.activation(format!("generator.base{g}"), hid as u64 * 4, 0, FOREVER),
+            ctxrow: pb.activation(format!("generator.ctx{g}"), hid as u64 * 4, 0, FOREVER),
+        })
+        .collect()
+}
+
+/// The conditioning's matmuls: the posterior code (flattened encoder output → code), the
+/// (g_t, v) vector, and the base row = code·W_code + b1, then += c·W_c (residual epilogue with
+/// γ = 1).
+fn conditioning_matmuls(
+    flat_in: u32,
+    post_w: u32,
+    cond_w: u32,
+    hid: u32,
+    dd: u32,
+) -> [MatmulParams; 4] {
+    let dense = MatmulParams::dense;
+    let mm_post = MatmulParams {
+        has_bias: 1,
+        ..dense(1, post_w, flat_in)
+    };
+    let mm_cond = MatmulParams {
+        has_bias: 1,
+        ..dense(1, cond_w, 4)
+    };
+    // base = code·W_code + b1, then += c·W_c (residual epilogue with γ = 1).
+    let mm_base = MatmulParams {
+        has_bias: 1,
+        off_b: dd * hid,
+        ..dense(1, hid, post_w)
+    };
+    let mm_base_c = MatmulParams {
+        epilogue: Epilogue::ScaledResidual as u32,
+        off_b: (dd + post_w) * hid,
+        ..dense(1, hid, cond_w)
+    };
+    [mm_post, mm_cond, mm_base, mm_base_c]
+}
+
+/// The posterior encoder's four stride-2 3×3 convolutions (1 → 16 → 32 → 64 → 64 channels).
+fn encoder_convs(n: u32, chans: [u32; 4], sizes: [u32; 4]) -> Result<Vec<Conv2dParams>> {
+    (0..4)
+        .map(|i| {
+            let (cin, h) = if i == 0 {
+                (1, n)
+            } else {
+                (chans[i - 1], sizes[i - 1])
+            };
+            Conv2dParams::new(cin, chans[i], h, h, 3, 2, 1, true)
+        })
+        .collect()
+}
+
+/// The posterior encoder's feature maps (reused by every candidate group in turn).
+fn declare_features(pb: &mut PoolBuilder, chans: [u32; 4], sizes: [u32; 4]) -> Vec<TensorId> {
+    (0..4)
+        .map(|i| {
+            pb.activation(
+                format!("generator.post{i}"),
+                (chans[i] * sizes[i] * sizes[i]) as u64 * 4,
+                0,
+                FOREVER,
+            )
+        })
+        .collect()
+}
+
+/// Per DDPM step the context row's matmul and its uniform slot: `1 · table[i]` (the step's row
+/// of the `s_t·W_s` table) with a group's base row as the bias.
+fn context_matmuls(pb: &mut PoolBuilder, steps: u32, hid: u32) -> Vec<(MatmulParams, UniformId)> {
+    let dense = MatmulParams::dense;
+    (0..steps)
+        .map(|i| {
+            (
+                MatmulParams {
+                    has_bias: 1,
+                    off_b: i * hid,
+                    ..dense(1, hid, 1)
+                },
+                pb.uniform::<MatmulParams>("generator.ctx"),
+            )
+        })
+        .collect()
 }

@@ -7,7 +7,7 @@ use crate::gpu::{
 };
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV, UpsampleParams};
-use crate::nn::matmul::{MatmulOperands, dispatch as mm_dispatch};
+use crate::nn::matmul::{MatmulOperands, MatmulParams, dispatch as mm_dispatch};
 
 /// The navigation predictor on the GPU. Each 3×3 convolution is `im2col_t` + the tiled matmul
 /// (`W · cols`, per-row bias, GELU or residual epilogue), the 1×1 head a plain matmul on `h`.
@@ -46,7 +46,7 @@ impl NavPredictorGpu {
     /// Declares the predictor on a shared pool builder (its input is written by the host or by
     /// an earlier dispatch; every tensor lives for the whole frame).
     pub fn declare(pb: &mut PoolBuilder, heads: &HeadsWeights) -> Result<Declared<NavPredIo>> {
-        use crate::nn::matmul::{Epilogue, MatmulParams};
+        use crate::nn::matmul::Epilogue;
         let c = &heads.config;
         let (n, w) = (c.bev_size as u32, c.np_width as u32);
         if !n.is_multiple_of(32) {
@@ -84,8 +84,6 @@ impl NavPredictorGpu {
         let p2 = Conv2dParams::new(32, w, n1, n1, 3, 2, 1, true)?;
         let pa = Conv2dParams::new(2 * w + 1, w, n2, n2, 3, 1, 1, true)?;
         let pbp = Conv2dParams::new(w, w, n2, n2, 3, 1, 1, false)?;
-        let kk = |p: &Conv2dParams| p.cin * p.k * p.k;
-        let npx = |p: &Conv2dParams| p.ho * p.wo;
         let cols_len = [&p1, &p2, &pa, &pbp]
             .iter()
             .map(|p| kk(p) * npx(p))
@@ -136,111 +134,32 @@ impl NavPredictorGpu {
             state_range: (wb * cw, (wb + 3) * cw),
             outs: outs.clone(),
         };
-        let bind = move |ctx: &GpuContext, pool: &Pool| -> Result<Vec<Dispatch>> {
-            for (id, data) in &weights {
-                pool.write(ctx, *id, data)?;
-            }
-            pool.write(ctx, ones, &vec![1.0f32; ones_len])?;
-            for ((cp, mp), (uc, um)) in convs.iter().zip(&uconv) {
-                pool.write_uniform(ctx, *uc, cp);
-                pool.write_uniform(ctx, *um, mp);
-            }
-            pool.write_uniform(ctx, u_out, &mm_out);
-            let up = UpsampleParams {
-                c: 3,
-                h: n2,
-                w: n2,
-                ho: n,
-                wo: n,
-                ..Default::default()
-            };
-            pool.write_uniform(ctx, uu, &up);
-            let im_k = ctx.kernel(&CONV, "im2col_t")?;
-            let up_k = ctx.kernel(&CONV, "upsample")?;
-            let ones_b = || pool.binding(ones);
-            let conv = |i: usize,
-                        x: wgpu::BindingResource<'_>,
-                        (wi, bi): (TensorId, TensorId),
-                        y: wgpu::BindingResource<'_>|
-             -> Result<[Dispatch; 2]> {
-                let (cp, mp) = &convs[i];
-                let (uc, um) = uconv[i];
-                let im = im_k
-                    .dispatch(ctx)
-                    .label("navpred_im2col")
-                    .uniform("p", pool.uniform_binding(uc))
-                    .storage("x", x)
-                    .storage("y", pool.binding(cols))
-                    .build(crate::gpu::flat_groups(kk(cp) * npx(cp)))?;
-                // W (cout × k·k·cin) · cols (k·k·cin × pixels), per-row bias.
-                let mm = mm_dispatch(
-                    ctx,
-                    pool,
-                    "navpred_matmul",
-                    um,
-                    mp,
-                    1,
-                    MatmulOperands {
-                        a: pool.binding(wi),
-                        b: pool.binding(cols),
-                        c: y,
-                        bias: pool.binding(bi),
-                        gamma: ones_b(),
-                        half_b: false,
-                    },
-                )?;
-                Ok([im, mm])
-            };
-            let mut d = Vec::new();
-            d.extend(conv(0, pool.binding(input), conv1, pool.binding(f1))?);
-            d.extend(conv(
-                1,
-                pool.binding(f1),
-                conv2,
-                pool.binding_range(zz, 0, wb * cw)?,
-            )?);
-            for &o in &outs {
-                d.extend(conv(
-                    2,
-                    pool.binding_range(zz, 0, (2 * wb + 1) * cw)?,
-                    ref_a,
-                    pool.binding(a),
-                )?);
-                d.extend(conv(
-                    3,
-                    pool.binding(a),
-                    ref_b,
-                    pool.binding_range(zz, wb * cw, wb * cw)?,
-                )?);
-                // 1×1 head: W_out (3 × w) · h (w × cells) → the head slice of `zz`.
-                d.push(mm_dispatch(
-                    ctx,
-                    pool,
-                    "navpred_out",
-                    u_out,
-                    &mm_out,
-                    1,
-                    MatmulOperands {
-                        a: pool.binding(out.0),
-                        b: pool.binding_range(zz, wb * cw, wb * cw)?,
-                        c: pool.binding_range(zz, 2 * wb * cw, 3 * cw)?,
-                        bias: pool.binding(out.1),
-                        gamma: ones_b(),
-                        half_b: false,
-                    },
-                )?);
-                d.push(
-                    up_k.dispatch(ctx)
-                        .label("navpred_upsample")
-                        .uniform("up", pool.uniform_binding(uu))
-                        .storage("x", pool.binding_range(zz, 2 * wb * cw, 3 * cw)?)
-                        .storage("y", pool.binding(o))
-                        .build(crate::gpu::flat_groups(3 * n * n))?,
-                );
-            }
-            Ok(d)
+        let plan = NavPredPlan {
+            weights,
+            ones,
+            ones_len,
+            input,
+            f1,
+            zz,
+            a,
+            cols,
+            outs,
+            layers: [conv1, conv2, ref_a, ref_b],
+            out,
+            convs,
+            uconv,
+            mm_out,
+            u_out,
+            uu,
+            n,
+            n2,
+            chan,
+            wb,
         };
-        Ok(Declared::new(io, Box::new(bind)))
+        Ok(Declared::new(
+            io,
+            Box::new(move |ctx: &GpuContext, pool: &Pool| plan.bind(ctx, pool)),
+        ))
     }
 
     /// Runs on `bev` (`3 × n × n`); returns K (route logits, heading) like
@@ -266,5 +185,177 @@ impl NavPredictorGpu {
                 (v[..n * n].to_vec(), v[n * n..].to_vec())
             })
             .collect())
+    }
+}
+
+/// The navigation predictor as declared: its weights (uploaded at bind), tensors and uniforms.
+struct NavPredPlan {
+    weights: Vec<(TensorId, Vec<f32>)>,
+    ones: TensorId,
+    ones_len: usize,
+    input: TensorId,
+    f1: TensorId,
+    zz: TensorId,
+    a: TensorId,
+    cols: TensorId,
+    outs: Vec<TensorId>,
+    /// (weight, bias) of conv1, conv2, ref_a, ref_b.
+    layers: [(TensorId, TensorId); 4],
+    out: (TensorId, TensorId),
+    convs: [(Conv2dParams, MatmulParams); 4],
+    uconv: Vec<(UniformId, UniformId)>,
+    mm_out: MatmulParams,
+    u_out: UniformId,
+    uu: UniformId,
+    n: u32,
+    n2: u32,
+    /// Bytes per channel at the refinement resolution, and the width as u64.
+    chan: u64,
+    wb: u64,
+}
+
+/// Rows of `im2col_t`'s output for a convolution (`cin·k·k`).
+fn kk(p: &Conv2dParams) -> u32 {
+    p.cin * p.k * p.k
+}
+
+/// Output pixels of a convolution.
+fn npx(p: &Conv2dParams) -> u32 {
+    p.ho * p.wo
+}
+
+impl NavPredPlan {
+    /// Writes the weights, the row of ones and the uniforms.
+    fn upload(&self, ctx: &GpuContext, pool: &Pool) -> Result<()> {
+        for (id, data) in &self.weights {
+            pool.write(ctx, *id, data)?;
+        }
+        pool.write(ctx, self.ones, &vec![1.0f32; self.ones_len])?;
+        for ((cp, mp), (uc, um)) in self.convs.iter().zip(&self.uconv) {
+            pool.write_uniform(ctx, *uc, cp);
+            pool.write_uniform(ctx, *um, mp);
+        }
+        pool.write_uniform(ctx, self.u_out, &self.mm_out);
+        let up = UpsampleParams {
+            c: 3,
+            h: self.n2,
+            w: self.n2,
+            ho: self.n,
+            wo: self.n,
+            ..Default::default()
+        };
+        pool.write_uniform(ctx, self.uu, &up);
+        Ok(())
+    }
+
+    /// Uploads (see `upload`) and records the dispatches: the two strided
+    /// convolutions, then per refinement step the two refinement convolutions, the 1×1 head and
+    /// the upsampling into that step's output.
+    fn bind(self, ctx: &GpuContext, pool: &Pool) -> Result<Vec<Dispatch>> {
+        self.upload(ctx, pool)?;
+        let NavPredPlan {
+            ones,
+            input,
+            f1,
+            zz,
+            a,
+            cols,
+            outs,
+            layers: [conv1, conv2, ref_a, ref_b],
+            out,
+            convs,
+            uconv,
+            mm_out,
+            u_out,
+            uu,
+            n,
+            chan: cw,
+            wb,
+            ..
+        } = self;
+        let im_k = ctx.kernel(&CONV, "im2col_t")?;
+        let up_k = ctx.kernel(&CONV, "upsample")?;
+        let ones_b = || pool.binding(ones);
+        let conv = |i: usize,
+                    x: wgpu::BindingResource<'_>,
+                    (wi, bi): (TensorId, TensorId),
+                    y: wgpu::BindingResource<'_>|
+         -> Result<[Dispatch; 2]> {
+            let (cp, mp) = &convs[i];
+            let (uc, um) = uconv[i];
+            let im = im_k
+                .dispatch(ctx)
+                .label("navpred_im2col")
+                .uniform("p", pool.uniform_binding(uc))
+                .storage("x", x)
+                .storage("y", pool.binding(cols))
+                .build(crate::gpu::flat_groups(kk(cp) * npx(cp)))?;
+            // W (cout × k·k·cin) · cols (k·k·cin × pixels), per-row bias.
+            let mm = mm_dispatch(
+                ctx,
+                pool,
+                "navpred_matmul",
+                um,
+                mp,
+                1,
+                MatmulOperands {
+                    a: pool.binding(wi),
+                    b: pool.binding(cols),
+                    c: y,
+                    bias: pool.binding(bi),
+                    gamma: ones_b(),
+                    half_b: false,
+                },
+            )?;
+            Ok([im, mm])
+        };
+        let mut d = Vec::new();
+        d.extend(conv(0, pool.binding(input), conv1, pool.binding(f1))?);
+        d.extend(conv(
+            1,
+            pool.binding(f1),
+            conv2,
+            pool.binding_range(zz, 0, wb * cw)?,
+        )?);
+        for &o in &outs {
+            d.extend(conv(
+                2,
+                pool.binding_range(zz, 0, (2 * wb + 1) * cw)?,
+                ref_a,
+                pool.binding(a),
+            )?);
+            d.extend(conv(
+                3,
+                pool.binding(a),
+                ref_b,
+                pool.binding_range(zz, wb * cw, wb * cw)?,
+            )?);
+            // 1×1 head: W_out (3 × w) · h (w × cells) → the head slice of `zz`.
+            d.push(mm_dispatch(
+                ctx,
+                pool,
+                "navpred_out",
+                u_out,
+                &mm_out,
+                1,
+                MatmulOperands {
+                    a: pool.binding(out.0),
+                    b: pool.binding_range(zz, wb * cw, wb * cw)?,
+                    c: pool.binding_range(zz, 2 * wb * cw, 3 * cw)?,
+                    bias: pool.binding(out.1),
+                    gamma: ones_b(),
+                    half_b: false,
+                },
+            )?);
+            d.push(
+                up_k.dispatch(ctx)
+                    .label("navpred_upsample")
+                    .uniform("up", pool.uniform_binding(uu))
+                    .storage("x", pool.binding_range(zz, 2 * wb * cw, 3 * cw)?)
+                    .storage("y", pool.binding(o))
+                    .build(crate::gpu::flat_groups(3 * n * n))?,
+            );
+        }
+        Ok(d)
     }
 }
