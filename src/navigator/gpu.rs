@@ -25,8 +25,8 @@ use crate::geometry::grid::GridParams;
 use crate::geometry::refine::{self, RefineParams, RefineTensors};
 use crate::geometry::stage::{GeometryStage, GeometryTensors};
 use crate::gpu::{
-    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Pool, PoolBuilder,
-    Shader, TensorId, UniformId, flat_groups, pool::FOREVER, submit_and_read,
+    COMMON_WGSL, Declared, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Pool,
+    PoolBuilder, Shader, TensorId, UniformId, flat_groups, pool::FOREVER, submit_and_read,
 };
 use crate::heads::HeadsWeights;
 use crate::heads::gpu::{EgressGpu, EgressIo, GeneratorGpu, NavPredIo, NavPredictorGpu};
@@ -437,12 +437,30 @@ impl DecodeTensors {
     }
 }
 
-impl GpuPipeline {
-    pub(crate) fn new(
-        ctx: Arc<GpuContext>,
+/// Every stage of the frame declared on one pool builder, in recording order (the pool's
+/// lifetimes follow it), before the pool exists.
+struct FrameDecl {
+    geometry: crate::geometry::stage::GeometryDecl,
+    enc: crate::encoder::gpu::EncoderDecl,
+    egress: Declared<EgressIo>,
+    glue: GlueTensors,
+    navpred: Declared<NavPredIo>,
+    post: TensorId,
+    side_t: Option<SideTensors>,
+    generator: Declared<crate::heads::gpu::GeneratorIo>,
+    decode: DecodeTensors,
+    timer_decl: Option<GpuTimerDecl>,
+    /// The encoder's patch grid width.
+    gw: usize,
+}
+
+impl FrameDecl {
+    fn declare(
+        ctx: &GpuContext,
+        pb: &mut PoolBuilder,
         encoder: &EncoderWeights,
         heads: &HeadsWeights,
-        spec: PipelineSpec<'_>,
+        spec: &PipelineSpec<'_>,
     ) -> Result<Self> {
         let cfg = spec.cfg;
         let geo_cfg = &cfg.geometry;
@@ -454,18 +472,10 @@ impl GpuPipeline {
         let cells = geo_cfg.grid.cells();
         let n_patches = spec.patch_pixels.len();
         let nc = cfg.candidates;
-        let mut pb = PoolBuilder::new();
         // 1. Geometry (steps first: its clears happen at the start of the frame).
-        let geometry = GeometryStage::declare(geo_cfg, &mut pb)?;
+        let geometry = GeometryStage::declare(geo_cfg, pb)?;
         // 2. Encoder on the raw RGB.
-        let enc = GpuEncoder::declare(
-            &ctx,
-            &mut pb,
-            encoder,
-            spec.size,
-            Some((iw, ih)),
-            spec.precision,
-        )?;
+        let enc = GpuEncoder::declare(ctx, pb, encoder, spec.size, Some((iw, ih)), spec.precision)?;
         let (gh, gw) = enc.grid;
         if gh * gw != n_patches {
             return Err(Error::config(
@@ -474,14 +484,14 @@ impl GpuPipeline {
             ));
         }
         // 3. Egress on the encoder's tokens.
-        let egress = EgressGpu::declare(&mut pb, heads, gh, gw, Some(enc.tokens))?;
+        let egress = EgressGpu::declare(pb, heads, gh, gw, Some(enc.tokens))?;
         // `local_goal` (the next step) reads the depth along the soft arg-max ray.
         let local_goal_step = pb.step();
         pb.extend_to(geometry.tensors().depth, local_goal_step);
         // 4. Glue tensors and uniforms.
-        let glue = GlueTensors::declare(&mut pb, cfg, cells, n_patches);
+        let glue = GlueTensors::declare(pb, cfg, cells, n_patches);
         // 5. Navigation predictor, grid softmax.
-        let navpred = NavPredictorGpu::declare(&mut pb, heads)?;
+        let navpred = NavPredictorGpu::declare(pb, heads)?;
         let post = *navpred
             .io
             .outs
@@ -496,7 +506,7 @@ impl GpuPipeline {
             right: pb.activation("nav.post_right", cells as u64 * 4, 0, FOREVER),
         });
         let generator = GeneratorGpu::declare(
-            &mut pb,
+            pb,
             heads,
             spec.schedule,
             nc,
@@ -508,14 +518,54 @@ impl GpuPipeline {
             }),
         )?;
         // 7. Control points, (refinement,) B-spline, critic.
-        let decode = DecodeTensors::declare(&mut pb, cfg);
+        let decode = DecodeTensors::declare(pb, cfg);
         let timer_decl = if ctx.has_timestamps() {
             // The dispatch count is known only after binding (267 at the defaults); the timer
             // is declared for an upper bound and used only if the frame fits.
-            GpuTimerDecl::declare(&ctx, &mut pb, 1024)
+            GpuTimerDecl::declare(ctx, pb, 1024)
         } else {
             None
         };
+        Ok(Self {
+            geometry,
+            enc,
+            egress,
+            glue,
+            navpred,
+            post,
+            side_t,
+            generator,
+            decode,
+            timer_decl,
+            gw,
+        })
+    }
+}
+
+impl GpuPipeline {
+    pub(crate) fn new(
+        ctx: Arc<GpuContext>,
+        encoder: &EncoderWeights,
+        heads: &HeadsWeights,
+        spec: PipelineSpec<'_>,
+    ) -> Result<Self> {
+        let cfg = spec.cfg;
+        let cells = cfg.geometry.grid.cells();
+        let nc = cfg.candidates;
+        let mut pb = PoolBuilder::new();
+        let FrameDecl {
+            geometry,
+            enc,
+            egress,
+            glue,
+            navpred,
+            post,
+            side_t,
+            generator,
+            decode,
+            timer_decl,
+            gw,
+        } = FrameDecl::declare(&ctx, &mut pb, encoder, heads, &spec)?;
         pb.readback(readback_bytes(cells, nc, cfg.samples));
         let pool = pb.build(&ctx)?;
 
@@ -611,8 +661,9 @@ impl GpuPipeline {
         self.ctx.describe()
     }
 
-    /// Uploads the frame's inputs, submits every stage once, reads the results back once.
-    pub(crate) fn run(&self, inp: &FrameInputs<'_>) -> Result<FrameOut> {
+    /// Writes the frame's inputs and per-frame uniforms into the pool; returns whether the
+    /// obstacle memory is on this frame.
+    fn upload(&self, inp: &FrameInputs<'_>) -> Result<bool> {
         let ctx = &*self.ctx;
         let pool = &self.pool;
         if inp.contacts.len() > self.contact_cap {
@@ -665,6 +716,14 @@ impl GpuPipeline {
             },
         );
         self.sampler.set_seed(ctx, pool, inp.seed);
+        Ok(memory)
+    }
+
+    /// Uploads the frame's inputs, submits every stage once, reads the results back once.
+    pub(crate) fn run(&self, inp: &FrameInputs<'_>) -> Result<FrameOut> {
+        let ctx = &*self.ctx;
+        let pool = &self.pool;
+        let memory = self.upload(inp)?;
         let occ = self.geometry.tensors().edt.state;
         let cost = self.geometry.tensors().cost;
         let post = *self.navpred.outs.last().expect("declared with ≥1 step");
