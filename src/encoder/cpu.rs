@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use crate::encoder::preprocess::preprocess_cpu;
-use crate::encoder::weights::EncoderWeights;
+use crate::encoder::weights::{BlockWeights, EncoderWeights};
 use crate::encoder::{EncoderOutput, InputSize, posembed};
 use crate::encoder::{Precision, cpu_tier};
 use crate::error::{Error, Result};
@@ -200,14 +200,21 @@ impl CpuEncoder {
                 got: format!("{} values", pixels.len()),
             });
         }
-        let (d, hid, hd, nh) = (c.dim, c.mlp_hidden, c.head_dim(), c.heads);
         let (gh, gw) = size.grid(c.patch);
-        let np = gh * gw;
-        let t = np + 1;
-        let pos = self.pos_embed(gh, gw);
-        let w = &self.w;
-        // Embedding: x[0] = cls + pos[0]; x[1+p] = patch_p · Wpᵀ + b + pos[1+p].
-        let patches = patchify(pixels, size, c.patch);
+        let bf16 = self.lin.tier.has_bf16();
+        let (d, hid, hd, nh) = (c.dim, c.mlp_hidden, c.head_dim(), c.heads);
+        let dims = BlockDims {
+            t: gh * gw + 1,
+            d,
+            hid,
+            nh,
+            hd,
+            eps: c.eps,
+            scale: 1.0 / (hd as f32).sqrt(),
+            // The bf16 qkv product writes each head's attention operands itself where the
+            // widths allow (ViT-S: 6 heads of 64), else the attention packs them from an f32 qkv.
+            packed: bf16 && d == nh * hd && HeadPacks::fits(nh, hd),
+        };
         // This encoder's scratch, or a fresh one while another frame holds it.
         let (mut guard, mut own);
         let sc: &mut Scratch = match self.scratch.try_lock() {
@@ -220,120 +227,164 @@ impl CpuEncoder {
                 &mut own
             }
         };
-        let bf16 = self.lin.tier.has_bf16();
-        // The bf16 qkv product writes each head's attention operands itself where the widths
-        // allow (ViT-S: 6 heads of 64), else the attention packs them from an f32 qkv.
-        let packed = bf16 && d == nh * hd && HeadPacks::fits(nh, hd);
-        let sized = |v: &mut Vec<f32>, n: usize| v.resize(n, 0.0);
-        sized(&mut sc.x, t * d);
-        sized(&mut sc.xn, t * d);
-        if !packed {
-            sized(&mut sc.qkv, t * 3 * d);
+        sc.size(&dims, bf16);
+        self.embed(pixels, size, &mut sc.x);
+        let w = &self.w;
+        let mut taps = Vec::new();
+        for (bi, (b, lins)) in w.blocks.iter().zip(&self.lin.blocks).enumerate() {
+            match lins {
+                [
+                    Lin::Bf16(qkv),
+                    Lin::Bf16(proj),
+                    Lin::Bf16(fc1),
+                    Lin::Bf16(fc2),
+                ] => block_bf16(b, [qkv, proj, fc1, fc2], sc, &dims),
+                [Lin::F32(qkv), Lin::F32(proj), Lin::F32(fc1), Lin::F32(fc2)] => {
+                    block_f32(b, [qkv, proj, fc1, fc2], sc, &dims)
+                }
+                _ => unreachable!("Linears::new packs every layer for the same tier"),
+            }
+            if c.taps.contains(&bi) {
+                layernorm_cpu(&sc.x, &w.norm_w, &w.norm_b, d, c.eps, &mut sc.xn);
+                taps.push(sc.xn[d..].to_vec());
+            }
         }
-        if !bf16 {
-            sized(&mut sc.attn, t * d);
-            sized(&mut sc.proj, t * d);
-            sized(&mut sc.hbuf, t * hid);
-        }
-        let Scratch {
-            x,
-            xn,
-            qkv,
-            attn,
-            proj,
-            hbuf,
-            xa,
-            ha,
-            heads,
-        } = sc;
-        if packed {
-            heads.reset(t, nh, hd);
-        }
-        let (x, xn) = (&mut x[..t * d], &mut xn[..t * d]);
+        layernorm_cpu(&sc.x, &w.norm_w, &w.norm_b, d, c.eps, &mut sc.xn);
+        Ok(EncoderOutput {
+            grid: (gh, gw),
+            tokens: sc.xn[d..].to_vec(),
+            taps,
+        })
+    }
+
+    /// The tokens before the first block: `x[0] = cls + pos[0]`, `x[1+p] = patch_p · Wpᵀ + b +
+    /// pos[1+p]`.
+    fn embed(&self, pixels: &[f32], size: InputSize, x: &mut [f32]) {
+        let c = &self.w.config;
+        let (d, (gh, gw)) = (c.dim, size.grid(c.patch));
+        let patches = patchify(pixels, size, c.patch);
+        let np = gh * gw;
+        let pos = self.pos_embed(gh, gw);
         self.lin.patch.run(
             &patches,
-            &w.patch_b,
+            &self.w.patch_b,
             np,
             d,
             3 * c.patch * c.patch,
             &mut x[d..],
         );
-        for (i, v) in x[..d].iter_mut().enumerate() {
-            *v = w.cls[i];
-        }
+        x[..d].copy_from_slice(&self.w.cls[..d]);
         for (v, p) in x.iter_mut().zip(pos.iter()) {
             *v += p;
         }
-
-        let mut taps = Vec::new();
-        let scale = 1.0 / (hd as f32).sqrt();
-        // bf16 tier: the products' A operands are written in bf16 by their producers (LayerNorm,
-        // attention, the GELU of the first MLP layer), so no product converts or allocates.
-        for (bi, (b, [qkv_w, proj_w, fc1_w, fc2_w])) in
-            w.blocks.iter().zip(&self.lin.blocks).enumerate()
-        {
-            match [qkv_w, proj_w, fc1_w, fc2_w] {
-                [
-                    Lin::Bf16(qkv_p),
-                    Lin::Bf16(proj_p),
-                    Lin::Bf16(fc1_p),
-                    Lin::Bf16(fc2_p),
-                ] => {
-                    layernorm_bf16(x, &b.norm1_w, &b.norm1_b, d, c.eps, xa);
-                    if packed {
-                        linear_bf16_rows(xa, qkv_p, Some(&b.qkv_b), Sink::Heads(heads));
-                        attention_bf16_packed(heads, ha, scale);
-                    } else {
-                        let qkv_out = Sink::F32(qkv, Epilogue::Store);
-                        linear_bf16_rows(xa, qkv_p, Some(&b.qkv_b), qkv_out);
-                        attention_bf16_rows(qkv, ha, t, d, nh, hd, scale);
-                    }
-                    linear_bf16_rows(
-                        ha,
-                        proj_p,
-                        Some(&b.proj_b),
-                        Sink::F32(x, Epilogue::Residual(&b.ls1)),
-                    );
-                    layernorm_bf16(x, &b.norm2_w, &b.norm2_b, d, c.eps, xa);
-                    linear_bf16_rows(xa, fc1_p, Some(&b.fc1_b), Sink::GeluBf16(ha));
-                    linear_bf16_rows(
-                        ha,
-                        fc2_p,
-                        Some(&b.fc2_b),
-                        Sink::F32(x, Epilogue::Residual(&b.ls2)),
-                    );
-                }
-                [
-                    Lin::F32(qkv_w),
-                    Lin::F32(proj_w),
-                    Lin::F32(fc1_w),
-                    Lin::F32(fc2_w),
-                ] => {
-                    layernorm_cpu(x, &b.norm1_w, &b.norm1_b, d, c.eps, xn);
-                    linear_cpu(xn, qkv_w, Some(&b.qkv_b), t, 3 * d, d, qkv);
-                    attention(qkv, attn, t, d, nh, hd, scale);
-                    linear_cpu(attn, proj_w, Some(&b.proj_b), t, d, d, proj);
-                    residual(x, proj, &b.ls1, d);
-                    layernorm_cpu(x, &b.norm2_w, &b.norm2_b, d, c.eps, xn);
-                    linear_cpu(xn, fc1_w, Some(&b.fc1_b), t, hid, d, hbuf);
-                    crate::nn::team::par_chunks(hbuf, 8192, |_, c| gelu_slice(c));
-                    linear_cpu(hbuf, fc2_w, Some(&b.fc2_b), t, d, hid, proj);
-                    residual(x, proj, &b.ls2, d);
-                }
-                _ => unreachable!("Linears::new packs every layer for the same tier"),
-            }
-            if c.taps.contains(&bi) {
-                layernorm_cpu(x, &w.norm_w, &w.norm_b, d, c.eps, xn);
-                taps.push(xn[d..].to_vec());
-            }
-        }
-        layernorm_cpu(x, &w.norm_w, &w.norm_b, d, c.eps, xn);
-        Ok(EncoderOutput {
-            grid: (gh, gw),
-            tokens: xn[d..].to_vec(),
-            taps,
-        })
     }
+}
+
+/// The sizes one encoder block runs at.
+struct BlockDims {
+    /// Tokens (patches + the class token).
+    t: usize,
+    d: usize,
+    hid: usize,
+    nh: usize,
+    hd: usize,
+    eps: f32,
+    /// Attention's `1/√hd`.
+    scale: f32,
+    /// The qkv product writes the attention's per-head packs itself (bf16 tier).
+    packed: bool,
+}
+
+impl Scratch {
+    /// Sizes the buffers this frame's tier writes (the others keep what they hold).
+    fn size(&mut self, dims: &BlockDims, bf16: bool) {
+        let (t, d) = (dims.t, dims.d);
+        let sized = |v: &mut Vec<f32>, n: usize| v.resize(n, 0.0);
+        sized(&mut self.x, t * d);
+        sized(&mut self.xn, t * d);
+        if !dims.packed {
+            sized(&mut self.qkv, t * 3 * d);
+        }
+        if !bf16 {
+            sized(&mut self.attn, t * d);
+            sized(&mut self.proj, t * d);
+            sized(&mut self.hbuf, t * dims.hid);
+        }
+        if dims.packed {
+            self.heads.reset(t, dims.nh, dims.hd);
+        }
+    }
+}
+
+/// One block on the bf16 tier: the products' A operands are written in bf16 by their producers
+/// (LayerNorm, attention, the GELU of the first MLP layer), so no product converts or allocates.
+fn block_bf16(
+    b: &BlockWeights,
+    [qkv_p, proj_p, fc1_p, fc2_p]: [&PackedBf16; 4],
+    sc: &mut Scratch,
+    k: &BlockDims,
+) {
+    let Scratch {
+        x,
+        qkv,
+        xa,
+        ha,
+        heads,
+        ..
+    } = sc;
+    let (t, d) = (k.t, k.d);
+    layernorm_bf16(x, &b.norm1_w, &b.norm1_b, d, k.eps, xa);
+    if k.packed {
+        linear_bf16_rows(xa, qkv_p, Some(&b.qkv_b), Sink::Heads(heads));
+        attention_bf16_packed(heads, ha, k.scale);
+    } else {
+        let qkv_out = Sink::F32(qkv, Epilogue::Store);
+        linear_bf16_rows(xa, qkv_p, Some(&b.qkv_b), qkv_out);
+        attention_bf16_rows(qkv, ha, t, d, k.nh, k.hd, k.scale);
+    }
+    linear_bf16_rows(
+        ha,
+        proj_p,
+        Some(&b.proj_b),
+        Sink::F32(x, Epilogue::Residual(&b.ls1)),
+    );
+    layernorm_bf16(x, &b.norm2_w, &b.norm2_b, d, k.eps, xa);
+    linear_bf16_rows(xa, fc1_p, Some(&b.fc1_b), Sink::GeluBf16(ha));
+    linear_bf16_rows(
+        ha,
+        fc2_p,
+        Some(&b.fc2_b),
+        Sink::F32(x, Epilogue::Residual(&b.ls2)),
+    );
+}
+
+/// One block in f32 on the GEMM crate (the reference the GPU kernels are checked against).
+fn block_f32(
+    b: &BlockWeights,
+    [qkv_w, proj_w, fc1_w, fc2_w]: [&Vec<f32>; 4],
+    sc: &mut Scratch,
+    k: &BlockDims,
+) {
+    let Scratch {
+        x,
+        xn,
+        qkv,
+        attn,
+        proj,
+        hbuf,
+        ..
+    } = sc;
+    let (t, d, hid) = (k.t, k.d, k.hid);
+    layernorm_cpu(x, &b.norm1_w, &b.norm1_b, d, k.eps, xn);
+    linear_cpu(xn, qkv_w, Some(&b.qkv_b), t, 3 * d, d, qkv);
+    attention(qkv, attn, t, d, k.nh, k.hd, k.scale);
+    linear_cpu(attn, proj_w, Some(&b.proj_b), t, d, d, proj);
+    residual(x, proj, &b.ls1, d);
+    layernorm_cpu(x, &b.norm2_w, &b.norm2_b, d, k.eps, xn);
+    linear_cpu(xn, fc1_w, Some(&b.fc1_b), t, hid, d, hbuf);
+    crate::nn::team::par_chunks(hbuf, 8192, |_, c| gelu_slice(c));
+    linear_cpu(hbuf, fc2_w, Some(&b.fc2_b), t, d, hid, proj);
+    residual(x, proj, &b.ls2, d);
 }
 
 /// `x += γ ⊙ y` row-wise.

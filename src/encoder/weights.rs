@@ -126,6 +126,33 @@ struct Reader<'a> {
 }
 
 impl Reader<'_> {
+    /// Which checkpoint layout the file's names follow (by the class token's name).
+    fn layout(&self) -> Result<Layout> {
+        if self.has("pretrained.cls_token") {
+            Ok(Layout::Original)
+        } else if self.has("backbone.embeddings.cls_token") {
+            Ok(Layout::HfBackbone)
+        } else if self.has("embeddings.cls_token") {
+            Ok(Layout::HfBare)
+        } else {
+            let mut names: Vec<String> = self
+                .st
+                .names()
+                .into_iter()
+                .take(5)
+                .map(String::from)
+                .collect();
+            names.sort();
+            Err(Error::Weights {
+                what: "safetensors".into(),
+                reason: format!(
+                    "unknown layout: no pretrained.cls_token, backbone.embeddings.cls_token or \
+                     embeddings.cls_token (first keys: {names:?})"
+                ),
+            })
+        }
+    }
+
     fn has(&self, name: &str) -> bool {
         self.st.tensor(name).is_ok()
     }
@@ -280,135 +307,118 @@ impl EncoderWeights {
             reason: e.to_string(),
         })?;
         let r = Reader { st };
-        let layout = if r.has("pretrained.cls_token") {
-            Layout::Original
-        } else if r.has("backbone.embeddings.cls_token") {
-            Layout::HfBackbone
-        } else if r.has("embeddings.cls_token") {
-            Layout::HfBare
-        } else {
-            let mut names: Vec<String> =
-                r.st.names().into_iter().take(5).map(String::from).collect();
-            names.sort();
-            return Err(Error::Weights {
-                what: "safetensors".into(),
-                reason: format!(
-                    "unknown layout: no pretrained.cls_token, backbone.embeddings.cls_token or \
-                     embeddings.cls_token (first keys: {names:?})"
-                ),
-            });
-        };
-        let c = config;
-        let (d, h, p, g) = (c.dim, c.mlp_hidden, c.patch, c.pos_grid);
+        let layout = r.layout()?;
         let w = match layout {
-            Layout::Original => {
-                let k = |s: &str| one(format!("pretrained.{s}"));
-                let blocks = (0..c.depth)
-                    .map(|i| {
-                        let b = |s: &str| one(format!("pretrained.blocks.{i}.{s}"));
-                        Ok(BlockWeights {
-                            norm1_w: r.get(&b("norm1.weight"), &[d])?,
-                            norm1_b: r.get(&b("norm1.bias"), &[d])?,
-                            qkv_w: r.get(&b("attn.qkv.weight"), &[3 * d, d])?,
-                            qkv_b: r.get(&b("attn.qkv.bias"), &[3 * d])?,
-                            proj_w: r.get(&b("attn.proj.weight"), &[d, d])?,
-                            proj_b: r.get(&b("attn.proj.bias"), &[d])?,
-                            ls1: r.get(&b("ls1.gamma"), &[d])?,
-                            norm2_w: r.get(&b("norm2.weight"), &[d])?,
-                            norm2_b: r.get(&b("norm2.bias"), &[d])?,
-                            fc1_w: r.get(&b("mlp.fc1.weight"), &[h, d])?,
-                            fc1_b: r.get(&b("mlp.fc1.bias"), &[h])?,
-                            fc2_w: r.get(&b("mlp.fc2.weight"), &[d, h])?,
-                            fc2_b: r.get(&b("mlp.fc2.bias"), &[d])?,
-                            ls2: r.get(&b("ls2.gamma"), &[d])?,
-                        })
-                    })
-                    .collect::<Result<Vec<_>>>()?;
-                Self {
-                    config: c.clone(),
-                    cls: r.get(&k("cls_token"), &[1, 1, d])?,
-                    pos: r.get(&k("pos_embed"), &[1, 1 + g * g, d])?,
-                    patch_w: r.get(&k("patch_embed.proj.weight"), &[d, 3, p, p])?,
-                    patch_b: r.get(&k("patch_embed.proj.bias"), &[d])?,
-                    blocks,
-                    norm_w: r.get(&k("norm.weight"), &[d])?,
-                    norm_b: r.get(&k("norm.bias"), &[d])?,
-                }
-            }
-            Layout::HfBackbone | Layout::HfBare => {
-                let pre = if layout == Layout::HfBackbone {
-                    "backbone."
-                } else {
-                    ""
-                };
-                let k = |s: &str| one(format!("{pre}{s}"));
-                let blocks = (0..c.depth)
-                    .map(|i| {
-                        let l = format!("{pre}encoder.layer.{i}.");
-                        let b = |s: &str| one(format!("{l}{s}"));
-                        let alt =
-                            |old: &str, new: &str| vec![format!("{l}{old}"), format!("{l}{new}")];
-                        let mut qkv_w = Vec::with_capacity(3 * d * d);
-                        let mut qkv_b = Vec::with_capacity(3 * d);
-                        for (old, new) in
-                            [("query", "q_proj"), ("key", "k_proj"), ("value", "v_proj")]
-                        {
-                            qkv_w.extend(r.get(
-                                &alt(
-                                    &format!("attention.attention.{old}.weight"),
-                                    &format!("attention.{new}.weight"),
-                                ),
-                                &[d, d],
-                            )?);
-                            qkv_b.extend(r.get(
-                                &alt(
-                                    &format!("attention.attention.{old}.bias"),
-                                    &format!("attention.{new}.bias"),
-                                ),
-                                &[d],
-                            )?);
-                        }
-                        Ok(BlockWeights {
-                            norm1_w: r.get(&b("norm1.weight"), &[d])?,
-                            norm1_b: r.get(&b("norm1.bias"), &[d])?,
-                            qkv_w,
-                            qkv_b,
-                            proj_w: r.get(
-                                &alt("attention.output.dense.weight", "attention.o_proj.weight"),
-                                &[d, d],
-                            )?,
-                            proj_b: r.get(
-                                &alt("attention.output.dense.bias", "attention.o_proj.bias"),
-                                &[d],
-                            )?,
-                            ls1: r.get(&b("layer_scale1.lambda1"), &[d])?,
-                            norm2_w: r.get(&b("norm2.weight"), &[d])?,
-                            norm2_b: r.get(&b("norm2.bias"), &[d])?,
-                            fc1_w: r.get(&b("mlp.fc1.weight"), &[h, d])?,
-                            fc1_b: r.get(&b("mlp.fc1.bias"), &[h])?,
-                            fc2_w: r.get(&b("mlp.fc2.weight"), &[d, h])?,
-                            fc2_b: r.get(&b("mlp.fc2.bias"), &[d])?,
-                            ls2: r.get(&b("layer_scale2.lambda1"), &[d])?,
-                        })
-                    })
-                    .collect::<Result<Vec<_>>>()?;
-                Self {
-                    config: c.clone(),
-                    cls: r.get(&k("embeddings.cls_token"), &[1, 1, d])?,
-                    pos: r.get(&k("embeddings.position_embeddings"), &[1, 1 + g * g, d])?,
-                    patch_w: r.get(
-                        &k("embeddings.patch_embeddings.projection.weight"),
-                        &[d, 3, p, p],
-                    )?,
-                    patch_b: r.get(&k("embeddings.patch_embeddings.projection.bias"), &[d])?,
-                    blocks,
-                    norm_w: r.get(&k("layernorm.weight"), &[d])?,
-                    norm_b: r.get(&k("layernorm.bias"), &[d])?,
-                }
-            }
+            Layout::Original => Self::read_original(&r, config)?,
+            Layout::HfBackbone => Self::read_hf(&r, config, "backbone.")?,
+            Layout::HfBare => Self::read_hf(&r, config, "")?,
         };
         w.validate()?;
         Ok((w, layout))
+    }
+
+    /// The original Depth Anything V2 names (`pretrained.*`, one fused qkv).
+    fn read_original(r: &Reader<'_>, c: &EncoderConfig) -> Result<Self> {
+        let (d, h, p, g) = (c.dim, c.mlp_hidden, c.patch, c.pos_grid);
+        let k = |s: &str| one(format!("pretrained.{s}"));
+        let blocks = (0..c.depth)
+            .map(|i| {
+                let b = |s: &str| one(format!("pretrained.blocks.{i}.{s}"));
+                Ok(BlockWeights {
+                    norm1_w: r.get(&b("norm1.weight"), &[d])?,
+                    norm1_b: r.get(&b("norm1.bias"), &[d])?,
+                    qkv_w: r.get(&b("attn.qkv.weight"), &[3 * d, d])?,
+                    qkv_b: r.get(&b("attn.qkv.bias"), &[3 * d])?,
+                    proj_w: r.get(&b("attn.proj.weight"), &[d, d])?,
+                    proj_b: r.get(&b("attn.proj.bias"), &[d])?,
+                    ls1: r.get(&b("ls1.gamma"), &[d])?,
+                    norm2_w: r.get(&b("norm2.weight"), &[d])?,
+                    norm2_b: r.get(&b("norm2.bias"), &[d])?,
+                    fc1_w: r.get(&b("mlp.fc1.weight"), &[h, d])?,
+                    fc1_b: r.get(&b("mlp.fc1.bias"), &[h])?,
+                    fc2_w: r.get(&b("mlp.fc2.weight"), &[d, h])?,
+                    fc2_b: r.get(&b("mlp.fc2.bias"), &[d])?,
+                    ls2: r.get(&b("ls2.gamma"), &[d])?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            config: c.clone(),
+            cls: r.get(&k("cls_token"), &[1, 1, d])?,
+            pos: r.get(&k("pos_embed"), &[1, 1 + g * g, d])?,
+            patch_w: r.get(&k("patch_embed.proj.weight"), &[d, 3, p, p])?,
+            patch_b: r.get(&k("patch_embed.proj.bias"), &[d])?,
+            blocks,
+            norm_w: r.get(&k("norm.weight"), &[d])?,
+            norm_b: r.get(&k("norm.bias"), &[d])?,
+        })
+    }
+
+    /// transformers' Dinov2 names under `pre` (q, k and v apart, concatenated here into qkv;
+    /// either generation of the attention's names).
+    fn read_hf(r: &Reader<'_>, c: &EncoderConfig, pre: &str) -> Result<Self> {
+        let (d, h, p, g) = (c.dim, c.mlp_hidden, c.patch, c.pos_grid);
+        let k = |s: &str| one(format!("{pre}{s}"));
+        let blocks = (0..c.depth)
+            .map(|i| {
+                let l = format!("{pre}encoder.layer.{i}.");
+                let b = |s: &str| one(format!("{l}{s}"));
+                let alt = |old: &str, new: &str| vec![format!("{l}{old}"), format!("{l}{new}")];
+                let mut qkv_w = Vec::with_capacity(3 * d * d);
+                let mut qkv_b = Vec::with_capacity(3 * d);
+                for (old, new) in [("query", "q_proj"), ("key", "k_proj"), ("value", "v_proj")] {
+                    qkv_w.extend(r.get(
+                        &alt(
+                            &format!("attention.attention.{old}.weight"),
+                            &format!("attention.{new}.weight"),
+                        ),
+                        &[d, d],
+                    )?);
+                    qkv_b.extend(r.get(
+                        &alt(
+                            &format!("attention.attention.{old}.bias"),
+                            &format!("attention.{new}.bias"),
+                        ),
+                        &[d],
+                    )?);
+                }
+                Ok(BlockWeights {
+                    norm1_w: r.get(&b("norm1.weight"), &[d])?,
+                    norm1_b: r.get(&b("norm1.bias"), &[d])?,
+                    qkv_w,
+                    qkv_b,
+                    proj_w: r.get(
+                        &alt("attention.output.dense.weight", "attention.o_proj.weight"),
+                        &[d, d],
+                    )?,
+                    proj_b: r.get(
+                        &alt("attention.output.dense.bias", "attention.o_proj.bias"),
+                        &[d],
+                    )?,
+                    ls1: r.get(&b("layer_scale1.lambda1"), &[d])?,
+                    norm2_w: r.get(&b("norm2.weight"), &[d])?,
+                    norm2_b: r.get(&b("norm2.bias"), &[d])?,
+                    fc1_w: r.get(&b("mlp.fc1.weight"), &[h, d])?,
+                    fc1_b: r.get(&b("mlp.fc1.bias"), &[h])?,
+                    fc2_w: r.get(&b("mlp.fc2.weight"), &[d, h])?,
+                    fc2_b: r.get(&b("mlp.fc2.bias"), &[d])?,
+                    ls2: r.get(&b("layer_scale2.lambda1"), &[d])?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            config: c.clone(),
+            cls: r.get(&k("embeddings.cls_token"), &[1, 1, d])?,
+            pos: r.get(&k("embeddings.position_embeddings"), &[1, 1 + g * g, d])?,
+            patch_w: r.get(
+                &k("embeddings.patch_embeddings.projection.weight"),
+                &[d, 3, p, p],
+            )?,
+            patch_b: r.get(&k("embeddings.patch_embeddings.projection.bias"), &[d])?,
+            blocks,
+            norm_w: r.get(&k("layernorm.weight"), &[d])?,
+            norm_b: r.get(&k("layernorm.bias"), &[d])?,
+        })
     }
 
     /// The tensors in `layout`'s names and shapes (f32), e.g. to write stand-in weights.

@@ -191,82 +191,115 @@ fn attention_impl(
             // SAFETY: AMX granted (the tier says so); the configuration is per thread.
             unsafe { amx::configure() };
         }
+        let shape = HeadShape { t, tp, hp, hd, d };
         for bi in 0..blocks {
-            let mut cb = Block32::new();
-            let c = &mut cb.0;
-            // Scores for 32 query rows: with 64-wide heads on AMX, the query block stays in four
-            // tiles for every key (two loads per 16 keys instead of four).
-            if tier == CpuTier::AmxBf16 && hp == 64 {
-                // SAFETY: AMX configured above; q has 32 rows of 64 from bi·32, kt tp/16 panels
-                // of 32 pair rows, sc 32 rows of tp.
-                unsafe {
-                    amx::scores_q64(
-                        q[bi * 32 * hp..].as_ptr(),
-                        kt.as_ptr(),
-                        tp / 16,
-                        sc.as_mut_ptr(),
-                        tp,
-                    )
-                };
-            }
-            for bj in (0..tp / 32).filter(|_| !(tier == CpuTier::AmxBf16 && hp == 64)) {
-                // SAFETY: q has 32 rows of hp from bi·32; the Kᵀ panels 2bj, 2bj+1 have hp/2 rows of
-                // 32 u16; sc is 32 rows of tp, this block its columns bj·32 ..
-                unsafe {
-                    block_product(
-                        tier,
-                        q[bi * 32 * hp..].as_ptr(),
-                        hp,
-                        kt[2 * bj * hp * 16..].as_ptr(),
-                        kt[(2 * bj + 1) * hp * 16..].as_ptr(),
-                        sc[bj * 32..].as_mut_ptr(),
-                        tp,
-                    )
-                };
-            }
+            block_scores(tier, &q[bi * 32 * hp..], kt, &shape, &mut sc);
             // Softmax over the t real keys (padding keys get probability 0), in f32, left
             // unnormalised: the rows of P·V are scaled by `inv` instead.
             let mut inv = [0f32; 32];
             for (r, inv) in inv.iter_mut().enumerate() {
                 *inv = softmax_to_bf16(&mut sc[r * tp..r * tp + t], scale, &mut p, tp, r);
             }
-            let rows = 32.min(t.saturating_sub(bi * 32));
-            for bc in 0..hp / 32 {
-                // SAFETY: p is 32 rows of tp; the V panels 2bc, 2bc+1 have tp/2 rows of 32 u16.
-                unsafe {
-                    block_product(
-                        tier,
-                        p.as_ptr(),
-                        tp,
-                        v[2 * bc * tp * 16..].as_ptr(),
-                        v[(2 * bc + 1) * tp * 16..].as_ptr(),
-                        c.as_mut_ptr(),
-                        32,
-                    )
-                };
-                let cols = 32.min(hd.saturating_sub(bc * 32));
-                for r in 0..rows {
-                    let i = bi * 32 + r;
-                    let col = h * hd + bc * 32;
-                    let mut y = [0f32; 32];
-                    for (y, &v) in y.iter_mut().zip(&c[r * 32..r * 32 + cols]) {
-                        *y = v * inv[r];
-                    }
-                    let src = &y[..cols];
-                    // SAFETY: row i < t, columns col .. col + cols < (h+1)·hd ≤ d of the output
-                    // (f32 t × d, or a tiled bf16 operand of kp ≥ d); only this task writes them.
-                    match o.0 {
-                        AttnDst::F32(p) => {
-                            unsafe { std::slice::from_raw_parts_mut(p.add(i * d + col), cols) }
-                                .copy_from_slice(src)
-                        }
-                        AttnDst::Bf16(p, kp) => unsafe { put_row_raw(p, kp, i, col, src) },
-                    }
-                }
-            }
+            // SAFETY: this task is the only one writing head h's columns.
+            unsafe { block_values(tier, &p, v, &inv, &shape, bi, h, o.0) };
         }
         ATTN_SCRATCH.set((sc, p));
     });
+}
+
+/// One head's sizes: `t` tokens (`tp` padded), head width `hd` (`hp` padded), model width `d`.
+struct HeadShape {
+    t: usize,
+    tp: usize,
+    hp: usize,
+    hd: usize,
+    d: usize,
+}
+
+/// Scores of one 32-row query block `q` against every key, into `sc` (32 rows of `tp`): with
+/// 64-wide heads on AMX, the query block stays in four tiles for every key (two loads per 16
+/// keys instead of four).
+fn block_scores(tier: CpuTier, q: &[u16], kt: &[u16], s: &HeadShape, sc: &mut [f32]) {
+    let (tp, hp) = (s.tp, s.hp);
+    assert!(q.len() >= 32 * hp && kt.len() >= hp * tp && sc.len() >= 32 * tp);
+    if tier == CpuTier::AmxBf16 && hp == 64 {
+        // SAFETY: AMX configured by the caller; q has 32 rows of 64, kt tp/16 panels of 32 pair
+        // rows, sc 32 rows of tp (checked above).
+        unsafe { amx::scores_q64(q.as_ptr(), kt.as_ptr(), tp / 16, sc.as_mut_ptr(), tp) };
+        return;
+    }
+    for bj in 0..tp / 32 {
+        // SAFETY: q has 32 rows of hp; the Kᵀ panels 2bj, 2bj+1 have hp/2 rows of 32 u16; sc is
+        // 32 rows of tp, this block its columns bj·32 ..
+        unsafe {
+            block_product(
+                tier,
+                q.as_ptr(),
+                hp,
+                kt[2 * bj * hp * 16..].as_ptr(),
+                kt[(2 * bj + 1) * hp * 16..].as_ptr(),
+                sc[bj * 32..].as_mut_ptr(),
+                tp,
+            )
+        };
+    }
+}
+
+/// `P · V` of query block `bi` of head `h` (`p` 32 rows of `tp` bf16 probabilities, rows
+/// scaled by `inv`) into the head's columns of `dst`.
+///
+/// # Safety
+/// `dst` holds `t × d` values (or a tiled operand of `kp ≥ d`) and no other thread writes head
+/// `h`'s columns of rows `bi·32 ..`; AMX configured by the caller on that tier.
+#[allow(clippy::too_many_arguments)]
+unsafe fn block_values(
+    tier: CpuTier,
+    p: &[u16],
+    v: &[u16],
+    inv: &[f32; 32],
+    s: &HeadShape,
+    bi: usize,
+    h: usize,
+    dst: AttnDst,
+) {
+    let (tp, hp, hd, d) = (s.tp, s.hp, s.hd, s.d);
+    assert!(p.len() >= 32 * tp && v.len() >= tp * hp);
+    let mut cb = Block32::new();
+    let c = &mut cb.0;
+    let rows = 32.min(s.t.saturating_sub(bi * 32));
+    for bc in 0..hp / 32 {
+        // SAFETY: p is 32 rows of tp; the V panels 2bc, 2bc+1 have tp/2 rows of 32 u16.
+        unsafe {
+            block_product(
+                tier,
+                p.as_ptr(),
+                tp,
+                v[2 * bc * tp * 16..].as_ptr(),
+                v[(2 * bc + 1) * tp * 16..].as_ptr(),
+                c.as_mut_ptr(),
+                32,
+            )
+        };
+        let cols = 32.min(hd.saturating_sub(bc * 32));
+        for r in 0..rows {
+            let i = bi * 32 + r;
+            let col = h * hd + bc * 32;
+            let mut y = [0f32; 32];
+            for (y, &v) in y.iter_mut().zip(&c[r * 32..r * 32 + cols]) {
+                *y = v * inv[r];
+            }
+            let src = &y[..cols];
+            // SAFETY: row i < t, columns col .. col + cols < (h+1)·hd ≤ d of the output (the
+            // function's contract).
+            match dst {
+                AttnDst::F32(p) => {
+                    unsafe { std::slice::from_raw_parts_mut(p.add(i * d + col), cols) }
+                        .copy_from_slice(src)
+                }
+                AttnDst::Bf16(p, kp) => unsafe { put_row_raw(p, kp, i, col, src) },
+            }
+        }
+    }
 }
 
 std::thread_local! {
