@@ -13,6 +13,9 @@ use std::path::{Path, PathBuf};
 use super::msgs::{CameraInfo, CompressedImage, Image, MsgType, Odometry, Time};
 use crate::error::{Error, Result};
 
+mod reader;
+use reader::*;
+
 fn bag_err(what: impl Into<String>, reason: impl Into<String>) -> Error {
     Error::Bag {
         what: what.into(),
@@ -143,15 +146,58 @@ pub struct TopicInfo {
 pub struct Bag {
     map: memmap2::Mmap,
     summary: Option<mcap::Summary>,
+    /// Why a summary the footer points at is not used (its CRC does not match): reported with
+    /// every read, which then goes through the data section.
+    summary_damage: Option<String>,
     path: String,
 }
 
-/// A raw message in flight.
-struct Raw {
-    topic: String,
-    schema: String,
-    encoding: String,
-    data: Vec<u8>,
+/// One message as the bag stores it, with its channel's topic, schema name and encoding.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct BagMessage {
+    /// The channel's topic.
+    pub topic: String,
+    /// The channel's schema name (empty without a schema).
+    pub schema: String,
+    /// The channel's message encoding (`cdr` for ROS 2).
+    pub encoding: String,
+    /// Log time (ns).
+    pub log_time: u64,
+    /// Publish time (ns).
+    pub publish_time: u64,
+    /// The publisher's sequence number.
+    pub sequence: u32,
+    /// The serialised message.
+    pub data: Vec<u8>,
+}
+
+/// A message in flight inside the reader.
+type Raw = BagMessage;
+
+/// Why the summary the footer points at fails its CRC, if it does (`None` too without a footer,
+/// a summary or a CRC: the summary reader then decides). The CRC covers the summary through the
+/// footer's `summary_offset_start` field (MCAP spec, Footer).
+fn summary_crc_mismatch(map: &[u8]) -> Option<String> {
+    // Footer: opcode 0x02, length 20, summary_start, summary_offset_start, summary_crc; magic.
+    const FOOTER: usize = 1 + 8 + 20;
+    let n = map.len();
+    let f = n.checked_sub(8 + FOOTER)?;
+    if map[n - 8..] != *mcap::MAGIC || map[f] != 0x02 {
+        return None;
+    }
+    let u64_at = |i: usize| u64::from_le_bytes(map[i..i + 8].try_into().unwrap());
+    let summary_start = u64_at(f + 9);
+    let crc = u32::from_le_bytes(map[f + 25..f + 29].try_into().unwrap());
+    if summary_start == 0 || crc == 0 || summary_start >= f as u64 {
+        return None;
+    }
+    let got = crc32fast::hash(&map[summary_start as usize..f + 25]);
+    (got != crc).then(|| {
+        format!(
+            "the summary (offset {summary_start}) fails its CRC ({got:#010x}, footer says \
+             {crc:#010x}): it is not used, the data section is read instead"
+        )
+    })
 }
 
 impl Bag {
@@ -210,11 +256,23 @@ impl Bag {
         if map.len() < 8 || &map[..8] != mcap::MAGIC {
             return Err(bag_err(path, "not an MCAP file (no magic at the start)"));
         }
-        let summary = catch_unwind(AssertUnwindSafe(|| mcap::Summary::read(&map)))
-            .ok()
-            .and_then(|r| r.ok())
-            .flatten();
-        Ok(Self { map, summary, path })
+        // A summary whose CRC fails could point the reader anywhere or rename channels: it is
+        // not used (the data section is read linearly, its chunks' own CRCs still checked).
+        let summary_damage = summary_crc_mismatch(&map);
+        let summary = if summary_damage.is_some() {
+            None
+        } else {
+            catch_unwind(AssertUnwindSafe(|| mcap::Summary::read(&map)))
+                .ok()
+                .and_then(|r| r.ok())
+                .flatten()
+        };
+        Ok(Self {
+            map,
+            summary,
+            summary_damage,
+            path,
+        })
     }
 
     /// True when the file has a readable summary (chunk index): a corrupt chunk then costs only
@@ -336,6 +394,9 @@ impl Bag {
             stamp: None,
             reason,
         };
+        if let Some(d) = &self.summary_damage {
+            skip(bag_skip(d.clone()))?;
+        }
         if let Some(s) = &self.summary
             && !s.chunk_indexes.is_empty()
         {
@@ -368,6 +429,16 @@ impl Bag {
                     )))?;
                     continue;
                 };
+                // The index must point at a chunk record: another opcode there (damage) would be
+                // passed over as an unknown record, its messages lost without a word.
+                if self.map.get(range.start) != Some(&0x06) {
+                    skip(bag_skip(format!(
+                        "chunk index at offset {} points at a record that is not a chunk; its \
+                         messages are skipped",
+                        c.chunk_start_offset
+                    )))?;
+                    continue;
+                }
                 // A chunk is one compressed unit with one CRC, checked before any of its messages
                 // is used: a damaged chunk is skipped whole.
                 let mut msgs = Vec::new();
@@ -407,6 +478,26 @@ impl Bag {
             ))),
             Err(ReadError::Bag(_)) => Ok(()),
         }
+    }
+
+    /// Every message the bag yields — through the chunk index where the summary has one
+    /// (chunks in log-time order, each chunk's messages in file order), else in file order up
+    /// to the first unreadable record — and what was skipped on the way (a damaged chunk, a
+    /// file cut short). Damage never yields a wrong message where the file has CRCs: a chunk
+    /// is used only after its CRC is checked.
+    pub fn messages(&self) -> Result<(Vec<BagMessage>, Vec<Skipped>)> {
+        let (mut out, mut skipped) = (Vec::new(), Vec::new());
+        self.for_each_message_reporting(
+            &mut |m| {
+                out.push(m);
+                Ok(true)
+            },
+            &mut |sk| {
+                skipped.push(sk);
+                Ok(())
+            },
+        )?;
+        Ok((out, skipped))
     }
 
     fn for_each_message(&self, f: &mut dyn FnMut(Raw) -> Result<bool>) -> Result<()> {
@@ -501,223 +592,6 @@ impl Bag {
         Ok(st)
     }
 }
-
-/// What a rosbag2 folder's `metadata.yaml` says about its storage (read with a line scan: the
-/// few keys needed, no YAML dependency).
-#[derive(Debug, Default, PartialEq)]
-struct Rosbag2Metadata {
-    storage: Option<String>,
-    files: Vec<String>,
-    compression_mode: Option<String>,
-    compression_format: Option<String>,
-}
-
-impl Rosbag2Metadata {
-    /// `dir/metadata.yaml`, or `None` when the folder has none.
-    fn read(dir: &Path) -> Result<Option<Self>> {
-        let p = dir.join("metadata.yaml");
-        if !p.exists() {
-            return Ok(None);
-        }
-        let text = String::from_utf8_lossy(&crate::error::read_regular(&p)?).into_owned();
-        Ok(Some(Self::parse(&text)))
-    }
-
-    fn parse(text: &str) -> Self {
-        let mut m = Self::default();
-        let mut in_files = false;
-        for line in text.lines() {
-            let t = line.trim();
-            if in_files {
-                if let Some(f) = t.strip_prefix("- ") {
-                    m.files.push(unquote(f).to_string());
-                    continue;
-                }
-                in_files = false;
-            }
-            let value = |key: &str| t.strip_prefix(key).map(|v| unquote(v.trim()).to_string());
-            if let Some(v) = value("storage_identifier:") {
-                m.storage = Some(v);
-            } else if let Some(v) = value("compression_mode:") {
-                m.compression_mode = Some(v);
-            } else if let Some(v) = value("compression_format:") {
-                m.compression_format = Some(v);
-            } else if t == "relative_file_paths:" {
-                in_files = true;
-            }
-        }
-        m
-    }
-
-    /// Opens the bag file it names, or says why tinynav cannot.
-    fn open(&self, dir: &Path) -> Result<Bag> {
-        let what = dir.display().to_string();
-        if let Some(st) = self.storage.as_deref().filter(|s| *s != "mcap") {
-            return Err(bag_err(
-                what,
-                format!(
-                    "rosbag2 storage {st:?} (metadata.yaml): tinynav reads the MCAP storage; \
-                     convert with `ros2 bag convert`"
-                ),
-            ));
-        }
-        if self
-            .compression_mode
-            .as_deref()
-            .is_some_and(|m| m.eq_ignore_ascii_case("file"))
-        {
-            return Err(bag_err(
-                what,
-                format!(
-                    "file-compressed bag (metadata.yaml: compression_mode FILE, format {}): \
-                     decompress {} first (e.g. `zstd -d`), or record with MCAP chunk compression",
-                    self.compression_format.as_deref().unwrap_or("unknown"),
-                    self.files.join(", ")
-                ),
-            ));
-        }
-        match self.files.as_slice() {
-            [one] => Bag::open(dir.join(one)),
-            [] => Err(bag_err(what, "metadata.yaml lists no bag file")),
-            many => Err(bag_err(
-                what,
-                format!("{} bag files (a split bag): pass one of them", many.len()),
-            )),
-        }
-    }
-}
-
-fn unquote(s: &str) -> &str {
-    s.trim_matches(|c| c == '"' || c == '\'')
-}
-
-/// Channels seen (from the summary, or from the records as they come): id → (topic, schema
-/// name, message encoding).
-#[derive(Default)]
-struct Channels {
-    by_id: std::collections::HashMap<u16, (String, String, String)>,
-    schemas: std::collections::HashMap<u16, String>,
-}
-
-/// Largest record (or decompressed chunk) read: far above any camera frame, far below what a
-/// corrupt length field could make an allocation ask for.
-const RECORD_LIMIT: usize = 1 << 30;
-
-enum ReadError {
-    /// The bag is damaged here.
-    Bag(String),
-    /// The callback failed (passed on as is).
-    Callback(Error),
-}
-
-impl std::fmt::Display for ReadError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ReadError::Bag(s) => f.write_str(s),
-            ReadError::Callback(e) => write!(f, "{e}"),
-        }
-    }
-}
-
-/// Reads the records of `buf` — a whole file (`whole`: start magic expected, the end may be
-/// missing) or one chunk record — with the MCAP crate's sans-I/O reader: chunk CRCs checked
-/// before their messages are yielded, record lengths capped at [`RECORD_LIMIT`]. Messages go to
-/// `f`; schema and channel records update `channels`.
-fn read_records(
-    buf: &[u8],
-    whole: bool,
-    channels: &mut Channels,
-    f: &mut dyn FnMut(Raw) -> Result<bool>,
-) -> std::result::Result<(), ReadError> {
-    use mcap::records::Record;
-    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
-    let opts = LinearReaderOptions::default()
-        .with_skip_start_magic(!whole)
-        .with_skip_end_magic(true)
-        .with_prevalidate_chunk_crcs(true)
-        .with_record_length_limit(RECORD_LIMIT);
-    let mut reader = LinearReader::new_with_options(opts);
-    let mut rest = buf;
-    // The decoder is a dependency: a panic on hostile bytes there becomes a damaged bag.
-    let step = |reader: &mut LinearReader, rest: &mut &[u8]| {
-        catch_unwind(AssertUnwindSafe(
-            || -> std::result::Result<Option<(u8, Vec<u8>)>, String> {
-                loop {
-                    match reader.next_event() {
-                        None => return Ok(None),
-                        Some(Err(e)) => return Err(e.to_string()),
-                        Some(Ok(LinearReadEvent::ReadRequest(n))) => {
-                            let n = n.min(rest.len());
-                            if n == 0 {
-                                // End of the buffer: the end of a chunk slice, or — in a whole file
-                                // before its data end record — a file cut short.
-                                return if whole {
-                                    Err("the file ends inside its data section (cut short?)".into())
-                                } else {
-                                    Ok(None)
-                                };
-                            }
-                            reader.insert(n).copy_from_slice(&rest[..n]);
-                            reader.notify_read(n);
-                            *rest = &rest[n..];
-                        }
-                        Some(Ok(LinearReadEvent::Record { data, opcode })) => {
-                            return Ok(Some((opcode, data.to_vec())));
-                        }
-                    }
-                }
-            },
-        ))
-        .unwrap_or_else(|_| Err("the MCAP decoder failed on it".into()))
-    };
-    loop {
-        let (opcode, data) = match step(&mut reader, &mut rest) {
-            Ok(Some(r)) => r,
-            Ok(None) => return Ok(()),
-            Err(e) => return Err(ReadError::Bag(e)),
-        };
-        let record = catch_unwind(AssertUnwindSafe(|| mcap::read::parse_record(opcode, &data)))
-            .map_err(|_| ReadError::Bag("the MCAP decoder failed on a record".into()))?
-            .map_err(|e| ReadError::Bag(e.to_string()))?;
-        match record {
-            Record::Schema { header, .. } => {
-                channels.schemas.insert(header.id, header.name.clone());
-            }
-            Record::Channel(c) => {
-                let schema = channels
-                    .schemas
-                    .get(&c.schema_id)
-                    .cloned()
-                    .unwrap_or_default();
-                channels.by_id.entry(c.id).or_insert((
-                    c.topic.clone(),
-                    schema,
-                    c.message_encoding.clone(),
-                ));
-            }
-            Record::Message { header, data } => {
-                let Some((topic, schema, encoding)) = channels.by_id.get(&header.channel_id) else {
-                    return Err(ReadError::Bag(format!(
-                        "a message on channel {} that was never declared",
-                        header.channel_id
-                    )));
-                };
-                let raw = Raw {
-                    topic: topic.clone(),
-                    schema: schema.clone(),
-                    encoding: encoding.clone(),
-                    data: data.into_owned(),
-                };
-                if !f(raw).map_err(ReadError::Callback)? {
-                    return Ok(());
-                }
-            }
-            Record::DataEnd(_) | Record::Footer(_) if whole => return Ok(()),
-            _ => {}
-        }
-    }
-}
-
 /// An RGB or depth message waiting for its partner.
 struct Waiting {
     stamp: i64,
