@@ -104,6 +104,17 @@ impl DdpmConfig {
 
 impl DdpmSchedule {
     /// Builds the schedule (after [`DdpmConfig::validate`]).
+    ///
+    /// ```
+    /// use tinynav::diffusion::ddpm::{DdpmConfig, DdpmSchedule};
+    ///
+    /// let s = DdpmSchedule::new(DdpmConfig::default())?; // 10 steps, squaredcos_cap_v2
+    /// assert_eq!(s.betas.len(), 10);
+    /// assert_eq!((s.steps[0].t, s.steps[9].t), (9, 0));
+    /// assert_eq!(s.steps[9].sigma, 0.0); // the last step adds no noise
+    /// assert!(DdpmSchedule::new(DdpmConfig { inference_steps: 20, ..Default::default() }).is_err());
+    /// # Ok::<(), tinynav::Error>(())
+    /// ```
     pub fn new(config: DdpmConfig) -> Result<Self> {
         config.validate()?;
         let (n, k) = (config.train_steps, config.inference_steps);

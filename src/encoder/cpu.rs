@@ -172,6 +172,23 @@ impl CpuEncoder {
     }
 
     /// Preprocesses `rgb` (`height × width × 3` u8) to `size` and encodes it.
+    ///
+    /// ```
+    /// use std::sync::Arc;
+    /// use tinynav::encoder::cpu::CpuEncoder;
+    /// use tinynav::encoder::weights::EncoderWeights;
+    /// use tinynav::encoder::{EncoderConfig, InputSize};
+    ///
+    /// // The seeded stand-in ViT-S/14 (the public checkpoint loads the same way from a file).
+    /// let w = EncoderWeights::standin(&EncoderConfig::vits(), 0)?;
+    /// let enc = CpuEncoder::new(Arc::new(w))?;
+    /// let size = InputSize { height: 70, width: 98 }; // 5 × 7 patches of 14
+    /// let out = enc.encode_rgb(&vec![128u8; 160 * 120 * 3], 160, 120, size)?;
+    /// assert_eq!(out.grid, (5, 7));
+    /// assert_eq!(out.tokens.len(), 5 * 7 * 384);
+    /// assert!(enc.encode_rgb(&[0u8; 10], 160, 120, size).is_err()); // a typed error, no panic
+    /// # Ok::<(), tinynav::Error>(())
+    /// ```
     pub fn encode_rgb(
         &self,
         rgb: &[u8],

@@ -36,6 +36,15 @@ fn check(state: &[u32], rows: usize, cols: usize) -> Result<()> {
 
 /// Squared distances (in cells²) from each cell to the nearest cell whose state is
 /// [`OCCUPIED`], row-major. CPU reference of `edt.wgsl`.
+///
+/// ```
+/// use tinynav::geometry::edt::edt_sq_cpu;
+///
+/// // A 2 × 3 grid, free (1) but for one occupied cell (2) at row 1, column 1.
+/// let state = [1, 1, 1, 1, 2, 1];
+/// assert_eq!(edt_sq_cpu(&state, 2, 3)?, [2, 1, 2, 1, 0, 1]); // cells²
+/// # Ok::<(), tinynav::Error>(())
+/// ```
 pub fn edt_sq_cpu(state: &[u32], rows: usize, cols: usize) -> Result<Vec<u32>> {
     check(state, rows, cols)?;
     let inf = (rows + cols) as i32;

@@ -348,6 +348,23 @@ impl GeometryRunner {
 }
 
 /// The CPU path of the whole stage (the references chained), the depth filter included.
+///
+/// ```
+/// use tinynav::geometry::GeometryConfig;
+/// use tinynav::geometry::stage::geometry_cpu;
+/// use tinynav::geometry::synthetic::{demo_scene, render_depth};
+///
+/// let cfg = GeometryConfig::default(); // 640×360 camera, 64×64 grid at 0.1 m
+/// let depth = render_depth(&cfg.camera, &demo_scene());
+/// let out = geometry_cpu(&cfg, &depth)?;
+/// assert_eq!(out.occupancy.len(), cfg.grid.cells());
+/// // The demo scene's boxes are seen: cells occupied (state 2), distance 0 and the highest
+/// // cost there.
+/// let hit = out.occupancy.iter().position(|&s| s == 2).expect("an obstacle in view");
+/// assert_eq!(out.dist[hit], 0.0);
+/// assert!(out.cost.iter().all(|&c| c <= out.cost[hit]));
+/// # Ok::<(), tinynav::Error>(())
+/// ```
 pub fn geometry_cpu(cfg: &GeometryConfig, depth: &[f32]) -> Result<GeometryOutput> {
     // The filter only needs the image size (checked against `depth`); the config is validated
     // once, below.

@@ -72,6 +72,18 @@ pub struct HeadsWeights {
 
 impl HeadsWeights {
     /// Loads `weights` (safetensors) against `config` (JSON); every tensor is checked.
+    ///
+    /// ```
+    /// use tinynav::heads::HeadsWeights;
+    ///
+    /// let heads = HeadsWeights::load("weights/heads.safetensors", "weights/heads.json")?;
+    /// assert!(heads.trained_on_standin()); // the shipped heads: trained against the stand-in
+    /// // The navigation predictor's posterior is a distribution over the BEV grid.
+    /// let p = HeadsWeights::posterior(&[0.0, 1.0, 2.0, 3.0]);
+    /// assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-6 && p[3] > p[0]);
+    /// assert!(HeadsWeights::load("weights/heads.safetensors", "no/such.json").is_err());
+    /// # Ok::<(), tinynav::Error>(())
+    /// ```
     pub fn load(weights: impl AsRef<Path>, config: impl AsRef<Path>) -> Result<Self> {
         let cp = config.as_ref();
         let text =

@@ -190,7 +190,26 @@ impl Plan {
     }
 }
 
-/// The navigator (CPU backend).
+/// The navigator: one frame (RGB, depth, goal, velocity) in, one [`Plan`] out, on the CPU or
+/// the GPU ([`Navigator::builder`]).
+///
+/// ```
+/// use glam::Vec2;
+/// use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
+/// use tinynav::{Navigator, NavigatorConfig};
+///
+/// // The shipped heads and the seeded stand-in encoder they were trained on, CPU, warmed up.
+/// let mut nav = Navigator::builder().build()?;
+/// let cam = NavigatorConfig::default().geometry.camera; // the 640×360 camera it plans for
+/// let (rgb, depth) = (render_rgb(&cam, &demo_scene()), render_depth(&cam, &demo_scene()));
+/// let plan = nav.plan(&rgb, &depth, Vec2::new(4.0, 0.0), [0.0, 0.0])?;
+/// // A trajectory from the robot (robot frame, metres), or a recovery to carry out.
+/// assert!(plan.fallback || plan.trajectory.len() > 1);
+/// assert!(plan.fallback || plan.trajectory.last().unwrap().x > 0.0);
+/// // Wrong-sized input is a typed error.
+/// assert!(nav.plan(&rgb[..100], &depth, Vec2::new(4.0, 0.0), [0.0, 0.0]).is_err());
+/// # Ok::<(), tinynav::Error>(())
+/// ```
 pub struct Navigator {
     cfg: NavigatorConfig,
     engine: Engine,
