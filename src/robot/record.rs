@@ -183,7 +183,7 @@ impl<W: Write + Seek> McapRecorder<W> {
             .map_err(mcap_err)?;
         let mut channels = Vec::new();
         for (topic, name) in TOPICS {
-            let s = serde_json::to_vec(&schema(name)).map_err(|e| rec_err(e.to_string()))?;
+            let s = schema_bytes(name)?;
             let sid = writer
                 .add_schema(name, "jsonschema", &s)
                 .map_err(mcap_err)?;
@@ -219,36 +219,9 @@ impl<W: Write + Seek> McapRecorder<W> {
 
     /// Records one step (checks the image and grid sizes against the camera and grid).
     pub fn record(&mut self, s: &RecordStep<'_>) -> Result<()> {
-        let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
-        let px = w as usize * h as usize;
-        let cells = s.grid.cells();
-        if s.rgb.len() != px * 3 || s.depth.len() != px {
-            return Err(Error::Shape {
-                what: "recorded images",
-                expected: format!("{w}×{h}"),
-                got: format!("{} RGB bytes, {} depth values", s.rgb.len(), s.depth.len()),
-            });
+        for (k, v) in step_messages(s)? {
+            self.put(k, s.time_ns, &v)?;
         }
-        let d = s.plan.detail()?;
-        if d.occupancy.len() != cells || d.cost.len() != cells {
-            return Err(Error::Shape {
-                what: "recorded grids",
-                expected: format!("{cells} cells"),
-                got: format!("occupancy {}, costmap {}", d.occupancy.len(), d.cost.len()),
-            });
-        }
-        let t = s.time_ns;
-        let [rgb, depth] = image_messages(s)?;
-        self.put(0, t, &rgb)?;
-        self.put(1, t, &depth)?;
-        let [occupancy, cost] = grid_messages(s.grid, d, t);
-        self.put(2, t, &occupancy)?;
-        self.put(3, t, &cost)?;
-        self.put(4, t, &plan_scene(s, d))?;
-        for tf in transforms(s) {
-            self.put(5, t, &tf)?;
-        }
-        self.put(6, t, &plan_status(s))?;
         self.steps += 1;
         Ok(())
     }
@@ -271,6 +244,48 @@ impl<W: Write + Seek> McapRecorder<W> {
 }
 
 /// Base64 of `b` (Foxglove's JSON encoding of bytes).
+/// One step's messages, each with its channel's index in [`TOPICS`], in recording order (checks
+/// the image and grid sizes against the camera and grid). The MCAP recording and the live view
+/// write the same list.
+pub(crate) fn step_messages(s: &RecordStep<'_>) -> Result<Vec<(usize, Value)>> {
+    let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
+    let px = w as usize * h as usize;
+    let cells = s.grid.cells();
+    if s.rgb.len() != px * 3 || s.depth.len() != px {
+        return Err(Error::Shape {
+            what: "recorded images",
+            expected: format!("{w}×{h}"),
+            got: format!("{} RGB bytes, {} depth values", s.rgb.len(), s.depth.len()),
+        });
+    }
+    let d = s.plan.detail()?;
+    if d.occupancy.len() != cells || d.cost.len() != cells {
+        return Err(Error::Shape {
+            what: "recorded grids",
+            expected: format!("{cells} cells"),
+            got: format!("occupancy {}, costmap {}", d.occupancy.len(), d.cost.len()),
+        });
+    }
+    let t = s.time_ns;
+    let [rgb, depth] = image_messages(s)?;
+    let [occupancy, cost] = grid_messages(s.grid, d, t);
+    let mut out = vec![
+        (0, rgb),
+        (1, depth),
+        (2, occupancy),
+        (3, cost),
+        (4, plan_scene(s, d)),
+    ];
+    out.extend(transforms(s).into_iter().map(|tf| (5, tf)));
+    out.push((6, plan_status(s)));
+    Ok(out)
+}
+
+/// The JSON schema of a [`TOPICS`] schema name, serialised.
+pub(crate) fn schema_bytes(name: &str) -> Result<Vec<u8>> {
+    serde_json::to_vec(&schema(name)).map_err(|e| rec_err(e.to_string()))
+}
+
 fn b64(b: &[u8]) -> String {
     base64::engine::general_purpose::STANDARD.encode(b)
 }

@@ -79,6 +79,11 @@ pub(crate) struct EvalArgs {
     #[cfg(feature = "mcap")]
     #[arg(long)]
     mcap: Option<PathBuf>,
+    /// Stream every replanning step of the tinynav planner to the Foxglove app while the run
+    /// goes (the recording's topics; a WebSocket server on host:port, e.g. 127.0.0.1:8765).
+    #[cfg(feature = "live")]
+    #[arg(long, value_name = "HOST:PORT")]
+    live: Option<String>,
 }
 
 /// Runs `tinynav eval`.
@@ -101,6 +106,8 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
         noise,
         #[cfg(feature = "mcap")]
         mcap,
+        #[cfg(feature = "live")]
+        live,
     } = a;
     let (suite, shard) = select_suite(&suite, episodes, &family, &scene, shard.as_deref())?;
     let cfg = RunConfig {
@@ -109,16 +116,20 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
         record_plans: png > 0 || png_failures > 0,
         ..Default::default()
     };
+    #[cfg(all(feature = "mcap", not(feature = "live")))]
+    let live: Option<String> = None;
     #[cfg(feature = "mcap")]
-    let (recorder, hook) = match &mcap {
-        None => (None, None),
-        Some(path) => {
-            if planner != PlannerArg::Tinynav {
-                return Err(Error::config("--mcap", "records the tinynav planner"));
-            }
-            let (rec, hook) = recording_hook(path, replan_hz)?;
-            (Some(rec), Some(hook))
+    let (recorder, hook) = if mcap.is_none() && live.is_none() {
+        (None, None)
+    } else {
+        if planner != PlannerArg::Tinynav {
+            return Err(Error::config(
+                "--mcap / --live",
+                "records the tinynav planner",
+            ));
         }
+        let (rec, hook) = recording_hook(mcap.as_deref(), live.as_deref(), replan_hz)?;
+        (Some(rec), Some(hook))
     };
     #[cfg(not(feature = "mcap"))]
     let hook = None;
@@ -137,16 +148,13 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
     report.shard = shard;
     bar.finish();
     #[cfg(feature = "mcap")]
-    if let (Some(rec), Some(path)) = (recorder, &mcap) {
-        let rec = rec
-            .lock()
-            .map_err(|_| Error::config("--mcap", "the recorder failed"))?
-            .take();
-        if let Some(rec) = rec {
-            let steps = rec.steps();
-            rec.finish()?;
-            out!("recorded {steps} replanning steps to {}", path.display());
-        }
+    if let Some(rec) = recorder {
+        let rec = std::mem::take(
+            &mut *rec
+                .lock()
+                .map_err(|_| Error::config("--mcap", "the recorder failed"))?,
+        );
+        rec.finish(mcap.as_deref())?;
     }
     let md = report.markdown();
     write_report(&out, &md, &report)?;
@@ -429,24 +437,72 @@ fn plans_json(r: &tinynav::sim::bench::EpisodeResult) -> serde_json::Value {
     })
 }
 
-/// `eval --mcap`: a recorder shared by the episodes' planners, and the hook factory that feeds
-/// it. Steps are stamped `k / replan_hz` seconds (one timeline over all episodes).
+/// Where `eval --mcap` / `--live` send the steps: the MCAP file, the live view, or both.
 #[cfg(feature = "mcap")]
-#[allow(clippy::type_complexity)]
+#[derive(Default)]
+struct Recording {
+    file: Option<tinynav::robot::record::McapRecorder<std::io::BufWriter<std::fs::File>>>,
+    #[cfg(feature = "live")]
+    live: Option<tinynav::robot::live::LiveView>,
+}
+
+#[cfg(feature = "mcap")]
+impl Recording {
+    fn record(&mut self, s: &tinynav::robot::record::RecordStep<'_>) -> Result<()> {
+        if let Some(f) = &mut self.file {
+            f.record(s)?;
+        }
+        #[cfg(feature = "live")]
+        if let Some(l) = &mut self.live {
+            l.publish(s)?;
+        }
+        Ok(())
+    }
+
+    /// Closes the file (its summary written) and says what went where.
+    fn finish(self, path: Option<&std::path::Path>) -> Result<()> {
+        if let (Some(f), Some(path)) = (self.file, path) {
+            let steps = f.steps();
+            f.finish()?;
+            out!("recorded {steps} replanning steps to {}", path.display());
+        }
+        #[cfg(feature = "live")]
+        if let Some(l) = self.live {
+            out!("streamed {} replanning steps live", l.steps());
+        }
+        Ok(())
+    }
+}
+
+/// `eval --mcap` / `--live`: a recording shared by the episodes' planners, and the hook factory
+/// that feeds it. Steps are stamped `k / replan_hz` seconds (one timeline over all episodes).
+#[cfg(feature = "mcap")]
 fn recording_hook(
-    path: &std::path::Path,
+    path: Option<&std::path::Path>,
+    live: Option<&str>,
     replan_hz: f32,
-) -> Result<(
-    Arc<
-        std::sync::Mutex<
-            Option<tinynav::robot::record::McapRecorder<std::io::BufWriter<std::fs::File>>>,
-        >,
-    >,
-    HookFactory,
-)> {
+) -> Result<(Arc<std::sync::Mutex<Recording>>, HookFactory)> {
     use std::sync::atomic::{AtomicU64, Ordering};
     use tinynav::robot::record::{McapRecorder, RecordStep};
-    let rec = Arc::new(std::sync::Mutex::new(Some(McapRecorder::create(path)?)));
+    let recording = Recording {
+        file: path.map(McapRecorder::create).transpose()?,
+        #[cfg(feature = "live")]
+        live: match live {
+            Some(addr) => {
+                let l = tinynav::robot::live::LiveView::start(addr)?;
+                note!(
+                    "live view: ws://{}:{} (Foxglove: Open connection)",
+                    addr.rsplit_once(':').map_or(addr, |h| h.0),
+                    l.port()
+                );
+                Some(l)
+            }
+            None => None,
+        },
+    };
+    #[cfg(not(feature = "live"))]
+    let _ = live;
+    let rec = Arc::new(std::sync::Mutex::new(recording));
     let step = Arc::new(AtomicU64::new(0));
     let dt_ns = (1e9 / replan_hz.max(1e-3) as f64) as u64;
     let r2 = rec.clone();
@@ -454,11 +510,9 @@ fn recording_hook(
         let (rec, step) = (r2.clone(), step.clone());
         Box::new(move |obs, plan, cfg| {
             let k = step.fetch_add(1, Ordering::Relaxed);
-            let mut g = rec
-                .lock()
-                .map_err(|_| Error::config("--mcap", "the recorder failed"))?;
-            match g.as_mut() {
-                Some(r) => r.record(&RecordStep {
+            rec.lock()
+                .map_err(|_| Error::config("--mcap", "the recorder failed"))?
+                .record(&RecordStep {
                     time_ns: k * dt_ns,
                     camera: &cfg.geometry.camera,
                     grid: &cfg.geometry.grid,
@@ -466,9 +520,7 @@ fn recording_hook(
                     depth: obs.depth,
                     plan,
                     pose: Some(obs.pose),
-                }),
-                None => Ok(()),
-            }
+                })
         })
     });
     Ok((rec, hook))

@@ -63,6 +63,11 @@ pub struct ReplayArgs {
     /// Record every planned frame for Foxglove (MCAP, Foxglove schemas).
     #[arg(long)]
     pub mcap: Option<PathBuf>,
+    /// Stream every planned frame to the Foxglove app while the replay goes (the recording's
+    /// topics; a WebSocket server on host:port, e.g. 127.0.0.1:8765).
+    #[cfg(feature = "live")]
+    #[arg(long, value_name = "HOST:PORT")]
+    pub live: Option<String>,
     /// Encoder weights: a path or hf:owner/name (default: the seeded stand-in).
     #[arg(long)]
     pub encoder: Option<String>,
@@ -110,6 +115,19 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
     let mut sinks = Sinks {
         files: a.out.as_deref().map(PlanFiles::create).transpose()?,
         rec: a.mcap.as_deref().map(McapRecorder::create).transpose()?,
+        #[cfg(feature = "live")]
+        live: match &a.live {
+            Some(addr) => {
+                let l = tinynav::robot::live::LiveView::start(addr)?;
+                note!(
+                    "live view: ws://{}:{} (Foxglove: Open connection)",
+                    addr.rsplit_once(':').map_or(addr.as_str(), |h| h.0),
+                    l.port()
+                );
+                Some(l)
+            }
+            None => None,
+        },
         panels: a.out.clone().filter(|_| a.panel_every > 0),
         panel_every: a.panel_every,
         camera: cam,
@@ -186,6 +204,9 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
 struct Sinks {
     files: Option<PlanFiles>,
     rec: Option<McapRecorder<std::io::BufWriter<std::fs::File>>>,
+    /// `--live`: the same steps streamed to the Foxglove app.
+    #[cfg(feature = "live")]
+    live: Option<tinynav::robot::live::LiveView>,
     /// `--out` when panels are drawn.
     panels: Option<PathBuf>,
     panel_every: usize,
@@ -228,16 +249,21 @@ impl Sinks {
             let p = out.join(format!("panel_{:05}.png", f.index));
             plan_panel(cfg, &f.rgb, plan, Some(g)).save(&p)?;
         }
+        let step = RecordStep {
+            time_ns: stamp.max(0) as u64,
+            camera: &self.camera,
+            grid: &cfg.geometry.grid,
+            rgb: &f.rgb,
+            depth: &f.depth,
+            plan,
+            pose,
+        };
         if let Some(r) = &mut self.rec {
-            r.record(&RecordStep {
-                time_ns: stamp.max(0) as u64,
-                camera: &self.camera,
-                grid: &cfg.geometry.grid,
-                rgb: &f.rgb,
-                depth: &f.depth,
-                plan,
-                pose,
-            })?;
+            r.record(&step)?;
+        }
+        #[cfg(feature = "live")]
+        if let Some(l) = &mut self.live {
+            l.publish(&step)?;
         }
         Ok(())
     }
