@@ -120,6 +120,28 @@ impl<'a> Reader<'a> {
         (0..n).map(|_| self.f64()).collect()
     }
 
+    /// Reads a fixed `double[N]` (one bounds check for the whole array).
+    pub fn f64_array<const N: usize>(&mut self) -> Result<[f64; N]> {
+        let start = self.pos.next_multiple_of(8);
+        let b = self.take_at(start, 8 * N)?;
+        let mut out = [0.0; N];
+        for (v, c) in out.iter_mut().zip(b.chunks_exact(8)) {
+            let c: [u8; 8] = c.try_into().expect("chunks of 8");
+            *v = if self.little {
+                f64::from_le_bytes(c)
+            } else {
+                f64::from_be_bytes(c)
+            };
+        }
+        Ok(out)
+    }
+
+    /// Steps over `n` aligned doubles (a field read past, e.g. a covariance).
+    pub fn skip_f64s(&mut self, n: usize) -> Result<()> {
+        let start = self.pos.next_multiple_of(8);
+        self.take_at(start, n.saturating_mul(8)).map(|_| ())
+    }
+
     /// Reads a `sequence<double>`.
     pub fn f64_seq(&mut self) -> Result<Vec<f64>> {
         let n = self.u32()? as usize;

@@ -296,11 +296,7 @@ impl CompressedImage {
 
 /// A fixed-size `float64[N]`.
 fn fixed<const N: usize>(r: &mut Reader<'_>) -> Result<[f64; N]> {
-    let mut out = [0.0; N];
-    for v in &mut out {
-        *v = r.f64()?;
-    }
-    Ok(out)
+    r.f64_array::<N>()
 }
 
 impl CameraInfo {
@@ -397,10 +393,10 @@ impl Odometry {
         let mut r = Reader::new(buf)?;
         let header = Header::read(&mut r)?;
         let child_frame_id = r.string()?;
-        let p = r.f64s(7)?;
-        let _pose_cov = r.f64s(36)?;
-        let t = r.f64s(6)?;
-        let _twist_cov = r.f64s(36)?;
+        let p = r.f64_array::<7>()?;
+        r.skip_f64s(36)?; // pose covariance
+        let t = r.f64_array::<6>()?;
+        r.skip_f64s(36)?; // twist covariance
         Ok(Self {
             header,
             child_frame_id,
