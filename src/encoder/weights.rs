@@ -182,6 +182,42 @@ impl Reader<'_> {
     }
 }
 
+/// A block's attention tensors, read by each layout in its own way (fused or split qkv).
+struct Attn {
+    qkv_w: Vec<f32>,
+    qkv_b: Vec<f32>,
+    proj_w: Vec<f32>,
+    proj_b: Vec<f32>,
+}
+
+/// The rest of a block, named alike in every layout but for the layer scales (`ls`); `b` makes a
+/// block tensor's candidate names.
+fn block_weights(
+    r: &Reader<'_>,
+    b: &dyn Fn(&str) -> Vec<String>,
+    c: &EncoderConfig,
+    attn: Attn,
+    ls: [&str; 2],
+) -> Result<BlockWeights> {
+    let (d, h) = (c.dim, c.mlp_hidden);
+    Ok(BlockWeights {
+        norm1_w: r.get(&b("norm1.weight"), &[d])?,
+        norm1_b: r.get(&b("norm1.bias"), &[d])?,
+        qkv_w: attn.qkv_w,
+        qkv_b: attn.qkv_b,
+        proj_w: attn.proj_w,
+        proj_b: attn.proj_b,
+        ls1: r.get(&b(ls[0]), &[d])?,
+        norm2_w: r.get(&b("norm2.weight"), &[d])?,
+        norm2_b: r.get(&b("norm2.bias"), &[d])?,
+        fc1_w: r.get(&b("mlp.fc1.weight"), &[h, d])?,
+        fc1_b: r.get(&b("mlp.fc1.bias"), &[h])?,
+        fc2_w: r.get(&b("mlp.fc2.weight"), &[d, h])?,
+        fc2_b: r.get(&b("mlp.fc2.bias"), &[d])?,
+        ls2: r.get(&b(ls[1]), &[d])?,
+    })
+}
+
 fn one(s: String) -> Vec<String> {
     vec![s]
 }
@@ -319,27 +355,18 @@ impl EncoderWeights {
 
     /// The original Depth Anything V2 names (`pretrained.*`, one fused qkv).
     fn read_original(r: &Reader<'_>, c: &EncoderConfig) -> Result<Self> {
-        let (d, h, p, g) = (c.dim, c.mlp_hidden, c.patch, c.pos_grid);
+        let (d, p, g) = (c.dim, c.patch, c.pos_grid);
         let k = |s: &str| one(format!("pretrained.{s}"));
         let blocks = (0..c.depth)
             .map(|i| {
                 let b = |s: &str| one(format!("pretrained.blocks.{i}.{s}"));
-                Ok(BlockWeights {
-                    norm1_w: r.get(&b("norm1.weight"), &[d])?,
-                    norm1_b: r.get(&b("norm1.bias"), &[d])?,
+                let attn = Attn {
                     qkv_w: r.get(&b("attn.qkv.weight"), &[3 * d, d])?,
                     qkv_b: r.get(&b("attn.qkv.bias"), &[3 * d])?,
                     proj_w: r.get(&b("attn.proj.weight"), &[d, d])?,
                     proj_b: r.get(&b("attn.proj.bias"), &[d])?,
-                    ls1: r.get(&b("ls1.gamma"), &[d])?,
-                    norm2_w: r.get(&b("norm2.weight"), &[d])?,
-                    norm2_b: r.get(&b("norm2.bias"), &[d])?,
-                    fc1_w: r.get(&b("mlp.fc1.weight"), &[h, d])?,
-                    fc1_b: r.get(&b("mlp.fc1.bias"), &[h])?,
-                    fc2_w: r.get(&b("mlp.fc2.weight"), &[d, h])?,
-                    fc2_b: r.get(&b("mlp.fc2.bias"), &[d])?,
-                    ls2: r.get(&b("ls2.gamma"), &[d])?,
-                })
+                };
+                block_weights(r, &b, c, attn, ["ls1.gamma", "ls2.gamma"])
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
@@ -357,7 +384,7 @@ impl EncoderWeights {
     /// transformers' Dinov2 names under `pre` (q, k and v apart, concatenated here into qkv;
     /// either generation of the attention's names).
     fn read_hf(r: &Reader<'_>, c: &EncoderConfig, pre: &str) -> Result<Self> {
-        let (d, h, p, g) = (c.dim, c.mlp_hidden, c.patch, c.pos_grid);
+        let (d, p, g) = (c.dim, c.patch, c.pos_grid);
         let k = |s: &str| one(format!("{pre}{s}"));
         let blocks = (0..c.depth)
             .map(|i| {
@@ -382,9 +409,7 @@ impl EncoderWeights {
                         &[d],
                     )?);
                 }
-                Ok(BlockWeights {
-                    norm1_w: r.get(&b("norm1.weight"), &[d])?,
-                    norm1_b: r.get(&b("norm1.bias"), &[d])?,
+                let attn = Attn {
                     qkv_w,
                     qkv_b,
                     proj_w: r.get(
@@ -395,15 +420,14 @@ impl EncoderWeights {
                         &alt("attention.output.dense.bias", "attention.o_proj.bias"),
                         &[d],
                     )?,
-                    ls1: r.get(&b("layer_scale1.lambda1"), &[d])?,
-                    norm2_w: r.get(&b("norm2.weight"), &[d])?,
-                    norm2_b: r.get(&b("norm2.bias"), &[d])?,
-                    fc1_w: r.get(&b("mlp.fc1.weight"), &[h, d])?,
-                    fc1_b: r.get(&b("mlp.fc1.bias"), &[h])?,
-                    fc2_w: r.get(&b("mlp.fc2.weight"), &[d, h])?,
-                    fc2_b: r.get(&b("mlp.fc2.bias"), &[d])?,
-                    ls2: r.get(&b("layer_scale2.lambda1"), &[d])?,
-                })
+                };
+                block_weights(
+                    r,
+                    &b,
+                    c,
+                    attn,
+                    ["layer_scale1.lambda1", "layer_scale2.lambda1"],
+                )
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {

@@ -553,34 +553,23 @@ impl GpuPipeline {
         let cells = cfg.geometry.grid.cells();
         let nc = cfg.candidates;
         let mut pb = PoolBuilder::new();
-        let FrameDecl {
-            geometry,
-            enc,
-            egress,
-            glue,
-            navpred,
-            post,
-            side_t,
-            generator,
-            decode,
-            timer_decl,
-            gw,
-        } = FrameDecl::declare(&ctx, &mut pb, encoder, heads, &spec)?;
+        let decl = FrameDecl::declare(&ctx, &mut pb, encoder, heads, &spec)?;
+        let (glue, post, side_t, decode) = (decl.glue, decl.post, decl.side_t, decl.decode);
         pb.readback(readback_bytes(cells, nc, cfg.samples));
         let pool = pb.build(&ctx)?;
 
         // Bind.
-        let geometry = geometry.bind(&ctx, &pool)?;
-        let enc = enc.bind(&ctx, &pool)?;
+        let geometry = decl.geometry.bind(&ctx, &pool)?;
+        let enc = decl.enc.bind(&ctx, &pool)?;
         let rgb = enc
             .rgb
             .ok_or_else(|| Error::config("navigator", "encoder without RGB"))?;
-        let egress = egress.bind(&ctx, &pool)?;
-        let navpred = navpred.bind(&ctx, &pool)?;
-        let generator = generator.bind(&ctx, &pool)?;
+        let egress = decl.egress.bind(&ctx, &pool)?;
+        let navpred = decl.navpred.bind(&ctx, &pool)?;
+        let generator = decl.generator.bind(&ctx, &pool)?;
         let pix: Vec<f32> = spec.patch_pixels.iter().flat_map(|p| [p.x, p.y]).collect();
         pool.write(&ctx, glue.patch_px, &pix)?;
-        glue.write_uniforms(&ctx, &pool, cfg, heads, gw)?;
+        glue.write_uniforms(&ctx, &pool, cfg, heads, decl.gw)?;
         decode.write_uniforms(&ctx, &pool, cfg, spec.refine_basis)?;
         let gt: &GeometryTensors = geometry.tensors();
         let io = GlueIo {
@@ -612,7 +601,7 @@ impl GpuPipeline {
         let gen_d = side_d.into_iter().chain(generator.dispatches).collect();
         let (d, [geo_r, enc_r, eg_r, np_r, gen_r, cr_r]) =
             in_stage_order([geo_all, enc.dispatches, eg, np, gen_d, decode_d]);
-        let timer = match timer_decl {
+        let timer = match decl.timer_decl {
             Some(t) if d.len() <= 1024 => Some(t.build(&ctx)?),
             _ => None,
         };
