@@ -361,6 +361,24 @@ fn centred_box_probe(clearance: f32, sides: bool) -> (u32, u32, u32) {
     let outs = h.navpred(&bev).unwrap();
     let post = HeadsWeights::posterior(&outs.last().unwrap().0);
     use tinynav::navigator::sides::{Side, groups, side_posterior};
+    // Where P puts its mass beside the box (x in 1.5..2.5 m): left and right of it with room for
+    // the robot (|y| > 0.75 m), and in the band a path through the box would take (|y| < 0.5 m).
+    let band = |lo: f32, hi: f32, sign: f32| -> f32 {
+        (0..n)
+            .filter(|&i| {
+                let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);
+                (1.5..2.5).contains(&p.x) && (lo..hi).contains(&(sign * p.y))
+            })
+            .map(|i| post[i])
+            .sum()
+    };
+    eprintln!(
+        "posterior at x 1.5–2.5 m: left of the box (y > 0.75) {:.3}, right (y < −0.75) {:.3}, \
+         in the box's band (|y| < 0.5) {:.3}",
+        band(0.75, 9.0, 1.0),
+        band(0.75, 9.0, -1.0),
+        band(-0.5, 0.5, 1.0)
+    );
     let sched = DdpmSchedule::new(DdpmConfig::default()).unwrap();
     let (nc, seed) = (64u32, 7u64);
     let codes: Vec<(std::ops::Range<u32>, Vec<f32>)> = groups(nc, if sides { 32 } else { 0 })
