@@ -22,7 +22,7 @@ impl CpuTier {
         }
     }
 
-    /// Whether the bf16 products ([`linear_bf16_rows`], [`attention_bf16`]) run on this tier.
+    /// Whether the bf16 products ([`super::linear_bf16_rows`], [`super::attention_bf16`]) run on this tier.
     pub fn has_bf16(self) -> bool {
         self != CpuTier::F32
     }
