@@ -113,7 +113,6 @@ fn each_decodes_what_the_other_encodes() {
         twins::odometry(&odom)
     );
     // The crate → ours.
-    let enc = |v: &dyn erased::Ser| v.bytes();
     assert_eq!(Image::decode(&enc(&twins::image(&img))).unwrap(), img);
     assert_eq!(
         CameraInfo::decode(&enc(&twins::camera_info(&ci))).unwrap(),
@@ -125,14 +124,7 @@ fn each_decodes_what_the_other_encodes() {
     );
 }
 
-/// Serialising the twins through one signature.
-mod erased {
-    pub trait Ser {
-        fn bytes(&self) -> Vec<u8>;
-    }
-    impl<T: serde::Serialize> Ser for T {
-        fn bytes(&self) -> Vec<u8> {
-            cdr::serialize::<_, _, super::CdrLe>(self, super::Infinite).unwrap()
-        }
-    }
+/// The crate's CDR (little-endian) of a twin.
+fn enc<T: serde::Serialize>(v: &T) -> Vec<u8> {
+    cdr::serialize::<_, _, CdrLe>(v, Infinite).unwrap()
 }

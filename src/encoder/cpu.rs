@@ -257,7 +257,7 @@ impl CpuEncoder {
                     Lin::Bf16(fc2),
                 ] => block_bf16(b, [qkv, proj, fc1, fc2], sc, &dims),
                 [Lin::F32(qkv), Lin::F32(proj), Lin::F32(fc1), Lin::F32(fc2)] => {
-                    block_f32(b, [qkv, proj, fc1, fc2], sc, &dims)
+                    block_f32(b, [qkv, proj, fc1, fc2].map(Vec::as_slice), sc, &dims)
                 }
                 _ => unreachable!("Linears::new packs every layer for the same tier"),
             }
@@ -378,7 +378,7 @@ fn block_bf16(
 /// One block in f32 on the GEMM crate (the reference the GPU kernels are checked against).
 fn block_f32(
     b: &BlockWeights,
-    [qkv_w, proj_w, fc1_w, fc2_w]: [&Vec<f32>; 4],
+    [qkv_w, proj_w, fc1_w, fc2_w]: [&[f32]; 4],
     sc: &mut Scratch,
     k: &BlockDims,
 ) {

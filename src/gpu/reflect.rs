@@ -39,26 +39,35 @@ pub struct BindingInfo {
     pub min_size: u64,
 }
 
+/// Every compute entry point's bindings, by entry name.
+type EntryBindings = HashMap<String, Arc<[BindingInfo]>>;
+
 /// The bindings of `entry` in `shader` (group 0, by binding number): the resources the entry
-/// point's call graph reads or writes. Reflected once per (shader name, entry) and cached.
+/// point's call graph reads or writes. A shader is parsed and reflected once, for all its entry
+/// points, and cached by name (as its pipelines are).
 pub fn entry_bindings(shader: &Shader, entry: &str) -> Result<Arc<[BindingInfo]>> {
-    type Cache = Mutex<HashMap<(&'static str, String), Arc<[BindingInfo]>>>;
-    static CACHE: OnceLock<Cache> = OnceLock::new();
+    static CACHE: OnceLock<Mutex<HashMap<&'static str, Arc<EntryBindings>>>> = OnceLock::new();
     let cache = CACHE.get_or_init(Default::default);
-    let key = (shader.name, entry.to_string());
-    if let Some(b) = cache.lock().ok().and_then(|m| m.get(&key).cloned()) {
-        return Ok(b);
-    }
-    let b: Arc<[BindingInfo]> = reflect(shader, entry)?.into();
-    if let Ok(mut m) = cache.lock() {
-        m.insert(key, b.clone());
-    }
-    Ok(b)
+    let cached = cache.lock().ok().and_then(|m| m.get(shader.name).cloned());
+    let all = match cached {
+        Some(all) => all,
+        None => {
+            let all = Arc::new(reflect(shader)?);
+            if let Ok(mut m) = cache.lock() {
+                m.insert(shader.name, all.clone());
+            }
+            all
+        }
+    };
+    all.get(entry).cloned().ok_or_else(|| Error::Validation {
+        context: format!("reflecting {}::{entry}", shader.name),
+        message: "no compute entry point of this name".into(),
+    })
 }
 
-fn reflect(shader: &Shader, entry: &str) -> Result<Vec<BindingInfo>> {
+fn reflect(shader: &Shader) -> Result<EntryBindings> {
     let err = |reason: String| Error::Validation {
-        context: format!("reflecting {}::{entry}", shader.name),
+        context: format!("reflecting {}", shader.name),
         message: reason,
     };
     let module = naga::front::wgsl::parse_str(&shader.full_source())
@@ -69,51 +78,54 @@ fn reflect(shader: &Shader, entry: &str) -> Result<Vec<BindingInfo>> {
     )
     .validate(&module)
     .map_err(|e| err(format!("WGSL does not validate: {e:?}")))?;
-    let index = module
-        .entry_points
-        .iter()
-        .position(|e| e.name == entry && e.stage == naga::ShaderStage::Compute)
-        .ok_or_else(|| err("no compute entry point of this name".into()))?;
-    let uses = info.get_entry_point(index);
     let gctx = module.to_ctx();
-    let mut out = Vec::new();
-    for (h, var) in module.global_variables.iter() {
-        let Some(rb) = &var.binding else { continue };
-        if uses[h].is_empty() {
+    let mut all = EntryBindings::new();
+    for (index, ep) in module.entry_points.iter().enumerate() {
+        if ep.stage != naga::ShaderStage::Compute {
             continue;
         }
-        let name = var.name.clone().unwrap_or_default();
-        if rb.group != 0 {
-            return Err(err(format!(
-                "binding {name} is in group {}: kernels bind group 0 only",
-                rb.group
-            )));
-        }
-        let kind = match var.space {
-            naga::AddressSpace::Uniform => BindingKind::Uniform,
-            naga::AddressSpace::Storage { access } => {
-                if access.contains(naga::StorageAccess::STORE) {
-                    BindingKind::StorageReadWrite
-                } else {
-                    BindingKind::StorageRead
-                }
+        let err = |reason: String| err(format!("{}: {reason}", ep.name));
+        let uses = info.get_entry_point(index);
+        let mut out = Vec::new();
+        for (h, var) in module.global_variables.iter() {
+            let Some(rb) = &var.binding else { continue };
+            if uses[h].is_empty() {
+                continue;
             }
-            other => {
+            let name = var.name.clone().unwrap_or_default();
+            if rb.group != 0 {
                 return Err(err(format!(
-                    "binding {name} is in address space {other:?}: kernels take buffers only"
+                    "binding {name} is in group {}: kernels bind group 0 only",
+                    rb.group
                 )));
             }
-        };
-        let min_size = module.types[var.ty].inner.size(gctx) as u64;
-        out.push(BindingInfo {
-            name,
-            binding: rb.binding,
-            kind,
-            min_size,
-        });
+            let kind = match var.space {
+                naga::AddressSpace::Uniform => BindingKind::Uniform,
+                naga::AddressSpace::Storage { access } => {
+                    if access.contains(naga::StorageAccess::STORE) {
+                        BindingKind::StorageReadWrite
+                    } else {
+                        BindingKind::StorageRead
+                    }
+                }
+                other => {
+                    return Err(err(format!(
+                        "binding {name} is in address space {other:?}: kernels take buffers only"
+                    )));
+                }
+            };
+            let min_size = module.types[var.ty].inner.size(gctx) as u64;
+            out.push(BindingInfo {
+                name,
+                binding: rb.binding,
+                kind,
+                min_size,
+            });
+        }
+        out.sort_by_key(|b| b.binding);
+        all.insert(ep.name.clone(), out.into());
     }
-    out.sort_by_key(|b| b.binding);
-    Ok(out)
+    Ok(all)
 }
 
 /// A compute entry point: its cached pipeline and reflected bindings.

@@ -239,7 +239,7 @@ impl GlueTensors {
         cfg: &NavigatorConfig,
         heads: &HeadsWeights,
         grid_w: usize,
-    ) -> Result<()> {
+    ) {
         let (cam, grid) = (cfg.geometry.camera, cfg.geometry.grid);
         let cells = grid.cells() as u32;
         pool.write_uniform(
@@ -269,7 +269,6 @@ impl GlueTensors {
                 ..Default::default()
             },
         );
-        Ok(())
     }
 
     /// The glue dispatches: `mark_contacts`, `local_goal`, `bev_input`, the grid softmax and
@@ -569,7 +568,7 @@ impl GpuPipeline {
         let generator = decl.generator.bind(&ctx, &pool)?;
         let pix: Vec<f32> = spec.patch_pixels.iter().flat_map(|p| [p.x, p.y]).collect();
         pool.write(&ctx, glue.patch_px, &pix)?;
-        glue.write_uniforms(&ctx, &pool, cfg, heads, decl.gw)?;
+        glue.write_uniforms(&ctx, &pool, cfg, heads, decl.gw);
         decode.write_uniforms(&ctx, &pool, cfg, spec.refine_basis)?;
         let gt: &GeometryTensors = geometry.tensors();
         let io = GlueIo {

@@ -21,8 +21,9 @@ fn live_err(reason: impl Into<String>) -> Error {
 pub struct LiveView {
     server: Option<foxglove::WebSocketServerHandle>,
     channels: Vec<Arc<RawChannel>>,
-    // Kept so the channels and the server outlive nothing they log to.
+    /// The context the channels log to and the server listens on (held as long as both).
     _context: Arc<Context>,
+    host: String,
     port: u16,
     steps: usize,
 }
@@ -61,7 +62,7 @@ impl LiveView {
         let server = WebSocketServer::new()
             .name(concat!("tinynav ", env!("CARGO_PKG_VERSION")))
             .context(&context)
-            .bind(host, port)
+            .bind(host.clone(), port)
             .start_blocking()
             .map_err(|e| live_err(format!("{addr}: {e}")))?;
         let port = server.port();
@@ -69,6 +70,7 @@ impl LiveView {
             server: Some(server),
             channels,
             _context: context,
+            host,
             port,
             steps: 0,
         })
@@ -77,6 +79,15 @@ impl LiveView {
     /// The port the server listens on.
     pub fn port(&self) -> u16 {
         self.port
+    }
+
+    /// The address a Foxglove app connects to (`ws://host:port`).
+    pub fn url(&self) -> String {
+        if self.host.contains(':') {
+            format!("ws://[{}]:{}", self.host, self.port)
+        } else {
+            format!("ws://{}:{}", self.host, self.port)
+        }
     }
 
     /// Streams one step (checks its sizes as the recording does).

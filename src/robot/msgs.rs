@@ -294,11 +294,6 @@ impl CompressedImage {
     }
 }
 
-/// A fixed-size `float64[N]`.
-fn fixed<const N: usize>(r: &mut Reader<'_>) -> Result<[f64; N]> {
-    r.f64_array::<N>()
-}
-
 impl CameraInfo {
     /// Decodes CDR.
     pub fn decode(buf: &[u8]) -> Result<Self> {
@@ -308,9 +303,9 @@ impl CameraInfo {
         let width = r.u32()?;
         let distortion_model = r.string()?;
         let d = r.f64_seq()?;
-        let k = fixed::<9>(&mut r)?;
-        let rr = fixed::<9>(&mut r)?;
-        let p = fixed::<12>(&mut r)?;
+        let k = r.f64_array::<9>()?;
+        let rr = r.f64_array::<9>()?;
+        let p = r.f64_array::<12>()?;
         let binning_x = r.u32()?;
         let binning_y = r.u32()?;
         let roi = [r.u32()?, r.u32()?, r.u32()?, r.u32()?];

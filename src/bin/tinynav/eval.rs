@@ -487,18 +487,7 @@ fn recording_hook(
     let recording = Recording {
         file: path.map(McapRecorder::create).transpose()?,
         #[cfg(feature = "live")]
-        live: match live {
-            Some(addr) => {
-                let l = tinynav::robot::live::LiveView::start(addr)?;
-                note!(
-                    "live view: ws://{}:{} (Foxglove: Open connection)",
-                    addr.rsplit_once(':').map_or(addr, |h| h.0),
-                    l.port()
-                );
-                Some(l)
-            }
-            None => None,
-        },
+        live: crate::start_live(live)?,
     };
     #[cfg(not(feature = "live"))]
     let _ = live;

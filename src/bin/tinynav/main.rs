@@ -368,6 +368,17 @@ pub(crate) fn load_models(
 
 /// Creates `dir` and checks a file can be written in it, before a long run that ends by writing
 /// there.
+/// `--live HOST:PORT` (eval, replay): the live view started and its address said.
+#[cfg(feature = "live")]
+pub(crate) fn start_live(addr: Option<&str>) -> Result<Option<tinynav::robot::live::LiveView>> {
+    addr.map(|addr| {
+        let live = tinynav::robot::live::LiveView::start(addr)?;
+        note!("live view: {} (Foxglove: Open connection)", live.url());
+        Ok(live)
+    })
+    .transpose()
+}
+
 pub(crate) fn check_out_dir(dir: &std::path::Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let probe = dir.join(".tinynav-write-test");

@@ -116,18 +116,7 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
         files: a.out.as_deref().map(PlanFiles::create).transpose()?,
         rec: a.mcap.as_deref().map(McapRecorder::create).transpose()?,
         #[cfg(feature = "live")]
-        live: match &a.live {
-            Some(addr) => {
-                let l = tinynav::robot::live::LiveView::start(addr)?;
-                note!(
-                    "live view: ws://{}:{} (Foxglove: Open connection)",
-                    addr.rsplit_once(':').map_or(addr.as_str(), |h| h.0),
-                    l.port()
-                );
-                Some(l)
-            }
-            None => None,
-        },
+        live: crate::start_live(a.live.as_deref())?,
         panels: a.out.clone().filter(|_| a.panel_every > 0),
         panel_every: a.panel_every,
         camera: cam,

@@ -253,42 +253,24 @@ impl NavPredPlan {
     /// the upsampling into that step's output.
     fn bind(self, ctx: &GpuContext, pool: &Pool) -> Result<Vec<Dispatch>> {
         self.upload(ctx, pool)?;
-        let NavPredPlan {
-            ones,
-            input,
-            f1,
-            zz,
-            a,
-            cols,
-            outs,
-            layers: [conv1, conv2, ref_a, ref_b],
-            out,
-            convs,
-            uconv,
-            mm_out,
-            u_out,
-            uu,
-            n,
-            chan: cw,
-            wb,
-            ..
-        } = self;
+        let [conv1, conv2, ref_a, ref_b] = self.layers;
+        let (zz, n, cw, wb) = (self.zz, self.n, self.chan, self.wb);
         let im_k = ctx.kernel(&CONV, "im2col_t")?;
         let up_k = ctx.kernel(&CONV, "upsample")?;
-        let ones_b = || pool.binding(ones);
+        let ones_b = || pool.binding(self.ones);
         let conv = |i: usize,
                     x: wgpu::BindingResource<'_>,
                     (wi, bi): (TensorId, TensorId),
                     y: wgpu::BindingResource<'_>|
          -> Result<[Dispatch; 2]> {
-            let (cp, mp) = &convs[i];
-            let (uc, um) = uconv[i];
+            let (cp, mp) = &self.convs[i];
+            let (uc, um) = self.uconv[i];
             let im = im_k
                 .dispatch(ctx)
                 .label("navpred_im2col")
                 .uniform("p", pool.uniform_binding(uc))
                 .storage("x", x)
-                .storage("y", pool.binding(cols))
+                .storage("y", pool.binding(self.cols))
                 .build(crate::gpu::flat_groups(kk(cp) * npx(cp)))?;
             // W (cout × k·k·cin) · cols (k·k·cin × pixels), per-row bias.
             let mm = mm_dispatch(
@@ -300,7 +282,7 @@ impl NavPredPlan {
                 1,
                 MatmulOperands {
                     a: pool.binding(wi),
-                    b: pool.binding(cols),
+                    b: pool.binding(self.cols),
                     c: y,
                     bias: pool.binding(bi),
                     gamma: ones_b(),
@@ -310,23 +292,28 @@ impl NavPredPlan {
             Ok([im, mm])
         };
         let mut d = Vec::new();
-        d.extend(conv(0, pool.binding(input), conv1, pool.binding(f1))?);
+        d.extend(conv(
+            0,
+            pool.binding(self.input),
+            conv1,
+            pool.binding(self.f1),
+        )?);
         d.extend(conv(
             1,
-            pool.binding(f1),
+            pool.binding(self.f1),
             conv2,
             pool.binding_range(zz, 0, wb * cw)?,
         )?);
-        for &o in &outs {
+        for &o in &self.outs {
             d.extend(conv(
                 2,
                 pool.binding_range(zz, 0, (2 * wb + 1) * cw)?,
                 ref_a,
-                pool.binding(a),
+                pool.binding(self.a),
             )?);
             d.extend(conv(
                 3,
-                pool.binding(a),
+                pool.binding(self.a),
                 ref_b,
                 pool.binding_range(zz, wb * cw, wb * cw)?,
             )?);
@@ -335,14 +322,14 @@ impl NavPredPlan {
                 ctx,
                 pool,
                 "navpred_out",
-                u_out,
-                &mm_out,
+                self.u_out,
+                &self.mm_out,
                 1,
                 MatmulOperands {
-                    a: pool.binding(out.0),
+                    a: pool.binding(self.out.0),
                     b: pool.binding_range(zz, wb * cw, wb * cw)?,
                     c: pool.binding_range(zz, 2 * wb * cw, 3 * cw)?,
-                    bias: pool.binding(out.1),
+                    bias: pool.binding(self.out.1),
                     gamma: ones_b(),
                     half_b: false,
                 },
@@ -350,7 +337,7 @@ impl NavPredPlan {
             d.push(
                 up_k.dispatch(ctx)
                     .label("navpred_upsample")
-                    .uniform("up", pool.uniform_binding(uu))
+                    .uniform("up", pool.uniform_binding(self.uu))
                     .storage("x", pool.binding_range(zz, 2 * wb * cw, 3 * cw)?)
                     .storage("y", pool.binding(o))
                     .build(crate::gpu::flat_groups(3 * n * n))?,

@@ -23,20 +23,24 @@ pub(super) enum BlockOut<'e> {
     /// `gelu(y)` as bf16 into a tiled operand of `kp` columns (the pointer at the block's first
     /// row and column; row `r` at [`tiled_row`]`(kp, r)` from it).
     GeluBf16(*mut u16, usize),
-    /// `y` as bf16 into one head's pack ([`HeadPacks`]): `part` 0 Q, 1 Kᵀ, 2 V; `base` that
-    /// head's buffer; the block's first token `i0`, first feature `c` (a multiple of 32), the
-    /// padded token count `tp` and head width `hd`. Rows are the block's; V writes token pairs,
-    /// so a range's odd rows are written with the even row before them.
-    Heads {
-        part: usize,
-        base: *mut u16,
-        i0: usize,
-        c: usize,
-        tp: usize,
-        hd: usize,
-        /// Real rows in the block.
-        rows: usize,
-    },
+    /// `y` as bf16 into one head's pack ([`HeadsOut`]).
+    Heads(HeadsOut),
+}
+
+/// Where a block goes in one head's pack ([`HeadPacks`]): `part` 0 Q, 1 Kᵀ, 2 V; `base` that
+/// head's buffer; the block's first token `i0`, first feature `c` (a multiple of 32), the padded
+/// token count `tp` and head width `hd`. Rows are the block's; V writes token pairs, so a range's
+/// odd rows are written with the even row before them.
+#[derive(Clone, Copy)]
+pub(super) struct HeadsOut {
+    pub(super) part: usize,
+    pub(super) base: *mut u16,
+    pub(super) i0: usize,
+    pub(super) c: usize,
+    pub(super) tp: usize,
+    pub(super) hd: usize,
+    /// Real rows in the block.
+    pub(super) rows: usize,
 }
 
 /// Where value `(token i, feature c)` of one head's pack goes, in u16 units from its base: Q
@@ -198,7 +202,7 @@ pub(super) unsafe fn block_epilogue_avx512(
                         _mm512_mask_storeu_ps(d, m, val);
                     }
                 }
-                BlockOut::Heads { .. } => head_row_avx512(c, r, y, bv, out),
+                BlockOut::Heads(h) => head_row_avx512(c, r, y, bv, h),
                 BlockOut::GeluBf16(p, kp) => {
                     let h = _mm512_cvtne2ps_pbh(gelu512_fma(y[1]), gelu512_fma(y[0]));
                     let m = (masks[0] as u32) | ((masks[1] as u32) << 16);
@@ -218,7 +222,7 @@ pub(super) unsafe fn block_epilogue_avx512(
 /// pairs, V token pairs interleaved (an odd row goes with the even row before it).
 ///
 /// # Safety
-/// As [`block_epilogue_avx512`]; `out` is a [`BlockOut::Heads`].
+/// As [`block_epilogue_avx512`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 #[inline]
@@ -227,10 +231,10 @@ pub(super) unsafe fn head_row_avx512(
     r: usize,
     y: [std::arch::x86_64::__m512; 2],
     bv: [std::arch::x86_64::__m512; 2],
-    out: BlockOut<'_>,
+    out: HeadsOut,
 ) {
     use std::arch::x86_64::*;
-    let BlockOut::Heads {
+    let HeadsOut {
         part,
         base,
         i0,
@@ -238,10 +242,7 @@ pub(super) unsafe fn head_row_avx512(
         tp,
         hd,
         rows: real,
-    } = out
-    else {
-        return;
-    };
+    } = out;
     // SAFETY (whole body): the stores stay in this head's pack, per the contract.
     unsafe {
         let i = i0 + r;

@@ -113,7 +113,7 @@ impl<'e> Dst<'e> {
                 // The block's 32 columns lie in one head of one of q | k | v (hd a multiple of
                 // 32); each head's buffer holds tp × hd values.
                 let (part, rem) = (j0 / (nh * hd), j0 % (nh * hd));
-                BlockOut::Heads {
+                BlockOut::Heads(HeadsOut {
                     part,
                     base: unsafe { bases[part].add((rem / hd) * tp * hd) },
                     i0,
@@ -121,7 +121,7 @@ impl<'e> Dst<'e> {
                     tp,
                     hd,
                     rows,
-                }
+                })
             }
         }
     }
@@ -199,7 +199,7 @@ fn block_epilogue_scalar(
                 let dst = unsafe { std::slice::from_raw_parts_mut(p.add(tiled_row(kp, r)), cols) };
                 to_bf16_slice(&y[..cols], dst);
             }
-            BlockOut::Heads {
+            BlockOut::Heads(HeadsOut {
                 part,
                 base,
                 i0,
@@ -207,7 +207,7 @@ fn block_epilogue_scalar(
                 tp,
                 hd,
                 rows: real,
-            } => {
+            }) => {
                 // Element by element: V's token pairs need no pairing here.
                 debug_assert!(r < real);
                 epilogue_row(&mut y[..cols], src, bias, Epilogue::Store);

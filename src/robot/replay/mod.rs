@@ -176,26 +176,19 @@ type Raw = BagMessage;
 
 /// Why the summary the footer points at fails its CRC, if it does (`None` too without a footer,
 /// a summary or a CRC: the summary reader then decides). The CRC covers the summary through the
-/// footer's `summary_offset_start` field (MCAP spec, Footer).
+/// footer's `summary_offset_start` field, i.e. all but the footer's CRC and the end magic.
 fn summary_crc_mismatch(map: &[u8]) -> Option<String> {
-    // Footer: opcode 0x02, length 20, summary_start, summary_offset_start, summary_crc; magic.
-    const FOOTER: usize = 1 + 8 + 20;
-    let n = map.len();
-    let f = n.checked_sub(8 + FOOTER)?;
-    if map[n - 8..] != *mcap::MAGIC || map[f] != 0x02 {
+    let footer = mcap::read::footer(map).ok()?;
+    let (start, crc) = (footer.summary_start, footer.summary_crc);
+    let end = map.len().checked_sub(mcap::MAGIC.len() + 4)?;
+    if start == 0 || crc == 0 || start >= end as u64 {
         return None;
     }
-    let u64_at = |i: usize| u64::from_le_bytes(map[i..i + 8].try_into().unwrap());
-    let summary_start = u64_at(f + 9);
-    let crc = u32::from_le_bytes(map[f + 25..f + 29].try_into().unwrap());
-    if summary_start == 0 || crc == 0 || summary_start >= f as u64 {
-        return None;
-    }
-    let got = crc32fast::hash(&map[summary_start as usize..f + 25]);
+    let got = crc32fast::hash(&map[start as usize..end]);
     (got != crc).then(|| {
         format!(
-            "the summary (offset {summary_start}) fails its CRC ({got:#010x}, footer says \
-             {crc:#010x}): it is not used, the data section is read instead"
+            "the summary (offset {start}) fails its CRC ({got:#010x}, footer says {crc:#010x}): \
+             it is not used, the data section is read instead"
         )
     })
 }
