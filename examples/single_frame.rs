@@ -352,8 +352,14 @@ fn report(p: &Plan) {
             p.scores[b]
         ),
         None => println!(
-            "all {} candidates cross obstacles: STOP / rotate in place (fallback)",
-            p.scores.len()
+            "all {} candidates rejected: fallback {:?}{}",
+            p.scores.len(),
+            p.recovery,
+            if p.recovery == tinynav::Recovery::Route {
+                format!(" ({} points to g_t)", p.trajectory.len())
+            } else {
+                String::new()
+            }
         ),
     }
     if !p.control_points.is_empty() {

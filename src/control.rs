@@ -93,6 +93,7 @@ impl Command {
                 Command::Follow(plan.trajectory.clone())
             }
             Recovery::None => Command::Stop(StopReason::Idle),
+            Recovery::Route => Command::Follow(plan.trajectory.clone()),
             Recovery::Spin(side) => Command::Turn(limits.w_max * side.signum()),
             Recovery::BackUp(speed) => Command::BackUp(speed.min(limits.v_reverse)),
             Recovery::Stop => Command::Stop(StopReason::Blind),

@@ -83,7 +83,11 @@ fn plans_are_well_formed_and_deterministic() {
                     .all(|&x| x >= plan.scores[b] || !x.is_finite())
             );
         }
-        None => assert!(plan.fallback && plan.trajectory.is_empty()),
+        // No admissible candidate: a route search's way, or nothing to follow.
+        None => assert!(
+            plan.fallback
+                && plan.trajectory.is_empty() != (plan.recovery == tinynav::Recovery::Route)
+        ),
     }
     assert!(plan.timings.total >= plan.timings.encoder);
     // Same seed and frame → same plan.
@@ -745,7 +749,10 @@ fn fallback_after_a_contact_ahead_backs_up_then_spins() {
     let make = |recovery: RecoveryConfig| {
         navigator_with(NavigatorConfig {
             critic_clearance: 100.0,
-            recovery,
+            recovery: RecoveryConfig {
+                route: tinynav::navigator::route::RouteConfig::OFF,
+                ..recovery
+            },
             ..Default::default()
         })
     };
@@ -802,6 +809,79 @@ fn fallback_after_a_contact_ahead_backs_up_then_spins() {
         plan(&mut off, ContactReport::Ahead).recovery,
         Recovery::Spin(_)
     ));
+}
+
+/// With the route search on, a frame whose candidates are all rejected follows a route to `g_t`
+/// instead of spinning: `samples` points from the robot on, clear of every occupied cell of the
+/// plan's map by the search's clearance (less half a cell's diagonal), the controller's command a
+/// `Follow`; a lean navigator (no plan detail) finds the same route; with the search off the
+/// same frame spins.
+#[test]
+fn route_search_replaces_the_spin_when_every_candidate_is_rejected() {
+    use tinynav::control::{Command, Limits};
+    use tinynav::navigator::route::RouteConfig;
+    use tinynav::{Recovery, RecoveryConfig};
+    let route = RouteConfig::default();
+    assert!(route.enabled(), "on by default");
+    let cfg = |route, plan_detail| NavigatorConfig {
+        critic_clearance: 100.0,
+        recovery: RecoveryConfig {
+            route,
+            ..Default::default()
+        },
+        plan_detail,
+        ..Default::default()
+    };
+    let cam = NavigatorConfig::default().geometry.camera;
+    let scene = demo_scene();
+    let (rgb, depth) = (render_rgb(&cam, &scene), render_depth(&cam, &scene));
+    let goal = Vec2::new(6.0, -1.0);
+    let p = navigator_with(cfg(route, true))
+        .plan(&rgb, &depth, goal, [0.2, 0.0])
+        .unwrap();
+    assert!(p.fallback && p.best.is_none() && p.scores.iter().all(|s| !s.is_finite()));
+    assert_eq!(p.recovery, Recovery::Route);
+    assert_eq!(p.turn, 0.0);
+    let samples = NavigatorConfig::default().samples as usize;
+    assert_eq!(p.trajectory.len(), samples);
+    assert!(p.trajectory[0].length() < 0.5 && p.trajectory.iter().all(|q| q.is_finite()));
+    assert!((*p.trajectory.last().unwrap() - p.local_goal).length() < 0.5);
+    let d = p.detail().unwrap();
+    let g = NavigatorConfig::default().geometry.grid;
+    let occupied: Vec<Vec2> = d
+        .occupancy
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| **s == OCCUPIED)
+        .map(|(i, _)| g.cell_centre(i as u32 / g.cols, i as u32 % g.cols))
+        .collect();
+    assert!(!occupied.is_empty(), "the frame sees obstacles");
+    let clear = p
+        .trajectory
+        .iter()
+        .flat_map(|q| occupied.iter().map(move |o| (*q - *o).length()))
+        .fold(f32::INFINITY, f32::min);
+    assert!(clear >= 0.25 - 0.071, "route clearance {clear}");
+    assert_eq!(
+        Command::of(&p, &Limits::default()),
+        Command::Follow(p.trajectory.clone())
+    );
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let heads = HeadsWeights::load(
+        format!("{FIX}heads_random.safetensors"),
+        format!("{FIX}heads_random.json"),
+    )
+    .unwrap();
+    let lean = Navigator::new_cpu(enc, heads, cfg(route, false))
+        .unwrap()
+        .plan(&rgb, &depth, goal, [0.2, 0.0])
+        .unwrap();
+    assert!(lean.detail.is_none());
+    assert_eq!(lean.trajectory, p.trajectory);
+    let off = navigator_with(cfg(RouteConfig::OFF, true))
+        .plan(&rgb, &depth, goal, [0.2, 0.0])
+        .unwrap();
+    assert!(matches!(off.recovery, Recovery::Spin(_)) && off.trajectory.is_empty());
 }
 
 /// Depth in millimetres (a 16UC1 image, 0 = no reading) plans exactly as the same depth in

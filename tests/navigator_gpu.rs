@@ -77,6 +77,12 @@ fn assert_same_plan(g: &Plan, c: &Plan, what: &str) {
         (a, b) => assert_eq!(a, b),
     }
     assert_eq!(g.fallback, c.fallback);
+    assert_eq!(g.recovery, c.recovery, "{what}: recovery");
+    if g.recovery == tinynav::Recovery::Route {
+        for (p, q) in g.trajectory.iter().zip(&c.trajectory) {
+            assert!((*p - *q).length() <= 1e-4, "{what}: route {p} vs {q}");
+        }
+    }
     if let Some(b) = g.best {
         assert_eq!(g.trajectory, g.detail().unwrap().candidates[b]);
         assert_eq!(g.control_points.len(), 8);
@@ -739,6 +745,44 @@ fn gpu_plan_equals_cpu_plan_with_side_candidates() {
             assert!(d <= 1e-5, "candidate {k} on P moved {d} m");
         } else {
             assert!(d > 1e-3, "side candidate {k} moved only {d} m");
+        }
+    }
+}
+
+/// The route search on both backends: with every candidate rejected, a lean GPU navigator (it
+/// reads the posterior and the costmap back for the search alone) follows the CPU's route.
+#[test]
+fn gpu_route_equals_cpu_route() {
+    let _g = gpu_lock();
+    use tinynav::navigator::route::RouteConfig;
+    use tinynav::{Recovery, RecoveryConfig};
+    let cfg = NavigatorConfig {
+        seed: 3,
+        critic_clearance: 100.0,
+        recovery: RecoveryConfig {
+            route: RouteConfig::default(),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let cam = cfg.geometry.camera;
+    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
+    let heads = fixture_heads().0;
+    let mut cpu = Navigator::new_cpu(enc.clone(), heads.clone(), cfg.clone()).unwrap();
+    let mut gpu = Navigator::new_gpu(ctx(), enc, heads, cfg, Precision::F32).unwrap();
+    let (rgb, depth) = (
+        render_rgb(&cam, &demo_scene()),
+        render_depth(&cam, &demo_scene()),
+    );
+    for goal in [Vec2::new(6.0, -1.0), Vec2::new(5.0, 2.0)] {
+        let c = cpu.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
+        let g = gpu.plan(&rgb, &depth, goal, [0.2, 0.0]).unwrap();
+        assert!(g.detail.is_none() && c.detail.is_none());
+        assert_eq!(c.recovery, Recovery::Route, "goal {goal}");
+        assert_eq!(g.recovery, c.recovery, "goal {goal}");
+        assert_eq!(g.trajectory.len(), c.trajectory.len());
+        for (p, q) in g.trajectory.iter().zip(&c.trajectory) {
+            assert!((*p - *q).length() <= 1e-4, "goal {goal}: route {p} vs {q}");
         }
     }
 }

@@ -452,6 +452,7 @@ fn result(
         candidate_spread_sum: 0.0,
         mixed_plans: 0,
         both_sides_plans: 0,
+        route_plans: 0,
         plans: Vec::new(),
         robot_path: Vec::new(),
     }

@@ -68,6 +68,8 @@ def main(argv=None):
         # Runs made before the diagnostic existed have no count: say so rather than 0 %.
         both = (f"{100 * sum(x['both_sides_plans'] for x in e) / cp:.1f} %"
                 if all("both_sides_plans" in x for x in e) else "n/a")
+        routes = (f"{100 * sum(x['route_plans'] for x in e) / calls:.1f} %"
+                  if all("route_plans" in x for x in e) else "n/a")
         with_c = sum(bool(x["contacts"]) for x in e)
         gained = sum(eps[c]["success"] and not base[c]["success"] for c in common)
         lost = sum(base[c]["success"] and not eps[c]["success"] for c in common)
@@ -75,7 +77,7 @@ def main(argv=None):
         print(
             f"{path} [{planner}]: SR {100 * k / n:.1f} [{lo:.1f}–{hi:.1f}], "
             f"contacts/10 m {10 * contacts / dist:.3f} (hard {10 * hard / dist:.3f}), "
-            f"w/ contact {100 * with_c / n:.1f} %, fallback {100 * fb / calls:.1f} %, "
+            f"w/ contact {100 * with_c / n:.1f} %, fallback {100 * fb / calls:.1f} %, route {routes}, "
             f"spread {spread:.3f} m, both sides {both}, +{gained}/−{lost} vs {runs[0][0]}"
         )
         fam = collections.defaultdict(lambda: [0, 0, 0.0, 0])

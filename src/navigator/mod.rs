@@ -41,6 +41,7 @@ pub mod memory;
 pub mod panel;
 mod plan;
 pub mod recovery;
+pub mod route;
 pub mod sides;
 pub use config::{
     GoalSource, MAX_CANDIDATES, MAX_COLLISION_FRAMES, MAX_GOAL_DISTANCE, MAX_OBSTACLE_FRAMES,
@@ -441,7 +442,7 @@ impl Navigator {
             seed,
             min_local_goal: self.cfg.min_local_goal,
             fallback_goal: local_goal::clamp_into_window(&self.cfg.geometry.grid, goal),
-            detail: self.cfg.plan_detail,
+            detail: self.cfg.plan_detail || self.cfg.recovery.route.enabled(),
         };
         let out = self.run_engine(&inputs, &mut timings);
         self.memory_mask = memory_mask;
@@ -480,6 +481,7 @@ impl Navigator {
             blind,
             || turn_side(&self.cfg.geometry.grid, &out.occupancy, goal),
         );
+        let (recovery, trajectory) = self.route_instead_of_spin(recovery, trajectory, &out)?;
         let turn = match recovery {
             Recovery::Spin(side) => side,
             _ => 0.0,
@@ -508,6 +510,33 @@ impl Navigator {
             depth_valid_fraction,
             timings,
             detail,
+        })
+    }
+
+    /// A spin replaced by the route search's way to `g_t` when it is on and finds one
+    /// ([`route`]); anything else unchanged.
+    fn route_instead_of_spin(
+        &self,
+        recovery: Recovery,
+        trajectory: Vec<Vec2>,
+        out: &FrameOut,
+    ) -> Result<(Recovery, Vec<Vec2>)> {
+        let cfg = &self.cfg.recovery.route;
+        if !matches!(recovery, Recovery::Spin(_)) || !cfg.enabled() {
+            return Ok((recovery, trajectory));
+        }
+        let path = route::route_cpu(
+            cfg,
+            &self.cfg.geometry.grid,
+            &out.occupancy,
+            &out.cost,
+            &out.posterior,
+            out.local_goal,
+            self.cfg.samples as usize,
+        )?;
+        Ok(match path {
+            Some(p) => (Recovery::Route, p),
+            None => (recovery, trajectory),
         })
     }
 

@@ -83,9 +83,10 @@ pub struct StageTimings {
 /// copy the ~52 KB it never reads (three 64×64 grids, 16 × 32 samples).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
-    /// Samples of the chosen trajectory (empty when `fallback`).
+    /// Samples of the chosen trajectory: a candidate's, or with [`Recovery::Route`] the route
+    /// search's (empty on any other fallback).
     pub trajectory: Vec<Vec2>,
-    /// Its control points.
+    /// The chosen candidate's control points (empty on a fallback, a route included).
     pub control_points: Vec<Vec2>,
     /// Critic score per candidate (`+∞` = rejected): how many the critic kept.
     pub scores: Vec<f32>,
@@ -99,8 +100,9 @@ pub struct Plan {
     /// ([`NavigatorConfig::min_valid_depth`](super::NavigatorConfig::min_valid_depth)): do what
     /// `recovery` says.
     pub fallback: bool,
-    /// With `fallback`: back up (the last contact lay ahead), spin (`turn`'s side) or stop (too
-    /// little valid depth); [`Recovery::None`] otherwise.
+    /// With `fallback`: follow the route search's `trajectory` (when it is on and found a way),
+    /// back up (the last contact lay ahead), spin (`turn`'s side) or stop (too little valid
+    /// depth); [`Recovery::None`] otherwise.
     pub recovery: Recovery,
     /// Share of the frame's depth pixels that were valid (finite, ≥ the occupancy's
     /// `min_depth`). Below

@@ -10,6 +10,7 @@
 use glam::Vec2;
 
 use super::ContactReport;
+use super::route::RouteConfig;
 use crate::error::{Error, Result};
 
 /// What to do this cycle instead of following a trajectory.
@@ -25,6 +26,9 @@ pub enum Recovery {
     BackUp(f32),
     /// Stand still: too little valid depth to plan on.
     Stop,
+    /// Follow [`super::Plan::trajectory`]: every candidate was rejected, and the route search
+    /// ([`super::route`]) found a way on the footprint-inflated map instead of a spin.
+    Route,
 }
 
 /// When to back up (see [`Recovery::BackUp`]).
@@ -36,6 +40,8 @@ pub struct RecoveryConfig {
     pub back_up_speed: f32,
     /// A contact older than this many frames no longer triggers a back-up.
     pub contact_window: u32,
+    /// The route search that replaces a spin when it finds a way ([`super::route`]).
+    pub route: RouteConfig,
 }
 
 impl Default for RecoveryConfig {
@@ -46,6 +52,7 @@ impl Default for RecoveryConfig {
             back_up_frames: 2,
             back_up_speed: 0.15,
             contact_window: 4,
+            route: RouteConfig::default(),
         }
     }
 }
@@ -73,7 +80,7 @@ impl RecoveryConfig {
                 format!("must be in (0, 10] m/s when backing up is on, got {v}"),
             ));
         }
-        Ok(())
+        self.route.validate()
     }
 }
 

@@ -9,7 +9,7 @@
 //! | `/tinynav/costmap` | `foxglove.Grid` (`cost` f32) | `base_link` |
 //! | `/tinynav/plan` | `foxglove.SceneUpdate` (candidates, trajectory, g_t) | `base_link` |
 //! | `/tf` | `foxglove.FrameTransform` (`odom → base_link`, `base_link → camera`) | |
-//! | `/tinynav/plan_info` | `tinynav.PlanInfo` (fallback, scores, timings) | |
+//! | `/tinynav/plan_info` | `tinynav.PlanInfo` (fallback, recovery, scores, timings) | |
 //!
 //! BEV grids are written with the grid's x axis along the robot's x (forward) and its y axis
 //! along the robot's y (left), origin at the window's rear-right corner — tinynav's own row-major
@@ -25,7 +25,7 @@ use serde_json::{Value, json};
 use crate::error::{Error, Result};
 use crate::geometry::{Camera, GridSpec};
 use crate::navigator::PlanDetail;
-use crate::navigator::{Plan, Pose2};
+use crate::navigator::{Plan, Pose2, Recovery};
 
 fn rec_err(reason: impl Into<String>) -> Error {
     Error::Bag {
@@ -151,7 +151,7 @@ fn schema(name: &str) -> Value {
             "timestamp": t, "fallback": {"type": "boolean"}, "best": int,
             "local_goal": {"type": "array", "items": num},
             "scores": {"type": "array", "items": num},
-            "depth_valid_fraction": num, "turn": num,
+            "depth_valid_fraction": num, "turn": num, "recovery": string,
             "timings_ms": {"type": "object"},
         })),
     }
@@ -399,7 +399,19 @@ fn transforms(s: &RecordStep<'_>) -> [Value; 2] {
     [odom, camera]
 }
 
-/// The plan's status: fallback, pick, g_t, every score, depth validity, turn and stage timings.
+/// What a plan's recovery is called in the recording.
+fn recovery_name(r: Recovery) -> &'static str {
+    match r {
+        Recovery::None => "none",
+        Recovery::Spin(_) => "spin",
+        Recovery::BackUp(_) => "back_up",
+        Recovery::Stop => "stop",
+        Recovery::Route => "route",
+    }
+}
+
+/// The plan's status: fallback, pick, g_t, every score, depth validity, turn, recovery and stage
+/// timings.
 fn plan_status(s: &RecordStep<'_>) -> Value {
     let t = s.time_ns;
     let lg = s.plan.local_goal;
@@ -410,6 +422,7 @@ fn plan_status(s: &RecordStep<'_>) -> Value {
                 "local_goal": [lg.x, lg.y],
                 "scores": s.plan.scores.iter().map(|&v| finite(v)).collect::<Vec<_>>(),
                 "depth_valid_fraction": s.plan.depth_valid_fraction, "turn": s.plan.turn,
+                "recovery": recovery_name(s.plan.recovery),
                 "timings_ms": {"encoder": tm.encoder, "egress": tm.egress, "geometry": tm.geometry,
                                "navpred": tm.navpred, "generator": tm.generator,
                                "critic": tm.critic, "total": tm.total}})

@@ -2,16 +2,16 @@
 //! straight line to the goal, A* on the local costmap C_t that tinynav's own geometry stage builds
 //! from the rendered depth (the paper's classical row), and the tinynav [`Navigator`] itself.
 
-use std::collections::BinaryHeap;
-
 use glam::Vec2;
 
 use crate::control::{Command, Limits};
 use crate::error::Result;
 use crate::geometry::occupancy::OCCUPIED;
 use crate::geometry::stage::{geometry_cpu, geometry_cpu_marked};
-use crate::geometry::{GeometryConfig, GeometryOutput, GridSpec};
+use crate::geometry::{GeometryConfig, GeometryOutput};
 use crate::navigator::memory::{ObstacleMemory, mark_remembered_cpu};
+use crate::navigator::route::nearest_free;
+pub use crate::navigator::route::{astar, target_cell};
 use crate::navigator::{ContactReport, Navigator, Plan};
 use crate::sim::bench::{Observation, Planner, PlannerDetail, PlannerOutput};
 
@@ -122,22 +122,9 @@ impl AstarCostmap {
         // Start: the cell just ahead of the robot on the window's near edge.
         let start = (rows - 1) * cols + cols / 2;
         let (tr, tc) = target_cell(&grid, goal);
-        let mut goal = tr * cols + tc;
-        if blocked[goal] {
-            // Nearest free cell to the target.
-            let mut best = None;
-            for (i, _) in blocked.iter().enumerate().filter(|(_, b)| !**b) {
-                let (dr, dc) = ((i / cols) as f32 - tr as f32, (i % cols) as f32 - tc as f32);
-                let d = dr * dr + dc * dc;
-                if best.is_none_or(|(bd, _)| d < bd) {
-                    best = Some((d, i));
-                }
-            }
-            match best {
-                Some((_, i)) => goal = i,
-                None => return PlannerOutput::Rotate,
-            }
-        }
+        let Some(goal) = nearest_free(&blocked, cols, tr * cols + tc) else {
+            return PlannerOutput::Rotate;
+        };
         let mut blocked = blocked;
         blocked[start] = false;
         match astar(rows, cols, &blocked, &factor, start, goal) {
@@ -156,114 +143,6 @@ impl AstarCostmap {
             None => PlannerOutput::Rotate,
         }
     }
-}
-
-/// The BEV cell to aim for: the goal's cell, or where the bearing to the goal leaves the window.
-pub fn target_cell(grid: &GridSpec, goal: Vec2) -> (usize, usize) {
-    let (rows, cols) = (grid.rows as usize, grid.cols as usize);
-    let eps = 1e-3;
-    let (lo, hi) = (
-        Vec2::new(grid.x_min + eps, grid.y_min + eps),
-        Vec2::new(grid.x_max() - eps, grid.y_max() - eps),
-    );
-    let mut p = goal;
-    if p.x < lo.x || p.y < lo.y || p.x > hi.x || p.y > hi.y {
-        let mut k = 1.0f32;
-        for a in 0..2 {
-            if p[a] > hi[a] {
-                k = k.min(hi[a] / p[a]);
-            }
-            if p[a] < lo[a] {
-                k = k.min(lo[a] / p[a]);
-            }
-        }
-        p = (goal * k.max(0.0)).clamp(lo, hi);
-    }
-    let r = (((grid.x_max() - p.x) / grid.resolution) as usize).min(rows - 1);
-    let c = (((grid.y_max() - p.y) / grid.resolution) as usize).min(cols - 1);
-    (r, c)
-}
-
-/// A* over a `rows × cols` grid with per-cell `blocked` and step-cost factor `factor` (≥ 1);
-/// returns the cells from `start` to `goal`, or `None`.
-pub fn astar(
-    rows: usize,
-    cols: usize,
-    blocked: &[bool],
-    factor: &[f32],
-    start: usize,
-    goal: usize,
-) -> Option<Vec<usize>> {
-    #[derive(PartialEq)]
-    struct N(f32, usize);
-    impl Eq for N {}
-    impl Ord for N {
-        fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-            o.0.total_cmp(&self.0).then_with(|| o.1.cmp(&self.1))
-        }
-    }
-    impl PartialOrd for N {
-        fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-            Some(self.cmp(o))
-        }
-    }
-    let n = rows * cols;
-    let h = |i: usize| {
-        let (dr, dc) = (
-            (i / cols) as f32 - (goal / cols) as f32,
-            (i % cols) as f32 - (goal % cols) as f32,
-        );
-        (dr * dr + dc * dc).sqrt()
-    };
-    let mut g = vec![f32::INFINITY; n];
-    let mut prev = vec![usize::MAX; n];
-    g[start] = 0.0;
-    let mut open = BinaryHeap::new();
-    open.push(N(h(start), start));
-    while let Some(N(_, a)) = open.pop() {
-        if a == goal {
-            let mut out = vec![goal];
-            let mut c = goal;
-            while c != start {
-                c = prev[c];
-                out.push(c);
-            }
-            out.reverse();
-            return Some(out);
-        }
-        let (r, c) = ((a / cols) as i32, (a % cols) as i32);
-        for (dr, dc) in [
-            (1, 0),
-            (-1, 0),
-            (0, 1),
-            (0, -1),
-            (1, 1),
-            (1, -1),
-            (-1, 1),
-            (-1, -1),
-        ] {
-            let (nr, nc) = (r + dr, c + dc);
-            if nr < 0 || nc < 0 || nr >= rows as i32 || nc >= cols as i32 {
-                continue;
-            }
-            let b = nr as usize * cols + nc as usize;
-            if blocked[b] {
-                continue;
-            }
-            let len = if dr != 0 && dc != 0 {
-                std::f32::consts::SQRT_2
-            } else {
-                1.0
-            };
-            let ng = g[a] + len * 0.5 * (factor[a] + factor[b]);
-            if ng < g[b] {
-                g[b] = ng;
-                prev[b] = a;
-                open.push(N(ng + h(b), b));
-            }
-        }
-    }
-    None
 }
 
 impl Planner for AstarCostmap {
@@ -472,6 +351,7 @@ impl Planner for NavigatorPlanner {
                 .map(|d| d.candidates.clone())
                 .unwrap_or_default(),
             local_goal: Some(p.local_goal),
+            routed: p.recovery == crate::navigator::Recovery::Route,
         })
     }
 
@@ -610,6 +490,7 @@ impl Planner for FrontierExplorer {
             candidates: Vec::new(),
             rejected: Vec::new(),
             local_goal: Some(local),
+            routed: false,
         });
         Ok(match out {
             PlannerOutput::Rotate => PlannerOutput::Turn(local.y.signum()),

@@ -347,6 +347,16 @@ struct PlannerOpts {
     /// tinynav planner: fallback frames that back up after a contact ahead (0 = spin only).
     #[arg(long)]
     back_up_frames: Option<u32>,
+    /// tinynav planner: on a frame whose candidates were all rejected, search a route to g_t on
+    /// the map with cells this close to an obstacle blocked (m) before spinning (0 = spin).
+    #[arg(long)]
+    route_clearance: Option<f32>,
+    /// tinynav planner: the route search's weight on the posterior (low P costs more).
+    #[arg(long)]
+    route_posterior_weight: Option<f32>,
+    /// tinynav planner: the route search's weight on the costmap.
+    #[arg(long)]
+    route_cost_weight: Option<f32>,
 }
 
 /// `eval --task explore`: the respawns of `suite`, a table, JSON and PNGs of the driven paths.
@@ -584,6 +594,16 @@ fn navigator_config(opts: &PlannerOpts) -> Result<tinynav::NavigatorConfig> {
     if let Some(n) = opts.back_up_frames {
         nav_cfg.recovery.back_up_frames = n;
     }
+    let route = &mut nav_cfg.recovery.route;
+    if let Some(c) = opts.route_clearance {
+        route.clearance = c;
+    }
+    if let Some(w) = opts.route_posterior_weight {
+        route.posterior_weight = w;
+    }
+    if let Some(w) = opts.route_cost_weight {
+        route.cost_weight = w;
+    }
     if opts.depth_median {
         nav_cfg.geometry.depth_filter = tinynav::geometry::DepthFilter::Median3;
     }
@@ -656,6 +676,16 @@ fn settings_parts(opts: &PlannerOpts, nav_cfg: &tinynav::NavigatorConfig) -> Vec
             "back-up frames {}",
             nav_cfg.recovery.back_up_frames
         ));
+    }
+    let (r, rd) = (nav_cfg.recovery.route, d.recovery.route);
+    if r != rd {
+        set.push(match r.enabled() {
+            true => format!(
+                "route search {} m (cost {} / posterior {})",
+                r.clearance, r.cost_weight, r.posterior_weight
+            ),
+            false => "no route search".into(),
+        });
     }
     if nav_cfg.geometry.depth_filter != d.geometry.depth_filter {
         set.push("depth median".into());

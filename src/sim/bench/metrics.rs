@@ -85,6 +85,10 @@ pub struct Metrics {
     /// Replanning steps answered by a fallback (rotate, turn, stop), % of planner calls.
     #[serde(default)]
     pub fallback_share: f32,
+    /// Replanning steps answered by the route search (every candidate rejected), % of planner
+    /// calls (not in `fallback_share`: the robot follows a way).
+    #[serde(default)]
+    pub route_share: f32,
     /// Mean candidate spread over the steps that showed candidates (m).
     #[serde(default)]
     pub candidate_spread: f32,
@@ -145,6 +149,7 @@ impl Metrics {
             sr: 100.0 * ok as f32 / nf,
             sr_ci95: wilson95(ok, n),
             fallback_share: share(r.iter().map(|e| e.fallbacks).sum::<u32>() as f32, calls),
+            route_share: share(r.iter().map(|e| e.route_plans).sum::<u32>() as f32, calls),
             candidate_spread: if cplans > 0 {
                 r.iter().map(|e| e.candidate_spread_sum).sum::<f32>() / cplans as f32
             } else {

@@ -103,6 +103,9 @@ pub struct PlannerDetail {
     pub rejected: Vec<bool>,
     /// The intermediate goal the planner aimed at (tinynav: `g_t`).
     pub local_goal: Option<Vec2>,
+    /// The answer is a route search's instead of a candidate (tinynav's
+    /// [`crate::navigator::Recovery::Route`]).
+    pub routed: bool,
 }
 
 /// One replanning step as the runner saw it (world frame), kept when
@@ -138,6 +141,7 @@ impl PlanRecord {
                 candidates: d.candidates.iter().map(|c| world(c)).collect(),
                 rejected: d.rejected,
                 local_goal: d.local_goal.map(|g| pose.to_odom(g)),
+                routed: d.routed,
             }),
         }
     }
@@ -437,6 +441,10 @@ pub struct EpisodeResult {
     /// that offers both ways round an obstacle.
     #[serde(default)]
     pub both_sides_plans: u32,
+    /// Replanning steps whose candidates were all rejected and that followed the route
+    /// search's way instead ([`PlannerDetail::routed`]).
+    #[serde(default)]
+    pub route_plans: u32,
     /// Every replanning step, when [`RunConfig::record_plans`] is set.
     #[serde(skip)]
     pub plans: Vec<PlanRecord>,
@@ -683,6 +691,7 @@ pub fn run_episode(
     let mut contact_normal: Option<Vec2> = None;
     let mut contacts = Vec::new();
     let mut fallbacks = 0u32;
+    let mut route_plans = 0u32;
     let mut diversity = Diversity::default();
     let steps_max = (cfg.time_limit / spec.dt).ceil() as usize;
     let termination = loop {
@@ -714,6 +723,7 @@ pub fn run_episode(
             }
             if let Some(det) = planner.detail() {
                 diversity.add(&det);
+                route_plans += det.routed as u32;
             }
             contact_since_plan = false;
             contact_normal = None;
@@ -766,6 +776,7 @@ pub fn run_episode(
         candidate_spread_sum: diversity.spread_sum,
         mixed_plans: diversity.mixed,
         both_sides_plans: diversity.both_sides,
+        route_plans,
         plans: d.plans,
         robot_path: d.robot_path,
     })
