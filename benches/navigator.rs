@@ -34,7 +34,17 @@ fn main() {
         "| encoder, sampler | ms: encoder | egress | geometry | navpred | generator (10 steps × 16) | critic | outside stages | total | total/encoder |"
     );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
-    // The default sampler (side-conditioned candidates) and the paper's (all on the whole P).
+    // The default sampler (side-conditioned candidates) and the paper's (all on the whole P);
+    // then a frame whose candidates are all rejected (the critic's clearance beyond the room),
+    // with the route search (the default: its host time is in "outside stages") and without.
+    let rejected = |route| NavigatorConfig {
+        critic_clearance: 100.0,
+        recovery: tinynav::RecoveryConfig {
+            route,
+            ..cfg.recovery
+        },
+        ..cfg.clone()
+    };
     let samplers = [
         ("side candidates 8", cfg.clone()),
         (
@@ -43,6 +53,14 @@ fn main() {
                 side_candidates: 0,
                 ..cfg.clone()
             },
+        ),
+        (
+            "all rejected, route search",
+            rejected(tinynav::navigator::route::RouteConfig::default()),
+        ),
+        (
+            "all rejected, spin",
+            rejected(tinynav::navigator::route::RouteConfig::OFF),
         ),
     ];
     // TINYNAV_BENCH_ONLY=f32|bf16 runs one row (e.g. to profile it).

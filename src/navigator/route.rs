@@ -31,13 +31,14 @@ pub struct RouteConfig {
 }
 
 impl Default for RouteConfig {
-    /// On: the simulated robot's radius (the critic's clearance), the A* baseline's costmap
+    /// On: the simulated robot's radius (0.25 m) plus a 5 cm margin, the A* baseline's costmap
     /// weight 4 and as much on the posterior. Measured on `val` (BENCHMARKS "Route search"):
-    /// SR 85.0 → 96.7 % on the 60 tuning episodes; posterior weight 0, 4 and 8 and clearance
-    /// 0.30 m all lay inside one interval.
+    /// SR 85.0 → 93.3 % on the 60 tuning episodes with 0.105 contacts / 10 m (0.139 without);
+    /// at the bare radius 96.7 % but 0.165 contacts; posterior weights 0, 4 and 8 all inside
+    /// one interval.
     fn default() -> Self {
         Self {
-            clearance: 0.25,
+            clearance: 0.30,
             cost_weight: 4.0,
             posterior_weight: 4.0,
         }
