@@ -11,8 +11,10 @@
 //! 3. geometry: depth → occupancy → EDT → costmap;
 //! 4. navigation predictor on (occupied, observed-free, goal heat-map) → posterior `P_K`;
 //! 5. generator: DDPM over the 6×2 residual of N candidates, conditioned on `P_K`, `g_t`, `v_t`;
-//! 6. B-spline decoding (origin and `g_t` pinned) → critic → best candidate, or a stop/rotate
-//!    fallback when every candidate crosses an occupied cell.
+//! 6. B-spline decoding (origin and `g_t` pinned) → critic → best candidate, or a fallback when
+//!    every candidate is rejected ([`recovery`]: back up after a contact ahead, else the
+//!    posterior-guided [`route`] search to `g_t` on the footprint-inflated map, else spin; stop
+//!    when blind).
 
 use std::sync::Arc;
 use std::time::Instant;
