@@ -29,15 +29,20 @@ fn navigator(seed: u64) -> Navigator {
     })
 }
 
-/// The stand-in encoder and the random-init heads with `cfg`.
+/// The stand-in encoder and the random-init heads with `cfg`, keeping the plans' detail.
 fn navigator_with(cfg: NavigatorConfig) -> Navigator {
+    lean_navigator_with(detailed(cfg))
+}
+
+/// As [`navigator_with`], with `cfg` as it is (a lean navigator unless it asks for detail).
+fn lean_navigator_with(cfg: NavigatorConfig) -> Navigator {
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
     let heads = HeadsWeights::load(
         format!("{FIX}heads_random.safetensors"),
         format!("{FIX}heads_random.json"),
     )
     .unwrap();
-    Navigator::new_cpu(enc, heads, detailed(cfg)).unwrap()
+    Navigator::new_cpu(enc, heads, cfg).unwrap()
 }
 
 #[test]
@@ -866,14 +871,7 @@ fn route_search_replaces_the_spin_when_every_candidate_is_rejected() {
         Command::of(&p, &Limits::default()),
         Command::Follow(p.trajectory.clone())
     );
-    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let heads = HeadsWeights::load(
-        format!("{FIX}heads_random.safetensors"),
-        format!("{FIX}heads_random.json"),
-    )
-    .unwrap();
-    let lean = Navigator::new_cpu(enc, heads, cfg(route, false))
-        .unwrap()
+    let lean = lean_navigator_with(cfg(route, false))
         .plan(&rgb, &depth, goal, [0.2, 0.0])
         .unwrap();
     assert!(lean.detail.is_none());

@@ -94,9 +94,14 @@ fn navigators(cfg: &NavigatorConfig) -> (Navigator, Navigator) {
 }
 
 fn navigators_with(cfg: &NavigatorConfig, heads: HeadsWeights) -> (Navigator, Navigator) {
+    lean_navigators_with(&detailed(cfg.clone()), heads)
+}
+
+/// As [`navigators_with`], with `cfg` as it is (lean unless it asks for the plans' detail).
+fn lean_navigators_with(cfg: &NavigatorConfig, heads: HeadsWeights) -> (Navigator, Navigator) {
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let cpu = Navigator::new_cpu(enc.clone(), heads.clone(), detailed(cfg.clone())).unwrap();
-    let gpu = Navigator::new_gpu(ctx(), enc, heads, detailed(cfg.clone()), Precision::F32).unwrap();
+    let cpu = Navigator::new_cpu(enc.clone(), heads.clone(), cfg.clone()).unwrap();
+    let gpu = Navigator::new_gpu(ctx(), enc, heads, cfg.clone(), Precision::F32).unwrap();
     assert!(gpu.is_gpu() && !cpu.is_gpu());
     (cpu, gpu)
 }
@@ -766,10 +771,7 @@ fn gpu_route_equals_cpu_route() {
         ..Default::default()
     };
     let cam = cfg.geometry.camera;
-    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let heads = fixture_heads().0;
-    let mut cpu = Navigator::new_cpu(enc.clone(), heads.clone(), cfg.clone()).unwrap();
-    let mut gpu = Navigator::new_gpu(ctx(), enc, heads, cfg, Precision::F32).unwrap();
+    let (mut cpu, mut gpu) = lean_navigators_with(&cfg, fixture_heads().0);
     let (rgb, depth) = (
         render_rgb(&cam, &demo_scene()),
         render_depth(&cam, &demo_scene()),

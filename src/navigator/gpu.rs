@@ -116,8 +116,10 @@ pub(crate) struct FrameInputs<'a> {
     /// closer `g_t`.
     pub min_local_goal: f32,
     pub fallback_goal: Vec2,
-    /// Read back the posterior and the costmap too ([`super::NavigatorConfig::plan_detail`]).
-    pub detail: bool,
+    /// Read back the posterior and the costmap too: the plan's detail
+    /// ([`super::NavigatorConfig::plan_detail`]) or the route search ([`super::route`]) needs
+    /// them. (The CPU frame has them anyway.)
+    pub grids: bool,
 }
 
 /// The single-pool, single-submission GPU pipeline.
@@ -723,7 +725,7 @@ impl GpuPipeline {
             self.critic.scores,
             self.critic.best,
         ];
-        if inp.detail {
+        if inp.grids {
             outputs.extend([post, cost]);
         }
         if memory {
@@ -759,7 +761,7 @@ impl GpuPipeline {
         } else {
             Vec::new()
         };
-        let (posterior, cost) = if inp.detail {
+        let (posterior, cost) = if inp.grids {
             let mut p: Vec<f32> = r.get(post)?;
             p.truncate(self.cells);
             (p, r.get(cost)?)

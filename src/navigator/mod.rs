@@ -444,7 +444,7 @@ impl Navigator {
             seed,
             min_local_goal: self.cfg.min_local_goal,
             fallback_goal: local_goal::clamp_into_window(&self.cfg.geometry.grid, goal),
-            detail: self.cfg.plan_detail || self.cfg.recovery.route.enabled(),
+            grids: self.cfg.plan_detail || self.cfg.recovery.route.enabled(),
         };
         let out = self.run_engine(&inputs, &mut timings);
         self.memory_mask = memory_mask;

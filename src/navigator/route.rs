@@ -8,7 +8,9 @@
 //! next frame's accepted candidates turned the robot back and forth between two headings, and a
 //! spin away from a blocked straight way turned for longer than the stuck rule waits. The
 //! search runs on the host on grids both backends already hand back (the occupancy with the
-//! memories' marks, the costmap, the posterior), so its plan is the same on either.
+//! memories' marks, the costmap, the posterior), so its plan is the same on either. It takes the
+//! EDT of that occupancy itself (`edt_cpu`, exact on both backends): one 64×64 transform on a
+//! fallback frame, where reading the GPU's back would cost every frame 16 KiB.
 
 use std::collections::BinaryHeap;
 
@@ -118,13 +120,9 @@ pub fn route_cpu(
     let factor: Vec<f32> = (0..n)
         .map(|i| {
             let c = if cost[i].is_finite() { cost[i] } else { 1.0 };
+            // The ratio is ≤ 1 and `max` maps a NaN one to the floor: q ∈ [0, 1] whatever P holds.
             let q = if p_max > 0.0 {
-                let r = (posterior[i] / p_max).max(floor);
-                if r.is_finite() {
-                    -r.ln() / -floor.ln()
-                } else {
-                    1.0
-                }
+                (posterior[i] / p_max).max(floor).ln() / floor.ln()
             } else {
                 0.0
             };

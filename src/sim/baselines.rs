@@ -10,8 +10,7 @@ use crate::geometry::occupancy::OCCUPIED;
 use crate::geometry::stage::{geometry_cpu, geometry_cpu_marked};
 use crate::geometry::{GeometryConfig, GeometryOutput};
 use crate::navigator::memory::{ObstacleMemory, mark_remembered_cpu};
-use crate::navigator::route::nearest_free;
-pub use crate::navigator::route::{astar, target_cell};
+use crate::navigator::route::{astar, nearest_free, target_cell};
 use crate::navigator::{ContactReport, Navigator, Plan};
 use crate::sim::bench::{Observation, Planner, PlannerDetail, PlannerOutput};
 
