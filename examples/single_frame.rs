@@ -216,7 +216,7 @@ fn run() -> Result<()> {
 #[cfg(feature = "mcap")]
 fn record_mcap(nav: &Navigator, rgb: &[u8], depth: &[f32], plan: &Plan, path: &str) -> Result<()> {
     let cfg = nav.config();
-    let mut rec = tinynav::robot::record::McapRecorder::create(path)?;
+    let mut rec = tinynav::robot::record::Recorder::create(path)?;
     rec.record(&tinynav::robot::record::RecordStep {
         time_ns: 0,
         camera: &cfg.geometry.camera,

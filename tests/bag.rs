@@ -9,7 +9,8 @@ use std::collections::BTreeMap;
 use std::io::Cursor;
 use std::path::PathBuf;
 
-use base64::Engine as _;
+use foxglove::Decode as _;
+use foxglove::messages as fox;
 use glam::Vec2;
 use tinynav::encoder::EncoderConfig;
 use tinynav::encoder::weights::EncoderWeights;
@@ -17,7 +18,7 @@ use tinynav::geometry::Camera;
 use tinynav::heads::HeadsWeights;
 use tinynav::navigator::{Navigator, NavigatorConfig, Pose2};
 use tinynav::robot::msgs::{self, CameraInfo, Header, Image, MsgType, Odometry, Time};
-use tinynav::robot::record::{McapRecorder, RecordStep, TOPICS};
+use tinynav::robot::record::{RecordStep, Recorder, TOPICS};
 use tinynav::robot::replay::{Bag, BagFrame, ReplayConfig, ReplayEvent, Skipped};
 
 const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
@@ -594,7 +595,9 @@ fn a_recording_reads_back_with_its_channels_schemas_and_contents() {
     let (rgb, depth, _) = &frames[0];
     let (nav, plan) = plan_for(&cam, rgb, depth);
     let grid = nav.config().geometry.grid;
-    let mut rec = McapRecorder::new(Cursor::new(Vec::new())).unwrap();
+    let mut rec = Recorder::new()
+        .with_writer(Cursor::new(Vec::new()))
+        .unwrap();
     let steps = 3;
     for k in 0..steps {
         rec.record(&RecordStep {
@@ -625,7 +628,8 @@ fn a_recording_reads_back_with_its_channels_schemas_and_contents() {
         })
         .is_err()
     );
-    let bytes = rec.finish().unwrap().into_inner();
+    assert_eq!(rec.steps(), steps as usize);
+    let bytes = rec.finish().unwrap().unwrap().into_inner();
     let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
     assert_eq!(summary.channels.len(), TOPICS.len());
     let counts = &summary.stats.as_ref().unwrap().channel_message_counts;
@@ -636,74 +640,115 @@ fn a_recording_reads_back_with_its_channels_schemas_and_contents() {
             .find(|c| c.topic == topic)
             .unwrap();
         let s = c.schema.as_ref().unwrap();
-        assert_eq!(
-            (s.name.as_str(), s.encoding.as_str()),
-            (schema, "jsonschema")
-        );
-        assert_eq!(c.message_encoding, "json");
-        let _: serde_json::Value = serde_json::from_slice(&s.data).unwrap();
-        let per_step = if topic == "/tf" { 2 } else { 1 };
-        assert_eq!(counts[&c.id], per_step * steps, "{topic}");
+        assert_eq!(s.name, schema, "{topic}");
+        // Foxglove's schemas as the SDK ships them (protobuf descriptors); ours a JSON schema.
+        if schema.starts_with("foxglove.") {
+            assert_eq!(
+                (s.encoding.as_str(), c.message_encoding.as_str()),
+                ("protobuf", "protobuf")
+            );
+            assert!(!s.data.is_empty(), "{topic}");
+        } else {
+            assert_eq!(
+                (s.encoding.as_str(), c.message_encoding.as_str()),
+                ("jsonschema", "json")
+            );
+            let _: serde_json::Value = serde_json::from_slice(&s.data).unwrap();
+        }
+        assert_eq!(counts[&c.id], steps, "{topic}");
     }
-    let b64 = |v: &serde_json::Value| {
-        base64::engine::general_purpose::STANDARD
-            .decode(v.as_str().unwrap())
-            .unwrap()
-    };
     let (rows, cols) = (grid.rows as usize, grid.cols as usize);
+    let detail = plan.detail().unwrap();
     let mut seen = BTreeMap::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
-        let j: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-        *seen.entry(m.channel.topic.clone()).or_insert(0) += 1;
+        let n = seen.entry(m.channel.topic.clone()).or_insert(0u64);
+        let k = *n;
+        *n += 1;
+        let data = &m.data[..];
         match m.channel.topic.as_str() {
             "/camera/rgb" => {
-                let img = image::load_from_memory(&b64(&j["data"])).unwrap().to_rgb8();
+                let msg = fox::CompressedImage::decode(data).unwrap();
+                assert_eq!(msg.format, "jpeg");
+                let img = image::load_from_memory(&msg.data).unwrap().to_rgb8();
                 assert_eq!(
                     img.dimensions(),
                     (cam.intrinsics.width, cam.intrinsics.height)
                 );
+                let t = msg.timestamp.unwrap();
+                assert_eq!(t.total_nanos(), 1_000_000_000 + k * 500_000_000);
+                assert_eq!(m.log_time, t.total_nanos());
             }
             "/camera/depth" => {
-                let d = b64(&j["data"]);
-                for (k, (c, want)) in d.chunks_exact(2).zip(depth).enumerate().step_by(997) {
+                let msg = fox::RawImage::decode(data).unwrap();
+                assert_eq!(
+                    (msg.encoding.as_str(), msg.step),
+                    ("16UC1", cam.intrinsics.width * 2)
+                );
+                assert_eq!(msg.data.len(), depth.len() * 2);
+                for (k, (c, want)) in msg.data.chunks_exact(2).zip(depth).enumerate().step_by(997) {
                     let mm = u16::from_le_bytes([c[0], c[1]]) as f32;
                     assert!((mm / 1000.0 - want).abs() <= 0.0005 + 1e-6, "pixel {k}");
                 }
             }
             "/tinynav/occupancy" => {
-                assert_eq!(j["column_count"].as_u64().unwrap() as usize, rows);
-                let d = b64(&j["data"]);
-                assert_eq!(d.len(), rows * cols * 5);
+                let msg = fox::Grid::decode(data).unwrap();
+                assert_eq!(msg.column_count as usize, rows);
+                assert_eq!((msg.cell_stride, msg.row_stride), (5, 5 * rows as u32));
+                assert_eq!(msg.fields.len(), 5);
+                assert_eq!(msg.data.len(), rows * cols * 5);
                 // Foxglove cell (i along x forward, j along y left) = tinynav cell
                 // (rows−1−i, cols−1−j).
-                for (n, cell) in d.chunks_exact(5).enumerate() {
+                for (n, cell) in msg.data.chunks_exact(5).enumerate() {
                     let (i, jj) = (n % rows, n / rows);
-                    let want =
-                        plan.detail().unwrap().occupancy[(rows - 1 - i) * cols + (cols - 1 - jj)];
+                    let want = detail.occupancy[(rows - 1 - i) * cols + (cols - 1 - jj)];
                     assert_eq!(cell[0] as u32, want, "cell {n}");
                 }
             }
             "/tinynav/costmap" => {
-                let d = b64(&j["data"]);
-                let first = f32::from_le_bytes([d[0], d[1], d[2], d[3]]);
-                assert_eq!(
-                    first,
-                    plan.detail().unwrap().cost[(rows - 1) * cols + cols - 1]
-                );
+                let msg = fox::Grid::decode(data).unwrap();
+                assert_eq!(msg.fields[0].name, "cost");
+                for (n, c) in msg.data.chunks_exact(4).enumerate().step_by(61) {
+                    let (i, jj) = (n % rows, n / rows);
+                    let got = f32::from_le_bytes(c.try_into().unwrap());
+                    assert_eq!(
+                        got,
+                        detail.cost[(rows - 1 - i) * cols + (cols - 1 - jj)],
+                        "cell {n}"
+                    );
+                }
             }
             "/tinynav/plan" => {
-                let lines = j["entities"][0]["lines"].as_array().unwrap();
+                let msg = fox::SceneUpdate::decode(data).unwrap();
+                let lines = &msg.entities[0].lines;
                 let traj = usize::from(!plan.trajectory.is_empty());
-                assert_eq!(lines.len(), plan.detail().unwrap().candidates.len() + traj);
+                assert_eq!(lines.len(), detail.candidates.len() + traj);
+                assert_eq!(msg.entities[0].spheres.len(), 1);
+            }
+            "/tf" => {
+                let msg = fox::FrameTransforms::decode(data).unwrap();
+                let [odom, camera] = &msg.transforms[..] else {
+                    panic!("{} transforms", msg.transforms.len());
+                };
+                assert_eq!(
+                    (odom.parent_frame_id.as_str(), odom.child_frame_id.as_str()),
+                    ("odom", "base_link")
+                );
+                assert_eq!(camera.child_frame_id, "camera");
+                let tr = odom.translation.as_ref().unwrap();
+                assert_eq!((tr.x, tr.y), (k as f64, 0.5));
+                let q = odom.rotation.as_ref().unwrap();
+                assert!((2.0 * q.z.atan2(q.w) - 0.1).abs() < 1e-6);
             }
             "/tinynav/plan_info" => {
+                let j: serde_json::Value = serde_json::from_slice(data).unwrap();
                 assert_eq!(j["fallback"].as_bool().unwrap(), plan.fallback);
+                assert_eq!(j["scores"].as_array().unwrap().len(), plan.scores.len());
             }
-            _ => {}
+            t => panic!("unexpected topic {t}"),
         }
     }
-    assert_eq!(seen.values().sum::<usize>(), 8 * steps as usize);
+    assert_eq!(seen.values().sum::<u64>(), TOPICS.len() as u64 * steps);
 }
 
 #[test]

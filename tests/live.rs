@@ -1,12 +1,16 @@
 //! The live view (feature `live`): a WebSocket client on loopback — written here from RFC 6455
 //! and the Foxglove WebSocket protocol, so the test shares no code with the server — connects
 //! with the `foxglove.sdk.v1` subprotocol, sees every recording topic advertised with its schema,
-//! subscribes, and receives each step's messages: the same JSON the MCAP recording holds.
+//! subscribes, and receives each step's messages: the same typed messages the MCAP recording
+//! holds (Foxglove's protobuf schemas, tinynav's JSON plan status).
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::time::Duration;
 
+use base64::Engine as _;
+use foxglove::Decode as _;
+use foxglove::messages as fox;
 use glam::Vec2;
 use serde_json::Value;
 use tinynav::encoder::EncoderConfig;
@@ -14,8 +18,7 @@ use tinynav::encoder::weights::EncoderWeights;
 use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
 use tinynav::heads::HeadsWeights;
 use tinynav::navigator::{Navigator, NavigatorConfig, Pose2};
-use tinynav::robot::live::LiveView;
-use tinynav::robot::record::{RecordStep, TOPICS};
+use tinynav::robot::record::{RecordStep, Recorder, TOPICS};
 
 struct Client {
     stream: BufReader<TcpStream>,
@@ -126,9 +129,11 @@ impl Client {
 
 #[test]
 fn a_client_on_loopback_sees_the_channels_and_receives_the_steps() {
-    let mut live = LiveView::start("127.0.0.1:0").unwrap();
-    assert_ne!(live.port(), 0);
-    let mut client = Client::connect(live.port());
+    let mut rec: Recorder = Recorder::new().with_live("127.0.0.1:0").unwrap();
+    let port = rec.live().unwrap().port();
+    assert_ne!(port, 0);
+    assert_eq!(rec.live().unwrap().url(), format!("ws://127.0.0.1:{port}"));
+    let mut client = Client::connect(port);
     // Every recording topic advertised, with its schema.
     let adv = client.text_op("advertise");
     let channels = adv["channels"].as_array().unwrap();
@@ -139,10 +144,21 @@ fn a_client_on_loopback_sees_the_channels_and_receives_the_steps() {
             .find(|c| c["topic"] == topic)
             .unwrap_or_else(|| panic!("{topic} not advertised: {adv}"));
         assert_eq!(ch["schemaName"], schema, "{topic}");
-        assert_eq!(ch["encoding"], "json", "{topic}");
-        assert_eq!(ch["schemaEncoding"], "jsonschema", "{topic}");
-        let s: Value = serde_json::from_str(ch["schema"].as_str().unwrap()).unwrap();
-        assert_eq!(s["title"], schema);
+        let text = ch["schema"].as_str().unwrap();
+        if schema.starts_with("foxglove.") {
+            // Protobuf: the SDK's file descriptor set, base64 in the JSON advertisement.
+            assert_eq!(ch["encoding"], "protobuf", "{topic}");
+            assert_eq!(ch["schemaEncoding"], "protobuf", "{topic}");
+            let fds = base64::engine::general_purpose::STANDARD
+                .decode(text)
+                .unwrap();
+            assert!(!fds.is_empty(), "{topic}");
+        } else {
+            assert_eq!(ch["encoding"], "json", "{topic}");
+            assert_eq!(ch["schemaEncoding"], "jsonschema", "{topic}");
+            let s: Value = serde_json::from_str(text).unwrap();
+            assert_eq!(s["title"], schema);
+        }
         ids.push(ch["id"].as_u64().unwrap());
     }
     let subs: Vec<Value> = ids
@@ -187,7 +203,7 @@ fn a_client_on_loopback_sees_the_channels_and_receives_the_steps() {
     };
     let (tx, rx) = std::sync::mpsc::channel();
     let reader = std::thread::spawn(move || {
-        let mut seen = std::collections::BTreeMap::<u32, Value>::new();
+        let mut seen = std::collections::BTreeMap::<u32, Vec<u8>>::new();
         while seen.len() < TOPICS.len() {
             let (code, data) = client.frame();
             // Binary message data: op 1, subscription id, log time, payload.
@@ -195,15 +211,14 @@ fn a_client_on_loopback_sees_the_channels_and_receives_the_steps() {
                 let sub = u32::from_le_bytes(data[1..5].try_into().unwrap());
                 let t = u64::from_le_bytes(data[5..13].try_into().unwrap());
                 assert!(t >= 1_000_000_000, "log time {t}");
-                let v: Value = serde_json::from_slice(&data[13..]).unwrap();
-                seen.entry(sub).or_insert(v);
+                seen.entry(sub).or_insert_with(|| data[13..].to_vec());
             }
         }
         tx.send(seen).unwrap();
     });
     let mut k = 0;
     let seen = loop {
-        live.publish(&step(k)).unwrap();
+        rec.record(&step(k)).unwrap();
         k += 1;
         if let Ok(seen) = rx.recv_timeout(Duration::from_millis(200)) {
             break seen;
@@ -213,18 +228,26 @@ fn a_client_on_loopback_sees_the_channels_and_receives_the_steps() {
     reader.join().unwrap();
     // Each subscription got its topic's message.
     for (i, (topic, _)) in TOPICS.iter().enumerate() {
-        let v = &seen[&(i as u32 + 1)];
+        let v = &seen[&(i as u32 + 1)][..];
         match *topic {
-            "/camera/rgb" => assert_eq!(v["format"], "jpeg"),
-            "/camera/depth" => assert_eq!(v["encoding"], "16UC1"),
+            "/camera/rgb" => assert_eq!(fox::CompressedImage::decode(v).unwrap().format, "jpeg"),
+            "/camera/depth" => assert_eq!(fox::RawImage::decode(v).unwrap().encoding, "16UC1"),
             "/tinynav/occupancy" | "/tinynav/costmap" => {
-                assert_eq!(v["column_count"], grid.cols as u64)
+                assert_eq!(fox::Grid::decode(v).unwrap().column_count, grid.rows)
             }
-            "/tinynav/plan" => assert!(v["entities"].as_array().is_some_and(|e| !e.is_empty())),
-            "/tf" => assert!(v["child_frame_id"].is_string()),
-            _ => assert_eq!(v["fallback"], plan.fallback),
+            "/tinynav/plan" => assert!(!fox::SceneUpdate::decode(v).unwrap().entities.is_empty()),
+            "/tf" => assert_eq!(fox::FrameTransforms::decode(v).unwrap().transforms.len(), 2),
+            _ => {
+                let j: Value = serde_json::from_slice(v).unwrap();
+                assert_eq!(j["fallback"], plan.fallback);
+            }
         }
     }
-    assert_eq!(live.steps(), k as usize);
-    assert!(LiveView::start("127.0.0.1").is_err());
+    assert_eq!(rec.steps(), k as usize);
+    assert!(rec.finish().unwrap().is_none(), "no file sink");
+    assert!(
+        Recorder::<std::io::Cursor<Vec<u8>>>::new()
+            .with_live("127.0.0.1")
+            .is_err()
+    );
 }

@@ -1,24 +1,39 @@
-//! Recording runs for Foxglove: every replanning step as MCAP messages in Foxglove's well-known
-//! schemas (JSON encoding, `jsonschema` schemas), so a run opens in Foxglove as is.
+//! Recording runs for Foxglove on the Foxglove SDK: every replanning step logged once to typed
+//! channels on a context of the recording's own, whose sinks are an MCAP file, a live view
+//! (feature `live`, [`super::live`]), or both — each message encoded once for all of them.
 //!
-//! | topic | schema | frame |
+//! | topic | schema (encoding) | frame |
 //! |---|---|---|
-//! | `/camera/rgb` | `foxglove.CompressedImage` (JPEG) | `camera` |
-//! | `/camera/depth` | `foxglove.RawImage` (`16UC1`, mm) | `camera` |
-//! | `/tinynav/occupancy` | `foxglove.Grid` (`state` u8 + RGBA colour) | `base_link` |
-//! | `/tinynav/costmap` | `foxglove.Grid` (`cost` f32) | `base_link` |
-//! | `/tinynav/plan` | `foxglove.SceneUpdate` (candidates, trajectory, g_t) | `base_link` |
-//! | `/tf` | `foxglove.FrameTransform` (`odom → base_link`, `base_link → camera`) | |
-//! | `/tinynav/plan_info` | `tinynav.PlanInfo` (fallback, recovery, scores, timings) | |
+//! | `/camera/rgb` | `foxglove.CompressedImage` (protobuf; JPEG) | `camera` |
+//! | `/camera/depth` | `foxglove.RawImage` (protobuf; `16UC1`, mm) | `camera` |
+//! | `/tinynav/occupancy` | `foxglove.Grid` (protobuf; `state` u8 + RGBA colour) | `base_link` |
+//! | `/tinynav/costmap` | `foxglove.Grid` (protobuf; `cost` f32) | `base_link` |
+//! | `/tinynav/plan` | `foxglove.SceneUpdate` (protobuf; candidates, trajectory, g_t) | `base_link` |
+//! | `/tf` | `foxglove.FrameTransforms` (protobuf; `odom → base_link`, `base_link → camera`) | |
+//! | `/tinynav/plan_info` | `tinynav.PlanInfo` (JSON; fallback, recovery, scores, timings) | |
+//!
+//! Foxglove's own schemas are the SDK's generated protobuf types, so their fields and types are
+//! Foxglove's by construction. `tinynav.PlanInfo` is ours: a JSON schema written here, because
+//! the SDK's derived protobuf schemas are not meant to evolve and JSON reads as is in Foxglove's
+//! Raw Messages and Plot panels.
 //!
 //! BEV grids are written with the grid's x axis along the robot's x (forward) and its y axis
 //! along the robot's y (left), origin at the window's rear-right corner — tinynav's own row-major
 //! order runs the other way (row 0 is the far edge, column 0 the left edge).
 
-use std::collections::BTreeMap;
-use std::io::{Seek, Write};
+use std::io::{BufWriter, Seek, Write};
+use std::sync::Arc;
 
-use base64::Engine as _;
+use foxglove::bytes::{BufMut, Bytes};
+use foxglove::messages::{
+    Color, CompressedImage, Duration, FrameTransform, FrameTransforms, Grid, LinePrimitive,
+    PackedElementField, Point3, Pose, Quaternion, RawImage, SceneEntity, SceneUpdate,
+    SpherePrimitive, Timestamp, Vector2, Vector3, line_primitive, packed_element_field,
+};
+use foxglove::{
+    Channel, ChannelBuilder, Context, Encode, McapWriteOptions, McapWriter, McapWriterHandle,
+    PartialMetadata, Schema,
+};
 use glam::{Quat, Vec2};
 use serde_json::{Value, json};
 
@@ -32,10 +47,6 @@ fn rec_err(reason: impl Into<String>) -> Error {
         what: "MCAP recording".into(),
         reason: reason.into(),
     }
-}
-
-fn mcap_err(e: mcap::McapError) -> Error {
-    rec_err(e.to_string())
 }
 
 /// One replanning step to record.
@@ -57,171 +68,199 @@ pub struct RecordStep<'a> {
     pub pose: Option<Pose2>,
 }
 
-/// The channels a recording has, by topic (what [`McapRecorder`] writes; tests read it back).
+/// The channels a recording has: topic and schema name, one message of each per step (what
+/// [`Recorder`] logs; tests read it back).
 pub const TOPICS: [(&str, &str); 7] = [
     ("/camera/rgb", "foxglove.CompressedImage"),
     ("/camera/depth", "foxglove.RawImage"),
     ("/tinynav/occupancy", "foxglove.Grid"),
     ("/tinynav/costmap", "foxglove.Grid"),
     ("/tinynav/plan", "foxglove.SceneUpdate"),
-    ("/tf", "foxglove.FrameTransform"),
+    ("/tf", "foxglove.FrameTransforms"),
     ("/tinynav/plan_info", "tinynav.PlanInfo"),
 ];
 
-/// Writes [`RecordStep`]s to an MCAP file.
-pub struct McapRecorder<W: Write + Seek> {
-    writer: mcap::Writer<W>,
-    channels: Vec<u16>,
-    sequence: u32,
+/// The plan's status (`tinynav.PlanInfo`, JSON): fallback, pick, g_t, every score (`null` where
+/// rejected), depth validity, turn, recovery and stage timings.
+struct PlanInfo(Value);
+
+impl Encode for PlanInfo {
+    type Error = serde_json::Error;
+
+    fn get_schema() -> Option<Schema> {
+        Some(Schema::new(
+            "tinynav.PlanInfo",
+            "jsonschema",
+            plan_info_schema().to_string().into_bytes(),
+        ))
+    }
+
+    fn get_message_encoding() -> String {
+        "json".into()
+    }
+
+    fn encode(&self, buf: &mut impl BufMut) -> std::result::Result<(), Self::Error> {
+        serde_json::to_writer(buf.writer(), &self.0)
+    }
+}
+
+/// `tinynav.PlanInfo`'s JSON schema.
+fn plan_info_schema() -> Value {
+    let (num, int) = (json!({"type": "number"}), json!({"type": "integer"}));
+    json!({"title": "tinynav.PlanInfo", "type": "object", "properties": {
+        "timestamp": {"type": "object", "properties": {"sec": int, "nsec": int}},
+        "fallback": {"type": "boolean"}, "best": int,
+        "local_goal": {"type": "array", "items": num},
+        "scores": {"type": "array", "items": {"type": ["number", "null"]}},
+        "depth_valid_fraction": num, "turn": num, "recovery": {"type": "string"},
+        "timings_ms": {"type": "object", "additionalProperties": num},
+    }})
+}
+
+/// One typed channel per [`TOPICS`] entry, in its order.
+struct Channels {
+    rgb: Channel<CompressedImage>,
+    depth: Channel<RawImage>,
+    occupancy: Channel<Grid>,
+    costmap: Channel<Grid>,
+    plan: Channel<SceneUpdate>,
+    tf: Channel<FrameTransforms>,
+    info: Channel<PlanInfo>,
+}
+
+impl Channels {
+    fn new(context: &Arc<Context>) -> Self {
+        fn ch<T: Encode>(context: &Arc<Context>, k: usize) -> Channel<T> {
+            ChannelBuilder::new(TOPICS[k].0).context(context).build()
+        }
+        Self {
+            rgb: ch(context, 0),
+            depth: ch(context, 1),
+            occupancy: ch(context, 2),
+            costmap: ch(context, 3),
+            plan: ch(context, 4),
+            tf: ch(context, 5),
+            info: ch(context, 6),
+        }
+    }
+
+    fn log(&self, m: &StepMessages, time_ns: u64) {
+        let meta = PartialMetadata {
+            log_time: Some(time_ns),
+        };
+        self.rgb.log_with_meta(&m.rgb, meta);
+        self.depth.log_with_meta(&m.depth, meta);
+        self.occupancy.log_with_meta(&m.occupancy, meta);
+        self.costmap.log_with_meta(&m.costmap, meta);
+        self.plan.log_with_meta(&m.plan, meta);
+        self.tf.log_with_meta(&m.tf, meta);
+        self.info.log_with_meta(&m.info, meta);
+    }
+}
+
+/// A run's recording: [`Recorder::record`] logs each step to the [`TOPICS`] channels, which reach
+/// whichever sinks it has — an MCAP file ([`Recorder::with_file`], [`Recorder::with_writer`]) and
+/// the live view ([`Recorder::with_live`], feature `live`). With no sink a step costs only its
+/// size checks and JPEG encoding.
+///
+/// ```
+/// # fn main() -> tinynav::Result<()> {
+/// use tinynav::robot::record::Recorder;
+/// let rec = Recorder::new().with_writer(std::io::Cursor::new(Vec::new()))?;
+/// // … rec.record(&RecordStep { … })? per plan (with `NavigatorConfig::plan_detail`) …
+/// let bytes = rec.finish()?.expect("a file sink").into_inner();
+/// assert_eq!(&bytes[..8], b"\x89MCAP0\r\n");
+/// # Ok(()) }
+/// ```
+pub struct Recorder<W: Write + Seek + Send + 'static = BufWriter<std::fs::File>> {
+    channels: Channels,
+    file: Option<McapWriterHandle<W>>,
+    #[cfg(feature = "live")]
+    live: Option<super::live::LiveView>,
+    /// The context the channels log to and the sinks listen on (held as long as both).
+    context: Arc<Context>,
     steps: usize,
 }
 
-impl McapRecorder<std::io::BufWriter<std::fs::File>> {
-    /// Creates (truncates) `path`.
+impl<W: Write + Seek + Send + 'static> Default for Recorder<W> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Recorder<BufWriter<std::fs::File>> {
+    /// A recorder writing to `path` (created or truncated).
     pub fn create(path: impl AsRef<std::path::Path>) -> Result<Self> {
+        Self::new().with_file(path)
+    }
+
+    /// Adds an MCAP file sink at `path` (created or truncated).
+    pub fn with_file(self, path: impl AsRef<std::path::Path>) -> Result<Self> {
         let p = path.as_ref();
         let f = std::fs::File::create(p).map_err(|e| Error::Io {
             path: p.display().to_string(),
             source: e,
         })?;
-        Self::new(std::io::BufWriter::new(f))
+        self.with_writer(BufWriter::new(f))
     }
 }
 
-fn time(ns: u64) -> Value {
-    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
-}
-
-fn pose_json(x: f64, y: f64, z: f64, q: Quat) -> Value {
-    json!({
-        "position": {"x": x, "y": y, "z": z},
-        "orientation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w},
-    })
-}
-
-/// JSON schemas: only the fields written, with the types Foxglove's definitions give them.
-fn schema(name: &str) -> Value {
-    let num = json!({"type": "number"});
-    let int = json!({"type": "integer"});
-    let string = json!({"type": "string"});
-    let bytes = json!({"type": "string", "contentEncoding": "base64"});
-    let t = json!({"type": "object", "properties": {"sec": int, "nsec": int}});
-    let v3 = json!({"type": "object", "properties": {"x": num, "y": num, "z": num}});
-    let quat = json!({"type": "object", "properties": {"x": num, "y": num, "z": num, "w": num}});
-    let pose = json!({"type": "object", "properties": {"position": v3, "orientation": quat}});
-    let color = json!({"type": "object", "properties": {"r": num, "g": num, "b": num, "a": num}});
-    let obj = |props: Value| json!({"title": name, "type": "object", "properties": props});
-    match name {
-        "foxglove.CompressedImage" => obj(json!({
-            "timestamp": t, "frame_id": string, "data": bytes, "format": string,
-        })),
-        "foxglove.RawImage" => obj(json!({
-            "timestamp": t, "frame_id": string, "width": int, "height": int,
-            "encoding": string, "step": int, "data": bytes,
-        })),
-        "foxglove.Grid" => obj(json!({
-            "timestamp": t, "frame_id": string, "pose": pose, "column_count": int,
-            "cell_size": {"type": "object", "properties": {"x": num, "y": num}},
-            "row_stride": int, "cell_stride": int,
-            "fields": {"type": "array", "items": {"type": "object", "properties": {
-                "name": string, "offset": int, "type": int}}},
-            "data": bytes,
-        })),
-        "foxglove.SceneUpdate" => {
-            let line = json!({"type": "object", "properties": {
-                "type": int, "pose": pose, "thickness": num, "scale_invariant": {"type": "boolean"},
-                "points": {"type": "array", "items": v3}, "color": color}});
-            let sphere = json!({"type": "object", "properties": {
-                "pose": pose, "size": v3, "color": color}});
-            obj(json!({
-                "deletions": {"type": "array", "items": {"type": "object"}},
-                "entities": {"type": "array", "items": {"type": "object", "properties": {
-                    "timestamp": t, "frame_id": string, "id": string,
-                    "lifetime": t, "frame_locked": {"type": "boolean"},
-                    "lines": {"type": "array", "items": line},
-                    "spheres": {"type": "array", "items": sphere},
-                }}},
-            }))
-        }
-        "foxglove.FrameTransform" => obj(json!({
-            "timestamp": t, "parent_frame_id": string, "child_frame_id": string,
-            "translation": v3, "rotation": quat,
-        })),
-        _ => obj(json!({
-            "timestamp": t, "fallback": {"type": "boolean"}, "best": int,
-            "local_goal": {"type": "array", "items": num},
-            "scores": {"type": "array", "items": num},
-            "depth_valid_fraction": num, "turn": num, "recovery": string,
-            "timings_ms": {"type": "object"},
-        })),
-    }
-}
-
-/// An occupancy state's display colour (unknown grey, free light, occupied red).
-fn state_rgba(s: u32) -> [u8; 4] {
-    match s {
-        2 => [220, 40, 40, 230],
-        1 => [235, 235, 235, 90],
-        _ => [90, 90, 90, 60],
-    }
-}
-
-/// Cells of a tinynav grid in Foxglove order (x forward fastest, then y left): the tinynav index
-/// of each.
-fn foxglove_order(g: &GridSpec) -> impl Iterator<Item = usize> + '_ {
-    let (rows, cols) = (g.rows as usize, g.cols as usize);
-    (0..cols).flat_map(move |j| (0..rows).map(move |i| (rows - 1 - i) * cols + (cols - 1 - j)))
-}
-
-impl<W: Write + Seek> McapRecorder<W> {
-    /// A recorder over `w` (zstd-compressed chunks), with every channel declared up front.
-    pub fn new(w: W) -> Result<Self> {
-        let mut writer = mcap::WriteOptions::new()
-            .profile("")
-            .library(concat!("tinynav ", env!("CARGO_PKG_VERSION")))
-            .create(w)
-            .map_err(mcap_err)?;
-        let mut channels = Vec::new();
-        for (topic, name) in TOPICS {
-            let s = schema_bytes(name)?;
-            let sid = writer
-                .add_schema(name, "jsonschema", &s)
-                .map_err(mcap_err)?;
-            channels.push(
-                writer
-                    .add_channel(sid, topic, "json", &BTreeMap::new())
-                    .map_err(mcap_err)?,
-            );
-        }
-        Ok(Self {
-            writer,
-            channels,
-            sequence: 0,
+impl<W: Write + Seek + Send + 'static> Recorder<W> {
+    /// A recorder with its channels declared and no sink yet.
+    pub fn new() -> Self {
+        let context = Context::new();
+        Self {
+            channels: Channels::new(&context),
+            file: None,
+            #[cfg(feature = "live")]
+            live: None,
+            context,
             steps: 0,
-        })
-    }
-
-    fn put(&mut self, k: usize, t: u64, v: &Value) -> Result<()> {
-        let data = serde_json::to_vec(v).map_err(|e| rec_err(e.to_string()))?;
-        self.sequence += 1;
-        self.writer
-            .write_to_known_channel(
-                &mcap::records::MessageHeader {
-                    channel_id: self.channels[k],
-                    sequence: self.sequence,
-                    log_time: t,
-                    publish_time: t,
-                },
-                &data,
-            )
-            .map_err(mcap_err)
-    }
-
-    /// Records one step (checks the image and grid sizes against the camera and grid).
-    pub fn record(&mut self, s: &RecordStep<'_>) -> Result<()> {
-        for (k, v) in step_messages(s)? {
-            self.put(k, s.time_ns, &v)?;
         }
+    }
+
+    /// Adds an MCAP sink over `w` (zstd-compressed chunks, with the summary and index at the end).
+    /// One file per recorder: a second replaces nothing and is refused.
+    pub fn with_writer(mut self, w: W) -> Result<Self> {
+        if self.file.is_some() {
+            return Err(rec_err("the recorder already writes a file"));
+        }
+        let options = McapWriteOptions::new().profile("");
+        let handle = McapWriter::with_options(options)
+            .context(&self.context)
+            .create(w)
+            .map_err(|e| rec_err(e.to_string()))?;
+        self.file = Some(handle);
+        Ok(self)
+    }
+
+    /// Adds the live view: a Foxglove WebSocket server on `addr` (`host:port`; port 0 picks a
+    /// free one, [`Recorder::live`] says which).
+    #[cfg(feature = "live")]
+    pub fn with_live(mut self, addr: &str) -> Result<Self> {
+        if self.live.is_some() {
+            return Err(rec_err("the recorder already serves a live view"));
+        }
+        self.live = Some(super::live::LiveView::start(&self.context, addr)?);
+        Ok(self)
+    }
+
+    /// The live view, if the recorder serves one.
+    #[cfg(feature = "live")]
+    pub fn live(&self) -> Option<&super::live::LiveView> {
+        self.live.as_ref()
+    }
+
+    /// Whether an MCAP file is being written.
+    pub fn writes_file(&self) -> bool {
+        self.file.is_some()
+    }
+
+    /// Records one step: every message is built (the image and grid sizes checked against the
+    /// camera and grid) before any is logged, so a wrong step writes nothing.
+    pub fn record(&mut self, s: &RecordStep<'_>) -> Result<()> {
+        let m = step_messages(s)?;
+        self.channels.log(&m, s.time_ns);
         self.steps += 1;
         Ok(())
     }
@@ -231,23 +270,36 @@ impl<W: Write + Seek> McapRecorder<W> {
         self.steps
     }
 
-    /// Writes the summary and index and flushes; returns the inner writer. The file is complete
-    /// only after this (a recorder dropped without it still writes the summary, but cannot report
-    /// a failure).
-    pub fn finish(mut self) -> Result<W> {
-        self.writer.finish().map_err(mcap_err)?;
-        let mut w = self.writer.into_inner();
+    /// Stops the live view, writes the file's summary and index and flushes; returns the file's
+    /// writer (`None` without one). The file is complete only after this (a recorder dropped
+    /// without it still finishes the file, but cannot report a failure — nor can the SDK report
+    /// a write that failed mid-run before this).
+    pub fn finish(mut self) -> Result<Option<W>> {
+        #[cfg(feature = "live")]
+        drop(self.live.take());
+        let Some(file) = self.file.take() else {
+            return Ok(None);
+        };
+        let mut w = file.close().map_err(|e| rec_err(e.to_string()))?;
         w.flush()
             .map_err(|e| rec_err(format!("flushing the recording: {e}")))?;
-        Ok(w)
+        Ok(Some(w))
     }
 }
 
-/// Base64 of `b` (Foxglove's JSON encoding of bytes).
-/// One step's messages, each with its channel's index in [`TOPICS`], in recording order (checks
-/// the image and grid sizes against the camera and grid). The MCAP recording and the live view
-/// write the same list.
-pub(crate) fn step_messages(s: &RecordStep<'_>) -> Result<Vec<(usize, Value)>> {
+/// One step's messages, built before any is logged.
+struct StepMessages {
+    rgb: CompressedImage,
+    depth: RawImage,
+    occupancy: Grid,
+    costmap: Grid,
+    plan: SceneUpdate,
+    tf: FrameTransforms,
+    info: PlanInfo,
+}
+
+/// One step's messages (checks the image and grid sizes against the camera and grid).
+fn step_messages(s: &RecordStep<'_>) -> Result<StepMessages> {
     let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
     let px = w as usize * h as usize;
     let cells = s.grid.cells();
@@ -266,33 +318,47 @@ pub(crate) fn step_messages(s: &RecordStep<'_>) -> Result<Vec<(usize, Value)>> {
             got: format!("occupancy {}, costmap {}", d.occupancy.len(), d.cost.len()),
         });
     }
-    let t = s.time_ns;
-    let [rgb, depth] = image_messages(s)?;
-    let [occupancy, cost] = grid_messages(s.grid, d, t);
-    let mut out = vec![
-        (0, rgb),
-        (1, depth),
-        (2, occupancy),
-        (3, cost),
-        (4, plan_scene(s, d)),
-    ];
-    out.extend(transforms(s).into_iter().map(|tf| (5, tf)));
-    out.push((6, plan_status(s)));
-    Ok(out)
+    let (rgb, depth) = image_messages(s)?;
+    let (occupancy, costmap) = grid_messages(s.grid, d, s.time_ns);
+    Ok(StepMessages {
+        rgb,
+        depth,
+        occupancy,
+        costmap,
+        plan: plan_scene(s, d),
+        tf: transforms(s),
+        info: plan_info(s),
+    })
 }
 
-/// The JSON schema of a [`TOPICS`] schema name, serialised.
-pub(crate) fn schema_bytes(name: &str) -> Result<Vec<u8>> {
-    serde_json::to_vec(&schema(name)).map_err(|e| rec_err(e.to_string()))
+/// A log time as a Foxglove timestamp (seconds saturate past 2106).
+fn stamp(ns: u64) -> Option<Timestamp> {
+    let sec = u32::try_from(ns / 1_000_000_000).unwrap_or(u32::MAX);
+    Some(Timestamp::new(sec, (ns % 1_000_000_000) as u32))
 }
 
-fn b64(b: &[u8]) -> String {
-    base64::engine::general_purpose::STANDARD.encode(b)
+fn pose(x: f64, y: f64, z: f64, q: Quat) -> Option<Pose> {
+    Some(Pose {
+        position: Some(Vector3 { x, y, z }),
+        orientation: Some(quaternion(q)),
+    })
+}
+
+fn quaternion(q: Quat) -> Quaternion {
+    Quaternion {
+        x: q.x as f64,
+        y: q.y as f64,
+        z: q.z as f64,
+        w: q.w as f64,
+    }
+}
+
+fn color([r, g, b, a]: [f64; 4]) -> Option<Color> {
+    Some(Color { r, g, b, a })
 }
 
 /// The step's camera image (JPEG) and depth (16UC1 millimetres, 0 = no reading) messages.
-fn image_messages(s: &RecordStep<'_>) -> Result<[Value; 2]> {
-    let t = s.time_ns;
+fn image_messages(s: &RecordStep<'_>) -> Result<(CompressedImage, RawImage)> {
     let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
     let mut jpeg = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85).encode(
@@ -304,21 +370,61 @@ fn image_messages(s: &RecordStep<'_>) -> Result<[Value; 2]> {
     let mm: Vec<u8> = crate::navigator::to_millimetres(s.depth)
         .flat_map(u16::to_le_bytes)
         .collect();
-    Ok([
-        json!({"timestamp": time(t), "frame_id": "camera", "format": "jpeg", "data": b64(&jpeg)}),
-        json!({"timestamp": time(t), "frame_id": "camera", "width": w, "height": h,
-                "encoding": "16UC1", "step": w * 2, "data": b64(&mm)}),
-    ])
+    let rgb = CompressedImage {
+        timestamp: stamp(s.time_ns),
+        frame_id: "camera".into(),
+        data: Bytes::from(jpeg),
+        format: "jpeg".into(),
+    };
+    let depth = RawImage {
+        timestamp: stamp(s.time_ns),
+        frame_id: "camera".into(),
+        width: w,
+        height: h,
+        encoding: "16UC1".into(),
+        step: w * 2,
+        data: Bytes::from(mm),
+    };
+    Ok((rgb, depth))
+}
+
+/// An occupancy state's display colour (unknown grey, free light, occupied red).
+fn state_rgba(s: u32) -> [u8; 4] {
+    match s {
+        2 => [220, 40, 40, 230],
+        1 => [235, 235, 235, 90],
+        _ => [90, 90, 90, 60],
+    }
+}
+
+/// Cells of a tinynav grid in Foxglove order (x forward fastest, then y left): the tinynav index
+/// of each.
+fn foxglove_order(g: &GridSpec) -> impl Iterator<Item = usize> + '_ {
+    let (rows, cols) = (g.rows as usize, g.cols as usize);
+    (0..cols).flat_map(move |j| (0..rows).map(move |i| (rows - 1 - i) * cols + (cols - 1 - j)))
 }
 
 /// The occupancy (state + colour per cell) and costmap grid messages.
-fn grid_messages(g: &GridSpec, d: &PlanDetail, t: u64) -> [Value; 2] {
-    let origin = pose_json(g.x_min as f64, g.y_min as f64, 0.0, Quat::IDENTITY);
-    let grid_msg = |fields: Value, stride: u32, data: &[u8]| {
-        json!({"timestamp": time(t), "frame_id": "base_link", "pose": origin,
-               "column_count": g.rows, "cell_size": {"x": g.resolution, "y": g.resolution},
-               "row_stride": g.rows * stride, "cell_stride": stride,
-               "fields": fields, "data": b64(data)})
+fn grid_messages(g: &GridSpec, d: &PlanDetail, t: u64) -> (Grid, Grid) {
+    use packed_element_field::NumericType;
+    let field = |name: &str, offset: u32, ty: NumericType| PackedElementField {
+        name: name.into(),
+        offset,
+        r#type: ty as i32,
+    };
+    let grid = |fields: Vec<PackedElementField>, stride: u32, data: Vec<u8>| Grid {
+        timestamp: stamp(t),
+        frame_id: "base_link".into(),
+        pose: pose(g.x_min as f64, g.y_min as f64, 0.0, Quat::IDENTITY),
+        column_count: g.rows,
+        cell_size: Some(Vector2 {
+            x: g.resolution as f64,
+            y: g.resolution as f64,
+        }),
+        row_stride: g.rows * stride,
+        cell_stride: stride,
+        fields,
+        data: Bytes::from(data),
     };
     let occ: Vec<u8> = foxglove_order(g)
         .flat_map(|i| {
@@ -327,76 +433,107 @@ fn grid_messages(g: &GridSpec, d: &PlanDetail, t: u64) -> [Value; 2] {
             [st as u8, r, gg, b, a]
         })
         .collect();
-    let occ_fields = json!([
-        {"name": "state", "offset": 0, "type": 1},
-        {"name": "red", "offset": 1, "type": 1},
-        {"name": "green", "offset": 2, "type": 1},
-        {"name": "blue", "offset": 3, "type": 1},
-        {"name": "alpha", "offset": 4, "type": 1},
-    ]);
+    let occ_fields = ["state", "red", "green", "blue", "alpha"]
+        .iter()
+        .zip(0..)
+        .map(|(name, k)| field(name, k, NumericType::Uint8))
+        .collect();
     let cost: Vec<u8> = foxglove_order(g)
         .flat_map(|i| d.cost[i].to_le_bytes())
         .collect();
-    [
-        grid_msg(occ_fields, 5, &occ),
-        grid_msg(json!([{"name": "cost", "offset": 0, "type": 7}]), 4, &cost),
-    ]
+    (
+        grid(occ_fields, 5, occ),
+        grid(vec![field("cost", 0, NumericType::Float32)], 4, cost),
+    )
 }
 
 /// The plan as a scene update in the robot frame: every candidate (grey, red where rejected),
 /// the chosen trajectory (green, thicker) and g_t (a yellow sphere).
-fn plan_scene(s: &RecordStep<'_>, d: &PlanDetail) -> Value {
-    let t = s.time_ns;
-    let pts = |v: &[Vec2]| -> Value {
-        v.iter()
-            .map(|p| json!({"x": p.x, "y": p.y, "z": 0.02}))
-            .collect()
+fn plan_scene(s: &RecordStep<'_>, d: &PlanDetail) -> SceneUpdate {
+    let line = |v: &[Vec2], rgba: [f64; 4], thickness: f64| LinePrimitive {
+        r#type: line_primitive::Type::LineStrip as i32,
+        pose: pose(0.0, 0.0, 0.0, Quat::IDENTITY),
+        thickness,
+        scale_invariant: false,
+        points: v
+            .iter()
+            .map(|p| Point3 {
+                x: p.x as f64,
+                y: p.y as f64,
+                z: 0.02,
+            })
+            .collect(),
+        color: color(rgba),
+        ..Default::default()
     };
-    let line = |v: &[Vec2], rgba: [f32; 4], thick: f32| {
-        json!({"type": 0, "pose": pose_json(0.0, 0.0, 0.0, Quat::IDENTITY),
-               "thickness": thick, "scale_invariant": false, "points": pts(v),
-               "color": {"r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3]}})
-    };
-    let mut lines: Vec<Value> = d
+    let mut lines: Vec<LinePrimitive> = d
         .candidates
         .iter()
         .zip(&s.plan.scores)
-        .map(|(c, sc)| {
-            let rgba = if sc.is_finite() {
-                [0.7, 0.7, 0.7, 0.6]
-            } else {
-                [0.9, 0.3, 0.3, 0.5]
-            };
-            line(c, rgba, 0.01)
+        .map(|(c, sc)| match sc.is_finite() {
+            true => line(c, [0.7, 0.7, 0.7, 0.6], 0.01),
+            false => line(c, [0.9, 0.3, 0.3, 0.5], 0.01),
         })
         .collect();
     if !s.plan.trajectory.is_empty() {
         lines.push(line(&s.plan.trajectory, [0.15, 0.9, 0.25, 1.0], 0.04));
     }
     let lg = s.plan.local_goal;
-    let goal = json!({"pose": pose_json(lg.x as f64, lg.y as f64, 0.05, Quat::IDENTITY),
-                      "size": {"x": 0.15, "y": 0.15, "z": 0.15},
-                      "color": {"r": 1.0, "g": 0.9, "b": 0.1, "a": 1.0}});
-    json!({"deletions": [], "entities": [{
-        "timestamp": time(t), "frame_id": "base_link", "id": "plan",
-        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": true,
-        "lines": lines, "spheres": [goal]}]})
+    let goal = SpherePrimitive {
+        pose: pose(lg.x as f64, lg.y as f64, 0.05, Quat::IDENTITY),
+        size: Some(Vector3 {
+            x: 0.15,
+            y: 0.15,
+            z: 0.15,
+        }),
+        color: color([1.0, 0.9, 0.1, 1.0]),
+    };
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![SceneEntity {
+            timestamp: stamp(s.time_ns),
+            frame_id: "base_link".into(),
+            id: "plan".into(),
+            lifetime: Some(Duration::new(0, 0)),
+            frame_locked: true,
+            lines,
+            spheres: vec![goal],
+            ..Default::default()
+        }],
+    }
 }
 
 /// The transforms: the odometry pose (odom → base_link) and the camera's mounting
 /// (base_link → camera).
-fn transforms(s: &RecordStep<'_>) -> [Value; 2] {
-    let t = s.time_ns;
+fn transforms(s: &RecordStep<'_>) -> FrameTransforms {
     let p = s.pose.unwrap_or_default();
-    let odom = json!({"timestamp": time(t), "parent_frame_id": "odom", "child_frame_id": "base_link",
-                "translation": {"x": p.x, "y": p.y, "z": 0.0},
-                "rotation": {"x": 0.0, "y": 0.0, "z": (p.yaw / 2.0).sin(), "w": (p.yaw / 2.0).cos()}});
-    let q = Quat::from_mat3(&s.camera.rotation());
-    let c = s.camera.position();
-    let camera = json!({"timestamp": time(t), "parent_frame_id": "base_link", "child_frame_id": "camera",
-                "translation": {"x": c.x, "y": c.y, "z": c.z},
-                "rotation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w}});
-    [odom, camera]
+    let tf = |parent: &str, child: &str, t: glam::Vec3, q: Quat| FrameTransform {
+        timestamp: stamp(s.time_ns),
+        parent_frame_id: parent.into(),
+        child_frame_id: child.into(),
+        translation: Some(Vector3 {
+            x: t.x as f64,
+            y: t.y as f64,
+            z: t.z as f64,
+        }),
+        rotation: Some(quaternion(q)),
+    };
+    FrameTransforms {
+        transforms: vec![
+            tf(
+                "odom",
+                "base_link",
+                glam::Vec3::new(p.x, p.y, 0.0),
+                Quat::from_rotation_z(p.yaw),
+            ),
+            tf(
+                "base_link",
+                "camera",
+                s.camera.position(),
+                Quat::from_mat3(&s.camera.rotation()),
+            ),
+        ],
+    }
 }
 
 /// What a plan's recovery is called in the recording.
@@ -410,20 +547,22 @@ fn recovery_name(r: Recovery) -> &'static str {
     }
 }
 
-/// The plan's status: fallback, pick, g_t, every score, depth validity, turn, recovery and stage
-/// timings.
-fn plan_status(s: &RecordStep<'_>) -> Value {
+/// The plan's status message.
+fn plan_info(s: &RecordStep<'_>) -> PlanInfo {
     let t = s.time_ns;
     let lg = s.plan.local_goal;
     let tm = &s.plan.timings;
     let finite = |v: f32| if v.is_finite() { json!(v) } else { Value::Null };
-    json!({"timestamp": time(t), "fallback": s.plan.fallback,
-                "best": s.plan.best.map(|b| b as i64).unwrap_or(-1),
-                "local_goal": [lg.x, lg.y],
-                "scores": s.plan.scores.iter().map(|&v| finite(v)).collect::<Vec<_>>(),
-                "depth_valid_fraction": s.plan.depth_valid_fraction, "turn": s.plan.turn,
-                "recovery": recovery_name(s.plan.recovery),
-                "timings_ms": {"encoder": tm.encoder, "egress": tm.egress, "geometry": tm.geometry,
-                               "navpred": tm.navpred, "generator": tm.generator,
-                               "critic": tm.critic, "total": tm.total}})
+    PlanInfo(json!({
+        "timestamp": {"sec": t / 1_000_000_000, "nsec": t % 1_000_000_000},
+        "fallback": s.plan.fallback,
+        "best": s.plan.best.map(|b| b as i64).unwrap_or(-1),
+        "local_goal": [lg.x, lg.y],
+        "scores": s.plan.scores.iter().map(|&v| finite(v)).collect::<Vec<_>>(),
+        "depth_valid_fraction": s.plan.depth_valid_fraction, "turn": s.plan.turn,
+        "recovery": recovery_name(s.plan.recovery),
+        "timings_ms": {"encoder": tm.encoder, "egress": tm.egress, "geometry": tm.geometry,
+                       "navpred": tm.navpred, "generator": tm.generator,
+                       "critic": tm.critic, "total": tm.total},
+    }))
 }

@@ -149,12 +149,13 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
     bar.finish();
     #[cfg(feature = "mcap")]
     if let Some(rec) = recorder {
-        let rec = std::mem::take(
-            &mut *rec
-                .lock()
-                .map_err(|_| Error::config("--mcap", "the recorder failed"))?,
-        );
-        rec.finish(mcap.as_deref())?;
+        let rec = rec
+            .lock()
+            .map_err(|_| Error::config("--mcap", "the recorder failed"))?
+            .take();
+        if let Some(rec) = rec {
+            crate::close_recorder(rec, mcap.as_deref())?;
+        }
     }
     let md = report.markdown();
     write_report(&out, &md, &report)?;
@@ -447,43 +448,6 @@ fn plans_json(r: &tinynav::sim::bench::EpisodeResult) -> serde_json::Value {
     })
 }
 
-/// Where `eval --mcap` / `--live` send the steps: the MCAP file, the live view, or both.
-#[cfg(feature = "mcap")]
-#[derive(Default)]
-struct Recording {
-    file: Option<tinynav::robot::record::McapRecorder<std::io::BufWriter<std::fs::File>>>,
-    #[cfg(feature = "live")]
-    live: Option<tinynav::robot::live::LiveView>,
-}
-
-#[cfg(feature = "mcap")]
-impl Recording {
-    fn record(&mut self, s: &tinynav::robot::record::RecordStep<'_>) -> Result<()> {
-        if let Some(f) = &mut self.file {
-            f.record(s)?;
-        }
-        #[cfg(feature = "live")]
-        if let Some(l) = &mut self.live {
-            l.publish(s)?;
-        }
-        Ok(())
-    }
-
-    /// Closes the file (its summary written) and says what went where.
-    fn finish(self, path: Option<&std::path::Path>) -> Result<()> {
-        if let (Some(f), Some(path)) = (self.file, path) {
-            let steps = f.steps();
-            f.finish()?;
-            out!("recorded {steps} replanning steps to {}", path.display());
-        }
-        #[cfg(feature = "live")]
-        if let Some(l) = self.live {
-            out!("streamed {} replanning steps live", l.steps());
-        }
-        Ok(())
-    }
-}
-
 /// `eval --mcap` / `--live`: a recording shared by the episodes' planners, and the hook factory
 /// that feeds it. Steps are stamped `k / replan_hz` seconds (one timeline over all episodes).
 #[cfg(feature = "mcap")]
@@ -491,17 +455,13 @@ fn recording_hook(
     path: Option<&std::path::Path>,
     live: Option<&str>,
     replan_hz: f32,
-) -> Result<(Arc<std::sync::Mutex<Recording>>, HookFactory)> {
+) -> Result<(
+    Arc<std::sync::Mutex<Option<tinynav::robot::record::Recorder>>>,
+    HookFactory,
+)> {
     use std::sync::atomic::{AtomicU64, Ordering};
-    use tinynav::robot::record::{McapRecorder, RecordStep};
-    let recording = Recording {
-        file: path.map(McapRecorder::create).transpose()?,
-        #[cfg(feature = "live")]
-        live: crate::start_live(live)?,
-    };
-    #[cfg(not(feature = "live"))]
-    let _ = live;
-    let rec = Arc::new(std::sync::Mutex::new(recording));
+    use tinynav::robot::record::RecordStep;
+    let rec = Arc::new(std::sync::Mutex::new(crate::open_recorder(path, live)?));
     let step = Arc::new(AtomicU64::new(0));
     let dt_ns = (1e9 / replan_hz.max(1e-3) as f64) as u64;
     let r2 = rec.clone();
@@ -509,17 +469,21 @@ fn recording_hook(
         let (rec, step) = (r2.clone(), step.clone());
         Box::new(move |obs, plan, cfg| {
             let k = step.fetch_add(1, Ordering::Relaxed);
-            rec.lock()
-                .map_err(|_| Error::config("--mcap", "the recorder failed"))?
-                .record(&RecordStep {
-                    time_ns: k * dt_ns,
-                    camera: &cfg.geometry.camera,
-                    grid: &cfg.geometry.grid,
-                    rgb: obs.rgb,
-                    depth: obs.depth,
-                    plan,
-                    pose: Some(obs.pose),
-                })
+            let mut guard = rec
+                .lock()
+                .map_err(|_| Error::config("--mcap", "the recorder failed"))?;
+            let Some(r) = guard.as_mut() else {
+                return Ok(());
+            };
+            r.record(&RecordStep {
+                time_ns: k * dt_ns,
+                camera: &cfg.geometry.camera,
+                grid: &cfg.geometry.grid,
+                rgb: obs.rgb,
+                depth: obs.depth,
+                plan,
+                pose: Some(obs.pose),
+            })
         })
     });
     Ok((rec, hook))

@@ -368,15 +368,53 @@ pub(crate) fn load_models(
 
 /// Creates `dir` and checks a file can be written in it, before a long run that ends by writing
 /// there.
-/// `--live HOST:PORT` (eval, replay): the live view started and its address said.
-#[cfg(feature = "live")]
-pub(crate) fn start_live(addr: Option<&str>) -> Result<Option<tinynav::robot::live::LiveView>> {
-    addr.map(|addr| {
-        let live = tinynav::robot::live::LiveView::start(addr)?;
-        note!("live view: {} (Foxglove: Open connection)", live.url());
-        Ok(live)
-    })
-    .transpose()
+/// `--mcap PATH` / `--live HOST:PORT` (eval, replay): one recorder with the file, the live view
+/// (its address said), both, or `None` when neither was asked for.
+#[cfg(feature = "mcap")]
+pub(crate) fn open_recorder(
+    path: Option<&std::path::Path>,
+    live: Option<&str>,
+) -> Result<Option<tinynav::robot::record::Recorder>> {
+    use tinynav::robot::record::Recorder;
+    if path.is_none() && live.is_none() {
+        return Ok(None);
+    }
+    let mut rec: Recorder = Recorder::new();
+    if let Some(p) = path {
+        rec = rec.with_file(p)?;
+    }
+    #[cfg(feature = "live")]
+    if let Some(addr) = live {
+        rec = rec.with_live(addr)?;
+        if let Some(l) = rec.live() {
+            note!("live view: {} (Foxglove: Open connection)", l.url());
+        }
+    }
+    #[cfg(not(feature = "live"))]
+    if live.is_some() {
+        return Err(Error::config("--live", "needs the `live` feature"));
+    }
+    Ok(Some(rec))
+}
+
+/// Closes a recorder from [`open_recorder`] (the file's summary written) and says what went where.
+#[cfg(feature = "mcap")]
+pub(crate) fn close_recorder(
+    rec: tinynav::robot::record::Recorder,
+    path: Option<&std::path::Path>,
+) -> Result<()> {
+    let steps = rec.steps();
+    #[cfg(feature = "live")]
+    let live = rec.live().is_some();
+    rec.finish()?;
+    if let Some(p) = path {
+        out!("recorded {steps} replanning steps to {}", p.display());
+    }
+    #[cfg(feature = "live")]
+    if live {
+        out!("streamed {steps} replanning steps live");
+    }
+    Ok(())
 }
 
 pub(crate) fn check_out_dir(dir: &std::path::Path) -> Result<()> {

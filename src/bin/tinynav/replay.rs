@@ -11,7 +11,7 @@ use tinynav::gpu::GpuContext;
 use tinynav::navigator::panel::plan_panel;
 use tinynav::navigator::{ContactReport, Navigator, NavigatorConfig, Plan, Pose2};
 use tinynav::robot::msgs::goal_in_robot_frame;
-use tinynav::robot::record::{McapRecorder, RecordStep};
+use tinynav::robot::record::{RecordStep, Recorder};
 use tinynav::robot::replay::{Bag, BagFrame, ReplayConfig, ReplayEvent};
 use tinynav::{Error, Result};
 
@@ -114,9 +114,7 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
     rc.max_frames = a.max_frames;
     let mut sinks = Sinks {
         files: a.out.as_deref().map(PlanFiles::create).transpose()?,
-        rec: a.mcap.as_deref().map(McapRecorder::create).transpose()?,
-        #[cfg(feature = "live")]
-        live: crate::start_live(a.live.as_deref())?,
+        rec: crate::open_recorder(a.mcap.as_deref(), live_addr(&a))?,
         panels: a.out.clone().filter(|_| a.panel_every > 0),
         panel_every: a.panel_every,
         camera: cam,
@@ -167,11 +165,7 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
         files.flush()?;
     }
     if let Some(r) = sinks.rec {
-        let steps = r.steps();
-        r.finish()?;
-        if let Some(p) = &a.mcap {
-            out!("recorded {steps} steps to {}", p.display());
-        }
+        crate::close_recorder(r, a.mcap.as_deref())?;
     }
     out!(
         "replay: {} messages, {} frames paired, {planned} planned ({fallbacks} fallback), {skipped} skipped, {} depth images unpaired",
@@ -192,10 +186,8 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
 /// counts of the summary line.
 struct Sinks {
     files: Option<PlanFiles>,
-    rec: Option<McapRecorder<std::io::BufWriter<std::fs::File>>>,
-    /// `--live`: the same steps streamed to the Foxglove app.
-    #[cfg(feature = "live")]
-    live: Option<tinynav::robot::live::LiveView>,
+    /// `--mcap` and `--live`: the recording's file, its live view, or both.
+    rec: Option<Recorder>,
     /// `--out` when panels are drawn.
     panels: Option<PathBuf>,
     panel_every: usize,
@@ -249,10 +241,6 @@ impl Sinks {
         };
         if let Some(r) = &mut self.rec {
             r.record(&step)?;
-        }
-        #[cfg(feature = "live")]
-        if let Some(l) = &mut self.live {
-            l.publish(&step)?;
         }
         Ok(())
     }
@@ -468,4 +456,15 @@ fn build_navigator(a: &ReplayArgs, cfg: NavigatorConfig) -> Result<Navigator> {
         }
     };
     Ok(nav)
+}
+
+/// `--live`'s address (always `None` without the feature, which has no such flag).
+fn live_addr(a: &ReplayArgs) -> Option<&str> {
+    #[cfg(feature = "live")]
+    return a.live.as_deref();
+    #[cfg(not(feature = "live"))]
+    {
+        let _ = a;
+        None
+    }
 }
