@@ -1,7 +1,8 @@
 //! The cost of recording a planning step for Foxglove (`--mcap`, `--live`): one step of the
 //! default 640×360 camera and 64×64 grids with every candidate — built and logged to an
-//! in-memory MCAP file, and built with no sink (what a live view with no client costs). Prints
-//! the file's bytes per step. `cargo bench --features mcap --bench record`.
+//! in-memory MCAP file; with no sink; and (feature `live`) with a live view no client watches.
+//! Prints the file's bytes per step (the same frame each step: zstd makes that smaller than a
+//! run's). `cargo bench --features live --bench record`.
 
 use std::hint::black_box;
 use std::io::Cursor;
@@ -77,6 +78,13 @@ fn bench(c: &mut Criterion) {
     g.bench_function("step with no sink", |b| {
         b.iter(|| idle.record(black_box(&step(0))).unwrap())
     });
+    #[cfg(feature = "live")]
+    {
+        let mut live: Recorder = Recorder::new().with_live("127.0.0.1:0").unwrap();
+        g.bench_function("step to a live view with no client", |b| {
+            b.iter(|| live.record(black_box(&step(0))).unwrap())
+        });
+    }
     g.finish();
 }
 

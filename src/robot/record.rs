@@ -144,24 +144,55 @@ impl Channels {
         }
     }
 
+    /// Which channels some sink listens to (a live view without a subscriber does not).
+    fn wanted(&self) -> Wanted {
+        Wanted {
+            rgb: self.rgb.has_sinks(),
+            depth: self.depth.has_sinks(),
+            occupancy: self.occupancy.has_sinks(),
+            costmap: self.costmap.has_sinks(),
+            plan: self.plan.has_sinks(),
+            tf: self.tf.has_sinks(),
+            info: self.info.has_sinks(),
+        }
+    }
+
     fn log(&self, m: &StepMessages, time_ns: u64) {
         let meta = PartialMetadata {
             log_time: Some(time_ns),
         };
-        self.rgb.log_with_meta(&m.rgb, meta);
-        self.depth.log_with_meta(&m.depth, meta);
-        self.occupancy.log_with_meta(&m.occupancy, meta);
-        self.costmap.log_with_meta(&m.costmap, meta);
-        self.plan.log_with_meta(&m.plan, meta);
-        self.tf.log_with_meta(&m.tf, meta);
-        self.info.log_with_meta(&m.info, meta);
+        fn put<T: Encode>(ch: &Channel<T>, m: &Option<T>, meta: PartialMetadata) {
+            if let Some(m) = m {
+                ch.log_with_meta(m, meta);
+            }
+        }
+        put(&self.rgb, &m.rgb, meta);
+        put(&self.depth, &m.depth, meta);
+        put(&self.occupancy, &m.occupancy, meta);
+        put(&self.costmap, &m.costmap, meta);
+        put(&self.plan, &m.plan, meta);
+        put(&self.tf, &m.tf, meta);
+        put(&self.info, &m.info, meta);
     }
+}
+
+/// The channels a step's messages are built for.
+#[derive(Clone, Copy, Debug)]
+struct Wanted {
+    rgb: bool,
+    depth: bool,
+    occupancy: bool,
+    costmap: bool,
+    plan: bool,
+    tf: bool,
+    info: bool,
 }
 
 /// A run's recording: [`Recorder::record`] logs each step to the [`TOPICS`] channels, which reach
 /// whichever sinks it has — an MCAP file ([`Recorder::with_file`], [`Recorder::with_writer`]) and
-/// the live view ([`Recorder::with_live`], feature `live`). With no sink a step costs only its
-/// size checks and JPEG encoding.
+/// the live view ([`Recorder::with_live`], feature `live`). A message no sink listens to (a live
+/// view's topic no client subscribed to) is not built: with no listener a step costs only its
+/// size checks.
 ///
 /// ```
 /// # fn main() -> tinynav::Result<()> {
@@ -256,10 +287,11 @@ impl<W: Write + Seek + Send + 'static> Recorder<W> {
         self.file.is_some()
     }
 
-    /// Records one step: every message is built (the image and grid sizes checked against the
-    /// camera and grid) before any is logged, so a wrong step writes nothing.
+    /// Records one step: the image and grid sizes are checked against the camera and grid and
+    /// every message a sink listens to is built before any is logged, so a wrong step writes
+    /// nothing.
     pub fn record(&mut self, s: &RecordStep<'_>) -> Result<()> {
-        let m = step_messages(s)?;
+        let m = step_messages(s, self.channels.wanted())?;
         self.channels.log(&m, s.time_ns);
         self.steps += 1;
         Ok(())
@@ -287,19 +319,20 @@ impl<W: Write + Seek + Send + 'static> Recorder<W> {
     }
 }
 
-/// One step's messages, built before any is logged.
+/// One step's messages (those wanted), built before any is logged.
 struct StepMessages {
-    rgb: CompressedImage,
-    depth: RawImage,
-    occupancy: Grid,
-    costmap: Grid,
-    plan: SceneUpdate,
-    tf: FrameTransforms,
-    info: PlanInfo,
+    rgb: Option<CompressedImage>,
+    depth: Option<RawImage>,
+    occupancy: Option<Grid>,
+    costmap: Option<Grid>,
+    plan: Option<SceneUpdate>,
+    tf: Option<FrameTransforms>,
+    info: Option<PlanInfo>,
 }
 
-/// One step's messages (checks the image and grid sizes against the camera and grid).
-fn step_messages(s: &RecordStep<'_>) -> Result<StepMessages> {
+/// One step's wanted messages (checks the image and grid sizes against the camera and grid,
+/// wanted or not).
+fn step_messages(s: &RecordStep<'_>, want: Wanted) -> Result<StepMessages> {
     let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
     let px = w as usize * h as usize;
     let cells = s.grid.cells();
@@ -318,16 +351,15 @@ fn step_messages(s: &RecordStep<'_>) -> Result<StepMessages> {
             got: format!("occupancy {}, costmap {}", d.occupancy.len(), d.cost.len()),
         });
     }
-    let (rgb, depth) = image_messages(s)?;
-    let (occupancy, costmap) = grid_messages(s.grid, d, s.time_ns);
+    let grid = |field: GridField| grid_message(s.grid, d, s.time_ns, field);
     Ok(StepMessages {
-        rgb,
-        depth,
-        occupancy,
-        costmap,
-        plan: plan_scene(s, d),
-        tf: transforms(s),
-        info: plan_info(s),
+        rgb: want.rgb.then(|| rgb_message(s)).transpose()?,
+        depth: want.depth.then(|| depth_message(s)),
+        occupancy: want.occupancy.then(|| grid(GridField::Occupancy)),
+        costmap: want.costmap.then(|| grid(GridField::Cost)),
+        plan: want.plan.then(|| plan_scene(s, d)),
+        tf: want.tf.then(|| transforms(s)),
+        info: want.info.then(|| plan_info(s)),
     })
 }
 
@@ -357,8 +389,8 @@ fn color([r, g, b, a]: [f64; 4]) -> Option<Color> {
     Some(Color { r, g, b, a })
 }
 
-/// The step's camera image (JPEG) and depth (16UC1 millimetres, 0 = no reading) messages.
-fn image_messages(s: &RecordStep<'_>) -> Result<(CompressedImage, RawImage)> {
+/// The step's camera image (JPEG).
+fn rgb_message(s: &RecordStep<'_>) -> Result<CompressedImage> {
     let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
     let mut jpeg = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85).encode(
@@ -367,16 +399,21 @@ fn image_messages(s: &RecordStep<'_>) -> Result<(CompressedImage, RawImage)> {
         h,
         image::ExtendedColorType::Rgb8,
     )?;
-    let mm: Vec<u8> = crate::navigator::to_millimetres(s.depth)
-        .flat_map(u16::to_le_bytes)
-        .collect();
-    let rgb = CompressedImage {
+    Ok(CompressedImage {
         timestamp: stamp(s.time_ns),
         frame_id: "camera".into(),
         data: Bytes::from(jpeg),
         format: "jpeg".into(),
-    };
-    let depth = RawImage {
+    })
+}
+
+/// The step's depth (16UC1 millimetres, 0 = no reading).
+fn depth_message(s: &RecordStep<'_>) -> RawImage {
+    let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
+    let mm: Vec<u8> = crate::navigator::to_millimetres(s.depth)
+        .flat_map(u16::to_le_bytes)
+        .collect();
+    RawImage {
         timestamp: stamp(s.time_ns),
         frame_id: "camera".into(),
         width: w,
@@ -384,8 +421,7 @@ fn image_messages(s: &RecordStep<'_>) -> Result<(CompressedImage, RawImage)> {
         encoding: "16UC1".into(),
         step: w * 2,
         data: Bytes::from(mm),
-    };
-    Ok((rgb, depth))
+    }
 }
 
 /// An occupancy state's display colour (unknown grey, free light, occupied red).
@@ -404,15 +440,48 @@ fn foxglove_order(g: &GridSpec) -> impl Iterator<Item = usize> + '_ {
     (0..cols).flat_map(move |j| (0..rows).map(move |i| (rows - 1 - i) * cols + (cols - 1 - j)))
 }
 
-/// The occupancy (state + colour per cell) and costmap grid messages.
-fn grid_messages(g: &GridSpec, d: &PlanDetail, t: u64) -> (Grid, Grid) {
+/// Which grid a [`grid_message`] carries.
+#[derive(Clone, Copy, Debug)]
+enum GridField {
+    /// The occupancy state (u8) and its display colour (RGBA) per cell.
+    Occupancy,
+    /// The costmap (f32) per cell.
+    Cost,
+}
+
+/// The occupancy or costmap grid message.
+fn grid_message(g: &GridSpec, d: &PlanDetail, t: u64, which: GridField) -> Grid {
     use packed_element_field::NumericType;
     let field = |name: &str, offset: u32, ty: NumericType| PackedElementField {
         name: name.into(),
         offset,
         r#type: ty as i32,
     };
-    let grid = |fields: Vec<PackedElementField>, stride: u32, data: Vec<u8>| Grid {
+    let (fields, stride, data): (Vec<_>, u32, Vec<u8>) = match which {
+        GridField::Occupancy => (
+            ["state", "red", "green", "blue", "alpha"]
+                .iter()
+                .zip(0..)
+                .map(|(name, k)| field(name, k, NumericType::Uint8))
+                .collect(),
+            5,
+            foxglove_order(g)
+                .flat_map(|i| {
+                    let st = d.occupancy[i];
+                    let [r, gg, b, a] = state_rgba(st);
+                    [st as u8, r, gg, b, a]
+                })
+                .collect(),
+        ),
+        GridField::Cost => (
+            vec![field("cost", 0, NumericType::Float32)],
+            4,
+            foxglove_order(g)
+                .flat_map(|i| d.cost[i].to_le_bytes())
+                .collect(),
+        ),
+    };
+    Grid {
         timestamp: stamp(t),
         frame_id: "base_link".into(),
         pose: pose(g.x_min as f64, g.y_min as f64, 0.0, Quat::IDENTITY),
@@ -425,26 +494,7 @@ fn grid_messages(g: &GridSpec, d: &PlanDetail, t: u64) -> (Grid, Grid) {
         cell_stride: stride,
         fields,
         data: Bytes::from(data),
-    };
-    let occ: Vec<u8> = foxglove_order(g)
-        .flat_map(|i| {
-            let st = d.occupancy[i];
-            let [r, gg, b, a] = state_rgba(st);
-            [st as u8, r, gg, b, a]
-        })
-        .collect();
-    let occ_fields = ["state", "red", "green", "blue", "alpha"]
-        .iter()
-        .zip(0..)
-        .map(|(name, k)| field(name, k, NumericType::Uint8))
-        .collect();
-    let cost: Vec<u8> = foxglove_order(g)
-        .flat_map(|i| d.cost[i].to_le_bytes())
-        .collect();
-    (
-        grid(occ_fields, 5, occ),
-        grid(vec![field("cost", 0, NumericType::Float32)], 4, cost),
-    )
+    }
 }
 
 /// The plan as a scene update in the robot frame: every candidate (grey, red where rejected),
