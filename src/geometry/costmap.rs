@@ -13,7 +13,8 @@ use crate::error::{Error, Result};
 use crate::geometry::camera::Camera;
 use crate::geometry::grid::{GridParams, GridSpec};
 use crate::gpu::{
-    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, Shader, TensorId, UniformId, flat_groups,
+    Built, COMMON_WGSL, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId, UniformId,
+    flat_groups,
 };
 
 /// λ_d and the bearing ramp.
@@ -143,33 +144,30 @@ pub const SHADER: Shader = Shader {
     f16: false,
 };
 
-/// The costmap dispatch: `dist` (m) and the [`bearing_ramp_table`] in `ramp` into `cost`.
-pub fn dispatch(
-    ctx: &GpuContext,
-    pool: &Pool,
-    uniforms: [UniformId; 2],
+/// The costmap op: `dist` (m) and the [`bearing_ramp_table`] in `ramp` into `cost`.
+pub fn declare(
+    g: &mut Graph,
+    [grid_u, cfg_u]: [UniformId; 2],
     grid: &GridSpec,
     [dist, ramp, cost]: [TensorId; 3],
-) -> Result<Dispatch> {
-    ctx.kernel(&SHADER, "costmap")?
-        .dispatch(ctx)
-        .uniform("grid", pool.uniform_binding(uniforms[0]))
-        .uniform("cfg", pool.uniform_binding(uniforms[1]))
-        .storage("dist_bits", pool.binding(dist))
-        .storage("cost", pool.binding(cost))
-        .storage("ramp", pool.binding(ramp))
-        .build(flat_groups(grid.cells() as u32))
+) -> Result<OpId> {
+    g.op(&SHADER, "costmap")
+        .uniform("grid", grid_u)
+        .uniform("cfg", cfg_u)
+        .bind("dist_bits", dist)
+        .bind("cost", cost)
+        .bind("ramp", ramp)
+        .dispatch(flat_groups(grid.cells() as u32))
 }
 
 /// Standalone GPU costmap over a pool of its own: an app with its own distance map (or the
 /// output of [`crate::geometry::edt::EdtGpu`]) gets `C` without building a pool. The twin of
 /// [`costmap_cpu`] with [`CostmapConfig::params`].
 pub struct CostmapGpu {
-    pool: Pool,
+    graph: Built,
     grid: GridSpec,
     dist: TensorId,
     cost: TensorId,
-    dispatch: Dispatch,
 }
 
 impl CostmapGpu {
@@ -184,39 +182,35 @@ impl CostmapGpu {
         camera.validate()?;
         cfg.validate()?;
         let bytes = grid.cells() as u64 * 4;
-        let mut pb = crate::gpu::PoolBuilder::new();
-        let dist = pb.input("costmap.dist", bytes, crate::gpu::pool::FOREVER);
-        let ramp = pb.persistent("costmap.bearing_ramp", bytes);
-        let cost = pb.activation("costmap.cost", bytes, 0, crate::gpu::pool::FOREVER);
-        let ug = pb.uniform::<GridParams>("costmap.grid");
-        let uc = pb.uniform::<CostmapParams>("costmap.params");
-        pb.step();
-        pb.readback(bytes + 256);
-        let pool = pb.build(ctx)?;
         let params = cfg.params(camera);
-        pool.write_uniform(ctx, ug, &grid.params());
-        pool.write_uniform(ctx, uc, &params);
-        pool.write(ctx, ramp, &bearing_ramp_table(grid, &params))?;
-        let dispatch = dispatch(ctx, &pool, [ug, uc], grid, [dist, ramp, cost])?;
+        let mut g = Graph::new();
+        let dist = g.input("costmap.dist", bytes)?;
+        let ramp = g.persistent("costmap.bearing_ramp", &bearing_ramp_table(grid, &params))?;
+        let cost = g.output("costmap.cost", bytes)?;
+        let ug = g.uniform("costmap.grid", &grid.params());
+        let uc = g.uniform("costmap.params", &params);
+        declare(&mut g, [ug, uc], grid, [dist, ramp, cost])?;
+        g.read_back(&[cost]);
         Ok(Self {
-            pool,
+            graph: g.build(ctx)?,
             grid: *grid,
             dist,
             cost,
-            dispatch,
         })
     }
 
     /// The costmap of `dist` (metres per cell, `+∞` where no obstacle), row-major.
     pub fn run(&self, ctx: &GpuContext, dist: &[f32]) -> Result<Vec<f32>> {
         check_dist(dist, &self.grid)?;
-        self.pool.write(ctx, self.dist, dist)?;
-        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.cost)
+        let input = [(self.dist, bytemuck::cast_slice(dist))];
+        self.graph
+            .run(ctx, &input, |_| {}, &[self.cost])?
+            .get(self.cost)
     }
 
     /// The pool (tests poison the output).
     pub fn pool(&self) -> &Pool {
-        &self.pool
+        &self.graph.pool
     }
 
     /// The costmap tensor.

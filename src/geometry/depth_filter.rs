@@ -18,8 +18,8 @@ use crate::geometry::camera::CameraParams;
 use crate::geometry::grid::GridParams;
 use crate::geometry::occupancy::check_depth_shape;
 use crate::gpu::{
-    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
-    groups, pool::FOREVER,
+    Built, COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId,
+    UniformId, groups,
 };
 
 /// Which filter runs on the depth before the geometry stage (part of [`GeometryConfig`]).
@@ -97,30 +97,27 @@ pub const SHADER: Shader = Shader {
     f16: false,
 };
 
-/// The median dispatch: `src` (f32, the camera's image size) into `dst` (same size).
-pub fn dispatch(
-    ctx: &GpuContext,
-    pool: &Pool,
+/// The median op: `src` (f32, the camera's image size) into `dst` (same size).
+pub fn declare(
+    g: &mut Graph,
     cam_uniform: UniformId,
     cam: &CameraParams,
     src: TensorId,
     dst: TensorId,
-) -> Result<Dispatch> {
-    ctx.kernel(&SHADER, "depth_median3")?
-        .dispatch(ctx)
-        .uniform("cam", pool.uniform_binding(cam_uniform))
-        .storage("src_bits", pool.binding(src))
-        .storage("dst", pool.binding(dst))
-        .build([groups(cam.width, 16), groups(cam.height, 16), 1])
+) -> Result<OpId> {
+    g.op(&SHADER, "depth_median3")
+        .uniform("cam", cam_uniform)
+        .bind("src_bits", src)
+        .bind("dst", dst)
+        .dispatch([groups(cam.width, 16), groups(cam.height, 16), 1])
 }
 
 /// The 3×3 median on its own pool (tests, benches, apps that only filter).
 pub struct MedianGpu {
-    pool: Pool,
+    graph: Built,
     cam: CameraParams,
     src: TensorId,
     dst: TensorId,
-    dispatch: Dispatch,
 }
 
 impl MedianGpu {
@@ -129,28 +126,27 @@ impl MedianGpu {
         cam.validate()?;
         let p = cam.params();
         let bytes = (p.width * p.height) as u64 * 4;
-        let mut pb = PoolBuilder::new();
-        let src = pb.input("depth_filter.src", bytes, 0);
-        let dst = pb.activation("depth_filter.dst", bytes, 0, FOREVER);
-        let u = pb.uniform::<CameraParams>("camera");
-        pb.readback(bytes + 256);
-        let pool = pb.build(ctx)?;
-        pool.write_uniform(ctx, u, &p);
-        let dispatch = dispatch(ctx, &pool, u, &p, src, dst)?;
+        let mut g = Graph::new();
+        let src = g.input("depth_filter.src", bytes)?;
+        let dst = g.output("depth_filter.dst", bytes)?;
+        let u = g.uniform("camera", &p);
+        declare(&mut g, u, &p, src, dst)?;
+        g.read_back(&[dst]);
         Ok(Self {
-            pool,
+            graph: g.build(ctx)?,
             cam: p,
             src,
             dst,
-            dispatch,
         })
     }
 
     /// Filters one depth image (upload, one submission, read-back).
     pub fn run(&self, ctx: &GpuContext, depth: &[f32]) -> Result<Vec<f32>> {
         check_depth_shape(depth, &self.cam)?;
-        self.pool.write(ctx, self.src, depth)?;
-        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.dst)
+        let src = bytemuck::cast_slice(depth);
+        self.graph
+            .run(ctx, &[(self.src, src)], |_| {}, &[self.dst])?
+            .get(self.dst)
     }
 
     /// The output tensor (tests poison it).
@@ -160,11 +156,11 @@ impl MedianGpu {
 
     /// The pool.
     pub fn pool(&self) -> &Pool {
-        &self.pool
+        &self.graph.pool
     }
 
     /// The dispatch (benches time it).
     pub fn dispatch(&self) -> &Dispatch {
-        &self.dispatch
+        &self.graph.dispatches[0]
     }
 }

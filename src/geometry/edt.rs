@@ -11,8 +11,8 @@ use crate::error::{Error, Result};
 use crate::geometry::grid::{GridParams, GridSpec};
 use crate::geometry::occupancy::OCCUPIED;
 use crate::gpu::{
-    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
-    groups, pool::FOREVER, submit_and_read,
+    Built, COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId,
+    UniformId, groups,
 };
 
 /// Squared distance reported when the grid has no occupied cell.
@@ -186,54 +186,51 @@ pub struct EdtTensors {
 }
 
 impl EdtTensors {
-    /// Declares the tensors; `first` is the step of the column pass (rows pass = `first + 1`).
-    pub fn declare(pb: &mut PoolBuilder, cells: u64, state: TensorId, first: u32) -> Self {
+    /// Declares the EDT's tensors on the graph beside `state`: scratch alive from the column
+    /// pass to the row pass, the two distance maps outputs (read after the stage).
+    pub fn declare(g: &mut Graph, cells: u64, state: TensorId) -> Result<Self> {
         let b = cells * 4;
-        Self {
+        Ok(Self {
             state,
-            g: pb.activation("edt.columns", b, first, first + 1),
-            env_s: pb.activation("edt.env_s", b, first + 1, first + 1),
-            env_t: pb.activation("edt.env_t", b, first + 1, first + 1),
-            sq: pb.activation("edt.sq", b, first + 1, FOREVER),
-            dist: pb.activation("edt.dist", b, first + 1, FOREVER),
-        }
+            g: g.tensor("edt.columns", b)?,
+            env_s: g.tensor("edt.env_s", b)?,
+            env_t: g.tensor("edt.env_t", b)?,
+            sq: g.output("edt.sq", b)?,
+            dist: g.output("edt.dist", b)?,
+        })
     }
 }
 
-/// The two EDT dispatches (columns, then rows).
-pub fn dispatches(
-    ctx: &GpuContext,
-    pool: &Pool,
+/// The two EDT ops (columns, then rows).
+pub fn declare(
+    g: &mut Graph,
     grid_u: UniformId,
     grid: &GridSpec,
     t: &EdtTensors,
-) -> Result<[Dispatch; 2]> {
-    let cols = ctx
-        .kernel(&SHADER, "edt_columns")?
-        .dispatch(ctx)
-        .uniform("grid", pool.uniform_binding(grid_u))
-        .storage("state", pool.binding(t.state))
-        .storage("g", pool.binding(t.g))
-        .build([groups(grid.cols, 64), 1, 1])?;
-    let rows = ctx
-        .kernel(&SHADER, "edt_rows")?
-        .dispatch(ctx)
-        .uniform("grid", pool.uniform_binding(grid_u))
-        .storage("g", pool.binding(t.g))
-        .storage("env_s", pool.binding(t.env_s))
-        .storage("env_t", pool.binding(t.env_t))
-        .storage("sq", pool.binding(t.sq))
-        .storage("dist", pool.binding(t.dist))
-        .build([groups(grid.rows, 64), 1, 1])?;
+) -> Result<[OpId; 2]> {
+    let cols = g
+        .op(&SHADER, "edt_columns")
+        .uniform("grid", grid_u)
+        .bind("state", t.state)
+        .bind("g", t.g)
+        .dispatch([groups(grid.cols, 64), 1, 1])?;
+    let rows = g
+        .op(&SHADER, "edt_rows")
+        .uniform("grid", grid_u)
+        .bind("g", t.g)
+        .bind("env_s", t.env_s)
+        .bind("env_t", t.env_t)
+        .bind("sq", t.sq)
+        .bind("dist", t.dist)
+        .dispatch([groups(grid.rows, 64), 1, 1])?;
     Ok([cols, rows])
 }
 
 /// Standalone GPU EDT with its own pool (tests, benches).
 pub struct EdtGpu {
-    pool: Pool,
+    graph: Built,
     grid: GridSpec,
     tensors: EdtTensors,
-    dispatches: [Dispatch; 2],
 }
 
 impl EdtGpu {
@@ -241,38 +238,28 @@ impl EdtGpu {
     pub fn new(ctx: &GpuContext, grid: &GridSpec) -> Result<Self> {
         grid.validate()?;
         let cells = grid.cells() as u64;
-        let mut pb = PoolBuilder::new();
-        let state = pb.activation("edt.state", cells * 4, 0, FOREVER);
-        let tensors = EdtTensors::declare(&mut pb, cells, state, 1);
-        let u = pb.uniform::<GridParams>("grid");
-        pb.readback(cells * 8 + 256);
-        let pool = pb.build(ctx)?;
-        pool.write_uniform(ctx, u, &grid.params());
-        let dispatches = dispatches(ctx, &pool, u, grid, &tensors)?;
+        let mut g = Graph::new();
+        let state = g.input("edt.state", cells * 4)?;
+        let tensors = EdtTensors::declare(&mut g, cells, state)?;
+        let u = g.uniform("grid", &grid.params());
+        declare(&mut g, u, grid, &tensors)?;
+        g.read_back(&[tensors.sq, tensors.dist]);
         Ok(Self {
-            pool,
+            graph: g.build(ctx)?,
             grid: *grid,
             tensors,
-            dispatches,
         })
     }
 
     /// Squared distances and metres for an occupancy state grid (the same as [`edt_cpu`]).
     pub fn run(&self, ctx: &GpuContext, state: &[u32]) -> Result<EdtOutput> {
         check(state, self.grid.rows as usize, self.grid.cols as usize)?;
-        self.pool.write(ctx, self.tensors.state, state)?;
         let t = &self.tensors;
-        let out = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            &self.dispatches,
-            None,
-            &[t.sq, t.dist],
-        )?;
+        let input = [(t.state, bytemuck::cast_slice(state))];
+        let out = self.graph.run(ctx, &input, |_| {}, &[t.sq, t.dist])?;
         Ok(EdtOutput {
-            sq_dist: bytemuck::cast_slice(&out.outputs[0]).to_vec(),
-            dist: bytemuck::cast_slice(&out.outputs[1]).to_vec(),
+            sq_dist: out.get(t.sq)?,
+            dist: out.get(t.dist)?,
         })
     }
 
@@ -283,11 +270,11 @@ impl EdtGpu {
 
     /// The pool.
     pub fn pool(&self) -> &Pool {
-        &self.pool
+        &self.graph.pool
     }
 
     /// The two dispatches (benches time them).
     pub fn dispatches(&self) -> &[Dispatch] {
-        &self.dispatches
+        &self.graph.dispatches
     }
 }

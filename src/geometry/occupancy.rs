@@ -21,9 +21,7 @@
 use crate::error::{Error, Result};
 use crate::geometry::camera::{CameraParams, unproject_params};
 use crate::geometry::grid::GridParams;
-use crate::gpu::{
-    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, Shader, TensorId, UniformId, groups,
-};
+use crate::gpu::{COMMON_WGSL, GpuStruct, Graph, OpId, Shader, TensorId, UniformId, groups};
 
 /// Cell never observed.
 pub const UNKNOWN: u32 = 0;
@@ -293,36 +291,31 @@ pub const SHADER: Shader = Shader {
     f16: false,
 };
 
-/// The two occupancy dispatches (points, then cells): `depth` (f32, camera image size) into
-/// `state`; `reach` holds the per-bin ranges. Both `state` and `reach` must be cleared first.
-pub fn dispatches(
-    ctx: &GpuContext,
-    pool: &Pool,
-    uniforms: [UniformId; 3],
+/// The two occupancy ops (points, then cells): `depth` (f32, camera image size) into `state`;
+/// `reach` holds the per-bin ranges. Both `state` and `reach` must be cleared first.
+pub fn declare(
+    g: &mut Graph,
+    [cam_u, grid_u, cfg_u]: [UniformId; 3],
     cam: &CameraParams,
     grid: &GridParams,
-    tensors: [TensorId; 3],
-) -> Result<[Dispatch; 2]> {
-    let [depth, state, reach] = tensors;
-    let u = |i: usize| pool.uniform_binding(uniforms[i]);
-    let points = ctx
-        .kernel(&SHADER, "occupancy_points")?
-        .dispatch(ctx)
-        .uniform("cam", u(0))
-        .uniform("grid", u(1))
-        .uniform("cfg", u(2))
-        .storage("depth_bits", pool.binding(depth))
-        .storage("state", pool.binding(state))
-        .storage("reach", pool.binding(reach))
-        .build([groups(cam.width, 16), groups(cam.height, 16), 1])?;
-    let cells = ctx
-        .kernel(&SHADER, "occupancy_cells")?
-        .dispatch(ctx)
-        .uniform("cam", u(0))
-        .uniform("grid", u(1))
-        .uniform("cfg", u(2))
-        .storage("state", pool.binding(state))
-        .storage("reach", pool.binding(reach))
-        .build(crate::gpu::flat_groups(grid.rows * grid.cols))?;
+    [depth, state, reach]: [TensorId; 3],
+) -> Result<[OpId; 2]> {
+    let points = g
+        .op(&SHADER, "occupancy_points")
+        .uniform("cam", cam_u)
+        .uniform("grid", grid_u)
+        .uniform("cfg", cfg_u)
+        .bind("depth_bits", depth)
+        .bind("state", state)
+        .bind("reach", reach)
+        .dispatch([groups(cam.width, 16), groups(cam.height, 16), 1])?;
+    let cells = g
+        .op(&SHADER, "occupancy_cells")
+        .uniform("cam", cam_u)
+        .uniform("grid", grid_u)
+        .uniform("cfg", cfg_u)
+        .bind("state", state)
+        .bind("reach", reach)
+        .dispatch(crate::gpu::flat_groups(grid.rows * grid.cols))?;
     Ok([points, cells])
 }

@@ -2,23 +2,24 @@
 //! one submission over the pool.
 //!
 //! Two-phase construction so it can share a pool with other stages: [`GeometryStage::declare`]
-//! reserves tensors and uniforms on a [`PoolBuilder`]; after the pool is built,
-//! [`GeometryDecl::bind`] compiles (cached) pipelines, creates bind groups and writes the uniforms
-//! once. Per frame only the depth upload, one submission and one read-back happen.
+//! records the stage's ops on a [`Graph`] (tensors, uniforms and the bearing-ramp table with
+//! them; lifetimes from their uses); after the graph is built, [`GeometryDecl::bind`] takes the
+//! stage's dispatches from it. Per frame only the depth upload, one submission and one read-back
+//! happen.
 //! [`GeometryRunner`] does all of that for standalone use; [`geometry_cpu`] is the CPU path.
 
 use std::sync::Arc;
 
 use crate::error::Result;
-use crate::geometry::camera::{Camera, CameraParams};
-use crate::geometry::costmap::{self, CostmapConfig, CostmapParams};
+use crate::geometry::camera::Camera;
+use crate::geometry::costmap::{self, CostmapConfig};
 use crate::geometry::depth_filter::{self, DepthFilter};
 use crate::geometry::edt::{self, EdtTensors};
-use crate::geometry::grid::{GridParams, GridSpec};
-use crate::geometry::occupancy::{self, OccupancyConfig, OccupancyParams, check_depth_shape};
+use crate::geometry::grid::GridSpec;
+use crate::geometry::occupancy::{self, OccupancyConfig, check_depth_shape};
 use crate::gpu::{
-    Dispatch, GpuContext, GpuTimer, GpuTimerDecl, Pool, PoolBuilder, TensorId, UniformId,
-    pool::FOREVER, submit_and_read,
+    Built, Dispatch, GpuContext, GpuTimer, GpuTimerDecl, Graph, OpId, Pool, TensorId,
+    submit_and_read,
 };
 
 /// Everything the geometry stage needs to know.
@@ -64,22 +65,14 @@ pub struct GeometryTensors {
     pub ramp: TensorId,
 }
 
-#[derive(Clone, Copy, Debug)]
-struct Uniforms {
-    cam: UniformId,
-    grid: UniformId,
-    occ: UniformId,
-    cost: UniformId,
-}
-
-/// A declared, not yet bound, geometry stage.
+/// A declared, not yet bound, geometry stage: its tensors and its ops on the graph.
 pub struct GeometryDecl {
     cfg: GeometryConfig,
     tensors: GeometryTensors,
-    uniforms: Uniforms,
+    ops: std::ops::Range<OpId>,
 }
 
-/// A bound geometry stage: four dispatches over pool slices.
+/// A bound geometry stage: five or six dispatches over pool slices.
 pub struct GeometryStage {
     cfg: GeometryConfig,
     tensors: GeometryTensors,
@@ -94,44 +87,52 @@ impl GeometryDecl {
 }
 
 impl GeometryStage {
-    /// Reserves the stage's tensors (5 steps, 6 with the depth filter) and uniforms.
-    pub fn declare(cfg: &GeometryConfig, pb: &mut PoolBuilder) -> Result<GeometryDecl> {
+    /// Records the stage's ops (5, 6 with the depth filter) with their tensors and uniforms.
+    pub fn declare(cfg: &GeometryConfig, g: &mut Graph) -> Result<GeometryDecl> {
         cfg.validate()?;
         let i = &cfg.camera.intrinsics;
         let cells = cfg.grid.cells() as u64;
         let depth_bytes = (i.width * i.height) as u64 * 4;
-        let filter_step = match cfg.depth_filter {
-            DepthFilter::None => None,
-            DepthFilter::Median3 => Some(pb.step()), // depth_median3
-        };
-        let s0 = pb.step(); // occupancy_points
-        let s1 = pb.step(); // occupancy_cells
-        let s2 = pb.step(); // edt_columns
-        let _s3 = pb.step(); // edt_rows
-        let s4 = pb.step(); // costmap
-        // The depth is written by the host and `reach` / `state` are cleared by `record_pre`, both
-        // before the frame's first dispatch: alive from step 0 so no earlier stage shares them.
-        let (depth_in, depth) = match filter_step {
-            None => {
-                let d = pb.input("geometry.depth", depth_bytes, s0);
+        let cam = cfg.camera.params();
+        let grid = cfg.grid.params();
+        let cost_params = cfg.costmap.params(&cfg.camera);
+        let cam_u = g.uniform("geometry.camera", &cam);
+        let grid_u = g.uniform("geometry.grid", &grid);
+        let occ_u = g.uniform("geometry.occupancy", &cfg.occupancy.params(cam.width));
+        let cost_u = g.uniform("geometry.costmap", &cost_params);
+        let first = OpId(g.op_count());
+        // The depth is written by the host and `reach` / `state` are cleared by `record_pre`, all
+        // before the frame's first dispatch: inputs, alive from the frame's start.
+        let (depth_in, depth) = match cfg.depth_filter {
+            DepthFilter::None => {
+                let d = g.input("geometry.depth", depth_bytes)?;
                 (d, d)
             }
-            Some(sf) => (
-                pb.input("geometry.depth_in", depth_bytes, sf),
-                pb.activation("geometry.depth", depth_bytes, sf, s0),
-            ),
+            DepthFilter::Median3 => {
+                let d_in = g.input("geometry.depth_in", depth_bytes)?;
+                let d = g.tensor("geometry.depth", depth_bytes)?;
+                depth_filter::declare(g, cam_u, &cam, d_in, d)?;
+                (d_in, d)
+            }
         };
-        let reach = pb.input("geometry.reach", cfg.occupancy.bins(i.width) as u64 * 4, s1);
-        let state = pb.input("geometry.occupancy", cells * 4, FOREVER);
-        let edt = EdtTensors::declare(pb, cells, state, s2);
-        let cost = pb.activation("geometry.costmap", cells * 4, s4, FOREVER);
-        let ramp = pb.persistent("geometry.bearing_ramp", cells * 4);
-        let uniforms = Uniforms {
-            cam: pb.uniform::<CameraParams>("geometry.camera"),
-            grid: pb.uniform::<GridParams>("geometry.grid"),
-            occ: pb.uniform::<OccupancyParams>("geometry.occupancy"),
-            cost: pb.uniform::<CostmapParams>("geometry.costmap"),
-        };
+        let reach = g.input("geometry.reach", cfg.occupancy.bins(i.width) as u64 * 4)?;
+        let state = g.input("geometry.occupancy", cells * 4)?;
+        g.keep(state);
+        let edt = EdtTensors::declare(g, cells, state)?;
+        let cost = g.output("geometry.costmap", cells * 4)?;
+        let ramp = g.persistent(
+            "geometry.bearing_ramp",
+            &costmap::bearing_ramp_table(&cfg.grid, &cost_params),
+        )?;
+        occupancy::declare(
+            g,
+            [cam_u, grid_u, occ_u],
+            &cam,
+            &grid,
+            [depth, state, reach],
+        )?;
+        edt::declare(g, grid_u, &cfg.grid, &edt)?;
+        costmap::declare(g, [grid_u, cost_u], &cfg.grid, [edt.dist, ramp, cost])?;
         Ok(GeometryDecl {
             cfg: *cfg,
             tensors: GeometryTensors {
@@ -142,7 +143,7 @@ impl GeometryStage {
                 cost,
                 ramp,
             },
-            uniforms,
+            ops: first..OpId(g.op_count()),
         })
     }
 
@@ -181,48 +182,13 @@ impl GeometryStage {
 }
 
 impl GeometryDecl {
-    /// Compiles pipelines, creates bind groups and writes the uniforms.
-    pub fn bind(self, ctx: &GpuContext, pool: &Pool) -> Result<GeometryStage> {
-        let (cfg, t, u) = (self.cfg, self.tensors, self.uniforms);
-        let cam = cfg.camera.params();
-        pool.write_uniform(ctx, u.cam, &cam);
-        pool.write_uniform(ctx, u.grid, &cfg.grid.params());
-        pool.write_uniform(ctx, u.occ, &cfg.occupancy.params(cam.width));
-        let cost_params = cfg.costmap.params(&cfg.camera);
-        pool.write_uniform(ctx, u.cost, &cost_params);
-        pool.write(
-            ctx,
-            t.ramp,
-            &costmap::bearing_ramp_table(&cfg.grid, &cost_params),
-        )?;
-        let [points, cells] = occupancy::dispatches(
-            ctx,
-            pool,
-            [u.cam, u.grid, u.occ],
-            &cam,
-            &cfg.grid.params(),
-            [t.depth, t.edt.state, t.reach],
-        )?;
-        let [cols, rows] = edt::dispatches(ctx, pool, u.grid, &cfg.grid, &t.edt)?;
-        let cost = costmap::dispatch(
-            ctx,
-            pool,
-            [u.grid, u.cost],
-            &cfg.grid,
-            [t.edt.dist, t.ramp, t.cost],
-        )?;
-        let mut dispatches = match cfg.depth_filter {
-            DepthFilter::None => Vec::new(),
-            DepthFilter::Median3 => vec![depth_filter::dispatch(
-                ctx, pool, u.cam, &cam, t.depth_in, t.depth,
-            )?],
-        };
-        dispatches.extend([points, cells, cols, rows, cost]);
-        Ok(GeometryStage {
-            cfg,
-            tensors: t,
-            dispatches,
-        })
+    /// The stage's dispatches from the built graph.
+    pub fn bind(self, built: &Built) -> GeometryStage {
+        GeometryStage {
+            cfg: self.cfg,
+            tensors: self.tensors,
+            dispatches: built.ops(self.ops).to_vec(),
+        }
     }
 }
 
@@ -266,17 +232,19 @@ impl GeometryRunner {
     /// Builds pool, pipelines and bind groups. `profile` turns on per-pass timestamps when the
     /// adapter has them.
     pub fn new(ctx: Arc<GpuContext>, cfg: &GeometryConfig, profile: bool) -> Result<Self> {
-        let mut pb = PoolBuilder::new();
-        let decl = GeometryStage::declare(cfg, &mut pb)?;
+        let mut g = Graph::new();
+        let decl = GeometryStage::declare(cfg, &mut g)?;
+        let pb = g.pool_builder();
         let timer = if profile {
             let passes = 5 + u32::from(cfg.depth_filter != DepthFilter::None);
-            GpuTimerDecl::declare(&ctx, &mut pb, passes)
+            GpuTimerDecl::declare(&ctx, pb, passes)
         } else {
             None
         };
         pb.readback(GeometryStage::readback_bytes(cfg) + 256);
-        let pool = pb.build(&ctx)?;
-        let stage = decl.bind(&ctx, &pool)?;
+        let built = g.build(&ctx)?;
+        let stage = decl.bind(&built);
+        let pool = built.pool;
         let timer = timer.map(|t| t.build(&ctx)).transpose()?;
         Ok(Self {
             ctx,

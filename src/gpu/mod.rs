@@ -1,11 +1,13 @@
-//! The GPU runtime: context, the single buffer pool and the kernel harness.
+//! The GPU runtime: context, the single buffer pool, the kernel graph and the kernel harness.
 
 mod context;
+pub mod graph;
 mod kernel;
 pub mod pool;
 mod reflect;
 
 pub use context::{ContextOptions, GpuContext};
+pub use graph::{Built, Graph, OpBuilder, OpId};
 pub use kernel::{
     BindFn, Bound, COMMON_WGSL, Declared, Dispatch, FINITE_WGSL, GELU_WGSL, GpuStruct, GpuTimer,
     GpuTimerDecl, Readout, Shader, dispatch_and_read, flat_groups, groups, record, submit_and_read,

@@ -171,6 +171,39 @@ impl PoolBuilder {
         self.activation(name, bytes, 0, last)
     }
 
+    /// An activation whose lifetime its uses will give ([`PoolBuilder::touch`]): the kernel
+    /// graph's tensors. Until touched it spans no step.
+    pub(crate) fn activation_from_uses(&mut self, name: String, bytes: u64, last: u32) -> TensorId {
+        self.push(name, bytes, Region::Activation, u32::MAX, last)
+    }
+
+    /// Widens a tensor's lifetime to include `step` (a dispatch at `step` uses it).
+    pub(crate) fn touch(&mut self, id: TensorId, step: u32) {
+        if let Some(r) = self.reqs.get_mut(id.0 as usize)
+            && r.region == Region::Activation
+        {
+            r.first = r.first.min(step);
+            r.last = r.last.max(step);
+        }
+    }
+
+    /// The tensor's lifetime (first, last step) as declared or widened so far.
+    #[cfg(test)]
+    pub(crate) fn lifetime(&self, id: TensorId) -> (u32, u32) {
+        let r = &self.reqs[id.0 as usize];
+        (r.first, r.last)
+    }
+
+    /// The tensor's size in bytes as declared.
+    pub(crate) fn bytes(&self, id: TensorId) -> Option<u64> {
+        self.reqs.get(id.0 as usize).map(|r| r.bytes)
+    }
+
+    /// The tensor's name as declared.
+    pub(crate) fn name(&self, id: TensorId) -> Option<&str> {
+        self.reqs.get(id.0 as usize).map(|r| r.name.as_str())
+    }
+
     /// Extends a declared activation's lifetime to at least step `last` (a later stage reads it).
     pub fn extend_to(&mut self, id: TensorId, last: u32) {
         if let Some(r) = self.reqs.get_mut(id.0 as usize) {
@@ -489,6 +522,13 @@ impl Pool {
         debug_assert_eq!(*bytes as usize, std::mem::size_of::<T>());
         ctx.queue
             .write_buffer(&self.uniform, *off, bytemuck::bytes_of(value));
+    }
+
+    /// Writes a uniform slot's bytes (the kernel graph keeps its uniforms' values as bytes).
+    pub(crate) fn write_uniform_bytes(&self, ctx: &GpuContext, id: UniformId, bytes: &[u8]) {
+        let (_, off, size) = &self.uniform_slots[id.0 as usize];
+        debug_assert_eq!(*size as usize, bytes.len());
+        ctx.queue.write_buffer(&self.uniform, *off, bytes);
     }
 
     /// Writes `data` to the start of a tensor; fails if it does not fit.

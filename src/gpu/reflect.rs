@@ -37,6 +37,10 @@ pub struct BindingInfo {
     pub kind: BindingKind,
     /// The smallest buffer the type fits in (bytes; one element for a runtime-sized array).
     pub min_size: u64,
+    /// Whether the entry point's code stores to it (plain or atomic). The pool's bindings are all
+    /// `read_write` (one buffer bound many times per dispatch), so this, not the declared access,
+    /// says whether a kernel only reads a tensor.
+    pub writes: bool,
 }
 
 /// Every compute entry point's bindings, by entry name.
@@ -115,11 +119,14 @@ fn reflect(shader: &Shader) -> Result<EntryBindings> {
                 }
             };
             let min_size = module.types[var.ty].inner.size(gctx) as u64;
+            let writes =
+                uses[h].intersects(naga::valid::GlobalUse::WRITE | naga::valid::GlobalUse::ATOMIC);
             out.push(BindingInfo {
                 name,
                 binding: rb.binding,
                 kind,
                 min_size,
+                writes,
             });
         }
         out.sort_by_key(|b| b.binding);
@@ -309,17 +316,17 @@ mod tests {
     #[test]
     fn reflection_finds_the_bindings_an_entry_point_uses() {
         let b = entry_bindings(&TOY, "copy").unwrap();
-        let got: Vec<(&str, u32, BindingKind, u64)> = b
+        let got: Vec<(&str, u32, BindingKind, u64, bool)> = b
             .iter()
-            .map(|b| (b.name.as_str(), b.binding, b.kind, b.min_size))
+            .map(|b| (b.name.as_str(), b.binding, b.kind, b.min_size, b.writes))
             .collect();
         // `unused` is declared but not used by `copy`; `src` is used through a helper.
         assert_eq!(
             got,
             [
-                ("p", 0, BindingKind::Uniform, 16),
-                ("dst", 1, BindingKind::StorageReadWrite, 8),
-                ("src", 3, BindingKind::StorageRead, 4),
+                ("p", 0, BindingKind::Uniform, 16, false),
+                ("dst", 1, BindingKind::StorageReadWrite, 8, true),
+                ("src", 3, BindingKind::StorageRead, 4, false),
             ]
         );
         assert!(entry_bindings(&TOY, "nope").is_err());

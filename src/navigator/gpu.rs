@@ -25,7 +25,7 @@ use crate::geometry::grid::GridParams;
 use crate::geometry::refine::{self, RefineParams, RefineTensors};
 use crate::geometry::stage::{GeometryStage, GeometryTensors};
 use crate::gpu::{
-    COMMON_WGSL, Declared, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Pool,
+    COMMON_WGSL, Declared, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Graph, Pool,
     PoolBuilder, Shader, TensorId, UniformId, flat_groups, pool::FOREVER, submit_and_read,
 };
 use crate::heads::HeadsWeights;
@@ -458,7 +458,7 @@ struct FrameDecl {
 impl FrameDecl {
     fn declare(
         ctx: &GpuContext,
-        pb: &mut PoolBuilder,
+        g: &mut Graph,
         encoder: &EncoderWeights,
         heads: &HeadsWeights,
         spec: &PipelineSpec<'_>,
@@ -474,7 +474,9 @@ impl FrameDecl {
         let n_patches = spec.patch_pixels.len();
         let nc = cfg.candidates;
         // 1. Geometry (steps first: its clears happen at the start of the frame).
-        let geometry = GeometryStage::declare(geo_cfg, pb)?;
+        let geometry = GeometryStage::declare(geo_cfg, g)?;
+        // The stages after it still declare their tensors and steps by hand.
+        let pb = g.pool_builder();
         // 2. Encoder on the raw RGB.
         let enc = GpuEncoder::declare(ctx, pb, encoder, spec.size, Some((iw, ih)), spec.precision)?;
         let (gh, gw) = enc.grid;
@@ -553,14 +555,16 @@ impl GpuPipeline {
         let cfg = spec.cfg;
         let cells = cfg.geometry.grid.cells();
         let nc = cfg.candidates;
-        let mut pb = PoolBuilder::new();
-        let decl = FrameDecl::declare(&ctx, &mut pb, encoder, heads, &spec)?;
+        let mut g = Graph::new();
+        let decl = FrameDecl::declare(&ctx, &mut g, encoder, heads, &spec)?;
         let (glue, post, side_t, decode) = (decl.glue, decl.post, decl.side_t, decl.decode);
-        pb.readback(readback_bytes(cells, nc, cfg.samples));
-        let pool = pb.build(&ctx)?;
+        g.pool_builder()
+            .readback(readback_bytes(cells, nc, cfg.samples));
+        let built = g.build(&ctx)?;
 
         // Bind.
-        let geometry = decl.geometry.bind(&ctx, &pool)?;
+        let geometry = decl.geometry.bind(&built);
+        let pool = built.pool;
         let enc = decl.enc.bind(&ctx, &pool)?;
         let rgb = enc
             .rgb
