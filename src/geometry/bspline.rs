@@ -5,8 +5,8 @@
 
 use crate::error::{Error, Result};
 use crate::gpu::{
-    Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId, flat_groups,
-    pool::FOREVER,
+    Built, Dispatch, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId, UniformId,
+    flat_groups,
 };
 
 /// Most control points a curve may have (the shader keeps de Boor's 4 points in registers, but the
@@ -152,66 +152,56 @@ pub const SHADER: Shader = Shader {
     f16: false,
 };
 
-/// The dispatch evaluating `[n_curves][n_ctrl]` control points in `ctrl` into `samples`.
-pub fn dispatch(
-    ctx: &GpuContext,
-    pool: &Pool,
+/// The op evaluating `[n_curves][n_ctrl]` control points in `ctrl` into `samples` (`params`
+/// holds `shape`).
+pub fn declare(
+    g: &mut Graph,
     params: UniformId,
     shape: &BsplineParams,
     ctrl: TensorId,
     samples: TensorId,
-) -> Result<Dispatch> {
-    let dispatch = ctx
-        .kernel(&SHADER, "bspline")?
-        .dispatch(ctx)
-        .uniform("cfg", pool.uniform_binding(params))
-        .storage("ctrl", pool.binding(ctrl))
-        .storage("samples", pool.binding(samples))
-        .build(flat_groups(shape.n_curves * shape.n_samples))?;
-    pool.write_uniform(ctx, params, shape);
-    Ok(dispatch)
+) -> Result<OpId> {
+    g.op(&SHADER, "bspline")
+        .uniform("cfg", params)
+        .bind("ctrl", ctrl)
+        .bind("samples", samples)
+        .dispatch(flat_groups(shape.n_curves * shape.n_samples))
 }
 
 /// Standalone GPU B-spline evaluation with its own pool (tests, benches).
 pub struct BsplineGpu {
-    pool: Pool,
+    graph: Built,
     shape: BsplineParams,
     ctrl: TensorId,
     samples: TensorId,
-    dispatch: Dispatch,
 }
 
 impl BsplineGpu {
     /// A kernel for a fixed batch shape.
     pub fn new(ctx: &GpuContext, shape: BsplineParams) -> Result<Self> {
         check(&shape, (shape.n_curves * shape.n_ctrl * 2) as usize)?;
-        let mut pb = PoolBuilder::new();
-        let ctrl = pb.activation(
-            "bspline.ctrl",
-            (shape.n_curves * shape.n_ctrl * 8) as u64,
-            0,
-            FOREVER,
-        );
+        let mut g = Graph::new();
+        let ctrl = g.input("bspline.ctrl", (shape.n_curves * shape.n_ctrl * 8) as u64)?;
         let out_bytes = (shape.n_curves * shape.n_samples * 8) as u64;
-        let samples = pb.activation("bspline.samples", out_bytes, 0, FOREVER);
-        let params = pb.uniform::<BsplineParams>("bspline");
-        pb.readback(out_bytes);
-        let pool = pb.build(ctx)?;
-        let dispatch = dispatch(ctx, &pool, params, &shape, ctrl, samples)?;
+        let samples = g.output("bspline.samples", out_bytes)?;
+        let params = g.uniform("bspline", &shape);
+        declare(&mut g, params, &shape, ctrl, samples)?;
+        g.read_back(&[samples]);
         Ok(Self {
-            pool,
+            graph: g.build(ctx)?,
             shape,
             ctrl,
             samples,
-            dispatch,
         })
     }
 
     /// Evaluates `ctrl` (`[n_curves][n_ctrl][2]`); returns `[n_curves][n_samples][2]`.
     pub fn run(&self, ctx: &GpuContext, ctrl: &[f32]) -> Result<Vec<f32>> {
         check(&self.shape, ctrl.len())?;
-        self.pool.write(ctx, self.ctrl, ctrl)?;
-        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.samples)
+        let input = [(self.ctrl, bytemuck::cast_slice(ctrl))];
+        self.graph
+            .run(ctx, &input, |_| {}, &[self.samples])?
+            .get(self.samples)
     }
 
     /// Pool tensor of the samples (tests poison it).
@@ -221,11 +211,11 @@ impl BsplineGpu {
 
     /// The pool.
     pub fn pool(&self) -> &Pool {
-        &self.pool
+        &self.graph.pool
     }
 
     /// The recorded dispatch (benches time it).
     pub fn dispatch(&self) -> &Dispatch {
-        &self.dispatch
+        &self.graph.dispatches[0]
     }
 }

@@ -16,8 +16,8 @@ use crate::geometry::grid::GridSpec;
 use crate::geometry::grid::{Bilinear, GridParams};
 use crate::geometry::occupancy::OCCUPIED;
 use crate::gpu::{
-    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
-    pool::FOREVER, submit_and_read,
+    Built, COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId,
+    UniformId,
 };
 
 crate::gpu_struct! {
@@ -219,34 +219,31 @@ pub struct CriticTensors {
     pub cost: TensorId,
 }
 
-/// The critic dispatch (one workgroup).
-pub fn dispatch(
-    ctx: &GpuContext,
-    pool: &Pool,
+/// The critic op (one workgroup).
+pub fn declare(
+    g: &mut Graph,
     grid: UniformId,
     params: UniformId,
     t: &CriticTensors,
-) -> Result<Dispatch> {
-    ctx.kernel(&SHADER, "critic")?
-        .dispatch(ctx)
-        .uniform("grid", pool.uniform_binding(grid))
-        .uniform("cfg", pool.uniform_binding(params))
-        .storage("samples", pool.binding(t.samples))
-        .storage("dist_bits", pool.binding(t.dist))
-        .storage("state", pool.binding(t.state))
-        .storage("scores", pool.binding(t.scores))
-        .storage("best", pool.binding(t.best))
-        .storage("cost", pool.binding(t.cost))
-        .build([1, 1, 1])
+) -> Result<OpId> {
+    g.op(&SHADER, "critic")
+        .uniform("grid", grid)
+        .uniform("cfg", params)
+        .bind("samples", t.samples)
+        .bind("dist_bits", t.dist)
+        .bind("state", t.state)
+        .bind("scores", t.scores)
+        .bind("best", t.best)
+        .bind("cost", t.cost)
+        .dispatch([1, 1, 1])
 }
 
 /// Standalone GPU critic with its own pool (tests, benches).
 pub struct CriticGpu {
-    pool: Pool,
+    graph: Built,
     grid: GridSpec,
     params: CriticParams,
     tensors: CriticTensors,
-    dispatch: Dispatch,
 }
 
 impl CriticGpu {
@@ -263,33 +260,26 @@ impl CriticGpu {
             return Err(Error::config("critic.inv_lambda", "must be finite and > 0"));
         }
         let cells = grid.cells() as u64;
-        let mut pb = PoolBuilder::new();
+        let mut g = Graph::new();
+        let samples_bytes = (params.n_curves * params.n_samples * 8) as u64;
         let tensors = CriticTensors {
-            samples: pb.activation(
-                "critic.samples",
-                (params.n_curves * params.n_samples * 8) as u64,
-                0,
-                FOREVER,
-            ),
-            dist: pb.activation("critic.dist", cells * 4, 0, FOREVER),
-            state: pb.activation("critic.state", cells * 4, 0, FOREVER),
-            scores: pb.activation("critic.scores", params.n_curves as u64 * 4, 0, FOREVER),
-            best: pb.activation("critic.best", 4, 0, FOREVER),
-            cost: pb.activation("critic.cost", cells * 4, 0, FOREVER),
+            samples: g.input("critic.samples", samples_bytes)?,
+            dist: g.input("critic.dist", cells * 4)?,
+            state: g.input("critic.state", cells * 4)?,
+            scores: g.output("critic.scores", params.n_curves as u64 * 4)?,
+            best: g.output("critic.best", 4)?,
+            // Written only for a `view_cost` critic (the kernel reads it only then).
+            cost: g.input("critic.cost", cells * 4)?,
         };
-        let ugrid = pb.uniform::<GridParams>("grid");
-        let uparams = pb.uniform::<CriticParams>("critic");
-        pb.readback(params.n_curves as u64 * 4 + 512);
-        let pool = pb.build(ctx)?;
-        pool.write_uniform(ctx, ugrid, &grid.params());
-        pool.write_uniform(ctx, uparams, &params);
-        let dispatch = dispatch(ctx, &pool, ugrid, uparams, &tensors)?;
+        let ugrid = g.uniform("grid", &grid.params());
+        let uparams = g.uniform("critic", &params);
+        declare(&mut g, ugrid, uparams, &tensors)?;
+        g.read_back(&[tensors.scores, tensors.best]);
         Ok(Self {
-            pool,
+            graph: g.build(ctx)?,
             grid: *grid,
             params,
             tensors,
-            dispatch,
         })
     }
 
@@ -316,7 +306,7 @@ impl CriticGpu {
         let cells = self.grid.cells();
         if self.params.view_cost != 0 {
             match cost {
-                Some(c) if c.len() == cells => self.pool.write(ctx, self.tensors.cost, c)?,
+                Some(c) if c.len() == cells => self.graph.pool.write(ctx, self.tensors.cost, c)?,
                 c => {
                     return Err(Error::Shape {
                         what: "critic costmap",
@@ -342,18 +332,13 @@ impl CriticGpu {
             });
         }
         let t = &self.tensors;
-        self.pool.write(ctx, t.samples, samples)?;
-        self.pool.write(ctx, t.dist, dist)?;
-        self.pool.write(ctx, t.state, state)?;
-        let out = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[t.scores, t.best],
-        )?;
-        Ok(parse_result(&out.outputs[0], &out.outputs[1]))
+        let inputs = [
+            (t.samples, bytemuck::cast_slice(samples)),
+            (t.dist, bytemuck::cast_slice(dist)),
+            (t.state, bytemuck::cast_slice(state)),
+        ];
+        let out = self.graph.run(ctx, &inputs, |_| {}, &[t.scores, t.best])?;
+        Ok(parse_result(out.bytes(t.scores)?, out.bytes(t.best)?))
     }
 
     /// Tensors (tests poison the outputs).
@@ -363,12 +348,12 @@ impl CriticGpu {
 
     /// The pool.
     pub fn pool(&self) -> &Pool {
-        &self.pool
+        &self.graph.pool
     }
 
     /// The recorded dispatch (benches time it).
     pub fn dispatch(&self) -> &Dispatch {
-        &self.dispatch
+        &self.graph.dispatches[0]
     }
 }
 

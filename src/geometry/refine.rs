@@ -17,8 +17,8 @@
 use crate::error::{Error, Result};
 use crate::geometry::grid::{Bilinear, GridParams, GridSpec};
 use crate::gpu::{
-    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
-    flat_groups, pool::FOREVER, submit_and_read,
+    Built, COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId,
+    UniformId, flat_groups,
 };
 
 /// Most control points per curve the refinement takes (the shader keeps a curve in registers).
@@ -180,32 +180,29 @@ pub struct RefineTensors {
     pub ctrl: TensorId,
 }
 
-/// The refinement dispatch (one invocation per candidate).
-pub fn dispatch(
-    ctx: &GpuContext,
-    pool: &Pool,
+/// The refinement op (one invocation per candidate).
+pub fn declare(
+    g: &mut Graph,
     grid: UniformId,
     params: UniformId,
     n_curves: u32,
     t: &RefineTensors,
-) -> Result<Dispatch> {
-    ctx.kernel(&SHADER, "refine")?
-        .dispatch(ctx)
-        .uniform("grid", pool.uniform_binding(grid))
-        .uniform("cfg", pool.uniform_binding(params))
-        .storage("basis", pool.binding(t.basis))
-        .storage("dist_bits", pool.binding(t.dist))
-        .storage("ctrl", pool.binding(t.ctrl))
-        .build(flat_groups(n_curves))
+) -> Result<OpId> {
+    g.op(&SHADER, "refine")
+        .uniform("grid", grid)
+        .uniform("cfg", params)
+        .bind("basis", t.basis)
+        .bind("dist_bits", t.dist)
+        .bind("ctrl", t.ctrl)
+        .dispatch(flat_groups(n_curves))
 }
 
 /// Standalone GPU refinement with its own pool (tests, benches).
 pub struct RefineGpu {
-    pool: Pool,
+    graph: Built,
     grid: GridSpec,
     params: RefineParams,
     tensors: RefineTensors,
-    dispatch: Dispatch,
 }
 
 impl RefineGpu {
@@ -225,26 +222,23 @@ impl RefineGpu {
             ctrl_len,
         )?;
         let basis = crate::geometry::bspline::basis_matrix(params.n_ctrl, params.n_samples);
-        let mut pb = PoolBuilder::new();
+        let mut g = Graph::new();
         let tensors = RefineTensors {
-            basis: pb.input("refine.basis", basis.len() as u64 * 4, FOREVER),
-            dist: pb.activation("refine.dist", grid.cells() as u64 * 4, 0, FOREVER),
-            ctrl: pb.activation("refine.ctrl", ctrl_len as u64 * 4, 0, FOREVER),
+            basis: g.persistent("refine.basis", &basis)?,
+            dist: g.input("refine.dist", grid.cells() as u64 * 4)?,
+            // Refined in place: written by the host, read back.
+            ctrl: g.input("refine.ctrl", ctrl_len as u64 * 4)?,
         };
-        let ugrid = pb.uniform::<GridParams>("grid");
-        let uparams = pb.uniform::<RefineParams>("refine");
-        pb.readback(ctrl_len as u64 * 4 + 256);
-        let pool = pb.build(ctx)?;
-        pool.write_uniform(ctx, ugrid, &grid.params());
-        pool.write_uniform(ctx, uparams, &params);
-        pool.write(ctx, tensors.basis, &basis)?;
-        let dispatch = dispatch(ctx, &pool, ugrid, uparams, params.n_curves, &tensors)?;
+        g.keep(tensors.ctrl);
+        let ugrid = g.uniform("grid", &grid.params());
+        let uparams = g.uniform("refine", &params);
+        declare(&mut g, ugrid, uparams, params.n_curves, &tensors)?;
+        g.read_back(&[tensors.ctrl]);
         Ok(Self {
-            pool,
+            graph: g.build(ctx)?,
             grid: *grid,
             params,
             tensors,
-            dispatch,
         })
     }
 
@@ -254,17 +248,11 @@ impl RefineGpu {
         let basis_len = (p.n_samples * p.n_ctrl) as usize;
         check(p, &self.grid.params(), basis_len, dist.len(), ctrl.len())?;
         let t = &self.tensors;
-        self.pool.write(ctx, t.dist, dist)?;
-        self.pool.write(ctx, t.ctrl, ctrl)?;
-        let out = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[t.ctrl],
-        )?;
-        Ok(bytemuck::cast_slice(&out.outputs[0]).to_vec())
+        let inputs = [
+            (t.dist, bytemuck::cast_slice(dist)),
+            (t.ctrl, bytemuck::cast_slice(ctrl)),
+        ];
+        self.graph.run(ctx, &inputs, |_| {}, &[t.ctrl])?.get(t.ctrl)
     }
 
     /// Tensors (tests poison the control points' buffer).
@@ -274,11 +262,11 @@ impl RefineGpu {
 
     /// The pool.
     pub fn pool(&self) -> &Pool {
-        &self.pool
+        &self.graph.pool
     }
 
     /// The recorded dispatch (benches time it).
     pub fn dispatch(&self) -> &Dispatch {
-        &self.dispatch
+        &self.graph.dispatches[0]
     }
 }

@@ -426,7 +426,7 @@ mod tests {
         let state = g.input("state", 64).unwrap();
         let col = g.tensor("col", 64).unwrap();
         let fresh = g.tensor("fresh", 64).unwrap();
-        let err = |r: Result<OpId>| r.err().expect("refused").to_string();
+        let err = |r: Result<OpId>| r.expect_err("refused").to_string();
         // Read before any write: `edt_rows` only reads `g`, and nothing wrote `fresh`.
         let e = err(g
             .op(&EDT, "edt_rows")

@@ -25,8 +25,8 @@ use crate::geometry::grid::GridParams;
 use crate::geometry::refine::{self, RefineParams, RefineTensors};
 use crate::geometry::stage::{GeometryStage, GeometryTensors};
 use crate::gpu::{
-    COMMON_WGSL, Declared, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Graph, Pool,
-    PoolBuilder, Shader, TensorId, UniformId, flat_groups, pool::FOREVER, submit_and_read,
+    COMMON_WGSL, Declared, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Graph, OpId,
+    Pool, PoolBuilder, Shader, TensorId, UniformId, flat_groups, pool::FOREVER, submit_and_read,
 };
 use crate::heads::HeadsWeights;
 use crate::heads::gpu::{EgressGpu, EgressIo, GeneratorGpu, NavPredIo, NavPredictorGpu};
@@ -206,7 +206,6 @@ struct GlueIo {
     logits: TensorId,
     bev: TensorId,
     post: TensorId,
-    x: TensorId,
 }
 
 impl GlueTensors {
@@ -273,19 +272,16 @@ impl GlueTensors {
         );
     }
 
-    /// The glue dispatches: `mark_contacts`, `local_goal`, `bev_input`, the grid softmax and
-    /// `control_points`.
-    #[allow(clippy::too_many_arguments)]
+    /// The glue dispatches: `mark_contacts`, `local_goal`, `bev_input` and the grid softmax
+    /// (`control_points` is the decode stage's first op).
     fn dispatches(
         &self,
         ctx: &GpuContext,
         pool: &Pool,
         gt: &GeometryTensors,
         io: &GlueIo,
-        decode: &DecodeTensors,
         cells: usize,
-        nc: u32,
-    ) -> Result<[Dispatch; 5]> {
+    ) -> Result<[Dispatch; 4]> {
         // Every navigator.wgsl entry reads `p`; each call binds the rest by name.
         let glue = |entry: &'static str| -> Result<crate::gpu::KernelDispatch<'_>> {
             Ok(ctx
@@ -326,115 +322,74 @@ impl GlueTensors {
             .uniform("p", u(self.sm_u))
             .storage("x", b(io.post))
             .build([1, 1, 1])?;
-        let cps = glue("control_points")?
-            .storage("goal", b(self.goal))
-            .storage("x", b(io.x))
-            .storage("ctrl", b(decode.ctrl))
-            .build(flat_groups(nc * 8))?;
-        Ok([mark, local_goal, bev, softmax, cps])
+        Ok([mark, local_goal, bev, softmax])
     }
 }
 
-/// The decode stage's tensors and uniforms: control points, the refinement's basis (when on),
-/// samples, the critic's scores and pick.
-struct DecodeTensors {
+/// The decode stage on the kernel graph: the control points (`control_points` in
+/// navigator.wgsl, on the generator's `x`), the refinement when on, the B-spline and the critic,
+/// with the tensors read back.
+struct DecodeStage {
     ctrl: TensorId,
-    samples: TensorId,
-    bs_u: UniformId,
-    crit_grid_u: UniformId,
-    crit_u: UniformId,
-    /// The refinement's basis and uniform, when it is on.
-    refine: Option<(TensorId, UniformId)>,
-    scores: TensorId,
-    best: TensorId,
+    critic: CriticTensors,
+    ops: std::ops::Range<OpId>,
 }
 
-impl DecodeTensors {
-    fn declare(pb: &mut PoolBuilder, cfg: &NavigatorConfig) -> Self {
-        let nc = cfg.candidates;
-        let refining = cfg.refine_clearance > 0.0 && cfg.refine_iters > 0;
-        Self {
-            ctrl: pb.activation("nav.ctrl", nc as u64 * 8 * 8, 0, FOREVER),
-            samples: pb.activation("nav.samples", (nc * cfg.samples) as u64 * 8, 0, FOREVER),
-            bs_u: pb.uniform::<BsplineParams>("nav.bspline"),
-            crit_grid_u: pb.uniform::<GridParams>("nav.critic_grid"),
-            crit_u: pb.uniform::<CriticParams>("nav.critic"),
-            refine: refining.then(|| {
-                let basis = pb.input("nav.refine_basis", (cfg.samples * 8 * 4) as u64, FOREVER);
-                (basis, pb.uniform::<RefineParams>("nav.refine"))
-            }),
-            scores: pb.activation("nav.scores", nc as u64 * 4, 0, FOREVER),
-            best: pb.activation("nav.best", 4, 0, FOREVER),
-        }
-    }
-
-    /// The critic's uniforms and the refinement's (with its basis).
-    fn write_uniforms(
-        &self,
-        ctx: &GpuContext,
-        pool: &Pool,
+impl DecodeStage {
+    fn declare(
+        g: &mut Graph,
         cfg: &NavigatorConfig,
-        refine_basis: &[f32],
-    ) -> Result<()> {
-        let nc = cfg.candidates;
-        pool.write_uniform(ctx, self.crit_grid_u, &cfg.geometry.grid.params());
-        pool.write_uniform(
-            ctx,
-            self.crit_u,
-            &CriticParams::new(
-                nc,
-                cfg.samples,
-                1.0 / cfg.geometry.costmap.lambda_d,
-                cfg.critic_clearance,
-            )
-            .with_view_cost(cfg.critic_view_cost),
-        );
-        if let Some((basis, ru)) = self.refine {
-            let rp = RefineParams::new(nc, 8, cfg.samples, cfg.refine_iters, cfg.refine_clearance);
-            pool.write_uniform(ctx, ru, &rp);
-            pool.write(ctx, basis, refine_basis)?;
-        }
-        Ok(())
-    }
-
-    /// The decode stage: `cps` (the control points), the refinement when on, the B-spline and
-    /// the critic; with the critic's tensors (read back).
-    fn dispatches(
-        &self,
-        ctx: &GpuContext,
-        pool: &Pool,
+        glue: &GlueTensors,
+        x: TensorId,
         gt: &GeometryTensors,
-        cfg: &NavigatorConfig,
-        cps: Dispatch,
-    ) -> Result<(CriticTensors, Vec<Dispatch>)> {
+        refine_basis: &[f32],
+    ) -> Result<Self> {
         let nc = cfg.candidates;
-        let refine = match self.refine {
-            Some((basis, ru)) => {
-                let t = RefineTensors {
-                    basis,
-                    dist: gt.edt.dist,
-                    ctrl: self.ctrl,
-                };
-                Some(refine::dispatch(ctx, pool, self.crit_grid_u, ru, nc, &t)?)
-            }
-            None => None,
-        };
-        let bs = BsplineParams::new(nc, 8, cfg.samples);
-        let spline = bspline::dispatch(ctx, pool, self.bs_u, &bs, self.ctrl, self.samples)?;
-        let critic_t = CriticTensors {
-            samples: self.samples,
+        let first = OpId(g.op_count());
+        let ctrl = g.output("nav.ctrl", nc as u64 * 8 * 8)?;
+        let samples = g.output("nav.samples", (nc * cfg.samples) as u64 * 8)?;
+        let critic = CriticTensors {
+            samples,
             dist: gt.edt.dist,
             state: gt.edt.state,
-            scores: self.scores,
-            best: self.best,
+            scores: g.output("nav.scores", nc as u64 * 4)?,
+            best: g.output("nav.best", 4)?,
             cost: gt.cost,
         };
-        let crit = critic::dispatch(ctx, pool, self.crit_grid_u, self.crit_u, &critic_t)?;
-        let d = std::iter::once(cps)
-            .chain(refine)
-            .chain([spline, crit])
-            .collect();
-        Ok((critic_t, d))
+        let grid_u = g.uniform("nav.critic_grid", &cfg.geometry.grid.params());
+        let critic_params = CriticParams::new(
+            nc,
+            cfg.samples,
+            1.0 / cfg.geometry.costmap.lambda_d,
+            cfg.critic_clearance,
+        )
+        .with_view_cost(cfg.critic_view_cost);
+        let crit_u = g.uniform("nav.critic", &critic_params);
+        let bs = BsplineParams::new(nc, 8, cfg.samples);
+        let bs_u = g.uniform("nav.bspline", &bs);
+        g.op(&SHADER, "control_points")
+            .uniform("p", glue.nav_u)
+            .bind("goal", glue.goal)
+            .bind("x", x)
+            .bind("ctrl", ctrl)
+            .dispatch(flat_groups(nc * 8))?;
+        if cfg.refine_clearance > 0.0 && cfg.refine_iters > 0 {
+            let rp = RefineParams::new(nc, 8, cfg.samples, cfg.refine_iters, cfg.refine_clearance);
+            let t = RefineTensors {
+                basis: g.persistent("nav.refine_basis", refine_basis)?,
+                dist: gt.edt.dist,
+                ctrl,
+            };
+            let ru = g.uniform("nav.refine", &rp);
+            refine::declare(g, grid_u, ru, nc, &t)?;
+        }
+        bspline::declare(g, bs_u, &bs, ctrl, samples)?;
+        critic::declare(g, grid_u, crit_u, &critic)?;
+        Ok(Self {
+            ctrl,
+            critic,
+            ops: first..OpId(g.op_count()),
+        })
     }
 }
 
@@ -449,7 +404,7 @@ struct FrameDecl {
     post: TensorId,
     side_t: Option<SideTensors>,
     generator: Declared<crate::heads::gpu::GeneratorIo>,
-    decode: DecodeTensors,
+    decode: DecodeStage,
     timer_decl: Option<GpuTimerDecl>,
     /// The encoder's patch grid width.
     gw: usize,
@@ -521,11 +476,18 @@ impl FrameDecl {
             }),
         )?;
         // 7. Control points, (refinement,) B-spline, critic.
-        let decode = DecodeTensors::declare(pb, cfg);
+        let decode = DecodeStage::declare(
+            g,
+            cfg,
+            &glue,
+            generator.io.x,
+            geometry.tensors(),
+            spec.refine_basis,
+        )?;
         let timer_decl = if ctx.has_timestamps() {
             // The dispatch count is known only after binding (267 at the defaults); the timer
             // is declared for an upper bound and used only if the frame fits.
-            GpuTimerDecl::declare(ctx, pb, 1024)
+            GpuTimerDecl::declare(ctx, g.pool_builder(), 1024)
         } else {
             None
         };
@@ -564,6 +526,7 @@ impl GpuPipeline {
 
         // Bind.
         let geometry = decl.geometry.bind(&built);
+        let decode_d = built.ops(decode.ops.clone()).to_vec();
         let pool = built.pool;
         let enc = decl.enc.bind(&ctx, &pool)?;
         let rgb = enc
@@ -575,21 +538,18 @@ impl GpuPipeline {
         let pix: Vec<f32> = spec.patch_pixels.iter().flat_map(|p| [p.x, p.y]).collect();
         pool.write(&ctx, glue.patch_px, &pix)?;
         glue.write_uniforms(&ctx, &pool, cfg, heads, decl.gw);
-        decode.write_uniforms(&ctx, &pool, cfg, spec.refine_basis)?;
         let gt: &GeometryTensors = geometry.tensors();
         let io = GlueIo {
             logits: egress.io.logits,
             bev: navpred.io.input,
             post,
-            x: generator.io.x,
         };
-        let [mark, local_goal, bev, softmax, cps] =
-            glue.dispatches(&ctx, &pool, gt, &io, &decode, cells, nc)?;
+        let [mark, local_goal, bev, softmax] = glue.dispatches(&ctx, &pool, gt, &io, cells)?;
         let side_d = match &side_t {
             Some(t) => Some(sides::dispatch(&ctx, &pool, glue.grid_u, t)?),
             None => None,
         };
-        let (critic_t, decode_d) = decode.dispatches(&ctx, &pool, gt, cfg, cps)?;
+        let (critic_t, decode_d) = (decode.critic, decode_d);
 
         // Recording order: geometry (+ the contacts after the occupancy), encoder, egress
         // (+ local goal), navpred (+ BEV, softmax), generator (after the side posteriors),
