@@ -67,6 +67,10 @@ pub(crate) struct EvalArgs {
     /// Replanning rate of simulated time (Hz).
     #[arg(long, default_value_t = 2.0)]
     replan_hz: f32,
+    /// The path tracker's look-ahead (m) for every planner (default: the benchmark's pure
+    /// pursuit, 0.6 m; recorded in results.json).
+    #[arg(long)]
+    lookahead: Option<f32>,
     #[command(flatten)]
     opts: PlannerOpts,
     /// Run episodes one at a time (default: in parallel).
@@ -101,6 +105,7 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
         png,
         png_failures,
         replan_hz,
+        lookahead,
         opts,
         serial,
         noise,
@@ -110,12 +115,21 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
         live,
     } = a;
     let (suite, shard) = select_suite(&suite, episodes, &family, &scene, shard.as_deref())?;
-    let cfg = RunConfig {
+    let mut cfg = RunConfig {
         replan_hz,
         noise: noise.noise(),
         record_plans: png > 0 || png_failures > 0,
         ..Default::default()
     };
+    if let Some(l) = lookahead {
+        if !(l.is_finite() && l > 0.0) {
+            return Err(Error::config(
+                "--lookahead",
+                format!("{l}: a distance > 0 (m)"),
+            ));
+        }
+        cfg.tracker.lookahead = l;
+    }
     #[cfg(all(feature = "mcap", not(feature = "live")))]
     let live: Option<String> = None;
     #[cfg(feature = "mcap")]
