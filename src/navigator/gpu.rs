@@ -402,7 +402,8 @@ struct FrameDecl {
     glue: GlueTensors,
     navpred: Declared<NavPredIo>,
     post: TensorId,
-    side_t: Option<SideTensors>,
+    /// The side posteriors' tensors and op, when on.
+    side_t: Option<(SideTensors, OpId)>,
     generator: Declared<crate::heads::gpu::GeneratorIo>,
     decode: DecodeStage,
     timer_decl: Option<GpuTimerDecl>,
@@ -456,20 +457,27 @@ impl FrameDecl {
             .last()
             .ok_or_else(|| Error::config("heads", "np_steps is 0"))?;
         // 6. Generator on (P_K, [g_t, v]).
-        // Side-conditioned candidates (when on): P's halves, from the `side_posterior` kernel.
-        let side_t = (cfg.side_candidates > 0).then(|| SideTensors {
-            post,
-            goal: glue.goal,
-            left: pb.activation("nav.post_left", cells as u64 * 4, 0, FOREVER),
-            right: pb.activation("nav.post_right", cells as u64 * 4, 0, FOREVER),
-        });
+        // Side-conditioned candidates (when on): P's halves, from the `side_posterior` op on the
+        // graph; outputs, since the generator (still declared by hand) reads them.
+        let side_t = if cfg.side_candidates > 0 {
+            let t = SideTensors {
+                post,
+                goal: glue.goal,
+                left: g.output("nav.post_left", cells as u64 * 4)?,
+                right: g.output("nav.post_right", cells as u64 * 4)?,
+            };
+            Some((t, sides::declare(g, glue.grid_u, &t)?))
+        } else {
+            None
+        };
+        let pb = g.pool_builder();
         let generator = GeneratorGpu::declare(
             pb,
             heads,
             spec.schedule,
             nc,
             Some((post, glue.goal_vel)),
-            side_t.map(|t| SidePosteriors {
+            side_t.map(|(t, _)| SidePosteriors {
                 left: t.left,
                 right: t.right,
                 per_side: cfg.side_candidates,
@@ -545,10 +553,7 @@ impl GpuPipeline {
             post,
         };
         let [mark, local_goal, bev, softmax] = glue.dispatches(&ctx, &pool, gt, &io, cells)?;
-        let side_d = match &side_t {
-            Some(t) => Some(sides::dispatch(&ctx, &pool, glue.grid_u, t)?),
-            None => None,
-        };
+        let side_d = side_t.map(|(_, op)| built.dispatches[op.0].clone());
         let (critic_t, decode_d) = (decode.critic, decode_d);
 
         // Recording order: geometry (+ the contacts after the occupancy), encoder, egress

@@ -11,8 +11,7 @@
 use crate::error::{Error, Result};
 use crate::geometry::grid::{GridParams, GridSpec};
 use crate::gpu::{
-    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId,
-    pool::FOREVER, submit_and_read,
+    Built, COMMON_WGSL, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId, UniformId,
 };
 use glam::Vec2;
 
@@ -100,29 +99,23 @@ pub struct SideTensors {
     pub right: TensorId,
 }
 
-/// The side kernel's dispatch (one workgroup: the masses are a reduction).
-pub fn dispatch(
-    ctx: &GpuContext,
-    pool: &Pool,
-    grid: UniformId,
-    t: &SideTensors,
-) -> Result<Dispatch> {
-    ctx.kernel(&SHADER, "side_posterior")?
-        .dispatch(ctx)
-        .uniform("grid", pool.uniform_binding(grid))
-        .storage("post", pool.binding(t.post))
-        .storage("goal", pool.binding(t.goal))
-        .storage("left", pool.binding(t.left))
-        .storage("right", pool.binding(t.right))
-        .build([1, 1, 1])
+/// The side-posterior op: `post` and `goal` into `left` and `right` (one workgroup: the masses
+/// are a reduction).
+pub fn declare(g: &mut Graph, grid: UniformId, t: &SideTensors) -> Result<OpId> {
+    g.op(&SHADER, "side_posterior")
+        .uniform("grid", grid)
+        .bind("post", t.post)
+        .bind("goal", t.goal)
+        .bind("left", t.left)
+        .bind("right", t.right)
+        .dispatch([1, 1, 1])
 }
 
 /// Standalone GPU side kernel with its own pool (tests).
 pub struct SidesGpu {
-    pool: Pool,
+    graph: Built,
     grid: GridSpec,
     tensors: SideTensors,
-    dispatch: Dispatch,
 }
 
 impl SidesGpu {
@@ -130,23 +123,20 @@ impl SidesGpu {
     pub fn new(ctx: &GpuContext, grid: &GridSpec) -> Result<Self> {
         grid.validate()?;
         let bytes = grid.cells() as u64 * 4;
-        let mut pb = PoolBuilder::new();
+        let mut g = Graph::new();
         let tensors = SideTensors {
-            post: pb.input("sides.post", bytes, FOREVER),
-            goal: pb.input("sides.goal", 16, FOREVER),
-            left: pb.activation("sides.left", bytes, 0, FOREVER),
-            right: pb.activation("sides.right", bytes, 0, FOREVER),
+            post: g.input("sides.post", bytes)?,
+            goal: g.input("sides.goal", 16)?,
+            left: g.output("sides.left", bytes)?,
+            right: g.output("sides.right", bytes)?,
         };
-        let ugrid = pb.uniform::<GridParams>("grid");
-        pb.readback(2 * bytes.div_ceil(256) * 256);
-        let pool = pb.build(ctx)?;
-        pool.write_uniform(ctx, ugrid, &grid.params());
-        let dispatch = dispatch(ctx, &pool, ugrid, &tensors)?;
+        let ugrid = g.uniform("grid", &grid.params());
+        declare(&mut g, ugrid, &tensors)?;
+        g.read_back(&[tensors.left, tensors.right]);
         Ok(Self {
-            pool,
+            graph: g.build(ctx)?,
             grid: *grid,
             tensors,
-            dispatch,
         })
     }
 
@@ -161,16 +151,12 @@ impl SidesGpu {
             });
         }
         let t = &self.tensors;
-        self.pool.write(ctx, t.post, post)?;
-        self.pool.write(ctx, t.goal, &[gt.x, gt.y, 0.0, 0.0])?;
-        let r = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[t.left, t.right],
-        )?;
+        let goal = [gt.x, gt.y, 0.0, 0.0];
+        let inputs = [
+            (t.post, bytemuck::cast_slice(post)),
+            (t.goal, bytemuck::cast_slice(&goal)),
+        ];
+        let r = self.graph.run(ctx, &inputs, |_| {}, &[t.left, t.right])?;
         Ok([r.get(t.left)?, r.get(t.right)?])
     }
 
@@ -181,7 +167,7 @@ impl SidesGpu {
 
     /// The pool.
     pub fn pool(&self) -> &Pool {
-        &self.pool
+        &self.graph.pool
     }
 }
 
