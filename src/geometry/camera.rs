@@ -9,10 +9,7 @@ use glam::{Mat3, Vec2, Vec3};
 
 use crate::error::{Error, Result};
 use crate::geometry::grid::GridSpec;
-use crate::gpu::{
-    Dispatch, GpuContext, GpuStruct, Pool, PoolBuilder, Shader, TensorId, UniformId, flat_groups,
-    pool::FOREVER, submit_and_read,
-};
+use crate::gpu::{Built, GpuContext, GpuStruct, Graph, Shader, TensorId, UniformId, flat_groups};
 
 /// Pinhole intrinsics in pixels of the raw image.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -353,15 +350,14 @@ pub const SHADER: Shader = Shader {
     f16: false,
 };
 
-/// GPU ray ∩ ground for a batch of pixels: pool tensors and the recorded dispatch.
+/// GPU ray ∩ ground for a batch of pixels: a one-op graph.
 pub struct RayGroundGpu {
-    pool: Pool,
+    graph: Built,
     pixels: TensorId,
     out: TensorId,
     params: UniformId,
     capacity: u32,
     max_range: f32,
-    dispatch: Dispatch,
 }
 
 impl RayGroundGpu {
@@ -379,33 +375,28 @@ impl RayGroundGpu {
             return Err(Error::config("ground max_range", "must be finite and > 0"));
         }
         let capacity = capacity.max(1);
-        let mut pb = PoolBuilder::new();
-        let pixels = pb.activation("ground.pixels", capacity as u64 * 8, 0, FOREVER);
-        let out = pb.activation("ground.out", capacity as u64 * 16, 0, FOREVER);
-        let ucam = pb.uniform::<CameraParams>("camera");
-        let ugrid = pb.uniform::<crate::geometry::grid::GridParams>("grid");
-        let params = pb.uniform::<GroundParams>("ground");
-        pb.readback(capacity as u64 * 16);
-        let pool = pb.build(ctx)?;
-        pool.write_uniform(ctx, ucam, &cam.params());
-        pool.write_uniform(ctx, ugrid, &grid.params());
-        let dispatch = ctx
-            .kernel(&SHADER, "ray_ground")?
-            .dispatch(ctx)
-            .uniform("cam", pool.uniform_binding(ucam))
-            .uniform("grid", pool.uniform_binding(ugrid))
-            .uniform("cfg", pool.uniform_binding(params))
-            .storage("pixels", pool.binding(pixels))
-            .storage("out", pool.binding(out))
-            .build(flat_groups(capacity))?;
+        let mut g = Graph::new();
+        let pixels = g.input("ground.pixels", capacity as u64 * 8)?;
+        let out = g.output("ground.out", capacity as u64 * 16)?;
+        let ucam = g.uniform("camera", &cam.params());
+        let ugrid = g.uniform("grid", &grid.params());
+        // Rewritten by every run with its point count.
+        let params = g.uniform("ground", &GroundParams::from_fields(capacity, max_range));
+        g.op(&SHADER, "ray_ground")
+            .uniform("cam", ucam)
+            .uniform("grid", ugrid)
+            .uniform("cfg", params)
+            .bind("pixels", pixels)
+            .bind("out", out)
+            .dispatch(flat_groups(capacity))?;
+        g.read_back(&[out]);
         Ok(Self {
-            pool,
+            graph: g.build(ctx)?,
             pixels,
             out,
             params,
             capacity,
             max_range,
-            dispatch,
         })
     }
 
@@ -423,26 +414,12 @@ impl RayGroundGpu {
             });
         }
         let n = pixels.len() as u32;
-        self.pool.write_uniform(
-            ctx,
-            self.params,
-            &GroundParams {
-                n_points: n,
-                max_range: self.max_range,
-                ..Default::default()
-            },
-        );
-        self.pool.write(ctx, self.pixels, pixels)?;
-        self.dispatch.workgroups = flat_groups(n);
-        let out = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            std::slice::from_ref(&self.dispatch),
-            None,
-            &[self.out],
-        )?;
-        let v: &[[f32; 4]] = bytemuck::cast_slice(&out.outputs[0]);
+        let params = GroundParams::from_fields(n, self.max_range);
+        self.graph.pool.write_uniform(ctx, self.params, &params);
+        self.graph.dispatches[0].workgroups = flat_groups(n);
+        let input = [(self.pixels, bytemuck::cast_slice(pixels))];
+        let out = self.graph.run(ctx, &input, |_| {}, &[self.out])?;
+        let v: Vec<[f32; 4]> = out.get(self.out)?;
         Ok(v[..n as usize]
             .iter()
             .map(|q| (Vec2::new(q[0], q[1]), GroundFlags(q[2] as u32)))
