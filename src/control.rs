@@ -104,7 +104,10 @@ impl Command {
 /// Pure-pursuit tracking of an odometry-frame polyline.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PurePursuit {
-    /// Look-ahead distance (m).
+    /// Look-ahead distance (m). 0.45 by default: pure pursuit cuts a curve's inside by more the
+    /// further it looks, and plans pass obstacles with a few centimetres over the robot's radius
+    /// (at 0.6 m, 15 of the 20 contacts of 120 val episodes came with the plan itself clear of
+    /// the obstacle; BENCHMARKS.md, "The tracker").
     pub lookahead: f32,
     /// Heading error (rad) above which the robot turns in place.
     pub turn_in_place: f32,
@@ -115,7 +118,7 @@ pub struct PurePursuit {
 impl Default for PurePursuit {
     fn default() -> Self {
         Self {
-            lookahead: 0.6,
+            lookahead: 0.45,
             turn_in_place: 0.9,
             stop_gain: 0.8,
         }

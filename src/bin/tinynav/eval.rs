@@ -67,8 +67,8 @@ pub(crate) struct EvalArgs {
     /// Replanning rate of simulated time (Hz).
     #[arg(long, default_value_t = 2.0)]
     replan_hz: f32,
-    /// The path tracker's look-ahead (m) for every planner (default: the benchmark's pure
-    /// pursuit, 0.6 m; recorded in results.json).
+    /// The path tracker's look-ahead (m) for every planner (default: `control::PurePursuit`'s,
+    /// 0.45 m; recorded in results.json).
     #[arg(long)]
     lookahead: Option<f32>,
     #[command(flatten)]

@@ -97,7 +97,7 @@ impl NoiseArgs {
 #[derive(Subcommand)]
 enum Cmd {
     /// Run a benchmark suite with one planner.
-    Eval(eval::EvalArgs),
+    Eval(Box<eval::EvalArgs>),
     /// Merge the output folders of `eval --shard K/N` runs into one (refuses mismatched,
     /// overlapping or missing shards).
     Merge(merge::MergeArgs),
@@ -470,7 +470,7 @@ fn png_scale(scene: &Scene) -> f32 {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
-        Cmd::Eval(args) => eval::eval(args)?,
+        Cmd::Eval(args) => eval::eval(*args)?,
         Cmd::Chart(args) => scene::chart(args)?,
         Cmd::Dataset(args) => data::dataset(args)?,
         Cmd::Train(args) => data::train(args)?,

@@ -428,7 +428,12 @@ fn make_frame(
     f: usize,
 ) -> Result<Sample> {
     let spec = RobotSpec::default();
-    let tracker = PurePursuit::default();
+    // The tracker the dataset's frames were drawn with (the default before 2026-12-21): another
+    // look-ahead would make another dataset under the same FORMAT.
+    let tracker = PurePursuit {
+        lookahead: 0.6,
+        ..PurePursuit::default()
+    };
     let mut rng = Rng::new(cfg.seed ^ (f as u64).wrapping_mul(0xD134_2543_DE82_EF95));
     if sd.episodes.is_empty() {
         return Err(Error::config(
