@@ -7,37 +7,22 @@
 use std::hint::black_box;
 use std::io::Cursor;
 
+#[path = "../tests/common/demo_plan.rs"]
+mod demo_plan;
+
 use criterion::{Criterion, criterion_group, criterion_main};
-use glam::Vec2;
-use tinynav::encoder::EncoderConfig;
-use tinynav::encoder::weights::EncoderWeights;
-use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
-use tinynav::heads::HeadsWeights;
-use tinynav::navigator::{Navigator, NavigatorConfig, Pose2};
+use demo_plan::{DemoPlan, demo_plan};
+use tinynav::navigator::Pose2;
 use tinynav::robot::record::{RecordStep, Recorder};
 
 fn bench(c: &mut Criterion) {
-    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let heads = HeadsWeights::load(
-        format!("{root}/weights/heads.safetensors"),
-        format!("{root}/weights/heads.json"),
-    )
-    .unwrap();
-    let cfg = NavigatorConfig {
-        plan_detail: true,
-        ..Default::default()
-    };
-    let cam = cfg.geometry.camera;
-    let (rgb, depth) = (
-        render_rgb(&cam, &demo_scene()),
-        render_depth(&cam, &demo_scene()),
-    );
-    let mut nav = Navigator::new_cpu(enc, heads, cfg).unwrap();
-    let plan = nav
-        .plan(&rgb, &depth, Vec2::new(4.0, 0.0), [0.0, 0.0])
-        .unwrap();
-    let grid = nav.config().geometry.grid;
+    let DemoPlan {
+        camera: cam,
+        grid,
+        rgb,
+        depth,
+        plan,
+    } = demo_plan();
     let step = |k: u64| RecordStep {
         time_ns: k * 500_000_000,
         camera: &cam,

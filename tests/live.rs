@@ -11,13 +11,12 @@ use std::time::Duration;
 use base64::Engine as _;
 use foxglove::Decode as _;
 use foxglove::messages as fox;
-use glam::Vec2;
+#[path = "common/demo_plan.rs"]
+mod demo_plan;
+
+use demo_plan::{DemoPlan, demo_plan};
 use serde_json::Value;
-use tinynav::encoder::EncoderConfig;
-use tinynav::encoder::weights::EncoderWeights;
-use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
-use tinynav::heads::HeadsWeights;
-use tinynav::navigator::{Navigator, NavigatorConfig, Pose2};
+use tinynav::navigator::Pose2;
 use tinynav::robot::record::{RecordStep, Recorder, TOPICS};
 
 struct Client {
@@ -170,27 +169,13 @@ fn a_client_on_loopback_sees_the_channels_and_receives_the_steps() {
     client.send(0x1, msg.as_bytes());
 
     // A real step: the CPU navigator's plan on a synthetic frame (stand-in encoder, shipped heads).
-    let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let heads = HeadsWeights::load(
-        format!("{root}/weights/heads.safetensors"),
-        format!("{root}/weights/heads.json"),
-    )
-    .unwrap();
-    let cfg = NavigatorConfig {
-        plan_detail: true,
-        ..Default::default()
-    };
-    let cam = cfg.geometry.camera;
-    let (rgb, depth) = (
-        render_rgb(&cam, &demo_scene()),
-        render_depth(&cam, &demo_scene()),
-    );
-    let mut nav = Navigator::new_cpu(enc, heads, cfg).unwrap();
-    let plan = nav
-        .plan(&rgb, &depth, Vec2::new(4.0, 0.0), [0.0, 0.0])
-        .unwrap();
-    let grid = nav.config().geometry.grid;
+    let DemoPlan {
+        camera: cam,
+        grid,
+        rgb,
+        depth,
+        plan,
+    } = demo_plan();
     // The subscription reaches the server asynchronously: publish until the messages come.
     let step = |k: u64| RecordStep {
         time_ns: 1_000_000_000 + k,
