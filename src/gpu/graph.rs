@@ -5,8 +5,8 @@
 //!
 //! ```text
 //! let mut g = Graph::new();
-//! let src = g.input("median.src", bytes);          // the host writes it before each frame
-//! let dst = g.output("median.dst", bytes);         // read back: alive to the end of the frame
+//! let src = g.input("median.src", bytes)?;         // the host writes it before each frame
+//! let dst = g.output("median.dst", bytes)?;        // read back: alive to the end of the frame
 //! let cam = g.uniform("median.camera", &params);   // written once, at build
 //! g.op(&SHADER, "depth_median3")
 //!     .uniform("cam", cam).bind("src_bits", src).bind("dst", dst)
@@ -20,7 +20,8 @@
 //! host does not write (an input or a persistent table) — "reads" as the kernel's code does,
 //! since every pool binding is declared `read_write`. Stages not yet on the graph declare on
 //! [`Graph::pool_builder`] with lifetimes by hand; their steps and the ops' share one counter, so
-//! both can sit in one pool.
+//! both can sit in one pool. The graph sees only its ops' uses: a graph tensor that such a stage
+//! reads must be an `output` (or kept with [`Graph::keep`]).
 
 use std::collections::HashMap;
 
