@@ -518,10 +518,7 @@ impl Pool {
 
     /// Writes a uniform value (queued; takes effect for the next submission).
     pub fn write_uniform<T: bytemuck::Pod>(&self, ctx: &GpuContext, id: UniformId, value: &T) {
-        let (_, off, bytes) = &self.uniform_slots[id.0 as usize];
-        debug_assert_eq!(*bytes as usize, std::mem::size_of::<T>());
-        ctx.queue
-            .write_buffer(&self.uniform, *off, bytemuck::bytes_of(value));
+        self.write_uniform_bytes(ctx, id, bytemuck::bytes_of(value));
     }
 
     /// Writes a uniform slot's bytes (the kernel graph keeps its uniforms' values as bytes).

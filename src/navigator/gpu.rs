@@ -554,7 +554,6 @@ impl GpuPipeline {
         };
         let [mark, local_goal, bev, softmax] = glue.dispatches(&ctx, &pool, gt, &io, cells)?;
         let side_d = side_t.map(|(_, op)| built.dispatches[op.0].clone());
-        let (critic_t, decode_d) = (decode.critic, decode_d);
 
         // Recording order: geometry (+ the contacts after the occupancy), encoder, egress
         // (+ local goal), navpred (+ BEV, softmax), generator (after the side posteriors),
@@ -588,7 +587,7 @@ impl GpuPipeline {
             memory: glue.memory,
             goal: glue.goal,
             ctrl: decode.ctrl,
-            critic: critic_t,
+            critic: decode.critic,
             dispatches: d,
             stage_ranges: [enc_r, eg_r, geo_r, np_r, gen_r, cr_r],
             timer,

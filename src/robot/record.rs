@@ -144,48 +144,31 @@ impl Channels {
         }
     }
 
-    /// Which channels some sink listens to (a live view without a subscriber does not).
-    fn wanted(&self) -> Wanted {
-        Wanted {
-            rgb: self.rgb.has_sinks(),
-            depth: self.depth.has_sinks(),
-            occupancy: self.occupancy.has_sinks(),
-            costmap: self.costmap.has_sinks(),
-            plan: self.plan.has_sinks(),
-            tf: self.tf.has_sinks(),
-            info: self.info.has_sinks(),
-        }
-    }
-
-    fn log(&self, m: &StepMessages, time_ns: u64) {
-        let meta = PartialMetadata {
-            log_time: Some(time_ns),
-        };
-        fn put<T: Encode>(ch: &Channel<T>, m: &Option<T>, meta: PartialMetadata) {
-            if let Some(m) = m {
-                ch.log_with_meta(m, meta);
+    /// Logs one step whose sizes [`check_step`] passed. A message is built only for a channel
+    /// some sink listens to (a live view's topic no client subscribed to is not); the one that
+    /// can fail, the JPEG, is built first, so a failure logs nothing.
+    fn log(&self, s: &RecordStep<'_>, d: &PlanDetail) -> Result<()> {
+        fn put<T: Encode>(ch: &Channel<T>, meta: PartialMetadata, build: impl FnOnce() -> T) {
+            if ch.has_sinks() {
+                ch.log_with_meta(&build(), meta);
             }
         }
-        put(&self.rgb, &m.rgb, meta);
-        put(&self.depth, &m.depth, meta);
-        put(&self.occupancy, &m.occupancy, meta);
-        put(&self.costmap, &m.costmap, meta);
-        put(&self.plan, &m.plan, meta);
-        put(&self.tf, &m.tf, meta);
-        put(&self.info, &m.info, meta);
+        let meta = PartialMetadata {
+            log_time: Some(s.time_ns),
+        };
+        let rgb = self.rgb.has_sinks().then(|| rgb_message(s)).transpose()?;
+        if let Some(m) = rgb {
+            self.rgb.log_with_meta(&m, meta);
+        }
+        let grid = |field| grid_message(s.grid, d, s.time_ns, field);
+        put(&self.depth, meta, || depth_message(s));
+        put(&self.occupancy, meta, || grid(GridField::Occupancy));
+        put(&self.costmap, meta, || grid(GridField::Cost));
+        put(&self.plan, meta, || plan_scene(s, d));
+        put(&self.tf, meta, || transforms(s));
+        put(&self.info, meta, || plan_info(s));
+        Ok(())
     }
-}
-
-/// The channels a step's messages are built for.
-#[derive(Clone, Copy, Debug)]
-struct Wanted {
-    rgb: bool,
-    depth: bool,
-    occupancy: bool,
-    costmap: bool,
-    plan: bool,
-    tf: bool,
-    info: bool,
 }
 
 /// A run's recording: [`Recorder::record`] logs each step to the [`TOPICS`] channels, which reach
@@ -282,17 +265,11 @@ impl<W: Write + Seek + Send + 'static> Recorder<W> {
         self.live.as_ref()
     }
 
-    /// Whether an MCAP file is being written.
-    pub fn writes_file(&self) -> bool {
-        self.file.is_some()
-    }
-
-    /// Records one step: the image and grid sizes are checked against the camera and grid and
-    /// every message a sink listens to is built before any is logged, so a wrong step writes
-    /// nothing.
+    /// Records one step: the image and grid sizes are checked against the camera and grid
+    /// before anything is logged, so a wrong step writes nothing.
     pub fn record(&mut self, s: &RecordStep<'_>) -> Result<()> {
-        let m = step_messages(s, self.channels.wanted())?;
-        self.channels.log(&m, s.time_ns);
+        let d = check_step(s)?;
+        self.channels.log(s, d)?;
         self.steps += 1;
         Ok(())
     }
@@ -319,20 +296,8 @@ impl<W: Write + Seek + Send + 'static> Recorder<W> {
     }
 }
 
-/// One step's messages (those wanted), built before any is logged.
-struct StepMessages {
-    rgb: Option<CompressedImage>,
-    depth: Option<RawImage>,
-    occupancy: Option<Grid>,
-    costmap: Option<Grid>,
-    plan: Option<SceneUpdate>,
-    tf: Option<FrameTransforms>,
-    info: Option<PlanInfo>,
-}
-
-/// One step's wanted messages (checks the image and grid sizes against the camera and grid,
-/// wanted or not).
-fn step_messages(s: &RecordStep<'_>, want: Wanted) -> Result<StepMessages> {
+/// The step's image and grid sizes checked against its camera and grid; its plan's detail.
+fn check_step<'a>(s: &RecordStep<'a>) -> Result<&'a PlanDetail> {
     let (w, h) = (s.camera.intrinsics.width, s.camera.intrinsics.height);
     let px = w as usize * h as usize;
     let cells = s.grid.cells();
@@ -351,16 +316,7 @@ fn step_messages(s: &RecordStep<'_>, want: Wanted) -> Result<StepMessages> {
             got: format!("occupancy {}, costmap {}", d.occupancy.len(), d.cost.len()),
         });
     }
-    let grid = |field: GridField| grid_message(s.grid, d, s.time_ns, field);
-    Ok(StepMessages {
-        rgb: want.rgb.then(|| rgb_message(s)).transpose()?,
-        depth: want.depth.then(|| depth_message(s)),
-        occupancy: want.occupancy.then(|| grid(GridField::Occupancy)),
-        costmap: want.costmap.then(|| grid(GridField::Cost)),
-        plan: want.plan.then(|| plan_scene(s, d)),
-        tf: want.tf.then(|| transforms(s)),
-        info: want.info.then(|| plan_info(s)),
-    })
+    Ok(d)
 }
 
 /// A log time as a Foxglove timestamp (seconds saturate past 2106).
