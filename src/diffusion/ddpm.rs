@@ -256,13 +256,12 @@ pub enum NoiseSource {
 /// model): initial noise, then each step with a given x0 prediction, in one submission. (In the
 /// navigator the generator network writes the x0 prediction between the steps.)
 pub struct DdpmGpu {
-    pool: crate::gpu::Pool,
+    built: crate::gpu::Built,
     x: crate::gpu::TensorId,
     x0: Vec<crate::gpu::TensorId>,
     /// Per-step ε tensors ([`NoiseSource::Injected`] only).
     eps: Vec<crate::gpu::TensorId>,
     noise: NoiseSource,
-    dispatches: Vec<crate::gpu::Dispatch>,
     n: u32,
 }
 
@@ -286,7 +285,6 @@ impl DdpmGpu {
         dim: u32,
         noise: NoiseSource,
     ) -> Result<Self> {
-        use crate::gpu::{PoolBuilder, pool::FOREVER};
         let n = streams
             .checked_mul(dim)
             .filter(|&n| n > 0 && n <= 1 << 28)
@@ -298,61 +296,52 @@ impl DdpmGpu {
             })?;
         let k = schedule.steps.len();
         let bytes = n as u64 * 4;
-        let mut pb = PoolBuilder::new();
-        let x = pb.activation("ddpm.x", bytes, 0, FOREVER);
-        let x0: Vec<_> = (0..k)
-            .map(|i| pb.activation(format!("ddpm.x0.{i}"), bytes, 0, FOREVER))
-            .collect();
         let injected = noise == NoiseSource::Injected;
-        let eps: Vec<_> = (0..if injected { k } else { 0 })
-            .map(|i| pb.activation(format!("ddpm.eps.{i}"), bytes, 0, FOREVER))
-            .collect();
-        let uinit = pb.uniform::<DdpmStepParams>("ddpm.init");
-        let usteps: Vec<_> = (0..k)
-            .map(|_| pb.uniform::<DdpmStepParams>("ddpm.step"))
-            .collect();
-        pb.readback(bytes + 256);
-        let pool = pb.build(ctx)?;
         let seed = match noise {
             NoiseSource::Philox { seed } => seed,
             NoiseSource::Injected => 0,
         };
-        let mut dispatches = Vec::with_capacity(k + 1);
+        let mut g = crate::gpu::Graph::new();
+        // `x` is host-written (x_T, or the poison the initial noise overwrites) and read back.
+        let x = g.input("ddpm.x", bytes)?;
+        g.keep(x);
+        let x0 = (0..k)
+            .map(|i| g.input(&format!("ddpm.x0.{i}"), bytes))
+            .collect::<Result<Vec<_>>>()?;
+        let eps = (0..if injected { k } else { 0 })
+            .map(|i| g.input(&format!("ddpm.eps.{i}"), bytes))
+            .collect::<Result<Vec<_>>>()?;
         if !injected {
-            pool.write_uniform(ctx, uinit, &schedule.params(None, n, dim, seed));
-            dispatches.push(
-                ctx.kernel(&SHADER, "ddpm_init")?
-                    .dispatch(ctx)
-                    .uniform("p", pool.uniform_binding(uinit))
-                    .storage("x", pool.binding(x))
-                    .build(crate::gpu::flat_groups(n))?,
-            );
+            let u = g.uniform("ddpm.init", &schedule.params(None, n, dim, seed));
+            g.op(&SHADER, "ddpm_init")
+                .uniform("p", u)
+                .bind("x", x)
+                .dispatch(crate::gpu::flat_groups(n))?;
         }
         let entry = if injected {
             "ddpm_step_injected"
         } else {
             "ddpm_step"
         };
-        let step = ctx.kernel(&SHADER, entry)?;
-        for (i, u) in usteps.iter().enumerate() {
-            pool.write_uniform(ctx, *u, &schedule.params(Some(i), n, dim, seed));
-            let mut d = step
-                .dispatch(ctx)
-                .uniform("p", pool.uniform_binding(*u))
-                .storage("x", pool.binding(x))
-                .storage("x0", pool.binding(x0[i]));
+        for i in 0..k {
+            let u = g.uniform("ddpm.step", &schedule.params(Some(i), n, dim, seed));
+            let mut op = g
+                .op(&SHADER, entry)
+                .uniform("p", u)
+                .bind("x", x)
+                .bind("x0", x0[i]);
             if injected {
-                d = d.storage("eps", pool.binding(eps[i]));
+                op = op.bind("eps", eps[i]);
             }
-            dispatches.push(d.build(crate::gpu::flat_groups(n))?);
+            op.dispatch(crate::gpu::flat_groups(n))?;
         }
+        g.read_back(&[x]);
         Ok(Self {
-            pool,
+            built: g.build(ctx)?,
             x,
             x0,
             eps,
             noise,
-            dispatches,
             n,
         })
     }
@@ -437,10 +426,11 @@ impl DdpmGpu {
                 },
             ));
         }
+        let pool = &self.built.pool;
         for (t, v) in self.eps.iter().zip(eps) {
-            self.pool.write(ctx, *t, v)?;
+            pool.write(ctx, *t, v)?;
         }
-        self.pool.write(ctx, self.x, x_init)?;
+        pool.write(ctx, self.x, x_init)?;
         self.submit(ctx, x0_per_step, x0_per_step.len())
     }
 
@@ -450,17 +440,18 @@ impl DdpmGpu {
         x0_per_step: &[Vec<f32>],
         dispatches: usize,
     ) -> Result<Vec<f32>> {
+        let pool = &self.built.pool;
         for (t, v) in self.x0.iter().zip(x0_per_step) {
-            self.pool.write(ctx, *t, v)?;
+            pool.write(ctx, *t, v)?;
         }
         if self.noise != NoiseSource::Injected {
-            self.pool.fill_u32(ctx, self.x, 0xDEAD_BEEF)?;
+            pool.fill_u32(ctx, self.x, 0xDEAD_BEEF)?;
         }
         let out = crate::gpu::submit_and_read(
             ctx,
-            &self.pool,
+            pool,
             |_| {},
-            &self.dispatches[..dispatches],
+            &self.built.dispatches[..dispatches],
             None,
             &[self.x],
         )?;

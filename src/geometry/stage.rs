@@ -84,11 +84,27 @@ impl GeometryDecl {
     pub fn tensors(&self) -> &GeometryTensors {
         &self.tensors
     }
+
+    /// The stage's ops on the graph (with any the caller recorded between them).
+    pub fn ops(&self) -> std::ops::Range<OpId> {
+        self.ops.clone()
+    }
 }
 
 impl GeometryStage {
     /// Records the stage's ops (5, 6 with the depth filter) with their tensors and uniforms.
     pub fn declare(cfg: &GeometryConfig, g: &mut Graph) -> Result<GeometryDecl> {
+        Self::declare_with(cfg, g, |_, _| Ok(()))
+    }
+
+    /// [`Self::declare`], with `after_occupancy` recording ops of the caller's between the
+    /// occupancy passes and the EDT (the navigator marks its remembered contacts there); they
+    /// are the stage's dispatches too.
+    pub fn declare_with(
+        cfg: &GeometryConfig,
+        g: &mut Graph,
+        after_occupancy: impl FnOnce(&mut Graph, &GeometryTensors) -> Result<()>,
+    ) -> Result<GeometryDecl> {
         cfg.validate()?;
         let i = &cfg.camera.intrinsics;
         let cells = cfg.grid.cells() as u64;
@@ -124,6 +140,14 @@ impl GeometryStage {
             "geometry.bearing_ramp",
             &costmap::bearing_ramp_table(&cfg.grid, &cost_params),
         )?;
+        let tensors = GeometryTensors {
+            depth_in,
+            depth,
+            reach,
+            edt,
+            cost,
+            ramp,
+        };
         occupancy::declare(
             g,
             [cam_u, grid_u, occ_u],
@@ -131,18 +155,12 @@ impl GeometryStage {
             &grid,
             [depth, state, reach],
         )?;
+        after_occupancy(g, &tensors)?;
         edt::declare(g, grid_u, &cfg.grid, &edt)?;
         costmap::declare(g, [grid_u, cost_u], &cfg.grid, [edt.dist, ramp, cost])?;
         Ok(GeometryDecl {
             cfg: *cfg,
-            tensors: GeometryTensors {
-                depth_in,
-                depth,
-                reach,
-                edt,
-                cost,
-                ramp,
-            },
+            tensors,
             ops: first..OpId(g.op_count()),
         })
     }

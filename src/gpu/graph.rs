@@ -47,9 +47,39 @@ enum Role {
     Persistent,
 }
 
+/// What an op binds: a whole tensor, or a byte range of one ([`TensorId::view`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct View {
+    /// The tensor.
+    pub tensor: TensorId,
+    /// `(offset, bytes)` inside it; `None` for all of it.
+    pub range: Option<(u64, u64)>,
+}
+
+impl From<TensorId> for View {
+    fn from(tensor: TensorId) -> Self {
+        Self {
+            tensor,
+            range: None,
+        }
+    }
+}
+
+impl TensorId {
+    /// `bytes` bytes at `offset` inside this tensor, to bind on the graph (`offset` a multiple
+    /// of 256, checked when the graph is built). Lifetimes and read-before-write checks are kept
+    /// per tensor, not per range.
+    pub fn view(self, offset: u64, bytes: u64) -> View {
+        View {
+            tensor: self,
+            range: Some((offset, bytes)),
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 enum Arg {
-    Tensor(TensorId),
+    Tensor(View),
     Uniform(UniformId),
 }
 
@@ -207,7 +237,14 @@ impl Graph {
                     .label(op.label);
                 for &(name, arg) in &op.binds {
                     d = match arg {
-                        Arg::Tensor(t) => d.storage(name, pool.binding(t)),
+                        Arg::Tensor(View {
+                            tensor,
+                            range: None,
+                        }) => d.storage(name, pool.binding(tensor)),
+                        Arg::Tensor(View {
+                            tensor,
+                            range: Some((offset, bytes)),
+                        }) => d.storage(name, pool.binding_range(tensor, offset, bytes)?),
                         Arg::Uniform(u) => d.uniform(name, pool.uniform_binding(u)),
                     };
                 }
@@ -252,9 +289,9 @@ impl OpBuilder<'_> {
         self
     }
 
-    /// Binds a storage tensor to the WGSL variable `name`.
-    pub fn bind(mut self, name: &'static str, t: TensorId) -> Self {
-        self.decl.binds.push((name, Arg::Tensor(t)));
+    /// Binds a storage tensor, or a view of one, to the WGSL variable `name`.
+    pub fn bind(mut self, name: &'static str, t: impl Into<View>) -> Self {
+        self.decl.binds.push((name, Arg::Tensor(t.into())));
         self
     }
 
@@ -297,7 +334,9 @@ impl OpBuilder<'_> {
         // already (by an earlier op, or by the host: an input or a table).
         let writes = |name: &str| reflected.iter().any(|b| b.name == name && b.writes);
         for (name, arg) in &decl.binds {
-            let Arg::Tensor(t) = arg else { continue };
+            let Arg::Tensor(View { tensor: t, .. }) = arg else {
+                continue;
+            };
             let ours = graph.tensors.contains_key(t);
             if ours && !writes(name) && !graph.written.contains(t) {
                 let tn = graph.pb.name(*t).unwrap_or("?").to_string();
@@ -306,7 +345,9 @@ impl OpBuilder<'_> {
         }
         let step = graph.pb.step();
         for (name, arg) in &decl.binds {
-            let Arg::Tensor(t) = *arg else { continue };
+            let Arg::Tensor(View { tensor: t, .. }) = *arg else {
+                continue;
+            };
             graph.pb.touch(t, step);
             if let Some((_, used)) = graph.tensors.get_mut(&t) {
                 *used = true;
@@ -418,6 +459,26 @@ mod tests {
         assert_eq!(g.id("dist").unwrap(), dist);
         assert!(g.id("nope").is_err());
         assert!(g.tensor("sq", 4).is_err(), "names are unique");
+    }
+
+    /// A view binds a byte range of a tensor: the op's use widens the whole tensor's lifetime,
+    /// and a write through a view counts as a write of the tensor.
+    #[test]
+    fn views_widen_their_tensor() {
+        let (mut g, u) = graph();
+        let state = g.input("state", 1024).unwrap();
+        let col = g.tensor("col", 1024).unwrap();
+        g.op(&EDT, "edt_columns")
+            .uniform("grid", u)
+            .bind("state", state.view(256, 512))
+            .bind("g", col.view(0, 256))
+            .dispatch([1, 1, 1])
+            .unwrap();
+        assert_eq!(g.pb.lifetime(col), (0, 0));
+        assert!(g.written.contains(&col), "written through its view");
+        let v = col.view(256, 4);
+        assert_eq!((v.tensor, v.range), (col, Some((256, 4))));
+        assert_eq!(View::from(col).range, None);
     }
 
     /// Each op is checked against the WGSL when it is recorded.

@@ -288,40 +288,6 @@ pub fn record(
     Ok(())
 }
 
-/// Binding work of a declared stage, deferred until the shared pool exists: writes its weights
-/// and uniforms and creates its dispatches.
-pub type BindFn = Box<dyn FnOnce(&GpuContext, &Pool) -> Result<Vec<Dispatch>>>;
-
-/// A stage declared on a [`PoolBuilder`]: its input/output tensors `io` and the deferred binding.
-pub struct Declared<T> {
-    /// The stage's input and output tensors.
-    pub io: T,
-    bind: BindFn,
-}
-
-impl<T> Declared<T> {
-    /// Wraps a stage's tensors and its binding closure.
-    pub fn new(io: T, bind: BindFn) -> Self {
-        Self { io, bind }
-    }
-
-    /// Binds the stage to the built pool.
-    pub fn bind(self, ctx: &GpuContext, pool: &Pool) -> Result<Bound<T>> {
-        Ok(Bound {
-            dispatches: (self.bind)(ctx, pool)?,
-            io: self.io,
-        })
-    }
-}
-
-/// A stage bound to a pool: its tensors and dispatches in recording order.
-pub struct Bound<T> {
-    /// The stage's input and output tensors.
-    pub io: T,
-    /// Dispatches in recording order.
-    pub dispatches: Vec<Dispatch>,
-}
-
 /// Exact-GELU helpers (`erf_approx`, `gelu`) shared by the matmul, conv and heads shaders.
 pub const GELU_WGSL: &str = include_str!("../../shaders/gelu.wgsl");
 

@@ -7,11 +7,10 @@ pub mod pool;
 mod reflect;
 
 pub use context::{ContextOptions, GpuContext};
-pub use graph::{Built, Graph, OpBuilder, OpId};
+pub use graph::{Built, Graph, OpBuilder, OpId, View};
 pub use kernel::{
-    BindFn, Bound, COMMON_WGSL, Declared, Dispatch, FINITE_WGSL, GELU_WGSL, GpuStruct, GpuTimer,
-    GpuTimerDecl, Readout, Shader, dispatch_and_read, flat_groups, groups, record, submit_and_read,
-    time_dispatches,
+    COMMON_WGSL, Dispatch, FINITE_WGSL, GELU_WGSL, GpuStruct, GpuTimer, GpuTimerDecl, Readout,
+    Shader, dispatch_and_read, flat_groups, groups, record, submit_and_read, time_dispatches,
 };
 pub use pool::{FOREVER, MemoryReport, Pool, PoolBuilder, Region, TensorId, UniformId};
 pub use reflect::{BindingInfo, BindingKind, Kernel, KernelDispatch, entry_bindings};

@@ -25,8 +25,8 @@ use crate::geometry::grid::GridParams;
 use crate::geometry::refine::{self, RefineParams, RefineTensors};
 use crate::geometry::stage::{GeometryStage, GeometryTensors};
 use crate::gpu::{
-    COMMON_WGSL, Declared, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Graph, OpId,
-    Pool, PoolBuilder, Shader, TensorId, UniformId, flat_groups, pool::FOREVER, submit_and_read,
+    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, GpuTimer, GpuTimerDecl, Graph, OpId, Pool,
+    Shader, TensorId, UniformId, flat_groups, submit_and_read,
 };
 use crate::heads::HeadsWeights;
 use crate::heads::gpu::{EgressGpu, EgressIo, GeneratorGpu, NavPredIo, NavPredictorGpu};
@@ -136,6 +136,8 @@ pub(crate) struct GpuPipeline {
     contact_cap: usize,
     memory: TensorId,
     goal: TensorId,
+    /// `P_K` (the predictor's last output after the grid softmax).
+    post: TensorId,
     ctrl: TensorId,
     critic: CriticTensors,
     dispatches: Vec<Dispatch>,
@@ -157,19 +159,6 @@ pub(crate) struct PipelineSpec<'a> {
     pub refine_basis: &'a [f32],
 }
 
-/// The frame's stages' dispatches in recording order, one list, and each stage's index range.
-fn in_stage_order(
-    stages: [Vec<Dispatch>; STAGES],
-) -> (Vec<Dispatch>, [std::ops::Range<usize>; STAGES]) {
-    let mut d = Vec::new();
-    let ranges = stages.map(|items| {
-        let s = d.len();
-        d.extend(items);
-        s..d.len()
-    });
-    (d, ranges)
-}
-
 /// The read-back buffer's size: the frame's outputs, each 256-byte aligned.
 fn readback_bytes(cells: usize, nc: u32, samples: u32) -> u64 {
     let rb = |b: u64| b.div_ceil(256) * 256;
@@ -184,146 +173,124 @@ fn readback_bytes(cells: usize, nc: u32, samples: u32) -> u64 {
         + rb(2 * 8 * 1024)
 }
 
-/// `navigator.wgsl`'s own tensors and uniforms (the glue between the stages).
+/// `navigator.wgsl`'s own tensors and uniforms (the glue between the stages), on the graph.
 struct GlueTensors {
-    n_patches: u32,
-    patch_px: TensorId,
     goal: TensorId,
     goal_vel: TensorId,
     contact_cap: usize,
     contacts: TensorId,
     /// In: the remembered cells; out (after `mark_contacts`): the depth's own occupied cells.
     memory: TensorId,
+    patch_px: TensorId,
     nav_u: UniformId,
     frame_u: UniformId,
     cam_u: UniformId,
     grid_u: UniformId,
-    sm_u: UniformId,
-}
-
-/// The stages' tensors the glue kernels read or write.
-struct GlueIo {
-    logits: TensorId,
-    bev: TensorId,
-    post: TensorId,
 }
 
 impl GlueTensors {
+    /// The tensors, the patch rays' pixels, and the uniforms with their values (`nav.frame`'s
+    /// are written per frame).
     fn declare(
-        pb: &mut PoolBuilder,
-        cfg: &NavigatorConfig,
-        cells: usize,
-        n_patches: usize,
-    ) -> Self {
-        let contact_cap = cfg.collision_frames.max(1) as usize;
-        Self {
-            n_patches: n_patches as u32,
-            patch_px: pb.persistent("nav.patch_px", n_patches as u64 * 8),
-            goal: pb.activation("nav.goal", 16, 0, FOREVER),
-            goal_vel: pb.activation("nav.goal_vel", 16, 0, FOREVER),
-            contact_cap,
-            contacts: pb.input("nav.contacts", contact_cap as u64 * 8, FOREVER),
-            memory: pb.input("nav.memory", cells as u64 * 4, FOREVER),
-            nav_u: pb.uniform::<NavParams>("nav.params"),
-            frame_u: pb.uniform::<NavFrame>("nav.frame"),
-            cam_u: pb.uniform::<CameraParams>("nav.camera"),
-            grid_u: pb.uniform::<GridParams>("nav.grid"),
-            sm_u: pb.uniform::<SoftmaxParams>("nav.softmax"),
-        }
-    }
-
-    /// The fixed uniforms: sizes and constants, the camera, the grid, the grid softmax.
-    fn write_uniforms(
-        &self,
-        ctx: &GpuContext,
-        pool: &Pool,
-        cfg: &NavigatorConfig,
+        g: &mut Graph,
+        spec: &PipelineSpec<'_>,
         heads: &HeadsWeights,
         grid_w: usize,
-    ) {
+    ) -> Result<Self> {
+        let cfg = spec.cfg;
         let (cam, grid) = (cfg.geometry.camera, cfg.geometry.grid);
-        let cells = grid.cells() as u32;
-        pool.write_uniform(
-            ctx,
-            self.nav_u,
-            &NavParams {
-                n_patches: self.n_patches,
-                cells,
-                n_cand: cfg.candidates,
-                grid_w: grid_w as u32,
-                max_range: grid.x_max() - cam.position().x,
-                inv2s2: 1.0 / (2.0 * cfg.goal_sigma * cfg.goal_sigma),
-                residual_scale: heads.config.residual_scale,
-                contact_r2: cfg.collision_radius * cfg.collision_radius,
-                ..Default::default()
-            },
-        );
-        pool.write_uniform(ctx, self.cam_u, &cam.params());
-        pool.write_uniform(ctx, self.grid_u, &grid.params());
-        pool.write_uniform(
-            ctx,
-            self.sm_u,
-            &SoftmaxParams {
-                rows: 1,
-                len: cells,
-                stride: cells,
-                ..Default::default()
-            },
-        );
+        let cells = grid.cells();
+        let contact_cap = cfg.collision_frames.max(1) as usize;
+        let pix: Vec<f32> = spec.patch_pixels.iter().flat_map(|p| [p.x, p.y]).collect();
+        let nav = NavParams {
+            n_patches: spec.patch_pixels.len() as u32,
+            cells: cells as u32,
+            n_cand: cfg.candidates,
+            grid_w: grid_w as u32,
+            max_range: grid.x_max() - cam.position().x,
+            inv2s2: 1.0 / (2.0 * cfg.goal_sigma * cfg.goal_sigma),
+            residual_scale: heads.config.residual_scale,
+            contact_r2: cfg.collision_radius * cfg.collision_radius,
+            ..Default::default()
+        };
+        let memory = g.input("nav.memory", cells as u64 * 4)?;
+        g.keep(memory);
+        Ok(Self {
+            // Read back, and read by the generator (declared by hand): outputs.
+            goal: g.output("nav.goal", 16)?,
+            goal_vel: g.output("nav.goal_vel", 16)?,
+            contact_cap,
+            contacts: g.input("nav.contacts", contact_cap as u64 * 8)?,
+            memory,
+            patch_px: g.persistent("nav.patch_px", &pix)?,
+            nav_u: g.uniform("nav.params", &nav),
+            frame_u: g.uniform("nav.frame", &NavFrame::default()),
+            cam_u: g.uniform("nav.camera", &cam.params()),
+            grid_u: g.uniform("nav.grid", &grid.params()),
+        })
     }
 
-    /// The glue dispatches: `mark_contacts`, `local_goal`, `bev_input` and the grid softmax
-    /// (`control_points` is the decode stage's first op).
-    fn dispatches(
-        &self,
-        ctx: &GpuContext,
-        pool: &Pool,
-        gt: &GeometryTensors,
-        io: &GlueIo,
-        cells: usize,
-    ) -> Result<[Dispatch; 4]> {
-        // Every navigator.wgsl entry reads `p`; each call binds the rest by name.
-        let glue = |entry: &'static str| -> Result<crate::gpu::KernelDispatch<'_>> {
-            Ok(ctx
-                .kernel(&SHADER, entry)?
-                .dispatch(ctx)
-                .uniform("p", pool.uniform_binding(self.nav_u)))
-        };
-        let b = |id: TensorId| pool.binding(id);
-        let u = |id: UniformId| pool.uniform_binding(id);
-        let mark = glue("mark_contacts")?
-            .uniform("fr", u(self.frame_u))
-            .uniform("grid", u(self.grid_u))
-            .storage("state", b(gt.edt.state))
-            .storage("contacts", b(self.contacts))
-            .storage("memory", b(self.memory))
-            .build(flat_groups(cells as u32))?;
-        // One workgroup: the argmax is a workgroup reduction.
-        let local_goal = glue("local_goal")?
-            .uniform("fr", u(self.frame_u))
-            .uniform("cam", u(self.cam_u))
-            .uniform("grid", u(self.grid_u))
-            .storage("logits", b(io.logits))
-            .storage("patch_px", b(self.patch_px))
-            .storage("goal", b(self.goal))
-            .storage("goal_vel", b(self.goal_vel))
-            .storage("depth", b(gt.depth))
-            .build([1, 1, 1])?;
-        let bev = glue("bev_input")?
-            .uniform("grid", u(self.grid_u))
-            .storage("goal", b(self.goal))
-            .storage("state", b(gt.edt.state))
-            .storage("bev", b(io.bev))
-            .build(flat_groups(cells as u32))?;
-        let softmax = ctx
-            .kernel(&SM_SHADER, "softmax")?
-            .dispatch(ctx)
-            .label("grid_softmax")
-            .uniform("p", u(self.sm_u))
-            .storage("x", b(io.post))
-            .build([1, 1, 1])?;
-        Ok([mark, local_goal, bev, softmax])
+    /// `mark_contacts` (after the occupancy passes): the remembered contacts and cells into the
+    /// occupancy grid.
+    fn mark_contacts(&self, g: &mut Graph, gt: &GeometryTensors, cells: usize) -> Result<OpId> {
+        g.op(&SHADER, "mark_contacts")
+            .uniform("p", self.nav_u)
+            .uniform("fr", self.frame_u)
+            .uniform("grid", self.grid_u)
+            .bind("state", gt.edt.state)
+            .bind("contacts", self.contacts)
+            .bind("memory", self.memory)
+            .dispatch(flat_groups(cells as u32))
     }
+
+    /// `local_goal`: the egress arg-max's ray against the ground (or the depth) → `g_t`. One
+    /// workgroup: the arg-max is a workgroup reduction.
+    fn local_goal(&self, g: &mut Graph, logits: TensorId, depth: TensorId) -> Result<OpId> {
+        g.op(&SHADER, "local_goal")
+            .uniform("p", self.nav_u)
+            .uniform("fr", self.frame_u)
+            .uniform("cam", self.cam_u)
+            .uniform("grid", self.grid_u)
+            .bind("logits", logits)
+            .bind("patch_px", self.patch_px)
+            .bind("goal", self.goal)
+            .bind("goal_vel", self.goal_vel)
+            .bind("depth", depth)
+            .dispatch([1, 1, 1])
+    }
+
+    /// `bev_input`: occupancy and `g_t`'s heat-map into the predictor's input.
+    fn bev_input(
+        &self,
+        g: &mut Graph,
+        state: TensorId,
+        bev: TensorId,
+        cells: usize,
+    ) -> Result<OpId> {
+        g.op(&SHADER, "bev_input")
+            .uniform("p", self.nav_u)
+            .uniform("grid", self.grid_u)
+            .bind("goal", self.goal)
+            .bind("state", state)
+            .bind("bev", bev)
+            .dispatch(flat_groups(cells as u32))
+    }
+}
+
+/// The grid softmax on the predictor's last route logits, in place (`P_K`). One workgroup.
+fn grid_softmax(g: &mut Graph, post: TensorId, cells: usize) -> Result<OpId> {
+    let sm = SoftmaxParams {
+        rows: 1,
+        len: cells as u32,
+        stride: cells as u32,
+        ..Default::default()
+    };
+    let u = g.uniform("nav.softmax", &sm);
+    g.op(&SM_SHADER, "softmax")
+        .label("grid_softmax")
+        .uniform("p", u)
+        .bind("x", post)
+        .dispatch([1, 1, 1])
 }
 
 /// The decode stage on the kernel graph: the control points (`control_points` in
@@ -393,22 +360,22 @@ impl DecodeStage {
     }
 }
 
-/// Every stage of the frame declared on one pool builder, in recording order (the pool's
-/// lifetimes follow it), before the pool exists.
+/// Every stage of the frame recorded on one graph, in frame order (the pool's lifetimes and
+/// the dispatch list follow it).
 struct FrameDecl {
     geometry: crate::geometry::stage::GeometryDecl,
-    enc: crate::encoder::gpu::EncoderDecl,
-    egress: Declared<EgressIo>,
+    rgb: TensorId,
+    egress: EgressIo,
     glue: GlueTensors,
-    navpred: Declared<NavPredIo>,
+    navpred: NavPredIo,
     post: TensorId,
-    /// The side posteriors' tensors and op, when on.
-    side_t: Option<(SideTensors, OpId)>,
-    generator: Declared<crate::heads::gpu::GeneratorIo>,
+    generator: crate::heads::gpu::GeneratorIo,
     decode: DecodeStage,
+    /// Each stage's ops, in [`FrameOut::stage_ms`] order (encoder, egress + `local_goal`,
+    /// geometry + `mark_contacts`, `bev_input` + navpred + softmax, side posteriors +
+    /// generator, decode + critic).
+    stage_ops: [std::ops::Range<OpId>; STAGES],
     timer_decl: Option<GpuTimerDecl>,
-    /// The encoder's patch grid width.
-    gw: usize,
 }
 
 impl FrameDecl {
@@ -427,52 +394,55 @@ impl FrameDecl {
             cam.intrinsics.height as usize,
         );
         let cells = geo_cfg.grid.cells();
-        let n_patches = spec.patch_pixels.len();
         let nc = cfg.candidates;
-        // 1. Geometry (steps first: its clears happen at the start of the frame).
-        let geometry = GeometryStage::declare(geo_cfg, g)?;
-        // The stages after it still declare their tensors and steps by hand.
-        let pb = g.pool_builder();
-        // 2. Encoder on the raw RGB.
-        let enc = GpuEncoder::declare(ctx, pb, encoder, spec.size, Some((iw, ih)), spec.precision)?;
-        let (gh, gw) = enc.grid;
-        if gh * gw != n_patches {
+        let (gh, gw) = spec.size.grid(encoder.config.patch);
+        if gh * gw != spec.patch_pixels.len() {
             return Err(Error::config(
                 "navigator",
                 "patch rays do not match the encoder grid",
             ));
         }
-        // 3. Egress on the encoder's tokens.
-        let egress = EgressGpu::declare(pb, heads, gh, gw, Some(enc.tokens))?;
-        // `local_goal` (the next step) reads the depth along the soft arg-max ray.
-        let local_goal_step = pb.step();
-        pb.extend_to(geometry.tensors().depth, local_goal_step);
-        // 4. Glue tensors and uniforms.
-        let glue = GlueTensors::declare(pb, cfg, cells, n_patches);
-        // 5. Navigation predictor, grid softmax.
-        let navpred = NavPredictorGpu::declare(pb, heads)?;
+        let glue = GlueTensors::declare(g, spec, heads, gw)?;
+        // 1. Geometry, with the remembered contacts marked after the occupancy passes.
+        let geometry = GeometryStage::declare_with(geo_cfg, g, |g, gt| {
+            glue.mark_contacts(g, gt, cells).map(|_| ())
+        })?;
+        let gt = *geometry.tensors();
+        // 2. Encoder on the raw RGB.
+        let enc = GpuEncoder::declare(ctx, g, encoder, spec.size, Some((iw, ih)), spec.precision)?;
+        let rgb = enc
+            .rgb
+            .ok_or_else(|| Error::config("navigator", "encoder without RGB"))?;
+        // 3. Egress on the encoder's tokens, then `g_t`.
+        let egress = EgressGpu::declare(g, heads, gh, gw, Some(enc.tokens))?;
+        glue.local_goal(g, egress.logits, gt.depth)?;
+        // 4. Navigation predictor on the BEV input, grid softmax.
+        let navpred_first = OpId(g.op_count());
+        let n = heads.config.bev_size as u64;
+        let bev = g.tensor("nav.bev", 5 * n * n * 4)?;
+        glue.bev_input(g, gt.edt.state, bev, cells)?;
+        let navpred = NavPredictorGpu::declare(g, heads, Some(bev))?;
         let post = *navpred
-            .io
             .outs
             .last()
             .ok_or_else(|| Error::config("heads", "np_steps is 0"))?;
-        // 6. Generator on (P_K, [g_t, v]).
-        // Side-conditioned candidates (when on): P's halves, from the `side_posterior` op on the
-        // graph; outputs, since the generator (still declared by hand) reads them.
+        grid_softmax(g, post, cells)?;
+        // 5. Side-conditioned candidates (when on): P's halves, then the generator on them and
+        // (P_K, [g_t, v]).
+        let generator_first = OpId(g.op_count());
         let side_t = if cfg.side_candidates > 0 {
             let t = SideTensors {
                 post,
                 goal: glue.goal,
-                left: g.output("nav.post_left", cells as u64 * 4)?,
-                right: g.output("nav.post_right", cells as u64 * 4)?,
+                left: g.tensor("nav.post_left", cells as u64 * 4)?,
+                right: g.tensor("nav.post_right", cells as u64 * 4)?,
             };
             Some((t, sides::declare(g, glue.grid_u, &t)?))
         } else {
             None
         };
-        let pb = g.pool_builder();
         let generator = GeneratorGpu::declare(
-            pb,
+            g,
             heads,
             spec.schedule,
             nc,
@@ -483,15 +453,8 @@ impl FrameDecl {
                 per_side: cfg.side_candidates,
             }),
         )?;
-        // 7. Control points, (refinement,) B-spline, critic.
-        let decode = DecodeStage::declare(
-            g,
-            cfg,
-            &glue,
-            generator.io.x,
-            geometry.tensors(),
-            spec.refine_basis,
-        )?;
+        // 6. Control points, (refinement,) B-spline, critic.
+        let decode = DecodeStage::declare(g, cfg, &glue, generator.x, &gt, spec.refine_basis)?;
         let timer_decl = if ctx.has_timestamps() {
             // The dispatch count is known only after binding (267 at the defaults); the timer
             // is declared for an upper bound and used only if the frame fits.
@@ -499,18 +462,25 @@ impl FrameDecl {
         } else {
             None
         };
+        let stage_ops = [
+            enc.ops.clone(),
+            egress.ops.start..navpred_first,
+            geometry.ops(),
+            navpred_first..generator_first,
+            generator_first..decode.ops.start,
+            decode.ops.clone(),
+        ];
         Ok(Self {
             geometry,
-            enc,
+            rgb,
             egress,
             glue,
             navpred,
             post,
-            side_t,
             generator,
             decode,
+            stage_ops,
             timer_decl,
-            gw,
         })
     }
 }
@@ -527,49 +497,15 @@ impl GpuPipeline {
         let nc = cfg.candidates;
         let mut g = Graph::new();
         let decl = FrameDecl::declare(&ctx, &mut g, encoder, heads, &spec)?;
-        let (glue, post, side_t, decode) = (decl.glue, decl.post, decl.side_t, decl.decode);
+        let (glue, decode) = (decl.glue, decl.decode);
         g.pool_builder()
             .readback(readback_bytes(cells, nc, cfg.samples));
         let built = g.build(&ctx)?;
 
-        // Bind.
         let geometry = decl.geometry.bind(&built);
-        let decode_d = built.ops(decode.ops.clone()).to_vec();
+        let d = built.dispatches;
         let pool = built.pool;
-        let enc = decl.enc.bind(&ctx, &pool)?;
-        let rgb = enc
-            .rgb
-            .ok_or_else(|| Error::config("navigator", "encoder without RGB"))?;
-        let egress = decl.egress.bind(&ctx, &pool)?;
-        let navpred = decl.navpred.bind(&ctx, &pool)?;
-        let generator = decl.generator.bind(&ctx, &pool)?;
-        let pix: Vec<f32> = spec.patch_pixels.iter().flat_map(|p| [p.x, p.y]).collect();
-        pool.write(&ctx, glue.patch_px, &pix)?;
-        glue.write_uniforms(&ctx, &pool, cfg, heads, decl.gw);
-        let gt: &GeometryTensors = geometry.tensors();
-        let io = GlueIo {
-            logits: egress.io.logits,
-            bev: navpred.io.input,
-            post,
-        };
-        let [mark, local_goal, bev, softmax] = glue.dispatches(&ctx, &pool, gt, &io, cells)?;
-        let side_d = side_t.map(|(_, op)| built.dispatches[op.0].clone());
-
-        // Recording order: geometry (+ the contacts after the occupancy), encoder, egress
-        // (+ local goal), navpred (+ BEV, softmax), generator (after the side posteriors),
-        // decode + critic. Timings are reported in STAGES order below.
-        let geo_d = geometry.dispatches();
-        let mut geo_all = geo_d[..2].to_vec();
-        geo_all.push(mark);
-        geo_all.extend_from_slice(&geo_d[2..]);
-        let mut eg = egress.dispatches;
-        eg.push(local_goal);
-        let mut np = vec![bev];
-        np.extend(navpred.dispatches);
-        np.push(softmax);
-        let gen_d = side_d.into_iter().chain(generator.dispatches).collect();
-        let (d, [geo_r, enc_r, eg_r, np_r, gen_r, cr_r]) =
-            in_stage_order([geo_all, enc.dispatches, eg, np, gen_d, decode_d]);
+        let stage_ranges = decl.stage_ops.map(|r| r.start.0..r.end.0);
         let timer = match decl.timer_decl {
             Some(t) if d.len() <= 1024 => Some(t.build(&ctx)?),
             _ => None,
@@ -577,19 +513,20 @@ impl GpuPipeline {
         Ok(Self {
             pool,
             geometry,
-            rgb,
-            egress: egress.io,
-            navpred: navpred.io,
-            sampler: generator.io.sampler,
+            rgb: decl.rgb,
+            egress: decl.egress,
+            navpred: decl.navpred,
+            sampler: decl.generator.sampler,
             frame_u: glue.frame_u,
             contacts: glue.contacts,
             contact_cap: glue.contact_cap,
             memory: glue.memory,
             goal: glue.goal,
+            post: decl.post,
             ctrl: decode.ctrl,
             critic: decode.critic,
             dispatches: d,
-            stage_ranges: [enc_r, eg_r, geo_r, np_r, gen_r, cr_r],
+            stage_ranges,
             timer,
             profile: false,
             cells,
@@ -684,7 +621,7 @@ impl GpuPipeline {
         let memory = self.upload(inp)?;
         let occ = self.geometry.tensors().edt.state;
         let cost = self.geometry.tensors().cost;
-        let post = *self.navpred.outs.last().expect("declared with ≥1 step");
+        let post = self.post;
         let mut outputs = vec![
             self.goal,
             occ,

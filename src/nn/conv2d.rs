@@ -547,48 +547,35 @@ pub fn upsample_cpu(p: &UpsampleParams, x: &[f32]) -> Vec<f32> {
     out
 }
 
-/// Standalone GPU convolution (tests, benches) over a pool of its own.
+/// Standalone GPU convolution (tests and benches): one op on a graph of its own.
 pub struct Conv2dGpu {
-    pool: crate::gpu::Pool,
+    built: crate::gpu::Built,
     p: Conv2dParams,
-    x: crate::gpu::TensorId,
-    w: crate::gpu::TensorId,
-    b: crate::gpu::TensorId,
-    y: crate::gpu::TensorId,
-    dispatch: crate::gpu::Dispatch,
+    /// x, wt, bias, y.
+    t: [crate::gpu::TensorId; 4],
 }
 
 impl Conv2dGpu {
     /// A kernel for `p`.
     pub fn new(ctx: &crate::gpu::GpuContext, p: Conv2dParams) -> Result<Self> {
-        use crate::gpu::{PoolBuilder, pool::FOREVER};
-        let mut pb = PoolBuilder::new();
-        let x = pb.activation("conv.x", (p.cin * p.h * p.w) as u64 * 4, 0, FOREVER);
-        let w = pb.persistent("conv.w", p.weight_len() as u64 * 4);
-        let b = pb.persistent("conv.b", p.cout as u64 * 4);
-        let out = (p.cout * p.ho * p.wo) as u64 * 4;
-        let y = pb.activation("conv.y", out, 0, FOREVER);
-        let u = pb.uniform::<Conv2dParams>("conv");
-        pb.readback(out + 256);
-        let pool = pb.build(ctx)?;
-        pool.write_uniform(ctx, u, &p);
-        let dispatch = ctx
-            .kernel(&SHADER, "conv2d")?
-            .dispatch(ctx)
-            .uniform("p", pool.uniform_binding(u))
-            .storage("x", pool.binding(x))
-            .storage("wt", pool.binding(w))
-            .storage("bias", pool.binding(b))
-            .storage("y", pool.binding(y))
-            .build(crate::gpu::flat_groups(p.cout * p.ho * p.wo))?;
+        let mut g = crate::gpu::Graph::new();
+        let x = g.input("conv.x", (p.cin * p.h * p.w) as u64 * 4)?;
+        let w = g.input("conv.w", p.weight_len() as u64 * 4)?;
+        let b = g.input("conv.b", p.cout as u64 * 4)?;
+        let y = g.output("conv.y", (p.cout * p.ho * p.wo) as u64 * 4)?;
+        let u = g.uniform("conv", &p);
+        g.op(&SHADER, "conv2d")
+            .uniform("p", u)
+            .bind("x", x)
+            .bind("wt", w)
+            .bind("bias", b)
+            .bind("y", y)
+            .dispatch(crate::gpu::flat_groups(p.cout * p.ho * p.wo))?;
+        g.read_back(&[y]);
         Ok(Self {
-            pool,
+            built: g.build(ctx)?,
             p,
-            x,
-            w,
-            b,
-            y,
-            dispatch,
+            t: [x, w, b, y],
         })
     }
 
@@ -607,56 +594,51 @@ impl Conv2dGpu {
                 got: format!("{}", w.len()),
             });
         }
-        self.pool.write(ctx, self.x, x)?;
-        self.pool.write(ctx, self.w, w)?;
-        self.pool.write(ctx, self.b, b)?;
-        self.pool.fill_u32(ctx, self.y, 0xDEAD_BEEF)?;
-        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.y)
+        let [tx, tw, tb, ty] = self.t;
+        self.built.pool.fill_u32(ctx, ty, 0xDEAD_BEEF)?;
+        let inputs: [(crate::gpu::TensorId, &[u8]); 3] = [
+            (tx, bytemuck::cast_slice(x)),
+            (tw, bytemuck::cast_slice(w)),
+            (tb, bytemuck::cast_slice(b)),
+        ];
+        self.built.run(ctx, &inputs, |_| {}, &[ty])?.get(ty)
     }
 }
 
-/// Standalone GPU bilinear upsampling (tests).
+/// Standalone GPU bilinear upsampling (tests): one op on a graph of its own.
 pub struct UpsampleGpu {
-    pool: crate::gpu::Pool,
+    built: crate::gpu::Built,
     x: crate::gpu::TensorId,
     y: crate::gpu::TensorId,
-    dispatch: crate::gpu::Dispatch,
 }
 
 impl UpsampleGpu {
     /// A kernel for `p`.
     pub fn new(ctx: &crate::gpu::GpuContext, p: UpsampleParams) -> Result<Self> {
-        use crate::gpu::{PoolBuilder, pool::FOREVER};
         if p.c == 0 || p.h == 0 || p.w == 0 || p.ho == 0 || p.wo == 0 {
             return Err(Error::config("upsample", "sizes must be > 0"));
         }
-        let mut pb = PoolBuilder::new();
-        let x = pb.activation("up.x", (p.c * p.h * p.w) as u64 * 4, 0, FOREVER);
-        let out = (p.c * p.ho * p.wo) as u64 * 4;
-        let y = pb.activation("up.y", out, 0, FOREVER);
-        let u = pb.uniform::<UpsampleParams>("up");
-        pb.readback(out + 256);
-        let pool = pb.build(ctx)?;
-        pool.write_uniform(ctx, u, &p);
-        let dispatch = ctx
-            .kernel(&SHADER, "upsample")?
-            .dispatch(ctx)
-            .uniform("up", pool.uniform_binding(u))
-            .storage("x", pool.binding(x))
-            .storage("y", pool.binding(y))
-            .build(crate::gpu::flat_groups(p.c * p.ho * p.wo))?;
+        let mut g = crate::gpu::Graph::new();
+        let x = g.input("up.x", (p.c * p.h * p.w) as u64 * 4)?;
+        let y = g.output("up.y", (p.c * p.ho * p.wo) as u64 * 4)?;
+        let u = g.uniform("up", &p);
+        g.op(&SHADER, "upsample")
+            .uniform("up", u)
+            .bind("x", x)
+            .bind("y", y)
+            .dispatch(crate::gpu::flat_groups(p.c * p.ho * p.wo))?;
+        g.read_back(&[y]);
         Ok(Self {
-            pool,
+            built: g.build(ctx)?,
             x,
             y,
-            dispatch,
         })
     }
 
-    /// Runs once.
+    /// Runs once (output poisoned first).
     pub fn run(&self, ctx: &crate::gpu::GpuContext, x: &[f32]) -> Result<Vec<f32>> {
-        self.pool.write(ctx, self.x, x)?;
-        self.pool.fill_u32(ctx, self.y, 0xDEAD_BEEF)?;
-        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.y)
+        self.built.pool.fill_u32(ctx, self.y, 0xDEAD_BEEF)?;
+        let inputs: [(crate::gpu::TensorId, &[u8]); 1] = [(self.x, bytemuck::cast_slice(x))];
+        self.built.run(ctx, &inputs, |_| {}, &[self.y])?.get(self.y)
     }
 }

@@ -273,64 +273,83 @@ pub fn matmul_reference(
     }
 }
 
-/// The pool views one matmul dispatch reads and writes: `a`, `b`, `c`, per-column (or per-row)
-/// `bias`, and `gamma` for the scaled-residual epilogue. `a` and `b` are bound twice (bindings 6
-/// and 7 are their vec4 views).
-pub struct MatmulOperands<'a> {
+/// The graph tensors (or views) one matmul op binds: `a`, `b`, `c`, per-column (or per-row)
+/// `bias`, and `gamma` for the scaled-residual epilogue (`a` and `b` are bound twice: `A4`/`B4`
+/// are their vec4 views).
+#[derive(Clone, Copy, Debug)]
+pub struct MatmulArgs {
     /// A (`m × k`).
-    pub a: wgpu::BindingResource<'a>,
-    /// B (`k × n`; f16 when the f16 shader is used).
-    pub b: wgpu::BindingResource<'a>,
+    pub a: crate::gpu::View,
+    /// B (`k × n`; f16 when `half_b`).
+    pub b: crate::gpu::View,
     /// C (`m × n`).
-    pub c: wgpu::BindingResource<'a>,
+    pub c: crate::gpu::View,
     /// Bias (read when `has_bias` ≠ 0).
-    pub bias: wgpu::BindingResource<'a>,
+    pub bias: crate::gpu::View,
     /// LayerScale γ (read by the scaled-residual epilogue).
-    pub gamma: wgpu::BindingResource<'a>,
+    pub gamma: crate::gpu::View,
     /// B is stored in f16 (the `SHADER_F16` variant).
     pub half_b: bool,
 }
 
-/// One `matmul.wgsl` dispatch over `batches` batches with the parameters already written to
-/// uniform slot `u` (`p` sizes the grid). Every stage that records a matmul builds it here.
-pub fn dispatch(
-    ctx: &crate::gpu::GpuContext,
-    pool: &crate::gpu::Pool,
+/// A `matmul.wgsl` shape declared once on a graph (its parameters in one uniform) and recorded
+/// as often as the frame runs it.
+#[derive(Clone, Copy, Debug)]
+pub struct MatmulOp {
     label: &'static str,
     u: crate::gpu::UniformId,
-    p: &MatmulParams,
+    p: MatmulParams,
     batches: u32,
-    ops: MatmulOperands<'_>,
-) -> crate::Result<crate::gpu::Dispatch> {
-    let shader = if ops.half_b { &SHADER_F16 } else { &SHADER };
-    // `A4`/`B4` are the vec4 views of `A`/`B` (the same buffers).
-    ctx.kernel(shader, "matmul")?
-        .dispatch(ctx)
-        .label(label)
-        .uniform("p", pool.uniform_binding(u))
-        .storage("A", ops.a.clone())
-        .storage("B", ops.b.clone())
-        .storage("C", ops.c)
-        .storage("bias", ops.bias)
-        .storage("gamma", ops.gamma)
-        .storage("A4", ops.a)
-        .storage("B4", ops.b)
-        .build(p.workgroups(batches))
 }
 
-/// Standalone GPU matmul over a pool of its own (tests and benches): `C = epilogue(A·B)` for
-/// dense row-major `A` (`M×K`), `B` (`K×N`, f32 or f16), batched.
+impl MatmulOp {
+    /// Declares the uniform holding `p` (`label` names it and the op's timings).
+    pub fn new(
+        g: &mut crate::gpu::Graph,
+        label: &'static str,
+        p: MatmulParams,
+        batches: u32,
+    ) -> Self {
+        let u = g.uniform(label, &p);
+        Self {
+            label,
+            u,
+            p,
+            batches,
+        }
+    }
+
+    /// Records one op on `t`.
+    pub fn record(
+        &self,
+        g: &mut crate::gpu::Graph,
+        t: MatmulArgs,
+    ) -> crate::Result<crate::gpu::OpId> {
+        let shader = if t.half_b { &SHADER_F16 } else { &SHADER };
+        // `A4`/`B4` are the vec4 views of `A`/`B` (the same tensors).
+        g.op(shader, "matmul")
+            .label(self.label)
+            .uniform("p", self.u)
+            .bind("A", t.a)
+            .bind("B", t.b)
+            .bind("C", t.c)
+            .bind("bias", t.bias)
+            .bind("gamma", t.gamma)
+            .bind("A4", t.a)
+            .bind("B4", t.b)
+            .dispatch(self.p.workgroups(self.batches))
+    }
+}
+
+/// Standalone GPU matmul (tests and benches): `C = epilogue(A·B)` for dense row-major `A`
+/// (`M×K`), `B` (`K×N`, f32 or f16), batched — one op on a graph of its own.
 pub struct MatmulGpu {
-    pool: crate::gpu::Pool,
+    built: crate::gpu::Built,
     params: MatmulParams,
     batches: u32,
-    a: crate::gpu::TensorId,
-    b: crate::gpu::TensorId,
-    c: crate::gpu::TensorId,
-    bias: crate::gpu::TensorId,
-    gamma: crate::gpu::TensorId,
+    /// a, b, c, bias, gamma.
+    t: [crate::gpu::TensorId; 5],
     f16: bool,
-    dispatch: crate::gpu::Dispatch,
 }
 
 impl MatmulGpu {
@@ -342,7 +361,6 @@ impl MatmulGpu {
         batches: u32,
         f16: bool,
     ) -> crate::Result<Self> {
-        use crate::gpu::{PoolBuilder, pool::FOREVER};
         if params.m == 0 || params.n == 0 || params.k == 0 || batches == 0 {
             return Err(crate::Error::config(
                 "matmul",
@@ -362,48 +380,30 @@ impl MatmulGpu {
         let c_len =
             (p.off_c as u64 + z * p.batch_c as u64 + (p.m as u64 - 1) * p.ldc as u64 + p.n as u64)
                 * 4;
-        let mut pb = PoolBuilder::new();
-        let a = pb.activation("mm.a", a_len, 0, FOREVER);
-        let b = pb.activation(
-            "mm.b",
-            (b_elems * if f16 { 2 } else { 4 }).div_ceil(4) * 4,
-            0,
-            FOREVER,
-        );
-        let c = pb.activation("mm.c", c_len, 0, FOREVER);
-        let bias = pb.activation("mm.bias", p.n as u64 * 4, 0, FOREVER);
-        let gamma = pb.activation("mm.gamma", p.n as u64 * 4, 0, FOREVER);
-        let u = pb.uniform::<MatmulParams>("mm");
-        pb.readback(c_len + 256);
-        let pool = pb.build(ctx)?;
-        pool.write_uniform(ctx, u, &p);
-        let dispatch = dispatch(
-            ctx,
-            &pool,
-            "matmul",
-            u,
-            &p,
-            batches,
-            MatmulOperands {
-                a: pool.binding(a),
-                b: pool.binding(b),
-                c: pool.binding(c),
-                bias: pool.binding(bias),
-                gamma: pool.binding(gamma),
-                half_b: f16,
-            },
-        )?;
+        let mut g = crate::gpu::Graph::new();
+        let a = g.input("mm.a", a_len)?;
+        let b = g.input("mm.b", (b_elems * if f16 { 2 } else { 4 }).div_ceil(4) * 4)?;
+        // `C` is written by the host too (the residual epilogue reads it) and read back.
+        let c = g.input("mm.c", c_len)?;
+        g.keep(c);
+        let bias = g.input("mm.bias", p.n as u64 * 4)?;
+        let gamma = g.input("mm.gamma", p.n as u64 * 4)?;
+        let t = MatmulArgs {
+            a: a.into(),
+            b: b.into(),
+            c: c.into(),
+            bias: bias.into(),
+            gamma: gamma.into(),
+            half_b: f16,
+        };
+        MatmulOp::new(&mut g, "matmul", p, batches).record(&mut g, t)?;
+        g.read_back(&[c]);
         Ok(Self {
-            pool,
+            built: g.build(ctx)?,
             params: p,
             batches,
-            a,
-            b,
-            c,
-            bias,
-            gamma,
+            t: [a, b, c, bias, gamma],
             f16,
-            dispatch,
         })
     }
 
@@ -417,31 +417,40 @@ impl MatmulGpu {
         gamma: &[f32],
         c_in: &[f32],
     ) -> crate::Result<Vec<f32>> {
-        self.pool.write(ctx, self.a, a)?;
-        if self.f16 {
+        let [ta, tb, tc, tbias, tgamma] = self.t;
+        let half_b: Vec<u8> = if self.f16 {
             let mut h: Vec<u8> = b
                 .iter()
                 .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
                 .collect();
             h.resize(h.len().div_ceil(4) * 4, 0);
-            self.pool.write(ctx, self.b, &h)?;
+            h
         } else {
-            self.pool.write(ctx, self.b, b)?;
-        }
-        self.pool.write(ctx, self.bias, bias)?;
-        self.pool.write(ctx, self.gamma, gamma)?;
-        self.pool.write(ctx, self.c, c_in)?;
-        crate::gpu::dispatch_and_read(ctx, &self.pool, &self.dispatch, self.c)
+            Vec::new()
+        };
+        let b_bytes: &[u8] = if self.f16 {
+            &half_b
+        } else {
+            bytemuck::cast_slice(b)
+        };
+        let inputs: [(crate::gpu::TensorId, &[u8]); 5] = [
+            (ta, bytemuck::cast_slice(a)),
+            (tb, b_bytes),
+            (tbias, bytemuck::cast_slice(bias)),
+            (tgamma, bytemuck::cast_slice(gamma)),
+            (tc, bytemuck::cast_slice(c_in)),
+        ];
+        self.built.run(ctx, &inputs, |_| {}, &[tc])?.get(tc)
     }
 
-    /// The pool.
-    pub fn pool(&self) -> &crate::gpu::Pool {
-        &self.pool
-    }
-
-    /// The dispatch (benches time it).
+    /// The dispatch (for timing).
     pub fn dispatch(&self) -> &crate::gpu::Dispatch {
-        &self.dispatch
+        &self.built.dispatches[0]
+    }
+
+    /// The pool (for timing).
+    pub fn pool(&self) -> &crate::gpu::Pool {
+        &self.built.pool
     }
 
     /// Shape.

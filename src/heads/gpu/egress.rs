@@ -1,24 +1,21 @@
-//! The egress head on the GPU.
+//! The egress head on the GPU, recorded on the kernel graph.
 
 use super::{HeadsGlueParams, SHADER};
 use crate::error::{Error, Result};
-use crate::gpu::{
-    Bound, Declared, Dispatch, GpuContext, Pool, PoolBuilder, TensorId, UniformId, pool::FOREVER,
-    submit_and_read,
-};
+use crate::gpu::{Built, GpuContext, Graph, OpId, TensorId, View};
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV};
-use crate::nn::matmul::{Epilogue, MatmulOperands, MatmulParams, dispatch as mm_dispatch};
+use crate::nn::matmul::{Epilogue, MatmulArgs, MatmulOp, MatmulParams};
 
-/// The egress head on the GPU for a `gh × gw` patch grid, over its own pool.
+/// The egress head on the GPU for a `gh × gw` patch grid, over a graph of its own.
 pub struct EgressGpu {
-    pool: Pool,
-    stage: Bound<EgressIo>,
+    built: Built,
+    io: EgressIo,
     n: usize,
 }
 
-/// The egress head's tensors in a pool.
-#[derive(Clone, Copy, Debug)]
+/// The egress head's tensors on the graph, and its ops.
+#[derive(Clone, Debug)]
 pub struct EgressIo {
     /// Patch tokens (`n × token_dim`): the encoder's output or a host-written input.
     pub tokens: TensorId,
@@ -26,138 +23,119 @@ pub struct EgressIo {
     pub goal_feat: TensorId,
     /// Per-patch features (host-written).
     pub patch_feat: TensorId,
-    /// Logits over the patches.
+    /// Logits over the patches (an output: read back or read by a later stage).
     pub logits: TensorId,
+    /// The head's ops, in recording order.
+    pub ops: std::ops::Range<OpId>,
 }
 
 impl EgressGpu {
-    /// Uploads the weights and records the dispatches over a pool of its own.
+    /// Uploads the weights and records the ops over a graph of its own.
     pub fn new(ctx: &GpuContext, heads: &HeadsWeights, gh: usize, gw: usize) -> Result<Self> {
-        let mut pb = PoolBuilder::new();
-        let decl = Self::declare(&mut pb, heads, gh, gw, None)?;
-        pb.readback((gh * gw) as u64 * 4 + 256);
-        let pool = pb.build(ctx)?;
-        let stage = decl.bind(ctx, &pool)?;
+        let mut g = Graph::new();
+        let io = Self::declare(&mut g, heads, gh, gw, None)?;
+        g.read_back(&[io.logits]);
         Ok(Self {
-            pool,
-            stage,
+            built: g.build(ctx)?,
+            io,
             n: gh * gw,
         })
     }
 
-    /// Declares the head on a shared pool builder; `tokens` is an existing tensor of patch tokens
-    /// (e.g. the encoder's output) or `None` for a host-written input.
+    /// Records the head on a graph; `tokens` is an existing tensor of patch tokens (e.g. the
+    /// encoder's output) or `None` for a host-written input.
     pub fn declare(
-        pb: &mut PoolBuilder,
+        g: &mut Graph,
         heads: &HeadsWeights,
         gh: usize,
         gw: usize,
         tokens: Option<TensorId>,
-    ) -> Result<Declared<EgressIo>> {
+    ) -> Result<EgressIo> {
         let c = &heads.config;
         let n = (gh * gw) as u32;
         let (w, hd) = (c.egress_width as u32, c.egress_hidden as u32);
         if n == 0 {
             return Err(Error::config("egress", "empty patch grid"));
         }
-        let ew = EgressWeights::declare(pb, heads, w);
+        let first = OpId(g.op_count());
+        let ew = EgressWeights::declare(g, heads, w)?;
         let f = |v: u32| v as u64 * 4;
-        let tokens =
-            tokens.unwrap_or_else(|| pb.input("egress.tokens", f(n * c.token_dim as u32), FOREVER));
-        let goal_feat = pb.input("egress.goal_feat", f(c.goal_features as u32), FOREVER);
-        let patch_feat = pb.input("egress.patch_feat", f(n * c.patch_features as u32), FOREVER);
-        let x = pb.activation("egress.x", f(n * w), 0, FOREVER);
-        let xc = pb.activation("egress.xc", f(n * w), 0, FOREVER);
-        let dwo = pb.activation("egress.dw_out", f(n * w), 0, FOREVER);
-        let fa = pb.activation("egress.film_hidden", f(64), 0, FOREVER);
-        let film = pb.activation("egress.film", f(2 * w), 0, FOREVER);
-        let y = pb.activation("egress.pw_out", f(n * w), 0, FOREVER);
-        let q = pb.activation("egress.hidden", f(n * hd), 0, FOREVER);
-        let logits = pb.activation("egress.logits", f(n), 0, FOREVER);
-        let mms = egress_matmuls(c, n, w, hd);
-        let mm_u: Vec<UniformId> = mms
-            .iter()
-            .map(|_| pb.uniform::<MatmulParams>("egress.mm"))
-            .collect();
-        let glue_u = pb.uniform::<HeadsGlueParams>("egress.glue");
-        let conv_u = pb.uniform::<Conv2dParams>("egress.dw");
+        let tokens = match tokens {
+            Some(t) => t,
+            None => g.input("egress.tokens", f(n * c.token_dim as u32))?,
+        };
+        let goal_feat = g.input("egress.goal_feat", f(c.goal_features as u32))?;
+        let patch_feat = g.input("egress.patch_feat", f(n * c.patch_features as u32))?;
+        let x = g.tensor("egress.x", f(n * w))?;
+        let xc = g.tensor("egress.xc", f(n * w))?;
+        let dwo = g.tensor("egress.dw_out", f(n * w))?;
+        let fa = g.tensor("egress.film_hidden", f(64))?;
+        let film = g.tensor("egress.film", f(2 * w))?;
+        let y = g.tensor("egress.pw_out", f(n * w))?;
+        let q = g.tensor("egress.hidden", f(n * hd))?;
+        let logits = g.output("egress.logits", f(n))?;
+        let mms = egress_matmuls(c, n, w, hd).map(|p| MatmulOp::new(g, "egress_matmul", p, 1));
+        let glue_u = g.uniform(
+            "egress.glue",
+            &HeadsGlueParams {
+                n,
+                w,
+                ..Default::default()
+            },
+        );
         let dwp = Conv2dParams::new(w, w, gh as u32, gw as u32, 3, 1, w, false)?;
-        let io = EgressIo {
+        let conv_u = g.uniform("egress.dw", &dwp);
+        let ones: View = ew.ones.into();
+        let mm = |g: &mut Graph,
+                  i: usize,
+                  a: TensorId,
+                  (wt, bias): (TensorId, TensorId),
+                  cm: TensorId|
+         -> Result<OpId> {
+            let t = MatmulArgs {
+                a: a.into(),
+                b: wt.into(),
+                c: cm.into(),
+                bias: bias.into(),
+                gamma: ones,
+                half_b: false,
+            };
+            mms[i].record(g, t)
+        };
+        mm(g, 0, tokens, ew.tp, x)?;
+        mm(g, 1, patch_feat, ew.geo, x)?;
+        mm(g, 2, goal_feat, ew.f1, fa)?;
+        mm(g, 3, fa, ew.f2, film)?;
+        let groups = crate::gpu::flat_groups(n * w);
+        g.op(&SHADER, "film_gelu")
+            .uniform("p", glue_u)
+            .bind("x", x)
+            .bind("xc", xc)
+            .bind("film", film)
+            .dispatch(groups)?;
+        g.op(&CONV, "conv2d")
+            .label("egress_dw")
+            .uniform("p", conv_u)
+            .bind("x", xc)
+            .bind("wt", ew.dw_w)
+            .bind("bias", ew.dw_b)
+            .bind("y", dwo)
+            .dispatch(groups)?;
+        g.op(&SHADER, "add_transposed")
+            .uniform("p", glue_u)
+            .bind("x", x)
+            .bind("xc", dwo)
+            .dispatch(groups)?;
+        mm(g, 4, x, ew.pw, y)?;
+        mm(g, 5, y, ew.h1, q)?;
+        mm(g, 6, q, ew.h2, logits)?;
+        Ok(EgressIo {
             tokens,
             goal_feat,
             patch_feat,
             logits,
-        };
-        let bind = move |ctx: &GpuContext, pool: &Pool| -> Result<Vec<Dispatch>> {
-            for (id, d) in &ew.uploads {
-                pool.write(ctx, *id, d)?;
-            }
-            for (p, u) in mms.iter().zip(&mm_u) {
-                pool.write_uniform(ctx, *u, p);
-            }
-            pool.write_uniform(
-                ctx,
-                glue_u,
-                &HeadsGlueParams {
-                    n,
-                    w,
-                    ..Default::default()
-                },
-            );
-            pool.write_uniform(ctx, conv_u, &dwp);
-            let b = |id: TensorId| pool.binding(id);
-            let mm = |i: usize,
-                      a: TensorId,
-                      (wt, bias): (TensorId, TensorId),
-                      cm: TensorId|
-             -> Result<Dispatch> {
-                let ops = MatmulOperands {
-                    a: b(a),
-                    b: b(wt),
-                    c: b(cm),
-                    bias: b(bias),
-                    gamma: b(ew.ones),
-                    half_b: false,
-                };
-                mm_dispatch(ctx, pool, "egress_matmul", mm_u[i], &mms[i], 1, ops)
-            };
-            let glue =
-                |entry: &'static str, film_t: TensorId, xc_t: TensorId| -> Result<Dispatch> {
-                    let k = ctx.kernel(&SHADER, entry)?;
-                    let mut d = k
-                        .dispatch(ctx)
-                        .uniform("p", pool.uniform_binding(glue_u))
-                        .storage("x", b(x))
-                        .storage("xc", b(xc_t));
-                    if k.uses("film") {
-                        d = d.storage("film", b(film_t));
-                    }
-                    d.build(crate::gpu::flat_groups(n * w))
-                };
-            let dw = ctx
-                .kernel(&CONV, "conv2d")?
-                .dispatch(ctx)
-                .label("egress_dw")
-                .uniform("p", pool.uniform_binding(conv_u))
-                .storage("x", b(xc))
-                .storage("wt", b(ew.dw_w))
-                .storage("bias", b(ew.dw_b))
-                .storage("y", b(dwo))
-                .build(crate::gpu::flat_groups(n * w))?;
-            Ok(vec![
-                mm(0, tokens, ew.tp, x)?,
-                mm(1, patch_feat, ew.geo, x)?,
-                mm(2, goal_feat, ew.f1, fa)?,
-                mm(3, fa, ew.f2, film)?,
-                glue("film_gelu", film, xc)?,
-                dw,
-                glue("add_transposed", film, dwo)?,
-                mm(4, x, ew.pw, y)?,
-                mm(5, y, ew.h1, q)?,
-                mm(6, q, ew.h2, logits)?,
-            ])
-        };
-        Ok(Declared::new(io, Box::new(bind)))
+            ops: first..OpId(g.op_count()),
+        })
     }
 
     /// Logits over the patch grid (see [`HeadsWeights::egress`]).
@@ -168,19 +146,14 @@ impl EgressGpu {
         goal_feat: &[f32],
         patch_feat: &[f32],
     ) -> Result<Vec<f32>> {
-        let io = self.stage.io;
-        self.pool.write(ctx, io.tokens, tokens)?;
-        self.pool.write(ctx, io.goal_feat, goal_feat)?;
-        self.pool.write(ctx, io.patch_feat, patch_feat)?;
-        let r = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            &self.stage.dispatches,
-            None,
-            &[io.logits],
-        )?;
-        let v: Vec<f32> = bytemuck::cast_slice(&r.outputs[0]).to_vec();
+        let io = &self.io;
+        let inputs: [(TensorId, &[u8]); 3] = [
+            (io.tokens, bytemuck::cast_slice(tokens)),
+            (io.goal_feat, bytemuck::cast_slice(goal_feat)),
+            (io.patch_feat, bytemuck::cast_slice(patch_feat)),
+        ];
+        let r = self.built.run(ctx, &inputs, |_| {}, &[io.logits])?;
+        let v: &[f32] = bytemuck::cast_slice(&r.outputs[0]);
         Ok(v[..self.n].to_vec())
     }
 }
@@ -227,10 +200,9 @@ fn egress_matmuls(c: &crate::heads::HeadsConfig, n: u32, w: u32, hd: u32) -> [Ma
     ]
 }
 
-/// The head's weights in the pool (Linears transposed, `(weight, bias)`), the depthwise
-/// convolution's, a row of ones, and the data `bind` uploads into them.
+/// The head's weights as graph tables (Linears transposed, `(weight, bias)`), the depthwise
+/// convolution's, and a row of ones.
 struct EgressWeights {
-    uploads: Vec<(TensorId, Vec<f32>)>,
     tp: (TensorId, TensorId),
     geo: (TensorId, TensorId),
     f1: (TensorId, TensorId),
@@ -244,50 +216,25 @@ struct EgressWeights {
 }
 
 impl EgressWeights {
-    fn declare(pb: &mut PoolBuilder, heads: &HeadsWeights, w: u32) -> Self {
-        let mut uploads: Vec<(TensorId, Vec<f32>)> = Vec::new();
-        let mut put = |pb: &mut PoolBuilder, name: String, data: Vec<f32>| {
-            let id = pb.persistent(name, data.len() as u64 * 4);
-            uploads.push((id, data));
-            id
-        };
-        let mut lin = |pb: &mut PoolBuilder, name: &str| {
+    fn declare(g: &mut Graph, heads: &HeadsWeights, w: u32) -> Result<Self> {
+        let lin = |g: &mut Graph, name: &str| -> Result<(TensorId, TensorId)> {
             let (wt, b, _, _) = heads.linear_t(name);
-            (
-                put(pb, format!("{name}.wT"), wt.to_vec()),
-                put(pb, format!("{name}.b"), b.to_vec()),
-            )
+            Ok((
+                g.persistent(&format!("{name}.wT"), wt)?,
+                g.persistent(&format!("{name}.b"), b)?,
+            ))
         };
-        let tp = lin(pb, "egress.token_proj");
-        let geo = lin(pb, "egress.geo_proj");
-        let f1 = lin(pb, "egress.film1");
-        let f2 = lin(pb, "egress.film2");
-        let pw = lin(pb, "egress.pw");
-        let h1 = lin(pb, "egress.head1");
-        let h2 = lin(pb, "egress.head2");
-        let dw_w = put(
-            pb,
-            "egress.dw.weight".into(),
-            heads.tensor("egress.dw.weight").to_vec(),
-        );
-        let dw_b = put(
-            pb,
-            "egress.dw.bias".into(),
-            heads.tensor("egress.dw.bias").to_vec(),
-        );
-        let ones = put(pb, "egress.ones".into(), vec![1.0; w as usize]);
-        Self {
-            uploads,
-            tp,
-            geo,
-            f1,
-            f2,
-            pw,
-            h1,
-            h2,
-            dw_w,
-            dw_b,
-            ones,
-        }
+        Ok(Self {
+            tp: lin(g, "egress.token_proj")?,
+            geo: lin(g, "egress.geo_proj")?,
+            f1: lin(g, "egress.film1")?,
+            f2: lin(g, "egress.film2")?,
+            pw: lin(g, "egress.pw")?,
+            h1: lin(g, "egress.head1")?,
+            h2: lin(g, "egress.head2")?,
+            dw_w: g.persistent("egress.dw.weight", heads.tensor("egress.dw.weight"))?,
+            dw_b: g.persistent("egress.dw.bias", heads.tensor("egress.dw.bias"))?,
+            ones: g.persistent("egress.ones", &vec![1.0f32; w as usize])?,
+        })
     }
 }

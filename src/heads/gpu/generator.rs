@@ -1,13 +1,11 @@
-//! The generator and the DDPM sampler on the GPU.
+//! The generator and the DDPM sampler on the GPU, recorded on the kernel graph.
 
+use crate::diffusion::ddpm::{DdpmSchedule, DdpmStepParams, SHADER as DDPM};
 use crate::error::{Error, Result};
-use crate::gpu::{
-    Bound, Declared, Dispatch, GpuContext, Pool, PoolBuilder, TensorId, UniformId, pool::FOREVER,
-    submit_and_read,
-};
+use crate::gpu::{Built, GpuContext, Graph, OpId, Pool, TensorId, UniformId, View};
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV};
-use crate::nn::matmul::{Epilogue, MatmulOperands, MatmulParams, dispatch as mm_dispatch};
+use crate::nn::matmul::{Epilogue, MatmulArgs, MatmulOp, MatmulParams};
 
 /// The generator and the DDPM sampler on the GPU: posterior encoder, conditioning, and all
 /// sampling steps in one submission (initial noise, then per step: context row, fc1 + GELU, fc2 +
@@ -18,25 +16,27 @@ use crate::nn::matmul::{Epilogue, MatmulOperands, MatmulParams, dispatch as mm_d
 /// table of it is built at construction; `W_*` are row ranges of the transposed `fc1` weight
 /// (matmul offsets, no copies). The per-step context row is a K = 1 matmul (`1·table[t] + base`).
 pub struct GeneratorGpu {
-    pool: Pool,
-    stage: Bound<GeneratorIo>,
+    built: Built,
+    io: GeneratorIo,
 }
 
-/// The generator's tensors in a pool.
+/// The generator's tensors on the graph, and its ops.
 #[derive(Clone, Debug)]
 pub struct GeneratorIo {
     /// Posterior P (`n × n`; a larger tensor is fine, the first `n²` values are read).
     pub post: TensorId,
     /// `[g_x/10, g_y/10, v, ω]`.
     pub goal_vel: TensorId,
-    /// The sampled residuals (`candidates × delta_dim`).
+    /// The sampled residuals (`candidates × delta_dim`): an output.
     pub x: TensorId,
     /// The sampler's per-step uniforms (they carry the noise seed).
     pub sampler: SamplerUniforms,
+    /// The generator's ops, in recording order.
+    pub ops: std::ops::Range<OpId>,
 }
 
 /// Side-conditioned candidates on the GPU ([`crate::navigator::sides`]): the posterior's halves
-/// (written by an earlier dispatch) and how many candidates each conditions — the last
+/// (written by an earlier op) and how many candidates each conditions — the last
 /// `2 · per_side` of them (at most half each), after those on the whole posterior.
 #[derive(Clone, Copy, Debug)]
 pub struct SidePosteriors {
@@ -48,76 +48,74 @@ pub struct SidePosteriors {
     pub per_side: u32,
 }
 
-/// One candidate group's rows and tensors in [`GeneratorGpu::declare`].
+/// One candidate group's rows and tensors in [`GeneratorGpu::declare`], and its fc1.
 struct GroupTensors {
-    rows: std::ops::Range<u32>,
     post: TensorId,
     code: TensorId,
     base: TensorId,
     ctxrow: TensorId,
+    fc1: MatmulOp,
 }
 
 /// The DDPM sampler's uniform slots; [`SamplerUniforms::set_seed`] rewrites them.
 #[derive(Clone, Debug)]
 pub struct SamplerUniforms {
     slots: Vec<UniformId>,
-    schedule: crate::diffusion::ddpm::DdpmSchedule,
+    schedule: DdpmSchedule,
     total: u32,
     dd: u32,
 }
 
 impl SamplerUniforms {
+    /// Slot `i` holds the parameters of `ddpm_init` (0) or of step `i − 1`, for `seed`.
+    fn params(&self, i: usize, seed: u64) -> DdpmStepParams {
+        let step = i.checked_sub(1);
+        self.schedule.params(step, self.total, self.dd, seed)
+    }
+
     /// Writes the uniforms for noise `seed` (takes effect at the next submission).
     pub fn set_seed(&self, ctx: &GpuContext, pool: &Pool, seed: u64) {
-        pool.write_uniform(
-            ctx,
-            self.slots[0],
-            &self.schedule.params(None, self.total, self.dd, seed),
-        );
-        for i in 0..self.schedule.steps.len() {
-            pool.write_uniform(
-                ctx,
-                self.slots[i + 1],
-                &self.schedule.params(Some(i), self.total, self.dd, seed),
-            );
+        for (i, u) in self.slots.iter().enumerate() {
+            pool.write_uniform(ctx, *u, &self.params(i, seed));
         }
     }
 }
 
 impl GeneratorGpu {
     /// Builds the generator for `candidates` per frame with `schedule` and noise `seed`, over a
-    /// pool of its own.
+    /// graph of its own.
     pub fn new(
         ctx: &GpuContext,
         heads: &HeadsWeights,
-        schedule: &crate::diffusion::ddpm::DdpmSchedule,
+        schedule: &DdpmSchedule,
         candidates: u32,
         seed: u64,
     ) -> Result<Self> {
-        let mut pb = PoolBuilder::new();
-        let decl = Self::declare(&mut pb, heads, schedule, candidates, None, None)?;
-        pb.readback((candidates as usize * heads.config.delta_dim()) as u64 * 4 + 256);
-        let pool = pb.build(ctx)?;
-        let stage = decl.bind(ctx, &pool)?;
-        let g = Self { pool, stage };
-        g.set_seed(ctx, seed);
-        Ok(g)
+        let mut g = Graph::new();
+        let io = Self::declare(&mut g, heads, schedule, candidates, None, None)?;
+        g.read_back(&[io.x]);
+        let gen_ = Self {
+            built: g.build(ctx)?,
+            io,
+        };
+        gen_.set_seed(ctx, seed);
+        Ok(gen_)
     }
 
-    /// Declares the generator on a shared pool builder. `inputs` = (posterior, goal/velocity)
-    /// tensors written by earlier dispatches, or `None` for host-written inputs; `sides`
-    /// conditions some candidates on the posterior's halves instead (one posterior code, one
-    /// conditioning row and one fc1 per group; fc2, fc3 and the DDPM step stay whole).
+    /// Records the generator on a graph: the conditioning, per candidate group its posterior
+    /// through the encoder and its conditioning row, then the DDPM steps. `inputs` =
+    /// (posterior, goal/velocity) tensors written by earlier ops, or `None` for host-written
+    /// inputs; `sides` conditions some candidates on the posterior's halves instead (one
+    /// posterior code, one conditioning row and one fc1 per group; fc2, fc3 and the DDPM step
+    /// stay whole).
     pub fn declare(
-        pb: &mut PoolBuilder,
+        g: &mut Graph,
         heads: &HeadsWeights,
-        schedule: &crate::diffusion::ddpm::DdpmSchedule,
+        schedule: &DdpmSchedule,
         candidates: u32,
         inputs: Option<(TensorId, TensorId)>,
         sides: Option<SidePosteriors>,
-    ) -> Result<Declared<GeneratorIo>> {
-        use crate::diffusion::ddpm::DdpmStepParams;
-
+    ) -> Result<GeneratorIo> {
         let c = &heads.config;
         let n = c.bev_size as u32;
         let dd = c.delta_dim() as u32;
@@ -125,105 +123,143 @@ impl GeneratorGpu {
         if candidates == 0 {
             return Err(Error::config("generator", "need at least one candidate"));
         }
-        let weights = GeneratorWeights::declare(pb, heads, schedule);
+        let first = OpId(g.op_count());
+        let w = GeneratorWeights::declare(g, heads, schedule)?;
         let steps = schedule.steps.len() as u32;
         let (post, gv) = match inputs {
             Some(t) => t,
             None => (
-                pb.input("generator.posterior", (n * n) as u64 * 4, FOREVER),
-                pb.input("generator.goal_vel", 16, FOREVER),
+                g.input("generator.posterior", (n * n) as u64 * 4)?,
+                g.input("generator.goal_vel", 16)?,
             ),
         };
         let sizes = [n.div_ceil(2), n.div_ceil(4), n.div_ceil(8), n.div_ceil(16)];
         let chans = [16u32, 32, 64, 64];
-        let feats = declare_features(pb, chans, sizes);
-        let cvec = pb.activation("generator.cond_vec", cond_w as u64 * 4, 0, FOREVER);
-        let groups = declare_groups(pb, candidates, sides, post, post_w, hid);
-        let x = pb.activation("generator.x", (candidates * dd) as u64 * 4, 0, FOREVER);
-        let h1 = pb.activation("generator.h1", (candidates * hid) as u64 * 4, 0, FOREVER);
-        let h2 = pb.activation("generator.h2", (candidates * hid) as u64 * 4, 0, FOREVER);
-        let x0 = pb.activation("generator.x0", (candidates * dd) as u64 * 4, 0, FOREVER);
-        // Uniform slots.
-        let conv_p = encoder_convs(n, chans, sizes)?;
-        let conv_u: Vec<UniformId> = (0..4)
-            .map(|_| pb.uniform::<Conv2dParams>("generator.conv"))
-            .collect();
-        let dense = MatmulParams::dense;
-        let [mm_post, mm_cond, mm_base, mm_base_c] =
+        let feats = (0..4)
+            .map(|i| {
+                let bytes = (chans[i] * sizes[i] * sizes[i]) as u64 * 4;
+                g.tensor(&format!("generator.post{i}"), bytes)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let cvec = g.tensor("generator.cond_vec", cond_w as u64 * 4)?;
+        let groups = declare_groups(g, candidates, sides, post, [post_w, hid, dd])?;
+        let x = g.output("generator.x", (candidates * dd) as u64 * 4)?;
+        let h1 = g.tensor("generator.h1", (candidates * hid) as u64 * 4)?;
+        let h2 = g.tensor("generator.h2", (candidates * hid) as u64 * 4)?;
+        let x0 = g.tensor("generator.x0", (candidates * dd) as u64 * 4)?;
+        let convs = encoder_convs(n, chans, sizes)?
+            .into_iter()
+            .map(|p| (g.uniform("generator.conv", &p), p))
+            .collect::<Vec<_>>();
+        let op = |g: &mut Graph, p: MatmulParams| MatmulOp::new(g, "generator_matmul", p, 1);
+        let [p_post, p_cond, p_base, p_base_c] =
             conditioning_matmuls(chans[3] * sizes[3] * sizes[3], post_w, cond_w, hid, dd);
-        // fc1 per group: its rows of x and h1, its context row as the bias.
-        let fc1_u: Vec<(MatmulParams, UniformId)> = groups
-            .iter()
-            .map(|g| {
-                (
-                    MatmulParams {
-                        has_bias: 1,
-                        epilogue: Epilogue::Gelu as u32,
-                        off_a: g.rows.start * dd,
-                        off_c: g.rows.start * hid,
-                        ..dense(g.rows.len() as u32, hid, dd)
-                    },
-                    pb.uniform::<MatmulParams>("generator.fc1"),
-                )
+        let [mm_post, mm_cond, mm_base, mm_base_c] =
+            [p_post, p_cond, p_base, p_base_c].map(|p| op(g, p));
+        let dense = MatmulParams::dense;
+        let mm_fc2 = op(
+            g,
+            MatmulParams {
+                has_bias: 1,
+                epilogue: Epilogue::Gelu as u32,
+                ..dense(candidates, hid, hid)
+            },
+        );
+        let mm_fc3 = op(
+            g,
+            MatmulParams {
+                has_bias: 1,
+                ..dense(candidates, dd, hid)
+            },
+        );
+        // Per DDPM step the context row: `1 · table[i]` (the step's row of the `s_t·W_s`
+        // table) with a group's base row as the bias.
+        let mm_ctx: Vec<MatmulOp> = (0..steps)
+            .map(|i| {
+                let p = MatmulParams {
+                    has_bias: 1,
+                    off_b: i * hid,
+                    ..dense(1, hid, 1)
+                };
+                MatmulOp::new(g, "generator_matmul", p, 1)
             })
             .collect();
-        let mm_fc2 = MatmulParams {
-            has_bias: 1,
-            epilogue: Epilogue::Gelu as u32,
-            ..dense(candidates, hid, hid)
+        let sampler = SamplerUniforms {
+            slots: Vec::new(),
+            schedule: schedule.clone(),
+            total: candidates * dd,
+            dd,
         };
-        let mm_fc3 = MatmulParams {
-            has_bias: 1,
-            ..dense(candidates, dd, hid)
-        };
-        let fixed: Vec<(MatmulParams, UniformId)> =
-            [mm_post, mm_cond, mm_base, mm_base_c, mm_fc2, mm_fc3]
-                .into_iter()
-                .map(|p| (p, pb.uniform::<MatmulParams>("generator.mm")))
-                .collect();
-        let ctx_u = context_matmuls(pb, steps, hid);
-        let ddpm_u: Vec<UniformId> = (0..=steps)
-            .map(|_| pb.uniform::<DdpmStepParams>("generator.ddpm"))
+        let slots = (0..=steps as usize)
+            .map(|i| g.uniform("generator.ddpm", &sampler.params(i, 0)))
             .collect();
-        let io = GeneratorIo {
+        let sampler = SamplerUniforms { slots, ..sampler };
+        let ones: View = w.ones.into();
+        let mm = |g: &mut Graph,
+                  op: &MatmulOp,
+                  a: TensorId,
+                  (b, bias): (TensorId, TensorId),
+                  c: TensorId| {
+            let t = MatmulArgs {
+                a: a.into(),
+                b: b.into(),
+                c: c.into(),
+                bias: bias.into(),
+                gamma: ones,
+                half_b: false,
+            };
+            op.record(g, t)
+        };
+        mm(g, &mm_cond, gv, w.cond, cvec)?;
+        // Each group's posterior through the encoder (the feature maps are reused in turn),
+        // then its conditioning row.
+        for gr in &groups {
+            let mut src = gr.post;
+            for (i, (u, p)) in convs.iter().enumerate() {
+                g.op(&CONV, "conv2d")
+                    .label("generator_conv")
+                    .uniform("p", *u)
+                    .bind("x", src)
+                    .bind("wt", w.convw[i].0)
+                    .bind("bias", w.convw[i].1)
+                    .bind("y", feats[i])
+                    .dispatch(crate::gpu::flat_groups(p.cout * p.ho * p.wo))?;
+                src = feats[i];
+            }
+            mm(g, &mm_post, feats[3], w.post_fc, gr.code)?;
+            mm(g, &mm_base, gr.code, w.fc1, gr.base)?;
+            mm(g, &mm_base_c, cvec, w.fc1, gr.base)?;
+        }
+        let total = candidates * dd;
+        g.op(&DDPM, "ddpm_init")
+            .uniform("p", sampler.slots[0])
+            .bind("x", x)
+            .dispatch(crate::gpu::flat_groups(total))?;
+        for (i, ctx_op) in mm_ctx.iter().enumerate() {
+            for gr in &groups {
+                mm(g, ctx_op, w.ones, (w.table, gr.base), gr.ctxrow)?;
+                mm(g, &gr.fc1, x, (w.fc1.0, gr.ctxrow), h1)?;
+            }
+            mm(g, &mm_fc2, h1, w.fc2, h2)?;
+            mm(g, &mm_fc3, h2, w.fc3, x0)?;
+            g.op(&DDPM, "ddpm_step")
+                .uniform("p", sampler.slots[i + 1])
+                .bind("x", x)
+                .bind("x0", x0)
+                .dispatch(crate::gpu::flat_groups(total))?;
+        }
+        Ok(GeneratorIo {
             post,
             goal_vel: gv,
             x,
-            sampler: SamplerUniforms {
-                slots: ddpm_u.clone(),
-                schedule: schedule.clone(),
-                total: candidates * dd,
-                dd,
-            },
-        };
-        let plan = GeneratorPlan {
-            weights,
-            groups,
-            goal_vel: gv,
-            feats,
-            cvec,
-            x,
-            h1,
-            h2,
-            x0,
-            conv_p,
-            conv_u,
-            fixed,
-            ctx_u,
-            fc1_u,
-            ddpm_u,
-            candidates,
-            dd,
-        };
-        Ok(Declared::new(
-            io,
-            Box::new(move |ctx, pool| plan.bind(ctx, pool)),
-        ))
+            sampler,
+            ops: first..OpId(g.op_count()),
+        })
     }
 
     /// Changes the noise seed (rewrites the sampler's uniforms; takes effect at the next sample).
     pub fn set_seed(&self, ctx: &GpuContext, seed: u64) {
-        self.stage.io.sampler.set_seed(ctx, &self.pool, seed);
+        self.io.sampler.set_seed(ctx, &self.built.pool, seed);
     }
 
     /// Samples the residuals (`candidates × delta_dim`) for posterior `p` (`n × n`), goal `g_t`
@@ -235,173 +271,20 @@ impl GeneratorGpu {
         goal: [f32; 2],
         vel: [f32; 2],
     ) -> Result<Vec<f32>> {
-        let io = &self.stage.io;
-        self.pool.write(ctx, io.post, p)?;
-        self.pool.write(
-            ctx,
-            io.goal_vel,
-            &[goal[0] / 10.0, goal[1] / 10.0, vel[0], vel[1]],
-        )?;
-        let r = submit_and_read(
-            ctx,
-            &self.pool,
-            |_| {},
-            &self.stage.dispatches,
-            None,
-            &[io.x],
-        )?;
+        let io = &self.io;
+        let gv = [goal[0] / 10.0, goal[1] / 10.0, vel[0], vel[1]];
+        let inputs: [(TensorId, &[u8]); 2] = [
+            (io.post, bytemuck::cast_slice(p)),
+            (io.goal_vel, bytemuck::cast_slice(&gv)),
+        ];
+        let r = self.built.run(ctx, &inputs, |_| {}, &[io.x])?;
         Ok(bytemuck::cast_slice(&r.outputs[0]).to_vec())
     }
 }
 
-/// What the generator's dispatches bind, from `declare` to `bind`.
-struct GeneratorPlan {
-    weights: GeneratorWeights,
-    groups: Vec<GroupTensors>,
-    goal_vel: TensorId,
-    feats: Vec<TensorId>,
-    cvec: TensorId,
-    x: TensorId,
-    h1: TensorId,
-    h2: TensorId,
-    x0: TensorId,
-    conv_p: Vec<Conv2dParams>,
-    conv_u: Vec<UniformId>,
-    /// post_fc, cond, base, base += c·W_c, fc2, fc3.
-    fixed: Vec<(crate::nn::matmul::MatmulParams, UniformId)>,
-    ctx_u: Vec<(crate::nn::matmul::MatmulParams, UniformId)>,
-    fc1_u: Vec<(crate::nn::matmul::MatmulParams, UniformId)>,
-    ddpm_u: Vec<UniformId>,
-    candidates: u32,
-    dd: u32,
-}
-
-impl GeneratorPlan {
-    /// Writes the weights and uniforms and records the dispatches: the conditioning, per group
-    /// its posterior through the encoder and its conditioning row, then the DDPM steps.
-    fn bind(self, ctx: &GpuContext, pool: &Pool) -> Result<Vec<Dispatch>> {
-        use crate::diffusion::ddpm::SHADER as DDPM;
-        use crate::nn::matmul::MatmulParams;
-        let GeneratorPlan {
-            weights:
-                GeneratorWeights {
-                    uploads,
-                    convw,
-                    post_fc,
-                    cond,
-                    fc1,
-                    fc2,
-                    fc3,
-                    table,
-                    ones,
-                },
-            groups,
-            goal_vel: gv,
-            feats,
-            cvec,
-            x,
-            h1,
-            h2,
-            x0,
-            conv_p,
-            conv_u,
-            fixed,
-            ctx_u,
-            fc1_u,
-            ddpm_u,
-            candidates,
-            dd,
-        } = self;
-        let steps = ctx_u.len();
-        for (id, d) in &uploads {
-            pool.write(ctx, *id, d)?;
-        }
-        for (p, u) in conv_p.iter().zip(&conv_u) {
-            pool.write_uniform(ctx, *u, p);
-        }
-        for (p, u) in fixed.iter().chain(&ctx_u).chain(&fc1_u) {
-            pool.write_uniform(ctx, *u, p);
-        }
-        let total = candidates * dd;
-        let conv_k = ctx.kernel(&CONV, "conv2d")?;
-        let step_k = ctx.kernel(&DDPM, "ddpm_step")?;
-        let b = |id: TensorId| pool.binding(id);
-        let mm = |(p, u): &(MatmulParams, UniformId),
-                  a: TensorId,
-                  bm: TensorId,
-                  cm: TensorId,
-                  bias: TensorId,
-                  gamma: TensorId,
-                  batches: u32|
-         -> Result<Dispatch> {
-            let ops = MatmulOperands {
-                a: b(a),
-                b: b(bm),
-                c: b(cm),
-                bias: b(bias),
-                gamma: b(gamma),
-                half_b: false,
-            };
-            mm_dispatch(ctx, pool, "generator_matmul", *u, p, batches, ops)
-        };
-        let mut d = Vec::new();
-        d.push(mm(&fixed[1], gv, cond.0, cvec, cond.1, ones, 1)?);
-        // Each group's posterior through the encoder (the feature maps are reused in turn),
-        // then its conditioning row.
-        for g in &groups {
-            let mut src = g.post;
-            for i in 0..4 {
-                let p = &conv_p[i];
-                d.push(
-                    conv_k
-                        .dispatch(ctx)
-                        .label("generator_conv")
-                        .uniform("p", pool.uniform_binding(conv_u[i]))
-                        .storage("x", b(src))
-                        .storage("wt", b(convw[i].0))
-                        .storage("bias", b(convw[i].1))
-                        .storage("y", b(feats[i]))
-                        .build(crate::gpu::flat_groups(p.cout * p.ho * p.wo))?,
-                );
-                src = feats[i];
-            }
-            d.push(mm(
-                &fixed[0], feats[3], post_fc.0, g.code, post_fc.1, ones, 1,
-            )?);
-            d.push(mm(&fixed[2], g.code, fc1.0, g.base, fc1.1, ones, 1)?);
-            d.push(mm(&fixed[3], cvec, fc1.0, g.base, fc1.1, ones, 1)?);
-        }
-        d.push(
-            ctx.kernel(&DDPM, "ddpm_init")?
-                .dispatch(ctx)
-                .uniform("p", pool.uniform_binding(ddpm_u[0]))
-                .storage("x", b(x))
-                .build(crate::gpu::flat_groups(total))?,
-        );
-        for i in 0..steps {
-            for (g, f) in groups.iter().zip(&fc1_u) {
-                d.push(mm(&ctx_u[i], ones, table, g.ctxrow, g.base, ones, 1)?);
-                d.push(mm(f, x, fc1.0, h1, g.ctxrow, ones, 1)?);
-            }
-            d.push(mm(&fixed[4], h1, fc2.0, h2, fc2.1, ones, 1)?);
-            d.push(mm(&fixed[5], h2, fc3.0, x0, fc3.1, ones, 1)?);
-            d.push(
-                step_k
-                    .dispatch(ctx)
-                    .uniform("p", pool.uniform_binding(ddpm_u[i + 1]))
-                    .storage("x", b(x))
-                    .storage("x0", b(x0))
-                    .build(crate::gpu::flat_groups(total))?,
-            );
-        }
-        Ok(d)
-    }
-}
-
-/// The generator's weights in the pool: the posterior encoder's convolutions, the Linears
-/// (transposed), the per-step table of `s_t·W_s` and a row of ones; `uploads` writes them.
+/// The generator's weights as graph tables: the posterior encoder's convolutions, the Linears
+/// (transposed), the per-step table of `s_t·W_s` and a row of ones.
 struct GeneratorWeights {
-    uploads: Vec<(TensorId, Vec<f32>)>,
     convw: Vec<(TensorId, TensorId)>,
     post_fc: (TensorId, TensorId),
     cond: (TensorId, TensorId),
@@ -413,47 +296,30 @@ struct GeneratorWeights {
 }
 
 impl GeneratorWeights {
-    fn declare(
-        pb: &mut PoolBuilder,
-        heads: &HeadsWeights,
-        schedule: &crate::diffusion::ddpm::DdpmSchedule,
-    ) -> Self {
+    fn declare(g: &mut Graph, heads: &HeadsWeights, schedule: &DdpmSchedule) -> Result<Self> {
         let c = &heads.config;
         let dd = c.delta_dim() as u32;
         let (hid, post_w, cond_w) = (c.gen_hidden as u32, c.gen_post as u32, c.gen_cond as u32);
-        let mut uploads: Vec<(TensorId, Vec<f32>)> = Vec::new();
-        let mut put = |pb: &mut PoolBuilder, name: &str, data: Vec<f32>| {
-            let id = pb.persistent(name.to_string(), data.len() as u64 * 4);
-            uploads.push((id, data));
-            id
-        };
         // Posterior encoder convs (PyTorch layout) and the Linears (transposed).
-        let mut convw = Vec::new();
-        for i in 0..4 {
-            let w = put(
-                pb,
-                &format!("generator.post.{i}.weight"),
-                heads.tensor(&format!("generator.post.{i}.weight")).to_vec(),
-            );
-            let b = put(
-                pb,
-                &format!("generator.post.{i}.bias"),
-                heads.tensor(&format!("generator.post.{i}.bias")).to_vec(),
-            );
-            convw.push((w, b));
-        }
-        let mut lin = |pb: &mut PoolBuilder, name: &str| {
+        let convw = (0..4)
+            .map(|i| {
+                let (wn, bn) = (
+                    format!("generator.post.{i}.weight"),
+                    format!("generator.post.{i}.bias"),
+                );
+                Ok((
+                    g.persistent(&wn, heads.tensor(&wn))?,
+                    g.persistent(&bn, heads.tensor(&bn))?,
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let lin = |g: &mut Graph, name: &str| -> Result<(TensorId, TensorId)> {
             let (wt, b, _, _) = heads.linear_t(name);
-            (
-                put(pb, &format!("{name}.wT"), wt.to_vec()),
-                put(pb, &format!("{name}.b"), b.to_vec()),
-            )
+            Ok((
+                g.persistent(&format!("{name}.wT"), wt)?,
+                g.persistent(&format!("{name}.b"), b)?,
+            ))
         };
-        let post_fc = lin(pb, "generator.post_fc");
-        let cond = lin(pb, "generator.cond");
-        let fc1 = lin(pb, "generator.fc1");
-        let fc2 = lin(pb, "generator.fc2");
-        let fc3 = lin(pb, "generator.fc3");
         // s_t·W_s for every sampling step.
         let (w1t, _, _, _) = heads.linear_t("generator.fc1");
         let s_row0 = (dd + post_w + cond_w) as usize;
@@ -472,61 +338,56 @@ impl GeneratorWeights {
             );
             table.extend(row);
         }
-        let table = put(pb, "generator.step_table", table);
-        let ones = put(
-            pb,
-            "generator.ones",
-            vec![1.0; hid.max(post_w).max(cond_w) as usize],
-        );
-        Self {
-            uploads,
+        let ones = vec![1.0f32; hid.max(post_w).max(cond_w) as usize];
+        Ok(Self {
             convw,
-            post_fc,
-            cond,
-            fc1,
-            fc2,
-            fc3,
-            table,
-            ones,
-        }
+            post_fc: lin(g, "generator.post_fc")?,
+            cond: lin(g, "generator.cond")?,
+            fc1: lin(g, "generator.fc1")?,
+            fc2: lin(g, "generator.fc2")?,
+            fc3: lin(g, "generator.fc3")?,
+            table: g.persistent("generator.step_table", &table)?,
+            ones: g.persistent("generator.ones", &ones)?,
+        })
     }
 }
 
 /// The candidate groups and the posterior each reads (all on P, or P then its two halves), each
-/// with its posterior code, its conditioning row (code·W_code + c·W_c + b) and the step's
-/// context row.
+/// with its posterior code, its conditioning row (code·W_code + c·W_c + b), the step's context
+/// row, and its fc1 (its rows of x and h1, its context row as the bias).
 fn declare_groups(
-    pb: &mut PoolBuilder,
+    g: &mut Graph,
     candidates: u32,
     sides: Option<SidePosteriors>,
     post: TensorId,
-    post_w: u32,
-    hid: u32,
-) -> Vec<GroupTensors> {
-    // Candidate groups and the posterior each reads: all on P, or P then its two halves.
+    [post_w, hid, dd]: [u32; 3],
+) -> Result<Vec<GroupTensors>> {
+    use crate::navigator::sides::{Side, groups};
     let per_side = sides.map_or(0, |s| s.per_side);
-    let group_post: Vec<(std::ops::Range<u32>, TensorId)> =
-        crate::navigator::sides::groups(candidates, per_side)
-            .into_iter()
-            .filter(|(r, _)| !r.is_empty())
-            .map(|(r, side)| {
-                let t = match (side, sides) {
-                    (Some(crate::navigator::sides::Side::Left), Some(s)) => s.left,
-                    (Some(crate::navigator::sides::Side::Right), Some(s)) => s.right,
-                    _ => post,
-                };
-                (r, t)
-            })
-            .collect();
-    group_post
-        .iter()
+    groups(candidates, per_side)
+        .into_iter()
+        .filter(|(r, _)| !r.is_empty())
         .enumerate()
-        .map(|(g, (rows, p))| GroupTensors {
-            rows: rows.clone(),
-            post: *p,
-            code: pb.activation(format!("generator.code{g}"), post_w as u64 * 4, 0, FOREVER),
-            base: pb.activation(format!("generator.base{g}"), hid as u64 * 4, 0, FOREVER),
-            ctxrow: pb.activation(format!("generator.ctx{g}"), hid as u64 * 4, 0, FOREVER),
+        .map(|(k, (rows, side))| {
+            let post = match (side, sides) {
+                (Some(Side::Left), Some(s)) => s.left,
+                (Some(Side::Right), Some(s)) => s.right,
+                _ => post,
+            };
+            let fc1 = MatmulParams {
+                has_bias: 1,
+                epilogue: Epilogue::Gelu as u32,
+                off_a: rows.start * dd,
+                off_c: rows.start * hid,
+                ..MatmulParams::dense(rows.len() as u32, hid, dd)
+            };
+            Ok(GroupTensors {
+                post,
+                code: g.tensor(&format!("generator.code{k}"), post_w as u64 * 4)?,
+                base: g.tensor(&format!("generator.base{k}"), hid as u64 * 4)?,
+                ctxrow: g.tensor(&format!("generator.ctx{k}"), hid as u64 * 4)?,
+                fc1: MatmulOp::new(g, "generator_matmul", fc1, 1),
+            })
         })
         .collect()
 }
@@ -574,38 +435,6 @@ fn encoder_convs(n: u32, chans: [u32; 4], sizes: [u32; 4]) -> Result<Vec<Conv2dP
                 (chans[i - 1], sizes[i - 1])
             };
             Conv2dParams::new(cin, chans[i], h, h, 3, 2, 1, true)
-        })
-        .collect()
-}
-
-/// The posterior encoder's feature maps (reused by every candidate group in turn).
-fn declare_features(pb: &mut PoolBuilder, chans: [u32; 4], sizes: [u32; 4]) -> Vec<TensorId> {
-    (0..4)
-        .map(|i| {
-            pb.activation(
-                format!("generator.post{i}"),
-                (chans[i] * sizes[i] * sizes[i]) as u64 * 4,
-                0,
-                FOREVER,
-            )
-        })
-        .collect()
-}
-
-/// Per DDPM step the context row's matmul and its uniform slot: `1 · table[i]` (the step's row
-/// of the `s_t·W_s` table) with a group's base row as the bias.
-fn context_matmuls(pb: &mut PoolBuilder, steps: u32, hid: u32) -> Vec<(MatmulParams, UniformId)> {
-    let dense = MatmulParams::dense;
-    (0..steps)
-        .map(|i| {
-            (
-                MatmulParams {
-                    has_bias: 1,
-                    off_b: i * hid,
-                    ..dense(1, hid, 1)
-                },
-                pb.uniform::<MatmulParams>("generator.ctx"),
-            )
         })
         .collect()
 }
