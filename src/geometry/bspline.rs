@@ -5,7 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::gpu::{
-    Built, Dispatch, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId, UniformId,
+    Dispatch, GpuContext, GpuStruct, Graph, OpId, Pool, Runner, Shader, TensorId, UniformId,
     flat_groups,
 };
 
@@ -170,9 +170,8 @@ pub fn declare(
 
 /// Standalone GPU B-spline evaluation with its own pool (tests, benches).
 pub struct BsplineGpu {
-    graph: Built,
+    runner: Runner,
     shape: BsplineParams,
-    ctrl: TensorId,
     samples: TensorId,
 }
 
@@ -186,11 +185,9 @@ impl BsplineGpu {
         let samples = g.output("bspline.samples", out_bytes)?;
         let params = g.uniform("bspline", &shape);
         declare(&mut g, params, &shape, ctrl, samples)?;
-        g.read_back(&[samples]);
         Ok(Self {
-            graph: g.build(ctx)?,
+            runner: Runner::new(g, ctx, &[ctrl], &[samples])?,
             shape,
-            ctrl,
             samples,
         })
     }
@@ -198,10 +195,7 @@ impl BsplineGpu {
     /// Evaluates `ctrl` (`[n_curves][n_ctrl][2]`); returns `[n_curves][n_samples][2]`.
     pub fn run(&self, ctx: &GpuContext, ctrl: &[f32]) -> Result<Vec<f32>> {
         check(&self.shape, ctrl.len())?;
-        let input = [(self.ctrl, bytemuck::cast_slice(ctrl))];
-        self.graph
-            .run(ctx, &input, |_| {}, &[self.samples])?
-            .get(self.samples)
+        self.runner.run_one(ctx, ctrl)
     }
 
     /// Pool tensor of the samples (tests poison it).
@@ -211,11 +205,11 @@ impl BsplineGpu {
 
     /// The pool.
     pub fn pool(&self) -> &Pool {
-        &self.graph.pool
+        self.runner.pool()
     }
 
     /// The recorded dispatch (benches time it).
     pub fn dispatch(&self) -> &Dispatch {
-        &self.graph.dispatches[0]
+        &self.runner.built().dispatches[0]
     }
 }

@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::geometry::camera::Camera;
 use crate::geometry::grid::{GridParams, GridSpec};
 use crate::gpu::{
-    Built, COMMON_WGSL, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId, UniformId,
+    COMMON_WGSL, GpuContext, GpuStruct, Graph, OpId, Pool, Runner, Shader, TensorId, UniformId,
     flat_groups,
 };
 
@@ -164,9 +164,8 @@ pub fn declare(
 /// output of [`crate::geometry::edt::EdtGpu`]) gets `C` without building a pool. The twin of
 /// [`costmap_cpu`] with [`CostmapConfig::params`].
 pub struct CostmapGpu {
-    graph: Built,
+    runner: Runner,
     grid: GridSpec,
-    dist: TensorId,
     cost: TensorId,
 }
 
@@ -190,11 +189,9 @@ impl CostmapGpu {
         let ug = g.uniform("costmap.grid", &grid.params());
         let uc = g.uniform("costmap.params", &params);
         declare(&mut g, [ug, uc], grid, [dist, ramp, cost])?;
-        g.read_back(&[cost]);
         Ok(Self {
-            graph: g.build(ctx)?,
+            runner: Runner::new(g, ctx, &[dist], &[cost])?,
             grid: *grid,
-            dist,
             cost,
         })
     }
@@ -202,15 +199,12 @@ impl CostmapGpu {
     /// The costmap of `dist` (metres per cell, `+∞` where no obstacle), row-major.
     pub fn run(&self, ctx: &GpuContext, dist: &[f32]) -> Result<Vec<f32>> {
         check_dist(dist, &self.grid)?;
-        let input = [(self.dist, bytemuck::cast_slice(dist))];
-        self.graph
-            .run(ctx, &input, |_| {}, &[self.cost])?
-            .get(self.cost)
+        self.runner.run_one(ctx, dist)
     }
 
     /// The pool (tests poison the output).
     pub fn pool(&self) -> &Pool {
-        &self.graph.pool
+        self.runner.pool()
     }
 
     /// The costmap tensor.

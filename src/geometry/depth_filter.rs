@@ -18,7 +18,7 @@ use crate::geometry::camera::CameraParams;
 use crate::geometry::grid::GridParams;
 use crate::geometry::occupancy::check_depth_shape;
 use crate::gpu::{
-    Built, COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId,
+    COMMON_WGSL, Dispatch, GpuContext, GpuStruct, Graph, OpId, Pool, Runner, Shader, TensorId,
     UniformId, groups,
 };
 
@@ -114,10 +114,8 @@ pub fn declare(
 
 /// The 3×3 median on its own pool (tests, benches, apps that only filter).
 pub struct MedianGpu {
-    graph: Built,
+    runner: Runner,
     cam: CameraParams,
-    src: TensorId,
-    dst: TensorId,
 }
 
 impl MedianGpu {
@@ -131,36 +129,30 @@ impl MedianGpu {
         let dst = g.output("depth_filter.dst", bytes)?;
         let u = g.uniform("camera", &p);
         declare(&mut g, u, &p, src, dst)?;
-        g.read_back(&[dst]);
         Ok(Self {
-            graph: g.build(ctx)?,
+            runner: Runner::new(g, ctx, &[src], &[dst])?,
             cam: p,
-            src,
-            dst,
         })
     }
 
     /// Filters one depth image (upload, one submission, read-back).
     pub fn run(&self, ctx: &GpuContext, depth: &[f32]) -> Result<Vec<f32>> {
         check_depth_shape(depth, &self.cam)?;
-        let src = bytemuck::cast_slice(depth);
-        self.graph
-            .run(ctx, &[(self.src, src)], |_| {}, &[self.dst])?
-            .get(self.dst)
+        self.runner.run_one(ctx, depth)
     }
 
     /// The output tensor (tests poison it).
     pub fn output(&self) -> TensorId {
-        self.dst
+        self.runner.outputs()[0]
     }
 
     /// The pool.
     pub fn pool(&self) -> &Pool {
-        &self.graph.pool
+        self.runner.pool()
     }
 
     /// The dispatch (benches time it).
     pub fn dispatch(&self) -> &Dispatch {
-        &self.graph.dispatches[0]
+        &self.runner.built().dispatches[0]
     }
 }

@@ -401,6 +401,80 @@ impl Built {
     }
 }
 
+/// A standalone runner: a built graph with the tensors the host writes, in the order
+/// [`Runner::run`] takes their data, and those it reads back — what each stage's `XxxGpu`
+/// (tests, benches, apps that want one stage) is, around the stage's own `declare`.
+pub struct Runner {
+    built: Built,
+    inputs: Vec<TensorId>,
+    outputs: Vec<TensorId>,
+}
+
+impl Runner {
+    /// Builds `g` with read-back room for `outputs`.
+    pub fn new(
+        mut g: Graph,
+        ctx: &GpuContext,
+        inputs: &[TensorId],
+        outputs: &[TensorId],
+    ) -> Result<Self> {
+        g.read_back(outputs);
+        Ok(Self {
+            built: g.build(ctx)?,
+            inputs: inputs.to_vec(),
+            outputs: outputs.to_vec(),
+        })
+    }
+
+    /// Writes `data[i]` into input `i`, submits every op once and reads the outputs back (in
+    /// the order given to [`Runner::new`]).
+    pub fn run(&self, ctx: &GpuContext, data: &[&[u8]]) -> Result<Readout> {
+        if data.len() != self.inputs.len() {
+            return Err(Error::Pool(format!(
+                "{} inputs given, the runner has {}",
+                data.len(),
+                self.inputs.len()
+            )));
+        }
+        let inputs: Vec<(TensorId, &[u8])> = self
+            .inputs
+            .iter()
+            .copied()
+            .zip(data.iter().copied())
+            .collect();
+        self.built.run(ctx, &inputs, |_| {}, &self.outputs)
+    }
+
+    /// [`Runner::run`] on one typed input, returning the first output typed.
+    pub fn run_one<I: bytemuck::Pod, O: bytemuck::Pod>(
+        &self,
+        ctx: &GpuContext,
+        input: &[I],
+    ) -> Result<Vec<O>> {
+        let first = self
+            .outputs
+            .first()
+            .copied()
+            .ok_or_else(|| Error::Pool("the runner reads nothing back".into()))?;
+        self.run(ctx, &[bytemuck::cast_slice(input)])?.get(first)
+    }
+
+    /// The built graph (its pool, dispatches and tensors).
+    pub fn built(&self) -> &Built {
+        &self.built
+    }
+
+    /// The pool (tests poison outputs in it).
+    pub fn pool(&self) -> &Pool {
+        &self.built.pool
+    }
+
+    /// The tensors read back, in order.
+    pub fn outputs(&self) -> &[TensorId] {
+        &self.outputs
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,7 +7,7 @@ pub mod pool;
 mod reflect;
 
 pub use context::{ContextOptions, GpuContext};
-pub use graph::{Built, Graph, OpBuilder, OpId, View};
+pub use graph::{Built, Graph, OpBuilder, OpId, Runner, View};
 pub use kernel::{
     COMMON_WGSL, Dispatch, FINITE_WGSL, GELU_WGSL, GpuStruct, GpuTimer, GpuTimerDecl, Readout,
     Shader, dispatch_and_read, flat_groups, groups, record, submit_and_read, time_dispatches,

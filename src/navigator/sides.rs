@@ -11,7 +11,7 @@
 use crate::error::{Error, Result};
 use crate::geometry::grid::{GridParams, GridSpec};
 use crate::gpu::{
-    Built, COMMON_WGSL, GpuContext, GpuStruct, Graph, OpId, Pool, Shader, TensorId, UniformId,
+    COMMON_WGSL, GpuContext, GpuStruct, Graph, OpId, Pool, Runner, Shader, TensorId, UniformId,
 };
 use glam::Vec2;
 
@@ -113,7 +113,7 @@ pub fn declare(g: &mut Graph, grid: UniformId, t: &SideTensors) -> Result<OpId> 
 
 /// Standalone GPU side kernel with its own pool (tests).
 pub struct SidesGpu {
-    graph: Built,
+    runner: Runner,
     grid: GridSpec,
     tensors: SideTensors,
 }
@@ -132,9 +132,9 @@ impl SidesGpu {
         };
         let ugrid = g.uniform("grid", &grid.params());
         declare(&mut g, ugrid, &tensors)?;
-        g.read_back(&[tensors.left, tensors.right]);
+        let t = &tensors;
         Ok(Self {
-            graph: g.build(ctx)?,
+            runner: Runner::new(g, ctx, &[t.post, t.goal], &[t.left, t.right])?,
             grid: *grid,
             tensors,
         })
@@ -152,11 +152,8 @@ impl SidesGpu {
         }
         let t = &self.tensors;
         let goal = [gt.x, gt.y, 0.0, 0.0];
-        let inputs = [
-            (t.post, bytemuck::cast_slice(post)),
-            (t.goal, bytemuck::cast_slice(&goal)),
-        ];
-        let r = self.graph.run(ctx, &inputs, |_| {}, &[t.left, t.right])?;
+        let inputs = [bytemuck::cast_slice(post), bytemuck::cast_slice(&goal)];
+        let r = self.runner.run(ctx, &inputs)?;
         Ok([r.get(t.left)?, r.get(t.right)?])
     }
 
@@ -167,7 +164,7 @@ impl SidesGpu {
 
     /// The pool.
     pub fn pool(&self) -> &Pool {
-        &self.graph.pool
+        self.runner.pool()
     }
 }
 

@@ -549,10 +549,9 @@ pub fn upsample_cpu(p: &UpsampleParams, x: &[f32]) -> Vec<f32> {
 
 /// Standalone GPU convolution (tests and benches): one op on a graph of its own.
 pub struct Conv2dGpu {
-    built: crate::gpu::Built,
+    runner: crate::gpu::Runner,
     p: Conv2dParams,
-    /// x, wt, bias, y.
-    t: [crate::gpu::TensorId; 4],
+    y: crate::gpu::TensorId,
 }
 
 impl Conv2dGpu {
@@ -571,11 +570,10 @@ impl Conv2dGpu {
             .bind("bias", b)
             .bind("y", y)
             .dispatch(crate::gpu::flat_groups(p.cout * p.ho * p.wo))?;
-        g.read_back(&[y]);
         Ok(Self {
-            built: g.build(ctx)?,
+            runner: crate::gpu::Runner::new(g, ctx, &[x, w, b], &[y])?,
             p,
-            t: [x, w, b, y],
+            y,
         })
     }
 
@@ -594,21 +592,15 @@ impl Conv2dGpu {
                 got: format!("{}", w.len()),
             });
         }
-        let [tx, tw, tb, ty] = self.t;
-        self.built.pool.fill_u32(ctx, ty, 0xDEAD_BEEF)?;
-        let inputs: [(crate::gpu::TensorId, &[u8]); 3] = [
-            (tx, bytemuck::cast_slice(x)),
-            (tw, bytemuck::cast_slice(w)),
-            (tb, bytemuck::cast_slice(b)),
-        ];
-        self.built.run(ctx, &inputs, |_| {}, &[ty])?.get(ty)
+        self.runner.pool().fill_u32(ctx, self.y, 0xDEAD_BEEF)?;
+        let inputs = [x, w, b].map(bytemuck::cast_slice);
+        self.runner.run(ctx, &inputs)?.get(self.y)
     }
 }
 
 /// Standalone GPU bilinear upsampling (tests): one op on a graph of its own.
 pub struct UpsampleGpu {
-    built: crate::gpu::Built,
-    x: crate::gpu::TensorId,
+    runner: crate::gpu::Runner,
     y: crate::gpu::TensorId,
 }
 
@@ -627,18 +619,15 @@ impl UpsampleGpu {
             .bind("x", x)
             .bind("y", y)
             .dispatch(crate::gpu::flat_groups(p.c * p.ho * p.wo))?;
-        g.read_back(&[y]);
         Ok(Self {
-            built: g.build(ctx)?,
-            x,
+            runner: crate::gpu::Runner::new(g, ctx, &[x], &[y])?,
             y,
         })
     }
 
     /// Runs once (output poisoned first).
     pub fn run(&self, ctx: &crate::gpu::GpuContext, x: &[f32]) -> Result<Vec<f32>> {
-        self.built.pool.fill_u32(ctx, self.y, 0xDEAD_BEEF)?;
-        let inputs: [(crate::gpu::TensorId, &[u8]); 1] = [(self.x, bytemuck::cast_slice(x))];
-        self.built.run(ctx, &inputs, |_| {}, &[self.y])?.get(self.y)
+        self.runner.pool().fill_u32(ctx, self.y, 0xDEAD_BEEF)?;
+        self.runner.run_one(ctx, x)
     }
 }

@@ -344,11 +344,9 @@ impl MatmulOp {
 /// Standalone GPU matmul (tests and benches): `C = epilogue(A·B)` for dense row-major `A`
 /// (`M×K`), `B` (`K×N`, f32 or f16), batched — one op on a graph of its own.
 pub struct MatmulGpu {
-    built: crate::gpu::Built,
+    runner: crate::gpu::Runner,
     params: MatmulParams,
     batches: u32,
-    /// a, b, c, bias, gamma.
-    t: [crate::gpu::TensorId; 5],
     f16: bool,
 }
 
@@ -397,12 +395,10 @@ impl MatmulGpu {
             half_b: f16,
         };
         MatmulOp::new(&mut g, "matmul", p, batches).record(&mut g, t)?;
-        g.read_back(&[c]);
         Ok(Self {
-            built: g.build(ctx)?,
+            runner: crate::gpu::Runner::new(g, ctx, &[a, b, bias, gamma, c], &[c])?,
             params: p,
             batches,
-            t: [a, b, c, bias, gamma],
             f16,
         })
     }
@@ -417,7 +413,6 @@ impl MatmulGpu {
         gamma: &[f32],
         c_in: &[f32],
     ) -> crate::Result<Vec<f32>> {
-        let [ta, tb, tc, tbias, tgamma] = self.t;
         let half_b: Vec<u8> = if self.f16 {
             let mut h: Vec<u8> = b
                 .iter()
@@ -433,24 +428,20 @@ impl MatmulGpu {
         } else {
             bytemuck::cast_slice(b)
         };
-        let inputs: [(crate::gpu::TensorId, &[u8]); 5] = [
-            (ta, bytemuck::cast_slice(a)),
-            (tb, b_bytes),
-            (tbias, bytemuck::cast_slice(bias)),
-            (tgamma, bytemuck::cast_slice(gamma)),
-            (tc, bytemuck::cast_slice(c_in)),
-        ];
-        self.built.run(ctx, &inputs, |_| {}, &[tc])?.get(tc)
+        let cast = bytemuck::cast_slice::<f32, u8>;
+        let inputs = [cast(a), b_bytes, cast(bias), cast(gamma), cast(c_in)];
+        let c = self.runner.outputs()[0];
+        self.runner.run(ctx, &inputs)?.get(c)
     }
 
     /// The dispatch (for timing).
     pub fn dispatch(&self) -> &crate::gpu::Dispatch {
-        &self.built.dispatches[0]
+        &self.runner.built().dispatches[0]
     }
 
     /// The pool (for timing).
     pub fn pool(&self) -> &crate::gpu::Pool {
-        &self.built.pool
+        self.runner.pool()
     }
 
     /// Shape.

@@ -2,15 +2,14 @@
 
 use super::{HeadsGlueParams, SHADER};
 use crate::error::{Error, Result};
-use crate::gpu::{Built, GpuContext, Graph, OpId, TensorId, View};
+use crate::gpu::{GpuContext, Graph, OpId, Runner, TensorId, View};
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV};
 use crate::nn::matmul::{Epilogue, MatmulArgs, MatmulOp, MatmulParams};
 
 /// The egress head on the GPU for a `gh × gw` patch grid, over a graph of its own.
 pub struct EgressGpu {
-    built: Built,
-    io: EgressIo,
+    runner: Runner,
     n: usize,
 }
 
@@ -34,10 +33,9 @@ impl EgressGpu {
     pub fn new(ctx: &GpuContext, heads: &HeadsWeights, gh: usize, gw: usize) -> Result<Self> {
         let mut g = Graph::new();
         let io = Self::declare(&mut g, heads, gh, gw, None)?;
-        g.read_back(&[io.logits]);
+        let inputs = [io.tokens, io.goal_feat, io.patch_feat];
         Ok(Self {
-            built: g.build(ctx)?,
-            io,
+            runner: Runner::new(g, ctx, &inputs, &[io.logits])?,
             n: gh * gw,
         })
     }
@@ -146,13 +144,8 @@ impl EgressGpu {
         goal_feat: &[f32],
         patch_feat: &[f32],
     ) -> Result<Vec<f32>> {
-        let io = &self.io;
-        let inputs: [(TensorId, &[u8]); 3] = [
-            (io.tokens, bytemuck::cast_slice(tokens)),
-            (io.goal_feat, bytemuck::cast_slice(goal_feat)),
-            (io.patch_feat, bytemuck::cast_slice(patch_feat)),
-        ];
-        let r = self.built.run(ctx, &inputs, |_| {}, &[io.logits])?;
+        let inputs = [tokens, goal_feat, patch_feat].map(bytemuck::cast_slice);
+        let r = self.runner.run(ctx, &inputs)?;
         let v: &[f32] = bytemuck::cast_slice(&r.outputs[0]);
         Ok(v[..self.n].to_vec())
     }

@@ -2,7 +2,7 @@
 
 use crate::diffusion::ddpm::{DdpmSchedule, DdpmStepParams, SHADER as DDPM};
 use crate::error::{Error, Result};
-use crate::gpu::{Built, GpuContext, Graph, OpId, Pool, TensorId, UniformId, View};
+use crate::gpu::{GpuContext, Graph, OpId, Pool, Runner, TensorId, UniformId, View};
 use crate::heads::HeadsWeights;
 use crate::nn::conv2d::{Conv2dParams, SHADER as CONV};
 use crate::nn::matmul::{Epilogue, MatmulArgs, MatmulOp, MatmulParams};
@@ -16,8 +16,8 @@ use crate::nn::matmul::{Epilogue, MatmulArgs, MatmulOp, MatmulParams};
 /// table of it is built at construction; `W_*` are row ranges of the transposed `fc1` weight
 /// (matmul offsets, no copies). The per-step context row is a K = 1 matmul (`1·table[t] + base`).
 pub struct GeneratorGpu {
-    built: Built,
-    io: GeneratorIo,
+    runner: Runner,
+    sampler: SamplerUniforms,
 }
 
 /// The generator's tensors on the graph, and its ops.
@@ -93,10 +93,9 @@ impl GeneratorGpu {
     ) -> Result<Self> {
         let mut g = Graph::new();
         let io = Self::declare(&mut g, heads, schedule, candidates, None, None)?;
-        g.read_back(&[io.x]);
         let gen_ = Self {
-            built: g.build(ctx)?,
-            io,
+            runner: Runner::new(g, ctx, &[io.post, io.goal_vel], &[io.x])?,
+            sampler: io.sampler,
         };
         gen_.set_seed(ctx, seed);
         Ok(gen_)
@@ -259,7 +258,7 @@ impl GeneratorGpu {
 
     /// Changes the noise seed (rewrites the sampler's uniforms; takes effect at the next sample).
     pub fn set_seed(&self, ctx: &GpuContext, seed: u64) {
-        self.io.sampler.set_seed(ctx, &self.built.pool, seed);
+        self.sampler.set_seed(ctx, self.runner.pool(), seed);
     }
 
     /// Samples the residuals (`candidates × delta_dim`) for posterior `p` (`n × n`), goal `g_t`
@@ -271,13 +270,10 @@ impl GeneratorGpu {
         goal: [f32; 2],
         vel: [f32; 2],
     ) -> Result<Vec<f32>> {
-        let io = &self.io;
         let gv = [goal[0] / 10.0, goal[1] / 10.0, vel[0], vel[1]];
-        let inputs: [(TensorId, &[u8]); 2] = [
-            (io.post, bytemuck::cast_slice(p)),
-            (io.goal_vel, bytemuck::cast_slice(&gv)),
-        ];
-        let r = self.built.run(ctx, &inputs, |_| {}, &[io.x])?;
+        let r = self
+            .runner
+            .run(ctx, &[bytemuck::cast_slice(p), bytemuck::cast_slice(&gv)])?;
         Ok(bytemuck::cast_slice(&r.outputs[0]).to_vec())
     }
 }
