@@ -72,7 +72,8 @@ pub struct GeometryDecl {
     ops: std::ops::Range<OpId>,
 }
 
-/// A bound geometry stage: five or six dispatches over pool slices.
+/// A bound geometry stage: five or six dispatches over pool slices (and any the caller recorded
+/// between them with [`GeometryStage::declare_with`]).
 pub struct GeometryStage {
     cfg: GeometryConfig,
     tensors: GeometryTensors,

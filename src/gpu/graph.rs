@@ -18,10 +18,10 @@
 //! entry point uses (naga reflection, [`super::entry_bindings`]), uniforms bind uniforms and
 //! tensors storage, none is left out, and no op reads a tensor that no earlier op wrote and the
 //! host does not write (an input or a persistent table) — "reads" as the kernel's code does,
-//! since every pool binding is declared `read_write`. Stages not yet on the graph declare on
-//! [`Graph::pool_builder`] with lifetimes by hand; their steps and the ops' share one counter, so
-//! both can sit in one pool. The graph sees only its ops' uses: a graph tensor that such a stage
-//! reads must be an `output` (or kept with [`Graph::keep`]).
+//! since every pool binding is declared `read_write`. Every GPU stage records on the graph;
+//! [`Graph::pool_builder`] is for what is not an op (timestamp queries, extra read-back room).
+//! The graph sees only its ops' uses: a tensor the host reads back must be an `output` (or kept
+//! with [`Graph::keep`]). [`Runner`] is the standalone runner over a built graph.
 
 use std::collections::HashMap;
 
@@ -116,8 +116,8 @@ impl Graph {
         }
     }
 
-    /// The pool builder, for stages that still declare their tensors and steps by hand (their
-    /// steps interleave with the ops').
+    /// The pool builder under the graph, for what is not an op: timestamp queries, extra
+    /// read-back room.
     pub fn pool_builder(&mut self) -> &mut PoolBuilder {
         &mut self.pb
     }

@@ -1,13 +1,14 @@
-//! The GPU backend of the navigator: every stage declared on **one** pool and recorded as one
-//! list of dispatches, submitted once per frame with one read-back.
+//! The GPU backend of the navigator: every stage recorded on **one** kernel graph (one pool, one
+//! list of dispatches), submitted once per frame with one read-back.
 //!
-//! Recording order (= the order of the pool's lifetime steps, so activations are shared only
-//! between tensors whose real uses do not overlap): geometry (occupancy points, occupancy cells,
+//! Recording order (= the dispatch order and the order of the pool's lifetime steps, which come
+//! from the ops' uses, so activations are shared only between tensors whose uses do not overlap): geometry (occupancy points, occupancy cells,
 //! `mark_contacts`, EDT columns, EDT rows, costmap) → encoder (preprocess … final LayerNorm) →
 //! egress head → `local_goal` (argmax + ray ∩ ground → `g_t`) → `bev_input` → navigation
 //! predictor → grid softmax (`P_K`) → generator + DDPM → `control_points` → B-spline → critic.
-//! Host-written inputs (RGB, depth, goal and patch features, contacts) are declared alive from
-//! step 0; the frame's clears (occupancy, reach, recurrent state) precede the first dispatch.
+//! Host-written inputs (RGB, depth, goal and patch features, contacts) and the tensors the
+//! frame's clears touch (occupancy, reach, recurrent state: cleared before the first dispatch)
+//! are graph inputs, alive from step 0.
 
 use std::sync::Arc;
 
@@ -216,9 +217,9 @@ impl GlueTensors {
         let memory = g.input("nav.memory", cells as u64 * 4)?;
         g.keep(memory);
         Ok(Self {
-            // Read back, and read by the generator (declared by hand): outputs.
+            // Read back: an output. (`goal_vel` is read by the generator only.)
             goal: g.output("nav.goal", 16)?,
-            goal_vel: g.output("nav.goal_vel", 16)?,
+            goal_vel: g.tensor("nav.goal_vel", 16)?,
             contact_cap,
             contacts: g.input("nav.contacts", contact_cap as u64 * 8)?,
             memory,

@@ -1,5 +1,5 @@
-//! GPU versions of the heads, over a pool (standalone for now; the single-submission navigator
-//! will declare them on its own pool). Checked against the CPU twins in [`crate::heads`].
+//! GPU versions of the heads, recorded on the kernel graph (the navigator's frame graph, or a
+//! graph of their own for tests and benches). Checked against the CPU twins in [`crate::heads`].
 //!
 //! Navigation predictor layout trick: the recurrent state lives in one tensor
 //! `zz = [f (w ch) | h (w ch) | out (3 ch)]` at the refinement resolution, so the refinement conv
