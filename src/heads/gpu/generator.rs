@@ -150,39 +150,9 @@ impl GeneratorGpu {
             .into_iter()
             .map(|p| (g.uniform("generator.conv", &p), p))
             .collect::<Vec<_>>();
-        let op = |g: &mut Graph, p: MatmulParams| MatmulOp::new(g, "generator_matmul", p, 1);
-        let [p_post, p_cond, p_base, p_base_c] =
-            conditioning_matmuls(chans[3] * sizes[3] * sizes[3], post_w, cond_w, hid, dd);
-        let [mm_post, mm_cond, mm_base, mm_base_c] =
-            [p_post, p_cond, p_base, p_base_c].map(|p| op(g, p));
-        let dense = MatmulParams::dense;
-        let mm_fc2 = op(
-            g,
-            MatmulParams {
-                has_bias: 1,
-                epilogue: Epilogue::Gelu as u32,
-                ..dense(candidates, hid, hid)
-            },
-        );
-        let mm_fc3 = op(
-            g,
-            MatmulParams {
-                has_bias: 1,
-                ..dense(candidates, dd, hid)
-            },
-        );
-        // Per DDPM step the context row: `1 · table[i]` (the step's row of the `s_t·W_s`
-        // table) with a group's base row as the bias.
-        let mm_ctx: Vec<MatmulOp> = (0..steps)
-            .map(|i| {
-                let p = MatmulParams {
-                    has_bias: 1,
-                    off_b: i * hid,
-                    ..dense(1, hid, 1)
-                };
-                MatmulOp::new(g, "generator_matmul", p, 1)
-            })
-            .collect();
+        let flat_in = chans[3] * sizes[3] * sizes[3];
+        let mms =
+            GeneratorMatmuls::declare(g, [flat_in, post_w, cond_w, hid, dd], candidates, steps);
         let sampler = SamplerUniforms {
             slots: Vec::new(),
             schedule: schedule.clone(),
@@ -209,7 +179,7 @@ impl GeneratorGpu {
             };
             op.record(g, t)
         };
-        mm(g, &mm_cond, gv, w.cond, cvec)?;
+        mm(g, &mms.cond, gv, w.cond, cvec)?;
         // Each group's posterior through the encoder (the feature maps are reused in turn),
         // then its conditioning row.
         for gr in &groups {
@@ -225,22 +195,22 @@ impl GeneratorGpu {
                     .dispatch(crate::gpu::flat_groups(p.cout * p.ho * p.wo))?;
                 src = feats[i];
             }
-            mm(g, &mm_post, feats[3], w.post_fc, gr.code)?;
-            mm(g, &mm_base, gr.code, w.fc1, gr.base)?;
-            mm(g, &mm_base_c, cvec, w.fc1, gr.base)?;
+            mm(g, &mms.post, feats[3], w.post_fc, gr.code)?;
+            mm(g, &mms.base, gr.code, w.fc1, gr.base)?;
+            mm(g, &mms.base_c, cvec, w.fc1, gr.base)?;
         }
         let total = candidates * dd;
         g.op(&DDPM, "ddpm_init")
             .uniform("p", sampler.slots[0])
             .bind("x", x)
             .dispatch(crate::gpu::flat_groups(total))?;
-        for (i, ctx_op) in mm_ctx.iter().enumerate() {
+        for (i, ctx_op) in mms.ctx.iter().enumerate() {
             for gr in &groups {
                 mm(g, ctx_op, w.ones, (w.table, gr.base), gr.ctxrow)?;
                 mm(g, &gr.fc1, x, (w.fc1.0, gr.ctxrow), h1)?;
             }
-            mm(g, &mm_fc2, h1, w.fc2, h2)?;
-            mm(g, &mm_fc3, h2, w.fc3, x0)?;
+            mm(g, &mms.fc2, h1, w.fc2, h2)?;
+            mm(g, &mms.fc3, h2, w.fc3, x0)?;
             g.op(&DDPM, "ddpm_step")
                 .uniform("p", sampler.slots[i + 1])
                 .bind("x", x)
@@ -275,6 +245,62 @@ impl GeneratorGpu {
             .runner
             .run(ctx, &[bytemuck::cast_slice(p), bytemuck::cast_slice(&gv)])?;
         Ok(bytemuck::cast_slice(&r.outputs[0]).to_vec())
+    }
+}
+
+/// The generator's matmul shapes, each declared once with its uniform: the conditioning
+/// (posterior code, (g_t, v) vector, base row and its `c·W_c` term), fc2, fc3, and per DDPM step
+/// the context row — `1 · table[i]` (the step's row of the `s_t·W_s` table) with a group's base
+/// row as the bias.
+struct GeneratorMatmuls {
+    post: MatmulOp,
+    cond: MatmulOp,
+    base: MatmulOp,
+    base_c: MatmulOp,
+    fc2: MatmulOp,
+    fc3: MatmulOp,
+    ctx: Vec<MatmulOp>,
+}
+
+impl GeneratorMatmuls {
+    fn declare(
+        g: &mut Graph,
+        [flat_in, post_w, cond_w, hid, dd]: [u32; 5],
+        candidates: u32,
+        steps: u32,
+    ) -> Self {
+        let op = |g: &mut Graph, p: MatmulParams| MatmulOp::new(g, "generator_matmul", p, 1);
+        let [post, cond, base, base_c] =
+            conditioning_matmuls(flat_in, post_w, cond_w, hid, dd).map(|p| op(g, p));
+        let dense = MatmulParams::dense;
+        let fc2 = MatmulParams {
+            has_bias: 1,
+            epilogue: Epilogue::Gelu as u32,
+            ..dense(candidates, hid, hid)
+        };
+        let fc3 = MatmulParams {
+            has_bias: 1,
+            ..dense(candidates, dd, hid)
+        };
+        let ctx = (0..steps)
+            .map(|i| {
+                let p = MatmulParams {
+                    has_bias: 1,
+                    off_b: i * hid,
+                    ..dense(1, hid, 1)
+                };
+                op(g, p)
+            })
+            .collect();
+        Self {
+            post,
+            cond,
+            base,
+            base_c,
+            fc2: op(g, fc2),
+            fc3: op(g, fc3),
+            ctx,
+        }
     }
 }
 
