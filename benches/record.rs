@@ -11,27 +11,12 @@ use std::io::Cursor;
 mod demo_plan;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use demo_plan::{DemoPlan, demo_plan};
-use tinynav::navigator::Pose2;
-use tinynav::robot::record::{RecordStep, Recorder};
+use demo_plan::demo_plan;
+use tinynav::robot::record::Recorder;
 
 fn bench(c: &mut Criterion) {
-    let DemoPlan {
-        camera: cam,
-        grid,
-        rgb,
-        depth,
-        plan,
-    } = demo_plan();
-    let step = |k: u64| RecordStep {
-        time_ns: k * 500_000_000,
-        camera: &cam,
-        grid: &grid,
-        rgb: &rgb,
-        depth: &depth,
-        plan: &plan,
-        pose: Some(Pose2::default()),
-    };
+    let demo = demo_plan();
+    let step = |k: u64| demo.step(k * 500_000_000);
 
     let steps = 20;
     let mut rec = Recorder::new()
@@ -44,7 +29,7 @@ fn bench(c: &mut Criterion) {
     println!(
         "record: {} bytes per step over {steps} steps ({} candidates)",
         bytes / steps as usize,
-        plan.scores.len()
+        demo.plan.scores.len()
     );
 
     let mut g = c.benchmark_group("record");

@@ -15,7 +15,6 @@ use glam::Vec2;
 use tinynav::encoder::EncoderConfig;
 use tinynav::encoder::weights::EncoderWeights;
 use tinynav::geometry::Camera;
-use tinynav::heads::HeadsWeights;
 use tinynav::navigator::{Navigator, NavigatorConfig, Pose2};
 use tinynav::robot::msgs::{self, CameraInfo, Header, Image, MsgType, Odometry, Time};
 use tinynav::robot::record::{RecordStep, Recorder, TOPICS};
@@ -571,12 +570,7 @@ fn mutated_bags_never_panic() {
 
 fn plan_for(cam: &Camera, rgb: &[u8], depth: &[f32]) -> (Navigator, tinynav::Plan) {
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let heads = HeadsWeights::load(
-        format!("{root}/weights/heads.safetensors"),
-        format!("{root}/weights/heads.json"),
-    )
-    .unwrap();
+    let heads = tinynav::navigator::builder::shipped_heads().unwrap();
     let mut cfg = NavigatorConfig {
         plan_detail: true,
         ..Default::default()

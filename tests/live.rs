@@ -14,10 +14,9 @@ use foxglove::messages as fox;
 #[path = "common/demo_plan.rs"]
 mod demo_plan;
 
-use demo_plan::{DemoPlan, demo_plan};
+use demo_plan::demo_plan;
 use serde_json::Value;
-use tinynav::navigator::Pose2;
-use tinynav::robot::record::{RecordStep, Recorder, TOPICS};
+use tinynav::robot::record::{Recorder, TOPICS};
 
 struct Client {
     stream: BufReader<TcpStream>,
@@ -169,23 +168,10 @@ fn a_client_on_loopback_sees_the_channels_and_receives_the_steps() {
     client.send(0x1, msg.as_bytes());
 
     // A real step: the CPU navigator's plan on a synthetic frame (stand-in encoder, shipped heads).
-    let DemoPlan {
-        camera: cam,
-        grid,
-        rgb,
-        depth,
-        plan,
-    } = demo_plan();
+    let demo = demo_plan();
+    let (grid, plan) = (demo.grid, &demo.plan);
     // The subscription reaches the server asynchronously: publish until the messages come.
-    let step = |k: u64| RecordStep {
-        time_ns: 1_000_000_000 + k,
-        camera: &cam,
-        grid: &grid,
-        rgb: &rgb,
-        depth: &depth,
-        plan: &plan,
-        pose: Some(Pose2::default()),
-    };
+    let step = |k: u64| demo.step(1_000_000_000 + k);
     let (tx, rx) = std::sync::mpsc::channel();
     let reader = std::thread::spawn(move || {
         let mut seen = std::collections::BTreeMap::<u32, Vec<u8>>::new();

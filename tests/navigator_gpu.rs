@@ -215,12 +215,7 @@ fn gpu_plan_equals_cpu_plan_with_min_local_goal() {
 #[test]
 fn gpu_plan_equals_cpu_plan_on_trained_heads() {
     let _g = gpu_lock();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let heads = HeadsWeights::load(
-        format!("{root}/weights/heads.safetensors"),
-        format!("{root}/weights/heads.json"),
-    )
-    .unwrap();
+    let heads = tinynav::navigator::builder::shipped_heads().unwrap();
     let cfg = NavigatorConfig {
         seed: 5,
         ..Default::default()

@@ -6,8 +6,9 @@ use tinynav::encoder::EncoderConfig;
 use tinynav::encoder::weights::EncoderWeights;
 use tinynav::geometry::synthetic::{demo_scene, render_depth, render_rgb};
 use tinynav::geometry::{Camera, GridSpec};
-use tinynav::heads::HeadsWeights;
-use tinynav::navigator::{Navigator, NavigatorConfig, Plan};
+use tinynav::navigator::builder::shipped_heads;
+use tinynav::navigator::{Navigator, NavigatorConfig, Plan, Pose2};
+use tinynav::robot::record::RecordStep;
 
 /// The frame, its plan and the navigator's camera and grid.
 pub struct DemoPlan {
@@ -20,12 +21,7 @@ pub struct DemoPlan {
 
 pub fn demo_plan() -> DemoPlan {
     let enc = EncoderWeights::standin(&EncoderConfig::vits(), 0).unwrap();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let heads = HeadsWeights::load(
-        format!("{root}/weights/heads.safetensors"),
-        format!("{root}/weights/heads.json"),
-    )
-    .unwrap();
+    let heads = shipped_heads().unwrap();
     let cfg = NavigatorConfig {
         plan_detail: true,
         ..Default::default()
@@ -45,5 +41,20 @@ pub fn demo_plan() -> DemoPlan {
         rgb,
         depth,
         plan,
+    }
+}
+
+impl DemoPlan {
+    /// The frame as a recording step at `time_ns`, the robot at the odometry origin.
+    pub fn step(&self, time_ns: u64) -> RecordStep<'_> {
+        RecordStep {
+            time_ns,
+            camera: &self.camera,
+            grid: &self.grid,
+            rgb: &self.rgb,
+            depth: &self.depth,
+            plan: &self.plan,
+            pose: Some(Pose2::default()),
+        }
     }
 }
