@@ -7,7 +7,6 @@
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
-use std::path::PathBuf;
 
 use foxglove::Decode as _;
 use foxglove::messages as fox;
@@ -20,13 +19,14 @@ use tinynav::robot::msgs::{self, CameraInfo, Header, Image, MsgType, Odometry, T
 use tinynav::robot::record::{RecordStep, Recorder, TOPICS};
 use tinynav::robot::replay::{Bag, BagFrame, ReplayConfig, ReplayEvent, Skipped};
 
+mod common;
+
 const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/");
 const T0: i64 = 1_750_000_000_000_000_000;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tinynav-bag-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+/// `name` in a scratch directory of its own, removed when the returned path is dropped.
+fn tmp(name: &str) -> common::TempPath {
+    common::TempPath::new("tinynav-bag-", name)
 }
 
 fn replay_all(bag: &Bag, cfg: &ReplayConfig) -> (Vec<BagFrame>, Vec<Skipped>) {

@@ -53,7 +53,11 @@ fn layout(cache: &Path, repo: &str, commit: &str, files: &[(&str, &[u8])]) {
 /// Everything that reads the environment runs in this one test (tests share the process).
 #[test]
 fn resolution_in_a_laid_out_cache() {
-    let root = std::env::temp_dir().join(format!("tinynav-hub-{}", std::process::id()));
+    let scratch = tempfile::Builder::new()
+        .prefix("tinynav-hub-")
+        .tempdir()
+        .unwrap();
+    let root = scratch.path();
     let cache = root.join("hub");
     let commit = "0123456789abcdef0123456789abcdef01234567";
     layout(
@@ -74,7 +78,7 @@ fn resolution_in_a_laid_out_cache() {
     // SAFETY: this is the only test in this binary that touches the environment.
     unsafe {
         std::env::remove_var("HF_HUB_CACHE");
-        std::env::set_var("HF_HOME", &root);
+        std::env::set_var("HF_HOME", root);
         std::env::set_var("HF_HUB_OFFLINE", "1");
     }
     assert_eq!(hub::cache_dir().unwrap(), cache);
@@ -149,9 +153,13 @@ fn resolution_in_a_laid_out_cache() {
 fn the_cli_loads_encoder_weights_by_repo_id() {
     use std::process::Command;
     let bin = env!("CARGO_BIN_EXE_tinynav");
-    let root = std::env::temp_dir().join(format!("tinynav-hub-cli-{}", std::process::id()));
+    let scratch = tempfile::Builder::new()
+        .prefix("tinynav-hub-cli-")
+        .tempdir()
+        .unwrap();
+    let root = scratch.path();
     let cache = root.join("cache");
-    std::fs::create_dir_all(&root).unwrap();
+    std::fs::create_dir_all(root).unwrap();
     let w = root.join("w.safetensors");
     assert!(
         Command::new(bin)

@@ -177,8 +177,43 @@ pub fn fixture_heads() -> (tinynav::heads::HeadsWeights, Vec<u8>) {
     )
 }
 
+/// A file path inside its own temporary directory, removed with the directory when the value is
+/// dropped (tests that fail unwind and drop it too, so no run leaves files in /tmp).
+pub struct TempPath {
+    _dir: tempfile::TempDir,
+    path: std::path::PathBuf,
+}
+
+impl TempPath {
+    /// `name` inside a fresh directory whose name starts with `prefix`.
+    pub fn new(prefix: &str, name: &str) -> Self {
+        let dir = tempfile::Builder::new().prefix(prefix).tempdir().unwrap();
+        let path = dir.path().join(name);
+        Self { _dir: dir, path }
+    }
+}
+
+impl std::ops::Deref for TempPath {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.path
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TempPath {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.path.as_os_str()
+    }
+}
+
+impl AsRef<std::path::Path> for TempPath {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.path
+    }
+}
+
 /// The random-init heads with one tensor's values replaced by `value`, written to a temp file.
-pub fn heads_with(tensor: &str, value: f32, tag: &str) -> std::path::PathBuf {
+pub fn heads_with(tensor: &str, value: f32, tag: &str) -> TempPath {
     use safetensors::tensor::TensorView;
     let bytes = std::fs::read(format!(
         "{}heads_random.safetensors",
@@ -208,9 +243,7 @@ pub fn heads_with(tensor: &str, value: f32, tag: &str) -> std::path::PathBuf {
         })
         .collect();
     let out = safetensors::serialize(views, None).unwrap();
-    let dir = std::env::temp_dir().join(format!("tinynav_heads_{tag}_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join("heads.safetensors");
+    let p = TempPath::new(&format!("tinynav_heads_{tag}_"), "heads.safetensors");
     std::fs::write(&p, out).unwrap();
     p
 }
