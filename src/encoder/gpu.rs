@@ -100,14 +100,14 @@ impl GpuEncoder {
         let io = Self::declare(&ctx, &mut g, w, size, opts.src, opts.precision)?;
         let n_ops = (io.ops.end.0 - io.ops.start.0) as u64;
         let timer = if opts.profile {
-            GpuTimerDecl::declare(&ctx, g.pool_builder(), n_ops as u32)
+            GpuTimerDecl::declare(&ctx, &mut g, n_ops as u32)
         } else {
             None
         };
-        let np = (io.grid.0 * io.grid.1) as u64;
-        let outs = 1 + io.taps.len() as u64;
-        g.pool_builder()
-            .readback(np * w.config.dim as u64 * 4 * outs + 256 * (1 + outs) + 16 * n_ops);
+        let outputs: Vec<TensorId> = std::iter::once(io.tokens)
+            .chain(io.taps.iter().copied())
+            .collect();
+        g.read_back(&outputs);
         let built = g.build(&ctx)?;
         let timer = timer.map(|t| t.build(&ctx)).transpose()?;
         Ok(Self {

@@ -65,6 +65,14 @@ pub struct GeometryTensors {
     pub ramp: TensorId,
 }
 
+impl GeometryTensors {
+    /// The stage's four output grids as a runner reads them back: occupancy, squared and plain
+    /// distance, costmap ([`GeometryOutput`]'s order).
+    pub fn outputs(&self) -> [TensorId; 4] {
+        [self.edt.state, self.edt.sq, self.edt.dist, self.cost]
+    }
+}
+
 /// A declared, not yet bound, geometry stage: its tensors and its ops on the graph.
 pub struct GeometryDecl {
     cfg: GeometryConfig,
@@ -193,11 +201,6 @@ impl GeometryStage {
         pool.clear(enc, self.tensors.edt.state);
         pool.clear(enc, self.tensors.reach);
     }
-
-    /// Number of read-back bytes for the four output grids.
-    pub fn readback_bytes(cfg: &GeometryConfig) -> u64 {
-        4 * (cfg.grid.cells() as u64 * 4).div_ceil(256) * 256
-    }
 }
 
 impl GeometryDecl {
@@ -253,14 +256,13 @@ impl GeometryRunner {
     pub fn new(ctx: Arc<GpuContext>, cfg: &GeometryConfig, profile: bool) -> Result<Self> {
         let mut g = Graph::new();
         let decl = GeometryStage::declare(cfg, &mut g)?;
-        let pb = g.pool_builder();
         let timer = if profile {
             let passes = 5 + u32::from(cfg.depth_filter != DepthFilter::None);
-            GpuTimerDecl::declare(&ctx, pb, passes)
+            GpuTimerDecl::declare(&ctx, &mut g, passes)
         } else {
             None
         };
-        pb.readback(GeometryStage::readback_bytes(cfg) + 256);
+        g.read_back(&decl.tensors().outputs());
         let built = g.build(&ctx)?;
         let stage = decl.bind(&built);
         let pool = built.pool;
@@ -299,7 +301,7 @@ impl GeometryRunner {
             |enc| st.record_pre(enc, pool),
             &st.dispatches,
             self.timer.as_ref(),
-            &[t.edt.state, t.edt.sq, t.edt.dist, t.cost],
+            &t.outputs(),
         )?;
         let pass_ms = st
             .dispatches
@@ -322,14 +324,7 @@ impl GeometryRunner {
         pool.write(ctx, t.edt.state, occupancy)?;
         // edt_columns, edt_rows, costmap: the stage's last three dispatches.
         let tail = &st.dispatches[st.dispatches.len() - 3..];
-        let out = submit_and_read(
-            ctx,
-            pool,
-            |_| {},
-            tail,
-            None,
-            &[t.edt.state, t.edt.sq, t.edt.dist, t.cost],
-        )?;
+        let out = submit_and_read(ctx, pool, |_| {}, tail, None, &t.outputs())?;
         Ok(GeometryOutput::from_read_back(&out.outputs, Vec::new()))
     }
 }

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
-use crate::gpu::pool::{Pool, PoolBuilder, TensorId};
+use crate::gpu::pool::{Pool, TensorId};
 
 /// A Rust struct with a WGSL twin generated from the same field list (see [`crate::gpu_struct!`]).
 pub trait GpuStruct: bytemuck::Pod {
@@ -192,14 +192,17 @@ pub struct GpuTimerDecl {
 }
 
 impl GpuTimerDecl {
-    /// Reserves room for `passes` timed passes, or returns `None` if the adapter has no
-    /// timestamp queries.
-    pub fn declare(ctx: &GpuContext, pb: &mut PoolBuilder, passes: u32) -> Option<Self> {
+    /// Reserves room for `passes` timed passes on `g` (the resolved ticks and their read-back
+    /// room), or returns `None` if the adapter has no timestamp queries.
+    pub fn declare(ctx: &GpuContext, g: &mut crate::gpu::Graph, passes: u32) -> Option<Self> {
         if !ctx.has_timestamps() || passes == 0 {
             return None;
         }
         let bytes = passes as u64 * 16;
-        let tensor = pb.activation("timestamps", bytes, 0, crate::gpu::pool::FOREVER);
+        let tensor = g
+            .pool_builder()
+            .activation("timestamps", bytes, 0, crate::gpu::pool::FOREVER);
+        g.read_back(&[tensor]);
         Some(Self {
             capacity: passes,
             tensor,

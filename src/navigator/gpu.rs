@@ -160,20 +160,6 @@ pub(crate) struct PipelineSpec<'a> {
     pub refine_basis: &'a [f32],
 }
 
-/// The read-back buffer's size: the frame's outputs, each 256-byte aligned.
-fn readback_bytes(cells: usize, nc: u32, samples: u32) -> u64 {
-    let rb = |b: u64| b.div_ceil(256) * 256;
-    let f = |n: usize| n as u64 * 4;
-    rb(16)
-        + rb(f(3 * cells))
-        + 2 * rb(f(cells))
-        + rb((nc * samples) as u64 * 8)
-        + rb(nc as u64 * 64)
-        + rb(f(nc as usize))
-        + rb(4)
-        + rb(2 * 8 * 1024)
-}
-
 /// `navigator.wgsl`'s own tensors and uniforms (the glue between the stages), on the graph.
 struct GlueTensors {
     goal: TensorId,
@@ -459,10 +445,23 @@ impl FrameDecl {
         let timer_decl = if ctx.has_timestamps() {
             // The dispatch count is known only after binding (267 at the defaults); the timer
             // is declared for an upper bound and used only if the frame fits.
-            GpuTimerDecl::declare(ctx, g.pool_builder(), 1024)
+            GpuTimerDecl::declare(ctx, g, 1024)
         } else {
             None
         };
+        // Read-back room for every output a frame can return at once (the posterior, costmap
+        // and memory only on some frames; `GpuPipeline::run`).
+        g.read_back(&[
+            glue.goal,
+            gt.edt.state,
+            decode.critic.samples,
+            decode.ctrl,
+            decode.critic.scores,
+            decode.critic.best,
+            post,
+            gt.cost,
+            glue.memory,
+        ]);
         let stage_ops = [
             enc.ops.clone(),
             egress.ops.start..navpred_first,
@@ -495,12 +494,9 @@ impl GpuPipeline {
     ) -> Result<Self> {
         let cfg = spec.cfg;
         let cells = cfg.geometry.grid.cells();
-        let nc = cfg.candidates;
         let mut g = Graph::new();
         let decl = FrameDecl::declare(&ctx, &mut g, encoder, heads, &spec)?;
         let (glue, decode) = (decl.glue, decl.decode);
-        g.pool_builder()
-            .readback(readback_bytes(cells, nc, cfg.samples));
         let built = g.build(&ctx)?;
 
         let geometry = decl.geometry.bind(&built);
