@@ -359,7 +359,9 @@ fn centred_box_probe(clearance: f32, sides: bool) -> (u32, u32, u32) {
         .collect();
     let dist = tinynav::geometry::edt::edt_cpu(&grid, &occ).unwrap().dist;
     let outs = h.navpred(&bev).unwrap();
-    let post = HeadsWeights::posterior(&outs.last().unwrap().0);
+    let post =
+        tinynav::geometry::Grid::new("P", grid, HeadsWeights::posterior(&outs.last().unwrap().0))
+            .unwrap();
     use tinynav::navigator::sides::{Side, groups, side_posterior};
     // Where P puts its mass beside the box (x in 1.5..2.5 m): left and right of it with room for
     // the robot (|y| > 0.75 m), and in the band a path through the box would take (|y| < 0.5 m).
@@ -386,7 +388,7 @@ fn centred_box_probe(clearance: f32, sides: bool) -> (u32, u32, u32) {
         .filter(|(r, _)| !r.is_empty())
         .map(|(r, side): (_, Option<Side>)| {
             let p = side
-                .and_then(|s| side_posterior(&grid, &post, g_t, s))
+                .and_then(|s| side_posterior(&post, g_t, s))
                 .unwrap_or_else(|| post.clone());
             (r, h.encode_posterior(&p).unwrap())
         })

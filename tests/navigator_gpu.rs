@@ -648,6 +648,7 @@ fn gpu_obstacle_memory_equals_cpu() {
 /// must come back as P itself, as the CPU's `None` makes the candidates read the whole P.
 #[test]
 fn gpu_side_posterior_equals_cpu() {
+    use tinynav::geometry::Grid;
     use tinynav::geometry::GridSpec;
     use tinynav::navigator::sides::{Side, SidesGpu, side_posterior};
     let _g = gpu_lock();
@@ -677,6 +678,7 @@ fn gpu_side_posterior_equals_cpu() {
             }
             let s: f32 = p.iter().sum();
             p.iter_mut().for_each(|v| *v /= s.max(1e-30));
+            let p = Grid::new("P", grid, p).unwrap();
             let gt = match trial {
                 0 => Vec2::ZERO,
                 4 => Vec2::new(2.0, 0.0),
@@ -687,7 +689,7 @@ fn gpu_side_posterior_equals_cpu() {
             }
             let [gl, gr] = k.run(&ctx, &p, gt).unwrap();
             for (side, got) in [(Side::Left, &gl), (Side::Right, &gr)] {
-                let want = side_posterior(&grid, &p, gt, side);
+                let want = side_posterior(&p, gt, side);
                 halves_seen[want.is_some() as usize] += 1;
                 let want = want.unwrap_or_else(|| p.clone());
                 assert_eq!(got.len(), n);

@@ -131,6 +131,96 @@ impl GridSpec {
     }
 }
 
+/// One value per cell of a [`GridSpec`], owning its spec: the shape is checked once, when the
+/// grid is made ([`Grid::new`]), and every function that takes a `&Grid` reads a value that
+/// fits its spec (a second grid is checked by comparing specs, not lengths). Dereferences to
+/// the row-major cells (`&[T]`; in place through `&mut`, which cannot change the length).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Grid<T> {
+    spec: GridSpec,
+    cells: Vec<T>,
+}
+
+impl<T> Grid<T> {
+    /// `cells` (row-major) as a grid of `spec`; an error names `what` when the count differs.
+    pub fn new(what: &'static str, spec: GridSpec, cells: Vec<T>) -> Result<Self> {
+        if cells.len() != spec.cells() {
+            return Err(Error::Shape {
+                what,
+                expected: format!("{} cells ({}×{})", spec.cells(), spec.rows, spec.cols),
+                got: format!("{}", cells.len()),
+            });
+        }
+        Ok(Self { spec, cells })
+    }
+
+    /// Every cell set to `value`.
+    pub fn filled(spec: GridSpec, value: T) -> Self
+    where
+        T: Clone,
+    {
+        Self {
+            spec,
+            cells: vec![value; spec.cells()],
+        }
+    }
+
+    /// The grid's shape and placement.
+    pub fn spec(&self) -> &GridSpec {
+        &self.spec
+    }
+
+    /// The cells, row-major.
+    pub fn cells(&self) -> &[T] {
+        &self.cells
+    }
+
+    /// The cells, giving up the spec.
+    pub fn into_cells(self) -> Vec<T> {
+        self.cells
+    }
+
+    /// Checks that `other` lies on the same cells as this grid (`what` names it in the error).
+    pub fn check_same<U>(&self, what: &'static str, other: &Grid<U>) -> Result<()> {
+        if other.spec != self.spec {
+            return Err(Error::Shape {
+                what,
+                expected: format!("{:?}", self.spec),
+                got: format!("{:?}", other.spec),
+            });
+        }
+        Ok(())
+    }
+}
+
+impl<T> std::ops::Deref for Grid<T> {
+    type Target = [T];
+    fn deref(&self) -> &[T] {
+        &self.cells
+    }
+}
+
+/// A grid equals the cells of a plain vector holding the same values (its spec aside).
+impl<T: PartialEq> PartialEq<Vec<T>> for Grid<T> {
+    fn eq(&self, other: &Vec<T>) -> bool {
+        self.cells == *other
+    }
+}
+
+impl<'a, T> IntoIterator for &'a Grid<T> {
+    type Item = &'a T;
+    type IntoIter = std::slice::Iter<'a, T>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.cells.iter()
+    }
+}
+
+impl<T> std::ops::DerefMut for Grid<T> {
+    fn deref_mut(&mut self) -> &mut [T] {
+        &mut self.cells
+    }
+}
+
 /// The bilinear patch between cell centres that holds a robot-frame point (edges clamped): its
 /// four cells, the weights, and whether each axis lies inside (a clamped axis has derivative 0).
 /// One definition for the critic's and the refinement's interpolation (their shaders repeat it).

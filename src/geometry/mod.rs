@@ -17,6 +17,6 @@ pub use camera::{Camera, Extrinsics, Intrinsics};
 pub use costmap::{CostmapConfig, CostmapGpu};
 pub use depth_filter::DepthFilter;
 pub use edt::{EdtGpu, EdtOutput};
-pub use grid::GridSpec;
+pub use grid::{Grid, GridSpec};
 pub use occupancy::OccupancyConfig;
 pub use stage::{GeometryConfig, GeometryOutput, GeometryRunner, GeometryStage};

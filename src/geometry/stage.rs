@@ -15,7 +15,7 @@ use crate::geometry::camera::Camera;
 use crate::geometry::costmap::{self, CostmapConfig};
 use crate::geometry::depth_filter::{self, DepthFilter};
 use crate::geometry::edt::{self, EdtTensors};
-use crate::geometry::grid::GridSpec;
+use crate::geometry::grid::{Grid, GridSpec};
 use crate::geometry::occupancy::{self, OccupancyConfig, check_depth_shape};
 use crate::gpu::{
     Built, Dispatch, GpuContext, GpuTimer, GpuTimerDecl, Graph, OpId, Pool, TensorId,
@@ -214,31 +214,35 @@ impl GeometryDecl {
     }
 }
 
-/// The stage's outputs, row-major over the grid.
+/// The stage's outputs, each a [`Grid`] of the stage's grid spec (row-major cells).
 #[derive(Clone, Debug, PartialEq)]
 pub struct GeometryOutput {
     /// Occupancy states (0 unknown, 1 free, 2 occupied).
-    pub occupancy: Vec<u32>,
+    pub occupancy: Grid<u32>,
     /// Squared EDT in cells² ([`edt::NO_OBSTACLE`] when the grid has no obstacle).
-    pub sq_dist: Vec<u32>,
+    pub sq_dist: Grid<u32>,
     /// EDT in metres (+∞ when no obstacle).
-    pub dist: Vec<f32>,
+    pub dist: Grid<f32>,
     /// Costmap.
-    pub cost: Vec<f32>,
+    pub cost: Grid<f32>,
     /// GPU milliseconds per pass (empty unless profiling on an adapter with timestamps).
     pub pass_ms: Vec<(&'static str, f64)>,
 }
 
 impl GeometryOutput {
     /// From the read-back of (state, sq, dist, cost), in that order.
-    fn from_read_back(o: &[Vec<u8>], pass_ms: Vec<(&'static str, f64)>) -> Self {
-        Self {
-            occupancy: bytemuck::cast_slice(&o[0]).to_vec(),
-            sq_dist: bytemuck::cast_slice(&o[1]).to_vec(),
-            dist: bytemuck::cast_slice(&o[2]).to_vec(),
-            cost: bytemuck::cast_slice(&o[3]).to_vec(),
+    fn from_read_back(
+        spec: GridSpec,
+        o: &[Vec<u8>],
+        pass_ms: Vec<(&'static str, f64)>,
+    ) -> Result<Self> {
+        Ok(Self {
+            occupancy: Grid::new("occupancy grid", spec, bytemuck::cast_slice(&o[0]).to_vec())?,
+            sq_dist: Grid::new("squared EDT", spec, bytemuck::cast_slice(&o[1]).to_vec())?,
+            dist: Grid::new("EDT", spec, bytemuck::cast_slice(&o[2]).to_vec())?,
+            cost: Grid::new("costmap", spec, bytemuck::cast_slice(&o[3]).to_vec())?,
             pass_ms,
-        }
+        })
     }
 }
 
@@ -309,7 +313,7 @@ impl GeometryRunner {
             .map(|d| d.label)
             .zip(out.pass_ms.iter().copied())
             .collect();
-        Ok(GeometryOutput::from_read_back(&out.outputs, pass_ms))
+        GeometryOutput::from_read_back(st.cfg.grid, &out.outputs, pass_ms)
     }
 }
 
@@ -325,7 +329,7 @@ impl GeometryRunner {
         // edt_columns, edt_rows, costmap: the stage's last three dispatches.
         let tail = &st.dispatches[st.dispatches.len() - 3..];
         let out = submit_and_read(ctx, pool, |_| {}, tail, None, &t.outputs())?;
-        Ok(GeometryOutput::from_read_back(&out.outputs, Vec::new()))
+        GeometryOutput::from_read_back(st.cfg.grid, &out.outputs, Vec::new())
     }
 }
 
@@ -391,13 +395,14 @@ pub fn geometry_cpu_from_occupancy(
 }
 
 fn from_occupancy(cfg: &GeometryConfig, occupancy: Vec<u32>) -> Result<GeometryOutput> {
-    let edt::EdtOutput { sq_dist, dist } = edt::edt_cpu(&cfg.grid, &occupancy)?;
-    let cost = costmap::costmap_cpu(&dist, &cfg.grid, &cfg.costmap.params(&cfg.camera))?;
+    let g = cfg.grid;
+    let edt::EdtOutput { sq_dist, dist } = edt::edt_cpu(&g, &occupancy)?;
+    let cost = costmap::costmap_cpu(&dist, &g, &cfg.costmap.params(&cfg.camera))?;
     Ok(GeometryOutput {
-        occupancy,
-        sq_dist,
-        dist,
-        cost,
+        occupancy: Grid::new("occupancy grid", g, occupancy)?,
+        sq_dist: Grid::new("squared EDT", g, sq_dist)?,
+        dist: Grid::new("EDT", g, dist)?,
+        cost: Grid::new("costmap", g, cost)?,
         pass_ms: Vec::new(),
     })
 }

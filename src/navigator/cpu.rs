@@ -10,6 +10,7 @@ use super::{GeneratorInput, GoalSource, Navigator, StageTimings, memory, ms, sid
 use crate::diffusion::ddpm;
 use crate::encoder::cpu::CpuEncoder;
 use crate::error::{Error, Result};
+use crate::geometry::Grid;
 use crate::geometry::bspline::{self, BsplineParams};
 use crate::geometry::critic::{self, CriticParams};
 use crate::geometry::occupancy::{FREE, OCCUPIED};
@@ -61,10 +62,10 @@ impl Navigator {
         Ok(FrameOut {
             local_goal: gt,
             best_patch,
-            posterior,
+            posterior: Some(posterior),
             occupancy: geo.occupancy,
             seen_occupied,
-            cost: geo.cost,
+            cost: Some(geo.cost),
             samples,
             ctrl,
             scores: cr.scores,
@@ -171,10 +172,10 @@ impl Navigator {
 
     /// Stage 4: the navigation predictor's posterior P over the grid (row-major), or, for heads
     /// trained on the occupancy instead, that map.
-    fn posterior_cpu(&self, geo: &GeometryOutput, gt: Vec2) -> Result<Vec<f32>> {
+    fn posterior_cpu(&self, geo: &GeometryOutput, gt: Vec2) -> Result<Grid<f32>> {
         let grid = self.cfg.geometry.grid;
         let n = grid.cells();
-        Ok(match self.heads.inputs.generator {
+        let cells = match self.heads.inputs.generator {
             GeneratorInput::Posterior => {
                 let mut bev = vec![0.0f32; 3 * n];
                 let inv2s2 = 1.0 / (2.0 * self.cfg.goal_sigma * self.cfg.goal_sigma);
@@ -206,7 +207,8 @@ impl Navigator {
                     v / n as f32
                 })
                 .collect(),
-        })
+        };
+        Grid::new("posterior", grid, cells)
     }
 
     /// Stage 5: the generator's DDPM sampling, `candidates × 12` residuals. Each non-empty
@@ -214,11 +216,10 @@ impl Navigator {
     /// holds no way uses the whole, encoded once and only if some group needs it).
     fn generate_cpu(
         &self,
-        posterior: &[f32],
+        posterior: &Grid<f32>,
         gt: Vec2,
         inputs: &FrameInputs<'_>,
     ) -> Result<Vec<f32>> {
-        let grid = self.cfg.geometry.grid;
         let nc = self.cfg.candidates;
         let side_input = self.heads.inputs.generator == GeneratorInput::Posterior;
         let mut whole: Option<Vec<f32>> = None;
@@ -229,7 +230,7 @@ impl Navigator {
             }
             let half = side
                 .filter(|_| side_input)
-                .and_then(|s| sides::side_posterior(&grid, posterior, gt, s));
+                .and_then(|s| sides::side_posterior(posterior, gt, s));
             let code = match half {
                 Some(h) => self.heads.encode_posterior(&h)?,
                 None => match &whole {

@@ -22,7 +22,7 @@ use crate::error::{Error, Result};
 use crate::geometry::bspline::{self, BsplineParams};
 use crate::geometry::camera::{CameraParams, GROUND_WGSL};
 use crate::geometry::critic::{self, CriticParams, CriticTensors};
-use crate::geometry::grid::GridParams;
+use crate::geometry::grid::{Grid, GridParams};
 use crate::geometry::refine::{self, RefineParams, RefineTensors};
 use crate::geometry::stage::{GeometryStage, GeometryTensors};
 use crate::gpu::{
@@ -87,12 +87,14 @@ const STAGES: usize = 6;
 pub(crate) struct FrameOut {
     pub local_goal: Vec2,
     pub best_patch: Option<usize>,
-    pub posterior: Vec<f32>,
-    pub occupancy: Vec<u32>,
+    /// P over the grid (`None`: the GPU frame did not read it back, `FrameInputs::grids`).
+    pub posterior: Option<Grid<f32>>,
+    pub occupancy: Grid<u32>,
     /// Per cell, 1 if the depth saw it occupied (before any memory); empty when the obstacle
     /// memory is off.
     pub seen_occupied: Vec<u32>,
-    pub cost: Vec<f32>,
+    /// The costmap (`None` as for `posterior`).
+    pub cost: Option<Grid<f32>>,
     pub samples: Vec<f32>,
     pub ctrl: Vec<f32>,
     pub scores: Vec<f32>,
@@ -663,18 +665,22 @@ impl GpuPipeline {
         } else {
             Vec::new()
         };
+        let spec = self.geometry.config().grid;
         let (posterior, cost) = if inp.grids {
             let mut p: Vec<f32> = r.get(post)?;
             p.truncate(self.cells);
-            (p, r.get(cost)?)
+            (
+                Some(Grid::new("posterior", spec, p)?),
+                Some(Grid::new("costmap", spec, r.get(cost)?)?),
+            )
         } else {
-            (Vec::new(), Vec::new())
+            (None, None)
         };
         Ok(FrameOut {
             local_goal: Vec2::new(g[0], g[1]),
             best_patch: (best_patch != u32::MAX).then_some(best_patch as usize),
             posterior,
-            occupancy: r.get(occ)?,
+            occupancy: Grid::new("occupancy grid", spec, r.get(occ)?)?,
             seen_occupied,
             cost,
             samples: r.get(self.critic.samples)?,

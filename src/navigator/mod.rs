@@ -27,7 +27,7 @@ use crate::encoder::Precision;
 use crate::encoder::cpu::CpuEncoder;
 use crate::encoder::weights::EncoderWeights;
 use crate::error::{Error, Result};
-use crate::geometry::GridSpec;
+use crate::geometry::Grid;
 use crate::geometry::bspline;
 use crate::geometry::occupancy::OCCUPIED;
 use crate::gpu::GpuContext;
@@ -481,7 +481,7 @@ impl Navigator {
             velocity[0],
             !fallback,
             blind,
-            || turn_side(&self.cfg.geometry.grid, &out.occupancy, goal),
+            || turn_side(&out.occupancy, goal),
         );
         let (recovery, trajectory) = self.route_instead_of_spin(recovery, trajectory, &out)?;
         let turn = match recovery {
@@ -495,9 +495,9 @@ impl Navigator {
         timings.total = ms(t_all);
         let detail = self.cfg.plan_detail.then(|| PlanDetail {
             candidates: out.samples.chunks_exact(per).map(pts).collect(),
-            posterior: out.posterior,
-            occupancy: out.occupancy,
-            cost: out.cost,
+            posterior: out.posterior.map(Grid::into_cells).unwrap_or_default(),
+            occupancy: out.occupancy.into_cells(),
+            cost: out.cost.map(Grid::into_cells).unwrap_or_default(),
         });
         Ok(Plan {
             turn,
@@ -527,12 +527,15 @@ impl Navigator {
         if !matches!(recovery, Recovery::Spin(_)) || !cfg.enabled() {
             return Ok((recovery, trajectory));
         }
+        let cost = out.cost.as_ref().ok_or_else(|| Error::InvalidInput {
+            what: "route search",
+            reason: "the frame's costmap was not read back".into(),
+        })?;
         let path = route::route_cpu(
             cfg,
-            &self.cfg.geometry.grid,
             &out.occupancy,
-            &out.cost,
-            &out.posterior,
+            cost,
+            out.posterior.as_ref(),
             out.local_goal,
             self.cfg.samples as usize,
         )?;
@@ -705,7 +708,8 @@ fn refine_basis(cfg: &NavigatorConfig) -> Vec<f32> {
 }
 
 /// The side a fallback frame rotates to (see [`Plan::turn`]).
-fn turn_side(grid: &GridSpec, occupancy: &[u32], goal: Vec2) -> f32 {
+fn turn_side(occupancy: &Grid<u32>, goal: Vec2) -> f32 {
+    let grid = occupancy.spec();
     let (mut left, mut right) = (0u32, 0u32);
     for (i, &s) in occupancy.iter().enumerate() {
         let p = grid.cell_centre(i as u32 / grid.cols, i as u32 % grid.cols);

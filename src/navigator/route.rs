@@ -17,9 +17,9 @@ use std::collections::BinaryHeap;
 use glam::Vec2;
 
 use crate::error::{Error, Result};
-use crate::geometry::GridSpec;
 use crate::geometry::edt::edt_cpu;
 use crate::geometry::occupancy::OCCUPIED;
+use crate::geometry::{Grid, GridSpec};
 
 /// The route search's settings (part of [`super::RecoveryConfig`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -80,31 +80,25 @@ impl RouteConfig {
 }
 
 /// A route from the robot to `target` (robot frame) on one frame's grids: `occupancy` (the
-/// critic's map, memories marked), `cost` (the costmap) and `posterior` (P over the grid; empty
-/// = no posterior term), each one value per cell of `grid`. Returns `samples` points at equal
-/// arc length from the robot (excluded) to the target's cell, or `None` when no route exists
-/// (or `samples` is 0).
+/// critic's map, memories marked), `cost` (the costmap) and `posterior` (P over the grid; `None`
+/// = no posterior term), all on the occupancy's grid spec (an error otherwise). Returns `samples`
+/// points at equal arc length from the robot (excluded) to the target's cell, or `None` when no
+/// route exists (or `samples` is 0).
 pub fn route_cpu(
     cfg: &RouteConfig,
-    grid: &GridSpec,
-    occupancy: &[u32],
-    cost: &[f32],
-    posterior: &[f32],
+    occupancy: &Grid<u32>,
+    cost: &Grid<f32>,
+    posterior: Option<&Grid<f32>>,
     target: Vec2,
     samples: usize,
 ) -> Result<Option<Vec<Vec2>>> {
-    let n = (grid.rows * grid.cols) as usize;
-    if occupancy.len() != n || cost.len() != n || !(posterior.is_empty() || posterior.len() == n) {
-        return Err(Error::InvalidInput {
-            what: "route search grids",
-            reason: format!(
-                "{n} cells, got occupancy {} / cost {} / posterior {}",
-                occupancy.len(),
-                cost.len(),
-                posterior.len()
-            ),
-        });
+    occupancy.check_same("route search costmap", cost)?;
+    if let Some(p) = posterior {
+        occupancy.check_same("route search posterior", p)?;
     }
+    let grid = occupancy.spec();
+    let n = grid.cells();
+    let posterior: &[f32] = posterior.map_or(&[], |p| p.cells());
     if samples == 0 || !target.is_finite() {
         return Ok(None);
     }
@@ -336,7 +330,7 @@ mod tests {
     };
 
     /// A free 64 × 64 grid at 0.1 m with the cells whose centre lies in each box occupied.
-    fn grid_with(boxes: &[(f32, f32, f32, f32)]) -> (GridSpec, Vec<u32>) {
+    fn grid_with(boxes: &[(f32, f32, f32, f32)]) -> (GridSpec, Grid<u32>) {
         let g = GridSpec::default();
         let occ = (0..g.rows * g.cols)
             .map(|i| {
@@ -347,12 +341,12 @@ mod tests {
                 if inside { OCCUPIED } else { FREE }
             })
             .collect();
-        (g, occ)
+        (g, Grid::new("occupancy", g, occ).unwrap())
     }
 
     /// P with its mass in the cells whose centre lies in the box (1e-6 elsewhere).
-    fn posterior_in(g: &GridSpec, (x0, x1, y0, y1): (f32, f32, f32, f32)) -> Vec<f32> {
-        (0..g.rows * g.cols)
+    fn posterior_in(g: &GridSpec, (x0, x1, y0, y1): (f32, f32, f32, f32)) -> Grid<f32> {
+        let p = (0..g.rows * g.cols)
             .map(|i| {
                 let p = g.cell_centre(i / g.cols, i % g.cols);
                 if p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1 {
@@ -361,7 +355,8 @@ mod tests {
                     1e-6
                 }
             })
-            .collect()
+            .collect();
+        Grid::new("P", *g, p).unwrap()
     }
 
     fn clearance_of(g: &GridSpec, occ: &[u32], pts: &[Vec2]) -> f32 {
@@ -379,9 +374,9 @@ mod tests {
     fn finds_the_gap_in_a_wall_with_the_clearance_and_ends_at_the_target() {
         // A wall across the window at x ∈ [2, 2.2] with a 1 m gap at y ∈ [1, 2].
         let (g, occ) = grid_with(&[(2.0, 2.2, -3.2, 1.0), (2.0, 2.2, 2.0, 3.2)]);
-        let cost = vec![0.0; occ.len()];
+        let cost = Grid::filled(g, 0.0f32);
         let target = Vec2::new(4.0, 0.0);
-        let pts = route_cpu(&ON, &g, &occ, &cost, &[], target, 32)
+        let pts = route_cpu(&ON, &occ, &cost, None, target, 32)
             .unwrap()
             .expect("a way through the gap");
         assert_eq!(pts.len(), 32);
@@ -404,7 +399,7 @@ mod tests {
     fn the_posterior_picks_the_side_round_an_obstacle() {
         // A box across the straight way, room on both sides; P's mass left or right of it.
         let (g, occ) = grid_with(&[(2.0, 3.0, -0.6, 0.6)]);
-        let cost = vec![0.0; occ.len()];
+        let cost = Grid::filled(g, 0.0f32);
         let target = Vec2::new(4.5, 0.0);
         for side in [1.0f32, -1.0] {
             let band = if side > 0.0 {
@@ -420,7 +415,7 @@ mod tests {
             for (i, v) in posterior_in(&g, (3.6, 4.6, -0.3, 0.3)).iter().enumerate() {
                 p[i] = p[i].max(*v);
             }
-            let pts = route_cpu(&ON, &g, &occ, &cost, &p, target, 32)
+            let pts = route_cpu(&ON, &occ, &cost, Some(&p), target, 32)
                 .unwrap()
                 .unwrap();
             let mid = pts
@@ -439,20 +434,23 @@ mod tests {
     #[test]
     fn no_way_no_route_and_bad_grids_are_errors() {
         let (g, occ) = grid_with(&[(2.0, 2.2, -3.2, 3.2)]);
-        let cost = vec![0.0; occ.len()];
-        let r = route_cpu(&ON, &g, &occ, &cost, &[], Vec2::new(4.0, 0.0), 32).unwrap();
+        let cost = Grid::filled(g, 0.0f32);
+        let r = route_cpu(&ON, &occ, &cost, None, Vec2::new(4.0, 0.0), 32).unwrap();
         assert_eq!(r, None);
         // Inside the wall's clearance the robot cannot start; a target in reach still routes.
-        let r = route_cpu(&ON, &g, &occ, &cost, &[], Vec2::new(1.0, 0.5), 8).unwrap();
+        let r = route_cpu(&ON, &occ, &cost, None, Vec2::new(1.0, 0.5), 8).unwrap();
         assert_eq!(r.map(|p| p.len()), Some(8));
         assert!(
-            route_cpu(&ON, &g, &occ, &cost, &[], Vec2::new(1.0, 0.5), 0)
+            route_cpu(&ON, &occ, &cost, None, Vec2::new(1.0, 0.5), 0)
                 .unwrap()
                 .is_none()
         );
-        assert!(route_cpu(&ON, &g, &occ[1..], &cost, &[], Vec2::X, 8).is_err());
-        assert!(route_cpu(&ON, &g, &occ, &cost[1..], &[], Vec2::X, 8).is_err());
-        assert!(route_cpu(&ON, &g, &occ, &cost, &[1.0; 7], Vec2::X, 8).is_err());
+        // Grids of another spec than the occupancy's, and a grid of the wrong size, are errors.
+        let other = GridSpec { rows: 63, ..g };
+        let cost_other = Grid::filled(other, 0.0f32);
+        assert!(route_cpu(&ON, &occ, &cost_other, None, Vec2::X, 8).is_err());
+        assert!(route_cpu(&ON, &occ, &cost, Some(&cost_other), Vec2::X, 8).is_err());
+        assert!(Grid::new("cost", g, vec![0.0f32; 7]).is_err());
         for bad in [
             RouteConfig {
                 clearance: f32::NAN,

@@ -9,7 +9,7 @@
 //! agree. Cells within half a cell of the line belong to both halves.
 
 use crate::error::{Error, Result};
-use crate::geometry::grid::{GridParams, GridSpec};
+use crate::geometry::grid::{Grid, GridParams, GridSpec};
 use crate::gpu::{
     COMMON_WGSL, GpuContext, GpuStruct, Graph, OpId, Pool, Runner, Shader, TensorId, UniformId,
 };
@@ -28,12 +28,13 @@ pub enum Side {
     Right,
 }
 
-/// The half of `post` (`rows × cols`, row-major, the grid's cell order) on `side` of the line
-/// from the robot to `gt`, scaled to `post`'s own mass; `None` when that half holds less than
-/// [`MIN_SIDE_MASS`] of it (or `gt` is the origin, which has no line).
-pub fn side_posterior(grid: &GridSpec, post: &[f32], gt: Vec2, side: Side) -> Option<Vec<f32>> {
+/// The half of `post` on `side` of the line from the robot to `gt`, scaled to `post`'s own
+/// mass; `None` when that half holds less than [`MIN_SIDE_MASS`] of it (or `gt` is the origin,
+/// which has no line).
+pub fn side_posterior(post: &Grid<f32>, gt: Vec2, side: Side) -> Option<Grid<f32>> {
+    let grid = post.spec();
     let len = gt.length();
-    if len.is_nan() || len <= 0.0 || post.len() != grid.cells() {
+    if len.is_nan() || len <= 0.0 {
         return None;
     }
     let dir = gt / len;
@@ -61,7 +62,7 @@ pub fn side_posterior(grid: &GridSpec, post: &[f32], gt: Vec2, side: Side) -> Op
     for o in &mut out {
         *o *= s;
     }
-    Some(out)
+    Grid::new("side posterior", *grid, out).ok()
 }
 
 /// The candidates `0..n` split into the groups the generator conditions differently: the first
@@ -142,12 +143,12 @@ impl SidesGpu {
 
     /// Both halves of `post` for the line to `gt` (each P itself where [`side_posterior`] says
     /// `None`).
-    pub fn run(&self, ctx: &GpuContext, post: &[f32], gt: Vec2) -> Result<[Vec<f32>; 2]> {
-        if post.len() != self.grid.cells() {
+    pub fn run(&self, ctx: &GpuContext, post: &Grid<f32>, gt: Vec2) -> Result<[Vec<f32>; 2]> {
+        if *post.spec() != self.grid {
             return Err(Error::Shape {
                 what: "posterior",
-                expected: format!("{} cells", self.grid.cells()),
-                got: format!("{}", post.len()),
+                expected: format!("{:?}", self.grid),
+                got: format!("{:?}", post.spec()),
             });
         }
         let t = &self.tensors;
@@ -190,9 +191,10 @@ mod tests {
         }
         let s: f32 = p.iter().sum();
         p.iter_mut().for_each(|v| *v /= s);
+        let p = Grid::new("P", g, p).unwrap();
         let gt = Vec2::new(4.0, 0.0);
-        let l = side_posterior(&g, &p, gt, Side::Left).unwrap();
-        let r = side_posterior(&g, &p, gt, Side::Right).unwrap();
+        let l = side_posterior(&p, gt, Side::Left).unwrap();
+        let r = side_posterior(&p, gt, Side::Right).unwrap();
         for half in [&l, &r] {
             let m: f32 = half.iter().sum();
             assert!((m - 1.0).abs() < 1e-4, "mass {m}");
@@ -213,12 +215,13 @@ mod tests {
         // All the mass at (2, 1): left of the line to (4, 0).
         let (r, c) = g.cell_of(2.0, 1.0).unwrap();
         p[(r * g.cols + c) as usize] = 1.0;
-        assert!(side_posterior(&g, &p, Vec2::new(4.0, 0.0), Side::Right).is_none());
+        let p = Grid::new("P", g, p).unwrap();
+        assert!(side_posterior(&p, Vec2::new(4.0, 0.0), Side::Right).is_none());
         assert_eq!(
-            side_posterior(&g, &p, Vec2::new(4.0, 0.0), Side::Left).unwrap(),
+            side_posterior(&p, Vec2::new(4.0, 0.0), Side::Left).unwrap(),
             p
         );
-        assert!(side_posterior(&g, &p, Vec2::ZERO, Side::Left).is_none());
+        assert!(side_posterior(&p, Vec2::ZERO, Side::Left).is_none());
     }
 
     #[test]

@@ -508,7 +508,7 @@ fn make_frame(
             local_goal: g_t,
             local_goal_ray: g_ray,
             occupancy: geo.occupancy.iter().map(|&s| s as u8).collect(),
-            costmap: geo.cost,
+            costmap: geo.cost.into_cells(),
             true_clearance,
             rgb_for_cache,
         });
