@@ -11,7 +11,7 @@ use tinynav::navigator::Pose2;
 use tinynav::sim::baselines::{AstarCostmap, Dwa, Oracle, StraightLine};
 use tinynav::sim::bench::{
     Contact, Episode, EpisodeResult, MAP_RES, Metrics, Observation, Planner, PlannerOutput,
-    RunConfig, Suite, Termination, candidate_spread, candidates_on_both_sides, run_episode,
+    RunConfig, Suite, Termination, candidate_spread, candidates_on_both_sides, rate95, run_episode,
     run_suite, spl, wilson95,
 };
 use tinynav::sim::gridplan::{self, PlanCost, TrueMap};
@@ -442,6 +442,10 @@ fn result(
                 mode: None,
                 bearing_deg: None,
                 plan_clearance: None,
+                off_plan: None,
+                plan_age: None,
+                routed: None,
+                previous_routed: None,
             })
             .collect(),
         time: 10.0,
@@ -485,6 +489,40 @@ fn metric_formulas_on_hand_made_episodes() {
     let (lo, hi) = wilson95(0, 10);
     assert!(lo == 0.0 && (hi - 27.75).abs() < 0.01, "0 of 10: {lo}–{hi}");
     assert_eq!(wilson95(0, 0), (0.0, 100.0));
+    // Contact-rate intervals: with the contacts spread evenly (no overdispersion) the Poisson
+    // bounds, against scipy's exact ones (chi2.ppf(0.025, 2k) / 2, chi2.ppf(0.975, 2k + 2) / 2)
+    // for k = 0, 5, 42 contacts over 100 m in 10 episodes.
+    for (k, lo, hi) in [
+        (0, 0.0, 3.6889),
+        (5, 1.6235, 11.6683),
+        (42, 30.2699, 56.7718),
+    ] {
+        let eps: Vec<(usize, f32)> = (0..10)
+            .map(|i| (k / 10 + usize::from(i < k % 10), 10.0))
+            .collect();
+        let (a, b) = rate95(&eps);
+        let (a, b) = (a * 10.0, b * 10.0); // per 10 m → per 100 m = the count's bounds
+        assert!(
+            (a - lo).abs() <= 0.01 * lo.max(1.0) && (b - hi).abs() <= 0.01 * hi,
+            "k = {k}: {a}–{b}"
+        );
+    }
+    // The same 5 contacts all in one episode: overdispersed, a wider interval.
+    let clustered: Vec<(usize, f32)> = (0..10)
+        .map(|i| (if i == 0 { 5 } else { 0 }, 10.0))
+        .collect();
+    let (even, wedged) = (
+        rate95(&[(1, 20.0), (1, 20.0), (1, 20.0), (1, 20.0), (1, 20.0)]),
+        rate95(&clustered),
+    );
+    assert!(
+        wedged.1 - wedged.0 > 1.5 * (even.1 - even.0),
+        "{even:?} vs {wedged:?}"
+    );
+    assert_eq!(rate95(&[(0, 0.0)]), (0.0, 0.0));
+    assert!(
+        m.collisions_ci95.0 <= m.collisions_per_10m && m.collisions_per_10m <= m.collisions_ci95.1
+    );
     // Candidate spread: the widest pair at half their samples.
     let c = |y: f32| {
         (0..5)

@@ -4,8 +4,8 @@
     python3 tools/compare_runs.py BASE RUN [RUN ...] [--episode-index K]
 
 Each argument is a run directory (its `results.json`). The episodes common to all runs (by scene
-seed and episode index) are compared: SR with its Wilson 95 % interval, contacts and hard contacts
-per 10 m, episodes with a contact, fallback share of plans, candidate spread, and the episodes each
+seed and episode index) are compared: SR with its Wilson 95 % interval, contacts per 10 m with their 95 %
+interval (quasi-Poisson, as in summary.md) and hard contacts per 10 m, episodes with a contact, fallback share of plans, candidate spread, and the episodes each
 run gained and lost against the first (a paired view: two runs with the same SR can differ on many
 episodes). Per family: successes / episodes and contacts per 10 m. `--episode-index K` keeps only
 the K-th episode of each scene (e.g. 1: the half of `--episodes 2` a tuning run on `--episodes 1`
@@ -28,6 +28,27 @@ def wilson(k, n, z=1.96):
     c = p + z * z / (2 * n)
     h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
     return (100 * (c - h) / d, 100 * (c + h) / d)
+
+
+def rate95(per_episode, z=1.96):
+    """95 % interval of a contact rate per 10 m from (contacts, metres) per episode: the Poisson
+    interval of the count (Wilson-Hilferty), widened by the episodes' overdispersion
+    (quasi-Poisson) — the formula of `sim::bench::metrics::rate95`."""
+    length = sum(l for _, l in per_episode)
+    if length <= 0:
+        return (0.0, 0.0)
+    k = sum(c for c, _ in per_episode)
+    rate = k / length
+    driven = [(c, l) for c, l in per_episode if l > 0]
+    phi = 1.0
+    if rate > 0 and len(driven) > 1:
+        chi2 = sum((c - rate * l) ** 2 / (rate * l) for c, l in driven)
+        phi = max(chi2 / (len(driven) - 1), 1.0)
+    ke = k / phi
+    lo = ke * max(1 - 1 / (9 * ke) - z / (3 * math.sqrt(ke)), 0) ** 3 if ke > 0 else 0.0
+    k1 = ke + 1
+    hi = k1 * (1 - 1 / (9 * k1) + z / (3 * math.sqrt(k1))) ** 3
+    return (10 * phi * lo / length, 10 * phi * hi / length)
 
 
 def load(run):
@@ -74,9 +95,10 @@ def main(argv=None):
         gained = sum(eps[c]["success"] and not base[c]["success"] for c in common)
         lost = sum(base[c]["success"] and not eps[c]["success"] for c in common)
         lo, hi = wilson(k, n)
+        clo, chi = rate95([(len(x["contacts"]), x["path_length"]) for x in e])
         print(
             f"{path} [{planner}]: SR {100 * k / n:.1f} [{lo:.1f}–{hi:.1f}], "
-            f"contacts/10 m {10 * contacts / dist:.3f} (hard {10 * hard / dist:.3f}), "
+            f"contacts/10 m {10 * contacts / dist:.3f} [{clo:.3f}–{chi:.3f}] (hard {10 * hard / dist:.3f}), "
             f"w/ contact {100 * with_c / n:.1f} %, fallback {100 * fb / calls:.1f} %, route {routes}, "
             f"spread {spread:.3f} m, both sides {both}, +{gained}/−{lost} vs {runs[0][0]}"
         )

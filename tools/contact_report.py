@@ -3,7 +3,9 @@
 (the planner's last answer), where the obstacle was (in the camera's view, beside, behind), and
 whether the trajectory being followed itself ran into it (its true clearance below the robot
 radius) or the robot left the plan. Reads the `eval` folders' results.json (contact records with
-`mode`, `bearing_deg`, `plan_clearance`).
+`mode`, `bearing_deg`, `plan_clearance`, and where recorded `routed` / `previous_routed` — was
+the plan a route, did the contact follow a route↔candidate switch or a fallback — `off_plan`, the
+robot's distance from the plan, and `plan_age`).
 
     python3 tools/contact_report.py RUN... [--half-fov 33.9] [--radius 0.25]
 """
@@ -40,10 +42,24 @@ def main():
                     pc = c.get("plan_clearance")
                     if pc is not None:
                         k["plan hits" if pc < a.radius else "left the plan"] += 1
+                    rt, pr = c.get("routed"), c.get("previous_routed")
+                    if rt is not None:
+                        k["on a route" if rt else "on a candidate"] += 1
+                        if pr is not None and pr != rt:
+                            k["after a switch"] += 1
+                        elif pr is None:
+                            k["after a fallback"] += 1
+                    off = c.get("off_plan")
+                    if off is not None:
+                        k["off > 5 cm"] += off > 0.05
+                    age = c.get("plan_age")
+                    if age is not None:
+                        k["age < 0.2 s"] += age < 0.2
         print(f"## {run}: {r['planner']} on {r['suite']} ({len(r['episodes'])} episodes)")
         keys = ["contacts", "hard", "mode trajectory", "mode turn", "mode reverse", "mode rotate",
                 "mode stop", "obstacle in view", "obstacle beside", "obstacle behind",
-                "plan hits", "left the plan"]
+                "plan hits", "left the plan", "on a candidate", "on a route", "after a switch",
+                "after a fallback", "off > 5 cm", "age < 0.2 s"]
         print("| family | /10 m | " + " | ".join(keys) + " |")
         print("|---|" + "---:|" * (len(keys) + 1))
         for f in sorted(per, key=lambda f: (f == "all", f)):

@@ -58,6 +58,47 @@ pub fn wilson95(k: usize, n: usize) -> (f32, f32) {
     )
 }
 
+/// 95 % interval of a contact rate per 10 m from each episode's (contacts, metres driven): the
+/// Poisson interval of the total count (Garwood's, by the Wilson–Hilferty approximation: within
+/// 1 % of the exact bounds from k = 5, the upper one from k = 0), widened by the episodes' overdispersion (quasi-Poisson: contacts cluster in
+/// the episodes that wedge, so they are not independent events). Rates inside one another's
+/// interval are noise.
+pub fn rate95(per_episode: &[(usize, f32)]) -> (f32, f32) {
+    let len: f64 = per_episode.iter().map(|e| e.1 as f64).sum();
+    if len <= 0.0 {
+        return (0.0, 0.0);
+    }
+    let k: f64 = per_episode.iter().map(|e| e.0 as f64).sum();
+    let rate = k / len;
+    // Pearson dispersion over the episodes that drove; at least 1 (no narrower than Poisson).
+    let driven: Vec<&(usize, f32)> = per_episode.iter().filter(|e| e.1 > 0.0).collect();
+    let phi = if rate > 0.0 && driven.len() > 1 {
+        let chi2: f64 = driven
+            .iter()
+            .map(|&&(c, l)| {
+                let mu = rate * l as f64;
+                (c as f64 - mu).powi(2) / mu
+            })
+            .sum();
+        (chi2 / (driven.len() - 1) as f64).max(1.0)
+    } else {
+        1.0
+    };
+    let z = 1.96f64;
+    let ke = k / phi;
+    let lo = if ke > 0.0 {
+        ke * (1.0 - 1.0 / (9.0 * ke) - z / (3.0 * ke.sqrt()))
+            .max(0.0)
+            .powi(3)
+    } else {
+        0.0
+    };
+    let k1 = ke + 1.0;
+    let hi = k1 * (1.0 - 1.0 / (9.0 * k1) + z / (3.0 * k1.sqrt())).powi(3);
+    let scale = 10.0 * phi / len;
+    ((lo * scale) as f32, (hi * scale) as f32)
+}
+
 /// SPL of one episode: `S · ℓ / max(p, ℓ)`.
 pub fn spl(success: bool, shortest: f32, path: f32) -> f32 {
     if !success || shortest <= 0.0 {
@@ -104,6 +145,9 @@ pub struct Metrics {
     pub spl_geodesic: f32,
     /// Contact onsets per 10 m driven.
     pub collisions_per_10m: f32,
+    /// 95 % interval of `collisions_per_10m` ([`rate95`]).
+    #[serde(default)]
+    pub collisions_ci95: (f32, f32),
     /// Hard contact onsets per 10 m driven.
     pub hard_per_10m: f32,
     /// Episodes with at least one contact (%).
@@ -163,6 +207,11 @@ impl Metrics {
             spl_straight: 100.0 * r.iter().map(|e| e.spl_straight).sum::<f32>() / nf,
             spl_geodesic: 100.0 * r.iter().map(|e| e.spl_geodesic).sum::<f32>() / nf,
             collisions_per_10m: per10(contacts),
+            collisions_ci95: rate95(
+                &r.iter()
+                    .map(|e| (e.contacts.len(), e.path_length))
+                    .collect::<Vec<_>>(),
+            ),
             hard_per_10m: per10(hard),
             with_contact: 100.0 * r.iter().filter(|e| !e.contacts.is_empty()).count() as f32 / nf,
             with_contact_failed: 100.0
@@ -231,8 +280,8 @@ impl SuiteReport {
     pub fn markdown(&self) -> String {
         let mut s = format!(
             "Suite `{}`, planner `{}` ({} episodes, {:.0} s wall)\n\n\
-             | family | episodes | SR % | SR 95 % CI | SPL % (straight) | SPL % (geodesic) | coll./10 m | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % | fallback % of plans | candidate spread m | mixed accept/reject % | both sides % |\n\
-             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+             | family | episodes | SR % | SR 95 % CI | SPL % (straight) | SPL % (geodesic) | coll./10 m | coll. 95 % CI | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % | fallback % of plans | candidate spread m | mixed accept/reject % | both sides % |\n\
+             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
             match self.shard {
                 Some(sh) => format!("{} (shard {}/{})", self.suite, sh.index, sh.count),
                 None => self.suite.clone(),
@@ -243,7 +292,7 @@ impl SuiteReport {
         );
         let row = |name: &str, m: &Metrics| {
             format!(
-                "| {name} | {} | {:.1} | {:.1}–{:.1} | {:.1} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {:.1} / {:.1} | {:.1} | {:.3} | {:.1} | {:.1} |\n",
+                "| {name} | {} | {:.1} | {:.1}–{:.1} | {:.1} | {:.1} | {:.3} | {:.3}–{:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {:.1} / {:.1} | {:.1} | {:.3} | {:.1} | {:.1} |\n",
                 m.episodes,
                 m.sr,
                 m.sr_ci95.0,
@@ -251,6 +300,8 @@ impl SuiteReport {
                 m.spl_straight,
                 m.spl_geodesic,
                 m.collisions_per_10m,
+                m.collisions_ci95.0,
+                m.collisions_ci95.1,
                 m.hard_per_10m,
                 m.with_contact,
                 m.path_length,

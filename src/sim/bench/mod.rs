@@ -394,6 +394,22 @@ pub struct Contact {
     /// obstacle, above it the robot left the plan. `None` outside trajectory mode.
     #[serde(default)]
     pub plan_clearance: Option<f32>,
+    /// How far the robot centre was from the trajectory being followed (m): the tracking error
+    /// behind a "left the plan" contact. `None` outside trajectory mode or in older records.
+    #[serde(default)]
+    pub off_plan: Option<f32>,
+    /// Seconds since the answer being followed was planned; `None` in older records.
+    #[serde(default)]
+    pub plan_age: Option<f32>,
+    /// The answer being followed was the route search's way (not a learned candidate); `None`
+    /// for planners without detail or in older records.
+    #[serde(default)]
+    pub routed: Option<bool>,
+    /// The answer before it was a route (`Some(true)`), a candidate or another planner's
+    /// trajectory (`Some(false)`), or a fallback / nothing (`None`): the hand-over a contact
+    /// followed.
+    #[serde(default)]
+    pub previous_routed: Option<bool>,
 }
 
 /// Result of one episode.
@@ -506,6 +522,11 @@ pub(crate) struct Drive {
     frame_no: u64,
     /// The pose the last answer was planned from (its trajectory's frame).
     plan_pose: Pose2,
+    /// When the last answer was planned (s).
+    plan_t: f32,
+    /// Whether the last answer, and the one before, were routes (see [`Contact::routed`]).
+    routed: Option<bool>,
+    previous_routed: Option<bool>,
 }
 
 impl Drive {
@@ -518,6 +539,9 @@ impl Drive {
             vel: [0.0; 2],
             mode: PlannerOutput::Stop,
             plan_pose: start,
+            plan_t: 0.0,
+            routed: None,
+            previous_routed: None,
             robot_path: vec![p],
             plans: Vec::new(),
             calls: 0,
@@ -594,6 +618,28 @@ impl Drive {
             .reduce(f32::min)
     }
 
+    /// The robot centre's distance from the trajectory being followed (world frame).
+    pub(crate) fn off_plan(&self) -> Option<f32> {
+        let path = self.tracker.path();
+        if !matches!(self.mode, PlannerOutput::Trajectory(_)) || path.is_empty() {
+            return None;
+        }
+        let here = self.here();
+        let d = if path.len() == 1 {
+            (path[0] - here).length()
+        } else {
+            path.windows(2)
+                .map(|w| {
+                    let ab = w[1] - w[0];
+                    let s =
+                        ((here - w[0]).dot(ab) / ab.length_squared().max(1e-12)).clamp(0.0, 1.0);
+                    (w[0] + ab * s - here).length()
+                })
+                .fold(f32::INFINITY, f32::min)
+        };
+        Some(d)
+    }
+
     pub(crate) fn plan(
         &mut self,
         planner: &mut dyn Planner,
@@ -603,6 +649,12 @@ impl Drive {
         let t0 = Instant::now();
         self.mode = planner.plan(obs)?;
         self.plan_pose = self.pose;
+        self.plan_t = self.t;
+        self.previous_routed = self.routed;
+        self.routed = match &self.mode {
+            PlannerOutput::Trajectory(_) => Some(planner.detail().is_some_and(|d| d.routed)),
+            _ => None,
+        };
         self.plan_ms += t0.elapsed().as_secs_f64() * 1e3;
         self.calls += 1;
         if cfg.record_plans {
@@ -744,6 +796,10 @@ pub fn run_episode(
                     to.y.atan2(to.x).to_degrees()
                 }),
                 plan_clearance: d.plan_clearance(scene),
+                off_plan: d.off_plan(),
+                plan_age: Some(t - d.plan_t),
+                routed: d.routed,
+                previous_routed: d.previous_routed,
             });
         }
         contact_since_plan |= out.contact;
