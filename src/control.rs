@@ -104,10 +104,10 @@ impl Command {
 /// Pure-pursuit tracking of an odometry-frame polyline.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PurePursuit {
-    /// Look-ahead distance (m). 0.45 by default: pure pursuit cuts a curve's inside by more the
-    /// further it looks, and plans pass obstacles with a few centimetres over the robot's radius
-    /// (at 0.6 m, 15 of the 20 contacts of 120 val episodes came with the plan itself clear of
-    /// the obstacle; BENCHMARKS.md, "The tracker").
+    /// Look-ahead distance (m). 0.30 by default: pure pursuit cuts a curve's inside by more the
+    /// further it looks, and plans pass walls with a few centimetres over the robot's radius (on
+    /// 200 val Home episodes 0.30 m drove 0.092 contacts / 10 m against 0.250 at 0.45 m, at the
+    /// same success; BENCHMARKS.md, "The tracker" and "Contacts, counted").
     pub lookahead: f32,
     /// Heading error (rad) above which the robot turns in place.
     pub turn_in_place: f32,
@@ -118,7 +118,7 @@ pub struct PurePursuit {
 impl Default for PurePursuit {
     fn default() -> Self {
         Self {
-            lookahead: 0.45,
+            lookahead: 0.30,
             turn_in_place: 0.9,
             stop_gain: 0.8,
         }

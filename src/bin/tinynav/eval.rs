@@ -68,7 +68,7 @@ pub(crate) struct EvalArgs {
     #[arg(long, default_value_t = 2.0)]
     replan_hz: f32,
     /// The path tracker's look-ahead (m) for every planner (default: `control::PurePursuit`'s,
-    /// 0.45 m; recorded in results.json).
+    /// 0.30 m; recorded in results.json).
     #[arg(long)]
     lookahead: Option<f32>,
     #[command(flatten)]
