@@ -135,6 +135,20 @@ impl GridSpec {
 /// grid is made ([`Grid::new`]), and every function that takes a `&Grid` reads a value that
 /// fits its spec (a second grid is checked by comparing specs, not lengths). Dereferences to
 /// the row-major cells (`&[T]`; in place through `&mut`, which cannot change the length).
+///
+/// ```
+/// use tinynav::geometry::{Grid, GridSpec};
+///
+/// let spec = GridSpec::default(); // 64 × 64 at 0.1 m
+/// assert!(Grid::new("cost", spec, vec![0.0f32; 100]).is_err()); // the shape, checked once
+/// let mut cost = Grid::filled(spec, 0.0f32);
+/// let (r, c) = spec.cell_of(2.0, 0.0).unwrap();
+/// cost[(r * spec.cols + c) as usize] = 1.0; // a slice from here on
+/// assert_eq!(cost.iter().sum::<f32>(), 1.0);
+/// let other = Grid::filled(GridSpec { rows: 32, ..spec }, 0u32);
+/// assert!(cost.check_same("other grid", &other).is_err()); // grids agree by spec, not length
+/// # Ok::<(), tinynav::Error>(())
+/// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct Grid<T> {
     spec: GridSpec,

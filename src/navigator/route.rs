@@ -84,6 +84,31 @@ impl RouteConfig {
 /// = no posterior term), all on the occupancy's grid spec (an error otherwise). Returns `samples`
 /// points at equal arc length from the robot (excluded) to the target's cell, or `None` when no
 /// route exists (or `samples` is 0).
+///
+/// ```
+/// use glam::Vec2;
+/// use tinynav::geometry::occupancy::{FREE, OCCUPIED};
+/// use tinynav::geometry::{Grid, GridSpec};
+/// use tinynav::navigator::route::{RouteConfig, route_cpu};
+///
+/// // A 1 m box straight ahead between the robot and a target 4 m away.
+/// let spec = GridSpec::default();
+/// let mut occ = Grid::filled(spec, FREE);
+/// for (i, s) in occ.iter_mut().enumerate() {
+///     let p = spec.cell_centre(i as u32 / spec.cols, i as u32 % spec.cols);
+///     if (1.5..2.5).contains(&p.x) && p.y.abs() < 0.5 {
+///         *s = OCCUPIED;
+///     }
+/// }
+/// let cost = Grid::filled(spec, 0.0f32);
+/// let way = route_cpu(&RouteConfig::default(), &occ, &cost, None, Vec2::new(4.0, 0.0), 32)?
+///     .expect("a way round the box");
+/// assert_eq!(way.len(), 32);
+/// // Beside the box the way runs in cells whose centres are the clearance (0.30 m) from the
+/// // box's cell centres (|y| ≤ 0.45): never inside |y| < 0.70.
+/// assert!(way.iter().filter(|p| (1.5..2.5).contains(&p.x)).all(|p| p.y.abs() > 0.69));
+/// # Ok::<(), tinynav::Error>(())
+/// ```
 pub fn route_cpu(
     cfg: &RouteConfig,
     occupancy: &Grid<u32>,
