@@ -455,6 +455,7 @@ fn result(
         candidate_plans: 0,
         candidate_spread_sum: 0.0,
         mixed_plans: 0,
+        picked_other_plans: 0,
         both_sides_plans: 0,
         route_plans: 0,
         plans: Vec::new(),
@@ -523,6 +524,13 @@ fn metric_formulas_on_hand_made_episodes() {
     assert!(
         m.collisions_ci95.0 <= m.collisions_per_10m && m.collisions_per_10m <= m.collisions_ci95.1
     );
+    // The critic's pick other than candidate 0: a share of the steps that showed candidates.
+    let mut picked = eps.clone();
+    picked[0].candidate_plans = 4;
+    picked[0].picked_other_plans = 1;
+    picked[1].candidate_plans = 4;
+    picked[1].picked_other_plans = 2;
+    assert!((Metrics::of(&picked).picked_other - 100.0 * 3.0 / 8.0).abs() < 1e-4);
     // Candidate spread: the widest pair at half their samples.
     let c = |y: f32| {
         (0..5)

@@ -91,6 +91,8 @@ def main(argv=None):
                 if all("both_sides_plans" in x for x in e) else "n/a")
         routes = (f"{100 * sum(x['route_plans'] for x in e) / calls:.1f} %"
                   if all("route_plans" in x for x in e) else "n/a")
+        picked = (f"{100 * sum(x['picked_other_plans'] for x in e) / cp:.1f} %"
+                  if all("picked_other_plans" in x for x in e) else "n/a")
         with_c = sum(bool(x["contacts"]) for x in e)
         gained = sum(eps[c]["success"] and not base[c]["success"] for c in common)
         lost = sum(base[c]["success"] and not eps[c]["success"] for c in common)
@@ -100,7 +102,7 @@ def main(argv=None):
             f"{path} [{planner}]: SR {100 * k / n:.1f} [{lo:.1f}–{hi:.1f}], "
             f"contacts/10 m {10 * contacts / dist:.3f} [{clo:.3f}–{chi:.3f}] (hard {10 * hard / dist:.3f}), "
             f"w/ contact {100 * with_c / n:.1f} %, fallback {100 * fb / calls:.1f} %, route {routes}, "
-            f"spread {spread:.3f} m, both sides {both}, +{gained}/−{lost} vs {runs[0][0]}"
+            f"spread {spread:.3f} m, both sides {both}, pick ≠ 0 {picked}, +{gained}/−{lost} vs {runs[0][0]}"
         )
         fam = collections.defaultdict(lambda: [0, 0, 0.0, 0])
         for x in e:

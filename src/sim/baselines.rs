@@ -351,6 +351,7 @@ impl Planner for NavigatorPlanner {
                 .unwrap_or_default(),
             local_goal: Some(p.local_goal),
             routed: p.recovery == crate::navigator::Recovery::Route,
+            best: p.best,
         })
     }
 
@@ -490,6 +491,7 @@ impl Planner for FrontierExplorer {
             rejected: Vec::new(),
             local_goal: Some(local),
             routed: false,
+            best: None,
         });
         Ok(match out {
             PlannerOutput::Rotate => PlannerOutput::Turn(local.y.signum()),

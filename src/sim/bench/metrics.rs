@@ -139,6 +139,9 @@ pub struct Metrics {
     /// Steps with candidates on both sides of the line to the local goal, % of those steps.
     #[serde(default)]
     pub both_sides: f32,
+    /// Steps where the critic chose another candidate than the first, % of those steps.
+    #[serde(default)]
+    pub picked_other: f32,
     /// Mean SPL, straight-line (NavDP), %.
     pub spl_straight: f32,
     /// Mean SPL, geodesic (Anderson et al.), %.
@@ -202,6 +205,10 @@ impl Metrics {
             mixed_plans: share(r.iter().map(|e| e.mixed_plans).sum::<u32>() as f32, cplans),
             both_sides: share(
                 r.iter().map(|e| e.both_sides_plans).sum::<u32>() as f32,
+                cplans,
+            ),
+            picked_other: share(
+                r.iter().map(|e| e.picked_other_plans).sum::<u32>() as f32,
                 cplans,
             ),
             spl_straight: 100.0 * r.iter().map(|e| e.spl_straight).sum::<f32>() / nf,
@@ -280,8 +287,8 @@ impl SuiteReport {
     pub fn markdown(&self) -> String {
         let mut s = format!(
             "Suite `{}`, planner `{}` ({} episodes, {:.0} s wall)\n\n\
-             | family | episodes | SR % | SR 95 % CI | SPL % (straight) | SPL % (geodesic) | coll./10 m | coll. 95 % CI | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % | fallback % of plans | candidate spread m | mixed accept/reject % | both sides % |\n\
-             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+             | family | episodes | SR % | SR 95 % CI | SPL % (straight) | SPL % (geodesic) | coll./10 m | coll. 95 % CI | hard/10 m | episodes w/ contact % | path m | planner ms/call | w/ contact: failed / succeeded % | fallback % of plans | candidate spread m | mixed accept/reject % | both sides % | pick ≠ candidate 0 % |\n\
+             |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
             match self.shard {
                 Some(sh) => format!("{} (shard {}/{})", self.suite, sh.index, sh.count),
                 None => self.suite.clone(),
@@ -292,7 +299,7 @@ impl SuiteReport {
         );
         let row = |name: &str, m: &Metrics| {
             format!(
-                "| {name} | {} | {:.1} | {:.1}–{:.1} | {:.1} | {:.1} | {:.3} | {:.3}–{:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {:.1} / {:.1} | {:.1} | {:.3} | {:.1} | {:.1} |\n",
+                "| {name} | {} | {:.1} | {:.1}–{:.1} | {:.1} | {:.1} | {:.3} | {:.3}–{:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {:.1} / {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {:.1} |\n",
                 m.episodes,
                 m.sr,
                 m.sr_ci95.0,
@@ -311,7 +318,8 @@ impl SuiteReport {
                 m.fallback_share,
                 m.candidate_spread,
                 m.mixed_plans,
-                m.both_sides
+                m.both_sides,
+                m.picked_other
             )
         };
         for (f, m) in &self.families {

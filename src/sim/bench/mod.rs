@@ -106,6 +106,8 @@ pub struct PlannerDetail {
     /// The answer is a route search's instead of a candidate (tinynav's
     /// [`crate::navigator::Recovery::Route`]).
     pub routed: bool,
+    /// The candidate the critic chose (`None`: every one rejected, or no candidates).
+    pub best: Option<usize>,
 }
 
 /// One replanning step as the runner saw it (world frame), kept when
@@ -142,6 +144,7 @@ impl PlanRecord {
                 rejected: d.rejected,
                 local_goal: d.local_goal.map(|g| pose.to_odom(g)),
                 routed: d.routed,
+                best: d.best,
             }),
         }
     }
@@ -457,6 +460,10 @@ pub struct EpisodeResult {
     /// that offers both ways round an obstacle.
     #[serde(default)]
     pub both_sides_plans: u32,
+    /// Those steps where the critic chose another candidate than the first: with candidates that
+    /// differ, the choice is the critic's, not the sampler's order.
+    #[serde(default)]
+    pub picked_other_plans: u32,
     /// Replanning steps whose candidates were all rejected and that followed the route
     /// search's way instead ([`PlannerDetail::routed`]).
     #[serde(default)]
@@ -476,6 +483,7 @@ struct Diversity {
     spread_sum: f32,
     mixed: u32,
     both_sides: u32,
+    picked_other: u32,
 }
 
 impl Diversity {
@@ -487,6 +495,7 @@ impl Diversity {
         self.spread_sum += candidate_spread(&d.candidates);
         let kept = d.rejected.iter().filter(|&&r| !r).count();
         self.mixed += (kept > 0 && kept < d.rejected.len()) as u32;
+        self.picked_other += d.best.is_some_and(|b| b != 0) as u32;
         if let Some(g) = d.local_goal {
             self.both_sides += candidates_on_both_sides(&d.candidates, Vec2::ZERO, g) as u32;
         }
@@ -831,6 +840,7 @@ pub fn run_episode(
         candidate_plans: diversity.plans,
         candidate_spread_sum: diversity.spread_sum,
         mixed_plans: diversity.mixed,
+        picked_other_plans: diversity.picked_other,
         both_sides_plans: diversity.both_sides,
         route_plans,
         plans: d.plans,
