@@ -134,23 +134,13 @@ impl PurePursuit {
         }
         let here = Vec2::new(pose.x, pose.y);
         // Closest point on the polyline, then walk `lookahead` along it.
-        let (mut seg, mut best_d, mut best_s) = (0usize, f32::INFINITY, 0.0f32);
-        for k in 0..path.len().saturating_sub(1) {
-            let (a, b) = (path[k], path[k + 1]);
-            let ab = b - a;
-            let s = ((here - a).dot(ab) / ab.length_squared().max(1e-12)).clamp(0.0, 1.0);
-            let d = (a + ab * s - here).length();
-            if d < best_d {
-                (seg, best_d, best_s) = (k, d, s);
-            }
-        }
         let (target, remaining) = if path.len() == 1 {
             (path[0], (path[0] - here).length())
         } else {
-            let start = path[seg] + (path[seg + 1] - path[seg]) * best_s;
+            let c = closest_on_path(path, here);
             (
-                self.walk(path, seg, start),
-                remaining_length(path, seg, start),
+                self.walk(path, c.segment, c.point),
+                remaining_length(path, c.segment, c.point),
             )
         };
         let local = pose.to_robot(target);
@@ -192,6 +182,42 @@ impl PurePursuit {
             }
         }
     }
+}
+
+/// The point of a polyline nearest to a point (see [`closest_on_path`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PathPoint {
+    /// The segment it lies on (`path[segment]..path[segment + 1]`; 0 for a one-point path).
+    pub segment: usize,
+    /// The nearest point itself.
+    pub point: Vec2,
+    /// Its distance from the query point.
+    pub distance: f32,
+}
+
+/// The point of `path` (a polyline, at least one point) nearest to `p`: what pure pursuit walks
+/// its look-ahead from, and the tracking error the benchmark records at a contact.
+pub fn closest_on_path(path: &[Vec2], p: Vec2) -> PathPoint {
+    let mut best = PathPoint {
+        segment: 0,
+        point: path.first().copied().unwrap_or(p),
+        distance: path.first().map_or(0.0, |&q| (q - p).length()),
+    };
+    for k in 0..path.len().saturating_sub(1) {
+        let (a, b) = (path[k], path[k + 1]);
+        let ab = b - a;
+        let s = ((p - a).dot(ab) / ab.length_squared().max(1e-12)).clamp(0.0, 1.0);
+        let q = a + ab * s;
+        let d = (q - p).length();
+        if k == 0 || d < best.distance {
+            best = PathPoint {
+                segment: k,
+                point: q,
+                distance: d,
+            };
+        }
+    }
+    best
 }
 
 /// Path length from `start` (on segment `seg`) to the end.

@@ -196,11 +196,16 @@ impl<T> Grid<T> {
 
     /// Checks that `other` lies on the same cells as this grid (`what` names it in the error).
     pub fn check_same<U>(&self, what: &'static str, other: &Grid<U>) -> Result<()> {
-        if other.spec != self.spec {
+        other.check_spec(what, &self.spec)
+    }
+
+    /// Checks that this grid lies on `spec`'s cells (`what` names it in the error).
+    pub fn check_spec(&self, what: &'static str, spec: &GridSpec) -> Result<()> {
+        if self.spec != *spec {
             return Err(Error::Shape {
                 what,
-                expected: format!("{:?}", self.spec),
-                got: format!("{:?}", other.spec),
+                expected: format!("{spec:?}"),
+                got: format!("{:?}", self.spec),
             });
         }
         Ok(())

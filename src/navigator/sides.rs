@@ -8,7 +8,7 @@
 //! posterior has one there; on a one-way frame the halves both hold that way and the candidates
 //! agree. Cells within half a cell of the line belong to both halves.
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::geometry::grid::{Grid, GridParams, GridSpec};
 use crate::gpu::{
     COMMON_WGSL, GpuContext, GpuStruct, Graph, OpId, Pool, Runner, Shader, TensorId, UniformId,
@@ -144,13 +144,7 @@ impl SidesGpu {
     /// Both halves of `post` for the line to `gt` (each P itself where [`side_posterior`] says
     /// `None`).
     pub fn run(&self, ctx: &GpuContext, post: &Grid<f32>, gt: Vec2) -> Result<[Vec<f32>; 2]> {
-        if *post.spec() != self.grid {
-            return Err(Error::Shape {
-                what: "posterior",
-                expected: format!("{:?}", self.grid),
-                got: format!("{:?}", post.spec()),
-            });
-        }
+        post.check_spec("posterior", &self.grid)?;
         let t = &self.tensors;
         let goal = [gt.x, gt.y, 0.0, 0.0];
         let inputs = [bytemuck::cast_slice(post), bytemuck::cast_slice(&goal)];

@@ -633,45 +633,34 @@ impl Drive {
         if !matches!(self.mode, PlannerOutput::Trajectory(_)) || path.is_empty() {
             return None;
         }
-        let here = self.here();
-        let d = if path.len() == 1 {
-            (path[0] - here).length()
-        } else {
-            path.windows(2)
-                .map(|w| {
-                    let ab = w[1] - w[0];
-                    let s =
-                        ((here - w[0]).dot(ab) / ab.length_squared().max(1e-12)).clamp(0.0, 1.0);
-                    (w[0] + ab * s - here).length()
-                })
-                .fold(f32::INFINITY, f32::min)
-        };
-        Some(d)
+        Some(crate::control::closest_on_path(path, self.here()).distance)
     }
 
+    /// Returns the planner's detail of this answer (asked once: it copies the candidates).
     pub(crate) fn plan(
         &mut self,
         planner: &mut dyn Planner,
         obs: &Observation<'_>,
         cfg: &RunConfig,
-    ) -> Result<()> {
+    ) -> Result<Option<PlannerDetail>> {
         let t0 = Instant::now();
         self.mode = planner.plan(obs)?;
+        self.plan_ms += t0.elapsed().as_secs_f64() * 1e3;
+        let detail = planner.detail();
         self.plan_pose = self.pose;
         self.plan_t = self.t;
         self.previous_routed = self.routed;
         self.routed = match &self.mode {
-            PlannerOutput::Trajectory(_) => Some(planner.detail().is_some_and(|d| d.routed)),
+            PlannerOutput::Trajectory(_) => Some(detail.as_ref().is_some_and(|d| d.routed)),
             _ => None,
         };
-        self.plan_ms += t0.elapsed().as_secs_f64() * 1e3;
         self.calls += 1;
         if cfg.record_plans {
             self.plans.push(PlanRecord::new(
                 self.t,
                 self.pose,
                 &self.mode,
-                planner.detail(),
+                detail.clone(),
             ));
         }
         if let PlannerOutput::Trajectory(tr) = &self.mode {
@@ -680,7 +669,7 @@ impl Drive {
             self.tracker.tracker = cfg.tracker;
             self.tracker.set(Command::Follow(tr.clone()), self.pose);
         }
-        Ok(())
+        Ok(detail)
     }
 
     /// One control step of the last answer (`PlannerOutput::Rotate` turns to `rotate_side`);
@@ -778,11 +767,11 @@ pub fn run_episode(
                 time: d.t,
                 privileged: &privileged,
             };
-            d.plan(planner, &obs, cfg)?;
+            let detail = d.plan(planner, &obs, cfg)?;
             if !matches!(d.mode, PlannerOutput::Trajectory(_)) {
                 fallbacks += 1;
             }
-            if let Some(det) = planner.detail() {
+            if let Some(det) = detail {
                 diversity.add(&det);
                 route_plans += det.routed as u32;
             }
