@@ -1,12 +1,12 @@
-//! The CPU backend's frame: every stage's CPU reference in turn (the twin of `gpu`'s one
-//! submission), and the CPU half of the collision and obstacle memories.
-
-use std::time::Instant;
+//! The CPU backend's frame: the stage list's CPU references (`stages`; the twin of `gpu`'s one
+//! submission) and the stages' CPU bodies, with the CPU half of the collision and obstacle
+//! memories.
 
 use glam::Vec2;
 
 use super::gpu::{FrameInputs, FrameOut};
-use super::{GeneratorInput, GoalSource, Navigator, StageTimings, memory, ms, sides};
+use super::stages::{self, CpuFrame, GeometryBranch, take};
+use super::{GeneratorInput, GoalSource, Navigator, StageTimings, sides};
 use crate::diffusion::ddpm;
 use crate::encoder::cpu::CpuEncoder;
 use crate::error::{Error, Result};
@@ -15,54 +15,48 @@ use crate::geometry::bspline::{self, BsplineParams};
 use crate::geometry::critic::{self, CriticParams};
 use crate::geometry::occupancy::{FREE, OCCUPIED};
 use crate::geometry::refine::{self, RefineParams};
-use crate::geometry::stage::{GeometryOutput, geometry_cpu_marked};
+use crate::geometry::stage::GeometryOutput;
 use crate::heads::HeadsWeights;
 
-/// The CPU frame's geometry branch: the filtered depth, the geometry stage's output, the depth's
-/// own occupied cells (for the obstacle memory; empty when it is off) and its time (ms).
-struct GeometryBranch<'a> {
-    depth: std::borrow::Cow<'a, [f32]>,
-    geo: GeometryOutput,
-    seen_occupied: Vec<u32>,
-    ms: f64,
+/// What the CPU stages run with: the navigator (weights, config), its encoder and the frame's
+/// host inputs.
+pub(crate) struct CpuSetup<'a> {
+    pub nav: &'a Navigator,
+    pub encoder: &'a CpuEncoder,
+    pub inputs: &'a FrameInputs<'a>,
 }
 
 impl Navigator {
-    /// The CPU backend's frame: every stage's CPU reference in turn, timed per stage.
+    /// The CPU backend's frame: [`stages::STAGES`]' CPU references in the order of
+    /// [`stages::CPU_SCHEDULE`] (the geometry beside encoder → egress, on one rayon pool), each
+    /// timed: on the CPU the encoder, egress and geometry times overlap (their sum can exceed
+    /// `total`).
     pub(super) fn plan_cpu(
         &self,
         encoder: &CpuEncoder,
         inputs: &FrameInputs<'_>,
         timings: &mut StageTimings,
     ) -> Result<FrameOut> {
-        // 1–3. Encoder → egress logits beside the geometry.
-        let (logits, t_egress, branch) = self.encode_beside_geometry(encoder, inputs, timings)?;
+        let s = CpuSetup {
+            nav: self,
+            encoder,
+            inputs,
+        };
+        let f = CpuFrame::default();
+        for group in stages::CPU_SCHEDULE.iter() {
+            for (slot, t) in stages::run_chains(group, &s, &f)? {
+                slot.add(timings, t);
+            }
+        }
         let GeometryBranch {
-            depth,
-            geo,
-            seen_occupied,
-            ..
-        } = branch;
-        // The local goal g_t from the logits and the filtered depth.
-        let t = Instant::now();
-        let (gt, best_patch) = self.local_goal_cpu(&logits, &depth, inputs);
-        timings.egress = t_egress + ms(t);
-        // 4. Navigation predictor (or, for heads trained on the occupancy instead, its map).
-        let t = Instant::now();
-        let posterior = self.posterior_cpu(&geo, gt)?;
-        timings.navpred = ms(t);
-        // 5. Generator + DDPM.
-        let t = Instant::now();
-        let x = self.generate_cpu(&posterior, gt, inputs)?;
-        timings.generator = ms(t);
-        // 6. Decode, refine, critic.
-        let t = Instant::now();
-        let (ctrl, samples, cr) = self.decode_and_score_cpu(&x, gt, &geo)?;
-        timings.critic = ms(t);
+            geo, seen_occupied, ..
+        } = take(f.geometry, "the geometry")?;
+        let (local_goal, best_patch) = take(f.local_goal, "g_t")?;
+        let (ctrl, samples, cr) = take(f.candidates, "the candidates")?;
         Ok(FrameOut {
-            local_goal: gt,
+            local_goal,
             best_patch,
-            posterior: Some(posterior),
+            posterior: Some(take(f.posterior, "the posterior")?),
             occupancy: geo.occupancy,
             seen_occupied,
             cost: Some(geo.cost),
@@ -74,70 +68,10 @@ impl Navigator {
         })
     }
 
-    /// Stages 1–3: encoder → egress logits, and beside them the geometry (it reads only the
-    /// depth and the contacts). The two branches share the pool, so the geometry fills the cores
-    /// the encoder leaves idle in its serial stretches. Each branch times itself, so on the CPU
-    /// the encoder, egress and geometry times overlap (their sum can exceed `total`). Returns the
-    /// logits, the egress head's time (ms) and the geometry branch.
-    fn encode_beside_geometry<'a>(
-        &self,
-        encoder: &CpuEncoder,
-        inputs: &FrameInputs<'a>,
-        timings: &mut StageTimings,
-    ) -> Result<(Vec<f32>, f64, GeometryBranch<'a>)> {
-        let cam = self.cfg.geometry.camera;
-        let (iw, ih) = (
-            cam.intrinsics.width as usize,
-            cam.intrinsics.height as usize,
-        );
-        let (logits, geo) = rayon::join(
-            || -> Result<(Vec<f32>, f64, f64)> {
-                let t = Instant::now();
-                let enc = encoder.encode_rgb(inputs.rgb, iw, ih, self.size)?;
-                let t_enc = ms(t);
-                let t = Instant::now();
-                let (gh, gw) = enc.grid;
-                let logits =
-                    self.heads
-                        .egress(&enc.tokens, inputs.goal_feat, inputs.patch_feat, gh, gw)?;
-                Ok((logits, t_enc, ms(t)))
-            },
-            || -> Result<GeometryBranch<'a>> {
-                let t = Instant::now();
-                // The configured depth filter runs once: the depth clamp of g_t and the geometry
-                // stage read the same (filtered) depth, as on the GPU.
-                let depth = crate::geometry::depth_filter::apply_cpu(
-                    self.cfg.geometry.depth_filter,
-                    inputs.depth,
-                    &cam.params(),
-                )?;
-                // Memory first (on the depth's own cells), then the contacts.
-                let mut seen = Vec::new();
-                let geo = geometry_cpu_marked(&self.cfg.geometry, &depth, |occ| {
-                    if !inputs.memory.is_empty() {
-                        seen = memory::mark_remembered_cpu(occ, inputs.memory);
-                    }
-                    self.mark_contacts(inputs.contacts, occ);
-                })?;
-                Ok(GeometryBranch {
-                    depth,
-                    geo,
-                    seen_occupied: seen,
-                    ms: ms(t),
-                })
-            },
-        );
-        let (logits, t_enc, t_egress) = logits?;
-        let geo = geo?;
-        timings.encoder = t_enc;
-        timings.geometry = geo.ms;
-        Ok((logits, t_egress, geo))
-    }
-
     /// The local goal g_t (robot frame) and the egress head's best patch, from the logits and
     /// the filtered depth: the configured goal source, then the fallback goal where g_t is closer
     /// than `min_local_goal`.
-    fn local_goal_cpu(
+    pub(super) fn local_goal_cpu(
         &self,
         logits: &[f32],
         depth: &[f32],
@@ -172,7 +106,7 @@ impl Navigator {
 
     /// Stage 4: the navigation predictor's posterior P over the grid (row-major), or, for heads
     /// trained on the occupancy instead, that map.
-    fn posterior_cpu(&self, geo: &GeometryOutput, gt: Vec2) -> Result<Grid<f32>> {
+    pub(super) fn posterior_cpu(&self, geo: &GeometryOutput, gt: Vec2) -> Result<Grid<f32>> {
         let grid = self.cfg.geometry.grid;
         let n = grid.cells();
         let cells = match self.heads.inputs.generator {
@@ -214,7 +148,7 @@ impl Navigator {
     /// Stage 5: the generator's DDPM sampling, `candidates × 12` residuals. Each non-empty
     /// candidate group reads its own posterior code (the whole P, then its halves; a half that
     /// holds no way uses the whole, encoded once and only if some group needs it).
-    fn generate_cpu(
+    pub(super) fn generate_cpu(
         &self,
         posterior: &Grid<f32>,
         gt: Vec2,
@@ -265,7 +199,7 @@ impl Navigator {
     /// Stage 6: the residuals decoded into control points about the line to g_t, refined where
     /// configured, sampled along their B-splines and scored by the critic. Returns the control
     /// points, the samples and the critic's output.
-    fn decode_and_score_cpu(
+    pub(super) fn decode_and_score_cpu(
         &self,
         x: &[f32],
         gt: Vec2,
@@ -324,7 +258,7 @@ impl Navigator {
 
     /// Marks the cells within `collision_radius` of the robot-frame `contacts` occupied (CPU twin
     /// of `mark_contacts` in `navigator.wgsl`).
-    fn mark_contacts(&self, contacts: &[Vec2], occupancy: &mut [u32]) {
+    pub(super) fn mark_contacts(&self, contacts: &[Vec2], occupancy: &mut [u32]) {
         let g = self.cfg.geometry.grid;
         let r2 = self.cfg.collision_radius * self.cfg.collision_radius;
         for c in contacts {

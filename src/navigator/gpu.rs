@@ -15,7 +15,6 @@ use std::sync::Arc;
 use glam::Vec2;
 
 use crate::diffusion::ddpm::DdpmSchedule;
-use crate::encoder::gpu::GpuEncoder;
 use crate::encoder::weights::EncoderWeights;
 use crate::encoder::{InputSize, Precision};
 use crate::error::{Error, Result};
@@ -30,10 +29,9 @@ use crate::gpu::{
     Shader, TensorId, UniformId, flat_groups, submit_and_read,
 };
 use crate::heads::HeadsWeights;
-use crate::heads::gpu::{EgressGpu, EgressIo, GeneratorGpu, NavPredIo, NavPredictorGpu};
-use crate::heads::gpu::{SamplerUniforms, SidePosteriors};
+use crate::heads::gpu::{EgressIo, NavPredIo, SamplerUniforms};
 use crate::navigator::NavigatorConfig;
-use crate::navigator::sides::{self, SideTensors};
+use crate::navigator::stages::{GpuFrame, GpuSetup, TIMINGS, Timing, need};
 use crate::nn::softmax::{SHADER as SM_SHADER, SoftmaxParams};
 
 crate::gpu_struct! {
@@ -80,9 +78,6 @@ pub const SHADER: Shader = Shader {
     f16: false,
 };
 
-/// Stages of the frame, in recording order, for per-stage GPU timings.
-const STAGES: usize = 6;
-
 /// Everything a frame produces before it becomes a [`super::Plan`] (both backends).
 pub(crate) struct FrameOut {
     pub local_goal: Vec2,
@@ -101,7 +96,7 @@ pub(crate) struct FrameOut {
     pub best: Option<usize>,
     /// Per-stage GPU milliseconds (encoder, egress, geometry, navpred, generator, critic) when
     /// profiling on an adapter with timestamps.
-    pub stage_ms: Option<[f64; STAGES]>,
+    pub stage_ms: Option<[f64; TIMINGS]>,
 }
 
 /// Per-frame host inputs (both backends: `GpuPipeline::run` and `Navigator::plan_cpu`).
@@ -144,8 +139,8 @@ pub(crate) struct GpuPipeline {
     ctrl: TensorId,
     critic: CriticTensors,
     dispatches: Vec<Dispatch>,
-    /// Dispatch index ranges per stage, in [`FrameOut::stage_ms`] order.
-    stage_ranges: [std::ops::Range<usize>; STAGES],
+    /// Each stage's timing slot and dispatch index range.
+    stage_ranges: Vec<(Timing, std::ops::Range<usize>)>,
     timer: Option<GpuTimer>,
     profile: bool,
     cells: usize,
@@ -163,18 +158,18 @@ pub(crate) struct PipelineSpec<'a> {
 }
 
 /// `navigator.wgsl`'s own tensors and uniforms (the glue between the stages), on the graph.
-struct GlueTensors {
-    goal: TensorId,
-    goal_vel: TensorId,
+pub(crate) struct GlueTensors {
+    pub goal: TensorId,
+    pub goal_vel: TensorId,
     contact_cap: usize,
     contacts: TensorId,
     /// In: the remembered cells; out (after `mark_contacts`): the depth's own occupied cells.
-    memory: TensorId,
+    pub memory: TensorId,
     patch_px: TensorId,
     nav_u: UniformId,
     frame_u: UniformId,
     cam_u: UniformId,
-    grid_u: UniformId,
+    pub grid_u: UniformId,
 }
 
 impl GlueTensors {
@@ -221,7 +216,12 @@ impl GlueTensors {
 
     /// `mark_contacts` (after the occupancy passes): the remembered contacts and cells into the
     /// occupancy grid.
-    fn mark_contacts(&self, g: &mut Graph, gt: &GeometryTensors, cells: usize) -> Result<OpId> {
+    pub(crate) fn mark_contacts(
+        &self,
+        g: &mut Graph,
+        gt: &GeometryTensors,
+        cells: usize,
+    ) -> Result<OpId> {
         g.op(&SHADER, "mark_contacts")
             .uniform("p", self.nav_u)
             .uniform("fr", self.frame_u)
@@ -234,7 +234,12 @@ impl GlueTensors {
 
     /// `local_goal`: the egress arg-max's ray against the ground (or the depth) → `g_t`. One
     /// workgroup: the arg-max is a workgroup reduction.
-    fn local_goal(&self, g: &mut Graph, logits: TensorId, depth: TensorId) -> Result<OpId> {
+    pub(crate) fn local_goal(
+        &self,
+        g: &mut Graph,
+        logits: TensorId,
+        depth: TensorId,
+    ) -> Result<OpId> {
         g.op(&SHADER, "local_goal")
             .uniform("p", self.nav_u)
             .uniform("fr", self.frame_u)
@@ -249,7 +254,7 @@ impl GlueTensors {
     }
 
     /// `bev_input`: occupancy and `g_t`'s heat-map into the predictor's input.
-    fn bev_input(
+    pub(crate) fn bev_input(
         &self,
         g: &mut Graph,
         state: TensorId,
@@ -267,7 +272,7 @@ impl GlueTensors {
 }
 
 /// The grid softmax on the predictor's last route logits, in place (`P_K`). One workgroup.
-fn grid_softmax(g: &mut Graph, post: TensorId, cells: usize) -> Result<OpId> {
+pub(crate) fn grid_softmax(g: &mut Graph, post: TensorId, cells: usize) -> Result<OpId> {
     let sm = SoftmaxParams {
         rows: 1,
         len: cells as u32,
@@ -285,14 +290,13 @@ fn grid_softmax(g: &mut Graph, post: TensorId, cells: usize) -> Result<OpId> {
 /// The decode stage on the kernel graph: the control points (`control_points` in
 /// navigator.wgsl, on the generator's `x`), the refinement when on, the B-spline and the critic,
 /// with the tensors read back.
-struct DecodeStage {
-    ctrl: TensorId,
-    critic: CriticTensors,
-    ops: std::ops::Range<OpId>,
+pub(crate) struct DecodeStage {
+    pub ctrl: TensorId,
+    pub critic: CriticTensors,
 }
 
 impl DecodeStage {
-    fn declare(
+    pub(crate) fn declare(
         g: &mut Graph,
         cfg: &NavigatorConfig,
         glue: &GlueTensors,
@@ -301,7 +305,6 @@ impl DecodeStage {
         refine_basis: &[f32],
     ) -> Result<Self> {
         let nc = cfg.candidates;
-        let first = OpId(g.op_count());
         let ctrl = g.output("nav.ctrl", nc as u64 * 8 * 8)?;
         let samples = g.output("nav.samples", (nc * cfg.samples) as u64 * 8)?;
         let critic = CriticTensors {
@@ -341,29 +344,14 @@ impl DecodeStage {
         }
         bspline::declare(g, bs_u, &bs, ctrl, samples)?;
         critic::declare(g, grid_u, crit_u, &critic)?;
-        Ok(Self {
-            ctrl,
-            critic,
-            ops: first..OpId(g.op_count()),
-        })
+        Ok(Self { ctrl, critic })
     }
 }
 
-/// Every stage of the frame recorded on one graph, in frame order (the pool's lifetimes and
-/// the dispatch list follow it).
+/// Every stage of the frame recorded on one graph, in [`stages::STAGES`] order (the pool's
+/// lifetimes and the dispatch list follow it), with the timer and the read-back room.
 struct FrameDecl {
-    geometry: crate::geometry::stage::GeometryDecl,
-    rgb: TensorId,
-    egress: EgressIo,
-    glue: GlueTensors,
-    navpred: NavPredIo,
-    post: TensorId,
-    generator: crate::heads::gpu::GeneratorIo,
-    decode: DecodeStage,
-    /// Each stage's ops, in [`FrameOut::stage_ms`] order (encoder, egress + `local_goal`,
-    /// geometry + `mark_contacts`, `bev_input` + navpred + softmax, side posteriors +
-    /// generator, decode + critic).
-    stage_ops: [std::ops::Range<OpId>; STAGES],
+    frame: GpuFrame,
     timer_decl: Option<GpuTimerDecl>,
 }
 
@@ -375,15 +363,6 @@ impl FrameDecl {
         heads: &HeadsWeights,
         spec: &PipelineSpec<'_>,
     ) -> Result<Self> {
-        let cfg = spec.cfg;
-        let geo_cfg = &cfg.geometry;
-        let cam = geo_cfg.camera;
-        let (iw, ih) = (
-            cam.intrinsics.width as usize,
-            cam.intrinsics.height as usize,
-        );
-        let cells = geo_cfg.grid.cells();
-        let nc = cfg.candidates;
         let (gh, gw) = spec.size.grid(encoder.config.patch);
         if gh * gw != spec.patch_pixels.len() {
             return Err(Error::config(
@@ -392,58 +371,13 @@ impl FrameDecl {
             ));
         }
         let glue = GlueTensors::declare(g, spec, heads, gw)?;
-        // 1. Geometry, with the remembered contacts marked after the occupancy passes.
-        let geometry = GeometryStage::declare_with(geo_cfg, g, |g, gt| {
-            glue.mark_contacts(g, gt, cells).map(|_| ())
-        })?;
-        let gt = *geometry.tensors();
-        // 2. Encoder on the raw RGB.
-        let enc = GpuEncoder::declare(ctx, g, encoder, spec.size, Some((iw, ih)), spec.precision)?;
-        let rgb = enc
-            .rgb
-            .ok_or_else(|| Error::config("navigator", "encoder without RGB"))?;
-        // 3. Egress on the encoder's tokens, then `g_t`.
-        let egress = EgressGpu::declare(g, heads, gh, gw, Some(enc.tokens))?;
-        glue.local_goal(g, egress.logits, gt.depth)?;
-        // 4. Navigation predictor on the BEV input, grid softmax.
-        let navpred_first = OpId(g.op_count());
-        let n = heads.config.bev_size as u64;
-        let bev = g.tensor("nav.bev", 5 * n * n * 4)?;
-        glue.bev_input(g, gt.edt.state, bev, cells)?;
-        let navpred = NavPredictorGpu::declare(g, heads, Some(bev))?;
-        let post = *navpred
-            .outs
-            .last()
-            .ok_or_else(|| Error::config("heads", "np_steps is 0"))?;
-        grid_softmax(g, post, cells)?;
-        // 5. Side-conditioned candidates (when on): P's halves, then the generator on them and
-        // (P_K, [g_t, v]).
-        let generator_first = OpId(g.op_count());
-        let side_t = if cfg.side_candidates > 0 {
-            let t = SideTensors {
-                post,
-                goal: glue.goal,
-                left: g.tensor("nav.post_left", cells as u64 * 4)?,
-                right: g.tensor("nav.post_right", cells as u64 * 4)?,
-            };
-            Some((t, sides::declare(g, glue.grid_u, &t)?))
-        } else {
-            None
-        };
-        let generator = GeneratorGpu::declare(
-            g,
+        let setup = GpuSetup {
+            ctx,
+            encoder,
             heads,
-            spec.schedule,
-            nc,
-            Some((post, glue.goal_vel)),
-            side_t.map(|(t, _)| SidePosteriors {
-                left: t.left,
-                right: t.right,
-                per_side: cfg.side_candidates,
-            }),
-        )?;
-        // 6. Control points, (refinement,) B-spline, critic.
-        let decode = DecodeStage::declare(g, cfg, &glue, generator.x, &gt, spec.refine_basis)?;
+            spec,
+        };
+        let f = GpuFrame::declare(&setup, g, glue)?;
         let timer_decl = if ctx.has_timestamps() {
             // The dispatch count is known only after binding (267 at the defaults); the timer
             // is declared for an upper bound and used only if the frame fits.
@@ -453,35 +387,21 @@ impl FrameDecl {
         };
         // Read-back room for every output a frame can return at once (the posterior, costmap
         // and memory only on some frames; `GpuPipeline::run`).
+        let gt = need(&f.geometry, "the geometry")?.tensors();
+        let decode = need(&f.decode, "the decode stage")?;
         g.read_back(&[
-            glue.goal,
+            f.glue.goal,
             gt.edt.state,
             decode.critic.samples,
             decode.ctrl,
             decode.critic.scores,
             decode.critic.best,
-            post,
+            *need(&f.post, "the posterior")?,
             gt.cost,
-            glue.memory,
+            f.glue.memory,
         ]);
-        let stage_ops = [
-            enc.ops.clone(),
-            egress.ops.start..navpred_first,
-            geometry.ops(),
-            navpred_first..generator_first,
-            generator_first..decode.ops.start,
-            decode.ops.clone(),
-        ];
         Ok(Self {
-            geometry,
-            rgb,
-            egress,
-            glue,
-            navpred,
-            post,
-            generator,
-            decode,
-            stage_ops,
+            frame: f,
             timer_decl,
         })
     }
@@ -498,34 +418,43 @@ impl GpuPipeline {
         let cells = cfg.geometry.grid.cells();
         let mut g = Graph::new();
         let decl = FrameDecl::declare(&ctx, &mut g, encoder, heads, &spec)?;
-        let (glue, decode) = (decl.glue, decl.decode);
         let built = g.build(&ctx)?;
-
-        let geometry = decl.geometry.bind(&built);
+        let f = decl.frame;
+        let missing = |what| Error::config("navigator stages", format!("no stage declared {what}"));
+        let geometry = f
+            .geometry
+            .ok_or_else(|| missing("the geometry"))?
+            .bind(&built);
+        let decode = f.decode.ok_or_else(|| missing("the decode stage"))?;
+        let generator = f.generator.ok_or_else(|| missing("the generator"))?;
         let d = built.dispatches;
-        let pool = built.pool;
-        let stage_ranges = decl.stage_ops.map(|r| r.start.0..r.end.0);
         let timer = match decl.timer_decl {
             Some(t) if d.len() <= 1024 => Some(t.build(&ctx)?),
             _ => None,
         };
         Ok(Self {
-            pool,
+            pool: built.pool,
             geometry,
-            rgb: decl.rgb,
-            egress: decl.egress,
-            navpred: decl.navpred,
-            sampler: decl.generator.sampler,
-            frame_u: glue.frame_u,
-            contacts: glue.contacts,
-            contact_cap: glue.contact_cap,
-            memory: glue.memory,
-            goal: glue.goal,
-            post: decl.post,
+            rgb: f.rgb.ok_or_else(|| missing("the RGB input"))?,
+            egress: f.egress.ok_or_else(|| missing("the egress head"))?,
+            navpred: f
+                .navpred
+                .ok_or_else(|| missing("the navigation predictor"))?,
+            sampler: generator.sampler,
+            frame_u: f.glue.frame_u,
+            contacts: f.glue.contacts,
+            contact_cap: f.glue.contact_cap,
+            memory: f.glue.memory,
+            goal: f.glue.goal,
+            post: f.post.ok_or_else(|| missing("the posterior"))?,
             ctrl: decode.ctrl,
             critic: decode.critic,
             dispatches: d,
-            stage_ranges,
+            stage_ranges: f
+                .stage_ops
+                .into_iter()
+                .map(|(slot, r)| (slot, r.start.0..r.end.0))
+                .collect(),
             timer,
             profile: false,
             cells,
@@ -652,9 +581,9 @@ impl GpuPipeline {
         let best_patch = g[2].to_bits();
         let cr = critic::parse_result(r.bytes(self.critic.scores)?, r.bytes(self.critic.best)?);
         let stage_ms = (!r.pass_ms.is_empty()).then(|| {
-            let mut s = [0.0; STAGES];
-            for (k, range) in self.stage_ranges.iter().enumerate() {
-                s[k] = r.pass_ms[range.clone()].iter().sum();
+            let mut s = [0.0; TIMINGS];
+            for (slot, range) in &self.stage_ranges {
+                s[*slot as usize] += r.pass_ms[range.clone()].iter().sum::<f64>();
             }
             s
         });

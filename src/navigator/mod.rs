@@ -45,6 +45,7 @@ mod plan;
 pub mod recovery;
 pub mod route;
 pub mod sides;
+mod stages;
 pub use config::{
     GoalSource, MAX_CANDIDATES, MAX_COLLISION_FRAMES, MAX_GOAL_DISTANCE, MAX_OBSTACLE_FRAMES,
     MAX_REFINE_ITERS, MAX_SAMPLES, MAX_SPEED, NavigatorConfig,
