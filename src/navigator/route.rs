@@ -33,14 +33,18 @@ pub struct RouteConfig {
 }
 
 impl Default for RouteConfig {
-    /// On: the simulated robot's radius (0.25 m) plus a 5 cm margin, the A* baseline's costmap
-    /// weight 4 and as much on the posterior. Measured on `val` (BENCHMARKS "Route search"):
-    /// SR 85.0 → 93.3 % on the 60 tuning episodes with 0.105 contacts / 10 m (0.139 without);
-    /// at the bare radius 96.7 % but 0.165 contacts; posterior weights 0, 4 and 8 all inside
+    /// On: the simulated robot's radius (0.25 m) plus 10 cm, the A* baseline's costmap weight 4
+    /// and as much on the posterior. The clearance is measured between cell *centres* (0.1 m
+    /// cells), so a path cell 0.30 m from an occupied cell's centre can pass 0.23 m from the
+    /// obstacle's edge — inside the radius; at 0.35 m it cannot. Measured on `val` (BENCHMARKS
+    /// "Route search", "Route clearance"): the search itself took the 60 tuning episodes from 85.0
+    /// to 93.3 % SR; 0.35 m instead of 0.30 on the 0.30 m tracker: 200 Home episodes 76.5 vs
+    /// 74.0 % (7 vs 13 contacts, none on a route), val-120 90.8 vs 91.7 % (0.031 vs 0.038
+    /// contacts / 10 m) — success level, contacts fewer; posterior weights 0, 4 and 8 all inside
     /// one interval.
     fn default() -> Self {
         Self {
-            clearance: 0.30,
+            clearance: 0.35,
             cost_weight: 4.0,
             posterior_weight: 4.0,
         }
@@ -104,9 +108,9 @@ impl RouteConfig {
 /// let way = route_cpu(&RouteConfig::default(), &occ, &cost, None, Vec2::new(4.0, 0.0), 32)?
 ///     .expect("a way round the box");
 /// assert_eq!(way.len(), 32);
-/// // Beside the box the way runs in cells whose centres are the clearance (0.30 m) from the
-/// // box's cell centres (|y| ≤ 0.45): never inside |y| < 0.70.
-/// assert!(way.iter().filter(|p| (1.5..2.5).contains(&p.x)).all(|p| p.y.abs() > 0.69));
+/// // Beside the box the way runs in cells whose centres are at least the clearance (0.35 m)
+/// // from the box's cell centres (|y| ≤ 0.45): never inside |y| < 0.80.
+/// assert!(way.iter().filter(|p| (1.5..2.5).contains(&p.x)).all(|p| p.y.abs() > 0.79));
 /// # Ok::<(), tinynav::Error>(())
 /// ```
 pub fn route_cpu(
