@@ -99,16 +99,21 @@ pub(crate) struct GpuSetup<'a> {
     pub spec: &'a PipelineSpec<'a>,
 }
 
+/// What a stage is: its name, the frame values it reads and the one it writes, and the stage
+/// time it counts in.
+#[derive(Debug)]
+pub(crate) struct StageMeta {
+    /// Errors, tests.
+    pub name: &'static str,
+    pub reads: &'static [Value],
+    pub writes: Value,
+    pub timing: Timing,
+}
+
 /// One stage of the navigator's frame, on either backend.
 pub(crate) trait Stage: Sync {
-    /// Its name (errors, tests).
-    fn name(&self) -> &'static str;
-    /// The frame values it reads.
-    fn reads(&self) -> &'static [Value];
-    /// The frame value it writes.
-    fn writes(&self) -> Value;
-    /// The stage time it counts in.
-    fn timing(&self) -> Timing;
+    /// What it reads, writes and counts in.
+    fn meta(&self) -> &'static StageMeta;
     /// Records its ops (and tensors) on the frame's graph, reading earlier stages' tensors from
     /// `f` and putting its own there.
     fn declare(&self, s: &GpuSetup<'_>, g: &mut Graph, f: &mut GpuFrame) -> Result<()>;
@@ -132,7 +137,7 @@ pub(crate) static STAGES: [&dyn Stage; 7] = [
 pub(crate) static CPU_SCHEDULE: LazyLock<Schedule> = LazyLock::new(|| {
     let io: Vec<_> = STAGES
         .iter()
-        .map(|s| (s.name(), s.reads(), s.writes()))
+        .map(|s| (s.meta().name, s.meta().reads, s.meta().writes))
         .collect();
     // The list is fixed: an order error is a bug that every CPU test would hit first.
     cpu_schedule(&io).expect("navigator::stages::STAGES is in dependency order")
@@ -214,7 +219,7 @@ fn run_chain<'a>(
             let stage = STAGES[i];
             let t = Instant::now();
             stage.run_cpu(s, f)?;
-            Ok((stage.timing(), ms(t)))
+            Ok((stage.meta().timing, ms(t)))
         })
         .collect()
 }
@@ -298,7 +303,7 @@ impl GpuFrame {
             let first = OpId(g.op_count());
             stage.declare(s, g, &mut f)?;
             f.stage_ops
-                .push((stage.timing(), first..OpId(g.op_count())));
+                .push((stage.meta().timing, first..OpId(g.op_count())));
         }
         Ok(f)
     }
@@ -318,17 +323,13 @@ pub(crate) fn need<'f, T>(v: &'f Option<T>, what: &'static str) -> Result<&'f T>
 struct GeometryS;
 
 impl Stage for GeometryS {
-    fn name(&self) -> &'static str {
-        "geometry"
-    }
-    fn reads(&self) -> &'static [Value] {
-        &[Value::Depth]
-    }
-    fn writes(&self) -> Value {
-        Value::Geometry
-    }
-    fn timing(&self) -> Timing {
-        Timing::Geometry
+    fn meta(&self) -> &'static StageMeta {
+        &StageMeta {
+            name: "geometry",
+            reads: &[Value::Depth],
+            writes: Value::Geometry,
+            timing: Timing::Geometry,
+        }
     }
     fn declare(&self, s: &GpuSetup<'_>, g: &mut Graph, f: &mut GpuFrame) -> Result<()> {
         let cells = s.spec.cfg.geometry.grid.cells();
@@ -373,17 +374,13 @@ impl Stage for GeometryS {
 struct EncoderS;
 
 impl Stage for EncoderS {
-    fn name(&self) -> &'static str {
-        "encoder"
-    }
-    fn reads(&self) -> &'static [Value] {
-        &[Value::Rgb]
-    }
-    fn writes(&self) -> Value {
-        Value::Tokens
-    }
-    fn timing(&self) -> Timing {
-        Timing::Encoder
+    fn meta(&self) -> &'static StageMeta {
+        &StageMeta {
+            name: "encoder",
+            reads: &[Value::Rgb],
+            writes: Value::Tokens,
+            timing: Timing::Encoder,
+        }
     }
     fn declare(&self, s: &GpuSetup<'_>, g: &mut Graph, f: &mut GpuFrame) -> Result<()> {
         let cam = s.spec.cfg.geometry.camera.intrinsics;
@@ -408,17 +405,13 @@ impl Stage for EncoderS {
 struct EgressS;
 
 impl Stage for EgressS {
-    fn name(&self) -> &'static str {
-        "egress"
-    }
-    fn reads(&self) -> &'static [Value] {
-        &[Value::Tokens]
-    }
-    fn writes(&self) -> Value {
-        Value::Logits
-    }
-    fn timing(&self) -> Timing {
-        Timing::Egress
+    fn meta(&self) -> &'static StageMeta {
+        &StageMeta {
+            name: "egress",
+            reads: &[Value::Tokens],
+            writes: Value::Logits,
+            timing: Timing::Egress,
+        }
     }
     fn declare(&self, s: &GpuSetup<'_>, g: &mut Graph, f: &mut GpuFrame) -> Result<()> {
         let (gh, gw) = s.spec.size.grid(s.encoder.config.patch);
@@ -441,17 +434,13 @@ impl Stage for EgressS {
 struct LocalGoalS;
 
 impl Stage for LocalGoalS {
-    fn name(&self) -> &'static str {
-        "local goal"
-    }
-    fn reads(&self) -> &'static [Value] {
-        &[Value::Logits, Value::Geometry]
-    }
-    fn writes(&self) -> Value {
-        Value::LocalGoal
-    }
-    fn timing(&self) -> Timing {
-        Timing::Egress
+    fn meta(&self) -> &'static StageMeta {
+        &StageMeta {
+            name: "local goal",
+            reads: &[Value::Logits, Value::Geometry],
+            writes: Value::LocalGoal,
+            timing: Timing::Egress,
+        }
     }
     fn declare(&self, _: &GpuSetup<'_>, g: &mut Graph, f: &mut GpuFrame) -> Result<()> {
         let logits = need(&f.egress, "the egress head")?.logits;
@@ -471,17 +460,13 @@ impl Stage for LocalGoalS {
 struct NavPredS;
 
 impl Stage for NavPredS {
-    fn name(&self) -> &'static str {
-        "navigation predictor"
-    }
-    fn reads(&self) -> &'static [Value] {
-        &[Value::Geometry, Value::LocalGoal]
-    }
-    fn writes(&self) -> Value {
-        Value::Posterior
-    }
-    fn timing(&self) -> Timing {
-        Timing::Navpred
+    fn meta(&self) -> &'static StageMeta {
+        &StageMeta {
+            name: "navigation predictor",
+            reads: &[Value::Geometry, Value::LocalGoal],
+            writes: Value::Posterior,
+            timing: Timing::Navpred,
+        }
     }
     fn declare(&self, s: &GpuSetup<'_>, g: &mut Graph, f: &mut GpuFrame) -> Result<()> {
         let cells = s.spec.cfg.geometry.grid.cells();
@@ -510,17 +495,13 @@ impl Stage for NavPredS {
 struct GeneratorS;
 
 impl Stage for GeneratorS {
-    fn name(&self) -> &'static str {
-        "generator"
-    }
-    fn reads(&self) -> &'static [Value] {
-        &[Value::Posterior, Value::LocalGoal]
-    }
-    fn writes(&self) -> Value {
-        Value::Residuals
-    }
-    fn timing(&self) -> Timing {
-        Timing::Generator
+    fn meta(&self) -> &'static StageMeta {
+        &StageMeta {
+            name: "generator",
+            reads: &[Value::Posterior, Value::LocalGoal],
+            writes: Value::Residuals,
+            timing: Timing::Generator,
+        }
     }
     fn declare(&self, s: &GpuSetup<'_>, g: &mut Graph, f: &mut GpuFrame) -> Result<()> {
         let cfg = s.spec.cfg;
@@ -569,17 +550,13 @@ impl Stage for GeneratorS {
 struct DecodeS;
 
 impl Stage for DecodeS {
-    fn name(&self) -> &'static str {
-        "decode and critic"
-    }
-    fn reads(&self) -> &'static [Value] {
-        &[Value::Residuals, Value::LocalGoal, Value::Geometry]
-    }
-    fn writes(&self) -> Value {
-        Value::Candidates
-    }
-    fn timing(&self) -> Timing {
-        Timing::Critic
+    fn meta(&self) -> &'static StageMeta {
+        &StageMeta {
+            name: "decode and critic",
+            reads: &[Value::Residuals, Value::LocalGoal, Value::Geometry],
+            writes: Value::Candidates,
+            timing: Timing::Critic,
+        }
     }
     fn declare(&self, s: &GpuSetup<'_>, g: &mut Graph, f: &mut GpuFrame) -> Result<()> {
         let x = need(&f.generator, "the generator")?.x;
@@ -612,7 +589,7 @@ mod tests {
             .iter()
             .map(|g| {
                 g.iter()
-                    .map(|c| c.iter().map(|&i| STAGES[i].name()).collect())
+                    .map(|c| c.iter().map(|&i| STAGES[i].meta().name).collect())
                     .collect()
             })
             .collect();
@@ -629,7 +606,7 @@ mod tests {
             ]
         );
         // Every stage writes a value of its own and all but the inputs are written.
-        let w: Vec<Value> = STAGES.iter().map(|s| s.writes()).collect();
+        let w: Vec<Value> = STAGES.iter().map(|s| s.meta().writes).collect();
         for (i, v) in w.iter().enumerate() {
             assert!(!v.is_input() && !w[..i].contains(v), "{v:?}");
         }
