@@ -163,6 +163,67 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// What both backends derive from the weights and the config before their engine is built
+/// (checked first: [`Navigator::check`]).
+struct Parts {
+    size: InputSize,
+    patches: Vec<PatchRay>,
+    patch: usize,
+    local_goal: LocalGoal,
+    schedule: DdpmSchedule,
+    refine_basis: Vec<f32>,
+}
+
+impl Parts {
+    fn new(encoder: &EncoderWeights, heads: &HeadsWeights, cfg: &NavigatorConfig) -> Result<Self> {
+        Navigator::check(encoder, heads, cfg)?;
+        let schedule = DdpmSchedule::new(cfg.ddpm)?;
+        let cam = cfg.geometry.camera;
+        let (iw, ih) = (
+            cam.intrinsics.width as usize,
+            cam.intrinsics.height as usize,
+        );
+        let patch = encoder.config.patch;
+        let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, patch)?;
+        size.validate(patch)?;
+        let (gh, gw) = size.grid(patch);
+        Ok(Self {
+            size,
+            patches: patch_rays(&cam, size, patch),
+            patch,
+            local_goal: LocalGoal::new(&cam, cfg.geometry.grid, gh, gw),
+            schedule,
+            refine_basis: refine_basis(cfg),
+        })
+    }
+
+    /// The navigator on `engine`, with fresh memories.
+    fn into_navigator(
+        self,
+        engine: Engine,
+        heads: HeadsWeights,
+        cfg: NavigatorConfig,
+    ) -> Navigator {
+        Navigator {
+            cfg,
+            engine,
+            size: self.size,
+            patches: self.patches,
+            patch: self.patch,
+            heads,
+            local_goal: self.local_goal,
+            schedule: self.schedule,
+            frame: 0,
+            contacts: Vec::new(),
+            obstacles: memory::ObstacleMemory::new(),
+            memory_mask: Vec::new(),
+            recovery: RecoveryState::default(),
+            depth_scratch: Vec::new(),
+            refine_basis: self.refine_basis,
+        }
+    }
+}
+
 impl Navigator {
     /// Builds a CPU navigator (f32 encoder); checks that the heads fit the encoder and the grid.
     pub fn new_cpu(
@@ -182,44 +243,14 @@ impl Navigator {
         cfg: NavigatorConfig,
         precision: Precision,
     ) -> Result<Self> {
-        Self::check(&encoder, &heads, &cfg)?;
-        let schedule = DdpmSchedule::new(cfg.ddpm)?;
-        let cam = cfg.geometry.camera;
-        let (iw, ih) = (
-            cam.intrinsics.width as usize,
-            cam.intrinsics.height as usize,
-        );
-        let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
-        size.validate(encoder.config.patch)?;
-        let patches = patch_rays(&cam, size, encoder.config.patch);
-        let refine_basis = refine_basis(&cfg);
-        Ok(Self {
-            size,
-            local_goal: {
-                let (gh, gw) = size.grid(encoder.config.patch);
-                LocalGoal::new(&cfg.geometry.camera, cfg.geometry.grid, gh, gw)
-            },
-            patches,
-            patch: encoder.config.patch,
-            engine: Engine::Cpu(CpuEncoder::with_precision(Arc::new(encoder), precision)?),
-            heads: {
-                // The navigation predictor's convolutions follow the encoder onto the bf16 units.
-                let mut heads = heads;
-                if precision == Precision::Bf16Weights {
-                    heads.use_bf16();
-                }
-                heads
-            },
-            schedule,
-            cfg,
-            frame: 0,
-            contacts: Vec::new(),
-            obstacles: memory::ObstacleMemory::new(),
-            memory_mask: Vec::new(),
-            recovery: RecoveryState::default(),
-            depth_scratch: Vec::new(),
-            refine_basis,
-        })
+        let parts = Parts::new(&encoder, &heads, &cfg)?;
+        // The navigation predictor's convolutions follow the encoder onto the bf16 units.
+        let mut heads = heads;
+        if precision == Precision::Bf16Weights {
+            heads.use_bf16();
+        }
+        let engine = Engine::Cpu(CpuEncoder::with_precision(Arc::new(encoder), precision)?);
+        Ok(parts.into_navigator(engine, heads, cfg))
     }
 
     /// Builds a GPU navigator: every stage runs as WGSL kernels over one pool, one submission
@@ -231,7 +262,7 @@ impl Navigator {
         cfg: NavigatorConfig,
         precision: Precision,
     ) -> Result<Self> {
-        Self::check(&encoder, &heads, &cfg)?;
+        let parts = Parts::new(&encoder, &heads, &cfg)?;
         if heads.inputs.generator != GeneratorInput::Posterior {
             return Err(Error::config(
                 "navigator",
@@ -245,46 +276,20 @@ impl Navigator {
                 "goal_source EpisodeGoal / EgressSample (ablations) run on the CPU backend only",
             ));
         }
-        let schedule = DdpmSchedule::new(cfg.ddpm)?;
-        let cam = cfg.geometry.camera.intrinsics;
-        let (iw, ih) = (cam.width as usize, cam.height as usize);
-        let size = InputSize::for_image(iw, ih, cfg.encoder_long_side, encoder.config.patch)?;
-        size.validate(encoder.config.patch)?;
-        let patches = patch_rays(&cfg.geometry.camera, size, encoder.config.patch);
-        let refine_basis = refine_basis(&cfg);
         let pipeline = GpuPipeline::new(
             ctx,
             &encoder,
             &heads,
             PipelineSpec {
                 cfg: &cfg,
-                size,
-                patch_pixels: patches.iter().map(|p| p.pixel).collect(),
-                schedule: &schedule,
+                size: parts.size,
+                patch_pixels: parts.patches.iter().map(|p| p.pixel).collect(),
+                schedule: &parts.schedule,
                 precision,
-                refine_basis: &refine_basis,
+                refine_basis: &parts.refine_basis,
             },
         )?;
-        Ok(Self {
-            size,
-            local_goal: {
-                let (gh, gw) = size.grid(encoder.config.patch);
-                LocalGoal::new(&cfg.geometry.camera, cfg.geometry.grid, gh, gw)
-            },
-            patches,
-            patch: encoder.config.patch,
-            engine: Engine::Gpu(Box::new(pipeline)),
-            heads,
-            schedule,
-            cfg,
-            frame: 0,
-            contacts: Vec::new(),
-            obstacles: memory::ObstacleMemory::new(),
-            memory_mask: Vec::new(),
-            recovery: RecoveryState::default(),
-            depth_scratch: Vec::new(),
-            refine_basis,
-        })
+        Ok(parts.into_navigator(Engine::Gpu(Box::new(pipeline)), heads, cfg))
     }
 
     /// GPU backend: per-stage GPU timestamps in [`Plan::timings`] from the next frame on, where
