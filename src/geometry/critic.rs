@@ -116,17 +116,16 @@ pub fn critic_cpu(
     critic_cpu_on(p, g, samples, dist, state, None)
 }
 
-/// [`critic_cpu`] with the costmap `cost` that a critic with `view_cost` set scores on
-/// ([`CriticParams::with_view_cost`]; required then).
-pub fn critic_cpu_on(
+/// The critic's grids checked against `cells` (both backends): the distances and states, and the
+/// costmap where `p` scores on it — returned then, `None` otherwise (a costmap given to a critic
+/// that does not read it is ignored).
+fn check_grids<'c>(
     p: &CriticParams,
-    g: &GridParams,
-    samples: &[f32],
+    cells: usize,
     dist: &[f32],
     state: &[u32],
-    cost: Option<&[f32]>,
-) -> Result<CriticResult> {
-    let cells = (g.rows * g.cols) as usize;
+    cost: Option<&'c [f32]>,
+) -> Result<Option<&'c [f32]>> {
     let cost = match (p.view_cost != 0, cost) {
         (false, _) => None,
         (true, Some(c)) if c.len() == cells => Some(c),
@@ -145,6 +144,20 @@ pub fn critic_cpu_on(
             got: format!("dist {} / state {}", dist.len(), state.len()),
         });
     }
+    Ok(cost)
+}
+
+/// [`critic_cpu`] with the costmap `cost` that a critic with `view_cost` set scores on
+/// ([`CriticParams::with_view_cost`]; required then).
+pub fn critic_cpu_on(
+    p: &CriticParams,
+    g: &GridParams,
+    samples: &[f32],
+    dist: &[f32],
+    state: &[u32],
+    cost: Option<&[f32]>,
+) -> Result<CriticResult> {
+    let cost = check_grids(p, (g.rows * g.cols) as usize, dist, state, cost)?;
     let want = (p.n_curves * p.n_samples * 2) as usize;
     if samples.len() != want || p.n_samples == 0 {
         return Err(Error::Shape {
@@ -303,25 +316,8 @@ impl CriticGpu {
         state: &[u32],
         cost: Option<&[f32]>,
     ) -> Result<CriticResult> {
-        let cells = self.grid.cells();
-        if self.params.view_cost != 0 {
-            match cost {
-                Some(c) if c.len() == cells => self.graph.pool.write(ctx, self.tensors.cost, c)?,
-                c => {
-                    return Err(Error::Shape {
-                        what: "critic costmap",
-                        expected: format!("{cells} cells"),
-                        got: c.map_or("none".into(), |c| c.len().to_string()),
-                    });
-                }
-            }
-        }
-        if dist.len() != cells || state.len() != cells {
-            return Err(Error::Shape {
-                what: "critic grids",
-                expected: format!("{cells} cells"),
-                got: format!("dist {} / state {}", dist.len(), state.len()),
-            });
+        if let Some(c) = check_grids(&self.params, self.grid.cells(), dist, state, cost)? {
+            self.graph.pool.write(ctx, self.tensors.cost, c)?;
         }
         let want = (self.params.n_curves * self.params.n_samples * 2) as usize;
         if samples.len() != want {

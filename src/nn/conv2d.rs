@@ -97,8 +97,8 @@ impl Conv2dParams {
     }
 }
 
-/// CPU reference of `conv2d` (direct loops, f32 accumulation in PyTorch's tap order).
-pub fn conv2d_cpu(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> Result<Vec<f32>> {
+/// The input, weight and bias lengths `p` asks for (both CPU convolutions).
+fn check_operands(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> Result<()> {
     if x.len() != (p.cin * p.h * p.w) as usize
         || weight.len() != p.weight_len()
         || bias.len() != p.cout as usize
@@ -116,6 +116,12 @@ pub fn conv2d_cpu(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> 
             got: format!("x {}, w {}, b {}", x.len(), weight.len(), bias.len()),
         });
     }
+    Ok(())
+}
+
+/// CPU reference of `conv2d` (direct loops, f32 accumulation in PyTorch's tap order).
+pub fn conv2d_cpu(p: &Conv2dParams, x: &[f32], weight: &[f32], bias: &[f32]) -> Result<Vec<f32>> {
+    check_operands(p, x, weight, bias)?;
     let (cg, og) = (p.cin / p.groups, p.cout / p.groups);
     let pad = (p.k / 2) as i64;
     let mut out = vec![0.0f32; (p.cout * p.ho * p.wo) as usize];
@@ -178,23 +184,7 @@ pub fn conv2d_gemm_prepared(
     bias: &[f32],
 ) -> Result<Vec<f32>> {
     let weight = weight_t; // per group `kk × og` (see prepare_weights)
-    if x.len() != (p.cin * p.h * p.w) as usize
-        || weight.len() != p.weight_len()
-        || bias.len() != p.cout as usize
-    {
-        return Err(Error::Shape {
-            what: "conv2d operands",
-            expected: format!(
-                "x {}×{}×{}, w {}, b {}",
-                p.cin,
-                p.h,
-                p.w,
-                p.weight_len(),
-                p.cout
-            ),
-            got: format!("x {}, w {}, b {}", x.len(), weight.len(), bias.len()),
-        });
-    }
+    check_operands(p, x, weight, bias)?;
     let (cg, og) = ((p.cin / p.groups) as usize, (p.cout / p.groups) as usize);
     let kk = cg * p.k as usize * p.k as usize;
     let (ho, wo) = (p.ho as usize, p.wo as usize);
