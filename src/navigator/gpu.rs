@@ -139,6 +139,7 @@ pub(crate) struct GpuPipeline {
     ctrl: TensorId,
     critic: CriticTensors,
     dispatches: Vec<Dispatch>,
+    read_back: ReadBack,
     /// Each stage's timing slot and dispatch index range.
     stage_ranges: Vec<(Timing, std::ops::Range<usize>)>,
     timer: Option<GpuTimer>,
@@ -353,6 +354,30 @@ impl DecodeStage {
 struct FrameDecl {
     frame: GpuFrame,
     timer_decl: Option<GpuTimerDecl>,
+    read_back: ReadBack,
+}
+
+/// What a frame reads back: the plan's tensors always (`g_t`, occupancy, samples, control points,
+/// scores, best), P and the costmap where asked (`FrameInputs::grids`), the depth's own occupied
+/// cells with the obstacle memory on. The one list both the read-back room and each frame use.
+#[derive(Clone, Copy, Debug)]
+struct ReadBack {
+    plan: [TensorId; 6],
+    grids: [TensorId; 2],
+    memory: TensorId,
+}
+
+impl ReadBack {
+    fn of(&self, grids: bool, memory: bool) -> Vec<TensorId> {
+        let mut v = self.plan.to_vec();
+        if grids {
+            v.extend(self.grids);
+        }
+        if memory {
+            v.push(self.memory);
+        }
+        v
+    }
 }
 
 impl FrameDecl {
@@ -385,24 +410,26 @@ impl FrameDecl {
         } else {
             None
         };
-        // Read-back room for every output a frame can return at once (the posterior, costmap
-        // and memory only on some frames; `GpuPipeline::run`).
         let gt = need(&f.geometry, "the geometry")?.tensors();
         let decode = need(&f.decode, "the decode stage")?;
-        g.read_back(&[
-            f.glue.goal,
-            gt.edt.state,
-            decode.critic.samples,
-            decode.ctrl,
-            decode.critic.scores,
-            decode.critic.best,
-            *need(&f.post, "the posterior")?,
-            gt.cost,
-            f.glue.memory,
-        ]);
+        let read_back = ReadBack {
+            plan: [
+                f.glue.goal,
+                gt.edt.state,
+                decode.critic.samples,
+                decode.ctrl,
+                decode.critic.scores,
+                decode.critic.best,
+            ],
+            grids: [*need(&f.post, "the posterior")?, gt.cost],
+            memory: f.glue.memory,
+        };
+        // Room for everything a frame can read back at once.
+        g.read_back(&read_back.of(true, true));
         Ok(Self {
             frame: f,
             timer_decl,
+            read_back,
         })
     }
 }
@@ -450,6 +477,7 @@ impl GpuPipeline {
             ctrl: decode.ctrl,
             critic: decode.critic,
             dispatches: d,
+            read_back: decl.read_back,
             stage_ranges: f
                 .stage_ops
                 .into_iter()
@@ -550,20 +578,7 @@ impl GpuPipeline {
         let occ = self.geometry.tensors().edt.state;
         let cost = self.geometry.tensors().cost;
         let post = self.post;
-        let mut outputs = vec![
-            self.goal,
-            occ,
-            self.critic.samples,
-            self.ctrl,
-            self.critic.scores,
-            self.critic.best,
-        ];
-        if inp.grids {
-            outputs.extend([post, cost]);
-        }
-        if memory {
-            outputs.push(self.memory);
-        }
+        let outputs = self.read_back.of(inp.grids, memory);
         let (off, len) = self.navpred.state_range;
         let timer = self.timer.as_ref().filter(|_| self.profile);
         let r = submit_and_read(
